@@ -12,13 +12,17 @@ Reconstructed (docs/paper-notes.md, section "Tracking layer"):
       u_d = -k_x x_e + v_p (cos theta_r cos theta cos psi_e + sin theta_r sin theta)
             - k_y |y_e| x_e / (o + |x_e|)
       q_d = thetadot_r - k_theta sin theta_e + v_p z_e cos psi_e
-            - k_z |z_e| sin theta_e / (o + |sin theta_e|)
+            - k_z |z_e| sin theta_e / (o_z + |sin theta_e|)
       r_d = cos theta (psidot_r - k_psi sin psi_e - v_p y_e cos theta_r)
 
   The paper's k_y / k_z terms are printed as k_y |y_e| sign(x_e) / (o + |x_e|); that is discontinuous
   at x_e = 0 (a jump of 2 k_y |y_e| / o), so we use the continuous x_e / (o + |x_e|), which keeps the
   term's sign in dV1/dt non-positive and bounds it by k_y |y_e|.
-- o = 1.0 by default (not in the paper; docs/paper-notes.md explains why not "small");
+- o = 1.0 by default (not in the paper; docs/paper-notes.md explains why not "small"); the k_z term
+  has its own constant o_z (``o_z``, 0 = the same o; the shipped methods use o_z = 3: the term is the
+  pitch stiffening k_z |z_e| sin theta_e / o_z for small errors, and with o_z = o = 1 it slowed the
+  depth change of case 2's delta formation past the paper's quick recovery; docs/paper-notes.md,
+  "Tracking layer", rev. 4);
 - U_d is saturated (u_d in [u_d_min, u_d_max] m/s, |q_d|, |r_d| <= rate_max rad/s, defaults
   [-1, 6] m/s and 0.5 rad/s: what 150 N / 150 N m can deliver and hold against the Munk moment);
 - sideslip compensation (not in the paper, ``sideslip_compensation``, off by default, on in the
@@ -87,7 +91,8 @@ class KinematicGains:
     k_z: float = 12.0  # [rad/(m s)]
     k_theta: float = 10.0  # [rad/s]
     k_psi: float = 10.0  # [rad/s] (the paper's k_r)
-    o: float = 1.0  # smoothing constant of the x_e/(o+|x_e|) terms [m] (and [-] for sin theta_e)
+    o: float = 1.0  # smoothing constant of the x_e/(o+|x_e|) term [m] (and of the k_z term if o_z = 0)
+    o_z: float = 0.0  # smoothing constant of the k_z term's sin theta_e/(o_z+|sin theta_e|) [-] (0: o)
     u_d_min: float = -1.0  # desired surge limits [m/s]
     u_d_max: float = 6.0
     rate_max: float = 0.5  # |q_d|, |r_d| limit [rad/s]
@@ -104,6 +109,7 @@ class KinematicController:
             raise ValueError(f"kinematics: step h = {h!r} must be > 0 [s]")
         self.g = gains
         self.h = float(h)
+        self._o_z = gains.o_z if gains.o_z > 0.0 else gains.o
         self.reset()
 
     def reset(self) -> None:
@@ -145,7 +151,7 @@ class KinematicController:
         u_d = (-g.k_x * x_e + vp * (cthr * cth * cpe + sthr * sth)
                - g.k_y * abs(y_e) * x_e / (o + abs(x_e)))
         q_d = (thetadot_r - g.k_theta * ste + vp * z_e * cpe
-               - g.k_z * abs(z_e) * ste / (o + abs(ste)))
+               - g.k_z * abs(z_e) * ste / (self._o_z + abs(ste)))
         r_d = cth * (psidot_r - g.k_psi * spe - vp * y_e * cthr)
         # min(max(x, lo), hi) written out: builtin max(x, lo) is lo only if lo > x, min(x, hi) is hi
         # only if hi < x (the same comparisons, the same objects returned, NaN passes through)

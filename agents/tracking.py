@@ -148,6 +148,9 @@ def _kinematic_gains(table: dict, where: str) -> KinematicGains:
     for key in ("k_x", "k_y", "k_z", "k_theta", "k_psi", "o", "rate_max", "sideslip_u_min"):
         if getattr(gains, key) <= 0.0:
             raise ValueError(f"{where}.kinematics: key '{key}' = {getattr(gains, key)!r} must be > 0")
+    if gains.o_z < 0.0:
+        raise ValueError(f"{where}.kinematics: key 'o_z' = {gains.o_z!r} must be >= 0 (0: the k_z term "
+                         "uses o)")
     if gains.command_filter < 0.0:
         raise ValueError(f"{where}.kinematics: key 'command_filter' = {gains.command_filter!r} must be >= 0 "
                          "[s] (0: no command filter)")
