@@ -22,6 +22,7 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("report",): ("orchestrator.report", "write figures and an HTML page from run directories"),
     ("reproduce",): ("orchestrator.reproduce", "run the paper's scenarios and write the report"),
     ("experiment", "mismatch"): ("orchestrator.experiments", "model mismatch: scaled plants, FOSMO on/off"),
+    ("experiment", "sweep"): ("orchestrator.sweep", "scenarios over a grid of settings, a table of errors"),
 }
 
 

@@ -1,0 +1,308 @@
+"""`auv-cosim experiment sweep`: run scenarios over a grid of settings and tabulate the results.
+
+    auv-cosim experiment sweep scenarios/paper/case2_periodic.toml scenarios/paper/case2_event.toml \\
+        --set agent.tracking.overrides.kinematics.o_z=1,2,3 --out runs/sweep
+
+Each ``--set KEY=V1,V2,...`` is one axis of the grid (the runs are the cartesian product of the
+axes, for every scenario). KEY is a dotted key of the scenario file:
+
+- ``agent.<key>`` is set in every vehicle's agent table (as the shared ``[agent]`` table would);
+- ``vehicles.<name>.<key>`` in that vehicle's entry (e.g. ``vehicles.F1.initial_state.z``);
+- any other key at the top of the document (``simulation.seed``, ``network.loss``, ...).
+
+Values are TOML values (``1.5``, ``true``, ``"soe"``, ``[0.0, 6.0, 5.0]``); a bare word is a string.
+Each variant is the scenario's resolved form with the settings applied, written as
+``OUT/runs/<scenario>/<variant>.toml`` and validated by the scenario loader (a bad key or value
+fails there with the loader's message) before any run starts; it then runs in-process into
+``OUT/runs/<scenario>/<variant>/``, in ``--jobs`` worker processes.
+
+Written to OUT: ``results.csv`` (one row per run and vehicle; floats in repr, they read back bit for
+bit), ``results.md`` (the table) and ``experiment.json`` (the grid, wall times). Per vehicle: the
+summary's position and formation errors and broadcasts, and the *steady* formation error: its
+maximum outside windows of ``--window`` seconds (default 10) after t = 0 and after every formation
+change, link event and agent kill of the scenario, with the first and last time it exceeds
+``--bound`` (default 0.5 m; the acceptance bound of the paper's case 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+import logging
+import math
+import os
+import re
+import sys
+import time
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from orchestrator.pool import map_in_order
+
+log = logging.getLogger(__name__)
+
+WINDOW_S = 10.0  # [s] after t = 0 and every event that moves the formation
+BOUND_M = 0.5  # [m]
+TRANSIENT_EVENTS: tuple[str, ...] = ("formation", "link_down", "link_up", "kill_agent")
+CSV_COLUMNS: tuple[str, ...] = (
+    "scenario", "variant", "vehicle", "role", "completed", "stopped_reason", "position_rmse_m",
+    "position_mae_m", "formation_error_rmse_m", "steady_formation_error_max_m", "steady_max_time_s",
+    "above_bound_from_s", "above_bound_to_s", "broadcasts", "reduction_ratio", "run_dir",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One ``--set`` option: a dotted key and the values it takes."""
+
+    key: str
+    values: tuple[Any, ...]
+
+
+def parse_set(text: str) -> Axis:
+    """``KEY=V1,V2,...`` -> Axis; values are TOML values, a bare word is a string."""
+    key, sep, values = text.partition("=")
+    key = key.strip()
+    if not sep or not key or not values.strip():
+        raise ValueError(f"--set {text!r}: expected KEY=V1,V2,... "
+                         f"(e.g. agent.tracking.method=smo-smc,fosmo-fotsmc)")
+    if not re.fullmatch(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*", key):
+        raise ValueError(f"--set {text!r}: key {key!r} is not a dotted key (letters, digits, _ and -)")
+    try:
+        parsed = tuple(tomllib.loads(f"v = [{values}]")["v"])
+    except tomllib.TOMLDecodeError:
+        parsed = tuple(_value(v.strip()) for v in values.split(","))
+    if not parsed:
+        raise ValueError(f"--set {text!r}: no values")
+    return Axis(key, parsed)
+
+
+def _value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _put(table: dict, path: Sequence[str], value: Any, where: str) -> None:
+    for part in path[:-1]:
+        nxt = table.setdefault(part, {})
+        if not isinstance(nxt, dict):
+            raise ValueError(f"--set {where}: '{part}' holds {nxt!r}, not a table")
+        table = nxt
+    table[path[-1]] = value
+
+
+def apply_setting(doc: dict, key: str, value: Any) -> None:
+    """Set the dotted ``key`` to ``value`` in the resolved scenario document ``doc`` (in place)."""
+    path = key.split(".")
+    if path[0] == "agent" and len(path) > 1:
+        for entry in doc["vehicles"]:
+            _put(entry.setdefault("agent", {}), path[1:], value, key)
+    elif path[0] == "vehicles":
+        names = [v["name"] for v in doc["vehicles"]]
+        if len(path) < 3 or path[1] not in names:
+            raise ValueError(f"--set {key}: expected vehicles.<name>.<key> with a name in {', '.join(names)}")
+        _put(doc["vehicles"][names.index(path[1])], path[2:], value, key)
+    else:
+        _put(doc, path, value, key)
+
+
+def variant_name(settings: Sequence[tuple[str, Any]]) -> str:
+    """A directory name for one grid point: 'o_z=3,method=smo-smc' (last key parts)."""
+    parts = []
+    for key, value in settings:
+        shown = json.dumps(value) if not isinstance(value, str) else value
+        parts.append(f"{key.split('.')[-1]}={shown}")
+    return re.sub(r"[^A-Za-z0-9_.,=+\-]", "_", ",".join(parts)) or "base"
+
+
+def transient_starts(scenario) -> list[float]:
+    """t = 0 and the times of the scenario's events that move the formation (TRANSIENT_EVENTS)."""
+    return sorted({0.0, *(e.time for e in scenario.events if e.kind in TRANSIENT_EVENTS)})
+
+
+def run_variant(source: str, out_dir: str, window_s: float, bound_m: float) -> list[dict]:
+    """Run one written variant in this process; one row per vehicle."""
+    import numpy as np
+
+    from orchestrator import report
+    from orchestrator.master import run_scenario
+    from orchestrator.scenario import load_scenario
+
+    scenario = load_scenario(source)
+    t0 = time.perf_counter()
+    result = run_scenario(scenario, agents="inprocess", out_dir=out_dir)
+    wall = time.perf_counter() - t0
+    run = report.load_run(out_dir)
+    mask = report.steady_mask(run.time, transient_starts(scenario), window_s)
+    rows = []
+    for name, vehicle in result.summary["vehicles"].items():
+        row = {
+            "vehicle": name,
+            "role": vehicle["role"],
+            "completed": result.completed,
+            "stopped_reason": result.stopped_reason,
+            "position_rmse_m": vehicle["position_rmse_m"],
+            "position_mae_m": vehicle["position_mae_m"],
+            "formation_error_rmse_m": vehicle.get("formation_error_rmse_m"),
+            "steady_formation_error_max_m": None,
+            "steady_max_time_s": None,
+            "above_bound_from_s": None,
+            "above_bound_to_s": None,
+            "broadcasts": vehicle["broadcasts"],
+            "reduction_ratio": vehicle["reduction_ratio"],
+            "run_dir": out_dir,
+            "wall_time_s": wall,
+        }
+        e = report.formation_error(run, name) if vehicle["role"] == "follower" else None
+        if e is not None and mask.any():
+            steady = np.where(mask, e, -np.inf)
+            i = int(np.argmax(steady))
+            row["steady_formation_error_max_m"] = float(e[i])
+            row["steady_max_time_s"] = float(run.time[i])
+            above = run.time[mask & (e > bound_m)]
+            if above.size:
+                row["above_bound_from_s"], row["above_bound_to_s"] = float(above[0]), float(above[-1])
+        rows.append(row)
+    return rows
+
+
+def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -> list[tuple[str, str, str]]:
+    """Write every (scenario, grid point) variant and validate it; -> [(scenario, variant, source)]."""
+    import tomli_w
+
+    from orchestrator.scenario import load_scenario
+
+    written = []
+    for path in scenarios:
+        base = load_scenario(path)
+        for point in itertools.product(*(a.values for a in axes)):
+            settings = list(zip((a.key for a in axes), point, strict=True))
+            doc = base.to_dict()
+            for key, value in settings:
+                apply_setting(doc, key, value)
+            name = variant_name(settings)
+            source = out / "runs" / path.stem / f"{name}.toml"
+            source.parent.mkdir(parents=True, exist_ok=True)
+            header = "".join(f"# sweep: {k} = {json.dumps(v)}\n" for k, v in settings)
+            source.write_text(f"# {path.name} with (orchestrator/sweep.py):\n{header}{tomli_w.dumps(doc)}",
+                              encoding="utf-8")
+            load_scenario(source)  # the loader's complete validation, before anything runs
+            written.append((path.stem, name, str(source)))
+    return written
+
+
+def run_sweep(
+    scenarios: Sequence[str | Path],
+    axes: Sequence[Axis],
+    out_dir: str | Path,
+    *,
+    jobs: int = 2,
+    window_s: float = WINDOW_S,
+    bound_m: float = BOUND_M,
+) -> list[dict]:
+    """Run the grid; write results.csv, results.md, experiment.json into out_dir; return the rows."""
+    out = Path(out_dir)
+    paths = [Path(s) for s in scenarios]
+    for p in paths:
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: no such scenario file")
+    if len({p.stem for p in paths}) != len(paths):
+        raise ValueError(f"scenario file names must differ (their stems name the run directories): {paths}")
+    keys = [a.key for a in axes]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"--set: a key is given twice: {keys}")
+    if not window_s >= 0.0 or not bound_m > 0.0:
+        raise ValueError(f"--window = {window_s!r} must be >= 0 and --bound = {bound_m!r} > 0")
+    out.mkdir(parents=True, exist_ok=True)
+    variants = write_variants(paths, axes, out)
+    tasks = [(src, str(Path(src).with_suffix("")), window_s, bound_m) for _, _, src in variants]
+    results = map_in_order(run_variant, tasks, jobs)
+    rows = []
+    for (scenario, variant, _), vehicle_rows in zip(variants, results, strict=True):
+        for r in vehicle_rows:
+            rows.append({"scenario": scenario, "variant": variant, **r,
+                         "run_dir": os.path.relpath(r["run_dir"], out)})
+    with (out / "results.csv").open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMNS)
+        for r in rows:
+            w.writerow(["" if r[c] is None else repr(r[c]) if isinstance(r[c], float) else r[c]
+                        for c in CSV_COLUMNS])
+    (out / "results.md").write_text(markdown_table(rows, bound_m, window_s), encoding="utf-8")
+    info = {
+        "scenarios": [str(p) for p in paths],
+        "axes": {a.key: list(a.values) for a in axes},
+        "window_s": window_s,
+        "bound_m": bound_m,
+        "wall_time_s": {f"{r['scenario']}/{r['variant']}": r["wall_time_s"] for r in rows},
+    }
+    (out / "experiment.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
+    return rows
+
+
+def _f(value: float | None, fmt: str = ".3f") -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, fmt)
+
+
+def markdown_table(rows: Sequence[dict], bound_m: float = BOUND_M, window_s: float = WINDOW_S) -> str:
+    head = (f"| scenario | variant | vehicle | position RMSE m | formation RMSE m | steady max m (at s) | "
+            f"above {bound_m:g} m, s | broadcasts |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n")
+    lines = []
+    for r in rows:
+        if r["role"] != "follower":
+            continue
+        steady = (f"{_f(r['steady_formation_error_max_m'])} ({_f(r['steady_max_time_s'], '.2f')})"
+                  if r["steady_formation_error_max_m"] is not None else "-")
+        above = (f"{r['above_bound_from_s']:.2f}-{r['above_bound_to_s']:.2f}"
+                 if r["above_bound_from_s"] is not None else "none")
+        status = "" if r["completed"] else f" (stopped: {r['stopped_reason']})"
+        lines.append(f"| {r['scenario']} | {r['variant']}{status} | {r['vehicle']} | "
+                     f"{_f(r['position_rmse_m'])} | {_f(r['formation_error_rmse_m'])} | {steady} | {above} | "
+                     f"{r['broadcasts']} |")
+    note = (f"\nSteady: outside {window_s:g} s after t = 0 and after every formation change, link event "
+            f"and agent kill. Followers only (the leader has no formation error).\n")
+    return head + "\n".join(lines) + "\n" + note
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files (TOML)")
+    parser.add_argument("--set", dest="axes", action="append", type=parse_set, default=[],
+                        metavar="KEY=V1,V2",
+                        help="one axis of the grid: a dotted scenario key and its values (repeatable); "
+                        "agent.<key> sets every vehicle's agent table, vehicles.<name>.<key> one vehicle")
+    parser.add_argument("--out", default="runs/sweep", metavar="DIR",
+                        help="output directory: results.csv, results.md, runs/ (default: ./runs/sweep)")
+    parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
+                        help="worker processes running variants in parallel (default: 2; 1 = serial)")
+    parser.add_argument("--window", type=float, default=WINDOW_S, metavar="S",
+                        help="transient window after t = 0 and each formation/link event [s] "
+                        f"(default {WINDOW_S:g})")
+    parser.add_argument("--bound", type=float, default=BOUND_M, metavar="M",
+                        help=f"steady formation error bound [m] reported against (default {BOUND_M:g})")
+
+
+def main(args: argparse.Namespace) -> int:
+    from orchestrator.scenario import ScenarioError
+
+    t0 = time.perf_counter()
+    try:
+        rows = run_sweep(args.scenarios, args.axes, args.out, jobs=args.jobs, window_s=args.window,
+                         bound_m=args.bound)
+    except (FileNotFoundError, ValueError, ScenarioError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    print((out / "results.md").read_text(encoding="utf-8"), end="")
+    stopped = sorted({f"{r['scenario']}/{r['variant']}" for r in rows if not r["completed"]})
+    if stopped:
+        print(f"stopped early (partial results): {', '.join(stopped)}")
+    print(f"wall time: {time.perf_counter() - t0:.1f} s; "
+          f"written: {out / 'results.csv'}, {out / 'results.md'}")
+    return 1 if stopped else 0

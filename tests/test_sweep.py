@@ -1,0 +1,118 @@
+"""`auv-cosim experiment sweep`: grid parsing, settings, and a real (short) grid of runs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from orchestrator import cli, sweep
+from orchestrator.master import run_scenario
+from orchestrator.scenario import ScenarioError, load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
+
+
+@pytest.mark.parametrize("text, key, values", [
+    ("agent.tracking.overrides.kinematics.o_z=1,2.5,3", "agent.tracking.overrides.kinematics.o_z",
+     (1, 2.5, 3)),
+    ("agent.tracking.method=smo-smc,fosmo-fotsmc", "agent.tracking.method", ("smo-smc", "fosmo-fotsmc")),
+    ('agent.tracking.fractional_method="gl","soe"', "agent.tracking.fractional_method", ("gl", "soe")),
+    ("vehicles.F1.initial_state.z=[1.0]", "vehicles.F1.initial_state.z", ([1.0],)),
+    ("network.loss = 0.0, 0.1", "network.loss", (0.0, 0.1)),
+    ("agent.tracking.compensation=true,false", "agent.tracking.compensation", (True, False)),
+])
+def test_parse_set(text, key, values):
+    axis = sweep.parse_set(text)
+    assert axis.key == key and axis.values == values
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("o_z", "expected KEY=V1,V2"),
+    ("=1,2", "expected KEY=V1,V2"),
+    ("a.b=", "expected KEY=V1,V2"),
+    ("a..b=1", "is not a dotted key"),
+    ("a b=1", "is not a dotted key"),
+])
+def test_parse_set_errors(text, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        sweep.parse_set(text)
+
+
+def test_apply_setting_targets():
+    doc = load_scenario(QUICK).to_dict()
+    sweep.apply_setting(doc, "agent.tracking.overrides.kinematics.o_z", 2.0)
+    assert all(v["agent"]["tracking"]["overrides"]["kinematics"]["o_z"] == 2.0 for v in doc["vehicles"])
+    sweep.apply_setting(doc, "vehicles.F1.initial_state.z", 4.0)
+    by_name = {v["name"]: v for v in doc["vehicles"]}
+    assert by_name["F1"]["initial_state"]["z"] == 4.0 and by_name["F2"]["initial_state"].get("z", 0.0) != 4.0
+    sweep.apply_setting(doc, "simulation.seed", 7)
+    assert doc["simulation"]["seed"] == 7
+    with pytest.raises(ValueError, match=r"vehicles\.<name>\.<key> with a name in L, F1, F2"):
+        sweep.apply_setting(doc, "vehicles.F9.initial_state.z", 1.0)
+    with pytest.raises(ValueError, match=r"'stop_time' holds 20\.0, not a table"):
+        sweep.apply_setting(doc, "simulation.stop_time.x", 1.0)
+
+
+def test_variant_name_is_a_safe_directory_name():
+    name = sweep.variant_name([("a.b.o_z", 3.0), ("agent.tracking.method", "smo-smc")])
+    assert name == "o_z=3.0,method=smo-smc"
+    assert sweep.variant_name([("x.offsets", [0.0, -6.0, 5.0])]) == "offsets=_0.0,_-6.0,_5.0_"
+    assert sweep.variant_name([]) == "base"
+
+
+def test_transient_starts_are_t0_and_the_formation_moving_events():
+    case2 = load_scenario(ROOT / "scenarios" / "paper" / "case2_event.toml")
+    assert sweep.transient_starts(case2) == [0.0, 100.0, 120.0, 150.0]
+    quick = load_scenario(QUICK)
+    assert sweep.transient_starts(quick) == [0.0, 8.0, 12.0]
+
+
+def test_a_bad_value_fails_in_the_loader_before_any_run(tmp_path):
+    axes = [sweep.parse_set("agent.tracking.overrides.kinematics.o_z=1,-2")]
+    with pytest.raises(ScenarioError, match=r"o_z' = -2\.0 must be >= 0"):
+        sweep.run_sweep([QUICK], axes, tmp_path / "out", jobs=1)
+    assert not list((tmp_path / "out").rglob("summary.json"))  # nothing ran
+
+
+def test_sweep_runs_the_grid_and_a_variant_equals_the_direct_run(tmp_path):
+    """Two short variants of the quick scenario; the one that sets the scenario's own value gives the
+    very bytes of running the scenario directly."""
+    axes = [sweep.parse_set("simulation.stop_time=13.0"),
+            sweep.parse_set("agent.tracking.method=fosmo-fotsmc,smo-smc")]
+    out = tmp_path / "sweep"
+    rows = sweep.run_sweep([QUICK], axes, out, jobs=1, window_s=2.0)  # steady: 2-8 s, 10-12 s
+    assert [(r["variant"], r["vehicle"]) for r in rows] == [
+        (v, n) for v in ("stop_time=13.0,method=fosmo-fotsmc", "stop_time=13.0,method=smo-smc")
+        for n in ("L", "F1", "F2")
+    ]
+    assert all(r["completed"] for r in rows)
+    with (out / "results.csv").open(newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == len(rows) and tuple(table[0]) == sweep.CSV_COLUMNS
+    assert float(table[1]["position_rmse_m"]) == rows[1]["position_rmse_m"]  # repr: read back bit for bit
+    followers = [r for r in rows if r["role"] == "follower"]
+    assert all(math.isfinite(r["steady_formation_error_max_m"]) for r in followers)
+    assert next(r for r in rows if r["role"] == "leader")["steady_formation_error_max_m"] is None
+    info = json.loads((out / "experiment.json").read_text())
+    assert info["axes"]["agent.tracking.method"] == ["fosmo-fotsmc", "smo-smc"]
+    assert "| quick_formation | stop_time=13.0,method=smo-smc | F1 |" in (out / "results.md").read_text()
+    # the fosmo-fotsmc variant is the scenario itself but for the stop time: run that directly
+    text = QUICK.read_text(encoding="utf-8")
+    assert "stop_time = 20.0" in text
+    source = tmp_path / "quick_13s.toml"
+    source.write_text(text.replace("stop_time = 20.0", "stop_time = 13.0"), encoding="utf-8")
+    direct_out = tmp_path / "direct"
+    run_scenario(load_scenario(source), out_dir=direct_out)
+    variant_out = out / "runs" / "quick_formation" / "stop_time=13.0,method=fosmo-fotsmc"
+    for name in ("timeseries.csv", "messages.csv"):
+        assert (direct_out / name).read_bytes() == (variant_out / name).read_bytes(), name
+
+def test_cli_sweep_reports_errors_with_exit_2(tmp_path, capsys):
+    code = cli.main(["experiment", "sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")])
+    assert code == 2
+    assert "missing.toml: no such scenario file" in capsys.readouterr().err
