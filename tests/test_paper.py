@@ -90,31 +90,12 @@ def _steady_max(run, mask) -> dict[str, float]:
     return out
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="not met: after the t = 100 s switch to the delta formation, F1 and F2 must change depth "
-    "by 5 m; Eq. 18 with the paper's gains (k_theta = 10, k_z = 12) pitches only about 0.1-0.15 rad "
-    "for a few metres of depth error, so they are back within 0.5 m at t = 112.9 s, not 110 s "
-    "(docs/results.md, 'Formation accuracy and the link cuts'). Everywhere else the bound holds (next test).",
-)
 @pytest.mark.parametrize("name", ["case2_periodic", "case2_event"])
 def test_case2_steady_formation_error_within_half_a_metre(runs, name):
     """The issue's criterion exactly: outside 10 s windows after t = 0, 100, 120 and 150 s."""
     run = runs[name]
     worst = _steady_max(run, report.steady_mask(run.time))
     assert max(worst.values()) <= STEADY_FORMATION_ERROR_M, worst
-
-
-@pytest.mark.parametrize("name", ["case2_periodic", "case2_event"])
-def test_case2_steady_formation_error_outside_the_depth_change_tail(runs, name):
-    """What holds: the same bound with the window after the formation switch widened to 13 s."""
-    run = runs[name]
-    mask = report.steady_mask(run.time) & ~((run.time >= 100.0) & (run.time < 113.0))
-    worst = _steady_max(run, mask)
-    assert max(worst.values()) <= STEADY_FORMATION_ERROR_M, worst
-    # and the tail itself is a bounded, decaying recovery, not a divergence
-    tail = (run.time >= 110.0) & (run.time < 113.0)
-    assert max(_steady_max(run, tail).values()) <= 3.0 * STEADY_FORMATION_ERROR_M
 
 
 @pytest.mark.parametrize("name", ["case2_periodic", "case2_event"])

@@ -202,6 +202,7 @@ def test_overrides_and_limits_apply():
     ({"method": "fosmo-fotsmc", "overrides": {"observer": {"m": [0.5, -0.5, -0.5]}}}, "'m[0]' = 0.5"),
     ({"method": "fosmo-fotsmc", "overrides": {"controller": {"omega": 1.2}}}, "'omega[0]' = 1.2"),
     ({"method": "fosmo-fotsmc", "overrides": {"kinematics": {"k_x": -1}}}, "'k_x' = -1.0"),
+    ({"method": "fosmo-fotsmc", "overrides": {"kinematics": {"o_z": -0.5}}}, "'o_z' = -0.5 must be >= 0"),
     ({"method": "fosmo-fotsmc", "nominal_model": {"mass": 30}}, "unknown key 'mass'"),
 ])
 def test_validate_tracking_config_errors(config, fragment):
@@ -277,3 +278,25 @@ def test_sideslip_compensation_removes_the_steady_turn_error():
         errors[flag] = float(r["err"][r["t"] >= 20.0].max())
     assert errors[False] > 0.1
     assert errors[True] < 0.02, errors
+
+
+def _settle_time(err: np.ndarray, t: np.ndarray, bound: float) -> float:
+    """First time after which err stays below bound [s]."""
+    above = np.nonzero(err >= bound)[0]
+    return float(t[above[-1] + 1]) if above.size else 0.0
+
+
+def test_depth_step_settles_faster_with_the_wider_kz_smoothing():
+    """The 5 m depth step of docs/paper-notes.md ("Tracking layer", rev. 4): a vehicle at depth 0 on
+    the straight line (1.5 t, 0, 5) m, no disturbance. The k_z term is pitch stiffness growing with
+    |z_e|, so with o_z = o = 1 it holds the vehicle off the path longer than with the shipped o_z = 3;
+    both converge."""
+    line = {"type": "line", "velocity": [1.5, 0.0, 0.0], "origin": [0.0, 0.0, 5.0]}
+    settle = {}
+    for o_z in (1.0, 3.0):
+        cfg = {"method": "fosmo-fotsmc", "overrides": {"kinematics": {"o_z": o_z}}}
+        r = simulate(cfg, T=40.0, disturbance=lambda t: (0.0,) * 5, trajectory=line,
+                     initial=(0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0))
+        settle[o_z] = _settle_time(r["err"], r["t"], 0.5)
+        assert r["err"][-1] < 0.25, (o_z, r["err"][-1])
+    assert settle[3.0] < 0.7 * settle[1.0], settle
