@@ -206,8 +206,10 @@ def run_sweep(
     jobs: int = 2,
     window_s: float = WINDOW_S,
     bound_m: float = BOUND_M,
+    progress: bool = False,
 ) -> list[dict]:
-    """Run the grid; write results.csv, results.md, experiment.json into out_dir; return the rows."""
+    """Run the grid; write results.csv, results.md, experiment.json into out_dir; return the rows.
+    progress: a progress bar on stderr (runs finished, the last one's name)."""
     out = Path(out_dir)
     paths = [Path(s) for s in scenarios]
     for p in paths:
@@ -223,7 +225,22 @@ def run_sweep(
     out.mkdir(parents=True, exist_ok=True)
     variants = write_variants(paths, axes, out)
     tasks = [(src, str(Path(src).with_suffix("")), window_s, bound_m) for _, _, src in variants]
-    results = map_in_order(run_variant, tasks, jobs)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), unit="run", desc="sweep", dynamic_ncols=True)
+
+    def done(i: int, _rows: list[dict]) -> None:
+        if bar is not None:
+            bar.set_postfix_str(f"{variants[i][0]}/{variants[i][1]}", refresh=False)
+            bar.update(1)
+
+    try:
+        results = map_in_order(run_variant, tasks, jobs, on_done=done)
+    finally:
+        if bar is not None:
+            bar.close()
     rows = []
     for (scenario, variant, _), vehicle_rows in zip(variants, results, strict=True):
         for r in vehicle_rows:
@@ -284,6 +301,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--window", type=float, default=WINDOW_S, metavar="S",
                         help="transient window after t = 0 and each formation/link event [s] "
                         f"(default {WINDOW_S:g})")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--bound", type=float, default=BOUND_M, metavar="M",
                         help=f"steady formation error bound [m] reported against (default {BOUND_M:g})")
 
@@ -294,7 +312,7 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         rows = run_sweep(args.scenarios, args.axes, args.out, jobs=args.jobs, window_s=args.window,
-                         bound_m=args.bound)
+                         bound_m=args.bound, progress=not args.no_progress and sys.stderr.isatty())
     except (FileNotFoundError, ValueError, ScenarioError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
