@@ -4,12 +4,15 @@ Run from the project root:
 
     .venv/bin/python benchmarks/bench_runtime.py                 # everything (case 2 takes minutes)
     .venv/bin/python benchmarks/bench_runtime.py --skip-case2    # transport only (seconds)
+    .venv/bin/python benchmarks/bench_runtime.py --zenoh-defaults  # the settings before the tuning
 
 Measured in one run, on the same machine state:
 
 1. ``floor``: a bare 1 orchestrator + 4 process lock-step ping-pong over Zenoh pub/sub (peer mode,
-   loopback, BLOCK, RELIABLE), payloads the size of a StepRequest / StepReply. Steps/s and the
-   median round trip of one step (all four replies in).
+   loopback, BLOCK, RELIABLE), payloads the size of a StepRequest / StepReply, the runtime's threads
+   and hand-offs (``ZENOH_RUNTIME``s, replies sent in Zenoh's receiving thread, the main thread woken
+   once per step). Steps/s and the round trip of one step (all four replies in). ``floor_one_put``:
+   the same with one put per step on a wildcard key that all agents match (a combined frame).
 2. ``process-host (null agent)``: the same with orchestrator/transport.ProcessHost, the real codec
    and agent runtime, and an agent that does nothing: the transport's own cost.
 3. ``case 2``: the paper's case 2 (4 vehicles, 200 s, h = 0.01 s) through the master, with
@@ -43,8 +46,13 @@ REPLY_BYTES = struct.calcsize("<BBq3dHH") + 8 * 12 + 2 + 90  # header + 12 diagn
 # 1. The bare floor
 
 
-def echo_main(name: str, endpoint: str, prefix: str) -> int:
-    """The bare agent: reply REPLY_BYTES to every request, until the orchestrator's token goes."""
+def echo_main(name: str, endpoint: str, prefix: str, indirect: bool = False) -> int:
+    """The bare agent: reply REPLY_BYTES to every request, until the orchestrator's token goes.
+
+    Like the agent runtime: the reply is published right in Zenoh's receiving worker
+    (``indirect=False``; ``indirect``: in a Python thread of zenoh-python's, as with
+    ``step_in_receiver=False``), with the agents' ``ZENOH_RUNTIME`` (transport.agent_environ).
+    """
     import zenoh
 
     from orchestrator.transport import session_config
@@ -54,25 +62,31 @@ def echo_main(name: str, endpoint: str, prefix: str) -> int:
     with zenoh.open(conf) as s:
         pub = s.declare_publisher(f"{prefix}/{name}/rep", congestion_control=zenoh.CongestionControl.BLOCK,
                                   reliability=zenoh.Reliability.RELIABLE, express=True)
-        sub = s.declare_subscriber(f"{prefix}/{name}/req", lambda sample: q.put(sample.payload.to_bytes()))
+        reply = bytes(REPLY_BYTES)
+
+        def on_request(sample) -> None:
+            if sample.payload.to_bytes() == b"stop":
+                q.put(None)
+            else:
+                pub.put(reply)
+
+        sub = s.declare_subscriber(f"{prefix}/{name}/req",
+                                   zenoh.handlers.Callback(on_request, indirect=indirect))
         live = s.liveliness().declare_subscriber(
             f"{prefix}/orch", lambda sample: q.put(None) if sample.kind == zenoh.SampleKind.DELETE else None)
         tok = s.liveliness().declare_token(f"{prefix}/agent/{name}")
-        reply = bytes(REPLY_BYTES)
-        while True:
-            data = q.get()
-            if data is None or data == b"stop":
-                break
-            pub.put(reply)
+        q.get()
         for e in (tok, live, sub, pub):
             e.undeclare()
     return 0
 
 
-def bench_floor(n_agents: int, steps: int) -> dict:
+def bench_floor(n_agents: int, steps: int, combined: bool = False, indirect: bool = False) -> dict:
+    """combined: one put per step on ``<prefix>/*/req`` (every agent gets the same frame, n times the
+    size) instead of one put per agent."""
     import zenoh
 
-    from orchestrator.transport import free_tcp_port, session_config
+    from orchestrator.transport import agent_environ, free_tcp_port, session_config
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = f"bench/{os.getpid()}"
@@ -90,28 +104,44 @@ def bench_floor(n_agents: int, steps: int) -> dict:
             pubs[n] = s.declare_publisher(f"{prefix}/{n}/req", express=True,
                                           congestion_control=zenoh.CongestionControl.BLOCK,
                                           reliability=zenoh.Reliability.RELIABLE)
-            entities.append(s.declare_subscriber(f"{prefix}/{n}/rep", lambda sample: q.put(("rep", None))))
             entities.append(pubs[n].declare_matching_listener(lambda st: q.put(("match", None))))
+        all_pub = s.declare_publisher(f"{prefix}/*/req", express=True,
+                                      congestion_control=zenoh.CongestionControl.BLOCK,
+                                      reliability=zenoh.Reliability.RELIABLE)
+        entities.append(all_pub)
+        # the orchestrator's pattern: one subscriber for all replies, the main thread woken once per
+        # step, when the last reply is in
+        counter = [0]
+
+        def on_reply(sample) -> None:
+            counter[0] += 1
+            if counter[0] == n_agents:
+                q.put(("rep", None))
+
+        entities.append(s.declare_subscriber(f"{prefix}/*/rep", on_reply))
         try:
             for n in names:
                 procs.append(subprocess.Popen([sys.executable, __file__, "--echo", n, "--connect", endpoint,
-                                               "--prefix", prefix], start_new_session=True))
+                                               "--prefix", prefix, *(["--indirect"] if indirect else [])],
+                                              start_new_session=True, env=agent_environ(os.environ)))
             deadline = time.monotonic() + 60
             while len(alive) < n_agents or not all(p.matching_status.matching for p in pubs.values()):
                 kind, who = q.get(timeout=max(0.01, deadline - time.monotonic()))
                 if kind == "alive":
                     alive.add(who)
-            payload = bytes(REQUEST_BYTES)
+            payload = bytes(REQUEST_BYTES * (n_agents if combined else 1))
             rtts = []
             t_start = time.perf_counter()
             for _ in range(steps):
                 t0 = time.perf_counter()
-                for p in pubs.values():
-                    p.put(payload)
-                got = 0
-                while got < n_agents:
-                    kind, _ = q.get(timeout=5)
-                    got += kind == "rep"
+                counter[0] = 0
+                if combined:
+                    all_pub.put(payload)
+                else:
+                    for p in pubs.values():
+                        p.put(payload)
+                while q.get(timeout=5)[0] != "rep":
+                    pass
                 rtts.append(time.perf_counter() - t0)
             wall = time.perf_counter() - t_start
         finally:
@@ -125,8 +155,14 @@ def bench_floor(n_agents: int, steps: int) -> dict:
                     proc.wait()
             for e in entities + list(pubs.values()):
                 e.undeclare()
-    return {"steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
-            "median_step_rtt_us": statistics.median(rtts) * 1e6}
+    return {"steps": steps, "wall_s": wall, "steps_per_s": steps / wall, **_rtt_stats(rtts)}
+
+
+def _rtt_stats(rtts: list[float]) -> dict:
+    """Median, 90th and 99th percentile of the step round trips [us]."""
+    q = statistics.quantiles(rtts, n=100)
+    return {"median_step_rtt_us": statistics.median(rtts) * 1e6, "p90_step_rtt_us": q[89] * 1e6,
+            "p99_step_rtt_us": q[98] * 1e6}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -162,12 +198,12 @@ def make_null_agent(config: dict) -> NullAgent:
     return NullAgent(config)
 
 
-def bench_process_host(n_agents: int, steps: int) -> dict:
+def bench_process_host(n_agents: int, steps: int, **host_options) -> dict:
     from agents.messages import Measurement, StepRequest
     from orchestrator.transport import ProcessHost
 
     names = [f"a{i}" for i in range(n_agents)]
-    with ProcessHost(factory="benchmarks.bench_runtime:make_null_agent") as host:
+    with ProcessHost(factory="benchmarks.bench_runtime:make_null_agent", **host_options) as host:
         t0 = time.perf_counter()
         host.start({n: {"name": n} for n in names})
         startup = time.perf_counter() - t0
@@ -183,7 +219,7 @@ def bench_process_host(n_agents: int, steps: int) -> dict:
             rtts.append(time.perf_counter() - t0)
         wall = time.perf_counter() - t_start
     return {"steps": steps, "wall_s": wall, "steps_per_s": steps / wall, "startup_s": startup,
-            "median_step_rtt_us": statistics.median(rtts) * 1e6}
+            **_rtt_stats(rtts)}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -236,14 +272,14 @@ def agent_costs(log_dir: Path) -> dict:
     return costs
 
 
-def bench_case2(scenario: Path, mode: str, out: Path) -> dict:
+def bench_case2(scenario: Path, mode: str, out: Path, **host_options) -> dict:
     """One run of the scenario through the master (as `auv-cosim run` does); speed vs real time."""
     from orchestrator.master import run_scenario
     from orchestrator.scenario import load_scenario
 
     sc = load_scenario(scenario)
     t0, c0 = time.perf_counter(), time.process_time()
-    res = run_scenario(sc, agents=mode, out_dir=out)
+    res = run_scenario(sc, agents=mode, out_dir=out, host_options=host_options or None)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if not res.completed:
         raise RuntimeError(f"case 2 --agents {mode} stopped: {res.stopped_reason}")
@@ -251,6 +287,11 @@ def bench_case2(scenario: Path, mode: str, out: Path) -> dict:
     return {"mode": mode, "steps": res.step, "simulated_s": sim, "wall_s": res.wall_time_s,
             "call_wall_s": wall, "orchestrator_cpu_s": cpu, "steps_per_s": res.step / res.wall_time_s,
             "real_time_factor": sim / res.wall_time_s, "agents": agent_costs(out / "agents")}
+
+
+def _rtt_text(r: dict) -> str:
+    return (f"median {r['median_step_rtt_us']:.0f} us, p90 {r['p90_step_rtt_us']:.0f} us, "
+            f"p99 {r['p99_step_rtt_us']:.0f} us")
 
 
 def main() -> int:
@@ -262,29 +303,58 @@ def main() -> int:
     parser.add_argument("--skip-case2", action="store_true")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out")
     parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
+    parser.add_argument("--zenoh-defaults", action="store_true",
+                        help="Zenoh's default runtime threads (ZENOH_RUNTIME='()') and agent steps handed "
+                             "to a Python thread (step_in_receiver=False): the settings before they were "
+                             "tuned, for comparison")
     parser.add_argument("--echo", help=argparse.SUPPRESS)
     parser.add_argument("--connect", help=argparse.SUPPRESS)
     parser.add_argument("--prefix", help=argparse.SUPPRESS)
+    parser.add_argument("--indirect", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.echo:
-        return echo_main(args.echo, args.connect, args.prefix)
+        return echo_main(args.echo, args.connect, args.prefix, args.indirect)
 
-    results: dict = {"cpus": os.cpu_count(), "load_average_1min": os.getloadavg()[0]}
+    from orchestrator.transport import (
+        ORCHESTRATOR_RUNTIME,
+        ZENOH_RUNTIME_ENV,
+        agent_environ,
+        use_zenoh_runtime,
+    )
+
+    # before the first session: Zenoh reads it once per process (the echo processes inherit it)
+    if args.zenoh_defaults:
+        os.environ[ZENOH_RUNTIME_ENV] = "()"
+    use_zenoh_runtime(ORCHESTRATOR_RUNTIME)
+    host_options = {"step_in_receiver": False} if args.zenoh_defaults else {}
+    print(f"{ZENOH_RUNTIME_ENV}: orchestrator {os.environ[ZENOH_RUNTIME_ENV]}, agents "
+          f"{agent_environ(os.environ)[ZENOH_RUNTIME_ENV]}; agent steps "
+          f"{'in a Python thread' if args.zenoh_defaults else 'in the Zenoh receiving thread'}")
+
+    results: dict = {"cpus": os.cpu_count(), "load_average_1min": os.getloadavg()[0],
+                     "zenoh_runtime": os.environ[ZENOH_RUNTIME_ENV],
+                     "zenoh_runtime_agents": agent_environ(os.environ)[ZENOH_RUNTIME_ENV],
+                     "host_options": host_options,
+                     "utc_start": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
     wake = results["decode_cpu_us"] = bench_wake()
     print("StepRequest decode, CPU us: " + ", ".join(f"{k} {v:.1f}" for k, v in wake.items()))
-    one = results["round_trip_1_agent"] = bench_floor(1, args.steps)
+    one = results["round_trip_1_agent"] = bench_floor(1, args.steps, indirect=args.zenoh_defaults)
     print(f"round trip, 1 orchestrator + 1 process: median {one['median_step_rtt_us']:.0f} us "
           f"({one['steps_per_s']:.0f} steps/s)")
-    floor = results["floor"] = bench_floor(args.agents, args.steps)
-    print(f"floor (bare Zenoh 1+{args.agents} lock-step): {floor['steps_per_s']:.0f} steps/s, "
-          f"median step round trip {floor['median_step_rtt_us']:.0f} us")
-    ph = results["process_host_null"] = bench_process_host(args.agents, args.steps)
-    print(f"ProcessHost, null agents: {ph['steps_per_s']:.0f} steps/s, median step round trip "
-          f"{ph['median_step_rtt_us']:.0f} us ({ph['steps_per_s'] / floor['steps_per_s']:.2f} of the floor), "
-          f"startup {ph['startup_s']:.2f} s")
+    floor = results["floor"] = bench_floor(args.agents, args.steps, indirect=args.zenoh_defaults)
+    print(f"floor (bare Zenoh 1+{args.agents} lock-step, one put per agent): {floor['steps_per_s']:.0f} "
+          f"steps/s, step round trip {_rtt_text(floor)}")
+    comb = results["floor_one_put"] = bench_floor(args.agents, args.steps, combined=True,
+                                                  indirect=args.zenoh_defaults)
+    print(f"floor, one put per step on a wildcard key (all {args.agents} requests in one frame): "
+          f"{comb['steps_per_s']:.0f} steps/s, step round trip {_rtt_text(comb)}")
+    ph = results["process_host_null"] = bench_process_host(args.agents, args.steps, **host_options)
+    print(f"ProcessHost, null agents: {ph['steps_per_s']:.0f} steps/s, step round trip {_rtt_text(ph)} "
+          f"({ph['steps_per_s'] / floor['steps_per_s']:.2f} of the floor), startup {ph['startup_s']:.2f} s")
     if not args.skip_case2:
         for mode in ("inprocess", "processes"):
-            r = results[f"case2_{mode}"] = bench_case2(args.case2, mode, args.out / f"case2-{mode}")
+            r = results[f"case2_{mode}"] = bench_case2(args.case2, mode, args.out / f"case2-{mode}",
+                                                       **(host_options if mode == "processes" else {}))
             print(f"case 2 --agents {mode}: {r['steps']} steps in {r['wall_s']:.1f} s "
                   f"(orchestrator CPU {r['orchestrator_cpu_s']:.1f} s): "
                   f"{r['steps_per_s']:.0f} steps/s, {r['real_time_factor']:.1f}x real time")

@@ -126,13 +126,17 @@ def serve(vehicle: str, connect: str, *, mode: str = "client", key_prefix: str |
             raise ConnectionError(f"agent {vehicle}: no reply to the config query {keys.config(vehicle)}")
 
         # Until the agent is built, frames go to the queue; then (see _StepServer) they are served
-        # right in Zenoh's callback thread, which saves a thread hand-off per step.
+        # right in the callback. By default (step_in_receiver) that is Zenoh's receiving worker
+        # thread itself (indirect=False): no hand-off to a Python thread of zenoh-python's, one
+        # thread wake-up per step less, but the link is not served while a step runs.
         dispatch = [lambda data: events.put(("msg", data))]
 
         def on_request(sample) -> None:
             dispatch[0](sample.payload.to_bytes())
 
-        entities.append(session.declare_subscriber(keys.request(vehicle), on_request))
+        indirect = not body.get("step_in_receiver", True)
+        entities.append(session.declare_subscriber(keys.request(vehicle),
+                                                   zenoh.handlers.Callback(on_request, indirect=indirect)))
         pub = session.declare_publisher(keys.reply(vehicle), congestion_control=zenoh.CongestionControl.BLOCK,
                                         reliability=zenoh.Reliability.RELIABLE, express=True)
         entities.append(pub)
@@ -180,8 +184,9 @@ def serve(vehicle: str, connect: str, *, mode: str = "client", key_prefix: str |
 class _StepServer:
     """The hot path: decode, apply events, step, reply; one publish per step.
 
-    ``on_frame`` runs in Zenoh's callback thread (or the main thread); anything that ends the
-    process is handed to the main thread through the queue as ("exit", code).
+    ``on_frame`` runs in Zenoh's receiving thread, in zenoh-python's callback thread
+    (``step_in_receiver`` false) or in the main thread; anything that ends the process is handed to
+    the main thread through the queue as ("exit", code).
     """
 
     def __init__(self, agent, vehicle: str, pub, events: queue.SimpleQueue) -> None:
@@ -257,6 +262,9 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, on_term)
+    from orchestrator.transport import AGENT_RUNTIME, use_zenoh_runtime
+
+    use_zenoh_runtime(AGENT_RUNTIME)  # before the first session (Zenoh reads it once per process)
     import zenoh
 
     zenoh.init_log_from_env_or("error")  # RUST_LOG=debug shows Zenoh's own log

@@ -30,6 +30,13 @@ anything published before that is lost). No sleeps: every wait is on a queue fed
 Failure detection: a killed agent's liveliness token disappears within milliseconds; a frozen one's
 after the lease (``transport/link/tx/lease`` = 1 s here); either wakes ``exchange`` at once and it
 raises ``AgentFailure(vehicle, k, reason)``. A reply missing after ``step_timeout_s`` raises too.
+
+Threads (measured in docs/multi-host.md, "Where the time goes"): unless the user has set
+``ZENOH_RUNTIME``, the orchestrator runs Zenoh's runtimes on 2 worker threads and each agent process
+on 1 (:data:`ORCHESTRATOR_RUNTIME`, :data:`AGENT_RUNTIME`), and an agent runs its step right in that
+worker (``step_in_receiver``, the default): one thread wake-up per step in an agent process. The
+price: the agent's link is not served during a step, so a step longer than the lease counts as a
+lost agent; ``step_in_receiver=False`` hands each step to a Python thread instead.
 """
 
 from __future__ import annotations
@@ -160,6 +167,43 @@ def session_config(*, mode: str, listen: Sequence[str] = (), connect: Sequence[s
     if connect_timeout_ms is not None:
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
     return conf
+
+
+ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
+_ONE_RUNTIME = "rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app)"
+ORCHESTRATOR_RUNTIME = f"(app: (worker_threads: 2), {_ONE_RUNTIME})"
+"""Zenoh's tokio runtimes (``ZENOH_RUNTIME``, RON syntax) in the orchestrator: the five (app, acc,
+tx, rx, net) handed over to one runtime of two worker threads.
+
+Zenoh's defaults give a session 6 worker threads (app, acc, tx, 2 rx, net), and on loopback one
+step woke several of them in every process. One worker in the orchestrator had the fewest context
+switches but long tails (it serves 4 links and the main thread's sends; p90 of the step round trip
+3 ms against 1 ms), two have neither (docs/multi-host.md, "Where the time goes"). The orchestrator
+runs no Python on them: its callbacks are zenoh-python's ``indirect`` ones, in Python threads."""
+AGENT_RUNTIME = f"(app: (worker_threads: 1), {_ONE_RUNTIME})"
+"""The same for an agent process, on one worker thread: it serves one link, and with the step run
+right on it (``step_in_receiver``) an agent process wakes once per step (4 times with the defaults)."""
+
+
+def use_zenoh_runtime(value: str) -> str:
+    """Set ``ZENOH_RUNTIME`` for this process unless the user has set it; returns the value in force.
+
+    Zenoh reads the variable once, when the process's first session starts its runtimes; a later
+    call changes nothing for this process.
+    """
+    current = os.environ.setdefault(ZENOH_RUNTIME_ENV, value)
+    if current != value:
+        log.debug("%s=%s set by the user is kept", ZENOH_RUNTIME_ENV, current)
+    return current
+
+
+def agent_environ(environ: dict[str, str]) -> dict[str, str]:
+    """``environ`` with the ``ZENOH_RUNTIME`` of an agent process: AGENT_RUNTIME, unless the user has
+    chosen a value of their own (then the agents get it too)."""
+    env = dict(environ)
+    if env.get(ZENOH_RUNTIME_ENV) in (None, ORCHESTRATOR_RUNTIME):
+        env[ZENOH_RUNTIME_ENV] = AGENT_RUNTIME
+    return env
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -361,7 +405,11 @@ class _ZenohHost:
 
     def __init__(self, *, key_prefix: str = DEFAULT_KEY_PREFIX, step_timeout_s: float = 5.0,
                  startup_timeout_s: float = 60.0, factory: str = DEFAULT_FACTORY,
-                 lease_ms: int = LEASE_MS) -> None:
+                 lease_ms: int = LEASE_MS, step_in_receiver: bool = True) -> None:
+        """step_in_receiver: the agents run their steps right in Zenoh's receiving thread (one thread
+        wake-up per step less); an agent step longer than the lease (``lease_ms``) then stops that
+        agent's link, and it is reported lost. False: each step is handed to a Python thread first,
+        and a step may take up to ``step_timeout_s``."""
         if step_timeout_s <= 0:
             raise ValueError(f"step_timeout_s = {step_timeout_s} is not valid (valid: > 0 s)")
         if startup_timeout_s <= 0:
@@ -371,6 +419,7 @@ class _ZenohHost:
         self.startup_timeout_s = float(startup_timeout_s)
         self.factory = factory
         self.lease_ms = int(lease_ms)
+        self.step_in_receiver = bool(step_in_receiver)
         self._session: Any = None
         self._entities: list[Any] = []
         self._pubs: dict[str, Any] = {}
@@ -475,6 +524,7 @@ class _ZenohHost:
         self._entities.append(s.liveliness().declare_token(keys.orchestrator_alive))
 
     def _open_session(self, zenoh):
+        use_zenoh_runtime(ORCHESTRATOR_RUNTIME)
         endpoints = self._listen_endpoints()
         conf = session_config(mode=self._mode, listen=endpoints, lease_ms=self.lease_ms)
         try:
@@ -490,7 +540,7 @@ class _ZenohHost:
             query.reply_err(f"vehicle {name!r} is not in this run (valid: {', '.join(self._configs)})")
             return
         body = {"vehicle": name, "config": cfg, "factory": self.factory,
-                "step_timeout_s": self.step_timeout_s}
+                "step_timeout_s": self.step_timeout_s, "step_in_receiver": self.step_in_receiver}
         query.reply(query.key_expr, json.dumps(body))
 
     def _barrier(self) -> None:
@@ -688,7 +738,7 @@ class ProcessHost(_ZenohHost):
             self._tmpdir = tempfile.TemporaryDirectory(prefix="auv-cosim-agents-")
             self.log_dir = Path(self._tmpdir.name)
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ)
+        env = agent_environ(os.environ)
         root = str(Path(__file__).resolve().parent.parent)
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         # One BLAS/OpenMP thread per agent: an agent's arrays are small, and idle pools of worker

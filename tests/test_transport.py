@@ -130,6 +130,7 @@ class ProbeAgent:
         self.gain = config["gain"]
         self.fail_at = config.get("fail_at")
         self.hang_at = config.get("hang_at")
+        self.slow_at = config.get("slow_at")  # (step, seconds): that step takes that long
         self.diagnostic_names = ("acc", "n_inbox", "bias")
         self.reset()
 
@@ -148,6 +149,8 @@ class ProbeAgent:
         if self.hang_at is not None and k == self.hang_at:
             os.kill(os.getpid(), signal.SIGSTOP)  # frozen: no keep-alives, no reply
             threading.Event().wait()  # (the stop takes effect a moment later: never reply)
+        if self.slow_at is not None and k == self.slow_at[0]:
+            time.sleep(self.slow_at[1])  # a slow step (the test waits on the reply, not on this)
         m = measurement.as_tuple()
         for msg in inbox:
             self.acc += math.sin(msg.position[0] * self.gain) / (1 + msg.step)
@@ -239,11 +242,12 @@ def agent_children() -> list[int]:
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
-def test_process_host_is_bit_identical_to_in_process():
+@pytest.mark.parametrize("step_in_receiver", [True, False])
+def test_process_host_is_bit_identical_to_in_process(step_in_receiver):
     configs = probe_configs(4)
     steps = 300
     expected = in_process_replies(configs, steps)
-    with tp.ProcessHost(factory=PROBE, step_timeout_s=10.0) as host:
+    with tp.ProcessHost(factory=PROBE, step_timeout_s=10.0, step_in_receiver=step_in_receiver) as host:
         host.start(configs)
         assert host.diagnostic_names() == {n: ("acc", "n_inbox", "bias") for n in configs}
         pids = [p.pid for p in host.procs.values()]
@@ -314,19 +318,55 @@ def test_scheduled_kill_and_hung_agent_are_detected():
     assert agent_children() == []
 
 
+def failure_at(host, configs: dict[str, dict], k_fail: int) -> tuple[AgentFailure, dict[str, StepReply]]:
+    """Start ``host``, run steps 0 .. k_fail - 1, and return the AgentFailure that step k_fail raises
+    (with the replies of step k_fail - 1)."""
+    host.start(configs)
+    last: dict[str, StepReply] = {}
+    for k in range(k_fail):
+        last = host.exchange(probe_requests(list(configs), k, last))
+    with pytest.raises(AgentFailure) as info:
+        host.exchange(probe_requests(list(configs), k_fail, last))
+    return info.value, last
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(120)
+def test_a_step_longer_than_the_lease_needs_step_in_receiver_off():
+    """In the receiving thread (the default) a step blocks the agent's link: one longer than the
+    lease is taken for a lost agent. Handed to a Python thread, it may take up to the step timeout."""
+    lease_ms = 300
+    configs = probe_configs(2, F1={"slow_at": (2, 3 * lease_ms / 1000)})
+    expected = in_process_replies(configs, 4)
+    with tp.ProcessHost(factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms,
+                        step_in_receiver=False) as host:
+        host.start(configs)
+        last: dict[str, StepReply] = {}
+        for k in range(4):
+            last = host.exchange(probe_requests(list(configs), k, last))
+            assert same_bits(last, expected[k]), f"step {k} differs"
+    with tp.ProcessHost(factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms) as host:
+        failure, _ = failure_at(host, configs, 2)
+        assert (failure.vehicle, failure.k) == ("F1", 2)
+        assert "liveliness token gone" in failure.reason
+    assert agent_children() == []
+
+
+def test_zenoh_runtime_of_the_agents_unless_the_user_chose_one():
+    key = tp.ZENOH_RUNTIME_ENV
+    assert tp.agent_environ({"OTHER": "x"}) == {"OTHER": "x", key: tp.AGENT_RUNTIME}
+    assert tp.agent_environ({key: tp.ORCHESTRATOR_RUNTIME})[key] == tp.AGENT_RUNTIME  # ours: replaced
+    assert tp.agent_environ({key: "()"})[key] == "()"  # the user's: kept
+
+
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
 def test_agent_errors_are_reported_with_vehicle_and_step():
     configs = probe_configs(2, F1={"fail_at": 2})
     with tp.ProcessHost(factory=PROBE, step_timeout_s=5.0) as host:
-        host.start(configs)
-        last: dict[str, StepReply] = {}
-        for k in range(2):
-            last = host.exchange(probe_requests(list(configs), k, last))
-        with pytest.raises(AgentFailure) as info:
-            host.exchange(probe_requests(list(configs), 2, last))
-        assert (info.value.vehicle, info.value.k) == ("F1", 2)
-        assert "probe failure requested at step 2" in info.value.reason
+        failure, _ = failure_at(host, configs, 2)
+        assert (failure.vehicle, failure.k) == ("F1", 2)
+        assert "probe failure requested at step 2" in failure.reason
         # a step number out of sequence is refused by the agent
         with pytest.raises(AgentFailure, match=r"step k=9 received after k=2 \(expected k=3\)"):
             host.exchange({"L": probe_requests(["L"], 9, {})["L"]})
