@@ -2,12 +2,20 @@
 
 Plain, versioned data. Everything here is transport-agnostic: the runtime serialises these to
 bytes (``to_wire``/``from_wire``: little-endian IEEE doubles, so a float round-trips bit for bit).
+
+The per-step messages (Measurement, Command, Reference, AgentEvent, StepRequest, StepReply) are
+immutable ``NamedTuple`` classes: attribute access by field name as with the frozen dataclasses
+they replace, but a tuple is several times cheaper to build than a frozen dataclass, whose
+``__init__`` goes through ``object.__setattr__`` per field (a run of the paper's case 2 builds about
+80,000 of each). Being tuples, they also compare equal to a plain tuple of the same values: compare
+messages with messages. ReferenceMessage, built only when a trigger fires, stays a frozen dataclass.
 """
 
 from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import ClassVar, NamedTuple
 
 # Canonical names, in this order everywhere (measurement vector, interface maps, CSV columns).
 MEASUREMENT_NAMES: tuple[str, ...] = ("x", "y", "z", "theta", "psi", "u", "v", "w", "q", "r")
@@ -20,8 +28,7 @@ DISTURBANCE_NAMES: tuple[str, ...] = ("tau_d1", "tau_d2", "tau_d3", "tau_d4", "t
 MESSAGE_VERSION = 1
 
 
-@dataclass(frozen=True, slots=True)
-class Measurement:
+class Measurement(NamedTuple):
     """What a controller sees of its vehicle at one communication step (canonical units)."""
 
     x: float
@@ -40,11 +47,10 @@ class Measurement:
         return cls(*(float(v) for v in values))
 
     def as_tuple(self) -> tuple[float, ...]:
-        return (self.x, self.y, self.z, self.theta, self.psi, self.u, self.v, self.w, self.q, self.r)
+        return tuple(self)
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(NamedTuple):
     """Actuator command, held constant over one communication step (zero-order hold)."""
 
     tau_u: float = 0.0
@@ -76,7 +82,7 @@ class ReferenceMessage:
     role: str = "follower"  # "leader" | "follower"
     version: int = MESSAGE_VERSION
 
-    _FMT = "<Bqd3d3dd"  # version, step, t, position, velocity, heading
+    _FMT: ClassVar[str] = "<Bqd3d3dd"  # version, step, t, position, velocity, heading
 
     def to_wire(self) -> bytes:
         head = struct.pack(self._FMT, self.version, self.step, self.t, *self.position, *self.velocity,
@@ -96,8 +102,7 @@ class ReferenceMessage:
                    heading=heading, role=role, version=version)
 
 
-@dataclass(frozen=True, slots=True)
-class Reference:
+class Reference(NamedTuple):
     """A reference point for the tracking layer: earth-frame position and its derivatives."""
 
     position: tuple[float, float, float]  # [m]
@@ -105,8 +110,7 @@ class Reference:
     acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s^2]
 
 
-@dataclass(frozen=True, slots=True)
-class AgentEvent:
+class AgentEvent(NamedTuple):
     """A scheduled event the orchestrator hands an agent before its step (design §3 item 2).
 
     kind: "formation" (data: {"offsets": {vehicle: [dx, dy, dz]}}), "topology"
@@ -118,8 +122,7 @@ class AgentEvent:
     data: dict
 
 
-@dataclass(frozen=True, slots=True)
-class StepRequest:
+class StepRequest(NamedTuple):
     """Orchestrator -> agent at step k: the measurement, the delivered inbox, the events."""
 
     k: int
@@ -129,8 +132,7 @@ class StepRequest:
     events: tuple[AgentEvent, ...] = ()
 
 
-@dataclass(frozen=True, slots=True)
-class StepReply:
+class StepReply(NamedTuple):
     """Agent -> orchestrator at step k: the command, the outbox, and named diagnostics."""
 
     k: int
