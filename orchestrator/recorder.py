@@ -111,6 +111,11 @@ class Recorder:
         self._blocks = [(n, len(self.diagnostic_names[n]), (math.nan,) * len(self.diagnostic_names[n]))
                         for n in self.vehicles]
         self.data = np.full((max(steps, 0), len(self.columns)), np.nan)
+        # a row goes straight into the bytes of self.data as native doubles: the same values as
+        # numpy's element-wise conversion (float(x) of each), without its per-element type discovery
+        self._pack_row = struct.Struct(f"={len(self.columns)}d").pack_into
+        self._row_bytes = 8 * len(self.columns)
+        self._data_bytes = memoryview(self.data).cast("B") if self.data.size else None
         self.rows = 0
         self.chunk_rows = chunk_rows
         self._sent = 0  # rows handed to the writer
@@ -153,7 +158,7 @@ class Recorder:
             diag = diagnostics.get(n)
             row += diag if diag is not None and len(diag) == width else nans
         if self.rows < self.data.shape[0]:
-            self.data[self.rows] = row
+            self._pack_row(self._data_bytes, self.rows * self._row_bytes, *row)
         else:
             self._extra.append(row)
         self.rows += 1
