@@ -83,6 +83,18 @@ def _json_clean(value: Any) -> Any:
     return value
 
 
+def _widen_pipe(stream: Any) -> None:
+    """Give the pipe to the writer process 1 MiB (Linux; the default is 64 KiB, less than one chunk),
+    so that a chunk handed over while the writer is still formatting the previous one (another
+    process holding the other core) does not block the step loop. Elsewhere the default stays."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(stream.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
+    except (ImportError, AttributeError, OSError) as exc:  # not Linux, or above fs.pipe-max-size
+        log.debug("timeseries writer pipe keeps its default size (%s)", exc)
+
+
 class Recorder:
     """Writes a run directory. Use as a context manager; ``close`` flushes everything written so far."""
 
@@ -130,6 +142,7 @@ class Recorder:
             stdin=subprocess.PIPE,
             stdout=subprocess.DEVNULL,
         )
+        _widen_pipe(self._writer.stdin)
         self._closed = False
 
     def __enter__(self) -> Recorder:
