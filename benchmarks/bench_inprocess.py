@@ -5,6 +5,10 @@ Run from the project root:
     .venv/bin/python benchmarks/bench_inprocess.py               # timed run(s) + one profiled run
     .venv/bin/python benchmarks/bench_inprocess.py --no-profile  # timed run(s) only
     .venv/bin/python benchmarks/bench_inprocess.py --json out.json
+    .venv/bin/python benchmarks/bench_inprocess.py --no-profile --steps 2010   # the first 2,010 steps
+
+``--steps`` is for load-independent instruction counts: run it under valgrind --tool=callgrind with
+2,010 and with 10 steps and subtract (benchmarks/README.md, "In-process performance").
 
 Prints steps/s and the speed against real time, from the wall clock and from the process's CPU time
 (``time.process_time``: user + sys of this process and its threads; the recorder's writer
@@ -60,11 +64,23 @@ def component_of(path: str) -> str | None:
     return None
 
 
-def timed_run(scenario_path: Path, out: Path) -> dict:
-    from orchestrator.master import run_scenario
+def _load(scenario_path: Path, steps: int | None):
+    """The scenario, cut to its first ``steps`` steps when given (for instruction counts)."""
+    import dataclasses
+
     from orchestrator.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
+    if steps is not None:
+        sim = dataclasses.replace(scenario.simulation, stop_time=steps * scenario.simulation.step)
+        scenario = dataclasses.replace(scenario, simulation=sim)
+    return scenario
+
+
+def timed_run(scenario_path: Path, out: Path, steps: int | None = None) -> dict:
+    from orchestrator.master import run_scenario
+
+    scenario = _load(scenario_path, steps)
     c0 = time.process_time()
     ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     w0 = time.perf_counter()
@@ -97,11 +113,10 @@ def _walk_pyinstrument(frame, current: str, acc: dict[str, float]) -> None:
     acc[comp] = acc.get(comp, 0.0) + max(frame.time - child_time, 0.0)
 
 
-def profiled_run(scenario_path: Path, out: Path) -> dict:
+def profiled_run(scenario_path: Path, out: Path, steps: int | None = None) -> dict:
     from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario
 
-    scenario = load_scenario(scenario_path)
+    scenario = _load(scenario_path, steps)
     acc: dict[str, float] = {}
     try:
         from pyinstrument import Profiler
@@ -144,12 +159,14 @@ def main() -> int:
     ap.add_argument("--no-profile", action="store_true", help="skip the profiled run")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default: a temporary one)")
     ap.add_argument("--json", type=Path, default=None, help="write all numbers here")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="run only the first N steps (instruction counts under callgrind: see README)")
     args = ap.parse_args()
 
     tmp = tempfile.TemporaryDirectory(prefix="bench_inprocess_")
     base = args.out or Path(tmp.name)
     print(f"load average at start: {os.getloadavg()[0]:.2f}")
-    runs = [timed_run(args.scenario, base / f"run{i}") for i in range(args.repeat)]
+    runs = [timed_run(args.scenario, base / f"run{i}", args.steps) for i in range(args.repeat)]
     best = min(runs, key=lambda r: r["cpu_s"])
     print(f"scenario: {args.scenario}")
     print(f"steps: {best['steps']}, simulated {best['sim_time_s']:g} s")
@@ -166,7 +183,7 @@ def main() -> int:
     )
     result: dict = {"runs": runs, "best": best, "load_average_start": os.getloadavg()[0]}
     if not args.no_profile:
-        prof = profiled_run(args.scenario, base / "profiled")
+        prof = profiled_run(args.scenario, base / "profiled", args.steps)
         result["profile"] = prof
         print(f"profile ({prof['tool']}), share of the profiled run's samples:")
         pct, secs = prof["components_pct"], prof["components_s"]
