@@ -83,6 +83,18 @@ def _json_clean(value: Any) -> Any:
     return value
 
 
+def _widen_pipe(stream: Any) -> None:
+    """Give the pipe to the writer process 1 MiB (Linux; the default is 64 KiB, less than one chunk),
+    so that a chunk handed over while the writer is still formatting the previous one (another
+    process holding the other core) does not block the step loop. Elsewhere the default stays."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(stream.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
+    except (ImportError, AttributeError, OSError) as exc:  # not Linux, or above fs.pipe-max-size
+        log.debug("timeseries writer pipe keeps its default size (%s)", exc)
+
+
 class Recorder:
     """Writes a run directory. Use as a context manager; ``close`` flushes everything written so far."""
 
@@ -111,6 +123,11 @@ class Recorder:
         self._blocks = [(n, len(self.diagnostic_names[n]), (math.nan,) * len(self.diagnostic_names[n]))
                         for n in self.vehicles]
         self.data = np.full((max(steps, 0), len(self.columns)), np.nan)
+        # a row goes straight into the bytes of self.data as native doubles: the same values as
+        # numpy's element-wise conversion (float(x) of each), without its per-element type discovery
+        self._pack_row = struct.Struct(f"={len(self.columns)}d").pack_into
+        self._row_bytes = 8 * len(self.columns)
+        self._data_bytes = memoryview(self.data).cast("B") if self.data.size else None
         self.rows = 0
         self.chunk_rows = chunk_rows
         self._sent = 0  # rows handed to the writer
@@ -125,6 +142,7 @@ class Recorder:
             stdin=subprocess.PIPE,
             stdout=subprocess.DEVNULL,
         )
+        _widen_pipe(self._writer.stdin)
         self._closed = False
 
     def __enter__(self) -> Recorder:
@@ -153,7 +171,7 @@ class Recorder:
             diag = diagnostics.get(n)
             row += diag if diag is not None and len(diag) == width else nans
         if self.rows < self.data.shape[0]:
-            self.data[self.rows] = row
+            self._pack_row(self._data_bytes, self.rows * self._row_bytes, *row)
         else:
             self._extra.append(row)
         self.rows += 1
