@@ -47,6 +47,7 @@ from functools import lru_cache
 import numpy as np
 
 log = logging.getLogger(__name__)
+_multiply, _add = np.multiply, np.add
 
 METHODS: tuple[str, ...] = ("gl", "l1", "soe")
 """Valid values of ``method``."""
@@ -458,6 +459,13 @@ class SoeBank:
         self._Xflat = X.reshape(-1)
         self._Vb = Z[:, n0:]
         self._cols = tuple(Z[:, i:i + 1] for i in range(n0))  # f_{n-n0} of every member, per phase
+        # the forcing of V as one contiguous array of Z's shape: f_{n-n0} of each member broadcast
+        # over its states (written each step), -0.0 on the rings: x + (-0.0) == x for every x, -0.0
+        # and NaN included, so adding it leaves the rings bit for bit
+        F = np.zeros((len(ops), n0 + n_terms))
+        F[:, :n0] = -0.0
+        self._Fflat = F.reshape(-1)
+        self._Fstates = F[:, n0:]
         self._n0 = n0
         self._J = min(op._J for op in ops)
         self._ops = tuple(ops)
@@ -474,8 +482,16 @@ class SoeBank:
         if Vb is None:
             return
         n = self.n
-        self._flat *= self._Xflat  # V <- x V (one contiguous product; the rings times 1.0)
-        Vb += self._cols[n % self._n0]  # V <- V + f_{n-n0} of every member (0 before the rings fill)
+        flat = self._flat
+        # V <- x V: one contiguous product (the rings times 1.0); np.multiply with a positional out
+        # is cheaper to call than the in-place operator (which passes out= as a keyword)
+        _multiply(flat, self._Xflat, flat)
+        # V <- V + f_{n-n0} of every member (0 before the rings fill): the same element-wise sums as
+        # the broadcast ``Vb += column``, but that broadcast over a strided 2-D view goes through
+        # numpy's general iterator (about 17,000 instructions per call); copying the column into the
+        # forcing array and one contiguous add of the whole Z cost half as much
+        self._Fstates[...] = self._cols[n % self._n0]
+        _add(flat, self._Fflat, flat)
         self.n = n + 1
         if n > self._J and not self._warned:
             self._warned = True
