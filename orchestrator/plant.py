@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import collections
 import ctypes
-import functools
 import logging
 import math
 import os
@@ -874,32 +873,41 @@ class _FMUPlant(Plant):
             ("fmi3GetFloat64", "fmi3SetFloat64") if v == "3" else (f"fmi{v}GetReal", f"fmi{v}SetReal")
         )
         get, put = fmu._functions[get_name], fmu._functions[set_name]
+        # ... and through pointers without argtypes, with every argument prebuilt as an instance of
+        # the declared argument type (the arrays stand for the pointers): the same C call, without
+        # ctypes' per-call from_param conversions (about half the cost of a call)
+        comp_arg = get.argtypes[0](comp)
+        size_type = get.argtypes[2]
+        self._meas_n = size_type(len(self._meas_buf))
+        self._in_n = size_type(len(self._in_buf))
+        get, put = _bare_function(get), _bare_function(put)
 
         def fail(function: str, status: int) -> None:
             from fmpy.fmi1 import FMICallException
 
             raise self._error(f"{function} failed", FMICallException(function, status))
 
+        # n: the number of values as an instance of the size type (self._meas_n, self._in_n)
         if v == "3":
 
-            def get_values(vr: Any, n: int, buf: Any) -> None:
-                status = get(comp, vr, n, buf, n)
+            def get_values(vr: Any, n: Any, buf: Any) -> None:
+                status = get(comp_arg, vr, n, buf, n)
                 if status > 1:
                     fail(get_name, status)
 
-            def set_values(vr: Any, n: int, buf: Any) -> None:
-                status = put(comp, vr, n, buf, n)
+            def set_values(vr: Any, n: Any, buf: Any) -> None:
+                status = put(comp_arg, vr, n, buf, n)
                 if status > 1:
                     fail(set_name, status)
         else:
 
-            def get_values(vr: Any, n: int, buf: Any) -> None:
-                status = get(comp, vr, n, buf)
+            def get_values(vr: Any, n: Any, buf: Any) -> None:
+                status = get(comp_arg, vr, n, buf)
                 if status > 1:
                     fail(get_name, status)
 
-            def set_values(vr: Any, n: int, buf: Any) -> None:
-                status = put(comp, vr, n, buf)
+            def set_values(vr: Any, n: Any, buf: Any) -> None:
+                status = put(comp_arg, vr, n, buf)
                 if status > 1:
                     fail(set_name, status)
 
@@ -964,13 +972,13 @@ class _FMUPlant(Plant):
             else:
                 scale, offset = self._in_inv_scale, self._in_offset
                 buf[:] = [(v - o) * s for v, s, o in zip(raw, scale, offset, strict=True)]
-            self._set(self._in_vr, n, buf)
+            self._set(self._in_vr, self._in_n, buf)
         return True
 
     def _read_measurement(self) -> None:
         buf = self._meas_buf
         if len(buf):
-            self._get(self._meas_vr, len(buf), buf)
+            self._get(self._meas_vr, self._meas_n, buf)
         if self._meas_identity:
             real = [v + 0.0 for v in buf[:]]
         else:
@@ -1103,6 +1111,29 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)[:40]
 
 
+def _bare_function(fn: Any) -> Any:
+    """The C function of the ctypes function ``fn`` as a pointer without argtypes (the same address
+    and restype). Called with ctypes instances of exactly ``fn.argtypes`` (arrays for the pointers),
+    it makes the same C call; only ctypes' per-argument ``from_param`` conversions are skipped."""
+    return ctypes.CFUNCTYPE(fn.restype)(ctypes.cast(fn, ctypes.c_void_p).value)
+
+
+def _do_step_function(fn: Any, component: Any, flag: Any) -> Any:
+    """``do_step(t, h) -> status``: ``fn(component, t, h, flag)`` (fmiDoStep / fmi2DoStep) with the
+    arguments prebuilt in their declared types and the pointer without argtypes (``_bare_function``):
+    the same C call at about 60 % of the cost of a call converting its arguments."""
+    types = fn.argtypes
+    bare = _bare_function(fn)
+    comp, t_arg, h_arg, flag_arg = types[0](component), types[1](), types[2](), types[3](flag)
+
+    def do_step(t: float, h: float) -> int:
+        t_arg.value = t  # the double t, as the declared c_double argument would convert it
+        h_arg.value = h
+        return bare(comp, t_arg, h_arg, flag_arg)
+
+    return do_step
+
+
 # --------------------------------------------------------------------------- Co-Simulation
 
 
@@ -1122,8 +1153,7 @@ class CoSimulationPlant(_FMUPlant):
                 raw = fmu.dll[f"{self.md.coSimulation.modelIdentifier}_fmiDoStep"]
                 raw.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_char]
                 raw.restype = ctypes.c_int
-                self._do_step = functools.partial(raw, fmu.component)  # (t, h, newStep)
-                self._do_step_flag = b"\x01"
+                self._do_step = _do_step_function(raw, fmu.component, b"\x01")  # (t, h), newStep = 1
             elif self.version == "2":
                 self._set_values(before)
                 fmu.setupExperiment(startTime=self.start_time)
@@ -1131,10 +1161,8 @@ class CoSimulationPlant(_FMUPlant):
                 self._set_values(during)
                 self._apply_inputs([0.0] * len(self._in_bindings))
                 fmu.exitInitializationMode()
-                raw = fmu._functions["fmi2DoStep"]
-                # called as (t, h, noSetFMUStatePriorToCurrentPoint = 1): a C partial, no Python frame
-                self._do_step = functools.partial(raw, fmu.component)
-                self._do_step_flag = 1
+                # (t, h), noSetFMUStatePriorToCurrentPoint = 1
+                self._do_step = _do_step_function(fmu._functions["fmi2DoStep"], fmu.component, 1)
             else:
                 self._set_values(before)
                 fmu.enterInitializationMode(startTime=self.start_time)
@@ -1145,8 +1173,7 @@ class CoSimulationPlant(_FMUPlant):
                 ev, term, early, last = (ctypes.byref(x) for x in self._fmi3_flags)
                 do_step3 = fmu._functions["fmi3DoStep"]
                 comp = fmu.component
-                self._do_step = lambda t, h, _flag: do_step3(comp, t, h, True, ev, term, early, last)
-                self._do_step_flag = None
+                self._do_step = lambda t, h: do_step3(comp, t, h, True, ev, term, early, last)
         except PlantError:
             raise
         except Exception as e:
@@ -1166,7 +1193,7 @@ class CoSimulationPlant(_FMUPlant):
             )
         self._apply_inputs(inputs)
         # the library's fmiXDoStep, called directly (hot path)
-        status = self._do_step(t, h, self._do_step_flag)
+        status = self._do_step(t, h)
         if status > 1:
             self.time = t
             if status == 2 and self._terminated():
