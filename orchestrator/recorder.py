@@ -180,8 +180,14 @@ class Recorder:
 
     def record_messages(self, records: Sequence[MessageRecord]) -> None:
         append = self._msg_buffer.append
+        # the records of one step share its time object: repr (the shortest exact form, a few
+        # thousand instructions) once per distinct object; the same object gives the same text
+        last_t: object = None
+        t_text = ""
         for step, t, source, destination, size, outcome, send_step in records:  # MessageRecord fields
-            append(f"{step},{t!r},{source},{destination},{size},{outcome},{send_step}")
+            if t is not last_t:
+                last_t, t_text = t, repr(t)
+            append(f"{step},{t_text},{source},{destination},{size},{outcome},{send_step}")
         if len(self._msg_buffer) >= 4 * self.chunk_rows:
             self._flush()
 
