@@ -505,7 +505,9 @@ def _banked_update(op: FractionalOperator, bank: SoeBank):
     The same operations in the same order (the ring write, then the ddot of the same row view with
     the same state vector), so bit-identical; the arrays are only ever modified in place.
     """
-    ring, z, n0 = op._ring, op._z, op._n0
+    # the ring written through a memoryview of its doubles: the same C double stored (the float's
+    # value) as numpy's item assignment, without its scalar dispatch (~800 instructions a write)
+    ring, z, n0 = memoryview(op._ring), op._z, op._n0
     dots = tuple(row.dot for row in op._rows)
 
     def update(value: float) -> float:
