@@ -231,7 +231,7 @@ class Tracker:
                                      dhat if self.compensation else _NO_DHAT)
         self._tau = tau
         self._dhat = dhat
-        return Command(tau[0], tau[1], tau[2])
+        return Command(*tau)
 
     def diagnostics(self) -> tuple[float, ...]:
         """Values in the order of ``diagnostic_names`` (after ``step``)."""

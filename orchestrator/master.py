@@ -436,7 +436,7 @@ def _loop(
                 commands[n] = zero
                 diagnostics[n] = nan_diag[n]
                 continue
-            commands[n] = rep.command.as_tuple()
+            commands[n] = rep.command  # a Command is a tuple of its three values: recorded as is
             diagnostics[n] = rep.diagnostics
             for msg in rep.outbox:
                 if msg.source != n:

@@ -28,6 +28,7 @@ import logging
 import math
 import os
 import shutil
+import struct
 import subprocess
 import tempfile
 import zipfile
@@ -705,6 +706,7 @@ class _FMUPlant(Plant):
         self._meas_names = [b.variable for b in self._out_bindings]
         self._meas_vr = (VR * len(real))(*[v.valueReference for _, _, v in real])
         self._meas_buf = (Real * len(real))()
+        self._unpack_meas = struct.Struct(f"={len(real)}d").unpack_from
         self._meas_scale = [b.scale for _, b, _ in real]
         self._meas_offset = [b.offset for _, b, _ in real]
         self._all_real_out = not self._other_out
@@ -980,7 +982,8 @@ class _FMUPlant(Plant):
         if len(buf):
             self._get(self._meas_vr, self._meas_n, buf)
         if self._meas_identity:
-            real = [v + 0.0 for v in buf[:]]
+            # the doubles of the buffer unpacked in one struct call (the values buf[:] gives)
+            real = [v + 0.0 for v in self._unpack_meas(buf)]
         else:
             real = [s * v + o for v, s, o in zip(buf, self._meas_scale, self._meas_offset, strict=True)]
         if self._all_real_out:
