@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import struct
 from typing import Protocol
 
 from agents.messages import Command, StepReply, StepRequest
@@ -67,11 +68,29 @@ def wire_config(config: dict) -> dict:
     return json.loads(json.dumps(config))
 
 
+def _float_converter(n: int):
+    """``tuple(map(float, values))`` for the n diagnostics of an agent, by a struct round trip of n
+    doubles: the same values (both take each value's ``__float__``; a double round-trips bit for
+    bit, as over the wire) in two C calls instead of n; anything else (another count, a value that
+    only ``float()`` parses) falls back to ``map(float, ...)``."""
+    codec = struct.Struct(f"={n}d")
+    pack, unpack = codec.pack, codec.unpack
+
+    def to_floats(values) -> tuple[float, ...]:
+        try:
+            return unpack(pack(*values))
+        except struct.error:
+            return tuple(map(float, values))
+
+    return to_floats
+
+
 class InProcessHost:
     """Hosts the agent objects in the orchestrator's process (``--agents inprocess``)."""
 
     def __init__(self) -> None:
         self._agents: dict[str, object] = {}
+        self._floats: dict[str, object] = {}  # per agent: diagnostics -> tuple of floats
         self._killed: set[str] = set()
 
     def __enter__(self) -> InProcessHost:
@@ -84,7 +103,9 @@ class InProcessHost:
         from agents.agent import make_agent
 
         for name, config in configs.items():
-            self._agents[name] = make_agent(wire_config(config))
+            agent = make_agent(wire_config(config))
+            self._agents[name] = agent
+            self._floats[name] = _float_converter(len(agent.diagnostic_names))
         log.debug("in-process host started %d agents", len(self._agents))
 
     def diagnostic_names(self) -> dict[str, tuple[str, ...]]:
@@ -102,7 +123,7 @@ class InProcessHost:
             if name not in self._agents:
                 raise AgentFailure(name, req.k, f"no such agent; agents: {list(self._agents)}")
         replies: dict[str, StepReply] = {}
-        agents = self._agents
+        agents, floats = self._agents, self._floats
         for name, req in requests.items():
             agent = agents[name]
             k = req.k
@@ -111,7 +132,7 @@ class InProcessHost:
                     for event in req.events:
                         agent.apply_event(event)
                 command, outbox = agent.step(k, req.t, req.measurement, req.inbox)
-                diagnostics = tuple(map(float, agent.diagnostics()))
+                diagnostics = floats[name](agent.diagnostics())
             except Exception as exc:  # an agent process would crash here: the same failure
                 log.debug("agent %s raised at step %d", name, k, exc_info=True)
                 self._killed.add(name)
