@@ -259,13 +259,6 @@ def case1_table(T: float = 200.0) -> list[tuple[str, float, float, float, float,
     return rows
 
 
-if __name__ == "__main__":  # .venv/bin/python -m tests.test_tracking  (case-1 table, 200 s)
-    print(f"{'method':14s} {'RMSE [m]':>9s} {'MAE [m]':>8s} {'RMSE>40s':>9s} {'step median [us]':>17s} "
-          f"{'mean [us]':>10s}")
-    for row in case1_table():
-        print(f"{row[0]:14s} {row[1]:9.4f} {row[2]:8.4f} {row[3]:9.4f} {row[4]:17.1f} {row[5]:10.1f}")
-
-
 def test_sideslip_compensation_removes_the_steady_turn_error():
     """A steady turn (R = 20 m circle at 3 m/s): the sway velocity of the turn leaves Eq. 18 as printed
     a cross-track error of about k_psi v / v_p^2; with the course / flight-path errors it vanishes."""
@@ -286,17 +279,35 @@ def _settle_time(err: np.ndarray, t: np.ndarray, bound: float) -> float:
     return float(t[above[-1] + 1]) if above.size else 0.0
 
 
+DEPTH_STEP_LINE = {"type": "line", "velocity": [1.5, 0.0, 0.0], "origin": [0.0, 0.0, 5.0]}
+
+
+def depth_step(o_z: float, T: float = 40.0) -> tuple[float, float]:
+    """The 5 m depth step of docs/paper-notes.md ("Tracking layer", "o_z"): fosmo-fotsmc with the
+    k_z term's smoothing o_z, a vehicle at (0, 0, 0) with u = 1.5 m/s on the line (1.5 t, 0, 5) m, no
+    disturbance. Returns (time after which |p - p_r| stays below 0.5 m [s], |p - p_r| at T [m])."""
+    cfg = {"method": "fosmo-fotsmc", "overrides": {"kinematics": {"o_z": o_z}}}
+    r = simulate(cfg, T=T, disturbance=lambda t: (0.0,) * 5, trajectory=DEPTH_STEP_LINE,
+                 initial=(0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0))
+    return _settle_time(r["err"], r["t"], 0.5), float(r["err"][-1])
+
+
 def test_depth_step_settles_faster_with_the_wider_kz_smoothing():
-    """The 5 m depth step of docs/paper-notes.md ("Tracking layer", rev. 4): a vehicle at depth 0 on
-    the straight line (1.5 t, 0, 5) m, no disturbance. The k_z term is pitch stiffness growing with
-    |z_e|, so with o_z = o = 1 it holds the vehicle off the path longer than with the shipped o_z = 3;
-    both converge."""
-    line = {"type": "line", "velocity": [1.5, 0.0, 0.0], "origin": [0.0, 0.0, 5.0]}
+    """The k_z term is pitch stiffness growing with |z_e|, so with o_z = o = 1 it holds the vehicle
+    off the path longer than with the shipped o_z = 3; both converge."""
     settle = {}
     for o_z in (1.0, 3.0):
-        cfg = {"method": "fosmo-fotsmc", "overrides": {"kinematics": {"o_z": o_z}}}
-        r = simulate(cfg, T=40.0, disturbance=lambda t: (0.0,) * 5, trajectory=line,
-                     initial=(0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0))
-        settle[o_z] = _settle_time(r["err"], r["t"], 0.5)
-        assert r["err"][-1] < 0.25, (o_z, r["err"][-1])
+        settle[o_z], final = depth_step(o_z)
+        assert final < 0.25, (o_z, final)
     assert settle[3.0] < 0.7 * settle[1.0], settle
+
+
+if __name__ == "__main__":  # .venv/bin/python -m tests.test_tracking  (case-1 table, 200 s; depth step)
+    print(f"{'method':14s} {'RMSE [m]':>9s} {'MAE [m]':>8s} {'RMSE>40s':>9s} {'step median [us]':>17s} "
+          f"{'mean [us]':>10s}")
+    for row in case1_table():
+        print(f"{row[0]:14s} {row[1]:9.4f} {row[2]:8.4f} {row[3]:9.4f} {row[4]:17.1f} {row[5]:10.1f}")
+    print("5 m depth step (fosmo-fotsmc): o_z, time within 0.5 m for good [s], error at 40 s [m]")
+    for o_z in (1.0, 2.0, 3.0):
+        settle_s, final_m = depth_step(o_z)
+        print(f"  {o_z:4.1f} {settle_s:6.2f} {final_m:6.3f}")
