@@ -6,7 +6,8 @@
 Each ``--set KEY=V1,V2,...`` is one axis of the grid (the runs are the cartesian product of the
 axes, for every scenario). KEY is a dotted key of the scenario file:
 
-- ``agent.<key>`` is set in every vehicle's agent table (as the shared ``[agent]`` table would);
+- ``agent.<key>`` is set in every vehicle's agent table (as the shared ``[agent]`` table would),
+  ``agent.leader.<key>`` / ``agent.follower.<key>`` in those of that role's vehicles;
 - ``vehicles.<name>.<key>`` in that vehicle's entry (e.g. ``vehicles.F1.initial_state.z``);
 - any other key at the top of the document (``simulation.seed``, ``network.loss``, ...).
 
@@ -100,8 +101,14 @@ def _put(table: dict, path: Sequence[str], value: Any, where: str) -> None:
 
 def apply_setting(doc: dict, key: str, value: Any) -> None:
     """Set the dotted ``key`` to ``value`` in the resolved scenario document ``doc`` (in place)."""
+    from orchestrator.scenario import ROLES
+
     path = key.split(".")
-    if path[0] == "agent" and len(path) > 1:
+    if path[0] == "agent" and len(path) > 2 and path[1] in ROLES:  # agent.follower.trigger.chi_min
+        for entry in doc["vehicles"]:
+            if entry["role"] == path[1]:
+                _put(entry.setdefault("agent", {}), path[2:], value, key)
+    elif path[0] == "agent" and len(path) > 1:
         for entry in doc["vehicles"]:
             _put(entry.setdefault("agent", {}), path[1:], value, key)
     elif path[0] == "vehicles":
@@ -293,7 +300,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="axes", action="append", type=parse_set, default=[],
                         metavar="KEY=V1,V2",
                         help="one axis of the grid: a dotted scenario key and its values (repeatable); "
-                        "agent.<key> sets every vehicle's agent table, vehicles.<name>.<key> one vehicle")
+                        "agent.<key> sets every vehicle's agent table, agent.follower.<key> the "
+                        "followers', vehicles.<name>.<key> one vehicle")
     parser.add_argument("--out", default="runs/sweep", metavar="DIR",
                         help="output directory: results.csv, results.md, runs/ (default: ./runs/sweep)")
     parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",

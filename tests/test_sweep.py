@@ -50,6 +50,8 @@ def test_apply_setting_targets():
     sweep.apply_setting(doc, "vehicles.F1.initial_state.z", 4.0)
     by_name = {v["name"]: v for v in doc["vehicles"]}
     assert by_name["F1"]["initial_state"]["z"] == 4.0 and by_name["F2"]["initial_state"].get("z", 0.0) != 4.0
+    sweep.apply_setting(doc, "agent.follower.trigger.chi_min", 0.3)
+    assert [v["agent"].get("trigger", {}).get("chi_min") for v in doc["vehicles"]] == [None, 0.3, 0.3]
     sweep.apply_setting(doc, "simulation.seed", 7)
     assert doc["simulation"]["seed"] == 7
     with pytest.raises(ValueError, match=r"vehicles\.<name>\.<key> with a name in L, F1, F2"):
