@@ -186,15 +186,22 @@ def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -
 
     from orchestrator.scenario import load_scenario
 
+    grid = [list(zip((a.key for a in axes), point, strict=True))
+            for point in itertools.product(*(a.values for a in axes))]
+    named: dict[str, list] = {}
+    for settings in grid:
+        name = variant_name(settings)
+        if name in named:  # e.g. "a b" and "a_b": one directory would overwrite the other
+            raise ValueError(f"--set: the grid points {named[name]} and {settings} both name the "
+                             f"run directory {name!r}; give values that differ in letters or digits")
+        named[name] = settings
     written = []
     for path in scenarios:
         base = load_scenario(path)
-        for point in itertools.product(*(a.values for a in axes)):
-            settings = list(zip((a.key for a in axes), point, strict=True))
+        for name, settings in named.items():
             doc = base.to_dict()
             for key, value in settings:
                 apply_setting(doc, key, value)
-            name = variant_name(settings)
             source = out / "runs" / path.stem / f"{name}.toml"
             source.parent.mkdir(parents=True, exist_ok=True)
             header = "".join(f"# sweep: {k} = {json.dumps(v)}\n" for k, v in settings)

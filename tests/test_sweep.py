@@ -74,6 +74,12 @@ def test_transient_starts_are_t0_and_the_formation_moving_events():
     assert sweep.transient_starts(quick) == [0.0, 8.0, 12.0]
 
 
+def test_grid_points_that_would_share_a_directory_are_refused(tmp_path):
+    axes = [sweep.parse_set('agent.tracking.method="a b","a_b"')]
+    with pytest.raises(ValueError, match="both name the run directory 'method=a_b'"):
+        sweep.run_sweep([QUICK], axes, tmp_path / "out", jobs=1)
+
+
 def test_a_bad_value_fails_in_the_loader_before_any_run(tmp_path):
     axes = [sweep.parse_set("agent.tracking.overrides.kinematics.o_z=1,-2")]
     with pytest.raises(ScenarioError, match=r"o_z' = -2\.0 must be >= 0"):
