@@ -64,15 +64,32 @@ ROLES: tuple[str, ...] = ("leader", "follower")
 COMMON_KEYS: tuple[str, ...] = ("name", "role", "step", "tracking", "trigger")
 LEADER_KEYS: tuple[str, ...] = (*COMMON_KEYS, "trajectory")
 FOLLOWER_KEYS: tuple[str, ...] = (*COMMON_KEYS, "neighbours", "leader_weight", "offsets", "consensus")
-CONSENSUS_DEFAULTS: dict = {"k_ij": 1.0, "k_i0": 1.0, "own": "held", "hold": "zero_order",
-                            "offset_feedforward": True, "leader_timeout": 1.0,
-                            "initial_reference": "own_position", "restart_trigger_on_formation": False,
-                            "max_correction_speed": None}
+CONSENSUS_DEFAULTS: dict = {
+    "k_ij": 1.0,
+    "k_i0": 1.0,
+    "own": "held",
+    "hold": "zero_order",
+    "offset_feedforward": True,
+    "leader_timeout": 1.0,
+    "initial_reference": "own_position",
+    "restart_trigger_on_formation": False,
+    "max_correction_speed": None,
+}
 """k_ij, k_i0 [1/s], leader_timeout [s]: not given by the paper (docs/paper-notes.md)."""
 DEFAULT_TRACKING: dict = {"method": "fosmo-fotsmc"}
 DEFAULT_TRIGGER: dict = {"type": "periodic", "every": 1}
-AGENT_DIAGNOSTICS: tuple[str, ...] = ("ref_x", "ref_y", "ref_z", "ref_vx", "ref_vy", "ref_vz",
-                                      "consensus_error", "trigger_error", "trigger_threshold", "triggered")
+AGENT_DIAGNOSTICS: tuple[str, ...] = (
+    "ref_x",
+    "ref_y",
+    "ref_z",
+    "ref_vx",
+    "ref_vy",
+    "ref_vz",
+    "consensus_error",
+    "trigger_error",
+    "trigger_threshold",
+    "triggered",
+)
 SETTABLE_CONSENSUS: tuple[str, ...] = ("k_ij", "k_i0", "leader_timeout", "max_correction_speed")
 
 
@@ -96,30 +113,38 @@ def _validate_consensus(config, where: str) -> dict:
         raise ValueError(f"{where}: key 'consensus' = {config!r} must be a table")
     unknown = sorted(set(config) - set(CONSENSUS_DEFAULTS))
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {['consensus.' + u for u in unknown]}; valid keys: "
-                         f"{', '.join('consensus.' + k for k in CONSENSUS_DEFAULTS)}")
+        raise ValueError(
+            f"{where}: unknown key(s) {['consensus.' + u for u in unknown]}; valid keys: "
+            f"{', '.join('consensus.' + k for k in CONSENSUS_DEFAULTS)}"
+        )
     out = {**CONSENSUS_DEFAULTS, **config}
     for key in ("k_ij", "k_i0"):
         out[key] = _number(where, f"consensus.{key}", out[key], lo=0.0)
-    out["leader_timeout"] = _number(where, "consensus.leader_timeout", out["leader_timeout"],
-                                    lo=0.0, lo_open=True)
+    out["leader_timeout"] = _number(
+        where, "consensus.leader_timeout", out["leader_timeout"], lo=0.0, lo_open=True
+    )
     if out["max_correction_speed"] is not None:
-        out["max_correction_speed"] = _number(where, "consensus.max_correction_speed",
-                                              out["max_correction_speed"], lo=0.0, lo_open=True)
+        out["max_correction_speed"] = _number(
+            where, "consensus.max_correction_speed", out["max_correction_speed"], lo=0.0, lo_open=True
+        )
     if out["own"] not in OWN_MODES:
-        raise ValueError(f"{where}: key 'consensus.own' = {out['own']!r} is not valid; "
-                         f"valid: {', '.join(OWN_MODES)}")
+        raise ValueError(
+            f"{where}: key 'consensus.own' = {out['own']!r} is not valid; valid: {', '.join(OWN_MODES)}"
+        )
     if out["hold"] not in HOLD_MODES:
-        raise ValueError(f"{where}: key 'consensus.hold' = {out['hold']!r} is not valid; "
-                         f"valid: {', '.join(HOLD_MODES)}")
+        raise ValueError(
+            f"{where}: key 'consensus.hold' = {out['hold']!r} is not valid; valid: {', '.join(HOLD_MODES)}"
+        )
     for key in ("offset_feedforward", "restart_trigger_on_formation"):
         if not isinstance(out[key], bool):
             raise ValueError(f"{where}: key 'consensus.{key}' = {out[key]!r} must be true or false")
     init = out["initial_reference"]
     if isinstance(init, str):
         if init != "own_position":
-            raise ValueError(f"{where}: key 'consensus.initial_reference' = {init!r} is not valid; "
-                             "valid: 'own_position' or [x, y, z] [m]")
+            raise ValueError(
+                f"{where}: key 'consensus.initial_reference' = {init!r} is not valid; "
+                "valid: 'own_position' or [x, y, z] [m]"
+            )
     else:
         out["initial_reference"] = _vector3(where, "consensus.initial_reference", init)
     return out
@@ -143,8 +168,9 @@ def validate_agent_config(config: dict, where: str = "agent") -> dict:
         hint = [u for u in unknown if u in other]
         other_role = "follower" if role == "leader" else "leader"
         extra = f" ({', '.join(hint)} only for the {other_role} role)" if hint else ""
-        raise ValueError(f"{where}: unknown key(s) {unknown} for role '{role}'{extra}; "
-                         f"valid keys: {', '.join(valid)}")
+        raise ValueError(
+            f"{where}: unknown key(s) {unknown} for role '{role}'{extra}; valid keys: {', '.join(valid)}"
+        )
     name = config.get("name")
     if not isinstance(name, str) or not name:
         raise ValueError(f"{where}: key 'name' = {name!r} must be a non-empty string (the vehicle name)")
@@ -154,14 +180,17 @@ def validate_agent_config(config: dict, where: str = "agent") -> dict:
     out: dict = {"name": name, "role": role, "step": h}
     out["tracking"] = copy.deepcopy(config.get("tracking", DEFAULT_TRACKING))
     validate_tracking_config(out["tracking"], f"{where}: tracking")
-    out["trigger"] = validate_trigger_config(copy.deepcopy(config.get("trigger", DEFAULT_TRIGGER)),
-                                             f"{where}: trigger")
+    out["trigger"] = validate_trigger_config(
+        copy.deepcopy(config.get("trigger", DEFAULT_TRIGGER)), f"{where}: trigger"
+    )
     if role == "leader":
         if "trajectory" not in config:
-            raise ValueError(f"{where}: key 'trajectory' is required for the leader (e.g. "
-                             "{'type': 'figure8_helix'})")
-        out["trajectory"] = validate_trajectory_config(copy.deepcopy(config["trajectory"]),
-                                                       f"{where}: trajectory")
+            raise ValueError(
+                f"{where}: key 'trajectory' is required for the leader (e.g. {{'type': 'figure8_helix'}})"
+            )
+        out["trajectory"] = validate_trajectory_config(
+            copy.deepcopy(config["trajectory"]), f"{where}: trajectory"
+        )
         return out
     neighbours = config.get("neighbours", {})
     if not isinstance(neighbours, dict):
@@ -174,13 +203,16 @@ def validate_agent_config(config: dict, where: str = "agent") -> dict:
     out["leader_weight"] = _number(where, "leader_weight", config.get("leader_weight", 0.0), lo=0.0)
     offsets = config.get("offsets")
     if not isinstance(offsets, dict):
-        raise ValueError(f"{where}: key 'offsets' = {offsets!r} must be a table "
-                         "{follower: [dx, dy, dz]} [m]")
+        raise ValueError(
+            f"{where}: key 'offsets' = {offsets!r} must be a table {{follower: [dx, dy, dz]}} [m]"
+        )
     out["offsets"] = {n: _vector3(where, f"offsets.{n}", d) for n, d in offsets.items()}
     for n in (name, *out["neighbours"]):
         if n not in out["offsets"]:
-            raise ValueError(f"{where}: key 'offsets.{n}' is missing: the follower needs d_i0 of itself and "
-                             f"of each neighbour; offsets given for: {', '.join(out['offsets']) or 'none'}")
+            raise ValueError(
+                f"{where}: key 'offsets.{n}' is missing: the follower needs d_i0 of itself and "
+                f"of each neighbour; offsets given for: {', '.join(out['offsets']) or 'none'}"
+            )
     out["consensus"] = _validate_consensus(copy.deepcopy(config.get("consensus", {})), where)
     return out
 
@@ -213,8 +245,10 @@ class Agent:
         elif event.kind in ("topology", "formation"):
             self._apply_network_event(event)
         else:
-            raise ValueError(f"{self.name}: event kind {event.kind!r} is not valid; "
-                             "valid: topology, formation, set_parameter")
+            raise ValueError(
+                f"{self.name}: event kind {event.kind!r} is not valid; "
+                "valid: topology, formation, set_parameter"
+            )
 
     def _apply_network_event(self, event: AgentEvent) -> None:
         log.debug("%s (%s) ignores a %s event", self.name, self.role, event.kind)
@@ -225,8 +259,10 @@ class Agent:
             sub = key.split(".", 1)[1]
             cfg = {k: v for k, v in self.config["trigger"].items()}
             if sub in ("type", "form") or sub not in cfg:
-                raise ValueError(f"{self.name}: set_parameter key {key!r} is not valid; valid: "
-                                 + ", ".join(f"trigger.{k}" for k in cfg if k not in ("type", "form")))
+                raise ValueError(
+                    f"{self.name}: set_parameter key {key!r} is not valid; valid: "
+                    + ", ".join(f"trigger.{k}" for k in cfg if k not in ("type", "form"))
+                )
             cfg[sub] = value
             cfg = validate_trigger_config(cfg, f"{self.name}: set_parameter")
             self.config["trigger"] = cfg
@@ -246,8 +282,18 @@ class Agent:
         if rec.fired:
             self.records.append(rec)
         p, v = ref.position, ref.velocity
-        self._diag = (p[0], p[1], p[2], v[0], v[1], v[2], deviation, rec.error_norm, rec.threshold,
-                      1.0 if rec.fired else 0.0)
+        self._diag = (
+            p[0],
+            p[1],
+            p[2],
+            v[0],
+            v[1],
+            v[2],
+            deviation,
+            rec.error_norm,
+            rec.threshold,
+            1.0 if rec.fired else 0.0,
+        )
 
 
 class LeaderAgent(Agent):
@@ -264,8 +310,9 @@ class LeaderAgent(Agent):
         super().reset()
         self._last: ReferenceMessage | None = None
 
-    def step(self, k: int, t: float, measurement: Measurement,
-             inbox: Sequence[ReferenceMessage]) -> tuple[Command, list[ReferenceMessage]]:
+    def step(
+        self, k: int, t: float, measurement: Measurement, inbox: Sequence[ReferenceMessage]
+    ) -> tuple[Command, list[ReferenceMessage]]:
         ref = self.trajectory.reference(t)
         last = self._last
         if last is None:
@@ -274,14 +321,24 @@ class LeaderAgent(Agent):
             dt = t - last.t
             P, V, R = last.position, last.velocity, ref.position
             # sum() over i of the squares, written out: the same operations in the same order
-            err = math.sqrt((P[0] + V[0] * dt - R[0]) ** 2 + (P[1] + V[1] * dt - R[1]) ** 2
-                            + (P[2] + V[2] * dt - R[2]) ** 2)
+            err = math.sqrt(
+                (P[0] + V[0] * dt - R[0]) ** 2
+                + (P[1] + V[1] * dt - R[1]) ** 2
+                + (P[2] + V[2] * dt - R[2]) ** 2
+            )
         rec = self.trigger.check(k, t, err)
         outbox: list[ReferenceMessage] = []
         if rec.fired:
             v = ref.velocity
-            msg = ReferenceMessage(source=self.name, step=k, t=t, position=ref.position, velocity=v,
-                                   heading=math.atan2(v[1], v[0]), role="leader")
+            msg = ReferenceMessage(
+                source=self.name,
+                step=k,
+                t=t,
+                position=ref.position,
+                velocity=v,
+                heading=math.atan2(v[1], v[0]),
+                role="leader",
+            )
             self._last = msg
             outbox.append(msg)
         self._record(rec, ref, 0.0)
@@ -297,10 +354,20 @@ class FollowerAgent(Agent):
         super().__init__(config)
         c = config["consensus"]
         self.consensus = ConsensusGenerator(
-            self.name, self.h, neighbours=config["neighbours"], leader_weight=config["leader_weight"],
-            offsets=config["offsets"], k_ij=c["k_ij"], k_i0=c["k_i0"], own=c["own"], hold=c["hold"],
-            offset_feedforward=c["offset_feedforward"], leader_timeout=c["leader_timeout"],
-            initial_reference=c["initial_reference"], max_correction_speed=c["max_correction_speed"])
+            self.name,
+            self.h,
+            neighbours=config["neighbours"],
+            leader_weight=config["leader_weight"],
+            offsets=config["offsets"],
+            k_ij=c["k_ij"],
+            k_i0=c["k_i0"],
+            own=c["own"],
+            hold=c["hold"],
+            offset_feedforward=c["offset_feedforward"],
+            leader_timeout=c["leader_timeout"],
+            initial_reference=c["initial_reference"],
+            max_correction_speed=c["max_correction_speed"],
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -317,15 +384,18 @@ class FollowerAgent(Agent):
             checked = {n: _number(where, f"neighbours.{n}", a, lo=0.0) for n, a in neighbours.items()}
             for n in checked:
                 if n not in self.consensus.offsets and n != self.name:
-                    raise ValueError(f"{where}: neighbour {n!r} has no formation offset; known: "
-                                     f"{', '.join(self.consensus.offsets)}")
+                    raise ValueError(
+                        f"{where}: neighbour {n!r} has no formation offset; known: "
+                        f"{', '.join(self.consensus.offsets)}"
+                    )
             self.consensus.set_topology(checked, _number(where, "leader_weight", weight, lo=0.0))
         else:
             where = f"{self.name}: formation event"
             offsets = data.get("offsets")
             if not isinstance(offsets, dict):
-                raise ValueError(f"{where}: key 'offsets' = {offsets!r} must be a table "
-                                 "{follower: [dx, dy, dz]} [m]")
+                raise ValueError(
+                    f"{where}: key 'offsets' = {offsets!r} must be a table {{follower: [dx, dy, dz]}} [m]"
+                )
             self.consensus.set_offsets({n: _vector3(where, f"offsets.{n}", d) for n, d in offsets.items()})
             if self.config["consensus"]["restart_trigger_on_formation"]:
                 self._restart_pending = True
@@ -333,16 +403,22 @@ class FollowerAgent(Agent):
     def _set_other_parameter(self, key, value) -> None:
         sub = key.split(".", 1)[1] if isinstance(key, str) and key.startswith("consensus.") else None
         if sub in SETTABLE_CONSENSUS:
-            value = _number(f"{self.name}: set_parameter", key, value, lo=0.0,
-                            lo_open=sub in ("leader_timeout", "max_correction_speed"))
+            value = _number(
+                f"{self.name}: set_parameter",
+                key,
+                value,
+                lo=0.0,
+                lo_open=sub in ("leader_timeout", "max_correction_speed"),
+            )
             setattr(self.consensus, sub, value)
             return
         valid = [f"consensus.{k}" for k in SETTABLE_CONSENSUS]
         valid += [f"trigger.{k}" for k in self.config["trigger"] if k not in ("type", "form")]
         raise ValueError(f"{self.name}: set_parameter key {key!r} is not valid; valid: {', '.join(valid)}")
 
-    def step(self, k: int, t: float, measurement: Measurement,
-             inbox: Sequence[ReferenceMessage]) -> tuple[Command, list[ReferenceMessage]]:
+    def step(
+        self, k: int, t: float, measurement: Measurement, inbox: Sequence[ReferenceMessage]
+    ) -> tuple[Command, list[ReferenceMessage]]:
         if self._restart_pending:
             self.trigger.restart(t)
             self._restart_pending = False
@@ -355,6 +431,7 @@ class FollowerAgent(Agent):
 
 def make_agent(config: dict) -> Agent:
     """Validate ``config`` (module docstring) and build the agent of its role."""
-    resolved = validate_agent_config(config, where=f"agent {config.get('name', '?')!r}"
-                                     if isinstance(config, dict) else "agent")
+    resolved = validate_agent_config(
+        config, where=f"agent {config.get('name', '?')!r}" if isinstance(config, dict) else "agent"
+    )
     return LeaderAgent(resolved) if resolved["role"] == "leader" else FollowerAgent(resolved)

@@ -101,12 +101,23 @@ class ConsensusGenerator:
     (the follower's own and its neighbours'); k_ij, k_i0: consensus gains [1/s].
     """
 
-    def __init__(self, name: str, h: float, *, neighbours: Mapping[str, float], leader_weight: float,
-                 offsets: Mapping[str, Iterable[float]], k_ij: float = 1.0, k_i0: float = 1.0,
-                 own: str = "held", hold: str = "zero_order", offset_feedforward: bool = True,
-                 leader_timeout: float = 1.0,
-                 initial_reference: str | Iterable[float] = "own_position",
-                 max_correction_speed: float | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        h: float,
+        *,
+        neighbours: Mapping[str, float],
+        leader_weight: float,
+        offsets: Mapping[str, Iterable[float]],
+        k_ij: float = 1.0,
+        k_i0: float = 1.0,
+        own: str = "held",
+        hold: str = "zero_order",
+        offset_feedforward: bool = True,
+        leader_timeout: float = 1.0,
+        initial_reference: str | Iterable[float] = "own_position",
+        max_correction_speed: float | None = None,
+    ) -> None:
         if own not in OWN_MODES:
             raise ValueError(f"consensus: own = {own!r} is not valid; valid: {', '.join(OWN_MODES)}")
         if hold not in HOLD_MODES:
@@ -120,8 +131,11 @@ class ConsensusGenerator:
         self.offset_feedforward = bool(offset_feedforward)
         self.leader_timeout = float(leader_timeout)
         self.max_correction_speed = None if max_correction_speed is None else float(max_correction_speed)
-        self.initial_reference = initial_reference if isinstance(initial_reference, str) else tuple(
-            float(v) for v in initial_reference)
+        self.initial_reference = (
+            initial_reference
+            if isinstance(initial_reference, str)
+            else tuple(float(v) for v in initial_reference)
+        )
         self._initial_topology = (dict(neighbours), float(leader_weight))
         self._initial_offsets = {n: tuple(float(v) for v in d) for n, d in offsets.items()}
         self.reset()
@@ -185,8 +199,11 @@ class ConsensusGenerator:
             acc, omega = self._leader_rates
             P, V = L.position, L.velocity
             hh = 0.5 * dt * dt
-            p = (P[0] + V[0] * dt + acc[0] * hh, P[1] + V[1] * dt + acc[1] * hh,
-                 P[2] + V[2] * dt + acc[2] * hh)
+            p = (
+                P[0] + V[0] * dt + acc[0] * hh,
+                P[1] + V[1] * dt + acc[1] * hh,
+                P[2] + V[2] * dt + acc[2] * hh,
+            )
             v = (V[0] + acc[0] * dt, V[1] + acc[1] * dt, V[2] + acc[2] * dt)
             return p, v, acc, L.heading + omega * dt, omega, True
         # relayed by the neighbours: eta0_dot ~ v_j - psi0_dot S R(psi_0) d_j0 (their own offset
@@ -232,8 +249,14 @@ class ConsensusGenerator:
         ez = P[2] + V[2] * dt - e[2]
         return math.sqrt(ex * ex + ey * ey + ez * ez)
 
-    def step(self, k: int, t: float, inbox: Iterable[ReferenceMessage], trigger: Trigger,
-             own_position: Vec3 | None = None) -> ConsensusStep:
+    def step(
+        self,
+        k: int,
+        t: float,
+        inbox: Iterable[ReferenceMessage],
+        trigger: Trigger,
+        own_position: Vec3 | None = None,
+    ) -> ConsensusStep:
         """One communication step at t_k = t [s]: receive, trigger, reference at t_k, integrate to t_k + h.
 
         trigger: an agents.triggers.Trigger; own_position: the measured position [m] (needed at the
@@ -243,8 +266,10 @@ class ConsensusGenerator:
         if self.eta is None:
             if isinstance(self.initial_reference, str):
                 if own_position is None:
-                    raise ValueError("consensus: initial_reference = 'own_position' needs the measured "
-                                     "position at the first step")
+                    raise ValueError(
+                        "consensus: initial_reference = 'own_position' needs the measured "
+                        "position at the first step"
+                    )
                 self.eta = [float(v) for v in own_position]
             else:
                 self.eta = list(self.initial_reference)
@@ -281,26 +306,47 @@ class ConsensusGenerator:
         message = None
         if record.fired:
             self._own.velocity = f0
-            message = ReferenceMessage(source=self.name, step=k, t=t, position=tuple(eta), velocity=f0,
-                                       heading=psi0, role="follower")
+            message = ReferenceMessage(
+                source=self.name, step=k, t=t, position=tuple(eta), velocity=f0, heading=psi0, role="follower"
+            )
         deviation = math.nan
         if fresh:
             c, s = _cos(psi0), _sin(psi0)
             dx, dy, dz = d_own
-            deviation = math.sqrt((eta[0] - p0[0] - (c * dx - s * dy)) ** 2
-                                  + (eta[1] - p0[1] - (s * dx + c * dy)) ** 2
-                                  + (eta[2] - p0[2] - dz) ** 2)
+            deviation = math.sqrt(
+                (eta[0] - p0[0] - (c * dx - s * dy)) ** 2
+                + (eta[1] - p0[1] - (s * dx + c * dy)) ** 2
+                + (eta[2] - p0[2] - dz) ** 2
+            )
         inv_h = 1.0 / h
-        reference = Reference((eta[0], eta[1], eta[2]), f0,
-                              ((f1[0] - f0[0]) * inv_h, (f1[1] - f0[1]) * inv_h, (f1[2] - f0[2]) * inv_h))
+        reference = Reference(
+            (eta[0], eta[1], eta[2]),
+            f0,
+            ((f1[0] - f0[0]) * inv_h, (f1[1] - f0[1]) * inv_h, (f1[2] - f0[2]) * inv_h),
+        )
         self.velocity = f0
         hh = 0.5 * h
-        self.eta = [eta[0] + hh * (f0[0] + f1[0]), eta[1] + hh * (f0[1] + f1[1]),
-                    eta[2] + hh * (f0[2] + f1[2])]
+        self.eta = [
+            eta[0] + hh * (f0[0] + f1[0]),
+            eta[1] + hh * (f0[1] + f1[1]),
+            eta[2] + hh * (f0[2] + f1[2]),
+        ]
         return ConsensusStep(reference, message, record, deviation)
 
-    def _rhs(self, eta, t: float, tau: float, p0, v0, a0, psi0: float, omega: float, w0: float,
-             d_own: Vec3, held_nbrs: list) -> Vec3:
+    def _rhs(
+        self,
+        eta,
+        t: float,
+        tau: float,
+        p0,
+        v0,
+        a0,
+        psi0: float,
+        omega: float,
+        w0: float,
+        d_own: Vec3,
+        held_nbrs: list,
+    ) -> Vec3:
         """f(eta, t + tau) of the module docstring, the leader extrapolated over the step by tau [s].
 
         d_own: this follower's offset d_i0 [m]; held_nbrs: (a_ij, held value, d_j0) of the neighbours

@@ -80,8 +80,14 @@ class VelocityController:
         self.saturated[i] = False
         return tau
 
-    def update(self, U: Sequence[float], U_d: Sequence[float], U_d_dot: Sequence[float],
-               H: Sequence[float], dhat: Sequence[float]) -> tuple[float, float, float]:
+    def update(
+        self,
+        U: Sequence[float],
+        U_d: Sequence[float],
+        U_d_dot: Sequence[float],
+        H: Sequence[float],
+        dhat: Sequence[float],
+    ) -> tuple[float, float, float]:
         """U = (u, q, r) measured; U_d, U_d_dot from the kinematic layer; H = nominal drift;
         dhat = observer estimate. Returns the saturated command (tau_u [N], tau_q, tau_r [N m])."""
         raise NotImplementedError
@@ -90,14 +96,32 @@ class VelocityController:
 class FOTSMC(VelocityController):
     """Fractional-order terminal sliding mode controller (Eq. 29-32) with adaptive L_hat3."""
 
-    def __init__(self, model: NominalModel, h: float, limits: Sequence[float], *, k_U, omega, n,
-                 K1, K2, K3, beta, L3_max=0.5, freeze_memory=True, initial_value="rl",
-                 operator_factory: OperatorFactory | None = None, where: str = "controller") -> None:
+    def __init__(
+        self,
+        model: NominalModel,
+        h: float,
+        limits: Sequence[float],
+        *,
+        k_U,
+        omega,
+        n,
+        K1,
+        K2,
+        K3,
+        beta,
+        L3_max=0.5,
+        freeze_memory=True,
+        initial_value="rl",
+        operator_factory: OperatorFactory | None = None,
+        where: str = "controller",
+    ) -> None:
         super().__init__(model, h, limits)
         self.freeze_memory = bool(freeze_memory)
         if initial_value not in INITIAL_VALUE_READINGS:
-            raise ValueError(f"{where}: key 'initial_value' = {initial_value!r} is not valid; valid: "
-                             f"{', '.join(INITIAL_VALUE_READINGS)}")
+            raise ValueError(
+                f"{where}: key 'initial_value' = {initial_value!r} is not valid; valid: "
+                f"{', '.join(INITIAL_VALUE_READINGS)}"
+            )
         self.initial_value = initial_value
         self.k_U = _triple(where, "k_U", k_U)
         self.omega = _unit_interval(where, "omega", omega)
@@ -120,9 +144,21 @@ class FOTSMC(VelocityController):
         for op in self._ops:
             op.reset()
         # per-channel constants and the operators' bound update methods, looked up once per reset
-        self._chan = tuple((self.k_U[i], self.omega[i], self.beta[i], self.K1[i], self.K2[i],
-                            self.h * self.K3[i], self.L3_max[i], self.mass[i], self.limits[i],
-                            self._ops[i].update) for i in range(3))
+        self._chan = tuple(
+            (
+                self.k_U[i],
+                self.omega[i],
+                self.beta[i],
+                self.K1[i],
+                self.K2[i],
+                self.h * self.K3[i],
+                self.L3_max[i],
+                self.mass[i],
+                self.limits[i],
+                self._ops[i].update,
+            )
+            for i in range(3)
+        )
 
     def update(self, U, U_d, U_d_dot, H, dhat):
         h = self.h
@@ -137,8 +173,9 @@ class FOTSMC(VelocityController):
                 shift = self._g0
             else:  # "caputo-derivative": g(0) t^-(n+1) / Gamma(-n), taken at t = h for the first sample
                 tk = (self._k if self._k else 1) * h
-                sing = tuple(self._g0[i] * tk ** (-(self.n[i] + 1.0)) / self._gamma_minus_n[i]
-                             for i in range(3))
+                sing = tuple(
+                    self._g0[i] * tk ** (-(self.n[i] + 1.0)) / self._gamma_minus_n[i] for i in range(3)
+                )
             self._k += 1
         out = [0.0, 0.0, 0.0]
         for i, (kU, om, be, K1, K2, hK3, L3max, mass, lim, op) in enumerate(self._chan):
@@ -148,7 +185,7 @@ class FOTSMC(VelocityController):
             if freeze and sat[i]:
                 g = 0.0
             elif Ue > 0.0:
-                g = Ue ** om - shift[i]
+                g = Ue**om - shift[i]
             elif Ue < 0.0:
                 g = -((-Ue) ** om) - shift[i]
             else:
@@ -159,7 +196,7 @@ class FOTSMC(VelocityController):
             s = Ue + kU * Dn
             L = Lh[i]
             if s > 0.0:
-                reach = L + K1 * s ** be + K2 * s
+                reach = L + K1 * s**be + K2 * s
             elif s < 0.0:
                 reach = -(L + K1 * (-s) ** be) + K2 * s
             else:
@@ -183,8 +220,17 @@ class FOTSMC(VelocityController):
 class SMC(VelocityController):
     """Conventional sliding mode controller with an integral surface (Appendix B.1)."""
 
-    def __init__(self, model: NominalModel, h: float, limits: Sequence[float], *, k_U, K1, K2,
-                 where: str = "controller") -> None:
+    def __init__(
+        self,
+        model: NominalModel,
+        h: float,
+        limits: Sequence[float],
+        *,
+        k_U,
+        K1,
+        K2,
+        where: str = "controller",
+    ) -> None:
         super().__init__(model, h, limits)
         self.k_U = _triple(where, "k_U", k_U)
         self.K1 = _triple(where, "K1", K1)
@@ -214,8 +260,21 @@ class SMC(VelocityController):
 class TSMC(VelocityController):
     """Terminal sliding mode controller (Appendix B.2) with adaptive L_hat3."""
 
-    def __init__(self, model: NominalModel, h: float, limits: Sequence[float], *, k_U, omega, K1, K2,
-                 K3, beta, L3_max=5.0, where: str = "controller") -> None:
+    def __init__(
+        self,
+        model: NominalModel,
+        h: float,
+        limits: Sequence[float],
+        *,
+        k_U,
+        omega,
+        K1,
+        K2,
+        K3,
+        beta,
+        L3_max=5.0,
+        where: str = "controller",
+    ) -> None:
         super().__init__(model, h, limits)
         self.k_U = _triple(where, "k_U", k_U)
         self.omega = _unit_interval(where, "omega", omega)
@@ -264,12 +323,20 @@ CONTROLLER_TYPES: tuple[str, ...] = ("fotsmc", "smc", "tsmc")
 _CLASSES = {"fotsmc": FOTSMC, "smc": SMC, "tsmc": TSMC}
 
 
-def make_controller(kind: str, params: dict, model: NominalModel, h: float, limits: Sequence[float], *,
-                    operator_factory: OperatorFactory | None = None,
-                    where: str = "controller") -> VelocityController:
+def make_controller(
+    kind: str,
+    params: dict,
+    model: NominalModel,
+    h: float,
+    limits: Sequence[float],
+    *,
+    operator_factory: OperatorFactory | None = None,
+    where: str = "controller",
+) -> VelocityController:
     """Build a controller of type ``kind`` ("fotsmc", "smc", "tsmc") from its parameter dict."""
     if kind not in _CLASSES:
-        raise ValueError(f"{where}: key 'type' = {kind!r} is not valid; valid types: "
-                         f"{', '.join(CONTROLLER_TYPES)}")
+        raise ValueError(
+            f"{where}: key 'type' = {kind!r} is not valid; valid types: {', '.join(CONTROLLER_TYPES)}"
+        )
     extra = {"operator_factory": operator_factory} if kind == "fotsmc" else {}
     return construct(_CLASSES[kind], where, (model, h, limits), dict(params), extra)

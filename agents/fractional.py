@@ -65,7 +65,7 @@ def _dot(w: np.ndarray, f: np.ndarray) -> float:
         return float(np.dot(w, f))
     s = 0.0
     for i in range(0, n, _DOT_BLOCK):
-        s += float(np.dot(w[i:i + _DOT_BLOCK], f[i:i + _DOT_BLOCK]))
+        s += float(np.dot(w[i : i + _DOT_BLOCK], f[i : i + _DOT_BLOCK]))
     return s
 
 
@@ -150,8 +150,9 @@ def soe_approximation(order: float, n0: int, J: int, tol: float) -> tuple[np.nda
     """
     from scipy.special import gamma, poch
 
-    js = np.unique(np.concatenate([np.arange(n0, min(J, 64) + 1),
-                                   np.geomspace(n0, J, 2000).round().astype(np.int64)]))
+    js = np.unique(
+        np.concatenate([np.arange(n0, min(J, 64) + 1), np.geomspace(n0, J, 2000).round().astype(np.int64)])
+    )
     # w_j = Gamma(j - a) / (Gamma(-a) Gamma(j + 1)), without building the table up to J
     exact = poch(js + 1.0, -(1.0 + order)) / gamma(-order)
     best = None
@@ -175,11 +176,20 @@ def soe_approximation(order: float, n0: int, J: int, tol: float) -> tuple[np.nda
     # over very long horizons (J >~ 1e6 steps) that floor, not the quadrature, limits the accuracy
     floor = 100.0 * J * np.finfo(float).eps
     if closest is not None and closest[2] <= max(tol, floor):
-        log.info("sum of exponentials of order %g over %d steps: weight error %.1e (tol %.0e is below "
-                 "the floating-point floor %.1e)", order, J, closest[2], tol, floor)
+        log.info(
+            "sum of exponentials of order %g over %d steps: weight error %.1e (tol %.0e is below "
+            "the floating-point floor %.1e)",
+            order,
+            J,
+            closest[2],
+            tol,
+            floor,
+        )
         return closest
-    raise ValueError(f"no sum-of-exponentials approximation of order {order} reaches tol={tol} "
-                     f"over {J} steps; use a larger tol, a shorter horizon, or method 'gl'")
+    raise ValueError(
+        f"no sum-of-exponentials approximation of order {order} reaches tol={tol} "
+        f"over {J} steps; use a larger tol, a shorter horizon, or method 'gl'"
+    )
 
 
 # ---------------------------------------------------------------------------------------- operator
@@ -192,12 +202,22 @@ class FractionalOperator:
     horizon: [s] run length over which "soe" meets ``tol``; tol: relative accuracy of its weights.
     """
 
-    def __init__(self, order: float, h: float, *, method: str = "gl", capacity: int = 20000,
-                 horizon: float = 1000.0, tol: float = 1e-10) -> None:
+    def __init__(
+        self,
+        order: float,
+        h: float,
+        *,
+        method: str = "gl",
+        capacity: int = 20000,
+        horizon: float = 1000.0,
+        tol: float = 1e-10,
+    ) -> None:
         order = float(order)
         if not (-1.0 <= order <= 1.0) or math.isnan(order):
-            raise ValueError(f"fractional order={order!r} is outside [-1, 1] "
-                             "(valid: (-1, 0) integral, (0, 1) derivative, or exactly -1, 0, 1)")
+            raise ValueError(
+                f"fractional order={order!r} is outside [-1, 1] "
+                "(valid: (-1, 0) integral, (0, 1) derivative, or exactly -1, 0, 1)"
+            )
         if not (h > 0.0 and math.isfinite(h)):
             raise ValueError(f"fractional step h={h!r} s is not a positive finite number")
         if method not in METHODS:
@@ -217,8 +237,9 @@ class FractionalOperator:
         self._scale = self.h ** (-order)  # h^-a
         if order in (-1.0, 0.0, 1.0):
             self.kind = "integer"
-            self.update = {-1.0: self._update_sum, 0.0: self._update_identity,
-                           1.0: self._update_difference}[order]
+            self.update = {-1.0: self._update_sum, 0.0: self._update_identity, 1.0: self._update_difference}[
+                order
+            ]
         elif method == "soe":
             self.kind = "soe"
             self._setup_soe()
@@ -299,7 +320,7 @@ class FractionalOperator:
         old = self._cap
         new_cap = 2 * old
         buf = np.zeros(new_cap)
-        buf[new_cap - old:] = self._buf
+        buf[new_cap - old :] = self._buf
         self._buf = buf
         self._w = np.concatenate([self._w, self._weights(old, new_cap)])
         self._cap = new_cap
@@ -363,9 +384,11 @@ class FractionalOperator:
         # a member of a SoeBank: V was advanced by SoeBank.advance() for this step
         n = self.k
         if n + 1 != self._bank.n:
-            raise RuntimeError(f"fractional operator (order {self.order:g}, soe bank): update of sample "
-                               f"{n} but the bank is at step {self._bank.n - 1}; exactly one update per "
-                               "operator after each SoeBank.advance()")
+            raise RuntimeError(
+                f"fractional operator (order {self.order:g}, soe bank): update of sample "
+                f"{n} but the bank is at step {self._bank.n - 1}; exactly one update per "
+                "operator after each SoeBank.advance()"
+            )
         i = n % self._n0
         self._ring[i] = value
         self.k = n + 1
@@ -383,8 +406,12 @@ class FractionalOperator:
         self.k = n + 1
         if n > self._J and not self._warned:
             self._warned = True
-            log.warning("fractional operator (order %g, soe) ran past its horizon %g s: far-history "
-                        "weights now lose accuracy; raise horizon", self.order, self.horizon)
+            log.warning(
+                "fractional operator (order %g, soe) ran past its horizon %g s: far-history "
+                "weights now lose accuracy; raise horizon",
+                self.order,
+                self.horizon,
+            )
         # ndarray.dot, not the @ operator: the same BLAS ddot (bit-identical), without the matmul
         # ufunc's dispatch (0.5 us against 1.2 us per call on 60-70 elements)
         return float(self._rows[i].dot(self._z))
@@ -458,7 +485,7 @@ class SoeBank:
         self._flat = Z.reshape(-1)  # a view: Z is C-contiguous
         self._Xflat = X.reshape(-1)
         self._Vb = Z[:, n0:]
-        self._cols = tuple(Z[:, i:i + 1] for i in range(n0))  # f_{n-n0} of every member, per phase
+        self._cols = tuple(Z[:, i : i + 1] for i in range(n0))  # f_{n-n0} of every member, per phase
         # the forcing of V as one contiguous array of Z's shape: f_{n-n0} of each member broadcast
         # over its states (written each step), -0.0 on the rings: x + (-0.0) == x for every x, -0.0
         # and NaN included, so adding it leaves the rings bit for bit
@@ -495,8 +522,10 @@ class SoeBank:
         self.n = n + 1
         if n > self._J and not self._warned:
             self._warned = True
-            log.warning("fractional operators (soe bank) ran past their horizon: far-history weights "
-                        "now lose accuracy; raise horizon")
+            log.warning(
+                "fractional operators (soe bank) ran past their horizon: far-history weights "
+                "now lose accuracy; raise horizon"
+            )
 
 
 def _banked_update(op: FractionalOperator, bank: SoeBank):

@@ -60,8 +60,9 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % _TWO_PI - math.pi
 
 
-def reference_attitude(velocity: tuple[float, float, float], acceleration: tuple[float, float, float]
-                       ) -> tuple[float, float, float, float, float]:
+def reference_attitude(
+    velocity: tuple[float, float, float], acceleration: tuple[float, float, float]
+) -> tuple[float, float, float, float, float]:
     """Eq. 13: (theta_r, psi_r, thetadot_r, psidot_r, v_p) from the reference velocity [m/s] and
     acceleration [m/s^2]; angles in rad, rates in rad/s, v_p = |pdot_r| in m/s (z down)."""
     xd, yd, zd = velocity
@@ -148,10 +149,8 @@ class KinematicController:
         cpe, spe = cos(psi_e), sin(psi_e)
         ste = sin(theta_e)
         o = g.o
-        u_d = (-g.k_x * x_e + vp * (cthr * cth * cpe + sthr * sth)
-               - g.k_y * abs(y_e) * x_e / (o + abs(x_e)))
-        q_d = (thetadot_r - g.k_theta * ste + vp * z_e * cpe
-               - g.k_z * abs(z_e) * ste / (self._o_z + abs(ste)))
+        u_d = -g.k_x * x_e + vp * (cthr * cth * cpe + sthr * sth) - g.k_y * abs(y_e) * x_e / (o + abs(x_e))
+        q_d = thetadot_r - g.k_theta * ste + vp * z_e * cpe - g.k_z * abs(z_e) * ste / (self._o_z + abs(ste))
         r_d = cth * (psidot_r - g.k_psi * spe - vp * y_e * cthr)
         # min(max(x, lo), hi) written out: builtin max(x, lo) is lo only if lo > x, min(x, hi) is hi
         # only if hi < x (the same comparisons, the same objects returned, NaN passes through)

@@ -85,8 +85,9 @@ class ReferenceMessage:
     _FMT: ClassVar[str] = "<Bqd3d3dd"  # version, step, t, position, velocity, heading
 
     def to_wire(self) -> bytes:
-        head = struct.pack(self._FMT, self.version, self.step, self.t, *self.position, *self.velocity,
-                           self.heading)
+        head = struct.pack(
+            self._FMT, self.version, self.step, self.t, *self.position, *self.velocity, self.heading
+        )
         tail = f"{self.role}\x00{self.source}".encode()
         return head + tail
 
@@ -96,10 +97,19 @@ class ReferenceMessage:
         version, step, t, px, py, pz, vx, vy, vz, heading = struct.unpack(cls._FMT, data[:n])
         if version != MESSAGE_VERSION:
             raise ValueError(
-                f"ReferenceMessage version {version} is not supported (expected {MESSAGE_VERSION})")
+                f"ReferenceMessage version {version} is not supported (expected {MESSAGE_VERSION})"
+            )
         role, source = data[n:].decode().split("\x00", 1)
-        return cls(source=source, step=step, t=t, position=(px, py, pz), velocity=(vx, vy, vz),
-                   heading=heading, role=role, version=version)
+        return cls(
+            source=source,
+            step=step,
+            t=t,
+            position=(px, py, pz),
+            velocity=(vx, vy, vz),
+            heading=heading,
+            role=role,
+            version=version,
+        )
 
 
 class Reference(NamedTuple):

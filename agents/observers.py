@@ -44,7 +44,7 @@ def default_operator_factory(method: str = "soe") -> OperatorFactory:
 def spow(x: float, a: float) -> float:
     """|x|^a sign(x), zero at x = 0 (finite for every a > 0)."""
     if x > 0.0:
-        return x ** a
+        return x**a
     if x < 0.0:
         return -((-x) ** a)
     return 0.0
@@ -102,17 +102,33 @@ class NominalModel:
     def __post_init__(self) -> None:
         # constants of H(v), computed once (H runs every step)
         m1, m2, m3, m4, m5 = self.m1, self.m2, self.m3, self.m4, self.m5
-        object.__setattr__(self, "_c", (m2 / m1, m3 / m1, -self.X_u / m1, -self.X_uu / m1,
-                                        (m3 - m1) / m4, -self.M_q / m4, -self.M_qq / m4, self.g4 / m4,
-                                        (m1 - m2) / m5, -self.N_r / m5, -self.N_rr / m5))
+        object.__setattr__(
+            self,
+            "_c",
+            (
+                m2 / m1,
+                m3 / m1,
+                -self.X_u / m1,
+                -self.X_uu / m1,
+                (m3 - m1) / m4,
+                -self.M_q / m4,
+                -self.M_qq / m4,
+                self.g4 / m4,
+                (m1 - m2) / m5,
+                -self.N_r / m5,
+                -self.N_rr / m5,
+            ),
+        )
 
     def H(self, u: float, v: float, w: float, q: float, r: float) -> tuple[float, float, float]:
         """Eq. 23 nominal drift of (udot [m/s^2], qdot [rad/s^2], rdot [rad/s^2]) without tau:
         ((m2 v r - m3 w q - d1 u)/m1, ((m3 - m1) u w - d4 q - g4)/m4, ((m1 - m2) u v - d5 r)/m5)."""
         a2, a3, a1, a1u, b, b4, b4q, bg, c, c5, c5r = self._c
-        return (a2 * v * r - a3 * w * q - (a1 + a1u * abs(u)) * u,
-                b * u * w - (b4 + b4q * abs(q)) * q - bg,
-                c * u * v - (c5 + c5r * abs(r)) * r)
+        return (
+            a2 * v * r - a3 * w * q - (a1 + a1u * abs(u)) * u,
+            b * u * w - (b4 + b4q * abs(q)) * q - bg,
+            c * u * v - (c5 + c5r * abs(r)) * r,
+        )
 
 
 def make_nominal_model(config: dict | None, where: str = "nominal_model") -> NominalModel:
@@ -144,8 +160,9 @@ class Observer:
     def reset(self) -> None:
         raise NotImplementedError
 
-    def update(self, vel: Sequence[float], tau: Sequence[float],
-               H: Sequence[float] | None = None) -> tuple[float, float, float]:
+    def update(
+        self, vel: Sequence[float], tau: Sequence[float], H: Sequence[float] | None = None
+    ) -> tuple[float, float, float]:
         """vel = (u, v, w, q, r) measured at t_k; tau = (tau_u, tau_q, tau_r) applied over the last
         step; H = model.H(vel) if already computed. Returns Delta_hat at t_k per channel."""
         raise NotImplementedError
@@ -155,8 +172,9 @@ def _triple(where: str, key: str, value, positive: bool = True) -> tuple[float, 
     if isinstance(value, int | float) and not isinstance(value, bool):
         value = [value] * 3
     if not isinstance(value, list | tuple) or len(value) != 3:
-        raise ValueError(f"{where}: key '{key}' = {value!r} must be a number or a list of 3 numbers "
-                         "(channels u, q, r)")
+        raise ValueError(
+            f"{where}: key '{key}' = {value!r} must be a number or a list of 3 numbers (channels u, q, r)"
+        )
     out = []
     for i, x in enumerate(value):
         if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
@@ -186,9 +204,23 @@ class SlidingModeObserver(Observer):
     Per channel: gains k_v, k1, k2, k3, k4, powers alpha1 in (0, 1), alpha2 > 1, L_max [m/s^2].
     """
 
-    def __init__(self, model: NominalModel, h: float, *, k_v, k1, k2, k3, k4, alpha1, alpha2,
-                 m=None, L_max=2.0, operator_factory: OperatorFactory | None = None,
-                 where: str = "observer") -> None:
+    def __init__(
+        self,
+        model: NominalModel,
+        h: float,
+        *,
+        k_v,
+        k1,
+        k2,
+        k3,
+        k4,
+        alpha1,
+        alpha2,
+        m=None,
+        L_max=2.0,
+        operator_factory: OperatorFactory | None = None,
+        where: str = "observer",
+    ) -> None:
         super().__init__(model, h)
         self.k_v = _triple(where, "k_v", k_v)
         self.k1 = _triple(where, "k1", k1)
@@ -222,9 +254,21 @@ class SlidingModeObserver(Observer):
                 op.reset()
         # per-channel constants and the operators' bound update methods, looked up once per reset
         updates = tuple(op.update for op in self._ops) if self.fractional else (None, None, None)
-        self._chan = tuple((self.k_v[i], self.k1[i], self.k2[i], self.k3[i], self.h * self.k4[i],
-                            self.alpha1[i], self.alpha2[i], self.L_max[i], self.inv_m[i], updates[i])
-                           for i in range(3))
+        self._chan = tuple(
+            (
+                self.k_v[i],
+                self.k1[i],
+                self.k2[i],
+                self.k3[i],
+                self.h * self.k4[i],
+                self.alpha1[i],
+                self.alpha2[i],
+                self.L_max[i],
+                self.inv_m[i],
+                updates[i],
+            )
+            for i in range(3)
+        )
 
     def update(self, vel, tau, H=None):
         u, v, w, q, r = vel
@@ -250,11 +294,11 @@ class SlidingModeObserver(Observer):
             frac = op(edot) if op is not None else 0.0
             S = kv * e + frac + edot
             if S > 0.0:
-                sw = Lh[i] + k1 * S ** a1 + k2 * S ** a2 + k3 * S
+                sw = Lh[i] + k1 * S**a1 + k2 * S**a2 + k3 * S
                 L = Lh[i] + hk4 * S
             elif S < 0.0:
                 aS = -S
-                sw = -(Lh[i] + k1 * aS ** a1 + k2 * aS ** a2) + k3 * S
+                sw = -(Lh[i] + k1 * aS**a1 + k2 * aS**a2) + k3 * S
                 L = Lh[i] + hk4 * aS
             else:
                 sw = 0.0
@@ -324,19 +368,28 @@ def _actuated(where: str, key: str, value):
 OBSERVER_TYPES: tuple[str, ...] = ("fosmo", "smo", "eso")
 
 
-def make_observer(kind: str, params: dict, model: NominalModel, h: float, *,
-                  operator_factory: OperatorFactory | None = None, where: str = "observer") -> Observer:
+def make_observer(
+    kind: str,
+    params: dict,
+    model: NominalModel,
+    h: float,
+    *,
+    operator_factory: OperatorFactory | None = None,
+    where: str = "observer",
+) -> Observer:
     """Build an observer of type ``kind`` ("fosmo", "smo", "eso") from its parameter dict."""
     params = dict(params)
     if kind == "fosmo":
         if "m" not in params:
             raise ValueError(f"{where}: key 'm' (fractional order in (-1, 0)) is required for 'fosmo'")
-        return construct(SlidingModeObserver, where, (model, h), params,
-                         {"operator_factory": operator_factory})
+        return construct(
+            SlidingModeObserver, where, (model, h), params, {"operator_factory": operator_factory}
+        )
     if kind == "smo":
         if "m" in params:
-            raise ValueError(f"{where}: key 'm' = {params['m']!r} is not valid for 'smo' (integer order); "
-                             "use type 'fosmo'")
+            raise ValueError(
+                f"{where}: key 'm' = {params['m']!r} is not valid for 'smo' (integer order); use type 'fosmo'"
+            )
         return construct(SlidingModeObserver, where, (model, h), params)
     if kind == "eso":
         return construct(ExtendedStateObserver, where, (model, h), params)
@@ -349,8 +402,11 @@ def construct(cls, where: str, args: tuple, params: dict, extra: dict | None = N
     import inspect
 
     sig = inspect.signature(cls.__init__)
-    valid = [p for p, spec in sig.parameters.items()
-             if spec.kind == spec.KEYWORD_ONLY and p not in ("operator_factory", "where")]
+    valid = [
+        p
+        for p, spec in sig.parameters.items()
+        if spec.kind == spec.KEYWORD_ONLY and p not in ("operator_factory", "where")
+    ]
     required = [p for p in valid if sig.parameters[p].default is inspect.Parameter.empty]
     unknown = sorted(set(params) - set(valid))
     if unknown:

@@ -30,8 +30,14 @@ from agents.messages import COMMAND_NAMES, Command, Measurement, Reference
 from agents.observers import Observer, default_operator_factory, make_nominal_model, make_observer
 
 FRACTIONAL_METHODS: tuple[str, ...] = ("gl", "l1", "soe")
-TRACKING_KEYS: tuple[str, ...] = ("method", "overrides", "nominal_model", "limits", "fractional_method",
-                                  "compensation")
+TRACKING_KEYS: tuple[str, ...] = (
+    "method",
+    "overrides",
+    "nominal_model",
+    "limits",
+    "fractional_method",
+    "compensation",
+)
 SECTIONS: tuple[str, ...] = ("kinematics", "observer", "controller")
 _NO_DHAT: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
@@ -60,8 +66,9 @@ def load_method(name: str, where: str = "tracking") -> dict:
     """A copy of the shipped method ``name`` (tables kinematics, observer, controller)."""
     names = method_names()
     if not isinstance(name, str) or name not in names:
-        raise ValueError(f"{where}: key 'method' = {name!r} is not a shipped method; "
-                         f"valid: {', '.join(names)}")
+        raise ValueError(
+            f"{where}: key 'method' = {name!r} is not a shipped method; valid: {', '.join(names)}"
+        )
     return copy.deepcopy(_load_method(name))
 
 
@@ -82,8 +89,7 @@ def validate_tracking_config(config: dict, where: str = "tracking") -> dict:
     method = load_method(config["method"], where)
     overrides = config.get("overrides", {}) or {}
     if not isinstance(overrides, dict):
-        raise ValueError(f"{where}: key 'overrides' = {overrides!r} must be a table of "
-                         f"{', '.join(SECTIONS)}")
+        raise ValueError(f"{where}: key 'overrides' = {overrides!r} must be a table of {', '.join(SECTIONS)}")
     for section, table in overrides.items():
         if section not in SECTIONS:
             raise ValueError(f"{where}: key 'overrides.{section}' is not valid; valid: {', '.join(SECTIONS)}")
@@ -94,22 +100,30 @@ def validate_tracking_config(config: dict, where: str = "tracking") -> dict:
         method[section].update(copy.deepcopy(table))
     fractional_method = config.get("fractional_method", "soe")
     if fractional_method not in FRACTIONAL_METHODS:
-        raise ValueError(f"{where}: key 'fractional_method' = {fractional_method!r} is not valid; "
-                         f"valid: {', '.join(FRACTIONAL_METHODS)}")
+        raise ValueError(
+            f"{where}: key 'fractional_method' = {fractional_method!r} is not valid; "
+            f"valid: {', '.join(FRACTIONAL_METHODS)}"
+        )
     compensation = config.get("compensation", True)
     if not isinstance(compensation, bool):
-        raise ValueError(f"{where}: key 'compensation' = {compensation!r} is not valid; valid: true "
-                         f"(the observer's Delta_hat enters the control law) or false (Delta_hat = 0)")
+        raise ValueError(
+            f"{where}: key 'compensation' = {compensation!r} is not valid; valid: true "
+            f"(the observer's Delta_hat enters the control law) or false (Delta_hat = 0)"
+        )
     limits = dict(DEFAULT_LIMITS)
     user_limits = config.get("limits", {}) or {}
     if not isinstance(user_limits, dict):
-        raise ValueError(f"{where}: key 'limits' = {user_limits!r} must be a table of "
-                         f"{', '.join(COMMAND_NAMES)}")
+        raise ValueError(
+            f"{where}: key 'limits' = {user_limits!r} must be a table of {', '.join(COMMAND_NAMES)}"
+        )
     for key, value in user_limits.items():
         if key not in COMMAND_NAMES:
             raise ValueError(f"{where}: key 'limits.{key}' is not valid; valid: {', '.join(COMMAND_NAMES)}")
-        if isinstance(value, bool) or not isinstance(value, int | float) or not (math.isfinite(value)
-                                                                                   and value > 0):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not (math.isfinite(value) and value > 0)
+        ):
             raise ValueError(f"{where}: key 'limits.{key}' = {value!r} must be a positive number [N or N m]")
         limits[key] = float(value)
     resolved = {
@@ -134,8 +148,9 @@ def _kinematic_gains(table: dict, where: str) -> KinematicGains:
     values = {}
     for key, value in table.items():
         if key not in valid:
-            raise ValueError(f"{where}.kinematics: unknown key '{key}' = {value!r}; "
-                             f"valid keys: {', '.join(valid)}")
+            raise ValueError(
+                f"{where}.kinematics: unknown key '{key}' = {value!r}; valid keys: {', '.join(valid)}"
+            )
         if key in _KINEMATIC_SWITCHES:
             if not isinstance(value, bool):
                 raise ValueError(f"{where}.kinematics: key '{key}' = {value!r} must be true or false")
@@ -149,19 +164,24 @@ def _kinematic_gains(table: dict, where: str) -> KinematicGains:
         if getattr(gains, key) <= 0.0:
             raise ValueError(f"{where}.kinematics: key '{key}' = {getattr(gains, key)!r} must be > 0")
     if gains.o_z < 0.0:
-        raise ValueError(f"{where}.kinematics: key 'o_z' = {gains.o_z!r} must be >= 0 (0: the k_z term "
-                         "uses o)")
+        raise ValueError(
+            f"{where}.kinematics: key 'o_z' = {gains.o_z!r} must be >= 0 (0: the k_z term uses o)"
+        )
     if gains.command_filter < 0.0:
-        raise ValueError(f"{where}.kinematics: key 'command_filter' = {gains.command_filter!r} must be >= 0 "
-                         "[s] (0: no command filter)")
+        raise ValueError(
+            f"{where}.kinematics: key 'command_filter' = {gains.command_filter!r} must be >= 0 "
+            "[s] (0: no command filter)"
+        )
     if not gains.u_d_min < gains.u_d_max:
-        raise ValueError(f"{where}.kinematics: u_d_min = {gains.u_d_min!r} must be < "
-                         f"u_d_max = {gains.u_d_max!r} [m/s]")
+        raise ValueError(
+            f"{where}.kinematics: u_d_min = {gains.u_d_min!r} must be < u_d_max = {gains.u_d_max!r} [m/s]"
+        )
     return gains
 
 
-def _build(resolved: dict, h: float, where: str, bank=None
-           ) -> tuple[KinematicController, Observer, VelocityController]:
+def _build(
+    resolved: dict, h: float, where: str, bank=None
+) -> tuple[KinematicController, Observer, VelocityController]:
     """The three parts; bank: an agents.fractional.SoeBank that builds their "soe" operators (the
     caller finalizes it), or None for standalone operators."""
     if not (isinstance(h, int | float) and h > 0.0):
@@ -176,20 +196,39 @@ def _build(resolved: dict, h: float, where: str, bank=None
         factory = default_operator_factory(resolved["fractional_method"])
     kin = KinematicController(_kinematic_gains(resolved["kinematics"], where), h)
     obs_cfg = dict(resolved["observer"])
-    obs = make_observer(obs_cfg.pop("type", None), obs_cfg, model, h, operator_factory=factory,
-                        where=f"{where}.observer")
+    obs = make_observer(
+        obs_cfg.pop("type", None), obs_cfg, model, h, operator_factory=factory, where=f"{where}.observer"
+    )
     ctl_cfg = dict(resolved["controller"])
     limits = tuple(resolved["limits"][k] for k in COMMAND_NAMES)
-    ctl = make_controller(ctl_cfg.pop("type", None), ctl_cfg, model, h, limits, operator_factory=factory,
-                          where=f"{where}.controller")
+    ctl = make_controller(
+        ctl_cfg.pop("type", None),
+        ctl_cfg,
+        model,
+        h,
+        limits,
+        operator_factory=factory,
+        where=f"{where}.controller",
+    )
     return kin, obs, ctl
 
 
 class Tracker:
     """Kinematics + observer + controller of one vehicle (stepwise, state reset by ``reset``)."""
 
-    diagnostic_names: tuple[str, ...] = ("ud", "qd", "rd", "dhat_u", "dhat_q", "dhat_r",
-                                         "x_e", "y_e", "z_e", "theta_e", "psi_e")
+    diagnostic_names: tuple[str, ...] = (
+        "ud",
+        "qd",
+        "rd",
+        "dhat_u",
+        "dhat_q",
+        "dhat_r",
+        "x_e",
+        "y_e",
+        "z_e",
+        "theta_e",
+        "psi_e",
+    )
 
     def __init__(self, resolved: dict, h: float, where: str = "tracking") -> None:
         self.config = resolved
@@ -227,8 +266,9 @@ class Tracker:
         kin = self.kinematics
         U_d = kin.update(m, ref)
         # compensation off: the observer still runs (its estimate is recorded), the law gets Delta_hat = 0
-        tau = self.controller.update((u, q, r), U_d, (kin.ud_dot, kin.qd_dot, kin.rd_dot), H,
-                                     dhat if self.compensation else _NO_DHAT)
+        tau = self.controller.update(
+            (u, q, r), U_d, (kin.ud_dot, kin.qd_dot, kin.rd_dot), H, dhat if self.compensation else _NO_DHAT
+        )
         self._tau = tau
         self._dhat = dhat
         return Command(*tau)

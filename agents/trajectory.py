@@ -27,8 +27,9 @@ TRAJECTORY_TYPES: tuple[str, ...] = ("figure8_helix", "line", "helix")
 class Trajectory:
     """A reference path p_r(t) with its analytic derivatives."""
 
-    def derivatives(self, t: float) -> tuple[tuple[float, float, float], tuple[float, float, float],
-                                              tuple[float, float, float]]:
+    def derivatives(
+        self, t: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
         """(p_r, pdot_r, pddot_r) at time t [s]."""
         raise NotImplementedError
 
@@ -118,13 +119,15 @@ def validate_trajectory_config(config: dict, where: str = "trajectory") -> dict:
         raise ValueError(f"{where}: expected a table (dict), got {type(config).__name__}")
     kind = config.get("type")
     if kind not in _SCHEMA:
-        raise ValueError(f"{where}: key 'type' = {kind!r} is not valid; "
-                         f"valid types: {', '.join(TRAJECTORY_TYPES)}")
+        raise ValueError(
+            f"{where}: key 'type' = {kind!r} is not valid; valid types: {', '.join(TRAJECTORY_TYPES)}"
+        )
     schema = _SCHEMA[kind]
     unknown = sorted(set(config) - set(schema) - {"type"})
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {unknown} for type '{kind}'; valid keys: "
-                         f"{', '.join(['type', *schema])}")
+        raise ValueError(
+            f"{where}: unknown key(s) {unknown} for type '{kind}'; valid keys: {', '.join(['type', *schema])}"
+        )
     out: dict[str, Any] = {"type": kind}
     for key, default in schema.items():
         value = config.get(key, default)
@@ -137,8 +140,10 @@ def validate_trajectory_config(config: dict, where: str = "trajectory") -> dict:
             if key in _POSITIVE and out[key] <= 0.0:
                 raise ValueError(f"{where}: key '{key}' = {value!r} must be > 0")
     if kind == "line" and not any(out["velocity"]):
-        raise ValueError(f"{where}: key 'velocity' = {list(out['velocity'])} must be non-zero "
-                         "(the reference heading is undefined at rest)")
+        raise ValueError(
+            f"{where}: key 'velocity' = {list(out['velocity'])} must be non-zero "
+            "(the reference heading is undefined at rest)"
+        )
     if kind in ("figure8_helix", "helix") and out["omega"] == 0.0:
         raise ValueError(f"{where}: key 'omega' = 0 is not valid; it must be non-zero [rad/s]")
     return out

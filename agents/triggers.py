@@ -44,8 +44,17 @@ _COMMON = {"type": None, "max_silence": None}
 _SCHEMA: dict[str, dict] = {
     "periodic": {**_COMMON, "every": 1},
     "static": {**_COMMON, "chi": 0.2},
-    "dynamic": {**_COMMON, "k_chi0": 0.3, "k_chi1": 1.0, "k_chi2": 0.05, "k_chi3": 0.05,
-                "chi_min": 0.2, "chi_max": 0.5, "alpha": 0.3, "form": "product"},
+    "dynamic": {
+        **_COMMON,
+        "k_chi0": 0.3,
+        "k_chi1": 1.0,
+        "k_chi2": 0.05,
+        "k_chi3": 0.05,
+        "chi_min": 0.2,
+        "chi_max": 0.5,
+        "alpha": 0.3,
+        "form": "product",
+    },
 }
 """Keys and defaults per type. The paper gives chi_min = 0.2 m, chi_max = 0.5 m (case 2) and
 alpha = 0.3; k_chi0 [m], k_chi1 [1/m], k_chi2 [1/s], k_chi3 [m] are ours (docs/paper-notes.md)."""
@@ -137,9 +146,18 @@ class DynamicTrigger(Trigger):
 
     type = "dynamic"
 
-    def __init__(self, k_chi0: float = 0.3, k_chi1: float = 1.0, k_chi2: float = 0.05, k_chi3: float = 0.05,
-                 chi_min: float = 0.2, chi_max: float = 0.5, alpha: float = 0.3, form: str = "product",
-                 max_silence: float | None = None) -> None:
+    def __init__(
+        self,
+        k_chi0: float = 0.3,
+        k_chi1: float = 1.0,
+        k_chi2: float = 0.05,
+        k_chi3: float = 0.05,
+        chi_min: float = 0.2,
+        chi_max: float = 0.5,
+        alpha: float = 0.3,
+        form: str = "product",
+        max_silence: float | None = None,
+    ) -> None:
         self.k_chi0, self.k_chi1 = float(k_chi0), float(k_chi1)
         self.k_chi2, self.k_chi3 = float(k_chi2), float(k_chi3)
         self.chi_min, self.chi_max, self.alpha = float(chi_min), float(chi_max), float(alpha)
@@ -195,8 +213,9 @@ def validate_trigger_config(config: dict, where: str = "trigger") -> dict:
     schema = _SCHEMA[kind]
     unknown = sorted(set(config) - set(schema))
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {unknown} for type '{kind}'; "
-                         f"valid keys: {', '.join(schema)}")
+        raise ValueError(
+            f"{where}: unknown key(s) {unknown} for type '{kind}'; valid keys: {', '.join(schema)}"
+        )
     out = {**schema, **config, "type": kind}
     if out["max_silence"] is not None:
         out["max_silence"] = _positive(where, "max_silence", out["max_silence"])
@@ -210,15 +229,17 @@ def validate_trigger_config(config: dict, where: str = "trigger") -> dict:
         out["chi_min"] = _positive(where, "chi_min", out["chi_min"])
         out["chi_max"] = _positive(where, "chi_max", out["chi_max"])
         if out["chi_min"] > out["chi_max"]:
-            raise ValueError(f"{where}: key 'chi_min' = {out['chi_min']!r} must be <= "
-                             f"chi_max = {out['chi_max']!r} [m]")
+            raise ValueError(
+                f"{where}: key 'chi_min' = {out['chi_min']!r} must be <= chi_max = {out['chi_max']!r} [m]"
+            )
         alpha = _positive(where, "alpha", out["alpha"], allow_zero=True)
         if alpha >= 1.0:
             raise ValueError(f"{where}: key 'alpha' = {alpha!r} must be in [0, 1) (the paper uses 0.3)")
         out["alpha"] = alpha
         if out["form"] not in DYNAMIC_FORMS:
-            raise ValueError(f"{where}: key 'form' = {out['form']!r} is not valid; "
-                             f"valid: {', '.join(DYNAMIC_FORMS)}")
+            raise ValueError(
+                f"{where}: key 'form' = {out['form']!r} is not valid; valid: {', '.join(DYNAMIC_FORMS)}"
+            )
     return out
 
 

@@ -51,8 +51,12 @@ OFFSETS = {"F1": [-3.0, 6.0, 0.0], "F2": [-3.0, 0.0, 0.0], "F3": [-3.0, -6.0, 0.
 
 def _percentiles(ns: list[int]) -> dict[str, float]:
     us = sorted(v / 1e3 for v in ns)
-    return {"median_us": us[len(us) // 2], "p90_us": us[int(0.9 * len(us))], "mean_us": statistics.fmean(us),
-            "min_us": us[0]}
+    return {
+        "median_us": us[len(us) // 2],
+        "p90_us": us[int(0.9 * len(us))],
+        "mean_us": statistics.fmean(us),
+        "min_us": us[0],
+    }
 
 
 def formation_point(traj, t: float, d) -> tuple[float, float, float]:
@@ -63,9 +67,16 @@ def formation_point(traj, t: float, d) -> tuple[float, float, float]:
 
 
 def bench_agent(fractional: str, history: int, steps: int) -> dict:
-    config = {"name": "F2", "role": "follower", "step": H, "neighbours": {"F1": 1.0, "F3": 1.0},
-              "leader_weight": 1.0, "offsets": OFFSETS, "trigger": {"type": "dynamic"},
-              "tracking": {"method": "fosmo-fotsmc", "fractional_method": fractional}}
+    config = {
+        "name": "F2",
+        "role": "follower",
+        "step": H,
+        "neighbours": {"F1": 1.0, "F3": 1.0},
+        "leader_weight": 1.0,
+        "offsets": OFFSETS,
+        "trigger": {"type": "dynamic"},
+        "tracking": {"method": "fosmo-fotsmc", "fractional_method": fractional},
+    }
     agent = make_agent(config)
     traj = make_trajectory({"type": "figure8_helix"})
     p0 = formation_point(traj, 0.0, OFFSETS["F2"])
@@ -80,8 +91,17 @@ def bench_agent(fractional: str, history: int, steps: int) -> dict:
         inbox = [ReferenceMessage("L", k - 1, tp, p, v, math.atan2(v[1], v[0]), "leader")] if k else []
         for name, every in (("F1", 7), ("F3", 11)):
             if k and (k - 1) % every == 0:
-                inbox.append(ReferenceMessage(name, k - 1, tp, formation_point(traj, tp, OFFSETS[name]), v,
-                                              math.atan2(v[1], v[0]), "follower"))
+                inbox.append(
+                    ReferenceMessage(
+                        name,
+                        k - 1,
+                        tp,
+                        formation_point(traj, tp, OFFSETS[name]),
+                        v,
+                        math.atan2(v[1], v[0]),
+                        "follower",
+                    )
+                )
         inbox.sort(key=lambda m: (m.source, m.step))
         m = Measurement.from_sequence(state)
         if k < history:
@@ -99,12 +119,17 @@ def bench_agent(fractional: str, history: int, steps: int) -> dict:
             total.append(t2 - t0)
         state = rk4_step(state, command.as_tuple(), (0.0,) * 5, H)
     ops = [op for part in (tracker.observer, tracker.controller) for op in _operators(part)]
-    return {"fractional": fractional, "history": history, "timed_steps": steps,
-            "fractional_operators": len(ops),
-            "operator_history": max((op.k for op in ops), default=0),
-            "step": _percentiles(total), "consensus_trigger": _percentiles(upper),
-            "tracking": _percentiles(lower),
-            "broadcasts": trigger.count}
+    return {
+        "fractional": fractional,
+        "history": history,
+        "timed_steps": steps,
+        "fractional_operators": len(ops),
+        "operator_history": max((op.k for op in ops), default=0),
+        "step": _percentiles(total),
+        "consensus_trigger": _percentiles(upper),
+        "tracking": _percentiles(lower),
+        "broadcasts": trigger.count,
+    }
 
 
 def _operators(part) -> list[FractionalOperator]:
@@ -135,9 +160,11 @@ def bench_scalar_channels() -> dict:
 
     def floats(_k):
         e0, e1, e2 = e
-        return (15.0 * e0 + 10.0 * abs(e0) ** a * math.copysign(1.0, e0) - b[0],
-                15.0 * e1 + 10.0 * abs(e1) ** a * math.copysign(1.0, e1) - b[1],
-                15.0 * e2 + 10.0 * abs(e2) ** a * math.copysign(1.0, e2) - b[2])
+        return (
+            15.0 * e0 + 10.0 * abs(e0) ** a * math.copysign(1.0, e0) - b[0],
+            15.0 * e1 + 10.0 * abs(e1) ** a * math.copysign(1.0, e1) - b[1],
+            15.0 * e2 + 10.0 * abs(e2) ** a * math.copysign(1.0, e2) - b[2],
+        )
 
     def arrays(_k):
         return kn * en + 10.0 * np.abs(en) ** a * np.sign(en) - bn
@@ -174,10 +201,15 @@ def bench_scalar_channels() -> dict:
         for op in banked:
             op.update(0.1 * k)
 
-    return {"law_3ch_floats_us": _time(floats), "law_3ch_numpy_us": _time(arrays),
-            "soe_3_scalar_operators_us": _time(lambda k: [op.update(0.1 * k) for op in ops]),
-            "soe_3ch_numpy_bank_us": _time(bank), "soe_terms": ref.soe_terms,
-            "soe_6_standalone_us": _time(six_standalone), "soe_6_soebank_us": _time(six_banked)}
+    return {
+        "law_3ch_floats_us": _time(floats),
+        "law_3ch_numpy_us": _time(arrays),
+        "soe_3_scalar_operators_us": _time(lambda k: [op.update(0.1 * k) for op in ops]),
+        "soe_3ch_numpy_bank_us": _time(bank),
+        "soe_terms": ref.soe_terms,
+        "soe_6_standalone_us": _time(six_standalone),
+        "soe_6_soebank_us": _time(six_banked),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -198,20 +230,29 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result, indent=2))
         return 0
     r = result["agent"]
-    print(f"follower agent step, fractional={r['fractional']}, {r['fractional_operators']} operators holding "
-          f"{r['operator_history']} samples, {r['timed_steps']} steps timed; best of {args.repeat} "
-          f"(medians {r['medians_of_all_repeats_us']} us), load average {r['load_average_1min']:.1f}")
+    print(
+        f"follower agent step, fractional={r['fractional']}, {r['fractional_operators']} operators holding "
+        f"{r['operator_history']} samples, {r['timed_steps']} steps timed; best of {args.repeat} "
+        f"(medians {r['medians_of_all_repeats_us']} us), load average {r['load_average_1min']:.1f}"
+    )
     for part in ("step", "consensus_trigger", "tracking"):
         s = r[part]
-        print(f"  {part:18s} median {s['median_us']:6.1f} us  p90 {s['p90_us']:6.1f} us  "
-              f"mean {s['mean_us']:6.1f} us")
+        print(
+            f"  {part:18s} median {s['median_us']:6.1f} us  p90 {s['p90_us']:6.1f} us  "
+            f"mean {s['mean_us']:6.1f} us"
+        )
     c = result["channels"]
-    print(f"3-channel law: floats {c['law_3ch_floats_us']:.2f} us, "
-          f"numpy arrays {c['law_3ch_numpy_us']:.2f} us")
-    print(f"soe ({c['soe_terms']} terms): 3 scalar operators {c['soe_3_scalar_operators_us']:.2f} us, "
-          f"one 3-channel numpy bank {c['soe_3ch_numpy_bank_us']:.2f} us")
-    print(f"soe, an agent's 6 operators: standalone {c['soe_6_standalone_us']:.2f} us, "
-          f"in one SoeBank (advance + 6 updates) {c['soe_6_soebank_us']:.2f} us")
+    print(
+        f"3-channel law: floats {c['law_3ch_floats_us']:.2f} us, numpy arrays {c['law_3ch_numpy_us']:.2f} us"
+    )
+    print(
+        f"soe ({c['soe_terms']} terms): 3 scalar operators {c['soe_3_scalar_operators_us']:.2f} us, "
+        f"one 3-channel numpy bank {c['soe_3ch_numpy_bank_us']:.2f} us"
+    )
+    print(
+        f"soe, an agent's 6 operators: standalone {c['soe_6_standalone_us']:.2f} us, "
+        f"in one SoeBank (advance + 6 updates) {c['soe_6_soebank_us']:.2f} us"
+    )
     return 0
 
 

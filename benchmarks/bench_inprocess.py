@@ -17,8 +17,8 @@ On a shared machine the CPU figure is the stable one; the wall figure is what th
 
 The profile (pyinstrument, a sampling profiler, when installed; otherwise cProfile) attributes every
 sample to a component by the innermost project frame of its stack: agents (agents/*.py), plants
-(orchestrator/plant.py, FMPy and the FMU), network, recorder, host (orchestrator/hosting.py),
-events, master (orchestrator/master.py), other.
+(orchestrator/fmi/plant.py, FMPy and the FMU), network, recorder, host (orchestrator/hosting/host.py),
+events, master (orchestrator/runtime/master.py), other.
 
 Target (issue 4, item 8): >= 40x real time, i.e. the 20,000 steps in under 5 s.
 """
@@ -44,12 +44,12 @@ DEFAULT_SCENARIO = ROOT / "scenarios" / "paper" / "case2_event.toml"
 COMPONENTS = (  # (component, path fragment), first match from the innermost frame outwards
     ("plants", "orchestrator/plant"),
     ("plants", "fmpy"),
-    ("network", "orchestrator/network.py"),
-    ("recorder", "orchestrator/recorder.py"),
-    ("events", "orchestrator/events.py"),
-    ("host", "orchestrator/hosting.py"),
+    ("network", "orchestrator/runtime/network.py"),
+    ("recorder", "orchestrator/runtime/recorder.py"),
+    ("events", "orchestrator/runtime/events.py"),
+    ("host", "orchestrator/hosting/host.py"),
     ("agents", "/agents/"),
-    ("master", "orchestrator/master.py"),
+    ("master", "orchestrator/runtime/master.py"),
 )
 
 
@@ -68,7 +68,7 @@ def _load(scenario_path: Path, steps: int | None):
     """The scenario, cut to its first ``steps`` steps when given (for instruction counts)."""
     import dataclasses
 
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
     if steps is not None:
@@ -78,7 +78,7 @@ def _load(scenario_path: Path, steps: int | None):
 
 
 def timed_run(scenario_path: Path, out: Path, steps: int | None = None) -> dict:
-    from orchestrator.master import run_scenario
+    from orchestrator.runtime.master import run_scenario
 
     scenario = _load(scenario_path, steps)
     c0 = time.process_time()
@@ -114,7 +114,7 @@ def _walk_pyinstrument(frame, current: str, acc: dict[str, float]) -> None:
 
 
 def profiled_run(scenario_path: Path, out: Path, steps: int | None = None) -> dict:
-    from orchestrator.master import run_scenario
+    from orchestrator.runtime.master import run_scenario
 
     scenario = _load(scenario_path, steps)
     acc: dict[str, float] = {}
@@ -159,8 +159,12 @@ def main() -> int:
     ap.add_argument("--no-profile", action="store_true", help="skip the profiled run")
     ap.add_argument("--out", type=Path, default=None, help="run directory (default: a temporary one)")
     ap.add_argument("--json", type=Path, default=None, help="write all numbers here")
-    ap.add_argument("--steps", type=int, default=None,
-                    help="run only the first N steps (instruction counts under callgrind: see README)")
+    ap.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="run only the first N steps (instruction counts under callgrind: see README)",
+    )
     args = ap.parse_args()
 
     tmp = tempfile.TemporaryDirectory(prefix="bench_inprocess_")

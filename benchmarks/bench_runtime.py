@@ -55,13 +55,17 @@ def echo_main(name: str, endpoint: str, prefix: str, indirect: bool = False) -> 
     """
     import zenoh
 
-    from orchestrator.transport import session_config
+    from orchestrator.hosting.zenoh_hosts import session_config
 
     conf = session_config(mode="peer", connect=[endpoint])
     q: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(conf) as s:
-        pub = s.declare_publisher(f"{prefix}/{name}/rep", congestion_control=zenoh.CongestionControl.BLOCK,
-                                  reliability=zenoh.Reliability.RELIABLE, express=True)
+        pub = s.declare_publisher(
+            f"{prefix}/{name}/rep",
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+            express=True,
+        )
         reply = bytes(REPLY_BYTES)
 
         def on_request(sample) -> None:
@@ -70,10 +74,12 @@ def echo_main(name: str, endpoint: str, prefix: str, indirect: bool = False) -> 
             else:
                 pub.put(reply)
 
-        sub = s.declare_subscriber(f"{prefix}/{name}/req",
-                                   zenoh.handlers.Callback(on_request, indirect=indirect))
+        sub = s.declare_subscriber(
+            f"{prefix}/{name}/req", zenoh.handlers.Callback(on_request, indirect=indirect)
+        )
         live = s.liveliness().declare_subscriber(
-            f"{prefix}/orch", lambda sample: q.put(None) if sample.kind == zenoh.SampleKind.DELETE else None)
+            f"{prefix}/orch", lambda sample: q.put(None) if sample.kind == zenoh.SampleKind.DELETE else None
+        )
         tok = s.liveliness().declare_token(f"{prefix}/agent/{name}")
         q.get()
         for e in (tok, live, sub, pub):
@@ -86,7 +92,7 @@ def bench_floor(n_agents: int, steps: int, combined: bool = False, indirect: boo
     size) instead of one put per agent."""
     import zenoh
 
-    from orchestrator.transport import agent_environ, free_tcp_port, session_config
+    from orchestrator.hosting.zenoh_hosts import agent_environ, free_tcp_port, session_config
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = f"bench/{os.getpid()}"
@@ -96,18 +102,28 @@ def bench_floor(n_agents: int, steps: int, combined: bool = False, indirect: boo
     with zenoh.open(session_config(mode="peer", listen=[endpoint])) as s:
         entities = [s.liveliness().declare_token(f"{prefix}/orch")]
         alive: set[str] = set()
-        entities.append(s.liveliness().declare_subscriber(
-            f"{prefix}/agent/*", lambda sample: q.put(("alive", str(sample.key_expr).rsplit("/", 1)[1])),
-            history=True))
+        entities.append(
+            s.liveliness().declare_subscriber(
+                f"{prefix}/agent/*",
+                lambda sample: q.put(("alive", str(sample.key_expr).rsplit("/", 1)[1])),
+                history=True,
+            )
+        )
         pubs = {}
         for n in names:
-            pubs[n] = s.declare_publisher(f"{prefix}/{n}/req", express=True,
-                                          congestion_control=zenoh.CongestionControl.BLOCK,
-                                          reliability=zenoh.Reliability.RELIABLE)
+            pubs[n] = s.declare_publisher(
+                f"{prefix}/{n}/req",
+                express=True,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
             entities.append(pubs[n].declare_matching_listener(lambda st: q.put(("match", None))))
-        all_pub = s.declare_publisher(f"{prefix}/*/req", express=True,
-                                      congestion_control=zenoh.CongestionControl.BLOCK,
-                                      reliability=zenoh.Reliability.RELIABLE)
+        all_pub = s.declare_publisher(
+            f"{prefix}/*/req",
+            express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
         entities.append(all_pub)
         # the orchestrator's pattern: one subscriber for all replies, the main thread woken once per
         # step, when the last reply is in
@@ -121,9 +137,23 @@ def bench_floor(n_agents: int, steps: int, combined: bool = False, indirect: boo
         entities.append(s.declare_subscriber(f"{prefix}/*/rep", on_reply))
         try:
             for n in names:
-                procs.append(subprocess.Popen([sys.executable, __file__, "--echo", n, "--connect", endpoint,
-                                               "--prefix", prefix, *(["--indirect"] if indirect else [])],
-                                              start_new_session=True, env=agent_environ(os.environ)))
+                procs.append(
+                    subprocess.Popen(
+                        [
+                            sys.executable,
+                            __file__,
+                            "--echo",
+                            n,
+                            "--connect",
+                            endpoint,
+                            "--prefix",
+                            prefix,
+                            *(["--indirect"] if indirect else []),
+                        ],
+                        start_new_session=True,
+                        env=agent_environ(os.environ),
+                    )
+                )
             deadline = time.monotonic() + 60
             while len(alive) < n_agents or not all(p.matching_status.matching for p in pubs.values()):
                 kind, who = q.get(timeout=max(0.01, deadline - time.monotonic()))
@@ -161,8 +191,11 @@ def bench_floor(n_agents: int, steps: int, combined: bool = False, indirect: boo
 def _rtt_stats(rtts: list[float]) -> dict:
     """Median, 90th and 99th percentile of the step round trips [us]."""
     q = statistics.quantiles(rtts, n=100)
-    return {"median_step_rtt_us": statistics.median(rtts) * 1e6, "p90_step_rtt_us": q[89] * 1e6,
-            "p99_step_rtt_us": q[98] * 1e6}
+    return {
+        "median_step_rtt_us": statistics.median(rtts) * 1e6,
+        "p90_step_rtt_us": q[89] * 1e6,
+        "p99_step_rtt_us": q[98] * 1e6,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -200,7 +233,7 @@ def make_null_agent(config: dict) -> NullAgent:
 
 def bench_process_host(n_agents: int, steps: int, **host_options) -> dict:
     from agents.messages import Measurement, StepRequest
-    from orchestrator.transport import ProcessHost
+    from orchestrator.hosting.zenoh_hosts import ProcessHost
 
     names = [f"a{i}" for i in range(n_agents)]
     with ProcessHost(factory="benchmarks.bench_runtime:make_null_agent", **host_options) as host:
@@ -218,8 +251,13 @@ def bench_process_host(n_agents: int, steps: int, **host_options) -> dict:
             last = host.exchange(reqs)
             rtts.append(time.perf_counter() - t0)
         wall = time.perf_counter() - t_start
-    return {"steps": steps, "wall_s": wall, "steps_per_s": steps / wall, "startup_s": startup,
-            **_rtt_stats(rtts)}
+    return {
+        "steps": steps,
+        "wall_s": wall,
+        "steps_per_s": steps / wall,
+        "startup_s": startup,
+        **_rtt_stats(rtts),
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -234,13 +272,17 @@ def bench_wake(repeats: int = 2000) -> dict:
     predictors. This measures that factor on pure Python work, without any transport.
     """
     from agents.messages import Measurement, ReferenceMessage, StepRequest
-    from orchestrator.transport import decode_step_request, encode_step_request
+    from orchestrator.hosting.zenoh_hosts import decode_step_request, encode_step_request
 
     msg = ReferenceMessage("L", 1, 0.01, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3))
     frame = encode_step_request(StepRequest(1, 0.01, Measurement(*(0.1 * i for i in range(10))), (msg, msg)))
     out = {}
-    for label, gap_s, spin in (("hot", 0.0, False), ("after_spin_300us", 3e-4, True),
-                               ("after_sleep_300us", 3e-4, False), ("after_sleep_2ms", 2e-3, False)):
+    for label, gap_s, spin in (
+        ("hot", 0.0, False),
+        ("after_spin_300us", 3e-4, True),
+        ("after_sleep_300us", 3e-4, False),
+        ("after_sleep_2ms", 2e-3, False),
+    ):
         total = 0.0
         for _ in range(repeats):
             c0 = time.thread_time()
@@ -256,8 +298,10 @@ def bench_wake(repeats: int = 2000) -> dict:
     return out
 
 
-_AGENT_LINE = re.compile(r"([\d.]+) us each .*?, ([\d.]+) us of the thread's CPU, of which ([\d.]+) us in "
-                         r"the agent's step; the process's CPU ([\d.]+) us per step")
+_AGENT_LINE = re.compile(
+    r"([\d.]+) us each .*?, ([\d.]+) us of the thread's CPU, of which ([\d.]+) us in "
+    r"the agent's step; the process's CPU ([\d.]+) us per step"
+)
 
 
 def agent_costs(log_dir: Path) -> dict:
@@ -268,14 +312,14 @@ def agent_costs(log_dir: Path) -> dict:
         m = _AGENT_LINE.search(path.read_text(errors="replace"))
         if m:
             fields = ("wall_us", "thread_cpu_us", "agent_step_cpu_us", "process_cpu_us")
-            costs[path.stem[len("agent-"):]] = dict(zip(fields, map(float, m.groups()), strict=True))
+            costs[path.stem[len("agent-") :]] = dict(zip(fields, map(float, m.groups()), strict=True))
     return costs
 
 
 def bench_case2(scenario: Path, mode: str, out: Path, **host_options) -> dict:
     """One run of the scenario through the master (as `auv-cosim run` does); speed vs real time."""
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.master import run_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     sc = load_scenario(scenario)
     t0, c0 = time.perf_counter(), time.process_time()
@@ -284,29 +328,46 @@ def bench_case2(scenario: Path, mode: str, out: Path, **host_options) -> dict:
     if not res.completed:
         raise RuntimeError(f"case 2 --agents {mode} stopped: {res.stopped_reason}")
     sim = res.stop_time
-    return {"mode": mode, "steps": res.step, "simulated_s": sim, "wall_s": res.wall_time_s,
-            "call_wall_s": wall, "orchestrator_cpu_s": cpu, "steps_per_s": res.step / res.wall_time_s,
-            "real_time_factor": sim / res.wall_time_s, "agents": agent_costs(out / "agents")}
+    return {
+        "mode": mode,
+        "steps": res.step,
+        "simulated_s": sim,
+        "wall_s": res.wall_time_s,
+        "call_wall_s": wall,
+        "orchestrator_cpu_s": cpu,
+        "steps_per_s": res.step / res.wall_time_s,
+        "real_time_factor": sim / res.wall_time_s,
+        "agents": agent_costs(out / "agents"),
+    }
 
 
 def _rtt_text(r: dict) -> str:
-    return (f"median {r['median_step_rtt_us']:.0f} us, p90 {r['p90_step_rtt_us']:.0f} us, "
-            f"p99 {r['p99_step_rtt_us']:.0f} us")
+    return (
+        f"median {r['median_step_rtt_us']:.0f} us, p90 {r['p90_step_rtt_us']:.0f} us, "
+        f"p99 {r['p99_step_rtt_us']:.0f} us"
+    )
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=5000,
-                        help="lock-step steps for the floor and the null-agent host (default 5000)")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=5000,
+        help="lock-step steps for the floor and the null-agent host (default 5000)",
+    )
     parser.add_argument("--agents", type=int, default=4)
     parser.add_argument("--case2", type=Path, default=ROOT / "scenarios" / "paper" / "case2_event.toml")
     parser.add_argument("--skip-case2", action="store_true")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out")
     parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
-    parser.add_argument("--zenoh-defaults", action="store_true",
-                        help="Zenoh's default runtime threads (ZENOH_RUNTIME='()') and agent steps handed "
-                             "to a Python thread (step_in_receiver=False): the settings before they were "
-                             "tuned, for comparison")
+    parser.add_argument(
+        "--zenoh-defaults",
+        action="store_true",
+        help="Zenoh's default runtime threads (ZENOH_RUNTIME='()') and agent steps handed "
+        "to a Python thread (step_in_receiver=False): the settings before they were "
+        "tuned, for comparison",
+    )
     parser.add_argument("--echo", help=argparse.SUPPRESS)
     parser.add_argument("--connect", help=argparse.SUPPRESS)
     parser.add_argument("--prefix", help=argparse.SUPPRESS)
@@ -315,7 +376,7 @@ def main() -> int:
     if args.echo:
         return echo_main(args.echo, args.connect, args.prefix, args.indirect)
 
-    from orchestrator.transport import (
+    from orchestrator.hosting.zenoh_hosts import (
         ORCHESTRATOR_RUNTIME,
         ZENOH_RUNTIME_ENV,
         agent_environ,
@@ -327,44 +388,64 @@ def main() -> int:
         os.environ[ZENOH_RUNTIME_ENV] = "()"
     use_zenoh_runtime(ORCHESTRATOR_RUNTIME)
     host_options = {"step_in_receiver": False} if args.zenoh_defaults else {}
-    print(f"{ZENOH_RUNTIME_ENV}: orchestrator {os.environ[ZENOH_RUNTIME_ENV]}, agents "
-          f"{agent_environ(os.environ)[ZENOH_RUNTIME_ENV]}; agent steps "
-          f"{'in a Python thread' if args.zenoh_defaults else 'in the Zenoh receiving thread'}")
+    print(
+        f"{ZENOH_RUNTIME_ENV}: orchestrator {os.environ[ZENOH_RUNTIME_ENV]}, agents "
+        f"{agent_environ(os.environ)[ZENOH_RUNTIME_ENV]}; agent steps "
+        f"{'in a Python thread' if args.zenoh_defaults else 'in the Zenoh receiving thread'}"
+    )
 
-    results: dict = {"cpus": os.cpu_count(), "load_average_1min": os.getloadavg()[0],
-                     "zenoh_runtime": os.environ[ZENOH_RUNTIME_ENV],
-                     "zenoh_runtime_agents": agent_environ(os.environ)[ZENOH_RUNTIME_ENV],
-                     "host_options": host_options,
-                     "utc_start": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
+    results: dict = {
+        "cpus": os.cpu_count(),
+        "load_average_1min": os.getloadavg()[0],
+        "zenoh_runtime": os.environ[ZENOH_RUNTIME_ENV],
+        "zenoh_runtime_agents": agent_environ(os.environ)[ZENOH_RUNTIME_ENV],
+        "host_options": host_options,
+        "utc_start": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
+    }
     wake = results["decode_cpu_us"] = bench_wake()
     print("StepRequest decode, CPU us: " + ", ".join(f"{k} {v:.1f}" for k, v in wake.items()))
     one = results["round_trip_1_agent"] = bench_floor(1, args.steps, indirect=args.zenoh_defaults)
-    print(f"round trip, 1 orchestrator + 1 process: median {one['median_step_rtt_us']:.0f} us "
-          f"({one['steps_per_s']:.0f} steps/s)")
+    print(
+        f"round trip, 1 orchestrator + 1 process: median {one['median_step_rtt_us']:.0f} us "
+        f"({one['steps_per_s']:.0f} steps/s)"
+    )
     floor = results["floor"] = bench_floor(args.agents, args.steps, indirect=args.zenoh_defaults)
-    print(f"floor (bare Zenoh 1+{args.agents} lock-step, one put per agent): {floor['steps_per_s']:.0f} "
-          f"steps/s, step round trip {_rtt_text(floor)}")
-    comb = results["floor_one_put"] = bench_floor(args.agents, args.steps, combined=True,
-                                                  indirect=args.zenoh_defaults)
-    print(f"floor, one put per step on a wildcard key (all {args.agents} requests in one frame): "
-          f"{comb['steps_per_s']:.0f} steps/s, step round trip {_rtt_text(comb)}")
+    print(
+        f"floor (bare Zenoh 1+{args.agents} lock-step, one put per agent): {floor['steps_per_s']:.0f} "
+        f"steps/s, step round trip {_rtt_text(floor)}"
+    )
+    comb = results["floor_one_put"] = bench_floor(
+        args.agents, args.steps, combined=True, indirect=args.zenoh_defaults
+    )
+    print(
+        f"floor, one put per step on a wildcard key (all {args.agents} requests in one frame): "
+        f"{comb['steps_per_s']:.0f} steps/s, step round trip {_rtt_text(comb)}"
+    )
     ph = results["process_host_null"] = bench_process_host(args.agents, args.steps, **host_options)
-    print(f"ProcessHost, null agents: {ph['steps_per_s']:.0f} steps/s, step round trip {_rtt_text(ph)} "
-          f"({ph['steps_per_s'] / floor['steps_per_s']:.2f} of the floor), startup {ph['startup_s']:.2f} s")
+    print(
+        f"ProcessHost, null agents: {ph['steps_per_s']:.0f} steps/s, step round trip {_rtt_text(ph)} "
+        f"({ph['steps_per_s'] / floor['steps_per_s']:.2f} of the floor), startup {ph['startup_s']:.2f} s"
+    )
     if not args.skip_case2:
         for mode in ("inprocess", "processes"):
-            r = results[f"case2_{mode}"] = bench_case2(args.case2, mode, args.out / f"case2-{mode}",
-                                                       **(host_options if mode == "processes" else {}))
-            print(f"case 2 --agents {mode}: {r['steps']} steps in {r['wall_s']:.1f} s "
-                  f"(orchestrator CPU {r['orchestrator_cpu_s']:.1f} s): "
-                  f"{r['steps_per_s']:.0f} steps/s, {r['real_time_factor']:.1f}x real time")
+            r = results[f"case2_{mode}"] = bench_case2(
+                args.case2, mode, args.out / f"case2-{mode}", **(host_options if mode == "processes" else {})
+            )
+            print(
+                f"case 2 --agents {mode}: {r['steps']} steps in {r['wall_s']:.1f} s "
+                f"(orchestrator CPU {r['orchestrator_cpu_s']:.1f} s): "
+                f"{r['steps_per_s']:.0f} steps/s, {r['real_time_factor']:.1f}x real time"
+            )
             for name, c in r["agents"].items():
-                print(f"  agent {name}: per step {c['wall_us']:.0f} us wall, {c['thread_cpu_us']:.0f} us CPU "
-                      f"of the serving thread ({c['agent_step_cpu_us']:.0f} us in the agent's step), "
-                      f"{c['process_cpu_us']:.0f} us CPU of the whole process")
+                print(
+                    f"  agent {name}: per step {c['wall_us']:.0f} us wall, {c['thread_cpu_us']:.0f} us CPU "
+                    f"of the serving thread ({c['agent_step_cpu_us']:.0f} us in the agent's step), "
+                    f"{c['process_cpu_us']:.0f} us CPU of the whole process"
+                )
         inproc, procs = results["case2_inprocess"], results["case2_processes"]
-        same = ((args.out / "case2-inprocess" / "timeseries.csv").read_bytes()
-                == (args.out / "case2-processes" / "timeseries.csv").read_bytes())
+        same = (args.out / "case2-inprocess" / "timeseries.csv").read_bytes() == (
+            args.out / "case2-processes" / "timeseries.csv"
+        ).read_bytes()
         results["case2_timeseries_identical"] = same
         print(f"case 2 timeseries.csv identical in both modes: {same}")
         # the agents' compute per step, as measured in-process (plants and recording are in it too)
@@ -372,12 +453,16 @@ def main() -> int:
         budget = 1.0 / floor["steps_per_s"] + compute_s
         ratio = (procs["wall_s"] / procs["steps"]) / budget
         results["process_vs_floor_plus_compute"] = ratio
-        print(f"process mode per step = {ratio:.2f} x (floor step + in-process step); target <= 1.5; "
-              f"real time: processes {procs['real_time_factor']:.1f}x (target >= 20), "
-              f"in-process {inproc['real_time_factor']:.1f}x (target >= 40)")
+        print(
+            f"process mode per step = {ratio:.2f} x (floor step + in-process step); target <= 1.5; "
+            f"real time: processes {procs['real_time_factor']:.1f}x (target >= 20), "
+            f"in-process {inproc['real_time_factor']:.1f}x (target >= 40)"
+        )
     results["load_average_1min_end"] = os.getloadavg()[0]
-    print(f"load average (1 min) at start / end: {results['load_average_1min']:.1f} / "
-          f"{results['load_average_1min_end']:.1f} on {results['cpus']} cpus")
+    print(
+        f"load average (1 min) at start / end: {results['load_average_1min']:.1f} / "
+        f"{results['load_average_1min_end']:.1f} on {results['cpus']} cpus"
+    )
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

@@ -87,12 +87,16 @@ def platform_dir(fmi_version: int) -> str:
     machine = platform.machine().lower()
     arch = {"amd64": "x86_64", "x86_64": "x86_64", "arm64": "aarch64", "aarch64": "aarch64"}.get(machine)
     if system not in ("Linux", "Darwin") or arch is None:
-        raise BuildError(f"building FMUs is supported on Linux and macOS (x86_64, aarch64), "
-                         f"not on {system} {platform.machine()}")
+        raise BuildError(
+            f"building FMUs is supported on Linux and macOS (x86_64, aarch64), "
+            f"not on {system} {platform.machine()}"
+        )
     if fmi_version == 2:
         if arch != "x86_64" and system == "Linux":
-            raise BuildError(f"FMI 2.0 defines no platform name for Linux on {platform.machine()} "
-                             f"(valid: linux64 = x86_64)")
+            raise BuildError(
+                f"FMI 2.0 defines no platform name for Linux on {platform.machine()} "
+                f"(valid: linux64 = x86_64)"
+            )
         return "linux64" if system == "Linux" else "darwin64"
     return f"{arch}-{'linux' if system == 'Linux' else 'darwin'}"
 
@@ -112,7 +116,8 @@ def find_compiler() -> str:
     looked = f"$CC={env!r}" if env else "cc, gcc, clang"
     raise CompilerNotFoundError(
         f"no C compiler found (looked for {looked} on PATH); install one (Debian: apt-get install gcc) "
-        f"or set CC to its path")
+        f"or set CC to its path"
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -137,8 +142,9 @@ def collect_sources(model_dir: Path, fmi_version: int, plumbing_dir: Path = COMM
 
     def add(path: Path) -> None:
         if path.name in files and files[path.name].resolve() != path.resolve():
-            raise BuildError(f"two sources named {path.name}: {files[path.name]} and {path} "
-                             f"(sources/ is flat: rename one)")
+            raise BuildError(
+                f"two sources named {path.name}: {files[path.name]} and {path} (sources/ is flat: rename one)"
+            )
         files[path.name] = path
 
     for path in sorted(plumbing_dir.glob("*.[ch]")):
@@ -186,8 +192,11 @@ def _files_under(paths: Iterable[Path]) -> list[Path]:
 
 def source_digest(model_dir: Path, fmi_version: int, plumbing_dir: Path = COMMON_DIR) -> str:
     """SHA-256 of everything a C build depends on: sources, template, flags and this script."""
-    files = [*collect_sources(model_dir, fmi_version, plumbing_dir).values(),
-             _template(model_dir, fmi_version), Path(__file__).resolve()]
+    files = [
+        *collect_sources(model_dir, fmi_version, plumbing_dir).values(),
+        _template(model_dir, fmi_version),
+        Path(__file__).resolve(),
+    ]
     return _hash_files(files, extra=(f"fmi{fmi_version}", *CFLAGS, *LIBS))
 
 
@@ -200,28 +209,32 @@ def _model_identifier(model_description: str, template: Path) -> str:
         root = ElementTree.fromstring(model_description)
     except ElementTree.ParseError as e:
         raise BuildError(f"{template}: not well-formed XML: {e}") from e
-    ids = {el.get("modelIdentifier") for tag in ("ModelExchange", "CoSimulation")
-           for el in root.findall(tag)}
+    ids = {el.get("modelIdentifier") for tag in ("ModelExchange", "CoSimulation") for el in root.findall(tag)}
     ids.discard(None)
     if len(ids) != 1:
-        raise BuildError(f"{template}: expected one modelIdentifier shared by ModelExchange and "
-                         f"CoSimulation (one binary serves both), found {sorted(ids) or 'none'}")
+        raise BuildError(
+            f"{template}: expected one modelIdentifier shared by ModelExchange and "
+            f"CoSimulation (one binary serves both), found {sorted(ids) or 'none'}"
+        )
     return ids.pop()
 
 
 def _build_description(model_identifier: str, c_files: list[str], defines: dict[str, str]) -> str:
     files = "\n".join(
         [f'      <SourceFile name="{name}"/>' for name in c_files]
-        + [f'      <PreprocessorDefinition name="{k}" value="{v}"/>' for k, v in defines.items()])
-    return ('<?xml version="1.0" encoding="UTF-8"?>\n'
-            '<fmiBuildDescription fmiVersion="3.0">\n'
-            f'  <BuildConfiguration modelIdentifier="{model_identifier}">\n'
-            '    <SourceFileSet language="C99">\n'
-            f'{files}\n'
-            '    </SourceFileSet>\n'
-            '    <Library name="m" description="the C math library (libm)"/>\n'
-            '  </BuildConfiguration>\n'
-            '</fmiBuildDescription>\n')
+        + [f'      <PreprocessorDefinition name="{k}" value="{v}"/>' for k, v in defines.items()]
+    )
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        '<fmiBuildDescription fmiVersion="3.0">\n'
+        f'  <BuildConfiguration modelIdentifier="{model_identifier}">\n'
+        '    <SourceFileSet language="C99">\n'
+        f"{files}\n"
+        "    </SourceFileSet>\n"
+        '    <Library name="m" description="the C math library (libm)"/>\n'
+        "  </BuildConfiguration>\n"
+        "</fmiBuildDescription>\n"
+    )
 
 
 def _fmi2_source_files(c_files: list[str]) -> str:
@@ -235,16 +248,27 @@ def _fmi2_source_files(c_files: list[str]) -> str:
 
 def _compile(cc: str, sources_dir: Path, c_files: list[str], defines: dict[str, str], output: Path) -> None:
     # run in sources/ with relative names: no temporary path ends up in the binary (reproducible)
-    cmd = [cc, *CFLAGS, *(f"-D{k}={v}" for k, v in defines.items()), "-I", ".",
-           "-o", str(output), *c_files, *LIBS]
+    cmd = [
+        cc,
+        *CFLAGS,
+        *(f"-D{k}={v}" for k, v in defines.items()),
+        "-I",
+        ".",
+        "-o",
+        str(output),
+        *c_files,
+        *LIBS,
+    ]
     log.debug("compiling in %s: %s", sources_dir, " ".join(cmd))
     try:
         result = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=sources_dir)
     except OSError as e:
         raise CompilerNotFoundError(f"cannot run the C compiler {cc}: {e}") from e
     if result.returncode != 0:
-        raise BuildError(f"compiling {output.name} failed (exit code {result.returncode}).\n"
-                         f"command: {' '.join(cmd)}\n{result.stdout}{result.stderr}".rstrip())
+        raise BuildError(
+            f"compiling {output.name} failed (exit code {result.returncode}).\n"
+            f"command: {' '.join(cmd)}\n{result.stdout}{result.stderr}".rstrip()
+        )
     if result.stderr.strip():
         log.warning("compiler warnings for %s:\n%s", output.name, result.stderr.strip())
 
@@ -252,8 +276,12 @@ def _compile(cc: str, sources_dir: Path, c_files: list[str], defines: dict[str, 
 def _write_zip(root: Path, target: Path) -> None:
     """Zip the staged FMU directory with fixed timestamps and sorted entries (reproducible)."""
     entries = sorted(p for p in root.rglob("*") if p.is_file())
-    entries.sort(key=lambda p: (p.relative_to(root).as_posix() != "modelDescription.xml",
-                                p.relative_to(root).as_posix()))
+    entries.sort(
+        key=lambda p: (
+            p.relative_to(root).as_posix() != "modelDescription.xml",
+            p.relative_to(root).as_posix(),
+        )
+    )
     tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
         for path in entries:
@@ -264,8 +292,15 @@ def _write_zip(root: Path, target: Path) -> None:
     os.replace(tmp, target)
 
 
-def build_fmu(model_dir: Path, fmi_version: int, out_dir: Path, *, filename: str | None = None,
-              plumbing_dir: Path = COMMON_DIR, cc: str | None = None) -> Path:
+def build_fmu(
+    model_dir: Path,
+    fmi_version: int,
+    out_dir: Path,
+    *,
+    filename: str | None = None,
+    plumbing_dir: Path = COMMON_DIR,
+    cc: str | None = None,
+) -> Path:
     """Compile one FMU (FMI ``fmi_version`` = 2 or 3, ME + CS in one archive) from ``model_dir``.
 
     Returns the path of the .fmu written to ``out_dir`` (default name ``<model_dir>-fmi<N>.fmu``).
@@ -298,10 +333,13 @@ def build_fmu(model_dir: Path, fmi_version: int, out_dir: Path, *, filename: str
         if uses_token:
             (src / "instantiation_token.h").write_text(
                 "/* generated by fmus/build.py: must match the modelDescription.xml */\n"
-                f'#define INSTANTIATION_TOKEN "{_instantiation_token(digest)}"\n', encoding="utf-8")
+                f'#define INSTANTIATION_TOKEN "{_instantiation_token(digest)}"\n',
+                encoding="utf-8",
+            )
         if fmi_version == 3:
             (src / "buildDescription.xml").write_text(
-                _build_description(model_identifier, c_files, defines), encoding="utf-8")
+                _build_description(model_identifier, c_files, defines), encoding="utf-8"
+            )
         (root / "modelDescription.xml").write_text(model_description, encoding="utf-8")
         binaries = root / "binaries" / platform_dir(fmi_version)
         binaries.mkdir(parents=True)
@@ -359,8 +397,9 @@ class BuiltinPlant:
         return _hash_files(files, extra=(self.filename,))
 
 
-def c_plant(model_dir: Path, fmi_version: int, map_path: Path, *, filename: str | None = None,
-            description: str = "") -> BuiltinPlant:
+def c_plant(
+    model_dir: Path, fmi_version: int, map_path: Path, *, filename: str | None = None, description: str = ""
+) -> BuiltinPlant:
     """A built-in plant compiled from a Reference-FMUs-style model directory by :func:`build_fmu`."""
     name = filename or f"{Path(model_dir).name}-fmi{fmi_version}.fmu"
     return BuiltinPlant(
@@ -387,22 +426,26 @@ def _build_ocean_disturbance(out_dir: Path) -> Path:
 
 # name -> plant. To add one: BUILTIN_PLANTS["name"] = BuiltinPlant(filename, build_function, sources, map)
 BUILTIN_PLANTS: dict[str, BuiltinPlant] = {
-    "auv5dof-fmi2": c_plant(AUV5DOF_DIR, 2, AUV5DOF_DIR / "auv5dof.map.toml",
-                            description="reference 5-DOF AUV, FMI 2.0 ME + CS"),
-    "auv5dof-fmi3": c_plant(AUV5DOF_DIR, 3, AUV5DOF_DIR / "auv5dof.map.toml",
-                            description="reference 5-DOF AUV, FMI 3.0 ME + CS"),
+    "auv5dof-fmi2": c_plant(
+        AUV5DOF_DIR, 2, AUV5DOF_DIR / "auv5dof.map.toml", description="reference 5-DOF AUV, FMI 2.0 ME + CS"
+    ),
+    "auv5dof-fmi3": c_plant(
+        AUV5DOF_DIR, 3, AUV5DOF_DIR / "auv5dof.map.toml", description="reference 5-DOF AUV, FMI 3.0 ME + CS"
+    ),
     "remus100": BuiltinPlant(  # Python model packaged with pythonfmu (fmus/remus100/README.md)
         filename="remus100.fmu",
         build=_build_remus100,
         sources=(FMUS_DIR / "remus100" / "remus100.py", FMUS_DIR / "remus100" / "build.py"),
         map_path=FMUS_DIR / "remus100" / "remus100.map.toml",
-        description="REMUS-100-class AUV, FMI 2.0 CS (pythonfmu), angles in degrees"),
+        description="REMUS-100-class AUV, FMI 2.0 CS (pythonfmu), angles in degrees",
+    ),
     "ocean-disturbance": BuiltinPlant(  # a disturbance source, not a plant (fmus/disturbances/)
         filename="ocean-disturbance.fmu",
         build=_build_ocean_disturbance,
         sources=(FMUS_DIR / "disturbances", FMUS_DIR / "modelica_export.py", COMMON_DIR),
         map_path=FMUS_DIR / "disturbances" / "OceanDisturbance.mo",  # no interface map: raw outputs
-        description="disturbance FMU (tau_d1, tau_d4, tau_d5 as F_x, M_y, M_z), FMI 2.0 ME + CS (rumoca)"),
+        description="disturbance FMU (tau_d1, tau_d4, tau_d5 as F_x, M_y, M_z), FMI 2.0 ME + CS (rumoca)",
+    ),
 }
 
 
@@ -463,10 +506,19 @@ def ensure_built(name: str, out_dir: Path | None = None) -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
-                        help=f"output directory (default: ${ENV_FMU_DIR} or ~/.cache/auv-cosim/fmus)")
-    parser.add_argument("names", nargs="*", metavar="NAME",
-                        help=f"plants to build (default: all of {', '.join(BUILTIN_PLANTS)})")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help=f"output directory (default: ${ENV_FMU_DIR} or ~/.cache/auv-cosim/fmus)",
+    )
+    parser.add_argument(
+        "names",
+        nargs="*",
+        metavar="NAME",
+        help=f"plants to build (default: all of {', '.join(BUILTIN_PLANTS)})",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -475,8 +527,10 @@ def main(args: argparse.Namespace) -> int:
     names = args.names or list(BUILTIN_PLANTS)
     unknown = [n for n in names if n not in BUILTIN_PLANTS]
     if unknown:
-        print(f"build-fmus: unknown plant(s) {', '.join(unknown)} (valid: {', '.join(BUILTIN_PLANTS)})",
-              file=sys.stderr)
+        print(
+            f"build-fmus: unknown plant(s) {', '.join(unknown)} (valid: {', '.join(BUILTIN_PLANTS)})",
+            file=sys.stderr,
+        )
         return 2
     for name in names:
         try:

@@ -14,15 +14,24 @@ import sys
 # verb path -> (module, help). Modules are imported lazily so `--help` stays fast.
 VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("build-fmus",): ("fmus.build", "compile the reference plant FMUs from their C sources"),
-    ("fmu", "inspect"): ("orchestrator.fmu_cli", "show an FMU's version, interfaces, flags, variables"),
-    ("fmu", "simulate"): ("orchestrator.fmu_cli", "simulate one plant FMU alone, inputs from a CSV"),
-    ("fmu", "check"): ("orchestrator.fmu_check", "can this FMU (with its map) serve as a plant?"),
-    ("run",): ("orchestrator.run_cli", "run a formation scenario"),
-    ("agent",): ("orchestrator.agent_runtime", "run one vehicle's agent process (for --agents external)"),
-    ("report",): ("orchestrator.report", "write figures and an HTML page from run directories"),
-    ("reproduce",): ("orchestrator.reproduce", "run the paper's scenarios and write the report"),
-    ("experiment", "mismatch"): ("orchestrator.experiments", "model mismatch: scaled plants, FOSMO on/off"),
-    ("experiment", "sweep"): ("orchestrator.sweep", "scenarios over a grid of settings, a table of errors"),
+    ("fmu", "inspect"): ("orchestrator.fmi.cli", "show an FMU's version, interfaces, flags, variables"),
+    ("fmu", "simulate"): ("orchestrator.fmi.cli", "simulate one plant FMU alone, inputs from a CSV"),
+    ("fmu", "check"): ("orchestrator.fmi.check", "can this FMU (with its map) serve as a plant?"),
+    ("run",): ("orchestrator.runtime.cli", "run a formation scenario"),
+    ("agent",): (
+        "orchestrator.hosting.agent_process",
+        "run one vehicle's agent process (for --agents external)",
+    ),
+    ("report",): ("orchestrator.analysis.report", "write figures and an HTML page from run directories"),
+    ("reproduce",): ("orchestrator.analysis.reproduce", "run the paper's scenarios and write the report"),
+    ("experiment", "mismatch"): (
+        "orchestrator.analysis.experiments",
+        "model mismatch: scaled plants, FOSMO on/off",
+    ),
+    ("experiment", "sweep"): (
+        "orchestrator.analysis.sweep",
+        "scenarios over a grid of settings, a table of errors",
+    ),
 }
 
 
@@ -50,8 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+    )
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:

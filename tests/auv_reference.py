@@ -38,8 +38,13 @@ class AUVParams:
 
     @property
     def masses(self) -> tuple[float, float, float, float, float]:
-        return (self.M - self.X_udot, self.M - self.Y_vdot, self.M - self.Z_wdot,
-                self.I_yy - self.M_qdot, self.I_zz - self.N_rdot)
+        return (
+            self.M - self.X_udot,
+            self.M - self.Y_vdot,
+            self.M - self.Z_wdot,
+            self.I_yy - self.M_qdot,
+            self.I_zz - self.N_rdot,
+        )
 
 
 def auv_rhs(state, tau, tau_d, p: AUVParams = AUVParams()) -> np.ndarray:
@@ -52,18 +57,20 @@ def auv_rhs(state, tau, tau_d, p: AUVParams = AUVParams()) -> np.ndarray:
     d3 = -p.Z_w - p.Z_ww * abs(w)
     d4 = -p.M_q - p.M_qq * abs(q)
     d5 = -p.N_r - p.N_rr * abs(r)
-    return np.array([
-        u * cos(ps) * cos(th) - v * sin(ps) + w * cos(ps) * sin(th),
-        u * sin(ps) * cos(th) + v * cos(ps) + w * sin(ps) * sin(th),
-        -u * sin(th) + w * cos(th),
-        q,
-        r / cos(th),
-        (m2 * v * r - m3 * w * q - d1 * u + tau_u + tau_d[0]) / m1,
-        (-m1 * u * r - d2 * v + tau_d[1]) / m2,
-        (m1 * u * q - d3 * w + tau_d[2]) / m3,
-        ((m3 - m1) * u * w - d4 * q - p.g4 + tau_q + tau_d[3]) / m4,
-        ((m1 - m2) * u * v - d5 * r + tau_r + tau_d[4]) / m5,
-    ])
+    return np.array(
+        [
+            u * cos(ps) * cos(th) - v * sin(ps) + w * cos(ps) * sin(th),
+            u * sin(ps) * cos(th) + v * cos(ps) + w * sin(ps) * sin(th),
+            -u * sin(th) + w * cos(th),
+            q,
+            r / cos(th),
+            (m2 * v * r - m3 * w * q - d1 * u + tau_u + tau_d[0]) / m1,
+            (-m1 * u * r - d2 * v + tau_d[1]) / m2,
+            (m1 * u * q - d3 * w + tau_d[2]) / m3,
+            ((m3 - m1) * u * w - d4 * q - p.g4 + tau_q + tau_d[3]) / m4,
+            ((m1 - m2) * u * v - d5 * r + tau_r + tau_d[4]) / m5,
+        ]
+    )
 
 
 def rk4_step(state, tau, tau_d, h: float, p: AUVParams = AUVParams(), substeps: int = 1) -> np.ndarray:

@@ -64,13 +64,19 @@ class AUVFmu:
         self._unzip = extract(str(path))
         self.failed = 0  # the worst status an FMI call returned (3 Error, 4 Fatal)
         kind = self.md.coSimulation if interface == "cs" else self.md.modelExchange
-        kwargs = dict(guid=self.md.guid, unzipDirectory=self._unzip, modelIdentifier=kind.modelIdentifier,
-                      instanceName=f"auv-{interface}")
+        kwargs = dict(
+            guid=self.md.guid,
+            unzipDirectory=self._unzip,
+            modelIdentifier=kind.modelIdentifier,
+            instanceName=f"auv-{interface}",
+        )
         if self.fmi3:
             from fmpy.fmi3 import FMU3Model, FMU3Slave
+
             self.fmu = (FMU3Slave if interface == "cs" else FMU3Model)(**kwargs)
         else:
             from fmpy.fmi2 import FMU2Model, FMU2Slave
+
             self.fmu = (FMU2Slave if interface == "cs" else FMU2Model)(**kwargs)
         self.fmu.instantiate()
         if self.fmi3:

@@ -1,4 +1,4 @@
-"""The acoustic channel model (orchestrator/network.py, model = "acoustic"): range- and size-dependent
+"""The acoustic channel model (orchestrator/runtime/network.py, model = "acoustic"): range- and size-dependent
 delay, the half-duplex modem, range-dependent loss reproducible with the seed, "ideal" unchanged, and
 [network] validation."""
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from agents.messages import ReferenceMessage
-from orchestrator.master import run_scenario
-from orchestrator.network import AcousticParams, ChannelParams, Network
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.network import AcousticParams, ChannelParams, Network
+from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick_formation.toml"
@@ -22,14 +22,25 @@ H = 0.01  # step [s]
 
 def msg(src: str, k: int) -> ReferenceMessage:
     return ReferenceMessage(
-        source=src, step=k, t=k * H, position=(k, 0.0, 0.0), velocity=(1.0, 0.0, 0.0),
+        source=src,
+        step=k,
+        t=k * H,
+        position=(k, 0.0, 0.0),
+        velocity=(1.0, 0.0, 0.0),
         role="leader" if src == "L" else "follower",
     )
 
 
 def make(acoustic: AcousticParams, seed: int = 0, loss: float = 0.0) -> Network:
-    return Network(vehicles=NAMES, links=LINKS, rng=np.random.default_rng(seed), leader="L",
-                   default=ChannelParams(1, loss), step_s=H, acoustic=acoustic)
+    return Network(
+        vehicles=NAMES,
+        links=LINKS,
+        rng=np.random.default_rng(seed),
+        leader="L",
+        default=ChannelParams(1, loss),
+        step_s=H,
+        acoustic=acoustic,
+    )
 
 
 def run_steps(net: Network, steps: int, positions: dict, sends: dict[int, list[str]]) -> dict:
@@ -169,18 +180,36 @@ def quick(tmp_path: Path, network: str, stop_time: float = 1.0, name: str = "s.t
     ("network", "key", "valid"),
     [
         ('[network]\nmodel = "radio"\n', "network.model", "valid: ideal, acoustic"),
-        ('[network]\nmodel = "acoustic"\n[network.acoustic]\nbit_rate_bps = -80\n',
-         "network.acoustic.bit_rate_bps", "must be in (0.0, inf)"),
-        ('[network]\nmodel = "acoustic"\n[network.acoustic]\nsound_speed_m_s = 0\n',
-         "network.acoustic.sound_speed_m_s", "must be in (0.0, inf)"),
-        ('[network]\nmodel = "acoustic"\n[network.acoustic]\nheader_bytes = 2.5\n',
-         "network.acoustic.header_bytes", "must be an integer"),
-        ('[network]\nmodel = "acoustic"\n[network.acoustic]\nbusy_policy = "fifo"\n',
-         "network.acoustic.busy_policy", "valid: keep_newest, drop"),
-        ('[network]\nmodel = "acoustic"\n[network.acoustic]\nbitrate = 80\n',
-         "network.acoustic.bitrate", "valid keys: sound_speed_m_s, bit_rate_bps"),
-        ('[network]\n[network.acoustic]\nbit_rate_bps = 80\n',
-         "network.acoustic", 'only valid with network.model = "acoustic"'),
+        (
+            '[network]\nmodel = "acoustic"\n[network.acoustic]\nbit_rate_bps = -80\n',
+            "network.acoustic.bit_rate_bps",
+            "must be in (0.0, inf)",
+        ),
+        (
+            '[network]\nmodel = "acoustic"\n[network.acoustic]\nsound_speed_m_s = 0\n',
+            "network.acoustic.sound_speed_m_s",
+            "must be in (0.0, inf)",
+        ),
+        (
+            '[network]\nmodel = "acoustic"\n[network.acoustic]\nheader_bytes = 2.5\n',
+            "network.acoustic.header_bytes",
+            "must be an integer",
+        ),
+        (
+            '[network]\nmodel = "acoustic"\n[network.acoustic]\nbusy_policy = "fifo"\n',
+            "network.acoustic.busy_policy",
+            "valid: keep_newest, drop",
+        ),
+        (
+            '[network]\nmodel = "acoustic"\n[network.acoustic]\nbitrate = 80\n',
+            "network.acoustic.bitrate",
+            "valid keys: sound_speed_m_s, bit_rate_bps",
+        ),
+        (
+            "[network]\n[network.acoustic]\nbit_rate_bps = 80\n",
+            "network.acoustic",
+            'only valid with network.model = "acoustic"',
+        ),
     ],
 )
 def test_bad_network_values_name_the_key_and_the_valid_range(tmp_path, network, key, valid):
@@ -191,8 +220,9 @@ def test_bad_network_values_name_the_key_and_the_valid_range(tmp_path, network, 
 
 def test_ideal_model_is_bit_identical_to_no_model(tmp_path):
     base = load_scenario(quick(tmp_path, "[network]\ndelay_steps = 1\nloss = 0.0\n", name="a.toml"))
-    ideal = load_scenario(quick(tmp_path, '[network]\nmodel = "ideal"\ndelay_steps = 1\nloss = 0.0\n',
-                                name="b.toml"))
+    ideal = load_scenario(
+        quick(tmp_path, '[network]\nmodel = "ideal"\ndelay_steps = 1\nloss = 0.0\n', name="b.toml")
+    )
     assert base.acoustic is None and ideal.acoustic is None
     run_scenario(base, out_dir=tmp_path / "a")
     run_scenario(ideal, out_dir=tmp_path / "b")

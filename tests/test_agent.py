@@ -24,8 +24,15 @@ def leader_config(**extra) -> dict:
 
 
 def follower_config(name: str, **extra) -> dict:
-    return {"name": name, "role": "follower", "step": H, "neighbours": dict(CHAIN[name]),
-            "leader_weight": 1.0, "offsets": copy.deepcopy(OFFSETS), **extra}
+    return {
+        "name": name,
+        "role": "follower",
+        "step": H,
+        "neighbours": dict(CHAIN[name]),
+        "leader_weight": 1.0,
+        "offsets": copy.deepcopy(OFFSETS),
+        **extra,
+    }
 
 
 def run_formation(trigger: dict, seconds: float):
@@ -33,8 +40,12 @@ def run_formation(trigger: dict, seconds: float):
     agents = {"L": make_agent(leader_config())}
     for n in OFFSETS:
         agents[n] = make_agent(follower_config(n, trigger=trigger))
-    state = {"L": [0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0], "F1": [-2, 5, 0, 0, 0, 1.0, 0, 0, 0, 0],
-             "F2": [-4, 1, 0, 0, 0, 1.0, 0, 0, 0, 0], "F3": [-3, -9, 0, 0, 0, 1.0, 0, 0, 0, 0]}
+    state = {
+        "L": [0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0],
+        "F1": [-2, 5, 0, 0, 0, 1.0, 0, 0, 0, 0],
+        "F2": [-4, 1, 0, 0, 0, 1.0, 0, 0, 0, 0],
+        "F3": [-3, -9, 0, 0, 0, 1.0, 0, 0, 0, 0],
+    }
     state = {n: np.array(s, dtype=float) for n, s in state.items()}
     links = {frozenset(("L", n)) for n in OFFSETS} | {frozenset(("F1", "F2")), frozenset(("F2", "F3"))}
     pending: list[ReferenceMessage] = []
@@ -82,8 +93,9 @@ def test_diagnostics_follow_the_names():
     assert {"ud", "qd", "rd"} <= set(agent.diagnostic_names)
     m = Measurement(1.0, 2.0, 3.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
     for k in range(3):  # the leader's broadcast of step k - 1 arrives at step k
-        lead = ReferenceMessage("L", k - 1, (k - 1) * H, (4.0 + (k - 1) * H, 2.0, 3.0), (1.0, 0.0, 0.0), 0.0,
-                                "leader")
+        lead = ReferenceMessage(
+            "L", k - 1, (k - 1) * H, (4.0 + (k - 1) * H, 2.0, 3.0), (1.0, 0.0, 0.0), 0.0, "leader"
+        )
         agent.step(k, k * H, m, [lead] if k else [])
     d = dict(zip(agent.diagnostic_names, agent.diagnostics(), strict=True))
     assert len(agent.diagnostics()) == len(agent.diagnostic_names)
@@ -138,21 +150,26 @@ def test_reset_replays_bit_for_bit():
     assert go() == first
 
 
-@pytest.mark.parametrize(("mutate", "words"), [
-    (lambda c: c.update(role="wingman"), ["'role'", "'wingman'", "leader, follower"]),
-    (lambda c: c.pop("step"), ["'step'", "required"]),
-    (lambda c: c.update(step=-0.01), ["'step'", "-0.01", "> 0"]),
-    (lambda c: c.update(trajectory={"type": "line"}), ["unknown key(s) ['trajectory']", "leader role"]),
-    (lambda c: c.update(trigger={"type": "often"}), ["trigger", "'often'", "periodic, static, dynamic"]),
-    (lambda c: c["offsets"].pop("F3"), ["'offsets.F3' is missing", "F1, F2"]),
-    (lambda c: c.update(leader_weight="high"), ["'leader_weight'", "'high'"]),
-    (lambda c: c["neighbours"].update(F1=-1.0), ["'neighbours.F1'", "-1.0", ">= 0"]),
-    (lambda c: c.update(consensus={"k_ij": 1.0, "gain": 2}), ["consensus.gain", "consensus.k_ij"]),
-    (lambda c: c.update(consensus={"hold": "linear"}), ["'consensus.hold'", "'linear'", "zero_order"]),
-    (lambda c: c.update(consensus={"initial_reference": "leader"}), ["initial_reference", "'leader'",
-                                                                     "own_position"]),
-    (lambda c: c.update(tracking={"method": "pid"}), ["tracking", "'pid'", "fosmo-fotsmc"]),
-])
+@pytest.mark.parametrize(
+    ("mutate", "words"),
+    [
+        (lambda c: c.update(role="wingman"), ["'role'", "'wingman'", "leader, follower"]),
+        (lambda c: c.pop("step"), ["'step'", "required"]),
+        (lambda c: c.update(step=-0.01), ["'step'", "-0.01", "> 0"]),
+        (lambda c: c.update(trajectory={"type": "line"}), ["unknown key(s) ['trajectory']", "leader role"]),
+        (lambda c: c.update(trigger={"type": "often"}), ["trigger", "'often'", "periodic, static, dynamic"]),
+        (lambda c: c["offsets"].pop("F3"), ["'offsets.F3' is missing", "F1, F2"]),
+        (lambda c: c.update(leader_weight="high"), ["'leader_weight'", "'high'"]),
+        (lambda c: c["neighbours"].update(F1=-1.0), ["'neighbours.F1'", "-1.0", ">= 0"]),
+        (lambda c: c.update(consensus={"k_ij": 1.0, "gain": 2}), ["consensus.gain", "consensus.k_ij"]),
+        (lambda c: c.update(consensus={"hold": "linear"}), ["'consensus.hold'", "'linear'", "zero_order"]),
+        (
+            lambda c: c.update(consensus={"initial_reference": "leader"}),
+            ["initial_reference", "'leader'", "own_position"],
+        ),
+        (lambda c: c.update(tracking={"method": "pid"}), ["tracking", "'pid'", "fosmo-fotsmc"]),
+    ],
+)
 def test_follower_config_errors_name_key_and_value(mutate, words):
     config = follower_config("F2")
     mutate(config)

@@ -21,8 +21,9 @@ def test_agents_import_neither_zenoh_nor_fmpy():
         "print(','.join(bad))\n"
     )
     root = Path(agents.__file__).resolve().parents[1]
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
-                         timeout=120, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=120, check=True
+    )
     assert out.stdout.strip() == "", f"agents/ pulls in: {out.stdout.strip()}"
 
 
@@ -46,5 +47,5 @@ def test_no_module_of_agents_imports_zenoh_or_fmpy_anywhere():
     offenders = {f.name: sorted(r & banned) for f in files if (r := _imported_roots(f)) & banned}
     assert offenders == {}
     # the scan sees lazy imports: the orchestrator's transport imports zenoh inside functions
-    transport = Path(agents.__file__).resolve().parents[1] / "orchestrator" / "transport.py"
+    transport = Path(agents.__file__).resolve().parents[1] / "orchestrator" / "hosting" / "zenoh_hosts.py"
     assert "zenoh" in _imported_roots(transport)

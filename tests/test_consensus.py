@@ -28,14 +28,35 @@ def desired(traj, t: float, d) -> tuple[float, float, float]:
 class Swarm:
     """Followers' consensus generators and a leader on ``traj``, over links with a one-step delay."""
 
-    def __init__(self, traj, *, neighbours=CHAIN, leader_links=("F1", "F2", "F3"), trigger=None,
-                 hold="zero_order", own="held", k_ij=1.0, k_i0=1.0, max_correction_speed=None):
+    def __init__(
+        self,
+        traj,
+        *,
+        neighbours=CHAIN,
+        leader_links=("F1", "F2", "F3"),
+        trigger=None,
+        hold="zero_order",
+        own="held",
+        k_ij=1.0,
+        k_i0=1.0,
+        max_correction_speed=None,
+    ):
         self.traj = traj
-        self.gens = {n: ConsensusGenerator(n, H, neighbours=neighbours[n],
-                                           leader_weight=1.0 if n in leader_links else 0.0,
-                                           offsets=OFFSETS, hold=hold, own=own, k_ij=k_ij, k_i0=k_i0,
-                                           max_correction_speed=max_correction_speed)
-                     for n in OFFSETS}
+        self.gens = {
+            n: ConsensusGenerator(
+                n,
+                H,
+                neighbours=neighbours[n],
+                leader_weight=1.0 if n in leader_links else 0.0,
+                offsets=OFFSETS,
+                hold=hold,
+                own=own,
+                k_ij=k_ij,
+                k_i0=k_i0,
+                max_correction_speed=max_correction_speed,
+            )
+            for n in OFFSETS
+        }
         self.speed = {n: 0.0 for n in OFFSETS}  # |eta_ri_dot| at the last step [m/s]
         self.triggers = {n: make_trigger(trigger or {"type": "periodic"}) for n in OFFSETS}
         self.links = {frozenset((a, b)) for a, nb in neighbours.items() for b in nb}
@@ -48,8 +69,9 @@ class Swarm:
         for x, y in ((a, b), (b, a)):
             if x in self.gens:
                 g = self.gens[x]
-                g.set_topology({n: w for n, w in g.neighbours.items() if n != y},
-                               0.0 if y == "L" else g.leader_weight)
+                g.set_topology(
+                    {n: w for n, w in g.neighbours.items() if n != y}, 0.0 if y == "L" else g.leader_weight
+                )
 
     def restore(self, a: str, b: str) -> None:
         self.links.add(frozenset((a, b)))
@@ -117,8 +139,9 @@ def test_single_follower_converges_at_the_rate_k_i0():
     # sign and gain check: on a straight line the deviation decays as exp(-k_i0 t) (Eq. 40)
     line = make_trajectory({"type": "line", "velocity": [1.0, 0.0, 0.0]})
     k_i0 = 0.8
-    gen = ConsensusGenerator("F2", H, neighbours={}, leader_weight=1.0, offsets=OFFSETS, k_i0=k_i0,
-                             own="current")
+    gen = ConsensusGenerator(
+        "F2", H, neighbours={}, leader_weight=1.0, offsets=OFFSETS, k_i0=k_i0, own="current"
+    )
     trig = make_trigger({"type": "periodic"})
     pending: list[ReferenceMessage] = []
     devs = []

@@ -25,8 +25,9 @@ def controller(kind: str, limits=LIMITS, fractional_method: str = "soe", **chang
     params = load_method(CONTROLLER_METHODS[kind])["controller"]
     params.pop("type")
     params.update(changes)
-    return make_controller(kind, params, NominalModel(), H, limits,
-                           operator_factory=default_operator_factory(fractional_method))
+    return make_controller(
+        kind, params, NominalModel(), H, limits, operator_factory=default_operator_factory(fractional_method)
+    )
 
 
 def run_velocity_loop(ctl, U_d, T: float, tau_d=(0.0,) * 5, known_disturbance: bool = True):
@@ -50,7 +51,7 @@ def run_velocity_loop(ctl, U_d, T: float, tau_d=(0.0,) * 5, known_disturbance: b
 @pytest.mark.parametrize("kind", ["fotsmc", "smc", "tsmc"])
 def test_velocity_demand_is_tracked_with_known_disturbance(kind):
     Ue, taus = run_velocity_loop(controller(kind), (1.5, 0.0, 0.05), 15.0, tau_d=(5.0, 0, 0, 2.0, -1.5))
-    late = np.abs(Ue[int(8.0 / H):])
+    late = np.abs(Ue[int(8.0 / H) :])
     assert late.max(axis=0) == pytest.approx(0.0, abs=CHATTER_BAND[kind]), late.max(axis=0)
     assert late.mean(axis=0) == pytest.approx(0.0, abs=CHATTER_BAND[kind] / 2), late.mean(axis=0)
     assert np.all(np.abs(taus) <= np.array(LIMITS))
@@ -60,9 +61,10 @@ def test_velocity_demand_is_tracked_with_known_disturbance(kind):
 def test_unknown_constant_disturbance_is_rejected(kind):
     """Without the observer, the integral (SMC) or fractional-integral (FOTSMC) surface still removes
     a constant disturbance."""
-    Ue, _ = run_velocity_loop(controller(kind), (1.5, 0.0, 0.05), 30.0, tau_d=(5.0, 0, 0, 2.0, -1.5),
-                              known_disturbance=False)
-    late = np.abs(Ue[int(25.0 / H):])
+    Ue, _ = run_velocity_loop(
+        controller(kind), (1.5, 0.0, 0.05), 30.0, tau_d=(5.0, 0, 0, 2.0, -1.5), known_disturbance=False
+    )
+    late = np.abs(Ue[int(25.0 / H) :])
     assert late.max(axis=0) == pytest.approx(0.0, abs=max(0.03, CHATTER_BAND[kind])), late.max(axis=0)
     assert late.mean(axis=0) == pytest.approx(0.0, abs=max(0.03, CHATTER_BAND[kind] / 2)), late.mean(axis=0)
 
@@ -86,8 +88,9 @@ def test_zero_velocity_error_is_finite(kind):
     ctl = controller(kind)
     model = NominalModel()
     for _ in range(5):
-        tau = ctl.update((1.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0), model.H(1.0, 0, 0, 0, 0),
-                         (0.0, 0.0, 0.0))
+        tau = ctl.update(
+            (1.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0), model.H(1.0, 0, 0, 0, 0), (0.0, 0.0, 0.0)
+        )
         assert all(math.isfinite(x) for x in tau)
     # at zero error only the feed-forward -m (H + Delta_hat) remains: tau_u = d1(1 m/s) * 1 m/s
     assert tau[0] == pytest.approx(8.105 + 3.9, rel=1e-9)
@@ -119,7 +122,7 @@ def test_fotsmc_initial_value_readings():
         runs[reading] = (list(ctl.sigma), taus[-1])
     t = 100 * H
     kU, om, n = 1.5, 0.7, -0.5
-    g0 = c ** om
+    g0 = c**om
     rl_sigma = c + kU * g0 * t ** (-n) / math.gamma(1.0 - n)  # I^0.5 of a constant
     assert runs["rl"][0][0] == pytest.approx(rl_sigma, rel=0.02)
     assert runs["caputo"][0] == pytest.approx([c, c, c], abs=1e-12)
@@ -127,18 +130,22 @@ def test_fotsmc_initial_value_readings():
     m = NominalModel().masses
     singular = g0 * t ** (-(n + 1.0)) / math.gamma(-n)
     for i in range(3):
-        assert runs["caputo-derivative"][1][i] - runs["rl"][1][i] == pytest.approx(m[i] * kU * singular,
-                                                                                   rel=1e-9)
+        assert runs["caputo-derivative"][1][i] - runs["rl"][1][i] == pytest.approx(
+            m[i] * kU * singular, rel=1e-9
+        )
     with pytest.raises(ValueError, match="'initial_value' = 'abc'"):
         controller("fotsmc", initial_value="abc")
 
 
-@pytest.mark.parametrize("kind, changes, fragment", [
-    ("fotsmc", {"n": 0.5}, "'n[0]' = 0.5"),
-    ("fotsmc", {"beta": 1.0}, "'beta[0]' = 1.0"),
-    ("tsmc", {"K1": [1, 2]}, "'K1'"),
-    ("smc", {"omega": 0.7}, "unknown key(s) ['omega']"),
-])
+@pytest.mark.parametrize(
+    "kind, changes, fragment",
+    [
+        ("fotsmc", {"n": 0.5}, "'n[0]' = 0.5"),
+        ("fotsmc", {"beta": 1.0}, "'beta[0]' = 1.0"),
+        ("tsmc", {"K1": [1, 2]}, "'K1'"),
+        ("smc", {"omega": 0.7}, "unknown key(s) ['omega']"),
+    ],
+)
 def test_controller_config_errors(kind, changes, fragment):
     params = load_method(CONTROLLER_METHODS[kind])["controller"]
     params.pop("type")

@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 from agents.messages import Measurement, StepReply, StepRequest
-from orchestrator import transport as tp
-from orchestrator.hosting import AgentFailure, InProcessHost
+from orchestrator.hosting import zenoh_hosts as tp
+from orchestrator.hosting.host import AgentFailure, InProcessHost
 from tests.test_transport import agent_children, live_pids, same_bits
 
 pytestmark = pytest.mark.multiprocess
@@ -31,14 +31,14 @@ CASE2 = ROOT / "scenarios" / "paper" / "case2_event.toml"
 
 def case2(stop_time: float):
     """The paper's case 2 (4 vehicles, event-triggered), cut to ``stop_time`` [s]."""
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     sc = load_scenario(CASE2)
     return dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, stop_time=stop_time))
 
 
 def with_event(sc, time_s: float, kind: str, policy: str, **data):
-    from orchestrator.scenario import Event
+    from orchestrator.runtime.scenario import Event
 
     step = math.ceil(time_s / sc.simulation.step - 1e-9)
     ev = Event(time=time_s, step=step, kind=kind, data=data, index=len(sc.events))
@@ -51,14 +51,17 @@ def requests_for(sc, k: int, last: dict[str, StepReply]) -> dict[str, StepReques
     sent = sorted((m for r in last.values() for m in r.outbox), key=lambda m: (m.source, m.step))
     out = {}
     for v in sc.vehicles:
-        s = {n: float(v.initial_state.get(n, 0.0)) for n in ("x", "y", "z", "theta", "psi", "u", "v", "w",
-                                                            "q", "r")}
+        s = {
+            n: float(v.initial_state.get(n, 0.0))
+            for n in ("x", "y", "z", "theta", "psi", "u", "v", "w", "q", "r")
+        }
         s["x"] += k * h * math.cos(s["psi"])
         s["y"] += k * h * math.sin(s["psi"])
         s["u"] = 1.0
         s["psi"] += 0.001 * k
-        out[v.name] = StepRequest(k, k * h, Measurement(*s.values()),
-                                  tuple(m for m in sent if m.source != v.name))
+        out[v.name] = StepRequest(
+            k, k * h, Measurement(*s.values()), tuple(m for m in sent if m.source != v.name)
+        )
     return out
 
 
@@ -90,7 +93,7 @@ def test_process_host_replies_are_bit_identical_to_in_process_with_real_agents()
 
 
 def _run(sc, agents: str, out: Path, **kw):
-    from orchestrator.master import run_scenario
+    from orchestrator.runtime.master import run_scenario
 
     return run_scenario(sc, agents=agents, out_dir=out, **kw)
 
@@ -104,8 +107,9 @@ def test_master_formation_in_processes_matches_in_process_bit_for_bit(tmp_path):
     assert a.step == b.step == sc.simulation.steps
     ts_a = (tmp_path / "inprocess" / "timeseries.csv").read_bytes()
     assert ts_a == (tmp_path / "processes" / "timeseries.csv").read_bytes()
-    assert (tmp_path / "inprocess" / "messages.csv").read_bytes() == \
-        (tmp_path / "processes" / "messages.csv").read_bytes()
+    assert (tmp_path / "inprocess" / "messages.csv").read_bytes() == (
+        tmp_path / "processes" / "messages.csv"
+    ).read_bytes()
     assert a.summary["network"]["sent"] > 0
     assert agent_children() == []
 
@@ -140,8 +144,14 @@ def _start_cli_agent(name: str, endpoint: str, log_path: Path) -> subprocess.Pop
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     logf = open(log_path, "wb")  # handed to the child, closed below
     try:
-        return subprocess.Popen([exe, "agent", "--vehicle", name, "--connect", endpoint, "--wait", "120"],
-                                stdin=subprocess.DEVNULL, stdout=logf, stderr=logf, env=env, cwd=ROOT)
+        return subprocess.Popen(
+            [exe, "agent", "--vehicle", name, "--connect", endpoint, "--wait", "120"],
+            stdin=subprocess.DEVNULL,
+            stdout=logf,
+            stderr=logf,
+            env=env,
+            cwd=ROOT,
+        )
     finally:
         logf.close()
 
@@ -155,9 +165,17 @@ def test_external_mode_with_agents_started_by_hand(tmp_path):
     procs = {n: _start_cli_agent(n, endpoint, tmp_path / f"{n}.log") for n in sc.names}  # before the router
     try:
         result: dict = {}
-        runner = threading.Thread(target=lambda: result.update(
-            r=_run(sc, "external", tmp_path / "external", endpoint=endpoint,
-                   host_options={"startup_timeout_s": 120.0})))
+        runner = threading.Thread(
+            target=lambda: result.update(
+                r=_run(
+                    sc,
+                    "external",
+                    tmp_path / "external",
+                    endpoint=endpoint,
+                    host_options={"startup_timeout_s": 120.0},
+                )
+            )
+        )
         runner.start()
         runner.join(timeout=400)
         assert not runner.is_alive()
@@ -165,8 +183,9 @@ def test_external_mode_with_agents_started_by_hand(tmp_path):
         assert res.completed, res.stopped_reason
         for name, proc in procs.items():  # every agent got STOP and exited by itself
             assert proc.wait(timeout=30) == 0, (tmp_path / f"{name}.log").read_text()
-        assert (tmp_path / "external" / "timeseries.csv").read_bytes() == \
-            (tmp_path / "inprocess" / "timeseries.csv").read_bytes()
+        assert (tmp_path / "external" / "timeseries.csv").read_bytes() == (
+            tmp_path / "inprocess" / "timeseries.csv"
+        ).read_bytes()
         assert ref.completed
     finally:
         for proc in procs.values():
@@ -219,9 +238,9 @@ def test_external_host_kill_and_unknown_vehicle(tmp_path):
 
 CTRL_C_CHILD = """
 import dataclasses, sys
-from orchestrator.master import run_scenario
-from orchestrator.scenario import load_scenario
-from orchestrator.transport import ProcessHost
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import load_scenario
+from orchestrator.hosting.zenoh_hosts import ProcessHost
 
 sc = load_scenario(sys.argv[1])
 host = ProcessHost()
@@ -244,8 +263,13 @@ def test_ctrl_c_stops_cleanly_with_partial_results_and_no_orphans(tmp_path):
     import signal
 
     out = tmp_path / "run"
-    child = subprocess.Popen([sys.executable, "-c", CTRL_C_CHILD, str(CASE2), str(out)], cwd=ROOT,
-                             stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    child = subprocess.Popen(
+        [sys.executable, "-c", CTRL_C_CHILD, str(CASE2), str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
     try:
         line = child.stdout.readline()  # the agents are up and 50 steps are done
         assert line.startswith("PIDS"), line

@@ -8,20 +8,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.master import open_disturbance_fmus, run_scenario
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator.runtime.master import open_disturbance_fmus, run_scenario
+from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick_formation.toml"
 OCEAN_CASE2 = REPO / "scenarios" / "beyond" / "case2_ocean_fmu.toml"
-QUICK_DIST = '''[disturbances.all]
+QUICK_DIST = """[disturbances.all]
 tau_d1 = "13*sin(0.3*t) - cos(0.5*t)"   # N
 tau_d5 = "12*sin(0.5*t) - cos(0.3*t)"   # N m
-'''
+"""
 STOP = 2.0  # s
 H = 0.01  # s
 
-FMU_DIST = '''[disturbances.all]
+FMU_DIST = """[disturbances.all]
 fmu = "ocean-disturbance"
 outputs = { tau_d1 = "F_x", tau_d5 = "M_z" }
 tau_d2 = "2*sin(0.1*t)"
@@ -32,7 +32,7 @@ outputs = { tau_d1 = "F_x" }
 scale = { tau_d1 = 0.5 }
 parameters = { ax1 = 20.0 }
 tau_d4 = "1.5"
-'''
+"""
 
 
 def scenario_file(tmp_path: Path, disturbances: str, name: str = "s.toml") -> Path:
@@ -164,7 +164,7 @@ def test_runs_are_bit_identical(fmu_run, tmp_path):
 
 
 def test_load_errors_name_key_value_and_valid(tmp_path):
-    bad = '''[disturbances.all]
+    bad = """[disturbances.all]
 fmu = "ocean-disturbanc"
 output = { tau_d1 = "F_x" }
 
@@ -179,7 +179,7 @@ outputs = { tau_d1 = "F_x" }
 tau_d1 = "sin(t)"
 parameters = { ax1 = "x" }
 interface = "co-sim"
-'''
+"""
     with pytest.raises(ScenarioError) as info:
         load_scenario(scenario_file(tmp_path, bad))
     problems = info.value.problems
@@ -204,18 +204,22 @@ interface = "co-sim"
 
 
 def test_open_errors_name_the_output_and_the_valid_ones(tmp_path):
-    bad = '''[disturbances.all]
+    bad = """[disturbances.all]
 fmu = "ocean-disturbance"
 outputs = { tau_d1 = "F_xx", tau_d4 = "ax1", tau_d5 = "M_z" }
-'''
+"""
     scenario = load_scenario(scenario_file(tmp_path, bad))  # names cannot be checked before opening
     with pytest.raises(ScenarioError) as info:
         open_disturbance_fmus(scenario)
     text = str(info.value)
-    assert "disturbances.all.outputs.tau_d1 = 'F_xx': no such variable in ocean-disturbance.fmu; " \
+    assert (
+        "disturbances.all.outputs.tau_d1 = 'F_xx': no such variable in ocean-disturbance.fmu; "
         "did you mean F_x" in text
-    assert "disturbances.all.outputs.tau_d4 = 'ax1': is not an output of ocean-disturbance.fmu " \
+    )
+    assert (
+        "disturbances.all.outputs.tau_d4 = 'ax1': is not an output of ocean-disturbance.fmu "
         "(causality parameter)" in text
+    )
     assert "valid outputs: F_x, M_y, M_z" in text
     assert "tau_d5" not in text
     result = run_scenario(scenario, agents="inprocess", out_dir=tmp_path / "run")  # the run says why

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.events import EventSchedule, topology_event
-from orchestrator.network import Network
-from orchestrator.scenario import Event, Link
+from orchestrator.runtime.events import EventSchedule, topology_event
+from orchestrator.runtime.network import Network
+from orchestrator.runtime.scenario import Event, Link
 
 NAMES = ("L", "F1", "F2", "F3")
 LINKS = (
@@ -107,7 +107,7 @@ def test_set_parameter_on_agent_becomes_an_agent_event():
     [(120.0, 0.01, 12000), (0.3, 0.1, 3), (0.005, 0.01, 1), (0.0, 0.01, 0), (1.0000001, 0.01, 101)],
 )
 def test_event_lands_on_first_step_at_or_after_its_time(tmp_path, time, h, step):
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     f = tmp_path / "s.toml"
     f.write_text(f"""

@@ -9,9 +9,15 @@ import pytest
 
 from agents.messages import Measurement, Reference
 from agents.tracking import make_tracker
+from orchestrator.analysis.experiments import (
+    DAMPING_TERMS,
+    MASS_TERMS,
+    make_cases,
+    on_path_state,
+    run_mismatch,
+)
+from orchestrator.analysis.report import load_run
 from orchestrator.cli import main as cli
-from orchestrator.experiments import DAMPING_TERMS, MASS_TERMS, make_cases, on_path_state, run_mismatch
-from orchestrator.report import load_run
 
 M_NOMINAL = 33.68  # kg (Appendix A, the reference FMU's start value)
 X_U_NOMINAL = -8.105  # kg/s

@@ -2,7 +2,7 @@
 
 Dahlquist x' = -k x (closed form x0 exp(-k t)) and a BouncingBall with a state event (closed form
 between bounces), each as two FMI 1.0 archives (ME, CS), stepped by FMPy and by
-orchestrator.plant.open_fmu; once-per-process isolation and the FMU's log on a doStep error.
+orchestrator.fmi.plant.open_fmu; once-per-process isolation and the FMU's log on a doStep error.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.plant import FMUStepError, inspect_fmu, open_fmu
+from orchestrator.fmi.plant import FMUStepError, inspect_fmu, open_fmu
 from tests.fixtures.fmi1.build import build_fmi1_fmu
 
 H = 0.1  # communication step [s]
@@ -136,7 +136,7 @@ def test_once_per_process_flag_is_honoured(fmi1_fmus: dict[str, Path]) -> None:
 
 @pytest.mark.multiprocess
 def test_once_per_process_fmu_runs_isolated(fmi1_fmus: dict[str, Path]) -> None:
-    from orchestrator.plant_process import IsolatedPlant
+    from orchestrator.fmi.isolated import IsolatedPlant
 
     k = 0.5
     with open_fmu(fmi1_fmus["Dahlquist-cs-once"], step=H, parameters={"k": k}) as p:

@@ -64,8 +64,11 @@ def test_sources_recompile_into_a_working_binary(auv_fmu2, auv_fmu3, tmp_path: P
             c_files = config.sourceFileSets[0].sourceFiles
             defines = [f"-D{d.name}={d.value}" for d in config.sourceFileSets[0].preprocessorDefinitions]
         so = root / "rebuilt.so"
-        subprocess.run([cc, "-shared", "-fPIC", "-O2", *defines, "-o", str(so), *c_files, "-lm"],
-                       cwd=root / "sources", check=True)
+        subprocess.run(
+            [cc, "-shared", "-fPIC", "-O2", *defines, "-o", str(so), *c_files, "-lm"],
+            cwd=root / "sources",
+            check=True,
+        )
         lib = ctypes.CDLL(str(so))
         get_version = getattr(lib, f"fmi{version[0]}GetVersion")
         get_version.restype = ctypes.c_char_p

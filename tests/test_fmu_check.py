@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import fmu_check
+from orchestrator.fmi import check as fmu_check
 
 ROOT = Path(__file__).resolve().parent.parent
 REMUS_MAP = ROOT / "fmus" / "remus100" / "remus100.map.toml"
@@ -85,8 +85,11 @@ def test_absent_variable_fails_clearly(remus_fmu, tmp_path, capsys):
 
 def test_wrong_causality_fails(remus_fmu, tmp_path):
     bad = tmp_path / "causality.map.toml"
-    bad.write_text(REMUS_MAP.read_text().replace('tau_u = { variable = "auv.thruster.tau_u" }',
-                                                 'tau_u = { variable = "auv.body.u" }'))
+    bad.write_text(
+        REMUS_MAP.read_text().replace(
+            'tau_u = { variable = "auv.thruster.tau_u" }', 'tau_u = { variable = "auv.body.u" }'
+        )
+    )
     items = {i.name: i for i in fmu_check.check_fmu(remus_fmu, bad)}
     detail = items["variables"].detail
     assert items["variables"].status == "FAIL"
@@ -95,8 +98,8 @@ def test_wrong_causality_fails(remus_fmu, tmp_path):
 
 def test_invalid_map_fails_first_item(remus_fmu, tmp_path):
     bad = tmp_path / "incomplete.map.toml"
-    text = REMUS_MAP.read_text().replace('missing = []\n', '')
-    bad.write_text(text.replace('tau_d3 = { variable = "auv.disturbance.tau_d3" }\n', ''))
+    text = REMUS_MAP.read_text().replace("missing = []\n", "")
+    bad.write_text(text.replace('tau_d3 = { variable = "auv.disturbance.tau_d3" }\n', ""))
     items = fmu_check.check_fmu(remus_fmu, bad)
     assert [i.status for i in items] == ["FAIL", "SKIP", "SKIP", "SKIP", "SKIP"]
     assert "tau_d3" in items[0].detail and "missing" in items[0].detail

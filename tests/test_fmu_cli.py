@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.fmu_cli import InputTable
+from orchestrator.fmi.cli import InputTable
 from tests.fixtures import plant_fixtures as _fx
 
 auv_fmus = _fx.auv_fmus  # pytest fixture
@@ -117,8 +117,15 @@ def test_simulate_modelica_export_with_inputs_matches_fmpy(model_fmus, tmp_path,
     from fmpy.util import validate_result
 
     fmu = model_fmus[model]
-    rows = [[0, 0.0, 1.0], [1, 0.0, 1.0], [1, 2.0, 1.0], [2, 2.0, 1.0], [2, 2.0, -1.0], [3, 2.0, -1.0],
-            [4, -1.0, -1.0]]
+    rows = [
+        [0, 0.0, 1.0],
+        [1, 0.0, 1.0],
+        [1, 2.0, 1.0],
+        [2, 2.0, 1.0],
+        [2, 2.0, -1.0],
+        [3, 2.0, -1.0],
+        [4, -1.0, -1.0],
+    ]
     inp = write_inputs(tmp_path / "in.csv", ["u", "w"], rows)
     out = tmp_path / "out.csv"
     args = f"fmu simulate {fmu} --interface {interface} --stop 4 --step 0.01 --input {inp} --output {out}"

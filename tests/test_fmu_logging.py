@@ -14,7 +14,7 @@ import math
 
 import pytest
 
-from orchestrator.plant import FMUStepError, open_fmu
+from orchestrator.fmi.plant import FMUStepError, open_fmu
 from tests.fixtures import plant_fixtures as _fx
 
 model_fmus = _fx.model_fmus  # pytest fixture

@@ -27,11 +27,18 @@ def x0_vector() -> np.ndarray:
 def commands(t: float, s: np.ndarray) -> tuple[list[float], list[float]]:
     """(tau_u, tau_q, tau_r) [N, N m, N m] and tau_d1..5 at time t [s] for the sampled state s."""
     theta_ref, psi_ref = 0.1 * math.sin(0.2 * t), 0.5 * math.sin(0.1 * t)  # [rad]
-    tau = [20.0 + 5.0 * math.sin(0.3 * t),
-           40.0 * (theta_ref - s[3]) - 10.0 * s[8],   # pitch PD [N m]
-           20.0 * (psi_ref - s[4]) - 10.0 * s[9]]     # yaw PD [N m]
-    tau_d = [2.0 * math.sin(0.5 * t), 3.0 * math.cos(0.4 * t), 1.5 * math.sin(0.7 * t),
-             0.5 * math.sin(0.6 * t), 0.4 * math.cos(0.5 * t)]
+    tau = [
+        20.0 + 5.0 * math.sin(0.3 * t),
+        40.0 * (theta_ref - s[3]) - 10.0 * s[8],  # pitch PD [N m]
+        20.0 * (psi_ref - s[4]) - 10.0 * s[9],
+    ]  # yaw PD [N m]
+    tau_d = [
+        2.0 * math.sin(0.5 * t),
+        3.0 * math.cos(0.4 * t),
+        1.5 * math.sin(0.7 * t),
+        0.5 * math.sin(0.6 * t),
+        0.4 * math.cos(0.5 * t),
+    ]
     return tau, tau_d
 
 
@@ -101,8 +108,9 @@ def test_me_through_fmpy_cvode_matches_cs(auv_fmu) -> None:
     start = {"u0": 0.8, "tau_u": 20.0, "tau_r": 2.0, "tau_d2": 1.0}
     names = list(STATE_NAMES)
     kw = dict(start_time=0.0, stop_time=20.0, output_interval=0.1, start_values=start, output=names)
-    me = fmpy.simulate_fmu(str(auv_fmu), fmi_type="ModelExchange", solver="CVode",
-                           relative_tolerance=1e-10, **kw)
+    me = fmpy.simulate_fmu(
+        str(auv_fmu), fmi_type="ModelExchange", solver="CVode", relative_tolerance=1e-10, **kw
+    )
     cs = fmpy.simulate_fmu(str(auv_fmu), fmi_type="CoSimulation", **kw)
     assert np.allclose(me["time"], cs["time"])
     err = max(np.abs(me[n] - cs[n]).max() for n in names)
@@ -120,8 +128,9 @@ def test_derivatives_match_reference_pointwise(auv_driver, auv_fmu) -> None:
             s = rng.uniform(-1.0, 1.0, 10)
             tau, tau_d = rng.uniform(-20, 20, 3), rng.uniform(-5, 5, 5)
             p = dataclasses.replace(AUVParams(), g4=BG_z * W * math.sin(s[3]))
-            np.testing.assert_allclose(me.derivatives(0.0, s, tau, tau_d), auv_rhs(s, tau, tau_d, p),
-                                       rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(
+                me.derivatives(0.0, s, tau, tau_d), auv_rhs(s, tau, tau_d, p), rtol=1e-12, atol=1e-12
+            )
 
 
 def test_start_values_are_appendix_a(auv_fmu) -> None:

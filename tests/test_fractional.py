@@ -141,11 +141,14 @@ def test_reset_replays_bit_for_bit(method):
     assert [op.update(v) for v in f] == first
 
 
-@pytest.mark.parametrize(("kwargs", "words"), [
-    ({"order": 1.5, "h": 0.01}, ["order=1.5", "[-1, 1]"]),
-    ({"order": 0.5, "h": 0.0}, ["h=0.0"]),
-    ({"order": 0.5, "h": 0.01, "method": "fft"}, ["method='fft'", "'gl'", "'soe'"]),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [
+        ({"order": 1.5, "h": 0.01}, ["order=1.5", "[-1, 1]"]),
+        ({"order": 0.5, "h": 0.0}, ["h=0.0"]),
+        ({"order": 0.5, "h": 0.01, "method": "fft"}, ["method='fft'", "'gl'", "'soe'"]),
+    ],
+)
 def test_bad_arguments_name_the_value(kwargs, words):
     with pytest.raises(ValueError) as info:
         FractionalOperator(**kwargs)

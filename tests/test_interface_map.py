@@ -1,4 +1,4 @@
-"""Interface maps (orchestrator/interface_map.py): the TOML on its own, then against a real FMU."""
+"""Interface maps (orchestrator/fmi/interface_map.py): the TOML on its own, then against a real FMU."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
-from orchestrator.interface_map import (
+from orchestrator.common import close_matches
+from orchestrator.fmi.interface_map import (
     Binding,
     InterfaceMapError,
     check_against_model,
-    close_matches,
     load_interface_map,
     parse_interface_map,
 )
@@ -136,7 +136,7 @@ def test_hierarchical_names_close_matches():
 
 
 def test_mworks_map_validates(mworks_fmu):
-    from orchestrator.plant import inspect_fmu
+    from orchestrator.fmi.plant import inspect_fmu
 
     fmu, mp = mworks_fmu
     m = load_interface_map(mp)

@@ -16,8 +16,18 @@ H = 0.01
 def on_reference(ref: Reference, **changes) -> Measurement:
     """A vehicle exactly on the reference point with the reference attitude (plus changes)."""
     theta_r, psi_r, _, _, vp = reference_attitude(ref.velocity, ref.acceleration)
-    values = dict(x=ref.position[0], y=ref.position[1], z=ref.position[2], theta=theta_r, psi=psi_r,
-                  u=vp, v=0.0, w=0.0, q=0.0, r=0.0)
+    values = dict(
+        x=ref.position[0],
+        y=ref.position[1],
+        z=ref.position[2],
+        theta=theta_r,
+        psi=psi_r,
+        u=vp,
+        v=0.0,
+        w=0.0,
+        q=0.0,
+        r=0.0,
+    )
     values.update(changes)
     return Measurement(**values)
 
@@ -30,10 +40,13 @@ def test_reference_attitude_signs_z_down():
     assert vp == pytest.approx(math.sqrt(2.0))
 
 
-@pytest.mark.parametrize("config", [
-    {"type": "figure8_helix"},
-    {"type": "helix", "radius": 15.0, "omega": -0.08, "dive_rate": 0.3},
-])
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"type": "figure8_helix"},
+        {"type": "helix", "radius": 15.0, "omega": -0.08, "dive_rate": 0.3},
+    ],
+)
 def test_reference_rates_match_finite_differences(config):
     traj = make_trajectory(config)
     for t in (3.0, 17.0, 41.0, 95.0):
@@ -99,11 +112,14 @@ def test_desired_rates_are_saturated_and_differentiated():
     assert kin.ud_dot == pytest.approx((u_d2 - u_d) / H)
 
 
-@pytest.mark.parametrize("config", [
-    {"type": "figure8_helix", "amplitude": 30, "omega": 0.1, "dive_rate": 0.2, "origin": [1, 2, 3]},
-    {"type": "line", "velocity": [1.0, 0.5, 0.1]},
-    {"type": "helix", "radius": 10.0, "omega": 0.2},
-])
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"type": "figure8_helix", "amplitude": 30, "omega": 0.1, "dive_rate": 0.2, "origin": [1, 2, 3]},
+        {"type": "line", "velocity": [1.0, 0.5, 0.1]},
+        {"type": "helix", "radius": 10.0, "omega": 0.2},
+    ],
+)
 def test_trajectory_derivatives_are_consistent(config):
     traj = make_trajectory(config)
     d = 1e-5
@@ -125,14 +141,17 @@ def test_case1_path_is_a_figure_eight_helix():
     assert traj.reference(200.0).position[2] == pytest.approx(100.0)  # 0.5 m/s dive, 100 m in 200 s
 
 
-@pytest.mark.parametrize("config, fragment", [
-    ({"type": "spiral"}, "'type' = 'spiral'"),
-    ({"type": "line", "velocity": [0, 0, 0]}, "'velocity'"),
-    ({"type": "line", "speed": 2}, "unknown key(s) ['speed']"),
-    ({"type": "figure8_helix", "amplitude": -1}, "'amplitude' = -1"),
-    ({"type": "figure8_helix", "origin": [0, 0]}, "'origin'"),
-    ({"type": "helix", "omega": "fast"}, "'omega' = 'fast'"),
-])
+@pytest.mark.parametrize(
+    "config, fragment",
+    [
+        ({"type": "spiral"}, "'type' = 'spiral'"),
+        ({"type": "line", "velocity": [0, 0, 0]}, "'velocity'"),
+        ({"type": "line", "speed": 2}, "unknown key(s) ['speed']"),
+        ({"type": "figure8_helix", "amplitude": -1}, "'amplitude' = -1"),
+        ({"type": "figure8_helix", "origin": [0, 0]}, "'origin'"),
+        ({"type": "helix", "omega": "fast"}, "'omega' = 'fast'"),
+    ],
+)
 def test_trajectory_config_errors(config, fragment):
     with pytest.raises(ValueError) as exc:
         make_trajectory(config, where="leader.trajectory")
@@ -197,8 +216,9 @@ def test_kz_term_is_non_positive_in_dV1_for_either_depth_error(dz, theta_e):
     assert term * s <= 0.0
 
 
-@pytest.mark.parametrize("o, o_z, width",
-                         [(1.0, 0.0, 1.0), (0.5, 0.0, 0.5), (1.0, 3.0, 3.0), (2.0, 0.25, 0.25)])
+@pytest.mark.parametrize(
+    "o, o_z, width", [(1.0, 0.0, 1.0), (0.5, 0.0, 0.5), (1.0, 3.0, 3.0), (2.0, 0.25, 0.25)]
+)
 def test_kz_term_width_is_o_z_or_else_o(o, o_z, width):
     """o_z is the k_z term's own smoothing constant (docs/paper-notes.md, rev. 4); 0 means o.
     The k_y term keeps o whatever o_z is."""
@@ -206,8 +226,9 @@ def test_kz_term_width_is_o_z_or_else_o(o, o_z, width):
     meas = on_reference(ref, x=0.7, y=0.4, z=7.0, theta=0.1)
     out = {}
     for k_z, k_y in ((12.0, 2.0), (1e-12, 2.0), (12.0, 1e-12)):
-        kin = KinematicController(KinematicGains(k_z=k_z, k_y=k_y, o=o, o_z=o_z, rate_max=100.0,
-                                                 u_d_max=100.0), H)
+        kin = KinematicController(
+            KinematicGains(k_z=k_z, k_y=k_y, o=o, o_z=o_z, rate_max=100.0, u_d_max=100.0), H
+        )
         out[k_z, k_y] = kin.update(meas, ref)
         z_e, x_e, y_e = kin.z_e, kin.x_e, kin.y_e
     s = math.sin(0.1)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.master import run_scenario
-from orchestrator.scenario import load_scenario
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick_formation.toml"
@@ -156,7 +156,7 @@ def test_ctrl_c_stops_cleanly(tmp_path):
 def test_run_cli_prints_summary_and_rejects_bad_scenarios(tmp_path, capsys):
     import argparse
 
-    from orchestrator import run_cli
+    from orchestrator.runtime import cli as run_cli
 
     parser = argparse.ArgumentParser()
     run_cli.add_arguments(parser)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator import metrics
+from orchestrator.runtime import metrics
 
 
 def test_rmse_mae_of_known_errors():

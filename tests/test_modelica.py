@@ -32,11 +32,14 @@ ETA0, NU0 = (0.0, 0.0, 1.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.0, 0.0)
 
 def wrapper_inputs(t: float, s: np.ndarray) -> tuple[list[float], list[float]]:
     theta_ref, psi_ref = 0.1 * math.sin(0.2 * t), 0.5 * math.sin(0.1 * t)
-    tau = [20 + 5 * math.sin(0.3 * t),
-           40 * (theta_ref - s[3]) - 10 * s[8],
-           20 * (psi_ref - s[4]) - 10 * s[9]]
-    tau_d = [2 * math.sin(0.5 * t), 3 * math.cos(0.4 * t), 1.5 * math.sin(0.7 * t),
-             0.5 * math.sin(0.6 * t), 0.4 * math.cos(0.5 * t)]
+    tau = [20 + 5 * math.sin(0.3 * t), 40 * (theta_ref - s[3]) - 10 * s[8], 20 * (psi_ref - s[4]) - 10 * s[9]]
+    tau_d = [
+        2 * math.sin(0.5 * t),
+        3 * math.cos(0.4 * t),
+        1.5 * math.sin(0.7 * t),
+        0.5 * math.sin(0.6 * t),
+        0.4 * math.cos(0.5 * t),
+    ]
     return tau, tau_d
 
 
@@ -56,11 +59,13 @@ def simulate_c_me(driver, fmu: Path, t_eval: np.ndarray, start: dict[str, float]
 
     init = {f"{n}0": v for n, v in zip(STATE_NAMES, ETA0 + NU0, strict=True)}
     with driver(fmu, "me", {**init, **start}) as me:
+
         def rhs(t: float, s: np.ndarray) -> np.ndarray:
             return me.derivatives(t, s, *wrapper_inputs(t, s))
 
-        sol = solve_ivp(rhs, (0.0, T_END), me.outputs(), method="DOP853", t_eval=t_eval,
-                        rtol=1e-10, atol=1e-12)
+        sol = solve_ivp(
+            rhs, (0.0, T_END), me.outputs(), method="DOP853", t_eval=t_eval, rtol=1e-10, atol=1e-12
+        )
     assert sol.success, sol.message
     return sol.y.T
 
@@ -90,8 +95,12 @@ def test_modelica_map_names_exist_in_the_model() -> None:
     model = rumoca.Session().load(str(MO_FILE), model="AUV5DOF.AUV5DOF")
     dims = {v.name: v.dims for v in [*model.inputs, *model.states, *model.parameters]}
     data = tomllib.loads((MODELICA_DIR / "modelica.map.toml").read_text())
-    bindings = [b for sec in ("measurement", "command", "disturbance", "initial", "parameters")
-                for key, b in data[sec].items() if key != "missing"]
+    bindings = [
+        b
+        for sec in ("measurement", "command", "disturbance", "initial", "parameters")
+        for key, b in data[sec].items()
+        if key != "missing"
+    ]
     assert len(bindings) == 10 + 3 + 5 + 10 + 3
     for b in bindings:
         m = re.fullmatch(r"(\w+)(?:\[(\d+)\])?", b["variable"])

@@ -17,7 +17,7 @@ import pytest
 
 from agents.messages import Command
 from fmus.build import AUV5DOF_DIR
-from orchestrator.plant import open_fmu, open_plant
+from orchestrator.fmi.plant import open_fmu, open_plant
 
 pytest.importorskip("rumoca")
 from fmus.modelica_export import ModelicaExportError, export_modelica_fmu
@@ -39,8 +39,11 @@ def out_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     [
         (MODELICA_DIR / "BouncingBall.mo", "BouncingBall", "unsupported-feature:events"),
         (MODELICA_DIR / "Stair.mo", "Stair", "unsupported-feature:events"),
-        (AUV5DOF_DIR / "modelica" / "AUV5DOF.mo", "AUV5DOF.AUV5DOF",
-         "unsupported-feature:residual_equations"),
+        (
+            AUV5DOF_DIR / "modelica" / "AUV5DOF.mo",
+            "AUV5DOF.AUV5DOF",
+            "unsupported-feature:residual_equations",
+        ),
     ],
 )
 def test_unsupported_models_are_refused_with_rumocas_reason(out_dir, mo, model, feature):
@@ -122,16 +125,30 @@ def closed_loop(fmu: Path, map_path: Path, interface: str) -> np.ndarray:
     """60 s of the AUV with held inputs: pitch/yaw PD closed on the sampled state, a surge force
     and disturbances as functions of time; returns the canonical measurement at every step."""
     rows = []
-    with open_plant(fmu, map_path, name="auv1", step=H, interface=interface,
-                    initial_state={"u": 1.0, "z": 1.0}, parameters={"mass": 35.0}) as p:
+    with open_plant(
+        fmu,
+        map_path,
+        name="auv1",
+        step=H,
+        interface=interface,
+        initial_state={"u": 1.0, "z": 1.0},
+        parameters={"mass": 35.0},
+    ) as p:
         for k in range(round(T_END / H)):
             t = k * H
             m = p.measure()
-            tau = Command(20.0 + 5.0 * math.sin(0.3 * t),
-                          40.0 * (0.1 * math.sin(0.2 * t) - m[3]) - 10.0 * m[8],
-                          20.0 * (0.5 * math.sin(0.1 * t) - m[4]) - 10.0 * m[9])
-            tau_d = (2 * math.sin(0.5 * t), 3 * math.cos(0.4 * t), 1.5 * math.sin(0.7 * t),
-                     0.5 * math.sin(0.6 * t), 0.4 * math.cos(0.5 * t))
+            tau = Command(
+                20.0 + 5.0 * math.sin(0.3 * t),
+                40.0 * (0.1 * math.sin(0.2 * t) - m[3]) - 10.0 * m[8],
+                20.0 * (0.5 * math.sin(0.1 * t) - m[4]) - 10.0 * m[9],
+            )
+            tau_d = (
+                2 * math.sin(0.5 * t),
+                3 * math.cos(0.4 * t),
+                1.5 * math.sin(0.7 * t),
+                0.5 * math.sin(0.6 * t),
+                0.4 * math.cos(0.5 * t),
+            )
             p.step(t, H, tau, tau_d)
             rows.append(p.measure())
     return np.array(rows)
@@ -147,7 +164,9 @@ def test_auv_export_matches_the_c_fmu(out_dir, tmp_path, auv_fmu2, fmi_version, 
     y_mo = closed_loop(fmu, map_without_initial(tmp_path), interface)
     y_c = closed_loop(auv_fmu2, builtin_map("auv5dof-fmi2"), interface)
     err = np.abs(y_mo - y_c).max(axis=0)
-    print(f"FMI {fmi_version}.0 {interface}: max |rumoca export - C FMU| = {err.max():.3e} "
-          f"(per state {np.array2string(err, precision=2)})")
+    print(
+        f"FMI {fmi_version}.0 {interface}: max |rumoca export - C FMU| = {err.max():.3e} "
+        f"(per state {np.array2string(err, precision=2)})"
+    )
     assert y_c[-1, 0] > 30.0 and abs(y_c[:, 4]).max() > 0.2  # it went forward and turned
     assert err.max() < 1e-4

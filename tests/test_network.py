@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from agents.messages import ReferenceMessage
-from orchestrator.network import ChannelParams, Network
+from orchestrator.runtime.network import ChannelParams, Network
 
 NAMES = ("L", "F1", "F2", "F3")
 LINKS = [("L", "F1"), ("L", "F2"), ("L", "F3"), ("F1", "F2"), ("F2", "F3")]

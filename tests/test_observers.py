@@ -20,8 +20,9 @@ def observer(kind: str, model: NominalModel | None = None, fractional_method: st
 
     params = load_method(OBSERVER_METHODS[kind])["observer"]
     params.pop("type")
-    return make_observer(kind, params, model or NominalModel(), H,
-                         operator_factory=default_operator_factory(fractional_method))
+    return make_observer(
+        kind, params, model or NominalModel(), H, operator_factory=default_operator_factory(fractional_method)
+    )
 
 
 def pd_command(s) -> tuple[float, float, float]:
@@ -63,7 +64,7 @@ def test_constant_disturbance_is_estimated(kind):
     est, _, _ = run_observer(observer(kind), 20.0, lambda t: tau_d)
     m = AUVParams().masses
     true = np.array([tau_d[0] / m[0], tau_d[3] / m[3], tau_d[4] / m[4]])
-    late = est[int(10.0 / H):]
+    late = est[int(10.0 / H) :]
     assert np.max(np.abs(late - true), axis=0) == pytest.approx(0.0, abs=0.02)
 
 
@@ -89,8 +90,12 @@ def test_fosmo_absorbs_model_mismatch():
     model = NominalModel()
     est, states, taus = run_observer(observer("fosmo", model), 20.0, lambda t: (0.0,) * 5, plant)
     inv_m = np.array([1.0 / m for m in model.masses])
-    true = np.array([auv_rhs(s, tau, (0.0,) * 5, plant)[[5, 8, 9]] - tau * inv_m - model.H(*s[5:])
-                     for s, tau in zip(states, taus, strict=True)])
+    true = np.array(
+        [
+            auv_rhs(s, tau, (0.0,) * 5, plant)[[5, 8, 9]] - tau * inv_m - model.H(*s[5:])
+            for s, tau in zip(states, taus, strict=True)
+        ]
+    )
     late = slice(int(5.0 / H), None)
     assert np.abs(true[late]).max() > 0.1  # the mismatch is not negligible
     err = np.sqrt(np.mean((est[late] - true[late]) ** 2, axis=0))
@@ -113,14 +118,25 @@ def test_adaptive_gain_is_clipped_and_reset():
     assert obs.L_hat == [0.0, 0.0, 0.0] and obs.update((1.0, 0, 0, 0, 0), (0, 0, 0)) == (0.0, 0.0, 0.0)
 
 
-@pytest.mark.parametrize("kind, params, fragment", [
-    ("fosmo", {"k_v": 1, "k1": 1, "k2": 1, "k3": 1, "k4": 1, "alpha1": 0.5, "alpha2": 2}, "'m'"),
-    ("smo", {"k_v": 1, "k1": 1, "k2": 1, "k3": 1, "k4": 1, "alpha1": 0.5, "alpha2": 2, "m": -0.5}, "'smo'"),
-    ("smo", {"k_v": 1, "k1": 1, "k2": 1, "k3": 1, "k4": 1, "alpha1": 1.5, "alpha2": 2}, "'alpha1[0]' = 1.5"),
-    ("smo", {"k_v": [1, 2], "k1": 1, "k2": 1, "k3": 1, "k4": 1, "alpha1": 0.5, "alpha2": 2}, "'k_v'"),
-    ("eso", {"lambda1": 4}, "missing key(s) ['lambda2']"),
-    ("kalman", {}, "'type' = 'kalman'"),
-])
+@pytest.mark.parametrize(
+    "kind, params, fragment",
+    [
+        ("fosmo", {"k_v": 1, "k1": 1, "k2": 1, "k3": 1, "k4": 1, "alpha1": 0.5, "alpha2": 2}, "'m'"),
+        (
+            "smo",
+            {"k_v": 1, "k1": 1, "k2": 1, "k3": 1, "k4": 1, "alpha1": 0.5, "alpha2": 2, "m": -0.5},
+            "'smo'",
+        ),
+        (
+            "smo",
+            {"k_v": 1, "k1": 1, "k2": 1, "k3": 1, "k4": 1, "alpha1": 1.5, "alpha2": 2},
+            "'alpha1[0]' = 1.5",
+        ),
+        ("smo", {"k_v": [1, 2], "k1": 1, "k2": 1, "k3": 1, "k4": 1, "alpha1": 0.5, "alpha2": 2}, "'k_v'"),
+        ("eso", {"lambda1": 4}, "missing key(s) ['lambda2']"),
+        ("kalman", {}, "'type' = 'kalman'"),
+    ],
+)
 def test_observer_config_errors(kind, params, fragment):
     with pytest.raises(ValueError) as exc:
         make_observer(kind, params, NominalModel(), H, where="method.observer")

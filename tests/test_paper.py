@@ -16,8 +16,8 @@ import csv
 import numpy as np
 import pytest
 
-from orchestrator import report
-from orchestrator.reproduce import reproduce
+from orchestrator.analysis import report
+from orchestrator.analysis.reproduce import reproduce
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""The plant adapter (orchestrator/plant.py) on real FMUs, judged as the FMI cross-check does.
+"""The plant adapter (orchestrator/fmi/plant.py) on real FMUs, judged as the FMI cross-check does.
 
 Test FMUs (tests/fixtures/plant_fixtures.py): Dahlquist, VanDerPol and InputIntegrator exported
 from Modelica by rumoca (FMI 2.0 and 3.0), and the hybrid BouncingBall (state events) and Stair
@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from agents.messages import Command
-from orchestrator.interface_map import InterfaceMapError
-from orchestrator.plant import (
+from orchestrator.fmi.interface_map import InterfaceMapError
+from orchestrator.fmi.plant import (
     CoSimulationPlant,
     FMUStepError,
     ModelExchangePlant,
@@ -126,8 +126,14 @@ def test_van_der_pol_at_least_as_accurate_as_fmpy(model_fmus, model):
     from fmpy import simulate_fmu
     from scipy.integrate import solve_ivp
 
-    exact = solve_ivp(lambda t, x: [x[1], (1 - x[0] ** 2) * x[1] - x[0]], (0.0, 20.0), [2.0, 0.0],
-                      rtol=1e-12, atol=1e-12, dense_output=True).sol
+    exact = solve_ivp(
+        lambda t, x: [x[1], (1 - x[0] ** 2) * x[1] - x[0]],
+        (0.0, 20.0),
+        [2.0, 0.0],
+        rtol=1e-12,
+        atol=1e-12,
+        dense_output=True,
+    ).sol
 
     def err(res) -> float:
         ref = exact(res["time"])
@@ -239,7 +245,7 @@ def test_mworks_fixed_internal_step_forces_the_step(mworks_fmu):
 
 @pytest.mark.multiprocess
 def test_mworks_once_per_process_runs_isolated(mworks_fmu, auv_fmus, auv_map):
-    from orchestrator.plant_process import IsolatedPlant
+    from orchestrator.fmi.isolated import IsolatedPlant
 
     fmu, mp = mworks_fmu
     runs = {}

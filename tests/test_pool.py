@@ -1,10 +1,10 @@
-"""orchestrator.pool.map_in_order: results in task order, on_done once per task, errors propagate."""
+"""orchestrator.analysis.pool.map_in_order: results in task order, on_done once per task, errors propagate."""
 
 from __future__ import annotations
 
 import pytest
 
-from orchestrator.pool import map_in_order
+from orchestrator.analysis.pool import map_in_order
 
 
 def _square(x: int) -> int:

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.network import MessageRecord
-from orchestrator.recorder import Recorder
+from orchestrator.runtime.network import MessageRecord
+from orchestrator.runtime.recorder import Recorder
 
 
 def test_rows_are_exact_and_flushed_in_chunks(tmp_path):
@@ -78,7 +78,7 @@ def test_chunks_survive_the_death_of_the_recording_process(tmp_path):
     # the run's process is SIGKILLed after two chunks: the writer child still writes both
     script = f"""
 import os, signal
-from orchestrator.recorder import Recorder
+from orchestrator.runtime.recorder import Recorder
 rec = Recorder({str(tmp_path)!r}, vehicles=["A"], diagnostics={{}}, steps=100, chunk_rows=10)
 for k in range(25):
     rec.record_step(k * 0.1, {{"A": [k / 3] * 10}}, {{"A": (0.0, 0.0, 0.0)}}, {{"A": [0.0] * 5}}, {{}})

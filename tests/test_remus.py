@@ -27,35 +27,55 @@ DEG = math.pi / 180.0
 # From the README's coefficient table (SI): REMUS 100, Prestero 2001 / Hall & Anstee, U0 = 1.5 m/s.
 RHO = 1030.0
 REMUS = dict(
-    M=30.48, I_yy=3.45, I_zz=3.45, X_udot=-0.93, Y_vdot=-35.5, Z_wdot=-35.5, M_qdot=-4.88, N_rdot=-4.88,
-    X_u=-(30.48 + 0.93) / 20.0, X_uu=-0.5 * RHO * 0.2 * 0.0285,
-    Y_v=-15.7 - 0.5 * RHO * 0.191**2 * 1.2 * 1.5 - 0.5 * RHO * 3.12 * 0.00665 * 1.5, Y_vv=-1310.0,
-    M_q=-2.16 + 1.93 * 1.5 - 0.5 * RHO * 3.12 * 0.00665 * 0.6827**2 * 1.5, M_qq=-188.0, N_rr=-94.0,
-    z_G=0.0196, g=9.81,
+    M=30.48,
+    I_yy=3.45,
+    I_zz=3.45,
+    X_udot=-0.93,
+    Y_vdot=-35.5,
+    Z_wdot=-35.5,
+    M_qdot=-4.88,
+    N_rdot=-4.88,
+    X_u=-(30.48 + 0.93) / 20.0,
+    X_uu=-0.5 * RHO * 0.2 * 0.0285,
+    Y_v=-15.7 - 0.5 * RHO * 0.191**2 * 1.2 * 1.5 - 0.5 * RHO * 3.12 * 0.00665 * 1.5,
+    Y_vv=-1310.0,
+    M_q=-2.16 + 1.93 * 1.5 - 0.5 * RHO * 3.12 * 0.00665 * 0.6827**2 * 1.5,
+    M_qq=-188.0,
+    N_rr=-94.0,
+    z_G=0.0196,
+    g=9.81,
 )
 REMUS["Z_w"], REMUS["Z_ww"], REMUS["N_r"] = REMUS["Y_v"], REMUS["Y_vv"], REMUS["M_q"]
 
 
-def reference_rhs(state: np.ndarray, tau: tuple[float, float, float], tau_d: tuple[float, ...], p: dict
-                  ) -> np.ndarray:
+def reference_rhs(
+    state: np.ndarray, tau: tuple[float, float, float], tau_d: tuple[float, ...], p: dict
+) -> np.ndarray:
     _x, _y, _z, th, ps, u, v, w, q, r = state
     m1, m2, m3 = p["M"] - p["X_udot"], p["M"] - p["Y_vdot"], p["M"] - p["Z_wdot"]
     m4, m5 = p["I_yy"] - p["M_qdot"], p["I_zz"] - p["N_rdot"]
-    d = (-p["X_u"] - p["X_uu"] * abs(u), -p["Y_v"] - p["Y_vv"] * abs(v), -p["Z_w"] - p["Z_ww"] * abs(w),
-         -p["M_q"] - p["M_qq"] * abs(q), -p["N_r"] - p["N_rr"] * abs(r))
+    d = (
+        -p["X_u"] - p["X_uu"] * abs(u),
+        -p["Y_v"] - p["Y_vv"] * abs(v),
+        -p["Z_w"] - p["Z_ww"] * abs(w),
+        -p["M_q"] - p["M_qq"] * abs(q),
+        -p["N_r"] - p["N_rr"] * abs(r),
+    )
     g4 = p["M"] * p["g"] * p["z_G"] * np.sin(th)
-    return np.array([
-        u * np.cos(ps) * np.cos(th) - v * np.sin(ps) + w * np.cos(ps) * np.sin(th),
-        u * np.sin(ps) * np.cos(th) + v * np.cos(ps) + w * np.sin(ps) * np.sin(th),
-        -u * np.sin(th) + w * np.cos(th),
-        q,
-        r / np.cos(th),
-        (m2 * v * r - m3 * w * q - d[0] * u + tau[0] + tau_d[0]) / m1,
-        (-m1 * u * r - d[1] * v + tau_d[1]) / m2,
-        (m1 * u * q - d[2] * w + tau_d[2]) / m3,
-        ((m3 - m1) * u * w - d[3] * q - g4 + tau[1] + tau_d[3]) / m4,
-        ((m1 - m2) * u * v - d[4] * r + tau[2] + tau_d[4]) / m5,
-    ])
+    return np.array(
+        [
+            u * np.cos(ps) * np.cos(th) - v * np.sin(ps) + w * np.cos(ps) * np.sin(th),
+            u * np.sin(ps) * np.cos(th) + v * np.cos(ps) + w * np.sin(ps) * np.sin(th),
+            -u * np.sin(th) + w * np.cos(th),
+            q,
+            r / np.cos(th),
+            (m2 * v * r - m3 * w * q - d[0] * u + tau[0] + tau_d[0]) / m1,
+            (-m1 * u * r - d[1] * v + tau_d[1]) / m2,
+            (m1 * u * q - d[2] * w + tau_d[2]) / m3,
+            ((m3 - m1) * u * w - d[3] * q - g4 + tau[1] + tau_d[3]) / m4,
+            ((m1 - m2) * u * v - d[4] * r + tau[2] + tau_d[4]) / m5,
+        ]
+    )
 
 
 def hold_controller(s) -> tuple[float, float, float]:
@@ -91,8 +111,12 @@ class RawSlave:
         md = read_model_description(str(fmu))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.unzip = extract(str(fmu))
-        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self.unzip,
-                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName="remus")
+        self.slave = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=self.unzip,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName="remus",
+        )
         self.slave.instantiate()
         self.slave.setupExperiment(startTime=0.0)
         self.slave.setReal([self.vr[k] for k in start], list(start.values()))
@@ -131,8 +155,9 @@ def run_pair(fmu: Path, s0: np.ndarray, params: dict, fmu_params: dict[str, floa
     """Run the FMU and the scipy reference side by side; returns (fmu states, reference states) in SI."""
     from scipy.integrate import solve_ivp
 
-    start = {f"auv.initial.{k}0": (s0[i] / DEG if i in ANGULAR else s0[i])
-             for i, k in enumerate(MEASUREMENT_NAMES)}
+    start = {
+        f"auv.initial.{k}0": (s0[i] / DEG if i in ANGULAR else s0[i]) for i, k in enumerate(MEASUREMENT_NAMES)
+    }
     slave = RawSlave(fmu, {**start, **fmu_params})
     try:
         got, ref = [to_si(slave.read())], [s0.copy()]
@@ -142,8 +167,14 @@ def run_pair(fmu: Path, s0: np.ndarray, params: dict, fmu_params: dict[str, floa
             tau_fmu, tau_ref = hold_controller(got[-1]), hold_controller(s_ref)
             d_t = disturbance(t)
             slave.step(t, h, tau_fmu, d_t)
-            sol = solve_ivp(lambda _t, s, tau=tau_ref, d=d_t: reference_rhs(s, tau, d, params),
-                            (t, t + h), s_ref, method="DOP853", rtol=1e-11, atol=1e-12)
+            sol = solve_ivp(
+                lambda _t, s, tau=tau_ref, d=d_t: reference_rhs(s, tau, d, params),
+                (t, t + h),
+                s_ref,
+                method="DOP853",
+                rtol=1e-11,
+                atol=1e-12,
+            )
             s_ref = sol.y[:, -1]
             got.append(to_si(slave.read()))
             ref.append(s_ref)
@@ -162,12 +193,18 @@ def test_fmpy_simulate_fmu(remus_fmu):
     """FMPy's own driver runs it: inputs from a table, start values through parameters."""
     import fmpy
 
-    signals = np.array([(0.0, 15.0, 0.0), (5.0, 15.0, 0.0)],
-                       dtype=[("time", np.float64), ("auv.thruster.tau_u", np.float64),
-                              ("auv.rudder.tau_r", np.float64)])
-    res = fmpy.simulate_fmu(str(remus_fmu), stop_time=5.0, output_interval=0.01, input=signals,
-                            start_values={"auv.initial.u0": 0.5, "auv.initial.theta0": 0.0},
-                            output=["auv.body.x", "auv.body.u", "auv.body.theta"])
+    signals = np.array(
+        [(0.0, 15.0, 0.0), (5.0, 15.0, 0.0)],
+        dtype=[("time", np.float64), ("auv.thruster.tau_u", np.float64), ("auv.rudder.tau_r", np.float64)],
+    )
+    res = fmpy.simulate_fmu(
+        str(remus_fmu),
+        stop_time=5.0,
+        output_interval=0.01,
+        input=signals,
+        start_values={"auv.initial.u0": 0.5, "auv.initial.theta0": 0.0},
+        output=["auv.body.x", "auv.body.u", "auv.body.theta"],
+    )
     assert res["time"][-1] == pytest.approx(5.0)
     assert res["auv.body.u"][0] == pytest.approx(0.5)
     assert res["auv.body.u"][-1] > 1.0 and res["auv.body.x"][-1] > 4.0
@@ -210,7 +247,7 @@ def test_angles_are_degrees_at_the_fmu(remus_fmu):
 def test_map_validates_against_fmu(remus_fmu):
     from fmpy import read_model_description
 
-    from orchestrator.interface_map import check_against_model, load_interface_map
+    from orchestrator.fmi.interface_map import check_against_model, load_interface_map
 
     imap = load_interface_map(MAP)
     assert check_against_model(imap, read_model_description(str(remus_fmu)), remus_fmu.name) == []
@@ -221,7 +258,7 @@ def test_map_validates_against_fmu(remus_fmu):
 
 def test_through_open_plant_in_radians(remus_fmu):
     """H2's adapter with this map: initial state in radians in, radians out, same dynamics."""
-    plant_mod = pytest.importorskip("orchestrator.plant")
+    plant_mod = pytest.importorskip("orchestrator.fmi.plant")
     from agents.messages import Command
 
     s0 = np.array([1.0, -2.0, 0.5, 0.06, 0.7, 1.2, 0.0, 0.0, 0.01, 0.02])

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import report
+from orchestrator.analysis import report
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper"
@@ -21,7 +21,7 @@ SHORT_STOP_S = 1.0
 
 def _shortened(path: Path, stop_time: float):
     """A paper scenario cut to ``stop_time`` [s] (its later events never fire)."""
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     scenario = load_scenario(path)
     simulation = dataclasses.replace(scenario.simulation, stop_time=stop_time)
@@ -30,7 +30,7 @@ def _shortened(path: Path, stop_time: float):
 
 @pytest.fixture(scope="module")
 def run_dirs(tmp_path_factory) -> dict[str, Path]:
-    from orchestrator.master import run_scenario
+    from orchestrator.runtime.master import run_scenario
 
     tmp = tmp_path_factory.mktemp("runs")
     out = {}
@@ -63,8 +63,13 @@ def test_kinds_are_read_from_the_run_not_the_name(run_dirs, tmp_path):
 def test_report_writes_the_figures_and_a_page_that_links_them(written):
     out = written.parent
     pngs = {p.name for p in out.glob("*.png")}
-    for name in ("case1_track3d.png", "case1_position_error.png", "case1_rmse_mae.png",
-                 "case1_velocity_error.png", "case1_disturbance.png"):
+    for name in (
+        "case1_track3d.png",
+        "case1_position_error.png",
+        "case1_rmse_mae.png",
+        "case1_velocity_error.png",
+        "case1_disturbance.png",
+    ):
         assert name in pngs
     for label in ("case2_periodic", "case2_event"):
         for kind in ("track3d", "track_xy", "formation_error", "position_error", "velocity_error"):
@@ -149,13 +154,20 @@ def test_not_a_run_dir_names_the_missing_file(tmp_path, run_dirs, capsys):
     bad = tmp_path / "not_a_run"
     bad.mkdir()
     shutil.copy(run_dirs["case1_smo-smc"] / "summary.json", bad / "summary.json")
-    with pytest.raises(report.RunDirError, match=r"not_a_run: not a run directory: missing scenario.toml, "
-                                                 r"timeseries.csv, messages.csv"):
+    with pytest.raises(
+        report.RunDirError,
+        match=r"not_a_run: not a run directory: missing scenario.toml, "
+        r"timeseries.csv, messages.csv",
+    ):
         report.load_run(bad)
     parser = argparse.ArgumentParser()
     report.add_arguments(parser)
-    assert report.main(parser.parse_args([str(run_dirs["case1_smo-smc"]), str(bad),
-                                          "--out", str(tmp_path / "out")])) == 2
+    assert (
+        report.main(
+            parser.parse_args([str(run_dirs["case1_smo-smc"]), str(bad), "--out", str(tmp_path / "out")])
+        )
+        == 2
+    )
     assert "missing scenario.toml" in capsys.readouterr().err
     with pytest.raises(report.RunDirError, match="not a directory"):
         report.load_run(tmp_path / "nowhere")
@@ -176,7 +188,7 @@ def test_reproduce_runs_scenarios_in_workers_and_prints_the_tables(tmp_path, cap
 
     import tomli_w
 
-    from orchestrator import reproduce
+    from orchestrator.analysis import reproduce
 
     names = ("case1_smo-smc.toml", "case2_event.toml")
     for name in names:  # the paper's files cut to 0.5 s (their later events dropped)

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.scenario import ScenarioError, check_expression, evaluate_disturbance, load_scenario
+from orchestrator.runtime.scenario import ScenarioError, check_expression, evaluate_disturbance, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 

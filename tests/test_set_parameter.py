@@ -9,10 +9,10 @@ import pytest
 
 from agents.messages import Command
 from fmus.build import builtin_map
-from orchestrator.master import run_scenario
-from orchestrator.plant import PlantError, open_plant
-from orchestrator.report import load_run
-from orchestrator.scenario import load_scenario
+from orchestrator.analysis.report import load_run
+from orchestrator.fmi.plant import PlantError, open_plant
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 CASE1 = REPO / "scenarios" / "paper" / "case1_fosmo-fotsmc.toml"

@@ -18,10 +18,14 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 CASE2 = ROOT / "scenarios" / "paper" / "case2_event.toml"
 SWAPS = {
-    "case2_remus": (ROOT / "scenarios" / "swap" / "case2_remus.toml",
-                    dict.fromkeys(("L", "F1", "F2", "F3"), "remus100")),
-    "case2_mixed": (ROOT / "scenarios" / "swap" / "case2_mixed.toml",
-                    {"L": "remus100", "F1": "auv5dof-fmi2", "F2": "auv5dof-fmi2", "F3": "auv5dof-fmi2"}),
+    "case2_remus": (
+        ROOT / "scenarios" / "swap" / "case2_remus.toml",
+        dict.fromkeys(("L", "F1", "F2", "F3"), "remus100"),
+    ),
+    "case2_mixed": (
+        ROOT / "scenarios" / "swap" / "case2_mixed.toml",
+        {"L": "remus100", "F1": "auv5dof-fmi2", "F2": "auv5dof-fmi2", "F3": "auv5dof-fmi2"},
+    ),
 }
 TOLERANCE = 0.5  # formation error bound after the transients [m]
 # Windows after the transients [s]: 30 s after the start, then from 10 s after the last disruption
@@ -35,7 +39,7 @@ def _toml(path: Path) -> dict:
 
 @pytest.mark.parametrize("name", sorted(SWAPS))
 def test_only_the_plants_differ_from_case2_event(name):
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     path, plants = SWAPS[name]
     base, swap = _toml(CASE2), _toml(path)
@@ -54,7 +58,7 @@ def test_only_the_plants_differ_from_case2_event(name):
 def formation_errors(run_dir: Path, scenario) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Per-follower || p_i - (p_0 + R(psi_0) d_i(t)) || [m] from timeseries.csv, with p_0 the leader's
     reference, psi_0 its path heading atan2(ydot_0, xdot_0) and d_i(t) the offsets in force."""
-    from orchestrator import metrics
+    from orchestrator.runtime import metrics
 
     path = run_dir / "timeseries.csv"
     header = path.read_text(encoding="utf-8").split("\n", 1)[0].split(",")
@@ -67,7 +71,9 @@ def formation_errors(run_dir: Path, scenario) -> tuple[np.ndarray, dict[str, np.
     for n in scenario.followers:
         changes = [(0, scenario.offsets[n])] + [
             (metrics.first_row_at(t, e.step * scenario.simulation.step), e.data["offsets"][n])
-            for e in scenario.events if e.kind == "formation" and n in e.data["offsets"]]
+            for e in scenario.events
+            if e.kind == "formation" and n in e.data["offsets"]
+        ]
         d = metrics.offset_series(len(t), changes)
         pos = np.column_stack([col[f"{n}.{c}"] for c in "xyz"])
         errors[n] = metrics.formation_errors(pos, p0, psi0, d)
@@ -77,8 +83,8 @@ def formation_errors(run_dir: Path, scenario) -> tuple[np.ndarray, dict[str, np.
 @pytest.fixture(scope="module")
 def swap_runs(tmp_path_factory) -> dict:
     """Each swap scenario run once, in-process: name -> (result, times, per-follower errors)."""
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.master import run_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     cache: dict = {}
 
@@ -99,8 +105,7 @@ def steady(t: np.ndarray, err: np.ndarray) -> list[np.ndarray]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [pytest.param("case2_remus"),
-                                  pytest.param("case2_mixed")])
+@pytest.mark.parametrize("name", [pytest.param("case2_remus"), pytest.param("case2_mixed")])
 def test_swapped_formation_converges(name, swap_runs):
     """The run completes, and every follower converges to the formation after each transient: within
     TOLERANCE at least 95% of the time in the steady windows, and at the end."""
@@ -112,15 +117,16 @@ def test_swapped_formation_converges(name, swap_runs):
         assert err[0] > 1.0  # it starts out of formation: there is something to converge
         for (a, b), window in zip(STEADY_WINDOWS, steady(t, err), strict=True):
             inside = float(np.mean(window < TOLERANCE))
-            print(f"{name} {n} [{a:g}, {b:g}) s: max {window.max():.3f} m, rms "
-                  f"{np.sqrt(np.mean(window**2)):.3f} m, {inside:.1%} of the time within {TOLERANCE} m")
+            print(
+                f"{name} {n} [{a:g}, {b:g}) s: max {window.max():.3f} m, rms "
+                f"{np.sqrt(np.mean(window**2)):.3f} m, {inside:.1%} of the time within {TOLERANCE} m"
+            )
             assert inside >= 0.95, f"{name}: {n} within {TOLERANCE} m only {inside:.1%} of [{a:g}, {b:g}) s"
         assert err[-1] < TOLERANCE, f"{name}: {n} final formation error {err[-1]:.3f} m"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [pytest.param("case2_remus"),
-                                  pytest.param("case2_mixed")])
+@pytest.mark.parametrize("name", [pytest.param("case2_remus"), pytest.param("case2_mixed")])
 def test_swapped_formation_stays_within_bound(name, swap_runs):
     """The issue's criterion: after the transients the formation error never exceeds TOLERANCE."""
     _, result, t, errors = swap_runs(name)

@@ -9,35 +9,45 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import cli, sweep
-from orchestrator.master import run_scenario
-from orchestrator.scenario import ScenarioError, load_scenario
+from orchestrator import cli
+from orchestrator.analysis import sweep
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
 
 
-@pytest.mark.parametrize("text, key, values", [
-    ("agent.tracking.overrides.kinematics.o_z=1,2.5,3", "agent.tracking.overrides.kinematics.o_z",
-     (1, 2.5, 3)),
-    ("agent.tracking.method=smo-smc,fosmo-fotsmc", "agent.tracking.method", ("smo-smc", "fosmo-fotsmc")),
-    ('agent.tracking.fractional_method="gl","soe"', "agent.tracking.fractional_method", ("gl", "soe")),
-    ("vehicles.F1.initial_state.z=[1.0]", "vehicles.F1.initial_state.z", ([1.0],)),
-    ("network.loss = 0.0, 0.1", "network.loss", (0.0, 0.1)),
-    ("agent.tracking.compensation=true,false", "agent.tracking.compensation", (True, False)),
-])
+@pytest.mark.parametrize(
+    "text, key, values",
+    [
+        (
+            "agent.tracking.overrides.kinematics.o_z=1,2.5,3",
+            "agent.tracking.overrides.kinematics.o_z",
+            (1, 2.5, 3),
+        ),
+        ("agent.tracking.method=smo-smc,fosmo-fotsmc", "agent.tracking.method", ("smo-smc", "fosmo-fotsmc")),
+        ('agent.tracking.fractional_method="gl","soe"', "agent.tracking.fractional_method", ("gl", "soe")),
+        ("vehicles.F1.initial_state.z=[1.0]", "vehicles.F1.initial_state.z", ([1.0],)),
+        ("network.loss = 0.0, 0.1", "network.loss", (0.0, 0.1)),
+        ("agent.tracking.compensation=true,false", "agent.tracking.compensation", (True, False)),
+    ],
+)
 def test_parse_set(text, key, values):
     axis = sweep.parse_set(text)
     assert axis.key == key and axis.values == values
 
 
-@pytest.mark.parametrize("text, fragment", [
-    ("o_z", "expected KEY=V1,V2"),
-    ("=1,2", "expected KEY=V1,V2"),
-    ("a.b=", "expected KEY=V1,V2"),
-    ("a..b=1", "is not a dotted key"),
-    ("a b=1", "is not a dotted key"),
-])
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ("o_z", "expected KEY=V1,V2"),
+        ("=1,2", "expected KEY=V1,V2"),
+        ("a.b=", "expected KEY=V1,V2"),
+        ("a..b=1", "is not a dotted key"),
+        ("a b=1", "is not a dotted key"),
+    ],
+)
 def test_parse_set_errors(text, fragment):
     with pytest.raises(ValueError, match=fragment):
         sweep.parse_set(text)
@@ -90,12 +100,15 @@ def test_a_bad_value_fails_in_the_loader_before_any_run(tmp_path):
 def test_sweep_runs_the_grid_and_a_variant_equals_the_direct_run(tmp_path):
     """Two short variants of the quick scenario; the one that sets the scenario's own value gives the
     very bytes of running the scenario directly."""
-    axes = [sweep.parse_set("simulation.stop_time=13.0"),
-            sweep.parse_set("agent.tracking.method=fosmo-fotsmc,smo-smc")]
+    axes = [
+        sweep.parse_set("simulation.stop_time=13.0"),
+        sweep.parse_set("agent.tracking.method=fosmo-fotsmc,smo-smc"),
+    ]
     out = tmp_path / "sweep"
     rows = sweep.run_sweep([QUICK], axes, out, jobs=1, window_s=2.0)  # steady: 2-8 s, 10-12 s
     assert [(r["variant"], r["vehicle"]) for r in rows] == [
-        (v, n) for v in ("stop_time=13.0,method=fosmo-fotsmc", "stop_time=13.0,method=smo-smc")
+        (v, n)
+        for v in ("stop_time=13.0,method=fosmo-fotsmc", "stop_time=13.0,method=smo-smc")
         for n in ("L", "F1", "F2")
     ]
     assert all(r["completed"] for r in rows)
@@ -119,6 +132,7 @@ def test_sweep_runs_the_grid_and_a_variant_equals_the_direct_run(tmp_path):
     variant_out = out / "runs" / "quick_formation" / "stop_time=13.0,method=fosmo-fotsmc"
     for name in ("timeseries.csv", "messages.csv"):
         assert (direct_out / name).read_bytes() == (variant_out / name).read_bytes(), name
+
 
 def test_cli_sweep_reports_errors_with_exit_2(tmp_path, capsys):
     code = cli.main(["experiment", "sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")])

@@ -36,18 +36,29 @@ def case1_disturbance(t: float) -> tuple[float, float, float, float, float]:
     return (d1, 0.0, 0.0, d4, d5)
 
 
-def simulate(config: dict, T: float, h: float = 0.01, plant: AUVParams | None = None,
-             disturbance=case1_disturbance, trajectory: dict = CASE1_TRAJECTORY,
-             initial=CASE1_INITIAL) -> dict[str, np.ndarray]:
+def simulate(
+    config: dict,
+    T: float,
+    h: float = 0.01,
+    plant: AUVParams | None = None,
+    disturbance=case1_disturbance,
+    trajectory: dict = CASE1_TRAJECTORY,
+    initial=CASE1_INITIAL,
+) -> dict[str, np.ndarray]:
     """Closed loop of one tracker and the reference plant (ZOH commands); returns time series."""
     plant = plant or AUVParams()
     traj = make_trajectory(trajectory)
     tracker = make_tracker(config, h)
     n = round(T / h)
     s = np.array(initial, dtype=float)
-    out = {"t": np.arange(n) * h, "err": np.zeros(n), "state": np.zeros((n, 10)),
-           "tau": np.zeros((n, 3)), "tau_d": np.zeros((n, 5)),
-           "diag": np.zeros((n, len(tracker.diagnostic_names)))}
+    out = {
+        "t": np.arange(n) * h,
+        "err": np.zeros(n),
+        "state": np.zeros((n, 10)),
+        "tau": np.zeros((n, 3)),
+        "tau_d": np.zeros((n, 5)),
+        "diag": np.zeros((n, len(tracker.diagnostic_names))),
+    }
     for k in range(n):
         t = k * h
         ref = traj.reference(t)
@@ -131,15 +142,15 @@ def test_yaw_and_pitch_authority_cover_the_munk_moment():
     p = AUVParams()
     m1, m2, m3 = p.masses[:3]
     tau_u, tau_q, tau_r = (DEFAULT_LIMITS[k] for k in ("tau_u", "tau_q", "tau_r"))
-    u = (p.X_u + math.sqrt(p.X_u ** 2 - 4.0 * p.X_uu * tau_u)) / (-2.0 * p.X_uu)  # d1(u) u = tau_u
+    u = (p.X_u + math.sqrt(p.X_u**2 - 4.0 * p.X_uu * tau_u)) / (-2.0 * p.X_uu)  # d1(u) u = tau_u
     assert (-p.X_u - p.X_uu * u) * u == pytest.approx(tau_u)
     rate = KinematicGains().rate_max
     disturbance = 13.0  # [N m] max |tau_d4|, |tau_d5| of case 2 (case 1: 12)
     # steady turn: 0 = -m1 u r - d2(v) v  and  0 = (m1 - m2) u v - d5(r) r + tau_r
     F = m1 * u * rate
-    v = (p.Y_v + math.sqrt(p.Y_v ** 2 - 4.0 * p.Y_vv * F)) / (-2.0 * p.Y_vv)
+    v = (p.Y_v + math.sqrt(p.Y_v**2 - 4.0 * p.Y_vv * F)) / (-2.0 * p.Y_vv)
     yaw_hold = (m2 - m1) * u * v - (-p.N_r - p.N_rr * rate) * rate
-    w = (p.Z_w + math.sqrt(p.Z_w ** 2 - 4.0 * p.Z_ww * F)) / (-2.0 * p.Z_ww)
+    w = (p.Z_w + math.sqrt(p.Z_w**2 - 4.0 * p.Z_ww * F)) / (-2.0 * p.Z_ww)
     pitch_hold = (m3 - m1) * u * w - (-p.M_q - p.M_qq * rate) * rate
     assert yaw_hold > 50.0  # the former 50 N m limit could not even hold the turn at top speed
     assert yaw_hold + disturbance < tau_r
@@ -152,8 +163,13 @@ def test_catches_a_reference_behind_and_beside(speed):
     moves along +x at 3 m/s or at the case-1 path's peak speed. The vehicle slows down, lets the
     reference come up and falls in: it does not run away or circle."""
     traj = {"type": "line", "velocity": [speed, 0.0, 0.0], "origin": [-8.0, 2.0, 0.0]}
-    r = simulate({"method": "fosmo-fotsmc"}, T=25.0, disturbance=lambda t: (0.0,) * 5, trajectory=traj,
-                 initial=(0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0))
+    r = simulate(
+        {"method": "fosmo-fotsmc"},
+        T=25.0,
+        disturbance=lambda t: (0.0,) * 5,
+        trajectory=traj,
+        initial=(0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0),
+    )
     assert r["err"].max() < 12.0
     assert r["err"][r["t"] >= 15.0].max() < 0.2
 
@@ -181,30 +197,34 @@ def test_diagnostics_match_names():
 
 
 def test_overrides_and_limits_apply():
-    cfg = validate_tracking_config({"method": "fosmo-fotsmc", "limits": {"tau_u": 80},
-                                    "overrides": {"controller": {"K1": [1, 2, 3]}}},
-                                   "scenario.toml [vehicle]")
+    cfg = validate_tracking_config(
+        {"method": "fosmo-fotsmc", "limits": {"tau_u": 80}, "overrides": {"controller": {"K1": [1, 2, 3]}}},
+        "scenario.toml [vehicle]",
+    )
     assert cfg["limits"]["tau_u"] == 80.0 and cfg["controller"]["K1"] == [1, 2, 3]
     assert cfg["controller"]["K2"] == [2.5, 4.5, 4.5]  # untouched keys keep the method's value
     r = simulate({"method": "fosmo-fotsmc", "limits": {"tau_u": 80}}, T=3.0)
     assert np.abs(r["tau"][:, 0]).max() <= 80.0
 
 
-@pytest.mark.parametrize("config, fragment", [
-    ({"method": "nope"}, "'method' = 'nope'"),
-    ({}, "'method' is required"),
-    ({"method": "smo-smc", "bogus": 1}, "unknown key(s) ['bogus']"),
-    ({"method": "smo-smc", "fractional_method": "fft"}, "'fractional_method' = 'fft'"),
-    ({"method": "smo-smc", "limits": {"tau_x": 1}}, "limits.tau_x"),
-    ({"method": "smo-smc", "limits": {"tau_u": -5}}, "limits.tau_u' = -5"),
-    ({"method": "smo-smc", "overrides": {"plant": {}}}, "overrides.plant"),
-    ({"method": "smo-smc", "overrides": {"observer": {"k9": 1}}}, "unknown key(s) ['k9']"),
-    ({"method": "fosmo-fotsmc", "overrides": {"observer": {"m": [0.5, -0.5, -0.5]}}}, "'m[0]' = 0.5"),
-    ({"method": "fosmo-fotsmc", "overrides": {"controller": {"omega": 1.2}}}, "'omega[0]' = 1.2"),
-    ({"method": "fosmo-fotsmc", "overrides": {"kinematics": {"k_x": -1}}}, "'k_x' = -1.0"),
-    ({"method": "fosmo-fotsmc", "overrides": {"kinematics": {"o_z": -0.5}}}, "'o_z' = -0.5 must be >= 0"),
-    ({"method": "fosmo-fotsmc", "nominal_model": {"mass": 30}}, "unknown key 'mass'"),
-])
+@pytest.mark.parametrize(
+    "config, fragment",
+    [
+        ({"method": "nope"}, "'method' = 'nope'"),
+        ({}, "'method' is required"),
+        ({"method": "smo-smc", "bogus": 1}, "unknown key(s) ['bogus']"),
+        ({"method": "smo-smc", "fractional_method": "fft"}, "'fractional_method' = 'fft'"),
+        ({"method": "smo-smc", "limits": {"tau_x": 1}}, "limits.tau_x"),
+        ({"method": "smo-smc", "limits": {"tau_u": -5}}, "limits.tau_u' = -5"),
+        ({"method": "smo-smc", "overrides": {"plant": {}}}, "overrides.plant"),
+        ({"method": "smo-smc", "overrides": {"observer": {"k9": 1}}}, "unknown key(s) ['k9']"),
+        ({"method": "fosmo-fotsmc", "overrides": {"observer": {"m": [0.5, -0.5, -0.5]}}}, "'m[0]' = 0.5"),
+        ({"method": "fosmo-fotsmc", "overrides": {"controller": {"omega": 1.2}}}, "'omega[0]' = 1.2"),
+        ({"method": "fosmo-fotsmc", "overrides": {"kinematics": {"k_x": -1}}}, "'k_x' = -1.0"),
+        ({"method": "fosmo-fotsmc", "overrides": {"kinematics": {"o_z": -0.5}}}, "'o_z' = -0.5 must be >= 0"),
+        ({"method": "fosmo-fotsmc", "nominal_model": {"mass": 30}}, "unknown key 'mass'"),
+    ],
+)
 def test_validate_tracking_config_errors(config, fragment):
     with pytest.raises(ValueError) as exc:
         validate_tracking_config(config, "scenario.toml [vehicles.auv1]")
@@ -219,8 +239,12 @@ def test_case1_full_200s_all_methods():
     for method in METHODS:
         r = simulate({"method": method}, T=200.0)
         after = r["t"] >= 40.0
-        results[method] = (rmse(r["err"]), float(np.mean(np.abs(r["err"]))), float(r["err"][after].max()),
-                           rmse(r["err"][after]))
+        results[method] = (
+            rmse(r["err"]),
+            float(np.mean(np.abs(r["err"]))),
+            float(r["err"][after].max()),
+            rmse(r["err"][after]),
+        )
     for method, (e_rmse, e_mae, e_max, _) in results.items():
         assert e_max < 0.6, f"{method}: {results}"
         assert e_rmse < 2.0 and e_mae < 1.0, f"{method}: {results}"
@@ -254,8 +278,16 @@ def case1_table(T: float = 200.0) -> list[tuple[str, float, float, float, float,
             err[k] = math.dist(s[:3], ref.position)
             s = rk4_step(s, cmd.as_tuple(), case1_disturbance(t), 0.01, plant)
         after = np.arange(n) * 0.01 >= 40.0
-        rows.append((method, rmse(err), float(np.mean(np.abs(err))), rmse(err[after]),
-                     float(np.median(cost) * 1e6), float(np.mean(cost) * 1e6)))
+        rows.append(
+            (
+                method,
+                rmse(err),
+                float(np.mean(np.abs(err))),
+                rmse(err[after]),
+                float(np.median(cost) * 1e6),
+                float(np.mean(cost) * 1e6),
+            )
+        )
     return rows
 
 
@@ -287,8 +319,13 @@ def depth_step(o_z: float, T: float = 40.0) -> tuple[float, float]:
     k_z term's smoothing o_z, a vehicle at (0, 0, 0) with u = 1.5 m/s on the line (1.5 t, 0, 5) m, no
     disturbance. Returns (time after which |p - p_r| stays below 0.5 m [s], |p - p_r| at T [m])."""
     cfg = {"method": "fosmo-fotsmc", "overrides": {"kinematics": {"o_z": o_z}}}
-    r = simulate(cfg, T=T, disturbance=lambda t: (0.0,) * 5, trajectory=DEPTH_STEP_LINE,
-                 initial=(0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0))
+    r = simulate(
+        cfg,
+        T=T,
+        disturbance=lambda t: (0.0,) * 5,
+        trajectory=DEPTH_STEP_LINE,
+        initial=(0.0, 0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 0.0, 0.0),
+    )
     return _settle_time(r["err"], r["t"], 0.5), float(r["err"][-1])
 
 
@@ -303,8 +340,10 @@ def test_depth_step_settles_faster_with_the_wider_kz_smoothing():
 
 
 if __name__ == "__main__":  # .venv/bin/python -m tests.test_tracking  (case-1 table, 200 s; depth step)
-    print(f"{'method':14s} {'RMSE [m]':>9s} {'MAE [m]':>8s} {'RMSE>40s':>9s} {'step median [us]':>17s} "
-          f"{'mean [us]':>10s}")
+    print(
+        f"{'method':14s} {'RMSE [m]':>9s} {'MAE [m]':>8s} {'RMSE>40s':>9s} {'step median [us]':>17s} "
+        f"{'mean [us]':>10s}"
+    )
     for row in case1_table():
         print(f"{row[0]:14s} {row[1]:9.4f} {row[2]:8.4f} {row[3]:9.4f} {row[4]:17.1f} {row[5]:10.1f}")
     print("5 m depth step (fosmo-fotsmc): o_z, time within 0.5 m for good [s], error at 40 s [m]")

@@ -1,5 +1,5 @@
-"""orchestrator/transport.py and orchestrator/agent_runtime.py: the wire codec (bit for bit), the
-session configs, and the process host with real agent processes and real Zenoh sessions.
+"""orchestrator/hosting/zenoh_hosts.py and orchestrator/hosting/agent_process.py: the wire codec
+(bit for bit), the session configs, and the process host with real agent processes and real Zenoh sessions.
 
 The agent processes here run a small deterministic agent defined in this module (``make_probe_agent``),
 so these tests exercise the transport alone; tests/test_distributed.py runs the real agents.
@@ -24,8 +24,8 @@ from agents.messages import (
     StepReply,
     StepRequest,
 )
-from orchestrator import transport as tp
-from orchestrator.hosting import AgentFailure
+from orchestrator.hosting import zenoh_hosts as tp
+from orchestrator.hosting.host import AgentFailure
 
 PROBE = "tests.test_transport:make_probe_agent"
 
@@ -53,22 +53,35 @@ NASTY = (0.1, -0.0, 5e-324, 1.7976931348623157e308, math.inf, -math.inf, math.na
 
 
 def _message(source: str, step: int, seed: float) -> ReferenceMessage:
-    return ReferenceMessage(source=source, step=step, t=step * 0.01,
-                            position=(seed, -seed / 7, math.pi * seed), velocity=(1 / 3, -0.0, 5e-324),
-                            heading=math.e * seed, role="leader" if source == "L" else "follower")
+    return ReferenceMessage(
+        source=source,
+        step=step,
+        t=step * 0.01,
+        position=(seed, -seed / 7, math.pi * seed),
+        velocity=(1 / 3, -0.0, 5e-324),
+        heading=math.e * seed,
+        role="leader" if source == "L" else "follower",
+    )
 
 
 def test_step_request_round_trips_bit_for_bit():
-    req = StepRequest(k=123456789, t=1234567.89, measurement=Measurement(*NASTY),
-                      inbox=(_message("L", 3, 0.7), _message("F-2_é", 4, -1e300)),
-                      events=(AgentEvent("formation", {"offsets": {"F1": [0.1, -2.0, 1e-300]}}),
-                              AgentEvent("set_parameter",
-                                         {"key": "controller.k_v", "value": 0.30000000000000004})))
+    req = StepRequest(
+        k=123456789,
+        t=1234567.89,
+        measurement=Measurement(*NASTY),
+        inbox=(_message("L", 3, 0.7), _message("F-2_é", 4, -1e300)),
+        events=(
+            AgentEvent("formation", {"offsets": {"F1": [0.1, -2.0, 1e-300]}}),
+            AgentEvent("set_parameter", {"key": "controller.k_v", "value": 0.30000000000000004}),
+        ),
+    )
     back = tp.decode_step_request(tp.encode_step_request(req))
     assert same_bits(back, req)
     empty = StepRequest(k=0, t=0.0, measurement=Measurement(*range(10)))
-    assert same_bits(tp.decode_step_request(tp.encode_step_request(empty)),
-                     StepRequest(k=0, t=0.0, measurement=Measurement(*(float(i) for i in range(10)))))
+    assert same_bits(
+        tp.decode_step_request(tp.encode_step_request(empty)),
+        StepRequest(k=0, t=0.0, measurement=Measurement(*(float(i) for i in range(10)))),
+    )
 
 
 def test_step_request_without_events_carries_no_json():
@@ -76,12 +89,13 @@ def test_step_request_without_events_carries_no_json():
     frame = tp.encode_step_request(req)
     # header (kind, version, k, t, 10 doubles, counts) + one length-prefixed reference message
     assert len(frame) == struct.calcsize("<BBqd10dHI") + 2 + len(req.inbox[0].to_wire())
-    assert b"{" not in frame[struct.calcsize("<BBqd10dHI"):]
+    assert b"{" not in frame[struct.calcsize("<BBqd10dHI") :]
 
 
 def test_step_reply_round_trips_bit_for_bit():
-    rep = StepReply(k=42, command=Command(math.nan, -0.0, 1e-320), outbox=(_message("F1", 42, 2.0),),
-                    diagnostics=NASTY)
+    rep = StepReply(
+        k=42, command=Command(math.nan, -0.0, 1e-320), outbox=(_message("F1", 42, 2.0),), diagnostics=NASTY
+    )
     assert same_bits(tp.decode_step_reply(tp.encode_step_reply(rep)), rep)
     bare = StepReply(k=1, command=Command())
     assert same_bits(tp.decode_step_reply(tp.encode_step_reply(bare)), bare)
@@ -158,9 +172,16 @@ class ProbeAgent:
         self.n_inbox = len(inbox)
         out = []
         if k % 3 == 0:
-            out.append(ReferenceMessage(source=self.name, step=k, t=t, position=(self.acc, m[0], m[1] / 7),
-                                        velocity=(math.exp(-t), self.bias, 1 / 3),
-                                        heading=math.sqrt(t + 1e-9)))
+            out.append(
+                ReferenceMessage(
+                    source=self.name,
+                    step=k,
+                    t=t,
+                    position=(self.acc, m[0], m[1] / 7),
+                    velocity=(math.exp(-t), self.bias, 1 / 3),
+                    heading=math.sqrt(t + 1e-9),
+                )
+            )
         return Command(self.acc, -self.acc / 3 + self.bias, math.cos(self.acc)), out
 
     def diagnostics(self):
@@ -178,15 +199,21 @@ def probe_requests(names, k: int, last_replies: dict[str, StepReply]) -> dict[st
     sent = (m for r in last_replies.values() for m in r.outbox)
     inbox = tuple(sorted(sent, key=lambda m: (m.source, m.step)))
     events = (AgentEvent("set_parameter", {"key": "bias", "value": 0.1 * k}),) if k % 50 == 7 else ()
-    return {n: StepRequest(k=k, t=k * 0.01, measurement=Measurement(*(math.sin(k * 0.1 + i + j) * 10
-                                                                       for j in range(10))),
-                           inbox=tuple(m for m in inbox if m.source != n), events=events)
-            for i, n in enumerate(names)}
+    return {
+        n: StepRequest(
+            k=k,
+            t=k * 0.01,
+            measurement=Measurement(*(math.sin(k * 0.1 + i + j) * 10 for j in range(10))),
+            inbox=tuple(m for m in inbox if m.source != n),
+            events=events,
+        )
+        for i, n in enumerate(names)
+    }
 
 
 def in_process_replies(configs: dict[str, dict], steps: int) -> list[dict[str, StepReply]]:
-    """The reference: the same agents called in the order of orchestrator/hosting.py, in this process."""
-    from orchestrator.hosting import wire_config
+    """The reference: the same agents called in the order of orchestrator/hosting/host.py, in this process."""
+    from orchestrator.hosting.host import wire_config
 
     agents = {n: make_probe_agent(wire_config(c)) for n, c in configs.items()}
     out, last = [], {}
@@ -205,8 +232,15 @@ def in_process_replies(configs: dict[str, dict], steps: int) -> list[dict[str, S
 
 def probe_configs(n: int = 4, **extra) -> dict[str, dict]:
     names = ["L"] + [f"F{i}" for i in range(1, n)]
-    return {name: {"name": name, "gain": 0.5 + i / 7, "role": "leader" if i == 0 else "follower",
-                   **extra.get(name, {})} for i, name in enumerate(names)}
+    return {
+        name: {
+            "name": name,
+            "gain": 0.5 + i / 7,
+            "role": "leader" if i == 0 else "follower",
+            **extra.get(name, {}),
+        }
+        for i, name in enumerate(names)
+    }
 
 
 def live_pids(pids) -> list[int]:
@@ -338,8 +372,9 @@ def test_a_step_longer_than_the_lease_needs_step_in_receiver_off():
     lease_ms = 300
     configs = probe_configs(2, F1={"slow_at": (2, 3 * lease_ms / 1000)})
     expected = in_process_replies(configs, 4)
-    with tp.ProcessHost(factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms,
-                        step_in_receiver=False) as host:
+    with tp.ProcessHost(
+        factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms, step_in_receiver=False
+    ) as host:
         host.start(configs)
         last: dict[str, StepReply] = {}
         for k in range(4):
@@ -398,9 +433,22 @@ def test_agents_exit_when_the_orchestrator_disappears():
     host = tp.ProcessHost(factory=PROBE)
     host._configs = probe_configs(1)
     host._open(zenoh)
-    agent = subprocess.Popen([sys.executable, "-m", "orchestrator.agent_runtime", "--vehicle", "L",
-                              "--connect", host.endpoint, "--mode", "peer", "--key-prefix", host.keys.prefix],
-                             stderr=subprocess.PIPE)
+    agent = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator.hosting.agent_process",
+            "--vehicle",
+            "L",
+            "--connect",
+            host.endpoint,
+            "--mode",
+            "peer",
+            "--key-prefix",
+            host.keys.prefix,
+        ],
+        stderr=subprocess.PIPE,
+    )
     try:
         host._barrier()
         host._session.close()  # no STOP: the agent must notice the token going
@@ -426,9 +474,24 @@ def test_external_host_router_with_client_agents_started_first():
     endpoint = f"tcp/127.0.0.1:{tp.free_tcp_port()}"
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
     # clients started before the router exists: they retry until it is up
-    procs = [subprocess.Popen([sys.executable, "-m", "orchestrator.agent_runtime", "--vehicle", n,
-                               "--connect", endpoint, "--wait", "60"], env=env, stderr=subprocess.PIPE)
-             for n in configs]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "orchestrator.hosting.agent_process",
+                "--vehicle",
+                n,
+                "--connect",
+                endpoint,
+                "--wait",
+                "60",
+            ],
+            env=env,
+            stderr=subprocess.PIPE,
+        )
+        for n in configs
+    ]
     try:
         with tp.ExternalHost(endpoint=endpoint, factory=PROBE, startup_timeout_s=60.0) as host:
             host.start(configs)

@@ -39,14 +39,16 @@ def test_dynamic_threshold_is_wide_for_large_errors_and_tightens_in_time():
     # exponential decay towards chi_min, never below it
     assert trig.threshold(10.0, 0.0) == pytest.approx(0.3 * math.exp(-0.5) + 0.05)
     assert trig.threshold(100.0, 0.1) == 0.2
-    quotient = DynamicTrigger(k_chi0=0.3, k_chi1=1.0, k_chi2=0.05, k_chi3=0.05, chi_min=0.0 + 1e-3,
-                              chi_max=0.5, form="quotient")
+    quotient = DynamicTrigger(
+        k_chi0=0.3, k_chi1=1.0, k_chi2=0.05, k_chi3=0.05, chi_min=0.0 + 1e-3, chi_max=0.5, form="quotient"
+    )
     assert quotient.threshold(0.0, 1.0) < quotient.threshold(0.0, 0.0)  # narrows when the error is large
 
 
 def test_dynamic_threshold_is_smoothed_with_alpha():
-    trig = DynamicTrigger(k_chi0=0.3, k_chi1=0.0, k_chi2=1.0, k_chi3=0.0, chi_min=0.01, chi_max=0.5,
-                          alpha=0.3)
+    trig = DynamicTrigger(
+        k_chi0=0.3, k_chi1=0.0, k_chi2=1.0, k_chi3=0.0, chi_min=0.01, chi_max=0.5, alpha=0.3
+    )
     r0 = trig.check(0, 0.0, 0.0)
     assert r0.threshold == pytest.approx(0.3)  # chi at the first step: the saturated value itself
     r1 = trig.check(1, 1.0, 0.0)
@@ -80,16 +82,19 @@ def test_dynamic_trigger_fires_far_less_than_periodic_without_zeno():
     assert max(max(d.values()) for d in devs[-500:]) < 0.5
 
 
-@pytest.mark.parametrize(("config", "words"), [
-    ({"type": "sometimes"}, ["'type'", "'sometimes'", "periodic, static, dynamic"]),
-    ({"type": "periodic", "every": 0}, ["'every'", "0", "> 0"]),
-    ({"type": "periodic", "every": 2.5}, ["'every'", "2.5", "whole number"]),
-    ({"type": "static", "chi": -1}, ["'chi'", "-1"]),
-    ({"type": "dynamic", "chi_min": 0.6, "chi_max": 0.5}, ["chi_min", "0.6", "chi_max"]),
-    ({"type": "dynamic", "alpha": 1.0}, ["'alpha'", "1.0", "[0, 1)"]),
-    ({"type": "dynamic", "form": "ratio"}, ["'form'", "'ratio'", "product, quotient"]),
-    ({"type": "static", "k_chi0": 1.0}, ["unknown", "k_chi0", "chi"]),
-])
+@pytest.mark.parametrize(
+    ("config", "words"),
+    [
+        ({"type": "sometimes"}, ["'type'", "'sometimes'", "periodic, static, dynamic"]),
+        ({"type": "periodic", "every": 0}, ["'every'", "0", "> 0"]),
+        ({"type": "periodic", "every": 2.5}, ["'every'", "2.5", "whole number"]),
+        ({"type": "static", "chi": -1}, ["'chi'", "-1"]),
+        ({"type": "dynamic", "chi_min": 0.6, "chi_max": 0.5}, ["chi_min", "0.6", "chi_max"]),
+        ({"type": "dynamic", "alpha": 1.0}, ["'alpha'", "1.0", "[0, 1)"]),
+        ({"type": "dynamic", "form": "ratio"}, ["'form'", "'ratio'", "product, quotient"]),
+        ({"type": "static", "k_chi0": 1.0}, ["unknown", "k_chi0", "chi"]),
+    ],
+)
 def test_bad_trigger_configs_name_key_and_value(config, words):
     with pytest.raises(ValueError) as info:
         validate_trigger_config(config, where="vehicles[1].agent.trigger")

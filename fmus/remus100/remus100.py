@@ -79,25 +79,45 @@ DEFAULTS: dict[str, float] = {
 
 # FMU variable name of each coefficient (Modelica-style hierarchy)
 PARAMETER_VARIABLES: dict[str, str] = {
-    "M": "auv.body.m", "I_yy": "auv.body.I_yy", "I_zz": "auv.body.I_zz", "z_G": "auv.body.z_G",
+    "M": "auv.body.m",
+    "I_yy": "auv.body.I_yy",
+    "I_zz": "auv.body.I_zz",
+    "z_G": "auv.body.z_G",
     "g": "auv.environment.g",
     **{k: f"auv.hydro.{k}" for k in DEFAULTS if k[0] in "XYZMN" and k != "M"},
 }
 
 # unit of each coefficient (FMI unit names; written into the modelDescription by build.py)
 PARAMETER_UNITS: dict[str, str] = {
-    "M": "kg", "I_yy": "kg.m2", "I_zz": "kg.m2", "z_G": "m", "g": "m/s2",
-    "X_udot": "kg", "Y_vdot": "kg", "Z_wdot": "kg", "M_qdot": "kg.m2", "N_rdot": "kg.m2",
-    "X_u": "kg/s", "Y_v": "kg/s", "Z_w": "kg/s", "M_q": "kg.m2/s", "N_r": "kg.m2/s",
-    "X_uu": "kg/m", "Y_vv": "kg/m", "Z_ww": "kg/m", "M_qq": "kg.m2", "N_rr": "kg.m2",
+    "M": "kg",
+    "I_yy": "kg.m2",
+    "I_zz": "kg.m2",
+    "z_G": "m",
+    "g": "m/s2",
+    "X_udot": "kg",
+    "Y_vdot": "kg",
+    "Z_wdot": "kg",
+    "M_qdot": "kg.m2",
+    "N_rdot": "kg.m2",
+    "X_u": "kg/s",
+    "Y_v": "kg/s",
+    "Z_w": "kg/s",
+    "M_q": "kg.m2/s",
+    "N_r": "kg.m2/s",
+    "X_uu": "kg/m",
+    "Y_vv": "kg/m",
+    "Z_ww": "kg/m",
+    "M_qq": "kg.m2",
+    "N_rr": "kg.m2",
 }
 
 STATE_NAMES = ("x", "y", "z", "theta", "psi", "u", "v", "w", "q", "r")
 ANGULAR = frozenset({"theta", "psi", "q", "r"})  # exposed in deg and deg/s
 
 
-def remus_rhs(s: list[float], tau: tuple[float, float, float], tau_d: tuple[float, ...],
-              p: dict[str, float]) -> list[float]:
+def remus_rhs(
+    s: list[float], tau: tuple[float, float, float], tau_d: tuple[float, ...], p: dict[str, float]
+) -> list[float]:
     """d/dt of s = (x, y, z, theta, psi, u, v, w, q, r) (SI, radians); tau = (tau_u, tau_q, tau_r)."""
     _x, _y, _z, th, ps, u, v, w, q, r = s
     m1 = p["M"] - p["X_udot"]
@@ -126,8 +146,14 @@ def remus_rhs(s: list[float], tau: tuple[float, float, float], tau_d: tuple[floa
     ]
 
 
-def rk4(s: list[float], tau: tuple[float, float, float], tau_d: tuple[float, ...], p: dict[str, float],
-        h: float, n: int) -> list[float]:
+def rk4(
+    s: list[float],
+    tau: tuple[float, float, float],
+    tau_d: tuple[float, ...],
+    p: dict[str, float],
+    h: float,
+    n: int,
+) -> list[float]:
     """n classical RK4 substeps of length h/n with the inputs held (zero-order hold)."""
     dt = h / n
     for _ in range(n):
@@ -135,8 +161,10 @@ def rk4(s: list[float], tau: tuple[float, float, float], tau_d: tuple[float, ...
         k2 = remus_rhs([a + 0.5 * dt * b for a, b in zip(s, k1, strict=True)], tau, tau_d, p)
         k3 = remus_rhs([a + 0.5 * dt * b for a, b in zip(s, k2, strict=True)], tau, tau_d, p)
         k4 = remus_rhs([a + dt * b for a, b in zip(s, k3, strict=True)], tau, tau_d, p)
-        s = [a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-             for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)]
+        s = [
+            a + dt / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)
+        ]
     return s
 
 
@@ -144,8 +172,10 @@ class Remus100(Fmi2Slave):
     """REMUS-100-class AUV, 5-DOF (roll neglected, sway unactuated), FMI 2.0 Co-Simulation."""
 
     author = "auv-cosim"
-    description = ("REMUS-100-class AUV, 5-DOF (He et al. 2025 Eq. 11 structure, Prestero 2001 "
-                   "coefficients); angles in degrees; pythonfmu, RK4 inside")
+    description = (
+        "REMUS-100-class AUV, 5-DOF (He et al. 2025 Eq. 11 structure, Prestero 2001 "
+        "coefficients); angles in degrees; pythonfmu, RK4 inside"
+    )
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -158,34 +188,78 @@ class Remus100(Fmi2Slave):
         self._max_step = 0.002
 
         def reg(name: str, causality, getter, setter=None, variability=None, description=None):
-            self.register_variable(Real(name, causality=causality, variability=variability,
-                                        description=description, getter=getter, setter=setter))
+            self.register_variable(
+                Real(
+                    name,
+                    causality=causality,
+                    variability=variability,
+                    description=description,
+                    getter=getter,
+                    setter=setter,
+                )
+            )
 
         par, fixed = Fmi2Causality.parameter, Fmi2Variability.fixed
         for key, var in PARAMETER_VARIABLES.items():
-            reg(var, par, (lambda k=key: self._p[k]), (lambda v, k=key: self._p.__setitem__(k, float(v))),
-                fixed, f"{key} [{PARAMETER_UNITS[key]}]")
-        reg("auv.solver.max_step", par, lambda: self._max_step,
-            lambda v: setattr(self, "_max_step", float(v)), fixed, "largest RK4 substep [s]")
+            reg(
+                var,
+                par,
+                (lambda k=key: self._p[k]),
+                (lambda v, k=key: self._p.__setitem__(k, float(v))),
+                fixed,
+                f"{key} [{PARAMETER_UNITS[key]}]",
+            )
+        reg(
+            "auv.solver.max_step",
+            par,
+            lambda: self._max_step,
+            lambda v: setattr(self, "_max_step", float(v)),
+            fixed,
+            "largest RK4 substep [s]",
+        )
         for i, key in enumerate(STATE_NAMES):
-            unit = ("deg/s" if key in ("q", "r") else "deg") if key in ANGULAR else (
-                "m/s" if key in ("u", "v", "w") else "m")
-            reg(f"auv.initial.{key}0", par, (lambda k=key: self._init[k]),
-                (lambda v, k=key: self._init.__setitem__(k, float(v))), fixed,
-                f"initial {key} [{unit}]")
+            unit = (
+                ("deg/s" if key in ("q", "r") else "deg")
+                if key in ANGULAR
+                else ("m/s" if key in ("u", "v", "w") else "m")
+            )
+            reg(
+                f"auv.initial.{key}0",
+                par,
+                (lambda k=key: self._init[k]),
+                (lambda v, k=key: self._init.__setitem__(k, float(v))),
+                fixed,
+                f"initial {key} [{unit}]",
+            )
             scale = DEG if key in ANGULAR else 1.0
-            reg(f"auv.body.{key}", Fmi2Causality.output, (lambda j=i, c=scale: self._s[j] * c),
-                description=f"{key} [{unit}]")
-        names = (("auv.thruster.tau_u", "surge thrust [N]"), ("auv.sternplanes.tau_q", "pitch moment [N.m]"),
-                 ("auv.rudder.tau_r", "yaw moment [N.m]"))
+            reg(
+                f"auv.body.{key}",
+                Fmi2Causality.output,
+                (lambda j=i, c=scale: self._s[j] * c),
+                description=f"{key} [{unit}]",
+            )
+        names = (
+            ("auv.thruster.tau_u", "surge thrust [N]"),
+            ("auv.sternplanes.tau_q", "pitch moment [N.m]"),
+            ("auv.rudder.tau_r", "yaw moment [N.m]"),
+        )
         for i, (name, desc) in enumerate(names):
-            reg(name, Fmi2Causality.input, (lambda j=i: self._tau[j]),
-                (lambda v, j=i: self._tau.__setitem__(j, float(v))), description=desc)
+            reg(
+                name,
+                Fmi2Causality.input,
+                (lambda j=i: self._tau[j]),
+                (lambda v, j=i: self._tau.__setitem__(j, float(v))),
+                description=desc,
+            )
         for i in range(5):
             unit = "N" if i < 3 else "N.m"
-            reg(f"auv.disturbance.tau_d{i + 1}", Fmi2Causality.input, (lambda j=i: self._tau_d[j]),
+            reg(
+                f"auv.disturbance.tau_d{i + 1}",
+                Fmi2Causality.input,
+                (lambda j=i: self._tau_d[j]),
                 (lambda v, j=i: self._tau_d.__setitem__(j, float(v))),
-                description=f"disturbance tau_d{i + 1} [{unit}]")
+                description=f"disturbance tau_d{i + 1} [{unit}]",
+            )
 
     def exit_initialization_mode(self):
         self._s = [self._init[k] / DEG if k in ANGULAR else self._init[k] for k in STATE_NAMES]
@@ -197,8 +271,11 @@ class Remus100(Fmi2Slave):
         n = max(1, math.ceil(step_size / self._max_step - 1e-9))
         s = rk4(self._s, tuple(self._tau), tuple(self._tau_d), self._p, step_size, n)
         if not all(math.isfinite(a) for a in s) or abs(math.cos(s[3])) < 1e-6:
-            self.log(f"state not finite or pitch at +-90 deg at t = {current_time + step_size}: "
-                     f"{dict(zip(STATE_NAMES, s, strict=True))}", status=Fmi2Status.error)
+            self.log(
+                f"state not finite or pitch at +-90 deg at t = {current_time + step_size}: "
+                f"{dict(zip(STATE_NAMES, s, strict=True))}",
+                status=Fmi2Status.error,
+            )
             return False
         self._s = s
         return True

@@ -1,4 +1,4 @@
-"""`auv-cosim agent`: one vehicle's agent process bound to Zenoh (see orchestrator/transport.py).
+"""`auv-cosim agent`: one vehicle's agent process bound to Zenoh (see orchestrator/hosting/zenoh_hosts.py).
 
 The process opens a Zenoh session (client mode by default, to reach an orchestrator running as a
 router on another host; ``--mode peer`` when spawned by ``--agents processes``), waits for the
@@ -23,25 +23,42 @@ import time
 import traceback
 from typing import Any
 
-log = logging.getLogger("orchestrator.agent_runtime")
+log = logging.getLogger("orchestrator.hosting.agent_process")
 
 EXIT_OK, EXIT_ERROR, EXIT_ORCHESTRATOR_LOST = 0, 1, 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from orchestrator.transport import DEFAULT_KEY_PREFIX, LEASE_MS
+    from orchestrator.hosting.zenoh_hosts import DEFAULT_KEY_PREFIX, LEASE_MS
 
     parser.add_argument("--vehicle", required=True, help="vehicle name, as in the scenario's [[vehicles]]")
-    parser.add_argument("--connect", required=True, metavar="ENDPOINT",
-                        help="the orchestrator's Zenoh endpoint, e.g. tcp/192.168.1.10:7447")
-    parser.add_argument("--mode", choices=("client", "peer"), default="client",
-                        help="Zenoh session mode (default client: the orchestrator is a router)")
-    parser.add_argument("--key-prefix", default=DEFAULT_KEY_PREFIX,
-                        help=f"key expression prefix of the run (default {DEFAULT_KEY_PREFIX})")
-    parser.add_argument("--wait", type=float, default=300.0, metavar="SECONDS",
-                        help="how long to wait for the orchestrator before giving up (default 300 s)")
-    parser.add_argument("--lease-ms", type=int, default=LEASE_MS,
-                        help=f"Zenoh link lease [ms] (default {LEASE_MS})")
+    parser.add_argument(
+        "--connect",
+        required=True,
+        metavar="ENDPOINT",
+        help="the orchestrator's Zenoh endpoint, e.g. tcp/192.168.1.10:7447",
+    )
+    parser.add_argument(
+        "--mode",
+        choices=("client", "peer"),
+        default="client",
+        help="Zenoh session mode (default client: the orchestrator is a router)",
+    )
+    parser.add_argument(
+        "--key-prefix",
+        default=DEFAULT_KEY_PREFIX,
+        help=f"key expression prefix of the run (default {DEFAULT_KEY_PREFIX})",
+    )
+    parser.add_argument(
+        "--wait",
+        type=float,
+        default=300.0,
+        metavar="SECONDS",
+        help="how long to wait for the orchestrator before giving up (default 300 s)",
+    )
+    parser.add_argument(
+        "--lease-ms", type=int, default=LEASE_MS, help=f"Zenoh link lease [ms] (default {LEASE_MS})"
+    )
 
 
 def _load_factory(spec: str):
@@ -53,7 +70,7 @@ def _load_factory(spec: str):
 
 def _open_session(zenoh, conf_args: dict, wait_s: float):
     """zenoh.open, retried until ``wait_s`` (a client cannot open before its router is up)."""
-    from orchestrator.transport import session_config
+    from orchestrator.hosting.zenoh_hosts import session_config
 
     deadline = time.monotonic() + wait_s
     while True:
@@ -61,8 +78,10 @@ def _open_session(zenoh, conf_args: dict, wait_s: float):
             return zenoh.open(session_config(**conf_args, connect_timeout_ms=2000))
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
-                raise ConnectionError(f"could not reach the orchestrator at {conf_args['connect'][0]} "
-                                      f"within {wait_s:g} s: {exc}") from exc
+                raise ConnectionError(
+                    f"could not reach the orchestrator at {conf_args['connect'][0]} "
+                    f"within {wait_s:g} s: {exc}"
+                ) from exc
             log.info("orchestrator at %s not reachable yet (%s); retrying", conf_args["connect"][0], exc)
 
 
@@ -72,12 +91,19 @@ class _StopServing(Exception):  # noqa: N818 - control flow, not an error
         self.code = code
 
 
-def serve(vehicle: str, connect: str, *, mode: str = "client", key_prefix: str | None = None,
-          wait_s: float = 300.0, lease_ms: int | None = None) -> int:
+def serve(
+    vehicle: str,
+    connect: str,
+    *,
+    mode: str = "client",
+    key_prefix: str | None = None,
+    wait_s: float = 300.0,
+    lease_ms: int | None = None,
+) -> int:
     """Run one agent until the orchestrator stops it; returns the process exit code."""
     import zenoh
 
-    from orchestrator import transport as tp
+    from orchestrator.hosting import zenoh_hosts as tp
 
     tp.check_vehicle_name(vehicle)
     keys = tp.Keys(key_prefix or tp.DEFAULT_KEY_PREFIX)
@@ -86,19 +112,23 @@ def serve(vehicle: str, connect: str, *, mode: str = "client", key_prefix: str |
     session = _open_session(zenoh, conf_args, wait_s)
     entities: list[Any] = []
     try:
+
         def on_orchestrator(sample) -> None:
             events.put(("orch", sample.kind == zenoh.SampleKind.PUT))
 
-        entities.append(session.liveliness().declare_subscriber(keys.orchestrator_alive, on_orchestrator,
-                                                                history=True))
+        entities.append(
+            session.liveliness().declare_subscriber(keys.orchestrator_alive, on_orchestrator, history=True)
+        )
         deadline = time.monotonic() + wait_s
 
         def wait_for(what: str, ok) -> None:
             while True:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    raise ConnectionError(f"agent {vehicle}: {what} not seen within {wait_s:g} s "
-                                          f"(endpoint {connect}, key prefix {keys.prefix})")
+                    raise ConnectionError(
+                        f"agent {vehicle}: {what} not seen within {wait_s:g} s "
+                        f"(endpoint {connect}, key prefix {keys.prefix})"
+                    )
                 try:
                     item = events.get(timeout=remaining)
                 except queue.Empty:
@@ -117,8 +147,10 @@ def serve(vehicle: str, connect: str, *, mode: str = "client", key_prefix: str |
                 if reply.ok is not None:
                     body = json.loads(reply.ok.payload.to_bytes())
                 else:
-                    raise ValueError(f"agent {vehicle}: the orchestrator refused the config query: "
-                                     f"{reply.err.payload.to_string()}")
+                    raise ValueError(
+                        f"agent {vehicle}: the orchestrator refused the config query: "
+                        f"{reply.err.payload.to_string()}"
+                    )
             if body is not None:
                 break
             log.info("agent %s: no answer to the config query yet; asking again", vehicle)
@@ -135,10 +167,17 @@ def serve(vehicle: str, connect: str, *, mode: str = "client", key_prefix: str |
             dispatch[0](sample.payload.to_bytes())
 
         indirect = not body.get("step_in_receiver", True)
-        entities.append(session.declare_subscriber(keys.request(vehicle),
-                                                   zenoh.handlers.Callback(on_request, indirect=indirect)))
-        pub = session.declare_publisher(keys.reply(vehicle), congestion_control=zenoh.CongestionControl.BLOCK,
-                                        reliability=zenoh.Reliability.RELIABLE, express=True)
+        entities.append(
+            session.declare_subscriber(
+                keys.request(vehicle), zenoh.handlers.Callback(on_request, indirect=indirect)
+            )
+        )
+        pub = session.declare_publisher(
+            keys.reply(vehicle),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+            express=True,
+        )
         entities.append(pub)
         entities.append(pub.declare_matching_listener(lambda status: events.put(("match", status.matching))))
         if not pub.matching_status.matching:
@@ -150,9 +189,18 @@ def serve(vehicle: str, connect: str, *, mode: str = "client", key_prefix: str |
         except Exception as exc:
             pub.put(tp.encode_control(tp.ERROR, f"{type(exc).__name__}: {exc}"))
             raise
-        pub.put(tp.encode_control(tp.READY, {"vehicle": vehicle, "diagnostic_names": list(names),
-                                             "role": getattr(agent, "role", ""), "pid": os.getpid(),
-                                             "host": socket.gethostname()}))
+        pub.put(
+            tp.encode_control(
+                tp.READY,
+                {
+                    "vehicle": vehicle,
+                    "diagnostic_names": list(names),
+                    "role": getattr(agent, "role", ""),
+                    "pid": os.getpid(),
+                    "host": socket.gethostname(),
+                },
+            )
+        )
         server = _StepServer(agent, vehicle, pub, events)
         dispatch[0] = server.on_frame
         entities.append(session.liveliness().declare_token(keys.agent_alive(vehicle)))
@@ -191,7 +239,7 @@ class _StepServer:
 
     def __init__(self, agent, vehicle: str, pub, events: queue.SimpleQueue) -> None:
         from agents.messages import Command, StepReply
-        from orchestrator import transport as tp
+        from orchestrator.hosting import zenoh_hosts as tp
 
         self.agent, self.vehicle, self.pub, self.events = agent, vehicle, pub, events
         self.tp, self.Command, self.StepReply = tp, Command, StepReply
@@ -241,11 +289,18 @@ class _StepServer:
             self.served += 1
         elif kind == tp.STOP:
             n = max(self.served, 1)
-            log.info("agent %s: stop received after step %s; %d steps served, %.1f us each (decode, "
-                     "step, encode, publish; wall time), %.1f us of the thread's CPU, of which %.1f us "
-                     "in the agent's step; the process's CPU %.1f us per step", self.vehicle,
-                     self.last_k, self.served, 1e6 * self.busy_s / n, 1e6 * self.busy_cpu_s / n,
-                     1e6 * self.step_cpu_s / n, 1e6 * (time.process_time() - self.cpu0) / n)
+            log.info(
+                "agent %s: stop received after step %s; %d steps served, %.1f us each (decode, "
+                "step, encode, publish; wall time), %.1f us of the thread's CPU, of which %.1f us "
+                "in the agent's step; the process's CPU %.1f us per step",
+                self.vehicle,
+                self.last_k,
+                self.served,
+                1e6 * self.busy_s / n,
+                1e6 * self.busy_cpu_s / n,
+                1e6 * self.step_cpu_s / n,
+                1e6 * (time.process_time() - self.cpu0) / n,
+            )
             self.stop_code = EXIT_ERROR if self.failure else EXIT_OK  # before BYE: the orchestrator
             self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
             self.pub.put(tp.encode_control(tp.BYE))
@@ -258,29 +313,39 @@ class _StepServer:
 
 def main(args: argparse.Namespace) -> int:
     """The `auv-cosim agent` verb."""
+
     def on_term(signum, frame) -> None:  # SIGTERM: leave through the finally blocks
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, on_term)
-    from orchestrator.transport import AGENT_RUNTIME, use_zenoh_runtime
+    from orchestrator.hosting.zenoh_hosts import AGENT_RUNTIME, use_zenoh_runtime
 
     use_zenoh_runtime(AGENT_RUNTIME)  # before the first session (Zenoh reads it once per process)
     import zenoh
 
     zenoh.init_log_from_env_or("error")  # RUST_LOG=debug shows Zenoh's own log
     try:
-        return serve(args.vehicle, args.connect, mode=args.mode, key_prefix=args.key_prefix,
-                     wait_s=args.wait, lease_ms=args.lease_ms)
+        return serve(
+            args.vehicle,
+            args.connect,
+            mode=args.mode,
+            key_prefix=args.key_prefix,
+            wait_s=args.wait,
+            lease_ms=args.lease_ms,
+        )
     except (ConnectionError, ValueError) as exc:
         log.error("%s", exc)
         return EXIT_ERROR
 
 
 if __name__ == "__main__":
-    _parser = argparse.ArgumentParser(prog="python -m orchestrator.agent_runtime", description=__doc__)
+    _parser = argparse.ArgumentParser(
+        prog="python -m orchestrator.hosting.agent_process", description=__doc__
+    )
     add_arguments(_parser)
-    logging.basicConfig(level=logging.INFO,
-                        format=f"%(asctime)s %(levelname)s agent[{os.getpid()}]: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO, format=f"%(asctime)s %(levelname)s agent[{os.getpid()}]: %(message)s"
+    )
     try:
         sys.exit(main(_parser.parse_args()))
     except KeyboardInterrupt:

@@ -2,10 +2,10 @@
 
 A checklist, each item PASS / FAIL / SKIP (skipped when an item it needs failed):
 
-1. map        the interface map is valid on its own (orchestrator.interface_map.load_interface_map)
+1. map        the interface map is valid on its own (orchestrator.fmi.interface_map.load_interface_map)
 2. variables  every mapped variable exists in the FMU with the right causality and type
-              (orchestrator.interface_map.check_against_model, the plant adapter's own check)
-3. load       the plant adapter opens the FMU through the map (orchestrator.plant.open_plant) and
+              (orchestrator.fmi.interface_map.check_against_model, the plant adapter's own check)
+3. load       the plant adapter opens the FMU through the map (orchestrator.fmi.plant.open_plant) and
               returns a finite initial measurement
 4. open loop  a step response: constant surge thrust with a weak pitch/yaw hold (open loop the pitch
               is unstable: the Munk moment), optionally plotted to PNG; passes when it stays finite,
@@ -58,9 +58,17 @@ class CheckItem:
         return self.status == PASS
 
 
-def check_fmu(fmu: Path | str, map_path: Path | str, *, interface: str = "auto",
-              plot: Path | str | None = None, step: float = 0.01, open_loop_time: float = 10.0,
-              closed_loop_time: float = 20.0, tolerance: float = 0.5) -> list[CheckItem]:
+def check_fmu(
+    fmu: Path | str,
+    map_path: Path | str,
+    *,
+    interface: str = "auto",
+    plot: Path | str | None = None,
+    step: float = 0.01,
+    open_loop_time: float = 10.0,
+    closed_loop_time: float = 20.0,
+    tolerance: float = 0.5,
+) -> list[CheckItem]:
     """Run the checklist on one FMU with one interface map.
 
     step: communication step h [s]; open_loop_time, closed_loop_time: run lengths [s];
@@ -69,24 +77,32 @@ def check_fmu(fmu: Path | str, map_path: Path | str, *, interface: str = "auto",
     """
     fmu, map_path = Path(fmu), Path(map_path)
     items: list[CheckItem] = []
-    from orchestrator.interface_map import InterfaceMapError, check_against_model, load_interface_map
+    from orchestrator.fmi.interface_map import InterfaceMapError, check_against_model, load_interface_map
 
     try:
         imap = load_interface_map(map_path)
-        items.append(CheckItem("map", PASS, f"{map_path.name}: all measurements and commands mapped, "
-                                            f"missing inputs declared: {list(imap.missing) or 'none'}"))
+        items.append(
+            CheckItem(
+                "map",
+                PASS,
+                f"{map_path.name}: all measurements and commands mapped, "
+                f"missing inputs declared: {list(imap.missing) or 'none'}",
+            )
+        )
     except InterfaceMapError as e:
         items.append(CheckItem("map", FAIL, str(e)))
         return _skip_rest(items, "the interface map is invalid")
 
     try:
-        from orchestrator.plant import PlantError, inspect_fmu
+        from orchestrator.fmi.plant import PlantError, inspect_fmu
 
         info = inspect_fmu(fmu)
         warnings = check_against_model(imap, info.model_description, fmu_name=fmu.name)
-        detail = (f"{len(imap.measurement)} measurements (outputs), {len(imap.command)} commands and "
-                  f"{len(imap.disturbance)} disturbances (inputs), {len(imap.initial)} initial, "
-                  f"{len(imap.parameters)} parameters found")
+        detail = (
+            f"{len(imap.measurement)} measurements (outputs), {len(imap.command)} commands and "
+            f"{len(imap.disturbance)} disturbances (inputs), {len(imap.initial)} initial, "
+            f"{len(imap.parameters)} parameters found"
+        )
         if warnings:
             detail += "; warnings: " + "; ".join(warnings)
         items.append(CheckItem("variables", PASS, detail))
@@ -94,7 +110,7 @@ def check_fmu(fmu: Path | str, map_path: Path | str, *, interface: str = "auto",
         items.append(CheckItem("variables", FAIL, str(e)))
         return _skip_rest(items, "the map does not fit the FMU")
 
-    from orchestrator.plant import open_plant
+    from orchestrator.fmi.plant import open_plant
 
     try:
         with open_plant(fmu, imap, name="check", step=step, interface=interface) as plant:
@@ -102,15 +118,21 @@ def check_fmu(fmu: Path | str, map_path: Path | str, *, interface: str = "auto",
         if not all(math.isfinite(v) for v in m0):
             raise PlantError(f"{fmu.name}: initial measurement is not finite: {m0}")
         kind = type(plant).__name__
-        items.append(CheckItem("load", PASS, f"interface {interface} ({kind}), step {step:g} s, initial "
-                                             f"measurement finite"))
+        items.append(
+            CheckItem(
+                "load", PASS, f"interface {interface} ({kind}), step {step:g} s, initial measurement finite"
+            )
+        )
     except (PlantError, InterfaceMapError, OSError) as e:
         items.append(CheckItem("load", FAIL, str(e)))
         return _skip_rest(items, "the plant does not load")
 
     items.append(_open_loop(fmu, imap, interface=interface, step=step, duration=open_loop_time, plot=plot))
-    items.append(_closed_loop(fmu, imap, interface=interface, step=step, duration=closed_loop_time,
-                              tolerance=tolerance))
+    items.append(
+        _closed_loop(
+            fmu, imap, interface=interface, step=step, duration=closed_loop_time, tolerance=tolerance
+        )
+    )
     return items
 
 
@@ -125,22 +147,33 @@ def _hold(t: float, m: tuple[float, ...], psi0: float) -> tuple[float, float, fl
     """Constant thrust, a weak pitch and heading hold (PD), and short pitch/yaw moment pulses."""
     theta, psi, q, r = m[3], m[4], m[8], m[9]
     pulse = 1.0 if t < PULSE_TIME else 0.0
-    return (STEP_THRUST, -HOLD_THETA * theta - HOLD_Q * q + PULSE_Q * pulse,
-            -HOLD_PSI * (psi - psi0) - HOLD_R * r + PULSE_R * pulse)
+    return (
+        STEP_THRUST,
+        -HOLD_THETA * theta - HOLD_Q * q + PULSE_Q * pulse,
+        -HOLD_PSI * (psi - psi0) - HOLD_R * r + PULSE_R * pulse,
+    )
 
 
-def _simulate(fmu: Path, imap, *, interface: str, step: float, duration: float, initial: dict[str, float],
-              control: Callable[[int, float, tuple[float, ...]], tuple[float, float, float]]
-              ) -> tuple[list[float], list[tuple[float, ...]], str | None]:
+def _simulate(
+    fmu: Path,
+    imap,
+    *,
+    interface: str,
+    step: float,
+    duration: float,
+    initial: dict[str, float],
+    control: Callable[[int, float, tuple[float, ...]], tuple[float, float, float]],
+) -> tuple[list[float], list[tuple[float, ...]], str | None]:
     """Step the plant with a feedback law; returns times, measurements and the error that stopped it."""
     from agents.messages import Command
-    from orchestrator.plant import PlantError, open_plant
+    from orchestrator.fmi.plant import PlantError, open_plant
 
     times, states = [0.0], []
     n = round(duration / step)
     try:
-        with open_plant(fmu, imap, name="check", step=step, interface=interface,
-                        initial_state=initial) as plant:
+        with open_plant(
+            fmu, imap, name="check", step=step, interface=interface, initial_state=initial
+        ) as plant:
             states.append(plant.measure())
             for k in range(n):
                 t = k * step
@@ -163,8 +196,9 @@ def _open_loop(fmu: Path, imap, *, interface: str, step: float, duration: float,
             psi0.append(m[4])
         return _hold(t, m, psi0[0])
 
-    times, states, error = _simulate(fmu, imap, interface=interface, step=step, duration=duration,
-                                     initial={}, control=control)
+    times, states, error = _simulate(
+        fmu, imap, interface=interface, step=step, duration=duration, initial={}, control=control
+    )
     if plot is not None and len(states) > 1:
         _plot_step_response(Path(plot), times[: len(states)], states, fmu.name, duration)
     name = "open loop"
@@ -176,16 +210,19 @@ def _open_loop(fmu: Path, imap, *, interface: str, step: float, duration: float,
     data = {"u_end": u_end, "distance": dist, "max_theta": max_att}
     psi_turn = last[4] - states[0][4]
     data["psi_turn"] = psi_turn
-    detail = (f"{duration:g} s, tau_u = {STEP_THRUST:g} N, weak pitch/yaw hold, {PULSE_TIME:g} s moment "
-              f"pulses: u(end) = {u_end:.3f} m/s, travelled {dist:.2f} m, max |theta| = "
-              f"{math.degrees(max_att):.2f} deg, psi turned {math.degrees(psi_turn):.2f} deg")
+    detail = (
+        f"{duration:g} s, tau_u = {STEP_THRUST:g} N, weak pitch/yaw hold, {PULSE_TIME:g} s moment "
+        f"pulses: u(end) = {u_end:.3f} m/s, travelled {dist:.2f} m, max |theta| = "
+        f"{math.degrees(max_att):.2f} deg, psi turned {math.degrees(psi_turn):.2f} deg"
+    )
     if plot is not None:
         detail += f"; plot: {plot}"
     if u_end <= 0.1 or dist <= 0.5:
         return CheckItem(name, FAIL, detail + " (expected forward motion: u(end) > 0.1 m/s, > 0.5 m)", data)
     if max_att > MAX_ATTITUDE:
-        return CheckItem(name, FAIL, detail + f" (expected |theta| <= {math.degrees(MAX_ATTITUDE):g} deg)",
-                         data)
+        return CheckItem(
+            name, FAIL, detail + f" (expected |theta| <= {math.degrees(MAX_ATTITUDE):g} deg)", data
+        )
     return CheckItem(name, PASS, detail, data)
 
 
@@ -197,9 +234,16 @@ def _plot_step_response(path: Path, times, states, title: str, duration: float) 
 
     from agents.messages import MEASUREMENT_NAMES
 
-    panels = (("x", 1.0, "x [m]"), ("z", 1.0, "z [m]"), ("u", 1.0, "u [m/s]"), ("w", 1.0, "w [m/s]"),
-              ("theta", 180 / math.pi, "theta [deg]"), ("psi", 180 / math.pi, "psi [deg]"),
-              ("q", 180 / math.pi, "q [deg/s]"), ("r", 180 / math.pi, "r [deg/s]"))
+    panels = (
+        ("x", 1.0, "x [m]"),
+        ("z", 1.0, "z [m]"),
+        ("u", 1.0, "u [m/s]"),
+        ("w", 1.0, "w [m/s]"),
+        ("theta", 180 / math.pi, "theta [deg]"),
+        ("psi", 180 / math.pi, "psi [deg]"),
+        ("q", 180 / math.pi, "q [deg/s]"),
+        ("r", 180 / math.pi, "r [deg/s]"),
+    )
     fig, axes = plt.subplots(4, 2, figsize=(9, 8), sharex=True)
     for ax, (key, scale, label) in zip(axes.flat, panels, strict=True):
         i = MEASUREMENT_NAMES.index(key)
@@ -208,16 +252,19 @@ def _plot_step_response(path: Path, times, states, title: str, duration: float) 
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle(f"{title}: step response, tau_u = {STEP_THRUST:g} N, weak pitch/yaw hold, "
-                 f"{PULSE_TIME:g} s moment pulses ({duration:g} s)")
+    fig.suptitle(
+        f"{title}: step response, tau_u = {STEP_THRUST:g} N, weak pitch/yaw hold, "
+        f"{PULSE_TIME:g} s moment pulses ({duration:g} s)"
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
-def _closed_loop(fmu: Path, imap, *, interface: str, step: float, duration: float,
-                 tolerance: float) -> CheckItem:
+def _closed_loop(
+    fmu: Path, imap, *, interface: str, step: float, duration: float, tolerance: float
+) -> CheckItem:
     name = "closed loop"
     try:
         from agents.tracking import make_tracker
@@ -233,16 +280,19 @@ def _closed_loop(fmu: Path, imap, *, interface: str, step: float, duration: floa
     def control(k: int, t: float, m: tuple[float, ...]) -> tuple[float, float, float]:
         return tracker.step(t, line.reference(t), Measurement.from_sequence(m)).as_tuple()
 
-    times, states, error = _simulate(fmu, imap, interface=interface, step=step, duration=duration,
-                                     initial=initial, control=control)
+    times, states, error = _simulate(
+        fmu, imap, interface=interface, step=step, duration=duration, initial=initial, control=control
+    )
     if error is not None:
         stopped = times[len(states) - 1]
         return CheckItem(name, FAIL, f"{METHOD} on a straight line stopped at t = {stopped:g} s: {error}")
     errors = [math.dist(s[:3], line.reference(t).position) for t, s in zip(times, states, strict=True)]
     e0, e_end = errors[0], errors[-1]
     data = {"error_start": e0, "error_end": e_end}
-    detail = (f"{METHOD} tracking a straight line at {math.hypot(*LINE_VELOCITY):g} m/s for {duration:g} s: "
-              f"position error {e0:.3f} m -> {e_end:.3f} m")
+    detail = (
+        f"{METHOD} tracking a straight line at {math.hypot(*LINE_VELOCITY):g} m/s for {duration:g} s: "
+        f"position error {e0:.3f} m -> {e_end:.3f} m"
+    )
     if e_end > tolerance or e_end >= e0:
         expected = f" (expected a decreasing error, <= {tolerance:g} m at the end)"
         return CheckItem(name, FAIL, detail + expected, data)
@@ -251,21 +301,42 @@ def _closed_loop(fmu: Path, imap, *, interface: str, step: float, duration: floa
 
 # --------------------------------------------------------------------------------------------- CLI
 
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("fmu", type=Path, metavar="FMU", help="the plant FMU")
-    parser.add_argument("--map", dest="map_path", type=Path, required=True, metavar="MAP",
-                        help="its interface map (TOML, see docs/interface-maps.md)")
+    parser.add_argument(
+        "--map",
+        dest="map_path",
+        type=Path,
+        required=True,
+        metavar="MAP",
+        help="its interface map (TOML, see docs/interface-maps.md)",
+    )
     parser.add_argument("--plot", type=Path, metavar="PNG", help="write the open-loop step response here")
-    parser.add_argument("--interface", choices=("auto", "cs", "me"), default="auto",
-                        help="FMI interface to use (default: auto = Co-Simulation when present)")
+    parser.add_argument(
+        "--interface",
+        choices=("auto", "cs", "me"),
+        default="auto",
+        help="FMI interface to use (default: auto = Co-Simulation when present)",
+    )
     parser.add_argument("--step", type=float, default=0.01, help="communication step h [s] (default 0.01)")
-    parser.add_argument("--tolerance", type=float, default=0.5,
-                        help="largest final position error of the closed-loop run [m] (default 0.5)")
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.5,
+        help="largest final position error of the closed-loop run [m] (default 0.5)",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
-    items = check_fmu(args.fmu, args.map_path, interface=args.interface, plot=args.plot, step=args.step,
-                      tolerance=args.tolerance)
+    items = check_fmu(
+        args.fmu,
+        args.map_path,
+        interface=args.interface,
+        plot=args.plot,
+        step=args.step,
+        tolerance=args.tolerance,
+    )
     print(f"fmu check: {args.fmu} with {args.map_path}")
     for item in items:
         print(f"  [{item.status}] {item.name:<12} {item.detail}")

@@ -11,7 +11,7 @@
   (``nextEventTime``), state events (event indicators: CVode's root finding, or sign change and
   bisection for the fixed-step methods), step events (``completedIntegratorStep``), and event
   iteration until no new discrete states are needed.
-- Process isolation (:class:`IsolatedPlant`, orchestrator/plant_process.py): an FMU that declares
+- Process isolation (:class:`IsolatedPlant`, orchestrator/fmi/isolated.py): an FMU that declares
   ``canBeInstantiatedOnlyOncePerProcess`` runs in its own worker process behind the same API.
 
 The FMU is checked on load (:func:`inspect_fmu`): file present, a zip archive, a well-formed
@@ -39,12 +39,12 @@ from typing import Any, Literal
 from xml.etree import ElementTree
 
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES, Command
-from orchestrator.interface_map import (
+from orchestrator.common import close_matches
+from orchestrator.fmi.interface_map import (
     Binding,
     InterfaceMap,
     InterfaceMapError,
     check_against_model,
-    close_matches,
     initial_settable,
     load_interface_map,
 )
@@ -481,7 +481,7 @@ def _open(
                 info.path.name,
             )
     if isolate:
-        from orchestrator.plant_process import IsolatedPlant
+        from orchestrator.fmi.isolated import IsolatedPlant
 
         return IsolatedPlant(info.path, imap, **kwargs)
     cls = CoSimulationPlant if iface == "cs" else ModelExchangePlant

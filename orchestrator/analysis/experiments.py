@@ -37,11 +37,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from orchestrator.pool import map_in_order
+from orchestrator.analysis.pool import map_in_order
+from orchestrator.common import SCENARIOS_DIR, format_number
 
 log = logging.getLogger(__name__)
 
-BASE_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper" / "case1_fosmo-fotsmc.toml"
+BASE_SCENARIO = SCENARIOS_DIR / "paper" / "case1_fosmo-fotsmc.toml"
 MASS_TERMS: tuple[str, ...] = ("M", "I_yy", "I_zz", "X_udot", "Y_vdot", "Z_wdot", "M_qdot", "N_rdot")
 DAMPING_TERMS: tuple[str, ...] = ("X_u", "X_uu", "Y_v", "Y_vv", "Z_w", "Z_ww", "M_q", "M_qq", "N_r", "N_rr")
 DEFAULT_SCALES: tuple[float, ...] = (-0.3, 0.0, 0.3)
@@ -126,8 +127,8 @@ def variant_document(base: Path, case: Case, stop_time: float | None, start: str
 
     start: "scenario" keeps the initial states; "on-path" puts the leader on its reference at t = 0.
     """
-    from orchestrator.master import _plant_paths
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.master import _plant_paths
+    from orchestrator.runtime.scenario import load_scenario
 
     if start not in STARTS:
         raise ValueError(f"start = {start!r} is invalid; valid: {', '.join(STARTS)}")
@@ -157,10 +158,10 @@ def run_case(
     """Build, write and run one case (in this process); return its results.csv row."""
     import tomli_w
 
-    from orchestrator import metrics
-    from orchestrator.master import run_scenario
-    from orchestrator.report import load_run
-    from orchestrator.scenario import load_scenario
+    from orchestrator.analysis.report import load_run
+    from orchestrator.runtime import metrics
+    from orchestrator.runtime.master import run_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     out = Path(case_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -168,7 +169,7 @@ def run_case(
     header = (
         f"# mismatch case {case.name}: {Path(base).name} with the plant's mass terms x "
         f"{1 + case.mass_scale:g}, damping x {1 + case.damping_scale:g}, compensation "
-        f"{'on' if case.compensation else 'off'}, start {start} (orchestrator/experiments.py)\n"
+        f"{'on' if case.compensation else 'off'}, start {start} (orchestrator/analysis/experiments.py)\n"
     )
     doc = variant_document(Path(base), case, stop_time, start)
     source.write_text(header + tomli_w.dumps(doc), encoding="utf-8")
@@ -279,12 +280,6 @@ def write_csv(path: Path, rows: Sequence[dict]) -> None:
             writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
 
 
-def _f(value: float | None, fmt: str = ".3f") -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "-"
-    return format(value, fmt)
-
-
 def _pct(s: float) -> str:
     return f"{100 * s:+.0f} %" if s else "0"
 
@@ -300,7 +295,7 @@ def markdown_table(rows: Sequence[dict], base: str = BASE_SCENARIO.name) -> str:
         by_key.setdefault((r["method"], r["mass_scale"], r["damping_scale"]), {})[r["compensation"]] = r
 
     def cell(r: dict, key: str, fmt: str = ".3f") -> str:
-        text = _f(r.get(key), fmt)
+        text = format_number(r.get(key), fmt)
         return text if not r or r.get("completed") else f"{text} (stopped)"
 
     start = "the leader on its reference at t = 0" if rows[0]["start"] == "on-path" else "its initial state"

@@ -1,7 +1,7 @@
 """Running independent tasks, here or in a pool of worker processes, results in task order.
 
-Used by the experiment grid (orchestrator.experiments), the paper reproduction
-(orchestrator.reproduce) and the report's figure groups (orchestrator.report).
+Used by the experiment grid (orchestrator.analysis.experiments), the paper reproduction
+(orchestrator.analysis.reproduce) and the report's figure groups (orchestrator.analysis.report).
 """
 
 from __future__ import annotations
@@ -10,8 +10,12 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 
-def map_in_order(fn: Callable[..., Any], tasks: Sequence[tuple], jobs: int,
-                 on_done: Callable[[int, Any], None] | None = None) -> list[Any]:
+def map_in_order(
+    fn: Callable[..., Any],
+    tasks: Sequence[tuple],
+    jobs: int,
+    on_done: Callable[[int, Any], None] | None = None,
+) -> list[Any]:
     """[fn(*task) for task in tasks], in task order: in this process when jobs <= 1 or there is at
     most one task, else in a ProcessPoolExecutor of min(jobs, len(tasks)) workers (fn and the task
     arguments must then pickle). An exception of a task propagates. ``on_done(index, result)`` is

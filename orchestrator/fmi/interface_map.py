@@ -16,7 +16,6 @@ are listed when not) and have a causality that fits its role.
 
 from __future__ import annotations
 
-import difflib
 import logging
 import math
 import tomllib
@@ -26,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
+from orchestrator.common import close_matches
 
 log = logging.getLogger(__name__)
 
@@ -212,18 +212,6 @@ def _binding(entry: Any, sec: str, key: str, source: str) -> Binding:
 
 
 # --------------------------------------------------------------------------- against an FMU
-
-
-def close_matches(name: str, candidates: list[str], n: int = 5) -> list[str]:
-    """Near names for an error message (difflib, then case-insensitive / suffix matches)."""
-    found = difflib.get_close_matches(name, candidates, n=n, cutoff=0.5)
-    low = name.lower()
-    for c in candidates:
-        if len(found) >= n:
-            break
-        if c not in found and (c.lower() == low or c.lower().endswith("." + low) or low in c.lower()):
-            found.append(c)
-    return found
 
 
 def _variable_or_error(name: str, by_name: dict, where: str) -> Any:

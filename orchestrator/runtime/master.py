@@ -4,7 +4,7 @@ For each communication step k (t_k = k h):
 
 1. read every plant's outputs y_k (canonical measurement); a non-finite value or an FMU error
    stops the run, naming the vehicle and the time;
-2. apply the events of step k (orchestrator/events.py);
+2. apply the events of step k (orchestrator/runtime/events.py);
 3. build each active agent's StepRequest: y_k, the inbox the network delivers at step k, the events;
 4. ``host.exchange`` (in-process, processes or external: the same call);
 5. route each reply's outbox through the network model, in vehicle order (a message sent at step k
@@ -37,16 +37,17 @@ from typing import Any
 import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
-from orchestrator import metrics
-from orchestrator.events import EventSchedule, topology_event
-from orchestrator.hosting import AgentFailure, InProcessHost
-from orchestrator.network import ChannelParams, Network
-from orchestrator.recorder import Recorder
-from orchestrator.scenario import Scenario
+from orchestrator.common import did_you_mean
+from orchestrator.hosting.factory import AGENT_MODES, make_host
+from orchestrator.hosting.host import AgentFailure
+from orchestrator.runtime import metrics
+from orchestrator.runtime.events import EventSchedule, topology_event
+from orchestrator.runtime.network import ChannelParams, Network
+from orchestrator.runtime.recorder import Recorder
+from orchestrator.runtime.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
-AGENT_MODES = ("inprocess", "processes", "external")
 REFERENCE_NAMES = ("ref_x", "ref_y", "ref_z")  # a vehicle's own reference in its diagnostics [m]
 PROGRESS_EVERY = 50  # steps between progress callbacks
 
@@ -69,25 +70,6 @@ class RunResult:
     summary: dict = field(default_factory=dict)
 
 
-def make_host(agents: str, *, endpoint: str | None = None, out_dir: Path | None = None, **options: Any):
-    """The AgentHost for a mode: "inprocess", "processes" (spawned, Zenoh) or "external" (Zenoh, by hand)."""
-    if agents == "inprocess":
-        return InProcessHost()
-    if agents == "processes":
-        from orchestrator.transport import ProcessHost
-
-        if out_dir is not None:
-            options.setdefault("log_dir", out_dir / "agents")
-        return ProcessHost(**options)
-    if agents == "external":
-        from orchestrator.transport import ExternalHost
-
-        if endpoint is not None:
-            options["endpoint"] = endpoint
-        return ExternalHost(**options)
-    raise ValueError(f"--agents {agents!r} is invalid; valid: {', '.join(AGENT_MODES)}")
-
-
 def _plant_paths(scenario: Scenario, name: str) -> tuple[Path, Any]:
     v = scenario.vehicle(name)
     if v.builtin:
@@ -99,7 +81,7 @@ def _plant_paths(scenario: Scenario, name: str) -> tuple[Path, Any]:
 
 
 def _open_plants(scenario: Scenario) -> dict[str, Any]:
-    from orchestrator.plant import open_plant
+    from orchestrator.fmi.plant import open_plant
 
     plants: dict[str, Any] = {}
     try:
@@ -125,7 +107,7 @@ class DisturbanceSources:
     """The scenario's disturbance FMUs, opened (raw outputs, no inputs) and stepped in lock-step."""
 
     def __init__(self, scenario: Scenario, fmus: dict[str, Any], outputs: dict[str, tuple[str, ...]]):
-        self.fmus = fmus  # "all" / vehicle -> opened FMU (orchestrator.plant.Plant, raw form)
+        self.fmus = fmus  # "all" / vehicle -> opened FMU (orchestrator.fmi.plant.Plant, raw form)
         self._list = list(fmus.items())
         # vehicle -> [(column j, source, index of the output in that FMU's outputs, scale)]
         from agents.messages import DISTURBANCE_NAMES
@@ -171,10 +153,8 @@ def open_disturbance_fmus(scenario: Scenario) -> DisturbanceSources:
     """Open every disturbance FMU of the scenario at t = 0 and check it: the FMU exists (a builtin is
     built on demand), each named variable exists and is an output. Raises ScenarioError naming the
     file, the key, the bad value and the valid outputs (close matches first)."""
-    import difflib
-
-    from orchestrator.plant import inspect_fmu, open_fmu
-    from orchestrator.scenario import ScenarioError
+    from orchestrator.fmi.plant import inspect_fmu, open_fmu
+    from orchestrator.runtime.scenario import ScenarioError
 
     fmus: dict[str, Any] = {}
     outputs: dict[str, tuple[str, ...]] = {}
@@ -199,8 +179,7 @@ def open_disturbance_fmus(scenario: Scenario) -> DisturbanceSources:
             for ch, var in src.outputs.items():
                 if var in by_name and by_name[var].causality == "output":
                     continue
-                close = difflib.get_close_matches(var, valid, n=3)
-                hint = f"did you mean {', '.join(close)}? " if close else ""
+                hint = did_you_mean(var, valid)
                 what = (
                     f"is not an output of {path.name} (causality {by_name[var].causality})"
                     if var in by_name
@@ -355,7 +334,7 @@ def run_scenario(
 
 def _check_plant_events(scenario: Scenario, plants: dict[str, Any]) -> None:
     """Refuse, before any step, a plant set_parameter event its plant cannot apply (not tunable)."""
-    from orchestrator.plant import PlantError
+    from orchestrator.fmi.plant import PlantError
 
     for ev in scenario.events:
         if ev.kind == "set_parameter" and ev.data["target"] == "plant":

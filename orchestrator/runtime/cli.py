@@ -4,19 +4,23 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 from pathlib import Path
 
+from orchestrator.common import SCENARIOS_DIR, format_number
+
 log = logging.getLogger(__name__)
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper" / "case2_event.toml"
+DEFAULT_SCENARIO = SCENARIOS_DIR / "paper" / "case2_event.toml"
 """The embedded default: the paper's case 2 with event-triggered communication."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "scenario", type=Path, nargs="?", default=DEFAULT_SCENARIO,
+        "scenario",
+        type=Path,
+        nargs="?",
+        default=DEFAULT_SCENARIO,
         help="scenario TOML file (schema: docs/scenarios.md; default: the shipped "
         "scenarios/paper/case2_event.toml)",
     )
@@ -39,12 +43,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _fmt(value, spec: str = ".3f") -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    return format(value, spec)
-
-
 def format_summary(summary: dict) -> str:
     """The one-screen summary: how the run ended, a table per vehicle, the network totals."""
     lines = []
@@ -61,10 +59,10 @@ def format_summary(summary: dict) -> str:
     lines += [head, "-" * len(head)]
     for name, v in summary["vehicles"].items():
         lines.append(
-            f"{name:<10}{v['role']:<10}{_fmt(v['position_rmse_m']):>9}{_fmt(v['position_mae_m']):>9}"
-            f"{_fmt(v['formation_error_rmse_m']):>10}{_fmt(v['formation_error_final_m']):>10}"
-            f"{v['broadcasts']:>8}{v['periodic_baseline']:>9}{_fmt(v['reduction_ratio'], '.1%'):>8}"
-            f"{_fmt(v['min_inter_event_s'], '.2f'):>9}{v['bytes_sent']:>9}"
+            f"{name:<10}{v['role']:<10}{format_number(v['position_rmse_m']):>9}{format_number(v['position_mae_m']):>9}"
+            f"{format_number(v['formation_error_rmse_m']):>10}{format_number(v['formation_error_final_m']):>10}"
+            f"{v['broadcasts']:>8}{v['periodic_baseline']:>9}{format_number(v['reduction_ratio'], '.1%'):>8}"
+            f"{format_number(v['min_inter_event_s'], '.2f'):>9}{v['bytes_sent']:>9}"
             + ("  FAILED" if "failed" in v else "")
         )
     n = summary["network"]
@@ -76,8 +74,8 @@ def format_summary(summary: dict) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import ScenarioError, load_scenario
+    from orchestrator.runtime.master import run_scenario
+    from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)

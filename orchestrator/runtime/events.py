@@ -28,8 +28,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from agents.messages import AgentEvent
-from orchestrator.network import Network
-from orchestrator.scenario import Event, Link
+from orchestrator.runtime.network import Network
+from orchestrator.runtime.scenario import Event, Link
 
 log = logging.getLogger(__name__)
 

@@ -2,7 +2,7 @@
 
 ``inspect`` prints what an FMU is: FMI version, interfaces, platforms, capability flags and its
 variables. ``simulate`` runs one plant alone through the same adapter the master uses
-(orchestrator/plant.py), inputs from a CSV in the FMI cross-check format (first column time, a
+(orchestrator/fmi/plant.py), inputs from a CSV in the FMI cross-check format (first column time, a
 header row with variable names), and writes the outputs as CSV (and a PNG plot).
 """
 
@@ -85,7 +85,7 @@ def _fmt(v: Any) -> str:
 
 def describe_fmu(path: Path) -> str:
     """The text `fmu inspect` prints (a readable report; no FMU is instantiated)."""
-    from orchestrator.plant import host_platform, inspect_fmu
+    from orchestrator.fmi.plant import host_platform, inspect_fmu
 
     info = inspect_fmu(path)
     md = info.model_description
@@ -152,7 +152,7 @@ def describe_fmu(path: Path) -> str:
 
 
 def main_inspect(args: argparse.Namespace) -> int:
-    from orchestrator.plant import PlantError
+    from orchestrator.fmi.plant import PlantError
 
     try:
         print(describe_fmu(args.fmu))
@@ -260,8 +260,8 @@ def simulate(
 ) -> tuple[list[str], list[tuple[float, ...]]]:
     """Simulate one FMU alone; returns (column names incl. "time", rows)."""
     from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
-    from orchestrator.interface_map import load_interface_map
-    from orchestrator.plant import inspect_fmu, open_fmu, open_plant
+    from orchestrator.fmi.interface_map import load_interface_map
+    from orchestrator.fmi.plant import inspect_fmu, open_fmu, open_plant
 
     info = inspect_fmu(fmu)
     de = info.model_description.defaultExperiment
@@ -370,8 +370,8 @@ def plot_outputs(path: Path, names: Sequence[str], rows: Sequence[Sequence[float
 
 
 def main_simulate(args: argparse.Namespace) -> int:
-    from orchestrator.interface_map import InterfaceMapError
-    from orchestrator.plant import PlantError
+    from orchestrator.fmi.interface_map import InterfaceMapError
+    from orchestrator.fmi.plant import PlantError
 
     try:
         names, rows = simulate(

@@ -12,11 +12,10 @@ from __future__ import annotations
 import ast
 import copy
 import dataclasses
-import difflib
 import math
 import operator
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES
-from orchestrator.network import BUSY_POLICIES, NETWORK_MODELS, AcousticParams
+from orchestrator.common import close_matches, did_you_mean
+from orchestrator.runtime.network import BUSY_POLICIES, NETWORK_MODELS, AcousticParams
 
 ROLES = ("leader", "follower")
 INTERFACES = ("auto", "cs", "me")
@@ -85,7 +85,7 @@ _EXPR_OPERATORS = {
 
 
 ACOUSTIC_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(AcousticParams))
-"""Keys of [network.acoustic] (orchestrator/network.py, AcousticParams: units in the names)."""
+"""Keys of [network.acoustic] (orchestrator/runtime/network.py, AcousticParams: units in the names)."""
 
 
 class ScenarioError(ValueError):
@@ -322,13 +322,6 @@ class Scenario:
 # disturbance expressions
 
 
-def did_you_mean(value: str, valid: Sequence[str], n: int = 3) -> str:
-    """The hint 'did you mean a, b? ' naming up to n close matches (difflib) of value among valid;
-    the empty string when none is close."""
-    close = difflib.get_close_matches(value, valid, n=n)
-    return f"did you mean {', '.join(close)}? " if close else ""
-
-
 def _show(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 80 else text[:77] + "..."
@@ -353,7 +346,7 @@ def check_expression(expr: str) -> list[str]:
                 problems.append(f"constant {node.value!r} is not a number")
         elif isinstance(node, ast.Name):
             if node.id not in EXPR_NAMES and node.id not in EXPR_FUNCTIONS:
-                close = difflib.get_close_matches(node.id, [*EXPR_NAMES, *EXPR_FUNCTIONS], n=3)
+                close = close_matches(node.id, [*EXPR_NAMES, *EXPR_FUNCTIONS], n=3)
                 hint = f" (did you mean {', '.join(close)}?)" if close else ""
                 problems.append(f"unknown name {node.id!r}{hint}")
         elif isinstance(node, ast.BinOp):
@@ -616,7 +609,7 @@ def _check_disturbance_fmu(
     chk: _Checker, table: Mapping, key: str, where: str, base: Path
 ) -> DisturbanceFMU | None:
     """An FMU disturbance source of [disturbances.<where>], checked as far as possible without
-    opening the FMU (that is done, with its variables, by orchestrator.master at open)."""
+    opening the FMU (that is done, with its variables, by orchestrator.runtime.master at open)."""
     ok = True
     fmu = table.get("fmu")
     path: Path | None = None
@@ -938,12 +931,15 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
             d0 = AcousticParams()
             kw: dict[str, Any] = {}
             for key in ("sound_speed_m_s", "bit_rate_bps", "range_50_m", "range_width_m", "max_range_m"):
-                kw[key] = chk.number(ac_t, key, "network.acoustic", default=getattr(d0, key), lo=0.0,
-                                     lo_open=True)
-            kw["header_bytes"] = chk.number(ac_t, "header_bytes", "network.acoustic",
-                                            default=d0.header_bytes, lo=0, integer=True)
-            kw["busy_policy"] = chk.choice(ac_t, "busy_policy", "network.acoustic", BUSY_POLICIES,
-                                           default=d0.busy_policy)
+                kw[key] = chk.number(
+                    ac_t, key, "network.acoustic", default=getattr(d0, key), lo=0.0, lo_open=True
+                )
+            kw["header_bytes"] = chk.number(
+                ac_t, "header_bytes", "network.acoustic", default=d0.header_bytes, lo=0, integer=True
+            )
+            kw["busy_policy"] = chk.choice(
+                ac_t, "busy_policy", "network.acoustic", BUSY_POLICIES, default=d0.busy_policy
+            )
             acoustic = AcousticParams(**kw)
         delay_steps = chk.number(net_t, "delay_steps", "network", default=1, lo=1, integer=True)
         loss = chk.number(net_t, "loss", "network", default=0.0, lo=0.0, hi=1.0, hi_open=True)

@@ -103,7 +103,7 @@ class Run:
 
     @property
     def kind(self) -> str:
-        """"case1" for a single-vehicle run, "formation" for a run with several vehicles."""
+        """ "case1" for a single-vehicle run, "formation" for a run with several vehicles."""
         return "case1" if len(self.vehicles) == 1 else "formation"
 
     def agent_config(self, vehicle: str) -> dict:
@@ -130,7 +130,7 @@ class Run:
 
     @property
     def communication(self) -> str:
-        """"periodic" when every follower broadcasts periodically, else "event"."""
+        """ "periodic" when every follower broadcasts periodically, else "event"."""
         followers = self.followers
         if followers and all(self.trigger(f) == "periodic" for f in followers):
             return "periodic"
@@ -154,8 +154,14 @@ class Run:
         if stride == 1:
             return self
         columns = {k: v[::stride] for k, v in self.columns.items()}
-        return Run(path=self.path, summary=self.summary, scenario=self.scenario, columns=columns,
-                   label=self.label, _messages=self._messages)
+        return Run(
+            path=self.path,
+            summary=self.summary,
+            scenario=self.scenario,
+            columns=columns,
+            label=self.label,
+            _messages=self._messages,
+        )
 
     # -- data ----------------------------------------------------------------------------------
     @property
@@ -187,8 +193,13 @@ class Run:
         flag = self.series(vehicle, "triggered")
         if flag is not None:
             return self.time[np.nan_to_num(flag) > 0.5]
-        steps = sorted({(int(m["step"]), float(m["time"])) for m in self.messages()
-                        if m.get("source") == vehicle and m.get("outcome") == "sent"})
+        steps = sorted(
+            {
+                (int(m["step"]), float(m["time"]))
+                for m in self.messages()
+                if m.get("source") == vehicle and m.get("outcome") == "sent"
+            }
+        )
         return np.array([t for _, t in steps], dtype=float)
 
 
@@ -210,8 +221,10 @@ def load_run(path: str | Path) -> Run:
         raise RunDirError(f"{path}: not a directory (a run directory holds {', '.join(REQUIRED_FILES)})")
     missing = [name for name in REQUIRED_FILES if not (path / name).is_file()]
     if missing:
-        raise RunDirError(f"{path}: not a run directory: missing {', '.join(missing)} "
-                          f"(a run directory holds {', '.join(REQUIRED_FILES)})")
+        raise RunDirError(
+            f"{path}: not a run directory: missing {', '.join(missing)} "
+            f"(a run directory holds {', '.join(REQUIRED_FILES)})"
+        )
     try:
         summary = json.loads((path / "summary.json").read_text())
     except json.JSONDecodeError as exc:
@@ -276,7 +289,7 @@ def formation_error(run: Run, follower: str) -> np.ndarray | None:
     """Formation error norm |e_f,i| [m] of a follower over time (N,).
 
     Prefers the recorder's own ``<follower>.formation_error`` column; otherwise
-    || p_i - (p_0 + R(psi_0) d_i0) || (``orchestrator.metrics.formation_errors``) with p_0 the
+    || p_i - (p_0 + R(psi_0) d_i0) || (``orchestrator.runtime.metrics.formation_errors``) with p_0 the
     leader's recorded reference eta_0, psi_0 its heading and d_i0 the scheduled offsets.
     """
     column = run.series(follower, "formation_error")
@@ -286,7 +299,7 @@ def formation_error(run: Run, follower: str) -> np.ndarray | None:
     offsets = formation_offsets(run, follower)
     if leader is None or offsets is None:
         return None
-    from orchestrator import metrics
+    from orchestrator.runtime import metrics
 
     p0, psi0, _ = metrics.leader_path(run.columns.get, leader)  # the master's summary's rule
     return metrics.formation_errors(run.position(follower), p0, psi0, offsets)
@@ -297,18 +310,25 @@ def formation_offsets(run: Run, follower: str) -> np.ndarray | None:
     initial = run.scenario.get("formation", {}).get("offsets", {}).get(follower)
     if initial is None:
         return None
-    from orchestrator import metrics
+    from orchestrator.runtime import metrics
 
-    events = sorted((e for e in run.scenario.get("events", []) if e.get("kind") == "formation"
-                     and follower in e.get("offsets", {})), key=lambda e: float(e["time"]))
-    changes = [(0, initial)] + [(metrics.first_row_at(run.time, float(e["time"])), e["offsets"][follower])
-                                for e in events]
+    events = sorted(
+        (
+            e
+            for e in run.scenario.get("events", [])
+            if e.get("kind") == "formation" and follower in e.get("offsets", {})
+        ),
+        key=lambda e: float(e["time"]),
+    )
+    changes = [(0, initial)] + [
+        (metrics.first_row_at(run.time, float(e["time"])), e["offsets"][follower]) for e in events
+    ]
     return metrics.offset_series(len(run.time), changes)
 
 
 def true_disturbance(run: Run, vehicle: str, channel: str) -> np.ndarray | None:
     """The applied disturbance tau_dj [N or N m] of a vehicle: the recorded column, else the
-    scenario's expression evaluated at the recorded times (orchestrator.scenario)."""
+    scenario's expression evaluated at the recorded times (orchestrator.runtime.scenario)."""
     column = run.series(vehicle, channel)
     if column is not None:
         return column
@@ -316,13 +336,14 @@ def true_disturbance(run: Run, vehicle: str, channel: str) -> np.ndarray | None:
     spec = tables.get(vehicle, {}).get(channel, tables.get("all", {}).get(channel))
     if spec is None:
         return None
-    from orchestrator.scenario import evaluate_disturbance
+    from orchestrator.runtime.scenario import evaluate_disturbance
 
     return evaluate_disturbance(spec, run.time)
 
 
-def steady_mask(time: np.ndarray, starts: Sequence[float] = TRANSIENT_STARTS_S,
-                window_s: float = TRANSIENT_WINDOW_S) -> np.ndarray:
+def steady_mask(
+    time: np.ndarray, starts: Sequence[float] = TRANSIENT_STARTS_S, window_s: float = TRANSIENT_WINDOW_S
+) -> np.ndarray:
     """True where t lies outside every window [start, start + window_s)."""
     mask = np.ones_like(time, dtype=bool)
     for t0 in starts:
@@ -338,11 +359,16 @@ def case1_table(runs: Sequence[Run]) -> list[dict]:
             continue
         v = run.vehicles[0]
         s = run.summary.get("vehicles", {}).get(v, {})
-        row = {"run": run.label, "method": run.method(v), "completed": run.completed,
-               "position_rmse_m": s.get("position_rmse_m"), "position_mae_m": s.get("position_mae_m")}
+        row = {
+            "run": run.label,
+            "method": run.method(v),
+            "completed": run.completed,
+            "position_rmse_m": s.get("position_rmse_m"),
+            "position_mae_m": s.get("position_mae_m"),
+        }
         err = position_error(run, v)
         if err is not None and len(err):
-            from orchestrator import metrics
+            from orchestrator.runtime import metrics
 
             for i, axis in enumerate("xyz"):
                 row[f"rmse_{axis}_m"] = metrics.rmse(err[:, i])
@@ -414,11 +440,19 @@ def table1(periodic: Run | None, event: Run) -> list[dict]:
             n_per = es.get("periodic_baseline")
             source = "baseline T/T_s"
         reduction = (1.0 - n_etc / n_per) if n_etc is not None and n_per else None
-        rows.append({"follower": f, "event_triggered": n_etc, "periodic": n_per, "periodic_source": source,
-                     "reduction": reduction, "summary_reduction_ratio": es.get("reduction_ratio"),
-                     "min_inter_event_s": es.get("min_inter_event_s"),
-                     "mean_inter_event_s": es.get("mean_inter_event_s"),
-                     "bound_chi_min": trigger_bound(event, f)})
+        rows.append(
+            {
+                "follower": f,
+                "event_triggered": n_etc,
+                "periodic": n_per,
+                "periodic_source": source,
+                "reduction": reduction,
+                "summary_reduction_ratio": es.get("reduction_ratio"),
+                "min_inter_event_s": es.get("min_inter_event_s"),
+                "mean_inter_event_s": es.get("mean_inter_event_s"),
+                "bound_chi_min": trigger_bound(event, f),
+            }
+        )
     return rows
 
 
@@ -459,8 +493,13 @@ def figures_case1(runs: Sequence[Run], out: Path) -> list[Figure]:
     plt = _pyplot()
     figures: list[Figure] = []
     runs = [r.thinned() for r in runs]
-    runs = sorted(runs, key=lambda r: (PAPER_CASE1_ORDER.index(_case1_label(r))
-                                       if _case1_label(r) in PAPER_CASE1_ORDER else 99, r.label))
+    runs = sorted(
+        runs,
+        key=lambda r: (
+            PAPER_CASE1_ORDER.index(_case1_label(r)) if _case1_label(r) in PAPER_CASE1_ORDER else 99,
+            r.label,
+        ),
+    )
     names = [_case1_label(r) for r in runs]
     if len(set(names)) < len(names):
         names = [f"{n} ({r.label})" for n, r in zip(names, runs, strict=True)]
@@ -482,8 +521,13 @@ def figures_case1(runs: Sequence[Run], out: Path) -> list[Figure]:
     ax.set_zlabel("z [m] (down)")
     ax.invert_zaxis()
     ax.legend(fontsize=8)
-    _save(fig, out, "case1_track3d.png", "Case 1: 3D track against the reference per method (paper Fig. 4)",
-          figures)
+    _save(
+        fig,
+        out,
+        "case1_track3d.png",
+        "Case 1: 3D track against the reference per method (paper Fig. 4)",
+        figures,
+    )
 
     # Fig. 5: position errors
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
@@ -516,8 +560,13 @@ def figures_case1(runs: Sequence[Run], out: Path) -> list[Figure]:
         ax.set_ylabel(f"{metric.upper()} [m]")
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=8)
-    _save(fig, out, "case1_rmse_mae.png",
-          "Case 1: position RMSE and MAE per axis and of the 3D distance, per method (paper Fig. 6)", figures)
+    _save(
+        fig,
+        out,
+        "case1_rmse_mae.png",
+        "Case 1: position RMSE and MAE per axis and of the 3D distance, per method (paper Fig. 6)",
+        figures,
+    )
 
     # Fig. 7: velocity errors
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
@@ -558,9 +607,14 @@ def figures_case1(runs: Sequence[Run], out: Path) -> list[Figure]:
             axes[row][0].set_ylabel("lumped disturbance")
         for ax in axes[-1]:
             ax.set_xlabel("t [s]")
-        _save(fig, out, "case1_disturbance.png",
-              "Case 1: disturbance estimates against the true disturbance tau_d/m_i per observer "
-              "(paper Fig. 8)", figures)
+        _save(
+            fig,
+            out,
+            "case1_disturbance.png",
+            "Case 1: disturbance estimates against the true disturbance tau_d/m_i per observer "
+            "(paper Fig. 8)",
+            figures,
+        )
     return figures
 
 
@@ -616,9 +670,14 @@ def figures_formation(run: Run, out: Path) -> list[Figure]:
     ax.set_zlabel("z [m] (down)")
     ax.invert_zaxis()
     ax.legend(fontsize=8)
-    _save(fig, out, f"{prefix}_track3d.png",
-          f"{tag}: 3D tracks, snapshots (squares leader, circles followers) and the followers' area "
-          f"(paper Fig. {fig_no['3d']})", figures)
+    _save(
+        fig,
+        out,
+        f"{prefix}_track3d.png",
+        f"{tag}: 3D tracks, snapshots (squares leader, circles followers) and the followers' area "
+        f"(paper Fig. {fig_no['3d']})",
+        figures,
+    )
 
     fig, ax = plt.subplots(figsize=(8, 6))
     for v in vehicles:
@@ -639,9 +698,13 @@ def figures_formation(run: Run, out: Path) -> list[Figure]:
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    _save(fig, out, f"{prefix}_track_xy.png",
-          f"{tag}: x-y tracks with formation snapshots and the followers' area (paper Fig. {fig_no['xy']})",
-          figures)
+    _save(
+        fig,
+        out,
+        f"{prefix}_track_xy.png",
+        f"{tag}: x-y tracks with formation snapshots and the followers' area (paper Fig. {fig_no['xy']})",
+        figures,
+    )
 
     # Fig. 11: formation error per follower
     errors = {f: formation_error(run, f) for f in followers}
@@ -654,8 +717,13 @@ def figures_formation(run: Run, out: Path) -> list[Figure]:
         ax.set_ylabel("|e_f| [m]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        _save(fig, out, f"{prefix}_formation_error.png",
-              f"{tag}: formation error per follower (paper Fig. 11)", figures)
+        _save(
+            fig,
+            out,
+            f"{prefix}_formation_error.png",
+            f"{tag}: formation error per follower (paper Fig. 11)",
+            figures,
+        )
 
     # Figs. 12/16: position tracking errors, with the 120-150 s link-cut interval enlarged
     fig, axes = plt.subplots(2, 1, figsize=(8, 6))
@@ -674,8 +742,13 @@ def figures_formation(run: Run, out: Path) -> list[Figure]:
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, ncol=len(vehicles))
-    _save(fig, out, f"{prefix}_position_error.png",
-          f"{tag}: position tracking errors (paper Fig. {fig_no['pos']})", figures)
+    _save(
+        fig,
+        out,
+        f"{prefix}_position_error.png",
+        f"{tag}: position tracking errors (paper Fig. {fig_no['pos']})",
+        figures,
+    )
 
     # Fig. 13: velocity errors, with the link restore at 150 s enlarged (full resolution)
     fig, axes = plt.subplots(3, 2, figsize=(11, 7), gridspec_kw={"width_ratios": [2.2, 1]})
@@ -683,8 +756,9 @@ def figures_formation(run: Run, out: Path) -> list[Figure]:
     for v in vehicles:
         for row, (state, desired) in enumerate((("u", "ud"), ("q", "qd"), ("r", "rd"))):
             if run.has(v, state, desired):
-                axes[row, 0].plot(run.time, run.series(v, state) - run.series(v, desired), color=colors[v],
-                                  lw=0.8, label=v)
+                axes[row, 0].plot(
+                    run.time, run.series(v, state) - run.series(v, desired), color=colors[v], lw=0.8, label=v
+                )
                 if zoom.any():
                     err = full.series(v, state)[zoom] - full.series(v, desired)[zoom]
                     axes[row, 1].plot(full.time[zoom], err, color=colors[v], lw=0.8)
@@ -705,20 +779,30 @@ def figures_formation(run: Run, out: Path) -> list[Figure]:
     run = full
     with_threshold = [f for f in followers if run.has(f, "trigger_error", "trigger_threshold")]
     if with_threshold:
-        fig, axes = plt.subplots(len(with_threshold), 1, figsize=(8, 2.4 * len(with_threshold)), sharex=True,
-                                 squeeze=False)
+        fig, axes = plt.subplots(
+            len(with_threshold), 1, figsize=(8, 2.4 * len(with_threshold)), sharex=True, squeeze=False
+        )
         zoom = (run.time >= 1.0) & (run.time <= 70.0)
         for ax, f in zip(axes[:, 0], with_threshold, strict=True):
-            ax.plot(run.time[zoom], run.series(f, "trigger_error")[zoom], color=colors[f], lw=0.8,
-                    label=f"{f} |e_i|")
+            ax.plot(
+                run.time[zoom],
+                run.series(f, "trigger_error")[zoom],
+                color=colors[f],
+                lw=0.8,
+                label=f"{f} |e_i|",
+            )
             ax.plot(run.time[zoom], run.series(f, "trigger_threshold")[zoom], "k--", lw=0.9, label="chi_i")
             ax.set_ylabel("[m]")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8, loc="upper right")
         axes[-1, 0].set_xlabel("t [s]")
-        _save(fig, out, f"{prefix}_threshold.png",
-              f"{tag}: state error |e_i| against the dynamic threshold chi_i, 1-70 s (paper Fig. 17)",
-              figures)
+        _save(
+            fig,
+            out,
+            f"{prefix}_threshold.png",
+            f"{tag}: state error |e_i| against the dynamic threshold chi_i, 1-70 s (paper Fig. 17)",
+            figures,
+        )
 
     # Fig. 18: trigger instants; Fig. 19: inter-event intervals
     instants = {f: run.trigger_times(f) for f in followers}
@@ -728,8 +812,13 @@ def figures_formation(run: Run, out: Path) -> list[Figure]:
     ax.set_yticks(range(1, len(followers) + 1), followers)
     ax.set_xlabel("t [s]")
     ax.set_xlim(run.time[0] if len(run.time) else 0, run.time[-1] if len(run.time) else 1)
-    _save(fig, out, f"{prefix}_trigger_instants.png", f"{tag}: trigger instants per follower (paper Fig. 18)",
-          figures)
+    _save(
+        fig,
+        out,
+        f"{prefix}_trigger_instants.png",
+        f"{tag}: trigger instants per follower (paper Fig. 18)",
+        figures,
+    )
 
     fig, ax = plt.subplots(figsize=(8, 3.6))
     for f in followers:
@@ -776,73 +865,141 @@ def _run_status(run: Run) -> str:
     s = run.summary
     if run.completed:
         return "completed"
-    return (f"PARTIAL: stopped at t = {_fmt(s.get('stop_time'))} s (step {_fmt(s.get('step'))} of "
-            f"{_fmt(s.get('steps'))}): {_fmt(s.get('stopped_reason'))}")
+    return (
+        f"PARTIAL: stopped at t = {_fmt(s.get('stop_time'))} s (step {_fmt(s.get('step'))} of "
+        f"{_fmt(s.get('steps'))}): {_fmt(s.get('stopped_reason'))}"
+    )
 
 
 def render_html(runs: Sequence[Run], figures: Sequence[Figure], sections: dict[str, str]) -> str:
-    css = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
-           "table{border-collapse:collapse;margin:0.6em 0}td,th{border:1px solid #999;padding:3px 8px;"
-           "text-align:right}th{background:#eee}.partial{color:#b00;font-weight:bold}"
-           "figure{margin:1em 0}img{max-width:100%}figcaption{font-size:90%;color:#333}")
-    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>auv-cosim report</title>"
-             f"<style>{css}</style></head><body><h1>auv-cosim report</h1>"]
+    css = (
+        "body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+        "table{border-collapse:collapse;margin:0.6em 0}td,th{border:1px solid #999;padding:3px 8px;"
+        "text-align:right}th{background:#eee}.partial{color:#b00;font-weight:bold}"
+        "figure{margin:1em 0}img{max-width:100%}figcaption{font-size:90%;color:#333}"
+    )
+    parts = [
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>auv-cosim report</title>"
+        f"<style>{css}</style></head><body><h1>auv-cosim report</h1>"
+    ]
     rows = []
     for run in runs:
-        kind = "case 1 (" + run.method(run.vehicles[0]) + ")" if run.kind == "case1" else \
-            f"formation, {run.communication}"
-        rows.append([run.label, kind, len(run.vehicles), run.summary.get("stop_time"),
-                     run.summary.get("wall_time_s"), _run_status(run)])
+        kind = (
+            "case 1 (" + run.method(run.vehicles[0]) + ")"
+            if run.kind == "case1"
+            else f"formation, {run.communication}"
+        )
+        rows.append(
+            [
+                run.label,
+                kind,
+                len(run.vehicles),
+                run.summary.get("stop_time"),
+                run.summary.get("wall_time_s"),
+                _run_status(run),
+            ]
+        )
     headers = ["run", "kind", "vehicles", "t end [s]", "wall [s]", "status"]
     parts.append("<h2>Runs</h2>" + _table(headers, rows))
     for run in runs:
         if not run.completed:
-            parts.append(f"<p class='partial'>Run {html.escape(run.label)} is partial: "
-                         f"{html.escape(_run_status(run))}. Its figures and numbers cover only the recorded "
-                         f"part.</p>")
+            parts.append(
+                f"<p class='partial'>Run {html.escape(run.label)} is partial: "
+                f"{html.escape(_run_status(run))}. Its figures and numbers cover only the recorded "
+                f"part.</p>"
+            )
     for title, body in sections.items():
         parts.append(f"<h2>{html.escape(title)}</h2>{body}")
     parts.append("<h2>Figures</h2>")
     for fig in figures:
-        parts.append(f"<figure><img src='{html.escape(fig.file)}' alt='{html.escape(fig.caption)}'>"
-                     f"<figcaption>{html.escape(fig.caption)}</figcaption></figure>")
+        parts.append(
+            f"<figure><img src='{html.escape(fig.file)}' alt='{html.escape(fig.caption)}'>"
+            f"<figcaption>{html.escape(fig.caption)}</figcaption></figure>"
+        )
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
 def _case1_section(rows: list[dict]) -> str:
     after = f"t >= {CASE1_TRANSIENT_S:g} s"
-    table = _table(["rank", "method", "run", "position RMSE [m]", "position MAE [m]", "RMSE x/y/z [m]",
-                    f"RMSE {after} [m]", f"MAE {after} [m]", "completed"],
-                   [[i + 1, r["method"], r["run"], r["position_rmse_m"], r["position_mae_m"],
-                     " / ".join(_fmt(r.get(f"rmse_{a}_m"), 3) for a in "xyz"),
-                     r.get("rmse_after_transient_m"), r.get("mae_after_transient_m"), r["completed"]]
-                    for i, r in enumerate(rows)])
+    table = _table(
+        [
+            "rank",
+            "method",
+            "run",
+            "position RMSE [m]",
+            "position MAE [m]",
+            "RMSE x/y/z [m]",
+            f"RMSE {after} [m]",
+            f"MAE {after} [m]",
+            "completed",
+        ],
+        [
+            [
+                i + 1,
+                r["method"],
+                r["run"],
+                r["position_rmse_m"],
+                r["position_mae_m"],
+                " / ".join(_fmt(r.get(f"rmse_{a}_m"), 3) for a in "xyz"),
+                r.get("rmse_after_transient_m"),
+                r.get("mae_after_transient_m"),
+                r["completed"],
+            ]
+            for i, r in enumerate(rows)
+        ],
+    )
     by_mae = sorted(rows, key=lambda r: _num(r["position_mae_m"]))
+
     def order(rs: Sequence[dict]) -> str:
         return " &lt; ".join(html.escape(r["method"]) for r in rs)
 
-    return (f"{table}<p>Ranking by position RMSE (best first): {order(rows)}. By MAE: {order(by_mae)}. "
-            f"The paper ranks {' &lt; '.join(PAPER_CASE1_ORDER)} (fosmo-fotsmc best, smo-smc worst).</p>")
+    return (
+        f"{table}<p>Ranking by position RMSE (best first): {order(rows)}. By MAE: {order(by_mae)}. "
+        f"The paper ranks {' &lt; '.join(PAPER_CASE1_ORDER)} (fosmo-fotsmc best, smo-smc worst).</p>"
+    )
 
 
 def _table1_section(pairs: list[tuple[Run | None, Run]]) -> str:
     parts = []
     for periodic, event in pairs:
         rows = table1(periodic, event)
-        against = (f"periodic run {periodic.label}" if periodic
-                   else "the periodic baseline T/T_s (no periodic run)")
+        against = (
+            f"periodic run {periodic.label}" if periodic else "the periodic baseline T/T_s (no periodic run)"
+        )
         parts.append(f"<h3>{html.escape(event.label)} against {html.escape(against)}</h3>")
         paper = list(PAPER_TABLE1.values())
-        parts.append(_table(
-            ["follower", "event-triggered", "periodic", "reduction", "min inter-event [s]",
-             "mean inter-event [s]", "most allowed by chi_min (L_i/chi_min + 1)",
-             "paper: event / periodic / reduction"],
-            [[r["follower"], r["event_triggered"], r["periodic"], _pct(r["reduction"]),
-              r["min_inter_event_s"], r["mean_inter_event_s"],
-              None if r["bound_chi_min"] is None else int(r["bound_chi_min"]),
-              (f"{paper[i][0]:,} / {paper[i][1]:,} / {100 * paper[i][2]:.1f} %" if i < len(paper) else None)]
-             for i, r in enumerate(rows)]))
+        parts.append(
+            _table(
+                [
+                    "follower",
+                    "event-triggered",
+                    "periodic",
+                    "reduction",
+                    "min inter-event [s]",
+                    "mean inter-event [s]",
+                    "most allowed by chi_min (L_i/chi_min + 1)",
+                    "paper: event / periodic / reduction",
+                ],
+                [
+                    [
+                        r["follower"],
+                        r["event_triggered"],
+                        r["periodic"],
+                        _pct(r["reduction"]),
+                        r["min_inter_event_s"],
+                        r["mean_inter_event_s"],
+                        None if r["bound_chi_min"] is None else int(r["bound_chi_min"]),
+                        (
+                            f"{paper[i][0]:,} / {paper[i][1]:,} / {100 * paper[i][2]:.1f} %"
+                            if i < len(paper)
+                            else None
+                        ),
+                    ]
+                    for i, r in enumerate(rows)
+                ],
+            )
+        )
     return "".join(parts)
 
 
@@ -856,17 +1013,49 @@ def _formation_section(runs: Sequence[Run]) -> str:
             if e is not None and len(e):
                 m = steady_mask(run.time) & np.isfinite(e)
                 steady = float(np.max(e[m])) if m.any() else None
-            rows.append([run.label, run.communication, f, s.get("position_rmse_m"),
-                         s.get("formation_error_rmse_m"), s.get("formation_error_final_m"), steady,
-                         s.get("broadcasts"), s.get("bytes_sent")])
+            rows.append(
+                [
+                    run.label,
+                    run.communication,
+                    f,
+                    s.get("position_rmse_m"),
+                    s.get("formation_error_rmse_m"),
+                    s.get("formation_error_final_m"),
+                    steady,
+                    s.get("broadcasts"),
+                    s.get("bytes_sent"),
+                ]
+            )
         net = run.summary.get("network", {})
-        rows.append([run.label, "network", "all", None, None, None, None, net.get("sent"),
-                     f"delivered {net.get('delivered')}, dropped (link down) {net.get('dropped_link_down')}, "
-                     f"lost {net.get('lost')}"])
-    headers = ["run", "communication", "follower", "position RMSE [m]", "formation RMSE [m]",
-               "formation final [m]", "max steady formation error [m]", "broadcasts", "bytes sent"]
-    return (_table(headers, rows) + f"<p>Steady: outside {TRANSIENT_WINDOW_S:g} s windows after t = "
-            f"{', '.join(f'{t:g}' for t in TRANSIENT_STARTS_S)} s.</p>")
+        rows.append(
+            [
+                run.label,
+                "network",
+                "all",
+                None,
+                None,
+                None,
+                None,
+                net.get("sent"),
+                f"delivered {net.get('delivered')}, dropped (link down) {net.get('dropped_link_down')}, "
+                f"lost {net.get('lost')}",
+            ]
+        )
+    headers = [
+        "run",
+        "communication",
+        "follower",
+        "position RMSE [m]",
+        "formation RMSE [m]",
+        "formation final [m]",
+        "max steady formation error [m]",
+        "broadcasts",
+        "bytes sent",
+    ]
+    return (
+        _table(headers, rows) + f"<p>Steady: outside {TRANSIENT_WINDOW_S:g} s windows after t = "
+        f"{', '.join(f'{t:g}' for t in TRANSIENT_STARTS_S)} s.</p>"
+    )
 
 
 def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, jobs: int = 1) -> Path:
@@ -893,7 +1082,7 @@ def write_report_runs(runs: Sequence[Run], out_dir: str | Path, *, jobs: int = 1
     case1 = [r for r in runs if r.kind == "case1"]
     formation = [r for r in runs if r.kind == "formation"]
     tasks = ([("case1", case1)] if case1 else []) + [("formation", [run]) for run in formation]
-    from orchestrator.pool import map_in_order
+    from orchestrator.analysis.pool import map_in_order
 
     drawn = map_in_order(_figures_task, [(kind, group, out) for kind, group in tasks], jobs)
     for group_figures in drawn:
@@ -918,8 +1107,12 @@ def write_report_runs(runs: Sequence[Run], out_dir: str | Path, *, jobs: int = 1
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories written by `run`")
-    parser.add_argument("--out", default="report", metavar="DIR",
-                        help="output directory for the figures and index.html (default: ./report)")
+    parser.add_argument(
+        "--out",
+        default="report",
+        metavar="DIR",
+        help="output directory for the figures and index.html (default: ./report)",
+    )
 
 
 def main(args: argparse.Namespace) -> int:

@@ -85,8 +85,10 @@ def leader_path(
     pos = [column(f"{leader}.{c}") for c in ("x", "y", "z", "psi")]
     missing = [c for c, v in zip(("x", "y", "z", "psi"), pos, strict=True) if v is None]
     if missing:
-        raise KeyError(f"leader {leader!r} has neither its reference (ref_x, ref_y, ref_z, ref_vx, "
-                       f"ref_vy) nor its measured pose recorded: missing {leader}.{missing[0]}")
+        raise KeyError(
+            f"leader {leader!r} has neither its reference (ref_x, ref_y, ref_z, ref_vx, "
+            f"ref_vy) nor its measured pose recorded: missing {leader}.{missing[0]}"
+        )
     return np.column_stack(pos[:3]), np.asarray(pos[3]), False
 
 

@@ -11,17 +11,17 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import sys
 import time
 from pathlib import Path
 
-from orchestrator.pool import map_in_order
+from orchestrator.analysis.pool import map_in_order
+from orchestrator.common import SCENARIOS_DIR, format_number
 
 log = logging.getLogger(__name__)
 
-PAPER_SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios" / "paper"
+PAPER_SCENARIO_DIR = SCENARIOS_DIR / "paper"
 # Longest first, so two workers finish together.
 PAPER_SCENARIOS: tuple[str, ...] = (
     "case2_event.toml",
@@ -35,8 +35,8 @@ PAPER_SCENARIOS: tuple[str, ...] = (
 
 def run_one(scenario_path: str, out_dir: str, agents: str = "inprocess") -> dict:
     """Run one scenario into out_dir; return {"scenario", "out_dir", "wall_time_s", "summary"}."""
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.master import run_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     start = time.perf_counter()
     scenario = load_scenario(scenario_path)
@@ -46,15 +46,20 @@ def run_one(scenario_path: str, out_dir: str, agents: str = "inprocess") -> dict
     return {"scenario": scenario_path, "out_dir": out_dir, "wall_time_s": wall, "summary": summary}
 
 
-def reproduce(out_dir: str | Path, *, agents: str = "inprocess", jobs: int = 2,
-              scenario_dir: str | Path = PAPER_SCENARIO_DIR,
-              scenarios: tuple[str, ...] = PAPER_SCENARIOS) -> tuple[list[dict], Path]:
+def reproduce(
+    out_dir: str | Path,
+    *,
+    agents: str = "inprocess",
+    jobs: int = 2,
+    scenario_dir: str | Path = PAPER_SCENARIO_DIR,
+    scenarios: tuple[str, ...] = PAPER_SCENARIOS,
+) -> tuple[list[dict], Path]:
     """Run the paper's scenarios (``jobs`` worker processes; 1 = in this process) and the report.
 
     Returns the per-run results (in ``scenarios`` order; each with its loaded ``run``) and the path
     of the report's index.html.
     """
-    from orchestrator.report import load_run, write_report_runs
+    from orchestrator.analysis.report import load_run, write_report_runs
 
     out = Path(out_dir)
     scenario_dir = Path(scenario_dir)
@@ -69,15 +74,9 @@ def reproduce(out_dir: str | Path, *, agents: str = "inprocess", jobs: int = 2,
     return results, index
 
 
-def _f(value, fmt: str = ".4f") -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "-"
-    return format(value, fmt)
-
-
 def print_results(results: list[dict], index: Path, wall_s: float) -> None:
     """The one-screen summary: runs, the case-1 table, Table 1 and the report's place."""
-    from orchestrator.report import (
+    from orchestrator.analysis.report import (
         case1_table,
         formation_error,
         formation_pairs,
@@ -96,43 +95,69 @@ def print_results(results: list[dict], index: Path, wall_s: float) -> None:
         print("case 1 (best first by position RMSE; then the same after the 10 s start transient):")
         print(f"  {'method':14s} {'RMSE [m]':>10s} {'MAE [m]':>10s} {'RMSE t>=10s':>12s} {'MAE t>=10s':>11s}")
         for row in rows:
-            print(f"  {row['method']:14s} {_f(row['position_rmse_m']):>10s} {_f(row['position_mae_m']):>10s} "
-                  f"{_f(row.get('rmse_after_transient_m')):>12s} {_f(row.get('mae_after_transient_m')):>11s}")
+            print(
+                f"  {row['method']:14s} {format_number(row['position_rmse_m'], '.4f'):>10s} "
+                f"{format_number(row['position_mae_m'], '.4f'):>10s} "
+                f"{format_number(row.get('rmse_after_transient_m'), '.4f'):>12s} "
+                f"{format_number(row.get('mae_after_transient_m'), '.4f'):>11s}"
+            )
     for periodic, event in formation_pairs(runs):
         print(f"Table 1 ({event.label} against {periodic.label if periodic else 'T/T_s'}):")
-        print(f"  {'follower':10s} {'event':>7s} {'periodic':>9s} {'reduction':>10s} {'min dt [s]':>11s} "
-              f"{'bound L/chi_min':>16s}")
+        print(
+            f"  {'follower':10s} {'event':>7s} {'periodic':>9s} {'reduction':>10s} {'min dt [s]':>11s} "
+            f"{'bound L/chi_min':>16s}"
+        )
         for row in table1(periodic, event):
             bound = trigger_bound(event, row["follower"])
-            print(f"  {row['follower']:10s} {row['event_triggered']!s:>7s} {row['periodic']!s:>9s} "
-                  f"{_f(100 * row['reduction'] if row['reduction'] is not None else None, '.1f'):>9s}% "
-                  f"{_f(row['min_inter_event_s'], '.3f'):>11s} {'-' if bound is None else int(bound):>16}")
+            print(
+                f"  {row['follower']:10s} {row['event_triggered']!s:>7s} {row['periodic']!s:>9s} "
+                f"{format_number(None if row['reduction'] is None else 100 * row['reduction'], '.1f'):>9s}% "
+                f"{format_number(row['min_inter_event_s'], '.3f'):>11s} "
+                f"{'-' if bound is None else int(bound):>16}"
+            )
     formation = [run for run in runs if run.kind == "formation"]
     if formation:
         print("formation error per follower [m] (steady: outside 10 s after t = 0, 100, 120, 150 s):")
-        print(f"  {'run':16s} {'follower':9s} {'RMSE':>8s} {'max steady':>11s} {'max 120-160 s':>14s} "
-              f"{'final':>8s}")
+        print(
+            f"  {'run':16s} {'follower':9s} {'RMSE':>8s} {'max steady':>11s} {'max 120-160 s':>14s} "
+            f"{'final':>8s}"
+        )
         for run in formation:
             steady = steady_mask(run.time)
             cut = (run.time >= 120.0) & (run.time < 160.0)
             for f in run.followers:
                 e = formation_error(run, f)
                 s = run.summary["vehicles"][f]
-                print(f"  {run.label:16s} {f:9s} {_f(s.get('formation_error_rmse_m'), '.3f'):>8s} "
-                      f"{_f(float(e[steady].max()) if steady.any() else None, '.3f'):>11s} "
-                      f"{_f(float(e[cut].max()) if cut.any() else None, '.3f'):>14s} "
-                      f"{_f(s.get('formation_error_final_m'), '.3f'):>8s}")
+                print(
+                    f"  {run.label:16s} {f:9s} {format_number(s.get('formation_error_rmse_m'), '.3f'):>8s} "
+                    f"{format_number(float(e[steady].max()) if steady.any() else None, '.3f'):>11s} "
+                    f"{format_number(float(e[cut].max()) if cut.any() else None, '.3f'):>14s} "
+                    f"{format_number(s.get('formation_error_final_m'), '.3f'):>8s}"
+                )
     print(f"wall time: {wall_s:.1f} s")
     print(f"report: {index}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="paper-results", metavar="DIR",
-                        help="output directory: runs/ and report/ (default: ./paper-results)")
-    parser.add_argument("--agents", default="inprocess", choices=("inprocess", "processes"),
-                        help="where the agents run (default: inprocess)")
-    parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
-                        help="worker processes running scenarios in parallel (default: 2; 1 = serial)")
+    parser.add_argument(
+        "--out",
+        default="paper-results",
+        metavar="DIR",
+        help="output directory: runs/ and report/ (default: ./paper-results)",
+    )
+    parser.add_argument(
+        "--agents",
+        default="inprocess",
+        choices=("inprocess", "processes"),
+        help="where the agents run (default: inprocess)",
+    )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        metavar="N",
+        help="worker processes running scenarios in parallel (default: 2; 1 = serial)",
+    )
 
 
 def main(args: argparse.Namespace) -> int:

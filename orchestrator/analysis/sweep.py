@@ -32,7 +32,6 @@ import csv
 import itertools
 import json
 import logging
-import math
 import os
 import re
 import sys
@@ -43,7 +42,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from orchestrator.pool import map_in_order
+from orchestrator.analysis.pool import map_in_order
+from orchestrator.common import format_number
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +70,9 @@ def parse_set(text: str) -> Axis:
     key, sep, values = text.partition("=")
     key = key.strip()
     if not sep or not key or not values.strip():
-        raise ValueError(f"--set {text!r}: expected KEY=V1,V2,... "
-                         f"(e.g. agent.tracking.method=smo-smc,fosmo-fotsmc)")
+        raise ValueError(
+            f"--set {text!r}: expected KEY=V1,V2,... (e.g. agent.tracking.method=smo-smc,fosmo-fotsmc)"
+        )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*", key):
         raise ValueError(f"--set {text!r}: key {key!r} is not a dotted key (letters, digits, _ and -)")
     try:
@@ -101,7 +102,7 @@ def _put(table: dict, path: Sequence[str], value: Any, where: str) -> None:
 
 def apply_setting(doc: dict, key: str, value: Any) -> None:
     """Set the dotted ``key`` to ``value`` in the resolved scenario document ``doc`` (in place)."""
-    from orchestrator.scenario import ROLES
+    from orchestrator.runtime.scenario import ROLES
 
     path = key.split(".")
     if path[0] == "agent" and len(path) > 2 and path[1] in ROLES:  # agent.follower.trigger.chi_min
@@ -138,9 +139,9 @@ def run_variant(source: str, out_dir: str, window_s: float, bound_m: float) -> l
     """Run one written variant in this process; one row per vehicle."""
     import numpy as np
 
-    from orchestrator import report
-    from orchestrator.master import run_scenario
-    from orchestrator.scenario import load_scenario
+    from orchestrator.analysis import report
+    from orchestrator.runtime.master import run_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
     scenario = load_scenario(source)
     t0 = time.perf_counter()
@@ -184,16 +185,20 @@ def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -
     """Write every (scenario, grid point) variant and validate it; -> [(scenario, variant, source)]."""
     import tomli_w
 
-    from orchestrator.scenario import load_scenario
+    from orchestrator.runtime.scenario import load_scenario
 
-    grid = [list(zip((a.key for a in axes), point, strict=True))
-            for point in itertools.product(*(a.values for a in axes))]
+    grid = [
+        list(zip((a.key for a in axes), point, strict=True))
+        for point in itertools.product(*(a.values for a in axes))
+    ]
     named: dict[str, list] = {}
     for settings in grid:
         name = variant_name(settings)
         if name in named:  # e.g. "a b" and "a_b": one directory would overwrite the other
-            raise ValueError(f"--set: the grid points {named[name]} and {settings} both name the "
-                             f"run directory {name!r}; give values that differ in letters or digits")
+            raise ValueError(
+                f"--set: the grid points {named[name]} and {settings} both name the "
+                f"run directory {name!r}; give values that differ in letters or digits"
+            )
         named[name] = settings
     written = []
     for path in scenarios:
@@ -205,8 +210,10 @@ def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -
             source = out / "runs" / path.stem / f"{name}.toml"
             source.parent.mkdir(parents=True, exist_ok=True)
             header = "".join(f"# sweep: {k} = {json.dumps(v)}\n" for k, v in settings)
-            source.write_text(f"# {path.name} with (orchestrator/sweep.py):\n{header}{tomli_w.dumps(doc)}",
-                              encoding="utf-8")
+            source.write_text(
+                f"# {path.name} with (orchestrator/analysis/sweep.py):\n{header}{tomli_w.dumps(doc)}",
+                encoding="utf-8",
+            )
             load_scenario(source)  # the loader's complete validation, before anything runs
             written.append((path.stem, name, str(source)))
     return written
@@ -258,14 +265,16 @@ def run_sweep(
     rows = []
     for (scenario, variant, _), vehicle_rows in zip(variants, results, strict=True):
         for r in vehicle_rows:
-            rows.append({"scenario": scenario, "variant": variant, **r,
-                         "run_dir": os.path.relpath(r["run_dir"], out)})
+            rows.append(
+                {"scenario": scenario, "variant": variant, **r, "run_dir": os.path.relpath(r["run_dir"], out)}
+            )
     with (out / "results.csv").open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
         for r in rows:
-            w.writerow(["" if r[c] is None else repr(r[c]) if isinstance(r[c], float) else r[c]
-                        for c in CSV_COLUMNS])
+            w.writerow(
+                ["" if r[c] is None else repr(r[c]) if isinstance(r[c], float) else r[c] for c in CSV_COLUMNS]
+            )
     (out / "results.md").write_text(markdown_table(rows, bound_m, window_s), encoding="utf-8")
     info = {
         "scenarios": [str(p) for p in paths],
@@ -278,56 +287,97 @@ def run_sweep(
     return rows
 
 
-def _f(value: float | None, fmt: str = ".3f") -> str:
-    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, fmt)
-
-
 def markdown_table(rows: Sequence[dict], bound_m: float = BOUND_M, window_s: float = WINDOW_S) -> str:
-    head = (f"| scenario | variant | vehicle | position RMSE m | formation RMSE m | steady max m (at s) | "
-            f"above {bound_m:g} m, s | broadcasts |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n")
+    head = (
+        f"| scenario | variant | vehicle | position RMSE m | formation RMSE m | steady max m (at s) | "
+        f"above {bound_m:g} m, s | broadcasts |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n"
+    )
     lines = []
     for r in rows:
         if r["role"] != "follower":
             continue
-        steady = (f"{_f(r['steady_formation_error_max_m'])} ({_f(r['steady_max_time_s'], '.2f')})"
-                  if r["steady_formation_error_max_m"] is not None else "-")
-        above = (f"{r['above_bound_from_s']:.2f}-{r['above_bound_to_s']:.2f}"
-                 if r["above_bound_from_s"] is not None else "none")
+        steady = (
+            f"{format_number(r['steady_formation_error_max_m'])} "
+            f"({format_number(r['steady_max_time_s'], '.2f')})"
+            if r["steady_formation_error_max_m"] is not None
+            else "-"
+        )
+        above = (
+            f"{r['above_bound_from_s']:.2f}-{r['above_bound_to_s']:.2f}"
+            if r["above_bound_from_s"] is not None
+            else "none"
+        )
         status = "" if r["completed"] else f" (stopped: {r['stopped_reason']})"
-        lines.append(f"| {r['scenario']} | {r['variant']}{status} | {r['vehicle']} | "
-                     f"{_f(r['position_rmse_m'])} | {_f(r['formation_error_rmse_m'])} | {steady} | {above} | "
-                     f"{r['broadcasts']} |")
-    note = (f"\nSteady: outside {window_s:g} s after t = 0 and after every formation change, link event "
-            f"and agent kill. Followers only (the leader has no formation error).\n")
+        lines.append(
+            f"| {r['scenario']} | {r['variant']}{status} | {r['vehicle']} | "
+            f"{format_number(r['position_rmse_m'])} | {format_number(r['formation_error_rmse_m'])} | "
+            f"{steady} | {above} | "
+            f"{r['broadcasts']} |"
+        )
+    note = (
+        f"\nSteady: outside {window_s:g} s after t = 0 and after every formation change, link event "
+        f"and agent kill. Followers only (the leader has no formation error).\n"
+    )
     return head + "\n".join(lines) + "\n" + note
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files (TOML)")
-    parser.add_argument("--set", dest="axes", action="append", type=parse_set, default=[],
-                        metavar="KEY=V1,V2",
-                        help="one axis of the grid: a dotted scenario key and its values (repeatable); "
-                        "agent.<key> sets every vehicle's agent table, agent.follower.<key> the "
-                        "followers', vehicles.<name>.<key> one vehicle")
-    parser.add_argument("--out", default="runs/sweep", metavar="DIR",
-                        help="output directory: results.csv, results.md, runs/ (default: ./runs/sweep)")
-    parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
-                        help="worker processes running variants in parallel (default: 2; 1 = serial)")
-    parser.add_argument("--window", type=float, default=WINDOW_S, metavar="S",
-                        help="transient window after t = 0 and each formation/link event [s] "
-                        f"(default {WINDOW_S:g})")
+    parser.add_argument(
+        "--set",
+        dest="axes",
+        action="append",
+        type=parse_set,
+        default=[],
+        metavar="KEY=V1,V2",
+        help="one axis of the grid: a dotted scenario key and its values (repeatable); "
+        "agent.<key> sets every vehicle's agent table, agent.follower.<key> the "
+        "followers', vehicles.<name>.<key> one vehicle",
+    )
+    parser.add_argument(
+        "--out",
+        default="runs/sweep",
+        metavar="DIR",
+        help="output directory: results.csv, results.md, runs/ (default: ./runs/sweep)",
+    )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        metavar="N",
+        help="worker processes running variants in parallel (default: 2; 1 = serial)",
+    )
+    parser.add_argument(
+        "--window",
+        type=float,
+        default=WINDOW_S,
+        metavar="S",
+        help=f"transient window after t = 0 and each formation/link event [s] (default {WINDOW_S:g})",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--bound", type=float, default=BOUND_M, metavar="M",
-                        help=f"steady formation error bound [m] reported against (default {BOUND_M:g})")
+    parser.add_argument(
+        "--bound",
+        type=float,
+        default=BOUND_M,
+        metavar="M",
+        help=f"steady formation error bound [m] reported against (default {BOUND_M:g})",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
-    from orchestrator.scenario import ScenarioError
+    from orchestrator.runtime.scenario import ScenarioError
 
     t0 = time.perf_counter()
     try:
-        rows = run_sweep(args.scenarios, args.axes, args.out, jobs=args.jobs, window_s=args.window,
-                         bound_m=args.bound, progress=not args.no_progress and sys.stderr.isatty())
+        rows = run_sweep(
+            args.scenarios,
+            args.axes,
+            args.out,
+            jobs=args.jobs,
+            window_s=args.window,
+            bound_m=args.bound,
+            progress=not args.no_progress and sys.stderr.isatty(),
+        )
     except (FileNotFoundError, ValueError, ScenarioError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -336,6 +386,7 @@ def main(args: argparse.Namespace) -> int:
     stopped = sorted({f"{r['scenario']}/{r['variant']}" for r in rows if not r["completed"]})
     if stopped:
         print(f"stopped early (partial results): {', '.join(stopped)}")
-    print(f"wall time: {time.perf_counter() - t0:.1f} s; "
-          f"written: {out / 'results.csv'}, {out / 'results.md'}")
+    print(
+        f"wall time: {time.perf_counter() - t0:.1f} s; written: {out / 'results.csv'}, {out / 'results.md'}"
+    )
     return 1 if stopped else 0

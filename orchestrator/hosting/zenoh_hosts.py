@@ -1,9 +1,9 @@
 """Zenoh transport: session configs, key expressions, the step wire codec and the Zenoh agent hosts.
 
-Two hosts implement the ``AgentHost`` protocol of ``orchestrator/hosting.py`` over Eclipse Zenoh:
+Two hosts implement the ``AgentHost`` protocol of ``orchestrator/hosting/host.py`` over Eclipse Zenoh:
 
 - :class:`ProcessHost` (``--agents processes``): spawns one agent process per vehicle
-  (``python -m orchestrator.agent_runtime``) on loopback. Every session is a Zenoh *peer* with
+  (``python -m orchestrator.hosting.agent_process``) on loopback. Every session is a Zenoh *peer* with
   multicast and gossip scouting off; the orchestrator listens on ``tcp/127.0.0.1:<free port>`` and
   the agents connect to it.
 - :class:`ExternalHost` (``--agents external``): the orchestrator's session is a Zenoh *router*
@@ -67,7 +67,7 @@ from agents.messages import (
     StepReply,
     StepRequest,
 )
-from orchestrator.hosting import AgentFailure
+from orchestrator.hosting.host import AgentFailure
 
 log = logging.getLogger(__name__)
 
@@ -130,15 +130,17 @@ class Keys:
 
     def name_from(self, key: str) -> str:
         """The vehicle name in ``<prefix>/agent/<name>/...`` or ``<prefix>/config/<name>``."""
-        rest = key[len(self.prefix) + 1:]
+        rest = key[len(self.prefix) + 1 :]
         return rest.split("/")[1]
 
 
 def check_vehicle_name(name: str) -> str:
     """A vehicle name must be one Zenoh key chunk: no '/', '*', '$', '?', '#', not empty."""
     if not name or any(c in name for c in "/*$?#") or name != name.strip():
-        raise ValueError(f"vehicle name {name!r} cannot be used in a Zenoh key expression "
-                         "(valid: a non-empty name without '/', '*', '$', '?', '#' or surrounding spaces)")
+        raise ValueError(
+            f"vehicle name {name!r} cannot be used in a Zenoh key expression "
+            "(valid: a non-empty name without '/', '*', '$', '?', '#' or surrounding spaces)"
+        )
     return name
 
 
@@ -146,8 +148,14 @@ def check_vehicle_name(name: str) -> str:
 # Session configs
 
 
-def session_config(*, mode: str, listen: Sequence[str] = (), connect: Sequence[str] = (),
-                   lease_ms: int = LEASE_MS, connect_timeout_ms: int | None = None) -> Any:
+def session_config(
+    *,
+    mode: str,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    lease_ms: int = LEASE_MS,
+    connect_timeout_ms: int | None = None,
+) -> Any:
     """A ``zenoh.Config`` with explicit endpoints and no scouting (design §7).
 
     mode: "peer" | "client" | "router". ``listen``/``connect``: Zenoh endpoints such as
@@ -226,8 +234,8 @@ def _message_from(data: bytes, pos: int, n: int) -> ReferenceMessage:
     """``ReferenceMessage.from_wire(data[pos:pos + n])`` without the copy and the format parse."""
     version, step, t, px, py, pz, vx, vy, vz, heading = _MSG_HEAD.unpack_from(data, pos)
     if version != MESSAGE_VERSION:
-        return ReferenceMessage.from_wire(bytes(data[pos:pos + n]))  # raises, naming the version
-    role, source = str(data[pos + _MSG_HEAD.size:pos + n], "utf-8").split("\x00", 1)
+        return ReferenceMessage.from_wire(bytes(data[pos : pos + n]))  # raises, naming the version
+    role, source = str(data[pos + _MSG_HEAD.size : pos + n], "utf-8").split("\x00", 1)
     return ReferenceMessage(source, step, t, (px, py, pz), (vx, vy, vz), heading, role, version)
 
 
@@ -248,10 +256,14 @@ def encode_step_request(req: StepRequest, wire_cache: dict[int, bytes] | None = 
     """
     events = b""
     if req.events:
-        events = json.dumps([{"kind": e.kind, "data": e.data} for e in req.events],
-                            separators=(",", ":")).encode()
-    parts = [_REQ_HEAD.pack(STEP, WIRE_VERSION, req.k, req.t, *req.measurement.as_tuple(),
-                            len(req.inbox), len(events))]
+        events = json.dumps(
+            [{"kind": e.kind, "data": e.data} for e in req.events], separators=(",", ":")
+        ).encode()
+    parts = [
+        _REQ_HEAD.pack(
+            STEP, WIRE_VERSION, req.k, req.t, *req.measurement.as_tuple(), len(req.inbox), len(events)
+        )
+    ]
     for msg in req.inbox:
         wire = _message_wire(msg, wire_cache)
         parts.append(_LEN.pack(len(wire)))
@@ -278,8 +290,9 @@ def decode_step_request(data: bytes) -> StepRequest:
         pos += n
     events: tuple[AgentEvent, ...] = ()
     if n_events:
-        events = tuple(AgentEvent(kind=e["kind"], data=e["data"])
-                       for e in json.loads(bytes(data[pos:pos + n_events])))
+        events = tuple(
+            AgentEvent(kind=e["kind"], data=e["data"]) for e in json.loads(bytes(data[pos : pos + n_events]))
+        )
         pos += n_events
     if pos != len(data):
         raise ValueError(f"StepRequest frame has {len(data) - pos} trailing bytes (corrupt frame)")
@@ -288,8 +301,11 @@ def decode_step_request(data: bytes) -> StepRequest:
 
 def encode_step_reply(rep: StepReply) -> bytes:
     """One REPLY frame: k, the command, the diagnostics (doubles), the outbox messages."""
-    parts = [_REP_HEAD.pack(REPLY, WIRE_VERSION, rep.k, *rep.command.as_tuple(),
-                            len(rep.diagnostics), len(rep.outbox))]
+    parts = [
+        _REP_HEAD.pack(
+            REPLY, WIRE_VERSION, rep.k, *rep.command.as_tuple(), len(rep.diagnostics), len(rep.outbox)
+        )
+    ]
     if rep.diagnostics:
         parts.append(struct.pack(f"<{len(rep.diagnostics)}d", *rep.diagnostics))
     for msg in rep.outbox:
@@ -318,8 +334,9 @@ def decode_step_reply(data: bytes) -> StepReply:
         pos += n
     if pos != len(data):
         raise ValueError(f"StepReply frame has {len(data) - pos} trailing bytes (corrupt frame)")
-    return StepReply(k=k, command=Command(tau_u, tau_q, tau_r), outbox=tuple(outbox),
-                     diagnostics=tuple(diagnostics))
+    return StepReply(
+        k=k, command=Command(tau_u, tau_q, tau_r), outbox=tuple(outbox), diagnostics=tuple(diagnostics)
+    )
 
 
 def encode_control(kind: int, payload: dict | str | None = None) -> bytes:
@@ -403,9 +420,16 @@ class _ZenohHost:
 
     _mode = "peer"
 
-    def __init__(self, *, key_prefix: str = DEFAULT_KEY_PREFIX, step_timeout_s: float = 5.0,
-                 startup_timeout_s: float = 60.0, factory: str = DEFAULT_FACTORY,
-                 lease_ms: int = LEASE_MS, step_in_receiver: bool = True) -> None:
+    def __init__(
+        self,
+        *,
+        key_prefix: str = DEFAULT_KEY_PREFIX,
+        step_timeout_s: float = 5.0,
+        startup_timeout_s: float = 60.0,
+        factory: str = DEFAULT_FACTORY,
+        lease_ms: int = LEASE_MS,
+        step_in_receiver: bool = True,
+    ) -> None:
         """step_in_receiver: the agents run their steps right in Zenoh's receiving thread (one thread
         wake-up per step less); an agent step longer than the lease (``lease_ms``) then stops that
         agent's link, and it is reported lost. False: each step is handed to a Python thread first,
@@ -510,16 +534,18 @@ class _ZenohHost:
         # (6.5-6.9 s against 7.1-7.6 s for 4,000 steps of case 2 in A/B runs; docs/multi-host.md).
         self._entities.append(s.declare_subscriber(keys.replies, on_reply))
         for name in self._configs:
-            pub = s.declare_publisher(keys.request(name), congestion_control=block, reliability=reliable,
-                                      express=True)
+            pub = s.declare_publisher(
+                keys.request(name), congestion_control=block, reliability=reliable, express=True
+            )
             self._pubs[name] = pub
 
             def on_match(status, name=name) -> None:
                 ev.put((name, "match", status.matching))
 
             self._entities.append(pub.declare_matching_listener(on_match))
-        self._entities.append(s.liveliness().declare_subscriber(keys.agents_alive, on_liveliness,
-                                                                history=True))
+        self._entities.append(
+            s.liveliness().declare_subscriber(keys.agents_alive, on_liveliness, history=True)
+        )
         # last: the token tells agents that everything they need is declared
         self._entities.append(s.liveliness().declare_token(keys.orchestrator_alive))
 
@@ -530,8 +556,10 @@ class _ZenohHost:
         try:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
-            raise OSError(f"cannot open a Zenoh {self._mode} listening on {', '.join(endpoints)}: {exc} "
-                          "(is the port in use by another run? choose another endpoint)") from exc
+            raise OSError(
+                f"cannot open a Zenoh {self._mode} listening on {', '.join(endpoints)}: {exc} "
+                "(is the port in use by another run? choose another endpoint)"
+            ) from exc
 
     def _answer_config(self, query) -> None:
         name = self.keys.name_from(str(query.key_expr))
@@ -539,22 +567,32 @@ class _ZenohHost:
         if cfg is None:
             query.reply_err(f"vehicle {name!r} is not in this run (valid: {', '.join(self._configs)})")
             return
-        body = {"vehicle": name, "config": cfg, "factory": self.factory,
-                "step_timeout_s": self.step_timeout_s, "step_in_receiver": self.step_in_receiver}
+        body = {
+            "vehicle": name,
+            "config": cfg,
+            "factory": self.factory,
+            "step_timeout_s": self.step_timeout_s,
+            "step_in_receiver": self.step_in_receiver,
+        }
         query.reply(query.key_expr, json.dumps(body))
 
     def _barrier(self) -> None:
         deadline = time.monotonic() + self.startup_timeout_s
         next_note = time.monotonic() + 10.0
         while True:
-            missing = [n for n in self._configs if n not in self._ready or n not in self._alive
-                       or not self._pubs[n].matching_status.matching]
+            missing = [
+                n
+                for n in self._configs
+                if n not in self._ready or n not in self._alive or not self._pubs[n].matching_status.matching
+            ]
             if not missing:
                 break
             now = time.monotonic()
             if now >= deadline:
-                raise TimeoutError(f"startup barrier not reached within {self.startup_timeout_s:g} s; "
-                                   + self._missing_message(missing))
+                raise TimeoutError(
+                    f"startup barrier not reached within {self.startup_timeout_s:g} s; "
+                    + self._missing_message(missing)
+                )
             if now >= next_note:
                 log.info("waiting for agents: %s", self._missing_message(missing))
                 next_note = now + 10.0
@@ -569,19 +607,26 @@ class _ZenohHost:
                 kind, body = decode_control(payload)
                 if kind == READY:
                     first = self._ready.get(name)
-                    if first is not None and (first.get("pid"), first.get("host")) != (body.get("pid"),
-                                                                                       body.get("host")):
-                        raise AgentFailure(name, -1, f"two agents were started for {name!r} (pid "
-                                           f"{first.get('pid')} on {first.get('host')} and pid "
-                                           f"{body.get('pid')} on {body.get('host')}); stop one")
+                    if first is not None and (first.get("pid"), first.get("host")) != (
+                        body.get("pid"),
+                        body.get("host"),
+                    ):
+                        raise AgentFailure(
+                            name,
+                            -1,
+                            f"two agents were started for {name!r} (pid "
+                            f"{first.get('pid')} on {first.get('host')} and pid "
+                            f"{body.get('pid')} on {body.get('host')}); stop one",
+                        )
                     self._ready[name] = body
                     self._diag_names[name] = tuple(body.get("diagnostic_names", ()))
                     log.debug("agent %s ready (pid %s on %s)", name, body.get("pid"), body.get("host"))
                 elif kind == ERROR:
                     raise AgentFailure(name, -1, f"agent could not start: {body}")
             elif what == "lost" and name in self._ready:
-                raise AgentFailure(name, -1, "agent process exited/lost during startup "
-                                   "(liveliness token gone)")
+                raise AgentFailure(
+                    name, -1, "agent process exited/lost during startup (liveliness token gone)"
+                )
         log.info("startup barrier reached: %d agents ready", len(self._configs))
 
     def diagnostic_names(self) -> dict[str, tuple[str, ...]]:
@@ -625,8 +670,12 @@ class _ZenohHost:
                 if name in requests and payload[0] == ERROR and collector.drop(name):
                     failures[name] = f"agent raised: {decode_control(payload)[1]}"
                 elif payload[0] == REPLY and not collector.offer(name, payload):  # a late reply
-                    log.warning("agent %s replied for step %d during step %d; ignored",
-                                name, _K.unpack_from(payload, 2)[0], k)
+                    log.warning(
+                        "agent %s replied for step %d during step %d; ignored",
+                        name,
+                        _K.unpack_from(payload, 2)[0],
+                        k,
+                    )
             elif what == "lost" and collector.drop(name):
                 failures[name] = "agent process exited/lost (liveliness token gone)"
         frames = collector.take()
@@ -705,8 +754,14 @@ class ProcessHost(_ZenohHost):
 
     _mode = "peer"
 
-    def __init__(self, *, log_dir: str | Path | None = None, shutdown_timeout_s: float = 5.0,
-                 python: str | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *,
+        log_dir: str | Path | None = None,
+        shutdown_timeout_s: float = 5.0,
+        python: str | None = None,
+        **kwargs: Any,
+    ) -> None:
         """log_dir: where each agent's stderr goes (``agent-<name>.log``); a temporary dir if None."""
         kwargs.setdefault("startup_timeout_s", 60.0)
         kwargs.setdefault("key_prefix", f"{DEFAULT_KEY_PREFIX}/run-{os.getpid()}-{time.monotonic_ns()}")
@@ -739,21 +794,34 @@ class ProcessHost(_ZenohHost):
             self.log_dir = Path(self._tmpdir.name)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = agent_environ(os.environ)
-        root = str(Path(__file__).resolve().parent.parent)
+        root = str(Path(__file__).resolve().parents[2])  # the repository: agents/ and orchestrator/
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         # One BLAS/OpenMP thread per agent: an agent's arrays are small, and idle pools of worker
         # threads in four processes only add to the contention for the cores.
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env.setdefault(var, "1")
         for name in self._configs:
-            cmd = [self.python, "-m", "orchestrator.agent_runtime", "--vehicle", name,
-                   "--connect", self.endpoint, "--mode", "peer", "--key-prefix", self.keys.prefix,
-                   "--lease-ms", str(self.lease_ms)]
+            cmd = [
+                self.python,
+                "-m",
+                "orchestrator.hosting.agent_process",
+                "--vehicle",
+                name,
+                "--connect",
+                self.endpoint,
+                "--mode",
+                "peer",
+                "--key-prefix",
+                self.keys.prefix,
+                "--lease-ms",
+                str(self.lease_ms),
+            ]
             logf = open(self.log_dir / f"agent-{name}.log", "wb")  # closed in _reap
             self._logs[name] = logf
             # Own session: Ctrl-C goes to the orchestrator alone, which then stops the agents.
-            self.procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=logf,
-                                                env=env, start_new_session=True)
+            self.procs[name] = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=logf, env=env, start_new_session=True
+            )
             log.debug("spawned agent %s: pid %d", name, self.procs[name].pid)
 
     def _tail(self, name: str, lines: int = 8) -> str:
@@ -766,8 +834,11 @@ class ProcessHost(_ZenohHost):
         return (" | last log lines: " + " / ".join(text[-lines:])) if text else ""
 
     def _dead_agents(self) -> list[tuple[str, str]]:
-        return [(name, f"agent process exited with code {proc.returncode}{self._tail(name)}")
-                for name, proc in self.procs.items() if name not in self._failed and proc.poll() is not None]
+        return [
+            (name, f"agent process exited with code {proc.returncode}{self._tail(name)}")
+            for name, proc in self.procs.items()
+            if name not in self._failed and proc.poll() is not None
+        ]
 
     def _missing_message(self, missing: list[str]) -> str:
         parts = []
@@ -800,8 +871,12 @@ class ProcessHost(_ZenohHost):
             try:
                 proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                log.warning("agent %s (pid %d) did not stop within %g s; killing it", name, proc.pid,
-                            self.shutdown_timeout_s)
+                log.warning(
+                    "agent %s (pid %d) did not stop within %g s; killing it",
+                    name,
+                    proc.pid,
+                    self.shutdown_timeout_s,
+                )
                 proc.kill()
                 proc.wait()
             except BaseException:  # Ctrl-C while waiting: still leave no process behind
@@ -846,14 +921,21 @@ class ExternalHost(_ZenohHost):
         return cmd
 
     def _launch(self) -> None:
-        log.info("router listening on %s; waiting for %d agents. Start each with:", self.endpoint,
-                 len(self._configs))
+        log.info(
+            "router listening on %s; waiting for %d agents. Start each with:",
+            self.endpoint,
+            len(self._configs),
+        )
         for name in self._configs:
             log.info("  %s", self.agent_command(name))
 
     def _missing_message(self, missing: list[str]) -> str:
-        return ("vehicles still missing: " + ", ".join(missing) + "; start each with: "
-                + "; ".join(self.agent_command(n) for n in missing))
+        return (
+            "vehicles still missing: "
+            + ", ".join(missing)
+            + "; start each with: "
+            + "; ".join(self.agent_command(n) for n in missing)
+        )
 
     def kill(self, name: str) -> None:
         """Scheduled kill_agent: the agent SIGKILLs itself on request (it may be on another host)."""

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
-from orchestrator.network import MessageRecord
+from orchestrator.runtime.network import MessageRecord
 
 log = logging.getLogger(__name__)
 
@@ -120,8 +120,10 @@ class Recorder:
             ]
         self.index = {c: i for i, c in enumerate(self.columns)}
         # per vehicle: (name, number of diagnostics, the NaNs recorded when they are missing)
-        self._blocks = [(n, len(self.diagnostic_names[n]), (math.nan,) * len(self.diagnostic_names[n]))
-                        for n in self.vehicles]
+        self._blocks = [
+            (n, len(self.diagnostic_names[n]), (math.nan,) * len(self.diagnostic_names[n]))
+            for n in self.vehicles
+        ]
         self.data = np.full((max(steps, 0), len(self.columns)), np.nan)
         # a row goes straight into the bytes of self.data as native doubles: the same values as
         # numpy's element-wise conversion (float(x) of each), without its per-element type discovery

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import Command
-from orchestrator.interface_map import InterfaceMap
-from orchestrator.plant import FMUStepError, Plant, PlantError, PlantNaNError
+from orchestrator.fmi.interface_map import InterfaceMap
+from orchestrator.fmi.plant import FMUStepError, Plant, PlantError, PlantNaNError
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +29,7 @@ _ERRORS = {"PlantError": PlantError, "FMUStepError": FMUStepError, "PlantNaNErro
 
 def serve(conn: Any, fmu: str, imap: InterfaceMap | None, kwargs: dict) -> None:
     """Worker process: open the plant, then answer step / advance / set_parameter / close requests."""
-    from orchestrator.plant import _open, inspect_fmu
+    from orchestrator.fmi.plant import _open, inspect_fmu
 
     try:
         plant = _open(inspect_fmu(Path(fmu)), imap=imap, isolate=False, **kwargs)

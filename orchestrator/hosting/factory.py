@@ -1,0 +1,29 @@
+"""Which AgentHost runs the agents: in-process, spawned processes or processes started by hand."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from orchestrator.hosting.host import InProcessHost
+
+AGENT_MODES = ("inprocess", "processes", "external")
+
+
+def make_host(agents: str, *, endpoint: str | None = None, out_dir: Path | None = None, **options: Any):
+    """The AgentHost for a mode: "inprocess", "processes" (spawned, Zenoh) or "external" (Zenoh, by hand)."""
+    if agents == "inprocess":
+        return InProcessHost()
+    if agents == "processes":
+        from orchestrator.hosting.zenoh_hosts import ProcessHost  # zenoh: only when agents run in processes
+
+        if out_dir is not None:
+            options.setdefault("log_dir", out_dir / "agents")
+        return ProcessHost(**options)
+    if agents == "external":
+        from orchestrator.hosting.zenoh_hosts import ExternalHost  # zenoh: only when agents run in processes
+
+        if endpoint is not None:
+            options["endpoint"] = endpoint
+        return ExternalHost(**options)
+    raise ValueError(f"--agents {agents!r} is invalid; valid: {', '.join(AGENT_MODES)}")
