@@ -1,7 +1,9 @@
-"""The `auv-cosim` command line: a thin layer over library functions (FMPy's style).
+"""The `auv-cosim` command line: the verb table and nothing else.
 
-Each verb lives in the module that owns its job; this file only wires the verbs. A module that
-serves a verb exposes ``add_arguments(parser)`` and ``main(args) -> int``.
+Each verb lives in the module that owns its job (the role packages of orchestrator/ and fmus/); a
+module that serves a verb exposes ``add_arguments(parser)`` and ``main(args) -> int`` (or
+``add_arguments_<verb>`` / ``main_<verb>`` when one module serves several verbs). Only the module
+of the verb being run is imported, so ``auv-cosim --help`` loads none of them.
 """
 
 from __future__ import annotations
@@ -10,18 +12,22 @@ import argparse
 import importlib
 import logging
 import sys
+from collections.abc import Sequence
 
-# verb path -> (module, help). Modules are imported lazily so `--help` stays fast.
+DESCRIPTION = (
+    "Co-simulation of multi-AUV formation control: every vehicle's plant is an FMU, every vehicle's\n"
+    "observer, controller, consensus and event trigger run as an agent, talking over Eclipse Zenoh."
+)
+DOCS = "Docs: README.md and docs/ in the repository (docs/architecture.md: where each part lives)."
+
+# verb path -> (module, help)
 VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("build-fmus",): ("fmus.build", "compile the reference plant FMUs from their C sources"),
     ("fmu", "inspect"): ("orchestrator.fmi.cli", "show an FMU's version, interfaces, flags, variables"),
     ("fmu", "simulate"): ("orchestrator.fmi.cli", "simulate one plant FMU alone, inputs from a CSV"),
     ("fmu", "check"): ("orchestrator.fmi.check", "can this FMU (with its map) serve as a plant?"),
     ("run",): ("orchestrator.runtime.cli", "run a formation scenario"),
-    ("agent",): (
-        "orchestrator.hosting.agent_process",
-        "run one vehicle's agent process (for --agents external)",
-    ),
+    ("agent",): ("orchestrator.hosting.agent_process", "run one vehicle's agent process (--agents external)"),
     ("report",): ("orchestrator.analysis.report", "write figures and an HTML page from run directories"),
     ("reproduce",): ("orchestrator.analysis.reproduce", "run the paper's scenarios and write the report"),
     ("experiment", "mismatch"): (
@@ -33,31 +39,59 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
         "scenarios over a grid of settings, a table of errors",
     ),
 }
+GROUPS = {"fmu": "FMU tools: inspect, simulate, check", "experiment": "studies over many runs"}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="auv-cosim", description=__doc__.splitlines()[0])
+def _verb_list() -> str:
+    width = max(len(" ".join(path)) for path in VERBS)
+    lines = [f"  {' '.join(path):<{width}}  {help_text}" for path, (_, help_text) in VERBS.items()]
+    return "verbs:\n" + "\n".join(lines) + "\n\n" + DOCS
+
+
+def _selected(argv: Sequence[str]) -> tuple[str, ...] | None:
+    """The verb path that argv names (options before it skipped), or None."""
+    words = [a for a in argv if not a.startswith("-")]
+    for path in VERBS:
+        if tuple(words[: len(path)]) == path:
+            return path
+    return None
+
+
+def _wire(sub: argparse.ArgumentParser, path: tuple[str, ...]) -> None:
+    module = importlib.import_module(VERBS[path][0])
+    name = path[-1].replace("-", "_")
+    (getattr(module, f"add_arguments_{name}", None) or module.add_arguments)(sub)
+    sub.set_defaults(_run=getattr(module, f"main_{name}", None) or module.main)
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; with argv, only the verb that argv names is wired (its module imported)."""
+    selected = None if argv is None else _selected(argv)
+    parser = argparse.ArgumentParser(
+        prog="auv-cosim",
+        description=DESCRIPTION,
+        epilog=_verb_list(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
     top = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     groups: dict[str, argparse._SubParsersAction] = {}
-    for path, (module_name, help_text) in VERBS.items():
+    for path, (_, help_text) in VERBS.items():
         if len(path) == 1:
             sub = top.add_parser(path[0], help=help_text, description=help_text)
         else:
             if path[0] not in groups:
-                g = top.add_parser(path[0], help=f"{path[0]} tools", description=f"{path[0]} tools")
+                g = top.add_parser(path[0], help=GROUPS[path[0]], description=GROUPS[path[0]])
                 groups[path[0]] = g.add_subparsers(dest=f"{path[0]}_verb", required=True, metavar="VERB")
             sub = groups[path[0]].add_parser(path[1], help=help_text, description=help_text)
-        module = importlib.import_module(module_name)
-        adder = getattr(module, f"add_arguments_{path[-1].replace('-', '_')}", None) or module.add_arguments
-        adder(sub)
-        runner = getattr(module, f"main_{path[-1].replace('-', '_')}", None) or module.main
-        sub.set_defaults(_run=runner)
+        if argv is None or path == selected:
+            _wire(sub, path)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
