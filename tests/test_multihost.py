@@ -1,0 +1,129 @@
+"""Agents on a second host, for real: two Linux network namespaces joined by a veth pair
+(tests/netns.py). The orchestrator runs as a Zenoh router in one namespace, the agents are started
+by hand in the other, as a user would on two machines; the results are byte-identical to the
+in-process run. A pulled cable (the veth set down mid-run) is detected and reported, and the
+orchestrator exits with its partial results. Skipped where namespaces cannot be made (needs root)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from orchestrator.common import SCENARIOS_DIR
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import load_scenario
+from tests.netns import Hosts, skip_reason, two_hosts
+
+pytestmark = [
+    pytest.mark.multiprocess,
+    pytest.mark.skipif(skip_reason() is not None, reason=str(skip_reason())),
+]
+
+QUICK = SCENARIOS_DIR / "examples" / "quick_formation.toml"
+CLI = str(Path(sys.executable).with_name("auv-cosim"))
+PORT = 7447
+
+
+class Orchestrator:
+    """`auv-cosim run --agents external` in namespace a; its stderr is read line by line, so a test can
+    wait for a line it logs (the startup barrier, a scheduled event): explicit barriers, no sleep."""
+
+    def __init__(self, hosts: Hosts, scenario: Path, out: Path, *extra: str) -> None:
+        argv = [CLI, "run", str(scenario), "--agents", "external", "--out", str(out), "--no-progress"]
+        argv += ["--endpoint", f"tcp/{hosts.addr_a}:{PORT}", *extra]
+        self.proc = hosts.popen(hosts.ns_a, argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self.barrier = threading.Event()  # "startup barrier reached"
+        self.link_down = threading.Event()  # the scenario's first link_down event was applied
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.lines.append(line)
+            if "startup barrier reached" in line:
+                self.barrier.set()
+            if "link_down" in line:
+                self.link_down.set()
+
+    def wait(self, timeout: float) -> int:
+        code = self.proc.wait(timeout=timeout)
+        self._reader.join(timeout=5)
+        return code
+
+    def stderr(self) -> str:
+        return "".join(self.lines)
+
+
+def start_agents(hosts: Hosts, names: list[str], logs: Path) -> list[subprocess.Popen]:
+    logs.mkdir(parents=True, exist_ok=True)
+    procs = []
+    for name in names:
+        argv = [CLI, "agent", "--vehicle", name, "--connect", f"tcp/{hosts.addr_a}:{PORT}", "--wait", "60"]
+        with open(logs / f"{name}.log", "wb") as log:
+            procs.append(hosts.popen(hosts.ns_b, argv, stdout=log, stderr=log))
+    return procs
+
+
+def stop(procs: list[subprocess.Popen], timeout: float = 20.0) -> list[int | None]:
+    codes = []
+    for p in procs:
+        try:
+            codes.append(p.wait(timeout=timeout))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            codes.append(None)
+    return codes
+
+
+@pytest.mark.timeout(240)
+def test_agents_on_another_host_give_the_in_process_bytes(tmp_path: Path):
+    scenario = load_scenario(QUICK)
+    run_scenario(scenario, out_dir=tmp_path / "inprocess", agents="inprocess")
+    names = [v.name for v in scenario.vehicles]
+    with two_hosts() as hosts:
+        orch = Orchestrator(hosts, QUICK, tmp_path / "external")
+        agents = start_agents(hosts, names, tmp_path / "agent-logs")
+        try:
+            code = orch.wait(timeout=180)
+        finally:
+            agent_codes = stop(agents)
+    assert code == 0, orch.stderr()[-3000:]
+    assert orch.barrier.is_set()
+    assert agent_codes == [0] * len(names)
+    for f in ("timeseries.csv", "messages.csv", "scenario.toml"):
+        assert (tmp_path / "external" / f).read_bytes() == (tmp_path / "inprocess" / f).read_bytes(), f
+
+
+@pytest.mark.timeout(240)
+def test_a_pulled_cable_is_reported_and_the_partial_results_kept(tmp_path: Path):
+    out = tmp_path / "cut"
+    names = [v.name for v in load_scenario(QUICK).vehicles]
+    with two_hosts() as hosts:
+        orch = Orchestrator(hosts, QUICK, out)
+        agents = start_agents(hosts, names, tmp_path / "agent-logs")
+        try:
+            # mid-run: the quick scenario cuts a follower link at t = 8 s (of 20 s)
+            assert orch.link_down.wait(timeout=120), orch.stderr()[-3000:]
+            hosts.pull_cable()
+            cut = time.monotonic()
+            code = orch.wait(timeout=120)
+            took = time.monotonic() - cut
+        finally:
+            stop(agents, timeout=30)
+    assert code == 1, orch.stderr()[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is False
+    reason = summary["stopped_reason"]
+    assert any(n in reason for n in names), reason
+    assert "t =" in reason or "at step" in reason, reason
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert 1 < len(rows) < summary["steps"] + 1
+    print(f"pulled cable: orchestrator exited {took:.1f} s after the cut; {reason}")
