@@ -3,7 +3,7 @@
   fmiVersion="3.0"
   modelName="AUV5DOF"
   instantiationToken="@INSTANTIATION_TOKEN@"
-  description="Reference 5-DOF underactuated AUV (He et al. 2025, Eq. 11; auv-cosim design 5)"
+  description="Reference 5-DOF underactuated AUV (He et al. 2025, Eq. 11)"
   generationTool="auv-cosim fmus/build.py"
   variableNamingConvention="structured">
 

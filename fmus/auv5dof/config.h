@@ -1,4 +1,4 @@
-/* The variables of the reference 5-DOF AUV (design §5): names, value references, storage.
+/* The variables of the reference 5-DOF AUV (model.c has its equations): names, value references, storage.
  *
  * The value references here and in FMI2.xml / FMI3.xml must agree (tests/test_fmu_build.py checks
  * it by reading every variable back through FMPy).  The FMI plumbing in fmus/common reads NX,

@@ -1,7 +1,7 @@
 /* The reference 5-DOF underactuated AUV: the equations, and nothing else.
  *
  * He et al. 2025, Eq. (11) with roll neglected and sway unactuated, signs reconstructed as the
- * standard underactuated AUV model (design §5).  States eta = (x, y, z, theta, psi) earth-fixed
+ * standard underactuated AUV model (docs/plants.md, "The reference plant").  States eta = (x, y, z, theta, psi) earth-fixed
  * [m, m, m (down), rad, rad], nu = (u, v, w, q, r) body-fixed [m/s, m/s, m/s, rad/s, rad/s].
  *
  *   xdot     = u cos(psi) cos(theta) - v sin(psi) + w cos(psi) sin(theta)

@@ -1,5 +1,5 @@
 within ;
-package AUV5DOF "Reference 5-DOF underactuated AUV (He et al. 2025, Eq. 11; auv-cosim design 5)"
+package AUV5DOF "Reference 5-DOF underactuated AUV (He et al. 2025, Eq. 11, as in fmus/auv5dof/model.c)"
 
   // Local connectors and unit types, so that the package compiles without the Modelica Standard
   // Library (rumoca); they are the same as Modelica.Blocks.Interfaces.RealInput/RealOutput and
