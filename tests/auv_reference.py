@@ -1,7 +1,7 @@
-"""An independent Python statement of the reference 5-DOF AUV (design §5), kept in the tests.
+"""An independent Python statement of the reference 5-DOF AUV (docs/plants.md, "The reference plant"), kept in the tests.
 
 Used to check the C FMU and the Modelica model against, and as the numpy plant of the control-stack
-tests. Written from the design brief, not from the C sources.
+tests. Written from the equations, not from the C sources.
 """
 
 from __future__ import annotations

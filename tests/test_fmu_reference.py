@@ -1,7 +1,7 @@
 """The reference AUV FMU against the independent Python statement of the plant (tests/auv_reference.py).
 
 The scenario: forward thrust and all five disturbances vary in time; a pitch and a yaw PD act on the
-sampled state (open loop, the Munk moment pitches the vehicle up to 90 degrees, design §5). Every
+sampled state (open loop, the Munk moment pitches the vehicle up to 90 degrees). Every
 input is held over the communication step, in the FMU (co-simulation) and in the reference alike.
 """
 

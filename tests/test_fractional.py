@@ -1,4 +1,4 @@
-"""Fractional operators against closed forms (design §6): convergence orders, fast vs full memory."""
+"""Fractional operators against closed forms: convergence orders, fast vs full memory."""
 
 from __future__ import annotations
 
@@ -93,7 +93,7 @@ def test_soe_agrees_with_full_memory_over_200_s(order):
 
 def test_integral_memory_is_not_truncated():
     # I^0.5 (1 + 0.3 sin t) at t = 200 s is ~ 2 sqrt(t/pi) = 15.96 + O(1) from the sine:
-    # a 10 s window would give ~ 4 (design §6). The constant part is checked exactly.
+    # a 10 s window would give ~ 4 (a short memory is wrong). The constant part is checked exactly.
     h, n = 0.01, 20001
     for method in METHODS:
         op = FractionalOperator(-0.5, h, method=method)

@@ -157,7 +157,7 @@ def closed_loop(fmu: Path, map_path: Path, interface: str) -> np.ndarray:
 @pytest.mark.parametrize(("fmi_version", "interface"), [(2, "cs"), (3, "cs"), (2, "me")])
 def test_auv_export_matches_the_c_fmu(out_dir, tmp_path, auv_fmu2, fmi_version, interface):
     """AUV5DOFExplicit.mo exported by rumoca, loaded with the Modelica names (eta[1], nu[4], tau[2],
-    ...), against the C FMU over 60 s with the same held inputs (issue 2: to 1e-4)."""
+    ...), against the C FMU over 60 s with the same held inputs (to 1e-4)."""
     from fmus.build import builtin_map
 
     fmu = export_modelica_fmu(AUV_MO, "AUV5DOFExplicit", fmi_version, out_dir)

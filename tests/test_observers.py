@@ -27,7 +27,7 @@ def observer(kind: str, model: NominalModel | None = None, fractional_method: st
 
 def pd_command(s) -> tuple[float, float, float]:
     """Constant thrust plus a pitch/yaw PD on the sampled state (keeps the open-loop-unstable pitch
-    in check, design §5), with a slow yaw sweep so that the coupling terms are exercised."""
+    in check), with a slow yaw sweep so that the coupling terms are exercised."""
     theta, psi, q, r = s[3], s[4], s[8], s[9]
     return (40.0, -30.0 * theta - 10.0 * q, -20.0 * (psi - 0.3) - 8.0 * r)
 

@@ -1,4 +1,4 @@
-"""Acceptance of issue 5: the paper's six scenarios, run in full by `auv-cosim reproduce` (slow).
+"""Acceptance: the paper's six scenarios, run in full by `auv-cosim reproduce` (slow).
 
 - case 1: the paper's method ranking (fosmo-fotsmc best, smo-smc worst) does not hold on our
   reconstruction; the test asserts what docs/results.md explains (the whole-run error is the start

@@ -155,7 +155,7 @@ def test_stair_time_events_exact(model_fmus):
 
 
 def auv_run(fmu: Path, map_path: Path, n: int = 1000, **kw) -> tuple[tuple[float, ...], float]:
-    """A closed-loop run (pitch/yaw PD on the sampled state, design §5); returns final state and us/step."""
+    """A closed-loop run (pitch/yaw PD on the sampled state); returns final state and us/step."""
     with open_plant(fmu, map_path, name="auv1", step=0.01, initial_state={"u": 1.0}, **kw) as p:
         t0 = time.perf_counter()
         for k in range(n):
@@ -278,7 +278,7 @@ def test_isolated_plant_reports_worker_errors(mworks_fmu):
             p.step(0.0, 0.01, Command(), (0.0, 0.0))
 
 
-# ------------------------------------------------------------------ clear errors (design §9)
+# ------------------------------------------------------------------ clear errors
 
 
 def test_error_missing_file(tmp_path):

@@ -257,7 +257,7 @@ def test_map_validates_against_fmu(remus_fmu):
 
 
 def test_through_open_plant_in_radians(remus_fmu):
-    """H2's adapter with this map: initial state in radians in, radians out, same dynamics."""
+    """The plant adapter with this map: initial state in radians in, radians out, same dynamics."""
     plant_mod = pytest.importorskip("orchestrator.fmi.plant")
     from agents.messages import Command
 

@@ -1,4 +1,4 @@
-"""Swapping plants never touches the controllers (issue 6, design §4).
+"""Swapping plants never touches the controllers: they see only the canonical interface.
 
 scenarios/swap/case2_remus.toml (every vehicle on the REMUS-100 pythonfmu plant) and
 scenarios/swap/case2_mixed.toml (the leader on REMUS, the followers on the reference C plant) are the
