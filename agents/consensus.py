@@ -236,19 +236,6 @@ class ConsensusGenerator:
         return zero, zero, zero, self.psi0, 0.0, False
 
     # -- the step --------------------------------------------------------------------------------------
-    def own_error(self, t: float) -> float:
-        """||e_i(t)|| = ||eta_ri(t_k^i) - eta_ri(t)|| [m] (Eq. 35; with first-order hold, the held value
-        extrapolated to t)."""
-        o = self._own
-        if o is None or self.eta is None:
-            return 0.0
-        dt = t - o.t if self.first_order else 0.0
-        e, P, V = self.eta, o.position, o.velocity
-        ex = P[0] + V[0] * dt - e[0]
-        ey = P[1] + V[1] * dt - e[1]
-        ez = P[2] + V[2] * dt - e[2]
-        return math.sqrt(ex * ex + ey * ey + ez * ez)
-
     def step(
         self,
         k: int,
@@ -277,7 +264,9 @@ class ConsensusGenerator:
         self.psi0 = psi0
         eta = self.eta
         o = self._own
-        if o is None:  # own_error(t), inline
+        # ||e_i(t)|| = ||eta_ri(t_k^i) - eta_ri(t)|| [m] (Eq. 35; with first-order hold, the held value
+        # extrapolated to t)
+        if o is None:
             err = 0.0
         else:
             dt = t - o.t if self.first_order else 0.0
@@ -384,7 +373,7 @@ class ConsensusGenerator:
                 fx -= w * (Hx - px - vx * dt - (Dx - Ejx))
                 fy -= w * (Hy - py - vy * dt - (Dy - Ejy))
                 fz -= w * (Hz - pz - vz * dt - (Dz - ez))
-            else:  # zero-order hold: V * 0.0 kept, so that a non-finite V propagates as before
+            else:  # zero-order hold: V * 0.0 kept, so that a non-finite V still gives NaN
                 vx, vy, vz = held.velocity
                 fx -= w * (Hx - px - vx * 0.0 - (Dx - Ejx))
                 fy -= w * (Hy - py - vy * 0.0 - (Dy - Ejy))

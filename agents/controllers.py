@@ -32,9 +32,9 @@ from collections.abc import Sequence
 from agents.observers import (
     NominalModel,
     OperatorFactory,
-    _fractional_operators,
-    _triple,
+    channel_triple,
     construct,
+    fractional_operators,
     sgn,
     spow,
 )
@@ -123,14 +123,10 @@ class FOTSMC(VelocityController):
                 f"{', '.join(INITIAL_VALUE_READINGS)}"
             )
         self.initial_value = initial_value
-        self.k_U = _triple(where, "k_U", k_U)
-        self.omega = _unit_interval(where, "omega", omega)
-        self.beta = _unit_interval(where, "beta", beta)
-        self.K1 = _triple(where, "K1", K1)
-        self.K2 = _triple(where, "K2", K2)
-        self.K3 = _triple(where, "K3", K3)
-        self.L3_max = _triple(where, "L3_max", L3_max)
-        self.n, self._ops = _fractional_operators(where, "n", n, "Eq. 29", self.h, operator_factory)
+        self.k_U, self.omega, self.beta, self.K1, self.K2, self.K3, self.L3_max = _terminal_gains(
+            where, k_U, omega, beta, K1, K2, K3, L3_max
+        )
+        self.n, self._ops = fractional_operators(where, "n", n, "Eq. 29", self.h, operator_factory)
         self.reset()
 
     def reset(self) -> None:
@@ -232,9 +228,9 @@ class SMC(VelocityController):
         where: str = "controller",
     ) -> None:
         super().__init__(model, h, limits)
-        self.k_U = _triple(where, "k_U", k_U)
-        self.K1 = _triple(where, "K1", K1)
-        self.K2 = _triple(where, "K2", K2)
+        self.k_U = channel_triple(where, "k_U", k_U)
+        self.K1 = channel_triple(where, "K1", K1)
+        self.K2 = channel_triple(where, "K2", K2)
         self.reset()
 
     def reset(self) -> None:
@@ -276,13 +272,9 @@ class TSMC(VelocityController):
         where: str = "controller",
     ) -> None:
         super().__init__(model, h, limits)
-        self.k_U = _triple(where, "k_U", k_U)
-        self.omega = _unit_interval(where, "omega", omega)
-        self.beta = _unit_interval(where, "beta", beta)
-        self.K1 = _triple(where, "K1", K1)
-        self.K2 = _triple(where, "K2", K2)
-        self.K3 = _triple(where, "K3", K3)
-        self.L3_max = _triple(where, "L3_max", L3_max)
+        self.k_U, self.omega, self.beta, self.K1, self.K2, self.K3, self.L3_max = _terminal_gains(
+            where, k_U, omega, beta, K1, K2, K3, L3_max
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -312,11 +304,27 @@ class TSMC(VelocityController):
 
 
 def _unit_interval(where: str, key: str, value) -> tuple[float, float, float]:
-    out = _triple(where, key, value)
+    out = channel_triple(where, key, value)
     for i, x in enumerate(out):
         if not 0.0 < x < 1.0:
             raise ValueError(f"{where}: key '{key}[{i}]' = {x!r} must be in (0, 1)")
     return out
+
+
+def _terminal_gains(
+    where: str, k_U, omega, beta, K1, K2, K3, L3_max
+) -> tuple[tuple[float, float, float], ...]:
+    """The per-channel gains of a terminal sliding mode controller (FOTSMC, TSMC), checked in this
+    order: k_U, omega in (0, 1), beta in (0, 1), K1, K2, K3, L3_max (all > 0)."""
+    return (
+        channel_triple(where, "k_U", k_U),
+        _unit_interval(where, "omega", omega),
+        _unit_interval(where, "beta", beta),
+        channel_triple(where, "K1", K1),
+        channel_triple(where, "K2", K2),
+        channel_triple(where, "K3", K3),
+        channel_triple(where, "L3_max", L3_max),
+    )
 
 
 CONTROLLER_TYPES: tuple[str, ...] = ("fotsmc", "smc", "tsmc")

@@ -1,4 +1,4 @@
-"""Stepwise Riemann-Liouville fractional operators of a sampled scalar signal (design §6).
+"""Stepwise Riemann-Liouville fractional operators of a sampled scalar signal.
 
 ``FractionalOperator(order, h).update(f_k)`` pushes the sample f(t_k), t_k = k*h from t_0 = 0 (the
 lower limit of the operator is 0), and returns (D^order f)(t_k). ``order`` in (0, 1) is a derivative,
@@ -117,7 +117,7 @@ def trapezoid_weights(gamma: float, n: int, j0: int = 0) -> np.ndarray:
 
 # ------------------------------------------------------------------------------ sum of exponentials
 def _soe_candidate(order: float, n0: int, J: int, m_gj: int, panel: float, m_gl: int):
-    from scipy.special import roots_jacobi, roots_legendre
+    from scipy.special import roots_jacobi, roots_legendre  # heavy; only to build an SOE operator
 
     a = order
     y0 = 1.0 / J
@@ -148,7 +148,7 @@ def soe_approximation(order: float, n0: int, J: int, tol: float) -> tuple[np.nda
 
     Returns (x, c, worst relative error seen). Deterministic; cached per (order, n0, J, tol).
     """
-    from scipy.special import gamma, poch
+    from scipy.special import gamma, poch  # heavy; only to build an SOE operator
 
     js = np.unique(
         np.concatenate([np.arange(n0, min(J, 64) + 1), np.geomspace(n0, J, 2000).round().astype(np.int64)])
@@ -359,9 +359,8 @@ class FractionalOperator:
         n0 = _SOE_N0
         J = max(64, math.ceil(self.horizon / self.h))
         self._J = J
-        x, c, err = soe_approximation(self.order, n0, J, self.tol)
+        x, c, _ = soe_approximation(self.order, n0, J, self.tol)
         self.soe_terms = int(x.size)
-        self.soe_weight_error = err
         w_local = gl_weights(self.order, n0)
         # One state vector z = [ring of the last n0 samples | V_l], V_l = sum_{j>=n0} x_l^(j-n0) f_{n-j},
         # so that V(n) = x V(n-1) + f_{n-n0} (a scalar forcing: two vector operations per step). One
@@ -481,7 +480,6 @@ class SoeBank:
             op._V = op._z[n0:]
             op._bank = self
             op.update = _banked_update(op, self)
-        self._Z = Z
         self._flat = Z.reshape(-1)  # a view: Z is C-contiguous
         self._Xflat = X.reshape(-1)
         self._Vb = Z[:, n0:]

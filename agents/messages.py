@@ -1,14 +1,14 @@
-"""The canonical vehicle interface and the messages agents exchange (design §3-§4).
+"""The canonical vehicle interface and the messages agents exchange.
 
 Plain, versioned data. Everything here is transport-agnostic: the runtime serialises these to
 bytes (``to_wire``/``from_wire``: little-endian IEEE doubles, so a float round-trips bit for bit).
 
 The per-step messages (Measurement, Command, Reference, AgentEvent, StepRequest, StepReply) are
-immutable ``NamedTuple`` classes: attribute access by field name as with the frozen dataclasses
-they replace, but a tuple is several times cheaper to build than a frozen dataclass, whose
-``__init__`` goes through ``object.__setattr__`` per field (a run of the paper's case 2 builds about
-80,000 of each). Being tuples, they also compare equal to a plain tuple of the same values: compare
-messages with messages. ReferenceMessage, built only when a trigger fires, stays a frozen dataclass.
+immutable ``NamedTuple`` classes: attribute access by field name as with a frozen dataclass, but a
+tuple is several times cheaper to build than a frozen dataclass, whose ``__init__`` goes through
+``object.__setattr__`` per field (a run of the paper's case 2 builds about 80,000 of each). Being
+tuples, they also compare equal to a plain tuple of the same values: compare messages with messages.
+ReferenceMessage, built only when a trigger fires, stays a frozen dataclass.
 """
 
 from __future__ import annotations
@@ -82,19 +82,21 @@ class ReferenceMessage:
     role: str = "follower"  # "leader" | "follower"
     version: int = MESSAGE_VERSION
 
-    _FMT: ClassVar[str] = "<Bqd3d3dd"  # version, step, t, position, velocity, heading
+    HEAD_FORMAT: ClassVar[str] = "<Bqd3d3dd"
+    """The ``struct`` format of the numeric head of the wire form (little-endian): version, step, t,
+    position, velocity, heading; the UTF-8 text of role, a NUL byte and source follows it."""
 
     def to_wire(self) -> bytes:
         head = struct.pack(
-            self._FMT, self.version, self.step, self.t, *self.position, *self.velocity, self.heading
+            self.HEAD_FORMAT, self.version, self.step, self.t, *self.position, *self.velocity, self.heading
         )
         tail = f"{self.role}\x00{self.source}".encode()
         return head + tail
 
     @classmethod
     def from_wire(cls, data: bytes) -> ReferenceMessage:
-        n = struct.calcsize(cls._FMT)
-        version, step, t, px, py, pz, vx, vy, vz, heading = struct.unpack(cls._FMT, data[:n])
+        n = struct.calcsize(cls.HEAD_FORMAT)
+        version, step, t, px, py, pz, vx, vy, vz, heading = struct.unpack(cls.HEAD_FORMAT, data[:n])
         if version != MESSAGE_VERSION:
             raise ValueError(
                 f"ReferenceMessage version {version} is not supported (expected {MESSAGE_VERSION})"
@@ -121,7 +123,7 @@ class Reference(NamedTuple):
 
 
 class AgentEvent(NamedTuple):
-    """A scheduled event the orchestrator hands an agent before its step (design §3 item 2).
+    """A scheduled event, handed to an agent with its step request and applied before that step.
 
     kind: "formation" (data: {"offsets": {vehicle: [dx, dy, dz]}}), "topology"
     (data: {"neighbours": {vehicle: weight}, "leader_weight": w}), "set_parameter"

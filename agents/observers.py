@@ -23,9 +23,12 @@ Discrete-time reconstruction (docs/paper-notes.md, "Tracking layer"):
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+
+from agents.fractional import make_operator
 
 OperatorFactory = Callable[[float, float], object]
 """(order, h) -> object with ``update(value: float) -> float`` and ``reset()`` (agents.fractional)."""
@@ -33,7 +36,6 @@ OperatorFactory = Callable[[float, float], object]
 
 def default_operator_factory(method: str = "soe") -> OperatorFactory:
     """Riemann-Liouville operators from agents.fractional with the given method ("gl", "l1", "soe")."""
-    from agents.fractional import make_operator
 
     def factory(order: float, h: float):
         return make_operator(order, h, method=method)
@@ -168,7 +170,10 @@ class Observer:
         raise NotImplementedError
 
 
-def _triple(where: str, key: str, value, positive: bool = True) -> tuple[float, float, float]:
+def channel_triple(where: str, key: str, value, positive: bool = True) -> tuple[float, float, float]:
+    """The value of config key ``key`` as one float per actuated channel (u, q, r): a number is used
+    for all three, else a list of 3 numbers; each finite and, if ``positive``, > 0 (ValueError naming
+    ``where`` and the key otherwise)."""
     if isinstance(value, int | float) and not isinstance(value, bool):
         value = [value] * 3
     if not isinstance(value, list | tuple) or len(value) != 3:
@@ -185,12 +190,12 @@ def _triple(where: str, key: str, value, positive: bool = True) -> tuple[float, 
     return tuple(out)
 
 
-def _fractional_operators(
+def fractional_operators(
     where: str, key: str, value, equation: str, h: float, operator_factory: OperatorFactory | None
 ) -> tuple[tuple[float, float, float], tuple]:
     """The fractional orders of key (a triple, each in (-1, 0), as ``equation`` of the paper needs)
     and one Riemann-Liouville operator per order at step h [s] (operator_factory, else the default)."""
-    orders = _triple(where, key, value, positive=False)
+    orders = channel_triple(where, key, value, positive=False)
     for i, a in enumerate(orders):
         if not -1.0 < a < 0.0:
             raise ValueError(f"{where}: key '{key}[{i}]' = {a!r} must be in (-1, 0) ({equation})")
@@ -222,14 +227,14 @@ class SlidingModeObserver(Observer):
         where: str = "observer",
     ) -> None:
         super().__init__(model, h)
-        self.k_v = _triple(where, "k_v", k_v)
-        self.k1 = _triple(where, "k1", k1)
-        self.k2 = _triple(where, "k2", k2)
-        self.k3 = _triple(where, "k3", k3)
-        self.k4 = _triple(where, "k4", k4)
-        self.alpha1 = _triple(where, "alpha1", alpha1)
-        self.alpha2 = _triple(where, "alpha2", alpha2)
-        self.L_max = _triple(where, "L_max", L_max)
+        self.k_v = channel_triple(where, "k_v", k_v)
+        self.k1 = channel_triple(where, "k1", k1)
+        self.k2 = channel_triple(where, "k2", k2)
+        self.k3 = channel_triple(where, "k3", k3)
+        self.k4 = channel_triple(where, "k4", k4)
+        self.alpha1 = channel_triple(where, "alpha1", alpha1)
+        self.alpha2 = channel_triple(where, "alpha2", alpha2)
+        self.L_max = channel_triple(where, "L_max", L_max)
         for i in range(3):
             if not 0.0 < self.alpha1[i] < 1.0:
                 raise ValueError(f"{where}: key 'alpha1[{i}]' = {self.alpha1[i]!r} must be in (0, 1)")
@@ -237,7 +242,7 @@ class SlidingModeObserver(Observer):
                 raise ValueError(f"{where}: key 'alpha2[{i}]' = {self.alpha2[i]!r} must be > 1")
         self.fractional = m is not None
         if self.fractional:
-            self.m, self._ops = _fractional_operators(where, "m", m, "Eq. 24", self.h, operator_factory)
+            self.m, self._ops = fractional_operators(where, "m", m, "Eq. 24", self.h, operator_factory)
         self.reset()
 
     def reset(self) -> None:
@@ -325,8 +330,8 @@ class ExtendedStateObserver(Observer):
 
     def __init__(self, model: NominalModel, h: float, *, lambda1, lambda2, where: str = "observer") -> None:
         super().__init__(model, h)
-        self.lambda1 = _triple(where, "lambda1", _actuated(where, "lambda1", lambda1))
-        self.lambda2 = _triple(where, "lambda2", _actuated(where, "lambda2", lambda2))
+        self.lambda1 = channel_triple(where, "lambda1", _actuated(where, "lambda1", lambda1))
+        self.lambda2 = channel_triple(where, "lambda2", _actuated(where, "lambda2", lambda2))
         self.reset()
 
     def reset(self) -> None:
@@ -399,8 +404,6 @@ def make_observer(
 def construct(cls, where: str, args: tuple, params: dict, extra: dict | None = None):
     """Instantiate cls(*args, **params, **extra, where=where), checking params against its keyword-only
     arguments first so that an unknown or missing key names ``where`` and the valid keys."""
-    import inspect
-
     sig = inspect.signature(cls.__init__)
     valid = [
         p

@@ -25,6 +25,7 @@ from functools import cache
 from importlib import resources
 
 from agents.controllers import DEFAULT_LIMITS, VelocityController, make_controller
+from agents.fractional import SoeBank
 from agents.kinematics import KinematicController, KinematicGains
 from agents.messages import COMMAND_NAMES, Command, Measurement, Reference
 from agents.observers import Observer, default_operator_factory, make_nominal_model, make_observer
@@ -237,8 +238,6 @@ class Tracker:
         self.compensation = bool(resolved.get("compensation", True))
         # the observer's and the controller's "soe" operators advance their far history together,
         # once per step (agents.fractional.SoeBank: fewer numpy calls, bit-identical results)
-        from agents.fractional import SoeBank
-
         bank = SoeBank()
         self.kinematics, self.observer, self.controller = _build(resolved, h, where, bank)
         bank.finalize()

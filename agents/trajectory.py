@@ -5,7 +5,7 @@ A trajectory is a plain-dict configuration turned into a small immutable object:
     make_trajectory({"type": "figure8_helix", "amplitude": 60, "omega": 0.05, "dive_rate": 0.5,
                      "origin": [0, 0, 0]})
 
-Earth-fixed frame, z positive down (design §4). Positions in m, velocities in m/s, accelerations in
+Earth-fixed frame, z positive down. Positions in m, velocities in m/s, accelerations in
 m/s^2, time in s, angles in rad.
 
 Case-1 path (reconstruction, docs/paper-notes.md "Case-1 trajectory"): the text reads

@@ -87,7 +87,7 @@ _REQ_HEAD = struct.Struct("<BBqd10dHI")  # kind, version, k, t [s], measurement,
 _REP_HEAD = struct.Struct("<BBq3dHH")  # kind, version, k, command, n_diagnostics, n_outbox
 _LEN = struct.Struct("<H")
 _K = struct.Struct("<q")  # k, at offset 2 of STEP and REPLY frames
-_MSG_HEAD = struct.Struct(ReferenceMessage._FMT)  # the numeric head of a ReferenceMessage's wire form
+_MSG_HEAD = struct.Struct(ReferenceMessage.HEAD_FORMAT)  # the numeric head of a ReferenceMessage's wire form
 
 
 # ---------------------------------------------------------------------------------------------
