@@ -26,6 +26,7 @@ Target (issue 4, item 8): >= 40x real time, i.e. the 20,000 steps in under 5 s.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -36,13 +37,16 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: no spinning BLAS threads
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENARIO = ROOT / "scenarios" / "paper" / "case2_event.toml"
 
 COMPONENTS = (  # (component, path fragment), first match from the innermost frame outwards
-    ("plants", "orchestrator/plant"),
+    ("plants", "orchestrator/fmi/plant.py"),
     ("plants", "fmpy"),
     ("network", "orchestrator/runtime/network.py"),
     ("recorder", "orchestrator/runtime/recorder.py"),
@@ -66,10 +70,6 @@ def component_of(path: str) -> str | None:
 
 def _load(scenario_path: Path, steps: int | None):
     """The scenario, cut to its first ``steps`` steps when given (for instruction counts)."""
-    import dataclasses
-
-    from orchestrator.runtime.scenario import load_scenario
-
     scenario = load_scenario(scenario_path)
     if steps is not None:
         sim = dataclasses.replace(scenario.simulation, stop_time=steps * scenario.simulation.step)
@@ -78,8 +78,6 @@ def _load(scenario_path: Path, steps: int | None):
 
 
 def timed_run(scenario_path: Path, out: Path, steps: int | None = None) -> dict:
-    from orchestrator.runtime.master import run_scenario
-
     scenario = _load(scenario_path, steps)
     c0 = time.process_time()
     ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -114,8 +112,6 @@ def _walk_pyinstrument(frame, current: str, acc: dict[str, float]) -> None:
 
 
 def profiled_run(scenario_path: Path, out: Path, steps: int | None = None) -> dict:
-    from orchestrator.runtime.master import run_scenario
-
     scenario = _load(scenario_path, steps)
     acc: dict[str, float] = {}
     try:

@@ -13,7 +13,7 @@ Measured in one run, on the same machine state:
    and hand-offs (``ZENOH_RUNTIME``s, replies sent in Zenoh's receiving thread, the main thread woken
    once per step). Steps/s and the round trip of one step (all four replies in). ``floor_one_put``:
    the same with one put per step on a wildcard key that all agents match (a combined frame).
-2. ``process-host (null agent)``: the same with orchestrator/transport.ProcessHost, the real codec
+2. ``process-host (null agent)``: the same with orchestrator/hosting/zenoh_hosts.ProcessHost, the real codec
    and agent runtime, and an agent that does nothing: the transport's own cost.
 3. ``case 2``: the paper's case 2 (4 vehicles, 200 s, h = 0.01 s) through the master, with
    ``--agents processes`` and ``--agents inprocess``; speed against real time. The targets
@@ -35,9 +35,20 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from agents.messages import Command, Measurement, ReferenceMessage, StepRequest
+from orchestrator.hosting.session import (
+    ORCHESTRATOR_RUNTIME,
+    ZENOH_RUNTIME_ENV,
+    agent_environ,
+    free_tcp_port,
+    session_config,
+    use_zenoh_runtime,
+)
+from orchestrator.hosting.wire import decode_step_request, encode_step_request
+
+ROOT = Path(__file__).resolve().parent.parent
 REQUEST_BYTES = struct.calcsize("<BBqd10dHI") + 2 * (2 + 90)  # header + two inbox messages
 REPLY_BYTES = struct.calcsize("<BBq3dHH") + 8 * 12 + 2 + 90  # header + 12 diagnostics + one outbox
 
@@ -51,11 +62,9 @@ def echo_main(name: str, endpoint: str, prefix: str, indirect: bool = False) -> 
 
     Like the agent runtime: the reply is published right in Zenoh's receiving worker
     (``indirect=False``; ``indirect``: in a Python thread of zenoh-python's, as with
-    ``step_in_receiver=False``), with the agents' ``ZENOH_RUNTIME`` (transport.agent_environ).
+    ``step_in_receiver=False``), with the agents' ``ZENOH_RUNTIME`` (session.agent_environ).
     """
-    import zenoh
-
-    from orchestrator.hosting.zenoh_hosts import session_config
+    import zenoh  # heavy; only the Zenoh benchmarks need it
 
     conf = session_config(mode="peer", connect=[endpoint])
     q: queue.SimpleQueue = queue.SimpleQueue()
@@ -90,9 +99,7 @@ def echo_main(name: str, endpoint: str, prefix: str, indirect: bool = False) -> 
 def bench_floor(n_agents: int, steps: int, combined: bool = False, indirect: bool = False) -> dict:
     """combined: one put per step on ``<prefix>/*/req`` (every agent gets the same frame, n times the
     size) instead of one put per agent."""
-    import zenoh
-
-    from orchestrator.hosting.zenoh_hosts import agent_environ, free_tcp_port, session_config
+    import zenoh  # heavy; only the Zenoh benchmarks need it
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = f"bench/{os.getpid()}"
@@ -207,8 +214,6 @@ class NullAgent:
     diagnostic_names = tuple(f"d{i}" for i in range(12))
 
     def __init__(self, config: dict) -> None:
-        from agents.messages import Command, ReferenceMessage
-
         self.name = config["name"]
         self._command = Command(1.0, 2.0, 3.0)
         self._msg = ReferenceMessage
@@ -232,8 +237,7 @@ def make_null_agent(config: dict) -> NullAgent:
 
 
 def bench_process_host(n_agents: int, steps: int, **host_options) -> dict:
-    from agents.messages import Measurement, StepRequest
-    from orchestrator.hosting.zenoh_hosts import ProcessHost
+    from orchestrator.hosting.zenoh_hosts import ProcessHost  # loads the agent stack: not for null agents
 
     names = [f"a{i}" for i in range(n_agents)]
     with ProcessHost(factory="benchmarks.bench_runtime:make_null_agent", **host_options) as host:
@@ -271,9 +275,6 @@ def bench_wake(repeats: int = 2000) -> dict:
     polling), the code that runs right after the wake-up runs on cold caches, TLB and branch
     predictors. This measures that factor on pure Python work, without any transport.
     """
-    from agents.messages import Measurement, ReferenceMessage, StepRequest
-    from orchestrator.hosting.zenoh_hosts import decode_step_request, encode_step_request
-
     msg = ReferenceMessage("L", 1, 0.01, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3))
     frame = encode_step_request(StepRequest(1, 0.01, Measurement(*(0.1 * i for i in range(10))), (msg, msg)))
     out = {}
@@ -318,8 +319,8 @@ def agent_costs(log_dir: Path) -> dict:
 
 def bench_case2(scenario: Path, mode: str, out: Path, **host_options) -> dict:
     """One run of the scenario through the master (as `auv-cosim run` does); speed vs real time."""
-    from orchestrator.runtime.master import run_scenario
-    from orchestrator.runtime.scenario import load_scenario
+    from orchestrator.runtime.master import run_scenario  # FMPy: not for the null agents' processes
+    from orchestrator.runtime.scenario import load_scenario  # FMPy: not for the null agents' processes
 
     sc = load_scenario(scenario)
     t0, c0 = time.perf_counter(), time.process_time()
@@ -375,13 +376,6 @@ def main() -> int:
     args = parser.parse_args()
     if args.echo:
         return echo_main(args.echo, args.connect, args.prefix, args.indirect)
-
-    from orchestrator.hosting.zenoh_hosts import (
-        ORCHESTRATOR_RUNTIME,
-        ZENOH_RUNTIME_ENV,
-        agent_environ,
-        use_zenoh_runtime,
-    )
 
     # before the first session: Zenoh reads it once per process (the echo processes inherit it)
     if args.zenoh_defaults:

@@ -19,8 +19,9 @@ from pathlib import Path
 import pytest
 
 from agents.messages import Measurement, StepReply, StepRequest
-from orchestrator.hosting import zenoh_hosts as tp
 from orchestrator.hosting.host import AgentFailure, InProcessHost
+from orchestrator.hosting.session import free_tcp_port
+from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
 from tests.test_transport import agent_children, live_pids, same_bits
 
 pytestmark = pytest.mark.multiprocess
@@ -81,7 +82,7 @@ def test_process_host_replies_are_bit_identical_to_in_process_with_real_agents()
             requests.append(req)
             expected.append(last)
     assert sum(len(r.outbox) for rs in expected for r in rs.values()) > 0  # messages did flow
-    with tp.ProcessHost(step_timeout_s=20.0) as host:
+    with ProcessHost(step_timeout_s=20.0) as host:
         host.start(configs)
         pids = [p.pid for p in host.procs.values()]
         assert host.diagnostic_names() == expected_names
@@ -159,7 +160,7 @@ def _start_cli_agent(name: str, endpoint: str, log_path: Path) -> subprocess.Pop
 @pytest.mark.timeout(600)
 def test_external_mode_with_agents_started_by_hand(tmp_path):
     sc = case2(1.0)
-    port = tp.free_tcp_port()
+    port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     ref = _run(sc, "inprocess", tmp_path / "inprocess")
     procs = {n: _start_cli_agent(n, endpoint, tmp_path / f"{n}.log") for n in sc.names}  # before the router
@@ -196,7 +197,7 @@ def test_external_mode_with_agents_started_by_hand(tmp_path):
 
 @pytest.mark.timeout(120)
 def test_external_host_reports_missing_vehicles_with_the_command_to_start_them():
-    host = tp.ExternalHost(endpoint=f"tcp/127.0.0.1:{tp.free_tcp_port()}", startup_timeout_s=1.0)
+    host = ExternalHost(endpoint=f"tcp/127.0.0.1:{free_tcp_port()}", startup_timeout_s=1.0)
     with pytest.raises(TimeoutError) as info:
         host.start({"L": {}, "F1": {}})
     msg = str(info.value)
@@ -209,11 +210,11 @@ def test_external_host_reports_missing_vehicles_with_the_command_to_start_them()
 def test_external_host_kill_and_unknown_vehicle(tmp_path):
     sc = case2(1.0)
     configs = sc.agent_configs()
-    endpoint = f"tcp/127.0.0.1:{tp.free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     stray = _start_cli_agent("X9", endpoint, tmp_path / "X9.log")  # not in the run: refused
     procs = {n: _start_cli_agent(n, endpoint, tmp_path / f"{n}.log") for n in configs}
     try:
-        with tp.ExternalHost(endpoint=endpoint, startup_timeout_s=120.0, step_timeout_s=5.0) as host:
+        with ExternalHost(endpoint=endpoint, startup_timeout_s=120.0, step_timeout_s=5.0) as host:
             host.start(configs)
             assert stray.wait(timeout=60) == 1
             assert "vehicle 'X9' is not in this run" in (tmp_path / "X9.log").read_text()

@@ -24,8 +24,28 @@ from agents.messages import (
     StepReply,
     StepRequest,
 )
-from orchestrator.hosting import zenoh_hosts as tp
 from orchestrator.hosting.host import AgentFailure
+from orchestrator.hosting.session import (
+    AGENT_RUNTIME,
+    LEASE_MS,
+    ORCHESTRATOR_RUNTIME,
+    ZENOH_RUNTIME_ENV,
+    agent_environ,
+    free_tcp_port,
+    session_config,
+)
+from orchestrator.hosting.wire import (
+    READY,
+    Keys,
+    check_vehicle_name,
+    decode_control,
+    decode_step_reply,
+    decode_step_request,
+    encode_control,
+    encode_step_reply,
+    encode_step_request,
+)
+from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
 
 PROBE = "tests.test_transport:make_probe_agent"
 
@@ -75,18 +95,18 @@ def test_step_request_round_trips_bit_for_bit():
             AgentEvent("set_parameter", {"key": "controller.k_v", "value": 0.30000000000000004}),
         ),
     )
-    back = tp.decode_step_request(tp.encode_step_request(req))
+    back = decode_step_request(encode_step_request(req))
     assert same_bits(back, req)
     empty = StepRequest(k=0, t=0.0, measurement=Measurement(*range(10)))
     assert same_bits(
-        tp.decode_step_request(tp.encode_step_request(empty)),
+        decode_step_request(encode_step_request(empty)),
         StepRequest(k=0, t=0.0, measurement=Measurement(*(float(i) for i in range(10)))),
     )
 
 
 def test_step_request_without_events_carries_no_json():
     req = StepRequest(k=7, t=0.07, measurement=Measurement(*NASTY), inbox=(_message("L", 6, 1.0),))
-    frame = tp.encode_step_request(req)
+    frame = encode_step_request(req)
     # header (kind, version, k, t, 10 doubles, counts) + one length-prefixed reference message
     assert len(frame) == struct.calcsize("<BBqd10dHI") + 2 + len(req.inbox[0].to_wire())
     assert b"{" not in frame[struct.calcsize("<BBqd10dHI") :]
@@ -96,39 +116,39 @@ def test_step_reply_round_trips_bit_for_bit():
     rep = StepReply(
         k=42, command=Command(math.nan, -0.0, 1e-320), outbox=(_message("F1", 42, 2.0),), diagnostics=NASTY
     )
-    assert same_bits(tp.decode_step_reply(tp.encode_step_reply(rep)), rep)
+    assert same_bits(decode_step_reply(encode_step_reply(rep)), rep)
     bare = StepReply(k=1, command=Command())
-    assert same_bits(tp.decode_step_reply(tp.encode_step_reply(bare)), bare)
+    assert same_bits(decode_step_reply(encode_step_reply(bare)), bare)
 
 
 def test_codec_rejects_corrupt_frames():
-    frame = tp.encode_step_reply(StepReply(k=1, command=Command(1.0, 2.0, 3.0), diagnostics=(1.0,)))
+    frame = encode_step_reply(StepReply(k=1, command=Command(1.0, 2.0, 3.0), diagnostics=(1.0,)))
     with pytest.raises(ValueError, match="trailing bytes"):
-        tp.decode_step_reply(frame + b"x")
+        decode_step_reply(frame + b"x")
     with pytest.raises(ValueError, match="not a STEP request"):
-        tp.decode_step_request(frame + bytes(200))
+        decode_step_request(frame + bytes(200))
     wrong = bytearray(frame)
     wrong[1] = 99
     with pytest.raises(ValueError, match="wire version 99"):
-        tp.decode_step_reply(bytes(wrong))
-    kind, body = tp.decode_control(tp.encode_control(tp.READY, {"diagnostic_names": ["a"]}))
-    assert (kind, body) == (tp.READY, {"diagnostic_names": ["a"]})
+        decode_step_reply(bytes(wrong))
+    kind, body = decode_control(encode_control(READY, {"diagnostic_names": ["a"]}))
+    assert (kind, body) == (READY, {"diagnostic_names": ["a"]})
 
 
 def test_session_config_and_names():
-    conf = tp.session_config(mode="router", listen=["tcp/127.0.0.1:7999"])
+    conf = session_config(mode="router", listen=["tcp/127.0.0.1:7999"])
     assert conf.get_json("mode") == '"router"'
     assert conf.get_json("scouting/multicast/enabled") == "false"
-    assert conf.get_json("transport/link/tx/lease") == str(tp.LEASE_MS)
+    assert conf.get_json("transport/link/tx/lease") == str(LEASE_MS)
     with pytest.raises(ValueError, match=r"Zenoh mode 'server'.*valid: peer, client, router"):
-        tp.session_config(mode="server")
+        session_config(mode="server")
     with pytest.raises(ValueError, match="'a/b' cannot be used"):
-        tp.check_vehicle_name("a/b")
-    keys = tp.Keys("auv-cosim/run-1")
+        check_vehicle_name("a/b")
+    keys = Keys("auv-cosim/run-1")
     assert keys.name_from(keys.reply("F2")) == "F2"
     assert keys.name_from(keys.config("L")) == "L"
     with pytest.raises(ValueError, match="step_timeout_s = 0"):
-        tp.ProcessHost(step_timeout_s=0)
+        ProcessHost(step_timeout_s=0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -281,7 +301,7 @@ def test_process_host_is_bit_identical_to_in_process(step_in_receiver):
     configs = probe_configs(4)
     steps = 300
     expected = in_process_replies(configs, steps)
-    with tp.ProcessHost(factory=PROBE, step_timeout_s=10.0, step_in_receiver=step_in_receiver) as host:
+    with ProcessHost(factory=PROBE, step_timeout_s=10.0, step_in_receiver=step_in_receiver) as host:
         host.start(configs)
         assert host.diagnostic_names() == {n: ("acc", "n_inbox", "bias") for n in configs}
         pids = [p.pid for p in host.procs.values()]
@@ -301,7 +321,7 @@ def test_process_host_is_bit_identical_to_in_process(step_in_receiver):
 def test_killed_agent_is_detected_within_one_step_timeout():
     configs = probe_configs(3)
     timeout = 3.0
-    with tp.ProcessHost(factory=PROBE, step_timeout_s=timeout) as host:
+    with ProcessHost(factory=PROBE, step_timeout_s=timeout) as host:
         host.start(configs)
         pids = [p.pid for p in host.procs.values()]
         last: dict[str, StepReply] = {}
@@ -329,7 +349,7 @@ def test_killed_agent_is_detected_within_one_step_timeout():
 def test_scheduled_kill_and_hung_agent_are_detected():
     configs = probe_configs(3, F2={"hang_at": 4})
     timeout = 4.0
-    with tp.ProcessHost(factory=PROBE, step_timeout_s=timeout) as host:
+    with ProcessHost(factory=PROBE, step_timeout_s=timeout) as host:
         host.start(configs)
         pids = [p.pid for p in host.procs.values()]
         last: dict[str, StepReply] = {}
@@ -372,15 +392,13 @@ def test_a_step_longer_than_the_lease_needs_step_in_receiver_off():
     lease_ms = 300
     configs = probe_configs(2, F1={"slow_at": (2, 3 * lease_ms / 1000)})
     expected = in_process_replies(configs, 4)
-    with tp.ProcessHost(
-        factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms, step_in_receiver=False
-    ) as host:
+    with ProcessHost(factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms, step_in_receiver=False) as host:
         host.start(configs)
         last: dict[str, StepReply] = {}
         for k in range(4):
             last = host.exchange(probe_requests(list(configs), k, last))
             assert same_bits(last, expected[k]), f"step {k} differs"
-    with tp.ProcessHost(factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms) as host:
+    with ProcessHost(factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms) as host:
         failure, _ = failure_at(host, configs, 2)
         assert (failure.vehicle, failure.k) == ("F1", 2)
         assert "liveliness token gone" in failure.reason
@@ -388,17 +406,17 @@ def test_a_step_longer_than_the_lease_needs_step_in_receiver_off():
 
 
 def test_zenoh_runtime_of_the_agents_unless_the_user_chose_one():
-    key = tp.ZENOH_RUNTIME_ENV
-    assert tp.agent_environ({"OTHER": "x"}) == {"OTHER": "x", key: tp.AGENT_RUNTIME}
-    assert tp.agent_environ({key: tp.ORCHESTRATOR_RUNTIME})[key] == tp.AGENT_RUNTIME  # ours: replaced
-    assert tp.agent_environ({key: "()"})[key] == "()"  # the user's: kept
+    key = ZENOH_RUNTIME_ENV
+    assert agent_environ({"OTHER": "x"}) == {"OTHER": "x", key: AGENT_RUNTIME}
+    assert agent_environ({key: ORCHESTRATOR_RUNTIME})[key] == AGENT_RUNTIME  # ours: replaced
+    assert agent_environ({key: "()"})[key] == "()"  # the user's: kept
 
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
 def test_agent_errors_are_reported_with_vehicle_and_step():
     configs = probe_configs(2, F1={"fail_at": 2})
-    with tp.ProcessHost(factory=PROBE, step_timeout_s=5.0) as host:
+    with ProcessHost(factory=PROBE, step_timeout_s=5.0) as host:
         failure, _ = failure_at(host, configs, 2)
         assert (failure.vehicle, failure.k) == ("F1", 2)
         assert "probe failure requested at step 2" in failure.reason
@@ -412,7 +430,7 @@ def test_agent_errors_are_reported_with_vehicle_and_step():
 @pytest.mark.timeout(120)
 def test_bad_config_fails_the_startup_with_the_agents_message():
     configs = {"L": {"name": "L", "gain": 1.0}, "F1": {"name": "F1"}}
-    host = tp.ProcessHost(factory=PROBE, startup_timeout_s=60.0)
+    host = ProcessHost(factory=PROBE, startup_timeout_s=60.0)
     with pytest.raises(AgentFailure) as info:
         host.start(configs)
     assert info.value.vehicle == "F1"
@@ -430,7 +448,7 @@ def test_agents_exit_when_the_orchestrator_disappears():
     import zenoh
 
     # an orchestrator session that declares its token and config queryable, then vanishes
-    host = tp.ProcessHost(factory=PROBE)
+    host = ProcessHost(factory=PROBE)
     host._configs = probe_configs(1)
     host._open(zenoh)
     agent = subprocess.Popen(
@@ -471,7 +489,7 @@ def test_external_host_router_with_client_agents_started_first():
     configs = probe_configs(3)
     steps = 100
     expected = in_process_replies(configs, steps)
-    endpoint = f"tcp/127.0.0.1:{tp.free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
     # clients started before the router exists: they retry until it is up
     procs = [
@@ -493,7 +511,7 @@ def test_external_host_router_with_client_agents_started_first():
         for n in configs
     ]
     try:
-        with tp.ExternalHost(endpoint=endpoint, factory=PROBE, startup_timeout_s=60.0) as host:
+        with ExternalHost(endpoint=endpoint, factory=PROBE, startup_timeout_s=60.0) as host:
             host.start(configs)
             last: dict[str, StepReply] = {}
             for k in range(steps):
@@ -518,9 +536,9 @@ def test_external_host_names_the_endpoint_it_cannot_listen_on():
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
-        host = tp.ExternalHost(endpoint=endpoint, startup_timeout_s=1.0)
+        host = ExternalHost(endpoint=endpoint, startup_timeout_s=1.0)
         with pytest.raises(OSError, match=f"cannot open a Zenoh router listening on {endpoint}.*in use"):
             host.start({"L": {}})
         host.close()
     with pytest.raises(ValueError, match=r"'127\.0\.0\.1:7447' is not a Zenoh endpoint"):
-        tp.ExternalHost(endpoint="127.0.0.1:7447")
+        ExternalHost(endpoint="127.0.0.1:7447")

@@ -1,4 +1,7 @@
-"""`auv-cosim agent`: one vehicle's agent process bound to Zenoh (see orchestrator/hosting/zenoh_hosts.py).
+"""`auv-cosim agent`: one vehicle's agent process bound to Zenoh.
+
+Its counterpart in the orchestrator is ``orchestrator/hosting/zenoh_hosts.py``; the keys and frames
+both sides use are in ``orchestrator/hosting/wire.py``.
 
 The process opens a Zenoh session (client mode by default, to reach an orchestrator running as a
 router on another host; ``--mode peer`` when spawned by ``--agents processes``), waits for the
@@ -23,14 +26,35 @@ import time
 import traceback
 from typing import Any
 
+from agents.messages import Command, StepReply
+from orchestrator.hosting.session import (
+    AGENT_RUNTIME,
+    LEASE_MS,
+    session_config,
+    undeclare_all,
+    use_zenoh_runtime,
+)
+from orchestrator.hosting.wire import (
+    BYE,
+    DEFAULT_KEY_PREFIX,
+    ERROR,
+    KILL,
+    READY,
+    STEP,
+    STOP,
+    Keys,
+    check_vehicle_name,
+    decode_step_request,
+    encode_control,
+    encode_step_reply,
+)
+
 log = logging.getLogger("orchestrator.hosting.agent_process")
 
 EXIT_OK, EXIT_ERROR, EXIT_ORCHESTRATOR_LOST = 0, 1, 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from orchestrator.hosting.zenoh_hosts import DEFAULT_KEY_PREFIX, LEASE_MS
-
     parser.add_argument("--vehicle", required=True, help="vehicle name, as in the scenario's [[vehicles]]")
     parser.add_argument(
         "--connect",
@@ -70,8 +94,6 @@ def _load_factory(spec: str):
 
 def _open_session(zenoh, conf_args: dict, wait_s: float):
     """zenoh.open, retried until ``wait_s`` (a client cannot open before its router is up)."""
-    from orchestrator.hosting.zenoh_hosts import session_config
-
     deadline = time.monotonic() + wait_s
     while True:
         try:
@@ -91,59 +113,60 @@ class _StopServing(Exception):  # noqa: N818 - control flow, not an error
         self.code = code
 
 
-def serve(
-    vehicle: str,
-    connect: str,
-    *,
-    mode: str = "client",
-    key_prefix: str | None = None,
-    wait_s: float = 300.0,
-    lease_ms: int | None = None,
-) -> int:
-    """Run one agent until the orchestrator stops it; returns the process exit code."""
-    import zenoh
+class _AgentLink:
+    """One agent process's Zenoh session: what it has declared on it and the queue its callbacks feed
+    ("orch": the orchestrator's token came or went; "match": the reply subscriber; "msg": a frame
+    before the agent is built; "exit": the process is done)."""
 
-    from orchestrator.hosting import zenoh_hosts as tp
+    def __init__(self, zenoh, session, keys: Keys, vehicle: str, connect: str, wait_s: float) -> None:
+        self.zenoh, self.session, self.keys = zenoh, session, keys
+        self.vehicle, self.connect, self.wait_s = vehicle, connect, wait_s
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.entities: list[Any] = []
+        self.deadline = time.monotonic() + wait_s  # of every wait before the agent is built
 
-    tp.check_vehicle_name(vehicle)
-    keys = tp.Keys(key_prefix or tp.DEFAULT_KEY_PREFIX)
-    conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms or tp.LEASE_MS}
-    events: queue.SimpleQueue = queue.SimpleQueue()
-    session = _open_session(zenoh, conf_args, wait_s)
-    entities: list[Any] = []
-    try:
+    def wait_for(self, what: str, ok) -> None:
+        """Take events until ``ok(event)``; ConnectionError at the deadline, _StopServing if the
+        orchestrator's token goes."""
+        events = self.events
+        while True:
+            remaining = self.deadline - time.monotonic()
+            if remaining <= 0:
+                raise ConnectionError(
+                    f"agent {self.vehicle}: {what} not seen within {self.wait_s:g} s "
+                    f"(endpoint {self.connect}, key prefix {self.keys.prefix})"
+                )
+            try:
+                item = events.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if item[0] == "orch" and not item[1]:
+                raise _StopServing(EXIT_ORCHESTRATOR_LOST)
+            if ok(item):
+                return
+
+    def find_orchestrator(self) -> None:
+        """Follow the orchestrator's liveliness token; return once it is there."""
+        events, zenoh = self.events, self.zenoh
 
         def on_orchestrator(sample) -> None:
             events.put(("orch", sample.kind == zenoh.SampleKind.PUT))
 
-        entities.append(
-            session.liveliness().declare_subscriber(keys.orchestrator_alive, on_orchestrator, history=True)
+        self.entities.append(
+            self.session.liveliness().declare_subscriber(
+                self.keys.orchestrator_alive, on_orchestrator, history=True
+            )
         )
-        deadline = time.monotonic() + wait_s
+        self.wait_for("the orchestrator's liveliness token", lambda item: item == ("orch", True))
+        log.info("agent %s: orchestrator found at %s", self.vehicle, self.connect)
 
-        def wait_for(what: str, ok) -> None:
-            while True:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise ConnectionError(
-                        f"agent {vehicle}: {what} not seen within {wait_s:g} s "
-                        f"(endpoint {connect}, key prefix {keys.prefix})"
-                    )
-                try:
-                    item = events.get(timeout=remaining)
-                except queue.Empty:
-                    continue
-                if item[0] == "orch" and not item[1]:
-                    raise _StopServing(EXIT_ORCHESTRATOR_LOST)
-                if ok(item):
-                    return
-
-        wait_for("the orchestrator's liveliness token", lambda item: item == ("orch", True))
-        log.info("agent %s: orchestrator found at %s", vehicle, connect)
-
-        body = None  # the config first: a vehicle that is not in the run is refused here
+    def fetch_config(self) -> dict:
+        """The orchestrator's answer to the config query: factory, config, step_in_receiver, ...
+        (a vehicle that is not in the run is refused here)."""
+        vehicle, key = self.vehicle, self.keys.config(self.vehicle)
+        body = None
         for _attempt in range(10):  # the queryable may reach us a moment after the token
-            for reply in session.get(keys.config(vehicle), timeout=2.0):
+            for reply in self.session.get(key, timeout=2.0):
                 if reply.ok is not None:
                     body = json.loads(reply.ok.payload.to_bytes())
                 else:
@@ -152,11 +175,15 @@ def serve(
                         f"{reply.err.payload.to_string()}"
                     )
             if body is not None:
-                break
+                return body
             log.info("agent %s: no answer to the config query yet; asking again", vehicle)
-        if body is None:
-            raise ConnectionError(f"agent {vehicle}: no reply to the config query {keys.config(vehicle)}")
+        raise ConnectionError(f"agent {vehicle}: no reply to the config query {key}")
 
+    def open_step_channels(self, step_in_receiver: bool) -> tuple[Any, list]:
+        """Subscribe to the requests and declare the reply publisher; return once the orchestrator's
+        reply subscriber matches it. Returns (publisher, dispatch): ``dispatch[0]`` is called with
+        each request frame; until it is replaced, frames go to the queue as ("msg", frame)."""
+        zenoh, session, keys, vehicle, events = self.zenoh, self.session, self.keys, self.vehicle, self.events
         # Until the agent is built, frames go to the queue; then (see _StepServer) they are served
         # right in the callback. By default (step_in_receiver) that is Zenoh's receiving worker
         # thread itself (indirect=False): no hand-off to a Python thread of zenoh-python's, one
@@ -166,8 +193,8 @@ def serve(
         def on_request(sample) -> None:
             dispatch[0](sample.payload.to_bytes())
 
-        indirect = not body.get("step_in_receiver", True)
-        entities.append(
+        indirect = not step_in_receiver
+        self.entities.append(
             session.declare_subscriber(
                 keys.request(vehicle), zenoh.handlers.Callback(on_request, indirect=indirect)
             )
@@ -178,55 +205,93 @@ def serve(
             reliability=zenoh.Reliability.RELIABLE,
             express=True,
         )
-        entities.append(pub)
-        entities.append(pub.declare_matching_listener(lambda status: events.put(("match", status.matching))))
-        if not pub.matching_status.matching:
-            wait_for("the orchestrator's reply subscriber", lambda item: item == ("match", True))
-
-        try:
-            agent = _load_factory(body["factory"])(body["config"])
-            names = tuple(agent.diagnostic_names)
-        except Exception as exc:
-            pub.put(tp.encode_control(tp.ERROR, f"{type(exc).__name__}: {exc}"))
-            raise
-        pub.put(
-            tp.encode_control(
-                tp.READY,
-                {
-                    "vehicle": vehicle,
-                    "diagnostic_names": list(names),
-                    "role": getattr(agent, "role", ""),
-                    "pid": os.getpid(),
-                    "host": socket.gethostname(),
-                },
-            )
+        self.entities.append(pub)
+        self.entities.append(
+            pub.declare_matching_listener(lambda status: events.put(("match", status.matching)))
         )
-        server = _StepServer(agent, vehicle, pub, events)
+        if not pub.matching_status.matching:
+            self.wait_for("the orchestrator's reply subscriber", lambda item: item == ("match", True))
+        return pub, dispatch
+
+    def announce(self) -> None:
+        """Declare this agent's liveliness token: the orchestrator's barrier waits for it."""
+        self.entities.append(self.session.liveliness().declare_token(self.keys.agent_alive(self.vehicle)))
+
+    def close(self) -> None:
+        undeclare_all(reversed(self.entities), log)
+        self.session.close()
+
+
+def _start_agent(body: dict, vehicle: str, pub, events: queue.SimpleQueue) -> _StepServer:
+    """Build the agent from the config answer and send READY (or ERROR, then raise)."""
+    try:
+        agent = _load_factory(body["factory"])(body["config"])
+        names = tuple(agent.diagnostic_names)
+    except Exception as exc:
+        pub.put(encode_control(ERROR, f"{type(exc).__name__}: {exc}"))
+        raise
+    pub.put(
+        encode_control(
+            READY,
+            {
+                "vehicle": vehicle,
+                "diagnostic_names": list(names),
+                "role": getattr(agent, "role", ""),
+                "pid": os.getpid(),
+                "host": socket.gethostname(),
+            },
+        )
+    )
+    return _StepServer(agent, vehicle, pub, events)
+
+
+def _serve_steps(server: _StepServer, events: queue.SimpleQueue) -> int:
+    """The main thread once the agent is built: frames queued before (or handed over by a callback
+    thread), the orchestrator's token, the exit code; returns that code."""
+    while True:
+        item = events.get()
+        if item[0] == "orch":
+            if server.stop_code is not None:
+                return server.stop_code
+            if not item[1]:
+                raise _StopServing(EXIT_ORCHESTRATOR_LOST if not server.failure else EXIT_ERROR)
+        elif item[0] == "msg":
+            server.on_frame(item[1])
+        elif item[0] == "exit":
+            return item[1]
+
+
+def serve(
+    vehicle: str,
+    connect: str,
+    *,
+    mode: str = "client",
+    key_prefix: str | None = None,
+    wait_s: float = 300.0,
+    lease_ms: int | None = None,
+) -> int:
+    """Run one agent until the orchestrator stops it; returns the process exit code."""
+    import zenoh  # heavy; loaded by an agent process alone, when it opens its session
+
+    check_vehicle_name(vehicle)
+    keys = Keys(key_prefix or DEFAULT_KEY_PREFIX)
+    conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms or LEASE_MS}
+    link = _AgentLink(zenoh, _open_session(zenoh, conf_args, wait_s), keys, vehicle, connect, wait_s)
+    try:
+        link.find_orchestrator()
+        body = link.fetch_config()
+        pub, dispatch = link.open_step_channels(body.get("step_in_receiver", True))
+        server = _start_agent(body, vehicle, pub, link.events)
         dispatch[0] = server.on_frame
-        entities.append(session.liveliness().declare_token(keys.agent_alive(vehicle)))
+        link.announce()
         log.info("agent %s ready (pid %d): serving steps", vehicle, os.getpid())
-        while True:
-            item = events.get()
-            if item[0] == "orch":
-                if server.stop_code is not None:
-                    return server.stop_code
-                if not item[1]:
-                    raise _StopServing(EXIT_ORCHESTRATOR_LOST if not server.failure else EXIT_ERROR)
-            elif item[0] == "msg":
-                server.on_frame(item[1])
-            elif item[0] == "exit":
-                return item[1]
+        return _serve_steps(server, link.events)
     except _StopServing as stop:
         if stop.code == EXIT_ORCHESTRATOR_LOST:
             log.warning("agent %s: the orchestrator's liveliness token disappeared; exiting", vehicle)
         return stop.code
     finally:
-        for entity in reversed(entities):
-            try:
-                entity.undeclare()
-            except Exception as exc:
-                log.debug("undeclare failed: %s", exc)
-        session.close()
+        link.close()
 
 
 class _StepServer:
@@ -238,11 +303,7 @@ class _StepServer:
     """
 
     def __init__(self, agent, vehicle: str, pub, events: queue.SimpleQueue) -> None:
-        from agents.messages import Command, StepReply
-        from orchestrator.hosting import zenoh_hosts as tp
-
         self.agent, self.vehicle, self.pub, self.events = agent, vehicle, pub, events
-        self.tp, self.Command, self.StepReply = tp, Command, StepReply
         self.last_k: int | None = None
         self.stop_code: int | None = None
         self.served = 0
@@ -254,17 +315,16 @@ class _StepServer:
         # ERROR frame reaches the orchestrator before the liveliness token goes) until STOP
 
     def on_frame(self, data: bytes) -> None:
-        tp = self.tp
         kind = data[0]
-        if kind == tp.STEP:
+        if kind == STEP:
             t0 = time.perf_counter()
             c0 = time.thread_time()
-            req = tp.decode_step_request(data)
+            req = decode_step_request(data)
             if not self.failure and self.last_k is not None and req.k != self.last_k + 1:
                 self.failure = f"step k={req.k} received after k={self.last_k} (expected k={self.last_k + 1})"
                 log.error("agent %s: %s", self.vehicle, self.failure)
             if self.failure:
-                self.pub.put(tp.encode_control(tp.ERROR, self.failure))
+                self.pub.put(encode_control(ERROR, self.failure))
                 return
             self.last_k = req.k
             agent = self.agent
@@ -275,19 +335,19 @@ class _StepServer:
                 command, outbox = agent.step(req.k, req.t, req.measurement, req.inbox)
                 diag = tuple(map(float, agent.diagnostics()))
                 self.step_cpu_s += time.thread_time() - c1
-                if not isinstance(command, self.Command):
-                    command = self.Command(*command)
-                reply = self.StepReply(k=req.k, command=command, outbox=tuple(outbox), diagnostics=diag)
+                if not isinstance(command, Command):
+                    command = Command(*command)
+                reply = StepReply(k=req.k, command=command, outbox=tuple(outbox), diagnostics=diag)
             except Exception as exc:
                 log.error("agent %s failed at step %d:\n%s", self.vehicle, req.k, traceback.format_exc())
                 self.failure = f"{type(exc).__name__}: {exc} (step {req.k})"
-                self.pub.put(tp.encode_control(tp.ERROR, self.failure))
+                self.pub.put(encode_control(ERROR, self.failure))
                 return
-            self.pub.put(tp.encode_step_reply(reply))
+            self.pub.put(encode_step_reply(reply))
             self.busy_s += time.perf_counter() - t0
             self.busy_cpu_s += time.thread_time() - c0
             self.served += 1
-        elif kind == tp.STOP:
+        elif kind == STOP:
             n = max(self.served, 1)
             log.info(
                 "agent %s: stop received after step %s; %d steps served, %.1f us each (decode, "
@@ -303,8 +363,8 @@ class _StepServer:
             )
             self.stop_code = EXIT_ERROR if self.failure else EXIT_OK  # before BYE: the orchestrator
             self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
-            self.pub.put(tp.encode_control(tp.BYE))
-        elif kind == tp.KILL:
+            self.pub.put(encode_control(BYE))
+        elif kind == KILL:
             log.warning("agent %s: kill requested; SIGKILL self", self.vehicle)
             os.kill(os.getpid(), signal.SIGKILL)
         else:
@@ -318,10 +378,8 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, on_term)
-    from orchestrator.hosting.zenoh_hosts import AGENT_RUNTIME, use_zenoh_runtime
-
     use_zenoh_runtime(AGENT_RUNTIME)  # before the first session (Zenoh reads it once per process)
-    import zenoh
+    import zenoh  # heavy; loaded by an agent process alone (after ZENOH_RUNTIME is set)
 
     zenoh.init_log_from_env_or("error")  # RUST_LOG=debug shows Zenoh's own log
     try:

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.hosting.host import InProcessHost
+from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
 
 AGENT_MODES = ("inprocess", "processes", "external")
 
@@ -15,14 +16,10 @@ def make_host(agents: str, *, endpoint: str | None = None, out_dir: Path | None 
     if agents == "inprocess":
         return InProcessHost()
     if agents == "processes":
-        from orchestrator.hosting.zenoh_hosts import ProcessHost  # zenoh: only when agents run in processes
-
         if out_dir is not None:
             options.setdefault("log_dir", out_dir / "agents")
         return ProcessHost(**options)
     if agents == "external":
-        from orchestrator.hosting.zenoh_hosts import ExternalHost  # zenoh: only when agents run in processes
-
         if endpoint is not None:
             options["endpoint"] = endpoint
         return ExternalHost(**options)

@@ -20,6 +20,7 @@ import logging
 import struct
 from typing import Protocol
 
+from agents.agent import make_agent
 from agents.messages import Command, StepReply, StepRequest
 
 log = logging.getLogger(__name__)
@@ -100,8 +101,6 @@ class InProcessHost:
         self.close()
 
     def start(self, configs: dict[str, dict]) -> None:
-        from agents.agent import make_agent
-
         for name, config in configs.items():
             agent = make_agent(wire_config(config))
             self._agents[name] = agent

@@ -1,6 +1,7 @@
-"""Zenoh transport: session configs, key expressions, the step wire codec and the Zenoh agent hosts.
+"""The Zenoh agent hosts: the orchestrator's side of a run whose agents are processes.
 
-Two hosts implement the ``AgentHost`` protocol of ``orchestrator/hosting/host.py`` over Eclipse Zenoh:
+Two hosts implement the ``AgentHost`` protocol of ``orchestrator/hosting/host.py`` over Eclipse Zenoh
+(keys and frames: ``orchestrator/hosting/wire.py``; session configs: ``orchestrator/hosting/session.py``):
 
 - :class:`ProcessHost` (``--agents processes``): spawns one agent process per vehicle
   (``python -m orchestrator.hosting.agent_process``) on loopback. Every session is a Zenoh *peer* with
@@ -10,33 +11,19 @@ Two hosts implement the ``AgentHost`` protocol of ``orchestrator/hosting/host.py
   listening on a configurable endpoint; agents started by hand (``auv-cosim agent --vehicle NAME
   --connect tcp/HOST:PORT``), possibly on other hosts, connect to it as *clients*.
 
-Key expressions, all under a key prefix (default ``auv-cosim``)::
-
-    <prefix>/orchestrator/alive        liveliness token of the orchestrator
-    <prefix>/agent/<name>/alive        liveliness token of one agent
-    <prefix>/config/<name>             queryable (orchestrator): the agent's config as JSON
-    <prefix>/agent/<name>/request      orchestrator -> agent: STEP / STOP / KILL frames
-    <prefix>/agent/<name>/reply        agent -> orchestrator: REPLY / READY / ERROR / BYE frames
-                                       (the orchestrator has one subscriber on <prefix>/agent/*/reply)
-
-Wire format (one Zenoh sample per frame, the first byte is the frame kind). Floats are packed as
-little-endian IEEE doubles so they cross bit for bit; the only JSON on the step path is the events
-list, present only on steps where the schedule hands the agent an event.
-
 Startup barrier: ``start`` returns when every agent has sent READY, its liveliness token is
-present and the orchestrator's request publisher to it reports a matching subscriber (design §7:
-anything published before that is lost). No sleeps: every wait is on a queue fed by callbacks.
+present and the orchestrator's request publisher to it reports a matching subscriber (Zenoh drops
+a sample put before the publisher has a matching subscriber). No sleeps: every wait is on a queue
+fed by callbacks.
 
 Failure detection: a killed agent's liveliness token disappears within milliseconds; a frozen one's
 after the lease (``transport/link/tx/lease`` = 1 s here); either wakes ``exchange`` at once and it
 raises ``AgentFailure(vehicle, k, reason)``. A reply missing after ``step_timeout_s`` raises too.
 
-Threads (measured in docs/multi-host.md, "Where the time goes"): unless the user has set
-``ZENOH_RUNTIME``, the orchestrator runs Zenoh's runtimes on 2 worker threads and each agent process
-on 1 (:data:`ORCHESTRATOR_RUNTIME`, :data:`AGENT_RUNTIME`), and an agent runs its step right in that
-worker (``step_in_receiver``, the default): one thread wake-up per step in an agent process. The
-price: the agent's link is not served during a step, so a step longer than the lease counts as a
-lost agent; ``step_in_receiver=False`` hands each step to a Python thread instead.
+An agent runs its step right in its Zenoh worker thread (``step_in_receiver``, the default): one
+thread wake-up per step in an agent process. The price: the agent's link is not served during a
+step, so a step longer than the lease counts as a lost agent; ``step_in_receiver=False`` hands each
+step to a Python thread instead.
 """
 
 from __future__ import annotations
@@ -47,316 +34,47 @@ import os
 import queue
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agents.messages import (
-    MESSAGE_VERSION,
-    AgentEvent,
-    Command,
-    Measurement,
-    ReferenceMessage,
-    StepReply,
-    StepRequest,
-)
+from agents.messages import StepReply, StepRequest
 from orchestrator.hosting.host import AgentFailure
+from orchestrator.hosting.session import (
+    LEASE_MS,
+    ORCHESTRATOR_RUNTIME,
+    agent_environ,
+    free_tcp_port,
+    session_config,
+    undeclare_all,
+    use_zenoh_runtime,
+)
+from orchestrator.hosting.wire import (
+    BYE,
+    DEFAULT_KEY_PREFIX,
+    ERROR,
+    FRAME_K,
+    KILL,
+    READY,
+    REPLY,
+    STOP,
+    Keys,
+    check_vehicle_name,
+    decode_control,
+    decode_step_reply,
+    encode_control,
+    encode_step_request,
+)
 
 log = logging.getLogger(__name__)
 
-DEFAULT_KEY_PREFIX = "auv-cosim"
 DEFAULT_EXTERNAL_ENDPOINT = "tcp/0.0.0.0:7447"
 DEFAULT_FACTORY = "agents.agent:make_agent"
-LEASE_MS = 1000
-"""transport/link/tx/lease [ms]: a frozen peer is declared gone after about this long."""
-
-WIRE_VERSION = 1
-
-# Frame kinds (first byte of every sample on the request / reply keys).
-STEP, STOP, KILL = 0x01, 0x02, 0x03
-REPLY, READY, ERROR, BYE = 0x11, 0x12, 0x13, 0x14
-
-_REQ_HEAD = struct.Struct("<BBqd10dHI")  # kind, version, k, t [s], measurement, n_inbox, events bytes
-_REP_HEAD = struct.Struct("<BBq3dHH")  # kind, version, k, command, n_diagnostics, n_outbox
-_LEN = struct.Struct("<H")
-_K = struct.Struct("<q")  # k, at offset 2 of STEP and REPLY frames
-_MSG_HEAD = struct.Struct(ReferenceMessage.HEAD_FORMAT)  # the numeric head of a ReferenceMessage's wire form
-
-
-# ---------------------------------------------------------------------------------------------
-# Key expressions
-
-
-@dataclass(frozen=True)
-class Keys:
-    """The key expressions of one run, under ``prefix``."""
-
-    prefix: str = DEFAULT_KEY_PREFIX
-
-    @property
-    def orchestrator_alive(self) -> str:
-        return f"{self.prefix}/orchestrator/alive"
-
-    @property
-    def agents_alive(self) -> str:
-        return f"{self.prefix}/agent/*/alive"
-
-    @property
-    def replies(self) -> str:
-        return f"{self.prefix}/agent/*/reply"
-
-    @property
-    def configs(self) -> str:
-        return f"{self.prefix}/config/*"
-
-    def agent_alive(self, name: str) -> str:
-        return f"{self.prefix}/agent/{name}/alive"
-
-    def config(self, name: str) -> str:
-        return f"{self.prefix}/config/{name}"
-
-    def request(self, name: str) -> str:
-        return f"{self.prefix}/agent/{name}/request"
-
-    def reply(self, name: str) -> str:
-        return f"{self.prefix}/agent/{name}/reply"
-
-    def name_from(self, key: str) -> str:
-        """The vehicle name in ``<prefix>/agent/<name>/...`` or ``<prefix>/config/<name>``."""
-        rest = key[len(self.prefix) + 1 :]
-        return rest.split("/")[1]
-
-
-def check_vehicle_name(name: str) -> str:
-    """A vehicle name must be one Zenoh key chunk: no '/', '*', '$', '?', '#', not empty."""
-    if not name or any(c in name for c in "/*$?#") or name != name.strip():
-        raise ValueError(
-            f"vehicle name {name!r} cannot be used in a Zenoh key expression "
-            "(valid: a non-empty name without '/', '*', '$', '?', '#' or surrounding spaces)"
-        )
-    return name
-
-
-# ---------------------------------------------------------------------------------------------
-# Session configs
-
-
-def session_config(
-    *,
-    mode: str,
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
-    lease_ms: int = LEASE_MS,
-    connect_timeout_ms: int | None = None,
-) -> Any:
-    """A ``zenoh.Config`` with explicit endpoints and no scouting (design §7).
-
-    mode: "peer" | "client" | "router". ``listen``/``connect``: Zenoh endpoints such as
-    ``tcp/127.0.0.1:7447``. ``lease_ms`` [ms]: how long a silent link lives (``transport/link/tx/lease``).
-    """
-    import zenoh
-
-    if mode not in ("peer", "client", "router"):
-        raise ValueError(f"Zenoh mode {mode!r} is not valid (valid: peer, client, router)")
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
-    if connect_timeout_ms is not None:
-        conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
-    return conf
-
-
-ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
-_ONE_RUNTIME = "rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app)"
-ORCHESTRATOR_RUNTIME = f"(app: (worker_threads: 2), {_ONE_RUNTIME})"
-"""Zenoh's tokio runtimes (``ZENOH_RUNTIME``, RON syntax) in the orchestrator: the five (app, acc,
-tx, rx, net) handed over to one runtime of two worker threads.
-
-Zenoh's defaults give a session 6 worker threads (app, acc, tx, 2 rx, net), and on loopback one
-step woke several of them in every process. One worker in the orchestrator had the fewest context
-switches but long tails (it serves 4 links and the main thread's sends; p90 of the step round trip
-3 ms against 1 ms), two have neither (docs/multi-host.md, "Where the time goes"). The orchestrator
-runs no Python on them: its callbacks are zenoh-python's ``indirect`` ones, in Python threads."""
-AGENT_RUNTIME = f"(app: (worker_threads: 1), {_ONE_RUNTIME})"
-"""The same for an agent process, on one worker thread: it serves one link, and with the step run
-right on it (``step_in_receiver``) an agent process wakes once per step (4 times with the defaults)."""
-
-
-def use_zenoh_runtime(value: str) -> str:
-    """Set ``ZENOH_RUNTIME`` for this process unless the user has set it; returns the value in force.
-
-    Zenoh reads the variable once, when the process's first session starts its runtimes; a later
-    call changes nothing for this process.
-    """
-    current = os.environ.setdefault(ZENOH_RUNTIME_ENV, value)
-    if current != value:
-        log.debug("%s=%s set by the user is kept", ZENOH_RUNTIME_ENV, current)
-    return current
-
-
-def agent_environ(environ: dict[str, str]) -> dict[str, str]:
-    """``environ`` with the ``ZENOH_RUNTIME`` of an agent process: AGENT_RUNTIME, unless the user has
-    chosen a value of their own (then the agents get it too)."""
-    env = dict(environ)
-    if env.get(ZENOH_RUNTIME_ENV) in (None, ORCHESTRATOR_RUNTIME):
-        env[ZENOH_RUNTIME_ENV] = AGENT_RUNTIME
-    return env
-
-
-def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that is free on ``host`` right now (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
-# ---------------------------------------------------------------------------------------------
-# Wire codec
-
-
-def _check_version(version: int, what: str) -> None:
-    if version != WIRE_VERSION:
-        raise ValueError(f"{what} wire version {version} is not supported (expected {WIRE_VERSION})")
-
-
-def _message_from(data: bytes, pos: int, n: int) -> ReferenceMessage:
-    """``ReferenceMessage.from_wire(data[pos:pos + n])`` without the copy and the format parse."""
-    version, step, t, px, py, pz, vx, vy, vz, heading = _MSG_HEAD.unpack_from(data, pos)
-    if version != MESSAGE_VERSION:
-        return ReferenceMessage.from_wire(bytes(data[pos : pos + n]))  # raises, naming the version
-    role, source = str(data[pos + _MSG_HEAD.size : pos + n], "utf-8").split("\x00", 1)
-    return ReferenceMessage(source, step, t, (px, py, pz), (vx, vy, vz), heading, role, version)
-
-
-def _message_wire(msg: ReferenceMessage, cache: dict[int, bytes] | None) -> bytes:
-    if cache is None:
-        return msg.to_wire()
-    wire = cache.get(id(msg))
-    if wire is None:
-        wire = cache[id(msg)] = msg.to_wire()
-    return wire
-
-
-def encode_step_request(req: StepRequest, wire_cache: dict[int, bytes] | None = None) -> bytes:
-    """One STEP frame: k, t, the 10 measurement doubles, the inbox messages, the events (JSON).
-
-    wire_cache: {id(message): its wire bytes}, shared by the requests of one step (a message
-    delivered to several agents is serialised once); the caller keeps the messages alive meanwhile.
-    """
-    events = b""
-    if req.events:
-        events = json.dumps(
-            [{"kind": e.kind, "data": e.data} for e in req.events], separators=(",", ":")
-        ).encode()
-    parts = [
-        _REQ_HEAD.pack(
-            STEP, WIRE_VERSION, req.k, req.t, *req.measurement.as_tuple(), len(req.inbox), len(events)
-        )
-    ]
-    for msg in req.inbox:
-        wire = _message_wire(msg, wire_cache)
-        parts.append(_LEN.pack(len(wire)))
-        parts.append(wire)
-    parts.append(events)
-    return b"".join(parts)
-
-
-def decode_step_request(data: bytes) -> StepRequest:
-    """The inverse of :func:`encode_step_request` (bit for bit)."""
-    head = _REQ_HEAD.unpack_from(data, 0)
-    kind, version, k, t = head[:4]
-    if kind != STEP:
-        raise ValueError(f"frame kind {kind:#x} is not a STEP request ({STEP:#x})")
-    _check_version(version, "StepRequest")
-    measurement = Measurement(*head[4:14])
-    n_inbox, n_events = head[14], head[15]
-    pos = _REQ_HEAD.size
-    inbox = []
-    for _ in range(n_inbox):
-        (n,) = _LEN.unpack_from(data, pos)
-        pos += 2
-        inbox.append(_message_from(data, pos, n))
-        pos += n
-    events: tuple[AgentEvent, ...] = ()
-    if n_events:
-        events = tuple(
-            AgentEvent(kind=e["kind"], data=e["data"]) for e in json.loads(bytes(data[pos : pos + n_events]))
-        )
-        pos += n_events
-    if pos != len(data):
-        raise ValueError(f"StepRequest frame has {len(data) - pos} trailing bytes (corrupt frame)")
-    return StepRequest(k=k, t=t, measurement=measurement, inbox=tuple(inbox), events=events)
-
-
-def encode_step_reply(rep: StepReply) -> bytes:
-    """One REPLY frame: k, the command, the diagnostics (doubles), the outbox messages."""
-    parts = [
-        _REP_HEAD.pack(
-            REPLY, WIRE_VERSION, rep.k, *rep.command.as_tuple(), len(rep.diagnostics), len(rep.outbox)
-        )
-    ]
-    if rep.diagnostics:
-        parts.append(struct.pack(f"<{len(rep.diagnostics)}d", *rep.diagnostics))
-    for msg in rep.outbox:
-        wire = msg.to_wire()
-        parts.append(_LEN.pack(len(wire)))
-        parts.append(wire)
-    return b"".join(parts)
-
-
-def decode_step_reply(data: bytes) -> StepReply:
-    """The inverse of :func:`encode_step_reply` (bit for bit)."""
-    kind, version, k, tau_u, tau_q, tau_r, n_diag, n_out = _REP_HEAD.unpack_from(data, 0)
-    if kind != REPLY:
-        raise ValueError(f"frame kind {kind:#x} is not a STEP reply ({REPLY:#x})")
-    _check_version(version, "StepReply")
-    pos = _REP_HEAD.size
-    diagnostics: tuple[float, ...] = ()
-    if n_diag:
-        diagnostics = struct.unpack_from(f"<{n_diag}d", data, pos)
-        pos += 8 * n_diag
-    outbox = []
-    for _ in range(n_out):
-        (n,) = _LEN.unpack_from(data, pos)
-        pos += 2
-        outbox.append(_message_from(data, pos, n))
-        pos += n
-    if pos != len(data):
-        raise ValueError(f"StepReply frame has {len(data) - pos} trailing bytes (corrupt frame)")
-    return StepReply(
-        k=k, command=Command(tau_u, tau_q, tau_r), outbox=tuple(outbox), diagnostics=tuple(diagnostics)
-    )
-
-
-def encode_control(kind: int, payload: dict | str | None = None) -> bytes:
-    """A non-step frame: STOP / KILL (no payload), READY (JSON object), ERROR (text)."""
-    if payload is None:
-        return bytes((kind,))
-    if isinstance(payload, str):
-        return bytes((kind,)) + payload.encode()
-    return bytes((kind,)) + json.dumps(payload).encode()
-
-
-def decode_control(data: bytes) -> tuple[int, Any]:
-    """(kind, payload) of a non-step frame; payload is a dict (READY), str (ERROR) or None."""
-    kind = data[0]
-    body = bytes(data[1:])
-    if kind == READY:
-        return kind, json.loads(body)
-    if kind == ERROR:
-        return kind, body.decode(errors="replace")
-    return kind, None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -383,7 +101,7 @@ class _ReplyCollector:
         if data[0] != REPLY:
             return False
         with self._lock:
-            if name not in self._expect or _K.unpack_from(data, 2)[0] != self._k:
+            if name not in self._expect or FRAME_K.unpack_from(data, 2)[0] != self._k:
                 return False
             self._expect.discard(name)
             self._frames[name] = data
@@ -484,7 +202,7 @@ class _ZenohHost:
     # -- protocol
     def start(self, configs: dict[str, dict]) -> None:
         """Open the session, hand each agent its config, return after the startup barrier."""
-        import zenoh
+        import zenoh  # heavy and needed only with agent processes: in-process runs never load it
 
         if self._session is not None:
             raise RuntimeError("this host was already started; use a new host for a new run")
@@ -673,7 +391,7 @@ class _ZenohHost:
                     log.warning(
                         "agent %s replied for step %d during step %d; ignored",
                         name,
-                        _K.unpack_from(payload, 2)[0],
+                        FRAME_K.unpack_from(payload, 2)[0],
                         k,
                     )
             elif what == "lost" and collector.drop(name):
@@ -732,16 +450,8 @@ class _ZenohHost:
             self._reap()
         finally:
             if self._session is not None:
-                for entity in reversed(self._entities):
-                    try:
-                        entity.undeclare()
-                    except Exception as exc:
-                        log.debug("undeclare failed: %s", exc)
-                for pub in self._pubs.values():
-                    try:
-                        pub.undeclare()
-                    except Exception as exc:
-                        log.debug("undeclare failed: %s", exc)
+                undeclare_all(reversed(self._entities), log)
+                undeclare_all(self._pubs.values(), log)
                 self._session.close()
                 self._session = None
 
