@@ -14,7 +14,7 @@ holds 20,000 samples), ``--steps`` further steps are timed one by one with perf_
 step alone (not the plant), and reported as median / p90 / mean in microseconds, with the split into
 the consensus + trigger part and the tracking part. The whole run is repeated ``--repeat`` times
 (3 by default) and the repeat with the lowest median is reported (the machine is shared: the other
-repeats measure the neighbours' load; the load average at the start is printed). Target (issue 3):
+repeats measure the neighbours' load; the load average at the start is printed). Target:
 median under 50 us on the 2-core development machine.
 
 It also measures, on the same machine, the implementation choices behind that number:

@@ -20,7 +20,7 @@ sample to a component by the innermost project frame of its stack: agents (agent
 (orchestrator/fmi/plant.py, FMPy and the FMU), network, recorder, host (orchestrator/hosting/host.py),
 events, master (orchestrator/runtime/master.py), other.
 
-Target (issue 4, item 8): >= 40x real time, i.e. the 20,000 steps in under 5 s.
+Target: >= 40x real time, i.e. the 20,000 steps in under 5 s.
 """
 
 from __future__ import annotations

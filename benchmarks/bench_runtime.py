@@ -4,7 +4,7 @@ Run from the project root:
 
     .venv/bin/python benchmarks/bench_runtime.py                 # everything (case 2 takes minutes)
     .venv/bin/python benchmarks/bench_runtime.py --skip-case2    # transport only (seconds)
-    .venv/bin/python benchmarks/bench_runtime.py --zenoh-defaults  # the settings before the tuning
+    .venv/bin/python benchmarks/bench_runtime.py --zenoh-defaults  # the untuned settings, for comparison
 
 Measured in one run, on the same machine state:
 
@@ -366,8 +366,7 @@ def main() -> int:
         "--zenoh-defaults",
         action="store_true",
         help="Zenoh's default runtime threads (ZENOH_RUNTIME='()') and agent steps handed "
-        "to a Python thread (step_in_receiver=False): the settings before they were "
-        "tuned, for comparison",
+        "to a Python thread (step_in_receiver=False): the untuned settings, for comparison",
     )
     parser.add_argument("--echo", help=argparse.SUPPRESS)
     parser.add_argument("--connect", help=argparse.SUPPRESS)

@@ -77,10 +77,6 @@ DEFAULT_EXTERNAL_ENDPOINT = "tcp/0.0.0.0:7447"
 DEFAULT_FACTORY = "agents.agent:make_agent"
 
 
-# ---------------------------------------------------------------------------------------------
-# The hosts
-
-
 class _ReplyCollector:
     """Gathers the REPLY frames of one step in Zenoh's callback threads and wakes the waiting
     orchestrator once, when the last one is in (one thread hand-off per step, not one per agent)."""
