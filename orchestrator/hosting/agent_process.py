@@ -1,7 +1,4 @@
-"""`auv-cosim agent`: one vehicle's agent process bound to Zenoh.
-
-Its counterpart in the orchestrator is ``orchestrator/hosting/zenoh_hosts.py``; the keys and frames
-both sides use are in ``orchestrator/hosting/wire.py``.
+"""`auv-cosim agent`: one vehicle's agent process bound to Zenoh (see orchestrator/hosting/zenoh_hosts.py).
 
 The process opens a Zenoh session (client mode by default, to reach an orchestrator running as a
 router on another host; ``--mode peer`` when spawned by ``--agents processes``), waits for the
