@@ -1,4 +1,4 @@
-"""Issue 3: the control stack in agents/ is transport-free: importing every module of it loads
+"""The control stack in agents/ is transport-free: importing every module of it loads
 neither zenoh nor fmpy (checked in a fresh interpreter, so other tests' imports cannot hide it)."""
 
 from __future__ import annotations

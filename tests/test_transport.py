@@ -1,5 +1,5 @@
-"""orchestrator/hosting/zenoh_hosts.py and orchestrator/hosting/agent_process.py: the wire codec
-(bit for bit), the session configs, and the process host with real agent processes and real Zenoh sessions.
+"""orchestrator/hosting: the wire codec (wire.py, bit for bit), the session configs (session.py), and the
+process host (zenoh_hosts.py, agent_process.py) with real agent processes and real Zenoh sessions.
 
 The agent processes here run a small deterministic agent defined in this module (``make_probe_agent``),
 so these tests exercise the transport alone; tests/test_distributed.py runs the real agents.
