@@ -1,4 +1,4 @@
-"""An independent Python statement of the reference 5-DOF AUV (docs/plants.md, "The reference plant"), kept in the tests.
+"""An independent Python statement of the reference 5-DOF AUV (docs/plants.md), kept in the tests.
 
 Used to check the C FMU and the Modelica model against, and as the numpy plant of the control-stack
 tests. Written from the equations, not from the C sources.
