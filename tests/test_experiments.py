@@ -16,7 +16,7 @@ from orchestrator.analysis.experiments import (
     on_path_state,
     run_mismatch,
 )
-from orchestrator.analysis.report import load_run
+from orchestrator.analysis.rundir import load_run
 from orchestrator.cli import main as cli
 
 M_NOMINAL = 33.68  # kg (Appendix A, the reference FMU's start value)

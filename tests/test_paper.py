@@ -16,7 +16,7 @@ import csv
 import numpy as np
 import pytest
 
-from orchestrator.analysis import report
+from orchestrator.analysis import measures, rundir
 from orchestrator.analysis.reproduce import reproduce
 
 pytestmark = pytest.mark.slow
@@ -27,7 +27,7 @@ CUT_START_S, CUT_END_S = 120.0, 150.0
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory) -> dict[str, report.Run]:
+def runs(tmp_path_factory) -> dict[str, rundir.Run]:
     out = tmp_path_factory.mktemp("paper")
     results, index = reproduce(out, jobs=2)
     assert index.is_file()
@@ -48,12 +48,12 @@ def test_case1_ranking_rmse_and_mae(runs):
     whole-run RMSEs lie within 10 % of each other. After that transient, smo-smc (the integer-order
     baseline) has the largest RMSE and MAE, as the paper says.
     """
-    rows = report.case1_table([runs[k] for k in runs if k.startswith("case1_")])
+    rows = measures.case1_table([runs[k] for k in runs if k.startswith("case1_")])
     assert {r["method"] for r in rows} == {"smo-smc", "fosmo-tsmc", "eso-fotsmc", "fosmo-fotsmc"}
     for name in (k for k in runs if k.startswith("case1_")):
         run = runs[name]
-        e = np.linalg.norm(report.position_error(run, run.vehicles[0]), axis=1)
-        start = run.time < report.CASE1_TRANSIENT_S
+        e = np.linalg.norm(measures.position_error(run, run.vehicles[0]), axis=1)
+        start = run.time < measures.CASE1_TRANSIENT_S
         assert np.sum(e[start] ** 2) > 0.95 * np.sum(e**2), name
     rmse = [r["position_rmse_m"] for r in rows]
     assert max(rmse) < 1.10 * min(rmse), rmse
@@ -63,7 +63,7 @@ def test_case1_ranking_rmse_and_mae(runs):
 
 
 def test_case2_event_triggered_broadcasts_at_least_65_percent_fewer(runs):
-    rows = report.table1(runs["case2_periodic"], runs["case2_event"])
+    rows = measures.table1(runs["case2_periodic"], runs["case2_event"])
     assert len(rows) == 3
     for row in rows:
         assert row["periodic"] == runs["case2_periodic"].summary["steps"]
@@ -84,7 +84,7 @@ def test_case2_minimum_inter_event_time_is_positive(runs):
 def _steady_max(run, mask) -> dict[str, float]:
     out = {}
     for f in run.followers:
-        e = report.formation_error(run, f)
+        e = measures.formation_error(run, f)
         assert np.isfinite(e).all()
         out[f] = float(np.max(e[mask]))
     return out
@@ -94,7 +94,7 @@ def _steady_max(run, mask) -> dict[str, float]:
 def test_case2_steady_formation_error_within_half_a_metre(runs, name):
     """The issue's criterion exactly: outside 10 s windows after t = 0, 100, 120 and 150 s."""
     run = runs[name]
-    worst = _steady_max(run, report.steady_mask(run.time))
+    worst = _steady_max(run, measures.steady_mask(run.time))
     assert max(worst.values()) <= STEADY_FORMATION_ERROR_M, worst
 
 
@@ -110,7 +110,7 @@ def test_case2_formation_holds_through_the_link_cuts(runs, name):
     cut = (run.time >= CUT_START_S) & (run.time < CUT_END_S + 10.0)
     after = run.time >= CUT_END_S + 10.0
     for f in run.followers:
-        e = report.formation_error(run, f)
+        e = measures.formation_error(run, f)
         # no divergence: bounded through the cut, and back within the steady bound afterwards
         assert np.max(e[cut]) <= 2.0 * STEADY_FORMATION_ERROR_M, (f, float(np.max(e[cut])))
         assert np.max(e[after]) <= STEADY_FORMATION_ERROR_M

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.analysis import report
+from orchestrator.analysis import measures, report, rundir
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper"
@@ -50,13 +50,13 @@ def test_kinds_are_read_from_the_run_not_the_name(run_dirs, tmp_path):
     # a formation run under a misleading name is still a formation run, an event-triggered one
     renamed = tmp_path / "case1_not_really"
     shutil.copytree(run_dirs["case2_event"], renamed)
-    run = report.load_run(renamed)
+    run = rundir.load_run(renamed)
     assert run.kind == "formation"
     assert run.communication == "event"
     assert len(run.followers) == 3 and run.leader is not None
-    periodic = report.load_run(run_dirs["case2_periodic"])
+    periodic = rundir.load_run(run_dirs["case2_periodic"])
     assert periodic.communication == "periodic"
-    single = report.load_run(run_dirs["case1_smo-smc"])
+    single = rundir.load_run(run_dirs["case1_smo-smc"])
     assert single.kind == "case1" and single.method(single.vehicles[0]) == "smo-smc"
 
 
@@ -87,8 +87,8 @@ def test_report_writes_the_figures_and_a_page_that_links_them(written):
 def test_table1_numbers_equal_the_summary_counts(run_dirs, written):
     event = json.loads((run_dirs["case2_event"] / "summary.json").read_text())
     periodic = json.loads((run_dirs["case2_periodic"] / "summary.json").read_text())
-    runs = {k: report.load_run(run_dirs[k]) for k in ("case2_periodic", "case2_event")}
-    rows = report.table1(runs["case2_periodic"], runs["case2_event"])
+    runs = {k: rundir.load_run(run_dirs[k]) for k in ("case2_periodic", "case2_event")}
+    rows = measures.table1(runs["case2_periodic"], runs["case2_event"])
     followers = [n for n, v in event["vehicles"].items() if v["role"] == "follower"]
     assert [r["follower"] for r in rows] == followers
     page = written.read_text()
@@ -105,8 +105,8 @@ def test_table1_numbers_equal_the_summary_counts(run_dirs, written):
 
 
 def test_case1_table_holds_the_summary_metrics(run_dirs):
-    runs = [report.load_run(run_dirs[s]) for s in ("case1_smo-smc", "case1_fosmo-fotsmc")]
-    rows = report.case1_table(runs)
+    runs = [rundir.load_run(run_dirs[s]) for s in ("case1_smo-smc", "case1_fosmo-fotsmc")]
+    rows = measures.case1_table(runs)
     assert {r["method"] for r in rows} == {"smo-smc", "fosmo-fotsmc"}
     for row in rows:
         summary = json.loads((run_dirs[f"case1_{row['method']}"] / "summary.json").read_text())
@@ -120,9 +120,9 @@ def test_formation_error_agrees_with_the_summary(run_dirs):
     import numpy as np
 
     for name in ("case2_periodic", "case2_event"):
-        run = report.load_run(run_dirs[name])
+        run = rundir.load_run(run_dirs[name])
         for f in run.followers:
-            e = report.formation_error(run, f)
+            e = measures.formation_error(run, f)
             assert e.shape == run.time.shape
             expected = run.summary["vehicles"][f]
             assert np.sqrt(np.mean(e**2)) == pytest.approx(expected["formation_error_rmse_m"], rel=1e-9)
@@ -142,8 +142,8 @@ def test_partial_run_is_reported_as_partial(run_dirs, tmp_path):
     shutil.copytree(run_dirs["case1_smo-smc"], empty)
     header = (empty / "timeseries.csv").read_text().splitlines()[0]
     (empty / "timeseries.csv").write_text(header + "\n")
-    assert len(report.load_run(partial).time) == 50
-    assert len(report.load_run(empty).time) == 0
+    assert len(rundir.load_run(partial).time) == 50
+    assert len(rundir.load_run(empty).time) == 0
     index = report.write_report([partial, empty], tmp_path / "out")
     page = index.read_text()
     assert "PARTIAL" in page and "agent F2 killed at t = 0.50 s" in page
@@ -155,11 +155,11 @@ def test_not_a_run_dir_names_the_missing_file(tmp_path, run_dirs, capsys):
     bad.mkdir()
     shutil.copy(run_dirs["case1_smo-smc"] / "summary.json", bad / "summary.json")
     with pytest.raises(
-        report.RunDirError,
+        rundir.RunDirError,
         match=r"not_a_run: not a run directory: missing scenario.toml, "
         r"timeseries.csv, messages.csv",
     ):
-        report.load_run(bad)
+        rundir.load_run(bad)
     parser = argparse.ArgumentParser()
     report.add_arguments(parser)
     assert (
@@ -169,15 +169,15 @@ def test_not_a_run_dir_names_the_missing_file(tmp_path, run_dirs, capsys):
         == 2
     )
     assert "missing scenario.toml" in capsys.readouterr().err
-    with pytest.raises(report.RunDirError, match="not a directory"):
-        report.load_run(tmp_path / "nowhere")
+    with pytest.raises(rundir.RunDirError, match="not a directory"):
+        rundir.load_run(tmp_path / "nowhere")
 
 
 def test_steady_mask_excludes_the_transient_windows():
     import numpy as np
 
     t = np.arange(0.0, 200.0, 0.5)
-    mask = report.steady_mask(t)
+    mask = measures.steady_mask(t)
     windows = (t < 10) | ((t >= 100) & (t < 110)) | ((t >= 120) & (t < 130)) | ((t >= 150) & (t < 160))
     assert not mask[windows].any()
     assert mask[(t >= 10) & (t < 100)].all() and mask[t >= 160].all()

@@ -25,10 +25,7 @@ the velocity tracking errors u - u_d, q - q_d, r - r_d after it (the tracker's d
 from __future__ import annotations
 
 import argparse
-import csv
 import itertools
-import json
-import logging
 import math
 import os
 import sys
@@ -37,10 +34,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from orchestrator.analysis.pool import map_in_order
-from orchestrator.common import SCENARIOS_DIR, format_number
+import numpy as np
+from fmpy import read_model_description
 
-log = logging.getLogger(__name__)
+from agents.tracking import method_names
+from agents.trajectory import make_trajectory
+from orchestrator.analysis.figures import pyplot
+from orchestrator.analysis.pool import map_in_order
+from orchestrator.analysis.rundir import load_run
+from orchestrator.analysis.study import add_jobs_argument, run_timed, write_results, write_variant
+from orchestrator.common import SCENARIOS_DIR, format_number
+from orchestrator.runtime import metrics
+from orchestrator.runtime.master import _plant_paths
+from orchestrator.runtime.scenario import load_scenario
 
 BASE_SCENARIO = SCENARIOS_DIR / "paper" / "case1_fosmo-fotsmc.toml"
 MASS_TERMS: tuple[str, ...] = ("M", "I_yy", "I_zz", "X_udot", "Y_vdot", "Z_wdot", "M_qdot", "N_rdot")
@@ -94,8 +100,6 @@ def make_cases(
 
 def plant_nominal(fmu: Path, names: Sequence[str]) -> dict[str, float]:
     """Start values of the plant FMU's variables ``names`` (its own nominal coefficients)."""
-    from fmpy import read_model_description
-
     md = read_model_description(str(fmu))
     by_name = {v.name: v for v in md.modelVariables}
     missing = [n for n in names if n not in by_name or by_name[n].start is None]
@@ -112,8 +116,6 @@ def on_path_state(trajectory_config: dict) -> dict[str, float]:
     """The canonical state on the leader's reference at t = 0: position p_r(0), heading along
     pdot_r(0) (psi = atan2(ydot, xdot), theta = -atan2(zdot, |(xdot, ydot)|), z down), surge speed
     |pdot_r(0)| [m/s], no sway, heave or rates."""
-    from agents.trajectory import make_trajectory
-
     p, v, _ = make_trajectory(trajectory_config).derivatives(0.0)
     return {
         "x": p[0], "y": p[1], "z": p[2],
@@ -127,9 +129,6 @@ def variant_document(base: Path, case: Case, stop_time: float | None, start: str
 
     start: "scenario" keeps the initial states; "on-path" puts the leader on its reference at t = 0.
     """
-    from orchestrator.runtime.master import _plant_paths
-    from orchestrator.runtime.scenario import load_scenario
-
     if start not in STARTS:
         raise ValueError(f"start = {start!r} is invalid; valid: {', '.join(STARTS)}")
     scenario = load_scenario(base)
@@ -156,36 +155,23 @@ def run_case(
     base: str, case: Case, case_dir: str, stop_time: float | None, settle_s: float, start: str = "scenario"
 ) -> dict:
     """Build, write and run one case (in this process); return its results.csv row."""
-    import tomli_w
-
-    from orchestrator.analysis.report import load_run
-    from orchestrator.runtime import metrics
-    from orchestrator.runtime.master import run_scenario
-    from orchestrator.runtime.scenario import load_scenario
-
     out = Path(case_dir)
     out.mkdir(parents=True, exist_ok=True)
-    source = out.with_suffix(".toml")
     header = (
         f"# mismatch case {case.name}: {Path(base).name} with the plant's mass terms x "
         f"{1 + case.mass_scale:g}, damping x {1 + case.damping_scale:g}, compensation "
         f"{'on' if case.compensation else 'off'}, start {start} (orchestrator/analysis/experiments.py)\n"
     )
     doc = variant_document(Path(base), case, stop_time, start)
-    source.write_text(header + tomli_w.dumps(doc), encoding="utf-8")
-    scenario = load_scenario(source)
-    t0 = time.perf_counter()
-    result = run_scenario(scenario, agents="inprocess", out_dir=out)
-    wall = time.perf_counter() - t0
+    scenario = write_variant(out.with_suffix(".toml"), doc, header)
+    result, wall = run_timed(scenario, out)
     name = scenario.leader
     vehicle = result.summary["vehicles"][name]
-    table = load_run(out).columns
-    t = table["time"]
-    pos = _columns(table, name, ("x", "y", "z"))
-    ref = _columns(table, name, ("ref_x", "ref_y", "ref_z"))
+    run = load_run(out)
+    table = run.columns
     settle = min(settle_s, 0.5 * scenario.simulation.stop_time)
-    settled = t >= settle - 1e-9
-    err = metrics.position_errors(pos, ref)[settled]
+    settled = run.time >= settle - 1e-9
+    err = metrics.position_errors(run.position(name), run.reference(name))[settled]
 
     def velocity_rmse(channel: str) -> float:  # U - U_d of the tracking layer after the transient
         measured, desired = f"{name}.{channel}", f"{name}.{channel}d"
@@ -214,12 +200,6 @@ def run_case(
         "wall_time_s": wall,
         "run_dir": str(out),
     }
-
-
-def _columns(table: dict, name: str, cols: Sequence[str]):
-    import numpy as np
-
-    return np.column_stack([table[f"{name}.{c}"] for c in cols])
 
 
 def run_mismatch(
@@ -255,9 +235,6 @@ def run_mismatch(
     rows = map_in_order(run_case, tasks, jobs)
     for row in rows:
         row["run_dir"] = os.path.relpath(row["run_dir"], out)
-    write_csv(out / "results.csv", rows)
-    (out / "results.md").write_text(markdown_table(rows, base=base.name), encoding="utf-8")
-    write_chart(out / "mismatch.png", rows)
     info = {
         "base": str(base),
         "start": start,
@@ -267,17 +244,9 @@ def run_mismatch(
         "damping_terms": DAMPING_TERMS,
         "wall_time_s": {r["case"]: r["wall_time_s"] for r in rows},  # not in results.csv: not reproducible
     }
-    (out / "experiment.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
+    write_results(out, CSV_COLUMNS, rows, markdown_table(rows, base=base.name), info)
+    write_chart(out / "mismatch.png", rows)
     return rows
-
-
-def write_csv(path: Path, rows: Sequence[dict]) -> None:
-    """One row per case, CSV_COLUMNS (floats written with repr: they read back bit for bit)."""
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
 
 
 def _pct(s: float) -> str:
@@ -336,12 +305,7 @@ def markdown_table(rows: Sequence[dict], base: str = BASE_SCENARIO.name) -> str:
 
 def write_chart(path: Path, rows: Sequence[dict]) -> None:
     """Grouped bars: position RMSE per (mass, damping) case, one bar per method x compensation."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
+    plt = pyplot()
     grid = list(dict.fromkeys((r["mass_scale"], r["damping_scale"]) for r in rows))
     series = list(dict.fromkeys((r["method"], r["compensation"]) for r in rows))
     value = {(r["mass_scale"], r["damping_scale"], r["method"], r["compensation"]): r for r in rows}
@@ -411,13 +375,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="T",
         help="simulated time T [s] of every case (default: the base scenario's, 200 s)",
     )
-    parser.add_argument(
-        "--jobs",
-        type=int,
-        default=min(2, os.cpu_count() or 1),
-        metavar="N",
-        help="worker processes running cases in parallel (default: 2; 1 = serial)",
-    )
+    add_jobs_argument(parser, "cases")
     parser.add_argument(
         "--base",
         type=Path,
@@ -462,8 +420,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from agents.tracking import method_names
-
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in method_names()]
     if unknown:

@@ -7,6 +7,7 @@ Used by the experiment grid (orchestrator.analysis.experiments), the paper repro
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 
@@ -27,8 +28,6 @@ def map_in_order(
             if on_done is not None:
                 on_done(i, results[-1])
         return results
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
     with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
         futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
         if on_done is not None:

@@ -9,17 +9,18 @@ event-triggered formation) from ``scenarios/paper/`` run in worker processes (``
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path
 
+from orchestrator.analysis.measures import case1_table, formation_error, formation_pairs, steady_mask, table1
 from orchestrator.analysis.pool import map_in_order
+from orchestrator.analysis.report import write_report_runs
+from orchestrator.analysis.rundir import load_run
+from orchestrator.analysis.study import add_jobs_argument, run_timed
 from orchestrator.common import SCENARIOS_DIR, format_number
-
-log = logging.getLogger(__name__)
+from orchestrator.runtime.scenario import load_scenario
 
 PAPER_SCENARIO_DIR = SCENARIOS_DIR / "paper"
 # Longest first, so two workers finish together.
@@ -34,16 +35,9 @@ PAPER_SCENARIOS: tuple[str, ...] = (
 
 
 def run_one(scenario_path: str, out_dir: str, agents: str = "inprocess") -> dict:
-    """Run one scenario into out_dir; return {"scenario", "out_dir", "wall_time_s", "summary"}."""
-    from orchestrator.runtime.master import run_scenario
-    from orchestrator.runtime.scenario import load_scenario
-
-    start = time.perf_counter()
-    scenario = load_scenario(scenario_path)
-    run_scenario(scenario, agents=agents, out_dir=out_dir)
-    wall = time.perf_counter() - start
-    summary = json.loads((Path(out_dir) / "summary.json").read_text())
-    return {"scenario": scenario_path, "out_dir": out_dir, "wall_time_s": wall, "summary": summary}
+    """Run one scenario into out_dir; return {"scenario", "out_dir", "wall_time_s"}."""
+    _, wall = run_timed(load_scenario(scenario_path), out_dir, agents)
+    return {"scenario": scenario_path, "out_dir": out_dir, "wall_time_s": wall}
 
 
 def reproduce(
@@ -59,8 +53,6 @@ def reproduce(
     Returns the per-run results (in ``scenarios`` order; each with its loaded ``run``) and the path
     of the report's index.html.
     """
-    from orchestrator.analysis.report import load_run, write_report_runs
-
     out = Path(out_dir)
     scenario_dir = Path(scenario_dir)
     missing = [s for s in scenarios if not (scenario_dir / s).is_file()]
@@ -76,15 +68,6 @@ def reproduce(
 
 def print_results(results: list[dict], index: Path, wall_s: float) -> None:
     """The one-screen summary: runs, the case-1 table, Table 1 and the report's place."""
-    from orchestrator.analysis.report import (
-        case1_table,
-        formation_error,
-        formation_pairs,
-        steady_mask,
-        table1,
-        trigger_bound,
-    )
-
     runs = [r["run"] for r in results]
     print("runs:")
     for r, run in zip(results, runs, strict=True):
@@ -108,7 +91,7 @@ def print_results(results: list[dict], index: Path, wall_s: float) -> None:
             f"{'bound L/chi_min':>16s}"
         )
         for row in table1(periodic, event):
-            bound = trigger_bound(event, row["follower"])
+            bound = row["bound_chi_min"]
             print(
                 f"  {row['follower']:10s} {row['event_triggered']!s:>7s} {row['periodic']!s:>9s} "
                 f"{format_number(None if row['reduction'] is None else 100 * row['reduction'], '.1f'):>9s}% "
@@ -151,13 +134,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("inprocess", "processes"),
         help="where the agents run (default: inprocess)",
     )
-    parser.add_argument(
-        "--jobs",
-        type=int,
-        default=min(2, os.cpu_count() or 1),
-        metavar="N",
-        help="worker processes running scenarios in parallel (default: 2; 1 = serial)",
-    )
+    add_jobs_argument(parser, "scenarios")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -28,10 +28,8 @@ change, link event and agent kill of the scenario, with the first and last time 
 from __future__ import annotations
 
 import argparse
-import csv
 import itertools
 import json
-import logging
 import os
 import re
 import sys
@@ -42,10 +40,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from orchestrator.analysis.pool import map_in_order
-from orchestrator.common import format_number
+import numpy as np
 
-log = logging.getLogger(__name__)
+from orchestrator.analysis.measures import formation_error, steady_mask
+from orchestrator.analysis.pool import map_in_order
+from orchestrator.analysis.rundir import load_run
+from orchestrator.analysis.study import add_jobs_argument, run_timed, write_results, write_variant
+from orchestrator.common import format_number
+from orchestrator.runtime.scenario import ROLES, ScenarioError, load_scenario
 
 WINDOW_S = 10.0  # [s] after t = 0 and every event that moves the formation
 BOUND_M = 0.5  # [m]
@@ -55,6 +57,7 @@ CSV_COLUMNS: tuple[str, ...] = (
     "position_mae_m", "formation_error_rmse_m", "steady_formation_error_max_m", "steady_max_time_s",
     "above_bound_from_s", "above_bound_to_s", "broadcasts", "reduction_ratio", "run_dir",
 )  # fmt: skip
+CSV_LINE_END = "\r\n"  # results.csv ends its lines with CR LF (the csv module's default)
 
 
 @dataclass(frozen=True)
@@ -102,8 +105,6 @@ def _put(table: dict, path: Sequence[str], value: Any, where: str) -> None:
 
 def apply_setting(doc: dict, key: str, value: Any) -> None:
     """Set the dotted ``key`` to ``value`` in the resolved scenario document ``doc`` (in place)."""
-    from orchestrator.runtime.scenario import ROLES
-
     path = key.split(".")
     if path[0] == "agent" and len(path) > 2 and path[1] in ROLES:  # agent.follower.trigger.chi_min
         for entry in doc["vehicles"]:
@@ -137,18 +138,10 @@ def transient_starts(scenario) -> list[float]:
 
 def run_variant(source: str, out_dir: str, window_s: float, bound_m: float) -> list[dict]:
     """Run one written variant in this process; one row per vehicle."""
-    import numpy as np
-
-    from orchestrator.analysis import report
-    from orchestrator.runtime.master import run_scenario
-    from orchestrator.runtime.scenario import load_scenario
-
     scenario = load_scenario(source)
-    t0 = time.perf_counter()
-    result = run_scenario(scenario, agents="inprocess", out_dir=out_dir)
-    wall = time.perf_counter() - t0
-    run = report.load_run(out_dir)
-    mask = report.steady_mask(run.time, transient_starts(scenario), window_s)
+    result, wall = run_timed(scenario, out_dir)
+    run = load_run(out_dir)
+    mask = steady_mask(run.time, transient_starts(scenario), window_s)
     rows = []
     for name, vehicle in result.summary["vehicles"].items():
         row = {
@@ -168,7 +161,7 @@ def run_variant(source: str, out_dir: str, window_s: float, bound_m: float) -> l
             "run_dir": out_dir,
             "wall_time_s": wall,
         }
-        e = report.formation_error(run, name) if vehicle["role"] == "follower" else None
+        e = formation_error(run, name) if vehicle["role"] == "follower" else None
         if e is not None and mask.any():
             steady = np.where(mask, e, -np.inf)
             i = int(np.argmax(steady))
@@ -183,10 +176,6 @@ def run_variant(source: str, out_dir: str, window_s: float, bound_m: float) -> l
 
 def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -> list[tuple[str, str, str]]:
     """Write every (scenario, grid point) variant and validate it; -> [(scenario, variant, source)]."""
-    import tomli_w
-
-    from orchestrator.runtime.scenario import load_scenario
-
     grid = [
         list(zip((a.key for a in axes), point, strict=True))
         for point in itertools.product(*(a.values for a in axes))
@@ -208,13 +197,8 @@ def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -
             for key, value in settings:
                 apply_setting(doc, key, value)
             source = out / "runs" / path.stem / f"{name}.toml"
-            source.parent.mkdir(parents=True, exist_ok=True)
             header = "".join(f"# sweep: {k} = {json.dumps(v)}\n" for k, v in settings)
-            source.write_text(
-                f"# {path.name} with (orchestrator/analysis/sweep.py):\n{header}{tomli_w.dumps(doc)}",
-                encoding="utf-8",
-            )
-            load_scenario(source)  # the loader's complete validation, before anything runs
+            write_variant(source, doc, f"# {path.name} with (orchestrator/analysis/sweep.py):\n{header}")
             written.append((path.stem, name, str(source)))
     return written
 
@@ -248,7 +232,7 @@ def run_sweep(
     tasks = [(src, str(Path(src).with_suffix("")), window_s, bound_m) for _, _, src in variants]
     bar = None
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # loaded only for the progress bar (an interactive stderr)
 
         bar = tqdm(total=len(tasks), unit="run", desc="sweep", dynamic_ncols=True)
 
@@ -268,14 +252,6 @@ def run_sweep(
             rows.append(
                 {"scenario": scenario, "variant": variant, **r, "run_dir": os.path.relpath(r["run_dir"], out)}
             )
-    with (out / "results.csv").open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(CSV_COLUMNS)
-        for r in rows:
-            w.writerow(
-                ["" if r[c] is None else repr(r[c]) if isinstance(r[c], float) else r[c] for c in CSV_COLUMNS]
-            )
-    (out / "results.md").write_text(markdown_table(rows, bound_m, window_s), encoding="utf-8")
     info = {
         "scenarios": [str(p) for p in paths],
         "axes": {a.key: list(a.values) for a in axes},
@@ -283,7 +259,9 @@ def run_sweep(
         "bound_m": bound_m,
         "wall_time_s": {f"{r['scenario']}/{r['variant']}": r["wall_time_s"] for r in rows},
     }
-    (out / "experiment.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
+    write_results(
+        out, CSV_COLUMNS, rows, markdown_table(rows, bound_m, window_s), info, line_end=CSV_LINE_END
+    )
     return rows
 
 
@@ -340,13 +318,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="output directory: results.csv, results.md, runs/ (default: ./runs/sweep)",
     )
-    parser.add_argument(
-        "--jobs",
-        type=int,
-        default=min(2, os.cpu_count() or 1),
-        metavar="N",
-        help="worker processes running variants in parallel (default: 2; 1 = serial)",
-    )
+    add_jobs_argument(parser, "variants")
     parser.add_argument(
         "--window",
         type=float,
@@ -365,8 +337,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from orchestrator.runtime.scenario import ScenarioError
-
     t0 = time.perf_counter()
     try:
         rows = run_sweep(

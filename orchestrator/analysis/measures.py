@@ -1,0 +1,199 @@
+"""Numbers over loaded runs (orchestrator.analysis.rundir): position and formation errors, the
+applied disturbance, the steady part of a run, the case-1 method table, Table 1 (event-triggered
+against periodic broadcasts per follower) and the broadcast bound L_i / chi_min + 1.
+
+Tables and constants follow the paper (He et al. 2025, Section 5): case 1 is one AUV per control
+method, case 2 the formation, periodic and event-triggered.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from agents.triggers import validate_trigger_config
+from orchestrator.analysis.rundir import Run
+from orchestrator.runtime import metrics
+from orchestrator.runtime.recorder import SCENARIO
+from orchestrator.runtime.scenario import evaluate_disturbance
+
+# The paper's case-2 event times [s] (formation switch 100 s, link cut 120-150 s): the steady
+# formation error is judged outside 10 s windows after them and after t = 0.
+TRANSIENT_STARTS_S: tuple[float, ...] = (0.0, 100.0, 120.0, 150.0)
+TRANSIENT_WINDOW_S = 10.0
+# Case 1 starts 3.6 m off its reference: the method table also gives the errors after this [s].
+CASE1_TRANSIENT_S = 10.0
+
+# The paper's reported numbers, for the report's side-by-side tables and its method order.
+PAPER_TABLE1: dict[str, tuple[int, int, float]] = {
+    "Follower 1": (6955, 20000, 0.652),
+    "Follower 2": (2495, 20000, 0.875),
+    "Follower 3": (6837, 20000, 0.658),
+}
+PAPER_CASE1_ORDER: tuple[str, ...] = ("fosmo-fotsmc", "fosmo-tsmc", "eso-fotsmc", "smo-smc")
+
+
+def number_or_inf(value) -> float:
+    """value as a float when it is a number, else +inf (a missing value sorts last)."""
+    return float(value) if isinstance(value, int | float) and value is not None else math.inf
+
+
+def position_error(run: Run, vehicle: str) -> np.ndarray | None:
+    """eta_i - eta_ri [m] per axis (N x 3), or None when the reference is not recorded."""
+    ref = run.reference(vehicle)
+    return None if ref is None else run.position(vehicle) - ref
+
+
+def formation_error(run: Run, follower: str) -> np.ndarray | None:
+    """Formation error norm |e_f,i| [m] of a follower over time (N,).
+
+    Prefers the recorder's own ``<follower>.formation_error`` column; otherwise
+    || p_i - (p_0 + R(psi_0) d_i0) || (``orchestrator.runtime.metrics.formation_errors``) with p_0 the
+    leader's recorded reference eta_0, psi_0 its heading and d_i0 the scheduled offsets.
+    """
+    column = run.series(follower, "formation_error")
+    if column is not None:
+        return column
+    leader = run.leader
+    offsets = formation_offsets(run, follower)
+    if leader is None or offsets is None:
+        return None
+    p0, psi0, _ = metrics.leader_path(run.columns.get, leader)  # the master's summary's rule
+    return metrics.formation_errors(run.position(follower), p0, psi0, offsets)
+
+
+def formation_offsets(run: Run, follower: str) -> np.ndarray | None:
+    """d_i0 [m] of a follower per sample (N x 3): the scenario's offsets and its formation events."""
+    initial = run.scenario.get("formation", {}).get("offsets", {}).get(follower)
+    if initial is None:
+        return None
+    events = sorted(
+        (
+            e
+            for e in run.scenario.get("events", [])
+            if e.get("kind") == "formation" and follower in e.get("offsets", {})
+        ),
+        key=lambda e: float(e["time"]),
+    )
+    changes = [(0, initial)] + [
+        (metrics.first_row_at(run.time, float(e["time"])), e["offsets"][follower]) for e in events
+    ]
+    return metrics.offset_series(len(run.time), changes)
+
+
+def true_disturbance(run: Run, vehicle: str, channel: str) -> np.ndarray | None:
+    """The applied disturbance tau_dj [N or N m] of a vehicle: the recorded column, else the
+    scenario's expression evaluated at the recorded times (orchestrator.runtime.scenario)."""
+    column = run.series(vehicle, channel)
+    if column is not None:
+        return column
+    tables = run.scenario.get("disturbances", {})
+    spec = tables.get(vehicle, {}).get(channel, tables.get("all", {}).get(channel))
+    if spec is None:
+        return None
+    return evaluate_disturbance(spec, run.time)
+
+
+def steady_mask(
+    time: np.ndarray, starts: Sequence[float] = TRANSIENT_STARTS_S, window_s: float = TRANSIENT_WINDOW_S
+) -> np.ndarray:
+    """True where t lies outside every window [start, start + window_s)."""
+    mask = np.ones_like(time, dtype=bool)
+    for t0 in starts:
+        mask &= ~((time >= t0) & (time < t0 + window_s))
+    return mask
+
+
+def case1_table(runs: Sequence[Run]) -> list[dict]:
+    """Case-1 method table: one row per single-vehicle run, ordered by position RMSE (best first)."""
+    rows = []
+    for run in runs:
+        if run.kind != "case1":
+            continue
+        v = run.vehicles[0]
+        s = run.summary.get("vehicles", {}).get(v, {})
+        row = {
+            "run": run.label,
+            "method": run.method(v),
+            "completed": run.completed,
+            "position_rmse_m": s.get("position_rmse_m"),
+            "position_mae_m": s.get("position_mae_m"),
+        }
+        err = position_error(run, v)
+        if err is not None and len(err):
+            for i, axis in enumerate("xyz"):
+                row[f"rmse_{axis}_m"] = metrics.rmse(err[:, i])
+                row[f"mae_{axis}_m"] = metrics.mae(err[:, i])
+            distance = np.linalg.norm(err, axis=1)
+            after = run.time >= CASE1_TRANSIENT_S
+            row["rmse_after_transient_m"] = metrics.rmse(distance[after])
+            row["mae_after_transient_m"] = metrics.mae(distance[after])
+        rows.append(row)
+    rows.sort(key=lambda r: number_or_inf(r["position_rmse_m"]))
+    return rows
+
+
+def formation_pairs(runs: Sequence[Run]) -> list[tuple[Run | None, Run]]:
+    """(periodic run or None, event run) pairs of the same case: same vehicles and stop time."""
+    formation = [r for r in runs if r.kind == "formation"]
+    periodic = [r for r in formation if r.communication == "periodic"]
+    pairs = []
+    for event in (r for r in formation if r.communication == "event"):
+        key = (tuple(event.vehicles), event.scenario_stop_time)
+        match = next((p for p in periodic if (tuple(p.vehicles), p.scenario_stop_time) == key), None)
+        pairs.append((match, event))
+    return pairs
+
+
+def chi_min(run: Run, vehicle: str) -> float | None:
+    """The least threshold [m] of the vehicle's trigger: chi_min (dynamic), chi (static), else None."""
+    where = f"{run.path / SCENARIO}: {vehicle}.agent.trigger"
+    config = validate_trigger_config(run.trigger_config(vehicle), where=where)
+    value = config.get("chi_min", config.get("chi"))
+    return float(value) if isinstance(value, int | float) else None
+
+
+def trigger_bound(run: Run, follower: str, chi_min_m: float | None = None) -> float | None:
+    """The most broadcasts a threshold of at least chi_min allows: L_i / chi_min + 1.
+
+    A trigger fires when |eta_ri(t_k) - eta_ri(t)| >= chi_i(t) >= chi_min, so between two triggers
+    the broadcast virtual reference eta_ri travels at least chi_min; L_i is the length [m] of its
+    recorded path (the follower's ref_x, ref_y, ref_z).
+    """
+    chi = chi_min_m if chi_min_m is not None else chi_min(run, follower)
+    ref = run.reference(follower)
+    if chi is None or chi <= 0 or ref is None or len(ref) < 2:
+        return None
+    steps = np.linalg.norm(np.diff(ref, axis=0), axis=1)
+    return float(np.sum(steps[np.isfinite(steps)]) / chi + 1.0)
+
+
+def table1(periodic: Run | None, event: Run) -> list[dict]:
+    """Table 1 rows: per follower, event-triggered and periodic broadcasts and the reduction.
+
+    The periodic count is the periodic run's measured broadcasts when one is given, else the event
+    run's periodic baseline N_per = T_total / T_s (summary.json).
+    """
+    rows = []
+    for f in event.followers:
+        es = event.summary.get("vehicles", {}).get(f, {})
+        n_etc = es.get("broadcasts")
+        if periodic is not None:
+            n_per = periodic.summary.get("vehicles", {}).get(f, {}).get("broadcasts")
+        else:
+            n_per = es.get("periodic_baseline")
+        reduction = (1.0 - n_etc / n_per) if n_etc is not None and n_per else None
+        rows.append(
+            {
+                "follower": f,
+                "event_triggered": n_etc,
+                "periodic": n_per,
+                "reduction": reduction,
+                "min_inter_event_s": es.get("min_inter_event_s"),
+                "mean_inter_event_s": es.get("mean_inter_event_s"),
+                "bound_chi_min": trigger_bound(event, f),
+            }
+        )
+    return rows
