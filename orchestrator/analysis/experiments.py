@@ -42,7 +42,14 @@ from agents.trajectory import make_trajectory
 from orchestrator.analysis.figures import pyplot
 from orchestrator.analysis.pool import map_in_order
 from orchestrator.analysis.rundir import load_run
-from orchestrator.analysis.study import add_jobs_argument, run_timed, write_results, write_variant
+from orchestrator.analysis.study import (
+    RESULTS_CSV,
+    RESULTS_MD,
+    add_jobs_argument,
+    run_timed,
+    write_results,
+    write_variant,
+)
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.runtime import metrics
 from orchestrator.runtime.master import _plant_paths
@@ -436,10 +443,10 @@ def main(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out)
     print(f"model mismatch, {len(rows)} cases:")
-    print((out / "results.md").read_text(encoding="utf-8"), end="")
+    print((out / RESULTS_MD).read_text(encoding="utf-8"), end="")
     stopped = [r["case"] for r in rows if not r["completed"]]
     if stopped:
         print(f"stopped early (partial results): {', '.join(stopped)}")
     print(f"wall time: {time.perf_counter() - t0:.1f} s")
-    print(f"written: {out / 'results.csv'}, {out / 'results.md'}, {out / 'mismatch.png'}")
+    print(f"written: {out / RESULTS_CSV}, {out / RESULTS_MD}, {out / 'mismatch.png'}")
     return 1 if stopped else 0

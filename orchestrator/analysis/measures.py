@@ -17,7 +17,7 @@ from agents.triggers import validate_trigger_config
 from orchestrator.analysis.rundir import Run
 from orchestrator.runtime import metrics
 from orchestrator.runtime.recorder import SCENARIO
-from orchestrator.runtime.scenario import evaluate_disturbance
+from orchestrator.runtime.scenario import ALL_VEHICLES, evaluate_disturbance
 
 # The paper's case-2 event times [s] (formation switch 100 s, link cut 120-150 s): the steady
 # formation error is judged outside 10 s windows after them and after t = 0.
@@ -90,7 +90,7 @@ def true_disturbance(run: Run, vehicle: str, channel: str) -> np.ndarray | None:
     if column is not None:
         return column
     tables = run.scenario.get("disturbances", {})
-    spec = tables.get(vehicle, {}).get(channel, tables.get("all", {}).get(channel))
+    spec = tables.get(vehicle, {}).get(channel, tables.get(ALL_VEHICLES, {}).get(channel))
     if spec is None:
         return None
     return evaluate_disturbance(spec, run.time)

@@ -18,6 +18,10 @@ import tomli_w
 from orchestrator.runtime.master import RunResult, run_scenario
 from orchestrator.runtime.scenario import Scenario, load_scenario
 
+RESULTS_CSV = "results.csv"
+RESULTS_MD = "results.md"
+EXPERIMENT_JSON = "experiment.json"
+
 
 def write_variant(path: Path, doc: dict, header: str) -> Scenario:
     """Write the resolved scenario document ``doc`` as TOML to ``path``, after the comment lines
@@ -59,11 +63,11 @@ def write_results(
     """Write into ``out``: ``results.csv`` (the header ``columns``, then one line per row: floats in
     repr, so they read back bit for bit, a missing value or None empty, lines ended by
     ``line_end``), ``results.md`` (``markdown``) and ``experiment.json`` (``info``, indented)."""
-    with (out / "results.csv").open("w", newline="", encoding="utf-8") as fh:
+    with (out / RESULTS_CSV).open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator=line_end)
         writer.writerow(columns)
         for row in rows:
             values = (row.get(c) for c in columns)
             writer.writerow(["" if v is None else repr(v) if isinstance(v, float) else v for v in values])
-    (out / "results.md").write_text(markdown, encoding="utf-8")
-    (out / "experiment.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
+    (out / RESULTS_MD).write_text(markdown, encoding="utf-8")
+    (out / EXPERIMENT_JSON).write_text(json.dumps(info, indent=2), encoding="utf-8")

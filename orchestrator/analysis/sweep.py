@@ -45,7 +45,14 @@ import numpy as np
 from orchestrator.analysis.measures import formation_error, steady_mask
 from orchestrator.analysis.pool import map_in_order
 from orchestrator.analysis.rundir import load_run
-from orchestrator.analysis.study import add_jobs_argument, run_timed, write_results, write_variant
+from orchestrator.analysis.study import (
+    RESULTS_CSV,
+    RESULTS_MD,
+    add_jobs_argument,
+    run_timed,
+    write_results,
+    write_variant,
+)
 from orchestrator.common import format_number
 from orchestrator.runtime.scenario import ROLES, ScenarioError, load_scenario
 
@@ -352,11 +359,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    print((out / "results.md").read_text(encoding="utf-8"), end="")
+    print((out / RESULTS_MD).read_text(encoding="utf-8"), end="")
     stopped = sorted({f"{r['scenario']}/{r['variant']}" for r in rows if not r["completed"]})
     if stopped:
         print(f"stopped early (partial results): {', '.join(stopped)}")
-    print(
-        f"wall time: {time.perf_counter() - t0:.1f} s; written: {out / 'results.csv'}, {out / 'results.md'}"
-    )
+    print(f"wall time: {time.perf_counter() - t0:.1f} s; written: {out / RESULTS_CSV}, {out / RESULTS_MD}")
     return 1 if stopped else 0
