@@ -2,7 +2,7 @@
 
 Dahlquist x' = -k x (closed form x0 exp(-k t)) and a BouncingBall with a state event (closed form
 between bounces), each as two FMI 1.0 archives (ME, CS), stepped by FMPy and by
-orchestrator.fmi.plant.open_fmu; once-per-process isolation and the FMU's log on a doStep error.
+orchestrator.fmi.loader.open_fmu; once-per-process isolation and the FMU's log on a doStep error.
 """
 
 from __future__ import annotations
@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.fmi.plant import FMUStepError, inspect_fmu, open_fmu
+from orchestrator.fmi.inspection import inspect_fmu
+from orchestrator.fmi.loader import open_fmu
+from orchestrator.fmi.plant import FMUStepError
 from tests.fixtures.fmi1.build import build_fmi1_fmu
 
 H = 0.1  # communication step [s]

@@ -14,7 +14,8 @@ import math
 
 import pytest
 
-from orchestrator.fmi.plant import FMUStepError, open_fmu
+from orchestrator.fmi.loader import open_fmu
+from orchestrator.fmi.plant import FMUStepError
 from tests.fixtures import plant_fixtures as _fx
 
 model_fmus = _fx.model_fmus  # pytest fixture

@@ -136,7 +136,7 @@ def test_hierarchical_names_close_matches():
 
 
 def test_mworks_map_validates(mworks_fmu):
-    from orchestrator.fmi.plant import inspect_fmu
+    from orchestrator.fmi.inspection import inspect_fmu
 
     fmu, mp = mworks_fmu
     m = load_interface_map(mp)

@@ -17,7 +17,7 @@ import pytest
 
 from agents.messages import Command
 from fmus.build import AUV5DOF_DIR
-from orchestrator.fmi.plant import open_fmu, open_plant
+from orchestrator.fmi.loader import open_fmu, open_plant
 
 pytest.importorskip("rumoca")
 from fmus.modelica_export import ModelicaExportError, export_modelica_fmu

@@ -20,17 +20,12 @@ import numpy as np
 import pytest
 
 from agents.messages import Command
+from orchestrator.fmi.cosimulation import CoSimulationPlant
+from orchestrator.fmi.inspection import inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError
-from orchestrator.fmi.plant import (
-    CoSimulationPlant,
-    FMUStepError,
-    ModelExchangePlant,
-    PlantError,
-    PlantNaNError,
-    inspect_fmu,
-    open_fmu,
-    open_plant,
-)
+from orchestrator.fmi.loader import open_fmu, open_plant
+from orchestrator.fmi.model_exchange import ModelExchangePlant
+from orchestrator.fmi.plant import FMUStepError, PlantError, PlantNaNError
 from tests.fixtures import plant_fixtures as _fx
 
 auv_fmus = _fx.auv_fmus  # pytest fixture

@@ -258,7 +258,7 @@ def test_map_validates_against_fmu(remus_fmu):
 
 def test_through_open_plant_in_radians(remus_fmu):
     """H2's adapter with this map: initial state in radians in, radians out, same dynamics."""
-    plant_mod = pytest.importorskip("orchestrator.fmi.plant")
+    plant_mod = pytest.importorskip("orchestrator.fmi.loader")
     from agents.messages import Command
 
     s0 = np.array([1.0, -2.0, 0.5, 0.06, 0.7, 1.2, 0.0, 0.0, 0.01, 0.02])

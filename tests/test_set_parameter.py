@@ -10,7 +10,8 @@ import pytest
 from agents.messages import Command
 from fmus.build import builtin_map
 from orchestrator.analysis.report import load_run
-from orchestrator.fmi.plant import PlantError, open_plant
+from orchestrator.fmi.loader import open_plant
+from orchestrator.fmi.plant import PlantError
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.scenario import load_scenario
 

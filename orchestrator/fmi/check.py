@@ -5,7 +5,7 @@ A checklist, each item PASS / FAIL / SKIP (skipped when an item it needs failed)
 1. map        the interface map is valid on its own (orchestrator.fmi.interface_map.load_interface_map)
 2. variables  every mapped variable exists in the FMU with the right causality and type
               (orchestrator.fmi.interface_map.check_against_model, the plant adapter's own check)
-3. load       the plant adapter opens the FMU through the map (orchestrator.fmi.plant.open_plant) and
+3. load       the plant adapter opens the FMU through the map (orchestrator.fmi.loader.open_plant) and
               returns a finite initial measurement
 4. open loop  a step response: constant surge thrust with a weak pitch/yaw hold (open loop the pitch
               is unstable: the Munk moment), optionally plotted to PNG; passes when it stays finite,
@@ -26,6 +26,14 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from agents.messages import MEASUREMENT_NAMES, Command, Measurement
+from agents.tracking import make_tracker
+from agents.trajectory import Line
+from orchestrator.fmi.inspection import inspect_fmu
+from orchestrator.fmi.interface_map import InterfaceMapError, check_against_model, load_interface_map
+from orchestrator.fmi.loader import open_plant
+from orchestrator.fmi.plant import PlantError
 
 log = logging.getLogger(__name__)
 
@@ -53,10 +61,6 @@ class CheckItem:
     detail: str = ""
     data: dict = field(default_factory=dict)  # numbers behind the verdict (for tests and reports)
 
-    @property
-    def passed(self) -> bool:
-        return self.status == PASS
-
 
 def check_fmu(
     fmu: Path | str,
@@ -77,8 +81,6 @@ def check_fmu(
     """
     fmu, map_path = Path(fmu), Path(map_path)
     items: list[CheckItem] = []
-    from orchestrator.fmi.interface_map import InterfaceMapError, check_against_model, load_interface_map
-
     try:
         imap = load_interface_map(map_path)
         items.append(
@@ -94,8 +96,6 @@ def check_fmu(
         return _skip_rest(items, "the interface map is invalid")
 
     try:
-        from orchestrator.fmi.plant import PlantError, inspect_fmu
-
         info = inspect_fmu(fmu)
         warnings = check_against_model(imap, info.model_description, fmu_name=fmu.name)
         detail = (
@@ -109,8 +109,6 @@ def check_fmu(
     except (InterfaceMapError, PlantError) as e:
         items.append(CheckItem("variables", FAIL, str(e)))
         return _skip_rest(items, "the map does not fit the FMU")
-
-    from orchestrator.fmi.plant import open_plant
 
     try:
         with open_plant(fmu, imap, name="check", step=step, interface=interface) as plant:
@@ -165,9 +163,6 @@ def _simulate(
     control: Callable[[int, float, tuple[float, ...]], tuple[float, float, float]],
 ) -> tuple[list[float], list[tuple[float, ...]], str | None]:
     """Step the plant with a feedback law; returns times, measurements and the error that stopped it."""
-    from agents.messages import Command
-    from orchestrator.fmi.plant import PlantError, open_plant
-
     times, states = [0.0], []
     n = round(duration / step)
     try:
@@ -227,12 +222,10 @@ def _open_loop(fmu: Path, imap, *, interface: str, step: float, duration: float,
 
 
 def _plot_step_response(path: Path, times, states, title: str, duration: float) -> None:
-    import matplotlib
+    import matplotlib  # matplotlib: only when a plot is asked for
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from agents.messages import MEASUREMENT_NAMES
+    import matplotlib.pyplot as plt  # matplotlib: only when a plot is asked for
 
     panels = (
         ("x", 1.0, "x [m]"),
@@ -266,13 +259,6 @@ def _closed_loop(
     fmu: Path, imap, *, interface: str, step: float, duration: float, tolerance: float
 ) -> CheckItem:
     name = "closed loop"
-    try:
-        from agents.tracking import make_tracker
-        from agents.trajectory import Line
-    except ImportError as e:
-        return CheckItem(name, SKIP, f"the control stack is not available: {e}")
-    from agents.messages import Measurement
-
     line = Line(velocity=LINE_VELOCITY, origin=(0.0, 0.0, 0.0))
     tracker = make_tracker({"method": METHOD}, h=step)
     initial = {**LINE_START_OFFSET, "u": LINE_START_SPEED}

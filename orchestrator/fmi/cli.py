@@ -2,20 +2,27 @@
 
 ``inspect`` prints what an FMU is: FMI version, interfaces, platforms, capability flags and its
 variables. ``simulate`` runs one plant alone through the same adapter the master uses
-(orchestrator/fmi/plant.py), inputs from a CSV in the FMI cross-check format (first column time, a
+(orchestrator/fmi/loader.py), inputs from a CSV in the FMI cross-check format (first column time, a
 header row with variable names), and writes the outputs as CSV (and a PNG plot).
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import csv
 import logging
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
+from orchestrator.fmi.inspection import FMUInfo, host_platform, inspect_fmu
+from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
+from orchestrator.fmi.loader import open_fmu, open_plant
+from orchestrator.fmi.plant import Plant, PlantError
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +63,6 @@ class InputTable:
                 c.append(v)
 
     def values(self, t: float) -> list[float]:
-        import bisect
-
         ts = self.time
         i = bisect.bisect_right(ts, t + 1e-12 * max(1.0, abs(t))) - 1  # last row at or before t
         if i < 0:
@@ -85,9 +90,12 @@ def _fmt(v: Any) -> str:
 
 def describe_fmu(path: Path) -> str:
     """The text `fmu inspect` prints (a readable report; no FMU is instantiated)."""
-    from orchestrator.fmi.plant import host_platform, inspect_fmu
-
     info = inspect_fmu(path)
+    return "\n".join([*_summary_lines(info), *_flag_lines(info), *_variable_lines(info.model_description)])
+
+
+def _summary_lines(info: FMUInfo) -> list[str]:
+    """What the FMU is: version, names, interfaces, platforms, default experiment, sizes."""
     md = info.model_description
     lines = [
         f"FMU               {info.path}",
@@ -122,10 +130,21 @@ def describe_fmu(path: Path) -> str:
     lines.append(
         f"continuous states {md.numberOfContinuousStates}, event indicators {md.numberOfEventIndicators}"
     )
+    return lines
+
+
+def _flag_lines(info: FMUInfo) -> list[str]:
+    """The capability flags, per interface."""
+    lines = []
     for iface, flags in info.flags.items():
         lines.append(f"flags ({iface.upper()})")
         for k, v in flags.items():
             lines.append(f"    {k:<40} {_fmt(v)}")
+    return lines
+
+
+def _variable_lines(md: Any) -> list[str]:
+    """The variables as a table: name, causality, variability, type, unit, start, description."""
     rows = [("name", "causality", "variability", "type", "unit", "start", "description")]
     for v in md.modelVariables:
         unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
@@ -141,19 +160,17 @@ def describe_fmu(path: Path) -> str:
             )
         )
     widths = [min(max(len(r[i]) for r in rows), 40) for i in range(len(rows[0]) - 1)]
-    lines.append(f"variables ({len(md.modelVariables)})")
+    lines = [f"variables ({len(md.modelVariables)})"]
     for n, r in enumerate(rows):
         lines.append(
             "    " + "  ".join(c.ljust(w) for c, w in zip(r[:-1], widths, strict=True)) + "  " + r[-1]
         )
         if n == 0:
             lines.append("    " + "  ".join("-" * w for w in widths) + "  " + "-" * 11)
-    return "\n".join(lines)
+    return lines
 
 
 def main_inspect(args: argparse.Namespace) -> int:
-    from orchestrator.fmi.plant import PlantError
-
     try:
         print(describe_fmu(args.fmu))
     except PlantError as e:
@@ -259,26 +276,10 @@ def simulate(
     parameters: dict[str, float] | None = None,
 ) -> tuple[list[str], list[tuple[float, ...]]]:
     """Simulate one FMU alone; returns (column names incl. "time", rows)."""
-    from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
-    from orchestrator.fmi.interface_map import load_interface_map
-    from orchestrator.fmi.plant import inspect_fmu, open_fmu, open_plant
-
     info = inspect_fmu(fmu)
-    de = info.model_description.defaultExperiment
-    t0 = float(start if start is not None else (de.startTime if de and de.startTime is not None else 0.0))
-    t1 = float(stop if stop is not None else (de.stopTime if de and de.stopTime is not None else t0 + 1.0))
-    h = float(step if step is not None else (de.stepSize if de and de.stepSize else (t1 - t0) / 500))
-    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
-        raise ValueError(f"--start {t0} / --stop {t1}: stop must be after start")
+    t0, t1, h = _experiment(info, start, stop, step)
     table = InputTable(input_csv) if input_csv else None
-    n_steps = max(1, round((t1 - t0) / h))
-    if abs(n_steps * h - (t1 - t0)) > 1e-9 * max(1.0, abs(t1)):
-        log.warning(
-            "stop - start = %g s is not a multiple of the step %g s: stopping at %g s",
-            t1 - t0,
-            h,
-            t0 + n_steps * h,
-        )
+    n_steps = _step_count(t0, t1, h)
     common = dict(
         step=h,
         interface=interface,
@@ -288,45 +289,9 @@ def simulate(
         relative_tolerance=rtol,
     )
     if map_path is not None:
-        imap = load_interface_map(map_path)
-        plant = open_plant(fmu, imap, name=fmu.stem, **common)
-        canon = list(COMMAND_NAMES) + list(DISTURBANCE_NAMES)
-        by_var = {b.variable: b.canonical for b in (*imap.command, *imap.disturbance.values())}
-        cols: list[int | None] = []
-        if table is not None:
-            for n in table.names:
-                c = n if n in canon else by_var.get(n)
-                if c is None:
-                    raise ValueError(
-                        f"{input_csv}: column {n!r} is neither a canonical input {canon} nor a "
-                        f"mapped FMU input {sorted(by_var)}"
-                    )
-                cols.append(canon.index(c))
-
-        def drive(t: float) -> None:
-            u = [0.0] * 8
-            if table is not None:
-                for j, v in zip(cols, table.values(t), strict=True):
-                    u[j] = v
-            plant.step(t, h, Command(*u[:3]), u[3:])
+        plant, drive = _open_mapped(fmu, map_path, table, input_csv, h, common)
     else:
-        inputs = None
-        if table is not None:
-            md_inputs = {v.name for v in info.model_description.modelVariables if v.causality == "input"}
-            bad = [n for n in table.names if n not in md_inputs]
-            if bad:
-                raise ValueError(
-                    f"{input_csv}: column(s) {bad} are not inputs of {fmu.name}; valid: {sorted(md_inputs)}"
-                )
-            inputs = list(table.names)
-            unset = sorted(md_inputs - set(inputs))
-            if unset:
-                log.warning("inputs not in %s keep their start values: %s", input_csv, ", ".join(unset))
-        plant = open_fmu(fmu, name=fmu.stem, inputs=inputs if inputs is not None else [], **common)
-
-        def drive(t: float) -> None:
-            plant.advance(t, h, table.values(t) if table is not None else [])
-
+        plant, drive = _open_raw(fmu, info, table, input_csv, h, common)
     names = ["time", *plant.output_names]
     rows = [(plant.time, *plant.measure())]
     try:
@@ -338,6 +303,98 @@ def simulate(
     return names, rows
 
 
+def _experiment(
+    info: FMUInfo, start: float | None, stop: float | None, step: float | None
+) -> tuple[float, float, float]:
+    """(start, stop, step) [s]: as given, else the FMU's DefaultExperiment, else 0, start + 1, 1/500."""
+    de = info.model_description.defaultExperiment
+    t0 = float(start if start is not None else (de.startTime if de and de.startTime is not None else 0.0))
+    t1 = float(stop if stop is not None else (de.stopTime if de and de.stopTime is not None else t0 + 1.0))
+    h = float(step if step is not None else (de.stepSize if de and de.stepSize else (t1 - t0) / 500))
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+        raise ValueError(f"--start {t0} / --stop {t1}: stop must be after start")
+    return t0, t1, h
+
+
+def _step_count(t0: float, t1: float, h: float) -> int:
+    """The number of steps h from t0 to t1 (a warning when t1 - t0 is not a multiple of h)."""
+    n_steps = max(1, round((t1 - t0) / h))
+    if abs(n_steps * h - (t1 - t0)) > 1e-9 * max(1.0, abs(t1)):
+        log.warning(
+            "stop - start = %g s is not a multiple of the step %g s: stopping at %g s",
+            t1 - t0,
+            h,
+            t0 + n_steps * h,
+        )
+    return n_steps
+
+
+Drive = Callable[[float], None]  # drive(t): one step of the plant from t, the inputs at t held
+
+
+def _open_mapped(
+    fmu: Path,
+    map_path: Path,
+    table: InputTable | None,
+    input_csv: Path | None,
+    h: float,
+    common: dict[str, Any],
+) -> tuple[Plant, Drive]:
+    """The plant through its interface map; input columns are canonical inputs or mapped FMU inputs."""
+    imap = load_interface_map(map_path)
+    plant = open_plant(fmu, imap, name=fmu.stem, **common)
+    canon = list(COMMAND_NAMES) + list(DISTURBANCE_NAMES)
+    by_var = {b.variable: b.canonical for b in (*imap.command, *imap.disturbance.values())}
+    cols: list[int | None] = []
+    if table is not None:
+        for n in table.names:
+            c = n if n in canon else by_var.get(n)
+            if c is None:
+                raise ValueError(
+                    f"{input_csv}: column {n!r} is neither a canonical input {canon} nor a "
+                    f"mapped FMU input {sorted(by_var)}"
+                )
+            cols.append(canon.index(c))
+
+    def drive(t: float) -> None:
+        u = [0.0] * 8
+        if table is not None:
+            for j, v in zip(cols, table.values(t), strict=True):
+                u[j] = v
+        plant.step(t, h, Command(*u[:3]), u[3:])
+
+    return plant, drive
+
+
+def _open_raw(
+    fmu: Path,
+    info: FMUInfo,
+    table: InputTable | None,
+    input_csv: Path | None,
+    h: float,
+    common: dict[str, Any],
+) -> tuple[Plant, Drive]:
+    """The FMU without a map: input columns are FMU input variables; the others keep their starts."""
+    inputs = None
+    if table is not None:
+        md_inputs = {v.name for v in info.model_description.modelVariables if v.causality == "input"}
+        bad = [n for n in table.names if n not in md_inputs]
+        if bad:
+            raise ValueError(
+                f"{input_csv}: column(s) {bad} are not inputs of {fmu.name}; valid: {sorted(md_inputs)}"
+            )
+        inputs = list(table.names)
+        unset = sorted(md_inputs - set(inputs))
+        if unset:
+            log.warning("inputs not in %s keep their start values: %s", input_csv, ", ".join(unset))
+    plant = open_fmu(fmu, name=fmu.stem, inputs=inputs if inputs is not None else [], **common)
+
+    def drive(t: float) -> None:
+        plant.advance(t, h, table.values(t) if table is not None else [])
+
+    return plant, drive
+
+
 def write_csv(path: Path, names: Sequence[str], rows: Sequence[Sequence[float]]) -> None:
     with Path(path).open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
@@ -347,10 +404,10 @@ def write_csv(path: Path, names: Sequence[str], rows: Sequence[Sequence[float]])
 
 
 def plot_outputs(path: Path, names: Sequence[str], rows: Sequence[Sequence[float]], title: str = "") -> None:
-    import matplotlib
+    import matplotlib  # matplotlib: only when a plot is asked for
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when a plot is asked for
 
     series = names[1:]
     n = max(1, len(series))
@@ -370,9 +427,6 @@ def plot_outputs(path: Path, names: Sequence[str], rows: Sequence[Sequence[float
 
 
 def main_simulate(args: argparse.Namespace) -> int:
-    from orchestrator.fmi.interface_map import InterfaceMapError
-    from orchestrator.fmi.plant import PlantError
-
     try:
         names, rows = simulate(
             args.fmu,

@@ -1,4 +1,4 @@
-"""Interface maps: canonical vehicle names <-> one FMU's variables (design §4).
+"""Interface maps: canonical vehicle names <-> one FMU's variables.
 
 An interface map is a small TOML file per FMU (format: docs/plants.md)::
 

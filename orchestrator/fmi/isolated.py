@@ -1,9 +1,10 @@
-"""Process isolation for plant FMUs that may be instantiated only once per process (design §9, §10).
+"""Process isolation for plant FMUs that may be instantiated only once per process.
 
 An FMU that declares ``canBeInstantiatedOnlyOncePerProcess=true`` (MWORKS Sysplorer's ME FMUs and
 FMI 1.0 CS FMUs do) gets its own worker process: :class:`IsolatedPlant` has the Plant API and
-forwards each call over a pipe to :func:`serve`, which hosts an ordinary in-process plant. A
-worker is spawned (not forked), so it never inherits the parent's threads or sessions.
+forwards each call over a pipe to :func:`serve`, which hosts an ordinary in-process plant
+(:func:`~orchestrator.fmi.in_process.open_in_process`). A worker is spawned (not forked), so it
+never inherits the parent's threads or sessions.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import Command
+from orchestrator.fmi.in_process import open_in_process
+from orchestrator.fmi.inspection import inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMap
 from orchestrator.fmi.plant import FMUStepError, Plant, PlantError, PlantNaNError
 
@@ -29,10 +32,8 @@ _ERRORS = {"PlantError": PlantError, "FMUStepError": FMUStepError, "PlantNaNErro
 
 def serve(conn: Any, fmu: str, imap: InterfaceMap | None, kwargs: dict) -> None:
     """Worker process: open the plant, then answer step / advance / set_parameter / close requests."""
-    from orchestrator.fmi.plant import _open, inspect_fmu
-
     try:
-        plant = _open(inspect_fmu(Path(fmu)), imap=imap, isolate=False, **kwargs)
+        plant = open_in_process(inspect_fmu(Path(fmu)), imap, **kwargs)
     except BaseException as e:  # report every failure to the parent, then exit
         conn.send(("err", type(e).__name__, str(e) or traceback.format_exc()))
         conn.close()

@@ -81,7 +81,7 @@ def _plant_paths(scenario: Scenario, name: str) -> tuple[Path, Any]:
 
 
 def _open_plants(scenario: Scenario) -> dict[str, Any]:
-    from orchestrator.fmi.plant import open_plant
+    from orchestrator.fmi.loader import open_plant
 
     plants: dict[str, Any] = {}
     try:
@@ -153,7 +153,8 @@ def open_disturbance_fmus(scenario: Scenario) -> DisturbanceSources:
     """Open every disturbance FMU of the scenario at t = 0 and check it: the FMU exists (a builtin is
     built on demand), each named variable exists and is an output. Raises ScenarioError naming the
     file, the key, the bad value and the valid outputs (close matches first)."""
-    from orchestrator.fmi.plant import inspect_fmu, open_fmu
+    from orchestrator.fmi.inspection import inspect_fmu
+    from orchestrator.fmi.loader import open_fmu
     from orchestrator.runtime.scenario import ScenarioError
 
     fmus: dict[str, Any] = {}

@@ -1,0 +1,114 @@
+"""The Co-Simulation adapter: set the inputs, ``doStep(t, h)``, read the outputs.
+
+The step calls the library's fmiDoStep / fmi2DoStep / fmi3DoStep through a function built once
+at initialisation with its arguments prebuilt; an FMU that cannot handle a variable
+communication step is held to the step it was opened with.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Sequence
+from typing import Any
+
+from orchestrator.fmi.fmu_plant import FMUPlant, bare_function
+from orchestrator.fmi.plant import PlantError
+
+
+def _do_step_function(fn: Any, component: Any, flag: Any) -> Any:
+    """``do_step(t, h) -> status``: ``fn(component, t, h, flag)`` (fmiDoStep / fmi2DoStep) with the
+    arguments prebuilt in their declared types and the pointer without argtypes (``bare_function``):
+    the same C call at about 60 % of the cost of a call converting its arguments."""
+    types = fn.argtypes
+    bare = bare_function(fn)
+    comp, t_arg, h_arg, flag_arg = types[0](component), types[1](), types[2](), types[3](flag)
+
+    def do_step(t: float, h: float) -> int:
+        t_arg.value = t  # the double t, as the declared c_double argument would convert it
+        h_arg.value = h
+        return bare(comp, t_arg, h_arg, flag_arg)
+
+    return do_step
+
+
+class CoSimulationPlant(FMUPlant):
+    """A Co-Simulation FMU: set inputs, doStep(t, h), read outputs."""
+
+    def _initialise(self, start_values: dict[str, float]) -> None:
+        fmu = self._fmu
+        before, during = self._split_start_values(start_values)
+        try:
+            if self.version == "1":
+                self._set_values(start_values)
+                self._apply_inputs([0.0] * len(self._in_bindings))
+                fmu.initialize(tStart=self.start_time)
+                # FMPy 0.3.32 declares fmi1DoStep's result as fmi1String (char*), not fmi1Status: OK
+                # comes back as None, Error as a bad pointer. A fresh pointer with the FMI 1.0 signature:
+                raw = fmu.dll[f"{self.md.coSimulation.modelIdentifier}_fmiDoStep"]
+                raw.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_char]
+                raw.restype = ctypes.c_int
+                self._do_step = _do_step_function(raw, fmu.component, b"\x01")  # (t, h), newStep = 1
+            elif self.version == "2":
+                self._set_values(before)
+                fmu.setupExperiment(startTime=self.start_time)
+                fmu.enterInitializationMode()
+                self._set_values(during)
+                self._apply_inputs([0.0] * len(self._in_bindings))
+                fmu.exitInitializationMode()
+                # (t, h), noSetFMUStatePriorToCurrentPoint = 1
+                self._do_step = _do_step_function(fmu._functions["fmi2DoStep"], fmu.component, 1)
+            else:
+                self._set_values(before)
+                fmu.enterInitializationMode(startTime=self.start_time)
+                self._set_values(during)
+                self._apply_inputs([0.0] * len(self._in_bindings))
+                fmu.exitInitializationMode()
+                self._fmi3_flags = [ctypes.c_bool() for _ in range(3)] + [ctypes.c_double()]
+                ev, term, early, last = (ctypes.byref(x) for x in self._fmi3_flags)
+                do_step3 = fmu._functions["fmi3DoStep"]
+                comp = fmu.component
+                self._do_step = lambda t, h: do_step3(comp, t, h, True, ev, term, early, last)
+        except PlantError:
+            raise
+        except Exception as e:
+            raise self._error("initialisation failed", e) from e
+        flags = self.info.flags.get("cs", {})
+        self._fixed_h = None if flags.get("canHandleVariableCommunicationStepSize", True) else self.h
+
+    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
+        if (
+            self._fixed_h is not None
+            and h != self._fixed_h
+            and abs(h - self._fixed_h) > 1e-12 * self._fixed_h
+        ):
+            raise PlantError(
+                f"plant {self.name!r}: step h = {h:g} s differs from the opened step {self._fixed_h:g} s, "
+                f"but the FMU declares canHandleVariableCommunicationStepSize=false"
+            )
+        self._apply_inputs(inputs)
+        # the library's fmiXDoStep, called directly (hot path)
+        status = self._do_step(t, h)
+        if status > 1:
+            self.time = t
+            if status == 2 and self._terminated():
+                raise self._error(
+                    f"the FMU ended the simulation in doStep(t={t:.6g}, h={h:g}) (status "
+                    f"Discard, terminated = true)",
+                    cls=PlantError,
+                )
+            label = {2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}.get(status, str(status))
+            self._note_status(status)
+            raise self._error(f"doStep(t={t:.6g}, h={h:g}) returned status {status} ({label})")
+        if self.version == "3" and self._fmi3_flags[1].value:
+            raise self._error("the FMU requested termination (terminateSimulation) in doStep", cls=PlantError)
+        self.time = t + h
+        self._read_measurement()
+
+    def _terminated(self) -> bool:
+        """After a Discard: did the FMU ask to terminate (FMI 1/2 getBooleanStatus(terminated))?"""
+        try:
+            if self.version == "3":
+                return bool(self._fmi3_flags[1].value)
+            return bool(self._fmu.getBooleanStatus(3))  # fmi1/2 StatusKind Terminated = 3
+        except Exception:
+            return False
