@@ -14,10 +14,11 @@ message on.
 The export therefore is: rumoca compiles the ``.mo`` (parse, flatten, causalize) and generates the
 equations in C; this module writes the variable table (config.h), the glue that hands the FMI
 plumbing's variables to rumoca's function (model.c) and the modelDescription templates from
-rumoca's variable list (names, start values, units, descriptions, causality); ``fmus.build``
-(engineer H1's builder and plumbing ``fmus/common``) compiles them into the FMU with its
-``sources/``. Built FMUs are cached like the built-in plants: ``<out_dir>/<Model>-rumoca-fmi<N>.fmu``
-with a stamp of the ``.mo`` text, the model name, the rumoca version and the build scripts.
+rumoca's variable list (names, start values, units, descriptions, causality); ``fmus.builder``
+compiles them, with the FMI plumbing of ``fmus/common``, into the FMU with its ``sources/``
+(:func:`build_modelica_fmu`). Built FMUs are cached like the built-in plants:
+``<out_dir>/<Model>-rumoca-fmi<N>.fmu`` with a stamp of the ``.mo`` text, the model name, the
+rumoca version and the build scripts.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from fmus.build import COMMON_DIR, BuildError, BuiltinPlant, build_fmu, default_out_dir, ensure_plant
+from fmus.builder import COMMON_DIR, BuildError, BuiltinPlant, build_fmu, default_out_dir, ensure_plant
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ class RumocaModel:
 
 def _rumoca():
     try:
-        import rumoca
+        import rumoca  # rumoca: the Modelica compiler, loaded only when a model is exported
     except ImportError as e:  # pragma: no cover - rumoca is a test dependency
         raise ModelicaExportError("exporting Modelica needs the rumoca package (pip install rumoca)") from e
     return rumoca
@@ -209,7 +210,7 @@ def generate(mo_file: Path, model_name: str) -> RumocaModel:
 
 
 # ------------------------------------------------------------------------------------------------
-# the model directory for fmus.build: config.h, model.c, FMI2.xml, FMI3.xml + rumoca's C
+# the model directory for fmus.builder: config.h, model.c, FMI2.xml, FMI3.xml + rumoca's C
 
 
 def _value_references(m: RumocaModel) -> dict[str, int]:
@@ -510,7 +511,7 @@ def _fmi3_xml(m: RumocaModel, version: str) -> str:
 
 
 def write_model_dir(m: RumocaModel, model_dir: Path) -> Path:
-    """Write the fmus.build model directory of ``m`` (config.h, model.c, FMI2.xml, FMI3.xml, rumoca's C)."""
+    """Write the fmus.builder model directory of ``m`` (config.h, model.c, FMI2.xml, FMI3.xml, rumoca's C)."""
     if not m.states:
         raise ModelicaExportError(f"{m.name} has no continuous state; the exporter needs at least one")
     model_dir = Path(model_dir)
@@ -525,6 +526,17 @@ def write_model_dir(m: RumocaModel, model_dir: Path) -> Path:
     return model_dir
 
 
+def build_modelica_fmu(
+    mo_file: Path, model_name: str, fmi_version: int, out_dir: Path, filename: str
+) -> Path:
+    """Export ``model_name`` of ``mo_file`` with rumoca and compile it into ``<out_dir>/<filename>``
+    (FMI ``fmi_version`` = 2 or 3, ME + CS, with sources/), always; returns the .fmu path."""
+    model = generate(mo_file, model_name)
+    with tempfile.TemporaryDirectory(prefix="auv-cosim-rumoca-") as tmp:
+        model_dir = write_model_dir(model, Path(tmp) / model.identifier)
+        return build_fmu(model_dir, fmi_version, Path(out_dir), filename=filename)
+
+
 def _digest(mo_file: Path, model_name: str, fmi_version: int) -> str:
     h = hashlib.sha256()
     for part in (model_name, str(fmi_version), rumoca_version()):
@@ -532,7 +544,7 @@ def _digest(mo_file: Path, model_name: str, fmi_version: int) -> str:
     for path in (
         Path(mo_file),
         Path(__file__).resolve(),
-        Path(__file__).with_name("build.py"),
+        Path(__file__).with_name("builder.py"),
         *sorted(COMMON_DIR.rglob("*.[ch]")),
     ):
         h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
@@ -545,10 +557,10 @@ def export_modelica_fmu(
     """The FMU (FMI ``fmi_version`` = 2 or 3, ME + CS, with sources/) of ``model_name`` in ``mo_file``.
 
     Exported with rumoca and compiled with the machine's C compiler into ``out_dir`` (default: the
-    per-user FMU cache of fmus.build) as ``<Model>-rumoca-fmi<N>.fmu``; rebuilt only when the
+    per-user FMU cache of fmus.builder) as ``<Model>-rumoca-fmi<N>.fmu``; rebuilt only when the
     ``.mo`` text, the model name, rumoca or the build scripts changed. Raises
     :class:`ModelicaExportError` when rumoca cannot export the model (its message says why) and
-    :class:`fmus.build.BuildError` when compiling fails.
+    :class:`fmus.builder.BuildError` when compiling fails.
     """
     if fmi_version not in (2, 3):
         raise ModelicaExportError(f"fmi_version = {fmi_version!r} is not supported (valid: 2, 3)")
@@ -558,10 +570,7 @@ def export_modelica_fmu(
     filename = f"{_c_identifier(model_name)}-rumoca-fmi{fmi_version}.fmu"
 
     def build(target_dir: Path) -> Path:
-        model = generate(mo_file, model_name)
-        with tempfile.TemporaryDirectory(prefix="auv-cosim-rumoca-") as tmp:
-            model_dir = write_model_dir(model, Path(tmp) / model.identifier)
-            fmu = build_fmu(model_dir, fmi_version, target_dir, filename=filename)
+        fmu = build_modelica_fmu(mo_file, model_name, fmi_version, target_dir, filename)
         log.info("exported %s from %s with rumoca %s: %s", model_name, mo_file.name, rumoca_version(), fmu)
         return fmu
 

@@ -12,7 +12,8 @@ from xml.etree import ElementTree
 
 import pytest
 
-from fmus import build
+from fmus import build, builder
+from orchestrator.fmi import compile as fmi_compile
 
 
 def test_validate_fmu_finds_zero_problems(auv_fmu) -> None:
@@ -51,7 +52,7 @@ def test_sources_recompile_into_a_working_binary(auv_fmu2, auv_fmu3, tmp_path: P
     """Another tool can rebuild the binary from sources/ alone (the listing in the archive)."""
     from fmpy.model_description import read_build_description
 
-    cc = build.find_compiler()
+    cc = fmi_compile.find_compiler()
     for path, version in ((auv_fmu2, "2.0"), (auv_fmu3, "3.0")):
         root = tmp_path / path.stem
         zipfile.ZipFile(path).extractall(root)
@@ -76,42 +77,42 @@ def test_sources_recompile_into_a_working_binary(auv_fmu2, auv_fmu3, tmp_path: P
 
 
 def test_build_is_reproducible(tmp_path: Path) -> None:
-    a = build.build_fmu(build.AUV5DOF_DIR, 2, tmp_path / "a")
-    b = build.build_fmu(build.AUV5DOF_DIR, 2, tmp_path / "b")
+    a = builder.build_fmu(build.AUV5DOF_DIR, 2, tmp_path / "a")
+    b = builder.build_fmu(build.AUV5DOF_DIR, 2, tmp_path / "b")
     assert hashlib.sha256(a.read_bytes()).digest() == hashlib.sha256(b.read_bytes()).digest()
 
 
-def _copied_plant(tmp_path: Path, fmi_version: int = 2) -> tuple[Path, build.BuiltinPlant]:
+def _copied_plant(tmp_path: Path, fmi_version: int = 2) -> tuple[Path, builder.BuiltinPlant]:
     model_dir = tmp_path / "auv5dof"
     shutil.copytree(build.AUV5DOF_DIR, model_dir, ignore=shutil.ignore_patterns("modelica"))
-    return model_dir, build.c_plant(model_dir, fmi_version, model_dir / "auv5dof.map.toml")
+    return model_dir, builder.c_plant(model_dir, fmi_version, model_dir / "auv5dof.map.toml")
 
 
 def test_ensure_rebuilds_only_when_a_source_changes(tmp_path: Path) -> None:
     model_dir, plant = _copied_plant(tmp_path)
     out = tmp_path / "out"
-    fmu = build.ensure_plant(plant, out)
+    fmu = builder.ensure_plant(plant, out)
     stamp = fmu.with_name(fmu.name + ".stamp").read_text()
     first = fmu.stat().st_mtime_ns
 
-    assert build.ensure_plant(plant, out) == fmu
+    assert builder.ensure_plant(plant, out) == fmu
     assert fmu.stat().st_mtime_ns == first  # up to date: not rebuilt
 
     with open(model_dir / "model.c", "a") as f:
         f.write("\n/* a change */\n")
-    assert not build.is_up_to_date(plant, out)
-    assert build.ensure_plant(plant, out) == fmu
+    assert not builder.is_up_to_date(plant, out)
+    assert builder.ensure_plant(plant, out) == fmu
     assert fmu.with_name(fmu.name + ".stamp").read_text() != stamp
     assert b"/* a change */" in zipfile.ZipFile(fmu).read("sources/model.c")
 
     fmu.unlink()  # missing: rebuilt
-    assert build.ensure_plant(plant, out).is_file()
+    assert builder.ensure_plant(plant, out).is_file()
 
 
 def test_ensure_built_by_name(tmp_path: Path) -> None:
     path = build.ensure_built("auv5dof-fmi3", tmp_path)
     assert path == tmp_path / "auv5dof-fmi3.fmu" and path.is_file()
-    assert build.is_up_to_date(build.BUILTIN_PLANTS["auv5dof-fmi3"], tmp_path)
+    assert builder.is_up_to_date(build.BUILTIN_PLANTS["auv5dof-fmi3"], tmp_path)
     assert build.builtin_map("auv5dof-fmi3").is_file()
     with pytest.raises(KeyError, match="auv5dof-fmi2"):
         build.ensure_built("no-such-plant", tmp_path)
@@ -121,30 +122,30 @@ def test_compile_error_shows_the_compiler_output(tmp_path: Path) -> None:
     model_dir, _ = _copied_plant(tmp_path)
     with open(model_dir / "model.c", "a") as f:
         f.write("\nthis is not C;\n")
-    with pytest.raises(build.BuildError, match=r"(?s)compiling AUV5DOF\.so failed.*model\.c.*error"):
-        build.build_fmu(model_dir, 3, tmp_path / "out")
+    with pytest.raises(builder.BuildError, match=r"(?s)compiling AUV5DOF\.so failed.*model\.c.*error"):
+        builder.build_fmu(model_dir, 3, tmp_path / "out")
 
 
 def test_missing_compiler_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CC", "no-such-compiler-anywhere")
-    with pytest.raises(build.CompilerNotFoundError, match=r"no-such-compiler-anywhere.*set CC"):
-        build.find_compiler()
+    with pytest.raises(fmi_compile.CompilerNotFoundError, match=r"no-such-compiler-anywhere.*set CC"):
+        fmi_compile.find_compiler()
 
 
 def test_bad_model_directory_is_named(tmp_path: Path) -> None:
-    with pytest.raises(build.BuildError, match=f"{tmp_path}.*model.c is missing"):
-        build.build_fmu(tmp_path, 2, tmp_path / "out")
-    with pytest.raises(build.BuildError, match="fmi_version = 4"):
-        build.build_fmu(build.AUV5DOF_DIR, 4, tmp_path / "out")
+    with pytest.raises(builder.BuildError, match=f"{tmp_path}.*model.c is missing"):
+        builder.build_fmu(tmp_path, 2, tmp_path / "out")
+    with pytest.raises(builder.BuildError, match="fmi_version = 4"):
+        builder.build_fmu(build.AUV5DOF_DIR, 4, tmp_path / "out")
 
 
 def test_default_out_dir_is_a_user_cache(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    monkeypatch.setenv(build.ENV_FMU_DIR, str(tmp_path / "mine"))
-    assert build.default_out_dir() == tmp_path / "mine"
-    monkeypatch.delenv(build.ENV_FMU_DIR)
+    monkeypatch.setenv(builder.ENV_FMU_DIR, str(tmp_path / "mine"))
+    assert builder.default_out_dir() == tmp_path / "mine"
+    monkeypatch.delenv(builder.ENV_FMU_DIR)
     monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
-    assert build.default_out_dir() == Path.home() / ".cache" / "auv-cosim" / "fmus"
-    assert not build.default_out_dir().is_relative_to(build.FMUS_DIR.parent)
+    assert builder.default_out_dir() == Path.home() / ".cache" / "auv-cosim" / "fmus"
+    assert not builder.default_out_dir().is_relative_to(builder.FMUS_DIR.parent)
 
 
 def test_cli_build_fmus_prints_the_paths(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -2,8 +2,8 @@
 
 ``build_remus100(out_dir)`` runs pythonfmu's builder (the same one as ``pythonfmu build -f
 remus100.py``), then completes its modelDescription.xml, which pythonfmu 0.7.0 leaves without
-``ModelStructure/InitialUnknowns`` (FMPy's validate_fmu reports it; FMI 2.0 §2.2.8 requires the
-outputs whose ``initial`` is calculated to be listed there), declares the units (pythonfmu has no
+``ModelStructure/InitialUnknowns`` (FMPy's validate_fmu reports it; the FMI 2.0 standard requires
+the outputs whose ``initial`` is calculated to be listed there), declares the units (pythonfmu has no
 unit attribute: the model ends each description with "[unit]"), and makes the archive reproducible: the
 guid is derived from the model source (uuid5 of its SHA-256) and the generation date is dropped, so
 a rebuild from the same source gives the same modelDescription and the cache can tell a stale FMU.
@@ -89,7 +89,7 @@ def build_remus100(out_dir: Path, *, force: bool = False) -> Path:
     if not force and target.exists() and fmu_guid(target) == guid:
         logger.debug("%s is up to date (guid %s)", target, guid)
         return target
-    from pythonfmu import FmuBuilder
+    from pythonfmu import FmuBuilder  # pythonfmu: loaded only when the FMU is (re)built
 
     logger.info("building %s from %s with pythonfmu", target, SOURCE.name)
     with tempfile.TemporaryDirectory(prefix="remus100_build_") as tmp:

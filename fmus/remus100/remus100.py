@@ -1,4 +1,4 @@
-"""A REMUS-100-class AUV in the 5-DOF structure of the paper's Eq. 11 (design §5), as a pythonfmu slave.
+"""A REMUS-100-class AUV in the 5-DOF structure of the paper's Eq. 11, as a pythonfmu slave.
 
 This is the second plant of auv-cosim, packaged by a different route from the C reference FMU:
 pythonfmu wraps this Python class as an FMI 2.0 Co-Simulation FMU. The variable names are
