@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.runtime.scenario import ScenarioError, check_expression, evaluate_disturbance, load_scenario
+from orchestrator.runtime.expressions import check_expression, evaluate_disturbance
+from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -328,7 +328,7 @@ def formation_offsets(run: Run, follower: str) -> np.ndarray | None:
 
 def true_disturbance(run: Run, vehicle: str, channel: str) -> np.ndarray | None:
     """The applied disturbance tau_dj [N or N m] of a vehicle: the recorded column, else the
-    scenario's expression evaluated at the recorded times (orchestrator.runtime.scenario)."""
+    scenario's expression evaluated at the recorded times (orchestrator.runtime.expressions)."""
     column = run.series(vehicle, channel)
     if column is not None:
         return column
@@ -336,7 +336,7 @@ def true_disturbance(run: Run, vehicle: str, channel: str) -> np.ndarray | None:
     spec = tables.get(vehicle, {}).get(channel, tables.get("all", {}).get(channel))
     if spec is None:
         return None
-    from orchestrator.runtime.scenario import evaluate_disturbance
+    from orchestrator.runtime.expressions import evaluate_disturbance
 
     return evaluate_disturbance(spec, run.time)
 

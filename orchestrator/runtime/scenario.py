@@ -9,30 +9,31 @@ each line names the file, the dotted key, the bad value and what would be valid.
 
 from __future__ import annotations
 
-import ast
 import copy
 import dataclasses
 import math
-import operator
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
+from agents.agent import validate_agent_config
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES
-from orchestrator.common import close_matches, did_you_mean
+from fmus.build import builtin_map
+from orchestrator.runtime.checker import Checker
+from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
+from orchestrator.runtime.expressions import evaluate_disturbance
+from orchestrator.runtime.fmu_ref import INTERFACES, check_fmu_ref, fmu_file
 from orchestrator.runtime.network import BUSY_POLICIES, NETWORK_MODELS, AcousticParams
 
 ROLES = ("leader", "follower")
-INTERFACES = ("auto", "cs", "me")
 POLICIES = ("stop", "continue")
 EVENT_KINDS = ("link_down", "link_up", "formation", "kill_agent", "set_parameter")
 PARAMETER_TARGETS = ("plant", "agent")
-ALL_VEHICLES = "all"  # [disturbances.all] applies to every vehicle (a vehicle may not be named so)
-DISTURBANCE_FMU_KEYS = ("fmu", "outputs", "scale", "parameters", "interface")  # an FMU source's keys
 
 TOP_KEYS = (
     "simulation",
@@ -56,32 +57,6 @@ EVENT_KEYS = {
 }
 # keys of each agent config that the orchestrator fills in (a scenario may not set them)
 ORCHESTRATOR_AGENT_KEYS = ("name", "role", "step", "neighbours", "leader_weight", "offsets")
-
-# Disturbance expressions: functions and names allowed (vectorised over the time grid).
-EXPR_FUNCTIONS: dict[str, Any] = {
-    "sin": np.sin,
-    "cos": np.cos,
-    "exp": np.exp,
-    "sqrt": np.sqrt,
-    "abs": np.abs,
-    "where": np.where,
-}
-EXPR_NAMES = ("t", "pi")
-_EXPR_BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
-_EXPR_CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">="}
-_EXPR_OPERATORS = {
-    ast.Add: operator.add,
-    ast.Sub: operator.sub,
-    ast.Mult: operator.mul,
-    ast.Div: operator.truediv,
-    ast.Pow: operator.pow,
-    ast.USub: operator.neg,
-    ast.UAdd: operator.pos,
-    ast.Lt: operator.lt,
-    ast.LtE: operator.le,
-    ast.Gt: operator.gt,
-    ast.GtE: operator.ge,
-}
 
 
 ACOUSTIC_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(AcousticParams))
@@ -130,6 +105,14 @@ class Vehicle:
     def builtin(self) -> bool:
         return self.fmu is None
 
+    def plant_files(self) -> tuple[Path, Path | None]:
+        """The plant's FMU file and interface map: a builtin is built on demand and brings its own
+        map unless the scenario names one."""
+        fmu = fmu_file(self.plant, self.fmu)
+        if self.builtin and self.map is None:
+            return fmu, builtin_map(self.plant)
+        return fmu, self.map
+
 
 @dataclass(frozen=True)
 class Link:
@@ -153,39 +136,6 @@ class Event:
     kind: str
     data: dict  # the event's own keys (between / offsets / vehicle / target, name, value)
     index: int  # position in the scenario's [[events]] list
-
-
-@dataclass(frozen=True)
-class DisturbanceFMU:
-    """A disturbance FMU source: ``[disturbances.<where>]`` with ``fmu`` and ``outputs``.
-
-    One instance per table: ``[disturbances.all]`` is one FMU shared by every vehicle (the same
-    ocean), ``[disturbances.<vehicle>]`` that vehicle's own. It is stepped in the master's lock-step;
-    the value applied over [t_k, t_k + h) is ``scale * output`` read at t_k (zero-order hold).
-    """
-
-    where: str  # "all" or a vehicle name
-    fmu: str  # builtin name or the path as written
-    path: Path | None  # resolved FMU path (None for a builtin: built on demand)
-    outputs: dict[str, str]  # canonical disturbance channel -> FMU output variable
-    scale: dict[str, float]  # channel -> factor (1.0 when not given)
-    parameters: dict[str, float]  # FMU variable -> start value
-    interface: str = "auto"  # "auto" | "cs" | "me"
-
-    @property
-    def builtin(self) -> bool:
-        return self.path is None
-
-    def to_dict(self) -> dict:
-        d: dict[str, Any] = {
-            "fmu": self.fmu if self.path is None else str(self.path),
-            "outputs": dict(self.outputs),
-            "scale": dict(self.scale),
-            "interface": self.interface,
-        }
-        if self.parameters:
-            d["parameters"] = dict(self.parameters)
-        return d
 
 
 @dataclass(frozen=True)
@@ -277,7 +227,7 @@ class Scenario:
             d["agent"] = copy.deepcopy(v.agent_user)
             vehicles.append(d)
         network: dict[str, Any] = {"delay_steps": self.delay_steps, "loss": self.loss}
-        if self.acoustic is not None:  # only then, so an ideal scenario resolves as before
+        if self.acoustic is not None:  # only then: an ideal scenario resolves without a model key
             network["model"] = "acoustic"
             network["acoustic"] = {
                 f.name: getattr(self.acoustic, f.name) for f in dataclasses.fields(self.acoustic)
@@ -309,8 +259,6 @@ class Scenario:
         return out
 
     def resolved_toml(self) -> str:
-        import tomli_w
-
         return (
             f"# resolved from {self.path.name}: the scenario's defaults filled in, the seed actually used,\n"
             "# paths absolute, each vehicle's agent table merged ([agent], [agent.<role>], its own)\n"
@@ -318,226 +266,43 @@ class Scenario:
         )
 
 
-# --------------------------------------------------------------------------------------------
-# disturbance expressions
-
-
-def _show(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
-
-
-def check_expression(expr: str) -> list[str]:
-    """Problems of one disturbance expression (empty when it is allowed).
-
-    Allowed: numbers, ``t`` [s], ``pi``, + - * / ** (unary + -), sin cos exp sqrt abs, one comparison
-    < <= > >= (for ``where(cond, a, b)``), parentheses.
-    """
-    try:
-        tree = ast.parse(expr.strip(), mode="eval")
-    except SyntaxError as exc:
-        return [f"is not an expression ({exc.msg})"]
-    problems: list[str] = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Expression | ast.Load):
+def follower_topology(
+    name: str, links: Sequence[Link], leader: str | None, is_up: Callable[[str, str], bool] | None = None
+) -> tuple[dict[str, float], float]:
+    """A follower's topology from the link list: (neighbour -> a_ij, b_i), over the links that are
+    up (``is_up(a, b)``; every link when None). b_i is the weight of its link to the leader, 0.0
+    without one."""
+    neighbours: dict[str, float] = {}
+    leader_weight = 0.0
+    for lk in links:
+        if name not in (lk.a, lk.b) or (is_up is not None and not is_up(lk.a, lk.b)):
             continue
-        if isinstance(node, ast.Constant):
-            if isinstance(node.value, bool) or not isinstance(node.value, int | float):
-                problems.append(f"constant {node.value!r} is not a number")
-        elif isinstance(node, ast.Name):
-            if node.id not in EXPR_NAMES and node.id not in EXPR_FUNCTIONS:
-                close = close_matches(node.id, [*EXPR_NAMES, *EXPR_FUNCTIONS], n=3)
-                hint = f" (did you mean {', '.join(close)}?)" if close else ""
-                problems.append(f"unknown name {node.id!r}{hint}")
-        elif isinstance(node, ast.BinOp):
-            if type(node.op) not in _EXPR_BINOPS:
-                problems.append(f"operator {type(node.op).__name__} is not allowed")
-        elif isinstance(node, ast.UnaryOp):
-            if not isinstance(node.op, ast.USub | ast.UAdd):
-                problems.append(f"operator {type(node.op).__name__} is not allowed")
-        elif isinstance(node, ast.Compare):
-            if len(node.ops) != 1 or type(node.ops[0]) not in _EXPR_CMPOPS:
-                problems.append("only one comparison < <= > >= at a time is allowed")
-        elif isinstance(node, ast.Call):
-            if not isinstance(node.func, ast.Name) or node.func.id not in EXPR_FUNCTIONS:
-                problems.append(f"call of {ast.unparse(node.func)!r} is not allowed")
-            elif node.keywords:
-                problems.append(f"{node.func.id}() takes no keyword arguments")
-            else:
-                want = 3 if node.func.id == "where" else 1
-                if len(node.args) != want:
-                    problems.append(f"{node.func.id}() takes {want} argument(s), got {len(node.args)}")
-        elif isinstance(node, ast.operator | ast.unaryop | ast.cmpop):
-            continue
+        other = lk.b if lk.a == name else lk.a
+        if other == leader:
+            leader_weight = lk.weight
         else:
-            problems.append(f"{type(node).__name__} is not allowed")
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Name) and node.id in EXPR_FUNCTIONS:
-            parent_ok = any(isinstance(p, ast.Call) and p.func is node for p in ast.walk(tree))
-            if not parent_ok:
-                problems.append(f"function {node.id!r} used as a value")
-    return problems
-
-
-def _evaluate_expression(expr: str, t: np.ndarray) -> np.ndarray:
-    from simpleeval import SimpleEval
-
-    evaluator = SimpleEval(operators=_EXPR_OPERATORS, functions=EXPR_FUNCTIONS, names={"t": t, "pi": math.pi})
-    with np.errstate(all="ignore"):
-        value = evaluator.eval(expr.strip())
-    return np.broadcast_to(np.asarray(value, dtype=float), t.shape).astype(float)
-
-
-def evaluate_disturbance(spec: Any, t: np.ndarray) -> np.ndarray:
-    """Evaluate one channel's spec (number, expression, or list of {until, expr} segments) at times t [s]."""
-    if isinstance(spec, int | float):
-        return np.full(t.shape, float(spec))
-    if isinstance(spec, str):
-        return _evaluate_expression(spec, t)
-    out = np.empty(t.shape)
-    lower = -math.inf
-    for seg in spec:
-        upper = float(seg.get("until", math.inf))
-        mask = (t >= lower) & (t < upper)
-        out[mask] = evaluate_disturbance(seg["expr"], t[mask])
-        lower = upper
-    return out
+            neighbours[other] = lk.weight
+    return neighbours, leader_weight
 
 
 # --------------------------------------------------------------------------------------------
-# the checker
+# loading: one checker per table, in the order of load_scenario
 
 
-class _Checker:
-    def __init__(self, path: Path):
-        self.file = str(path)
-        self.problems: list[str] = []
+@dataclass(frozen=True)
+class _VehicleDraft:
+    """A checked [[vehicles]] entry, before its agent config is completed from the other tables."""
 
-    def error(self, key: str, value: Any, what: str) -> None:
-        self.problems.append(f"{self.file}: {key} = {_show(value)}: {what}")
-
-    def missing(self, key: str, what: str) -> None:
-        self.problems.append(f"{self.file}: {key} is missing: {what}")
-
-    def keys(self, table: Any, where: str, allowed: tuple[str, ...], required: tuple[str, ...] = ()) -> bool:
-        """Unknown keys (with close matches) and missing required keys; False when not a table."""
-        if not isinstance(table, Mapping):
-            self.error(where, table, "must be a table")
-            return False
-        for key in table:
-            if key not in allowed:
-                hint = did_you_mean(str(key), allowed, n=3)
-                self.error(
-                    f"{where}.{key}" if where else key,
-                    table[key],
-                    f"unknown key; {hint}valid keys: {', '.join(allowed)}",
-                )
-        for key in required:
-            if key not in table:
-                self.missing(f"{where}.{key}" if where else key, f"required in {where or 'the file'}")
-        return True
-
-    def number(
-        self,
-        table: Mapping,
-        key: str,
-        where: str,
-        *,
-        default: Any = None,
-        required: bool = False,
-        lo: float | None = None,
-        lo_open: bool = False,
-        hi: float | None = None,
-        hi_open: bool = False,
-        integer: bool = False,
-    ) -> Any:
-        dotted = f"{where}.{key}" if where else key
-        if key not in table:
-            if required:
-                self.missing(dotted, "a number is required")
-            return default
-        value = table[key]
-        kind = "an integer" if integer else "a number"
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, int | float)
-            or (integer and not isinstance(value, int))
-        ):
-            self.error(dotted, value, f"must be {kind}")
-            return default
-        if not math.isfinite(value):
-            self.error(dotted, value, f"must be a finite {kind}")
-            return default
-        left = f"{'(' if lo_open else '['}{'-inf' if lo is None else lo}"
-        right = f"{'inf' if hi is None else hi}{')' if hi_open or hi is None else ']'}"
-        rng = f"{left}, {right}"
-        if lo is not None and (value < lo or (lo_open and value == lo)):
-            self.error(dotted, value, f"must be in {rng}")
-            return default
-        if hi is not None and (value > hi or (hi_open and value == hi)):
-            self.error(dotted, value, f"must be in {rng}")
-            return default
-        return int(value) if integer else float(value)
-
-    def choice(
-        self,
-        table: Mapping,
-        key: str,
-        where: str,
-        valid: tuple[str, ...],
-        default: str | None = None,
-        required: bool = False,
-    ) -> str | None:
-        dotted = f"{where}.{key}" if where else key
-        if key not in table:
-            if required:
-                self.missing(dotted, f"one of {', '.join(valid)}")
-            return default
-        value = table[key]
-        if value not in valid:
-            hint = did_you_mean(str(value), valid, n=2)
-            self.error(dotted, value, f"{hint}valid: {', '.join(valid)}")
-            return default
-        return value
-
-    def vector3(self, value: Any, dotted: str) -> tuple[float, float, float] | None:
-        if (
-            not isinstance(value, list)
-            or len(value) != 3
-            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in value)
-        ):
-            self.error(dotted, value, "must be a list of 3 numbers [m] (x forward, y starboard, z down)")
-            return None
-        return (float(value[0]), float(value[1]), float(value[2]))
-
-    def vehicle_name(
-        self,
-        value: Any,
-        dotted: str,
-        names: tuple[str, ...],
-        roles: dict[str, str] | None = None,
-        role: str | None = None,
-    ) -> str | None:
-        valid = names if role is None else tuple(n for n in names if roles and roles.get(n) == role)
-        if value not in valid:
-            hint = did_you_mean(str(value), valid, n=2)
-            what = "vehicle" if role is None else role
-            self.error(dotted, value, f"unknown {what}; {hint}valid: {', '.join(valid) or '(none)'}")
-            return None
-        return value
-
-    def pair(self, value: Any, dotted: str, names: tuple[str, ...]) -> tuple[str, str] | None:
-        if not isinstance(value, list) or len(value) != 2 or not all(isinstance(x, str) for x in value):
-            self.error(dotted, value, f"must be a pair of vehicle names, e.g. {list(names[:2])}")
-            return None
-        a = self.vehicle_name(value[0], dotted + "[0]", names)
-        b = self.vehicle_name(value[1], dotted + "[1]", names)
-        if a is None or b is None:
-            return None
-        if a == b:
-            self.error(dotted, value, "a link joins two different vehicles")
-            return None
-        return a, b
+    index: int  # position in [[vehicles]]
+    name: str
+    role: str | None  # None when the role is invalid (reported)
+    plant: str
+    fmu: Path | None
+    map: Path | None
+    interface: str | None
+    initial: dict[str, float]
+    params: dict[str, float]
+    user: dict  # the merged agent table ([agent], [agent.<role>], the vehicle's own)
 
 
 def _deep_merge(base: Mapping, over: Mapping) -> dict:
@@ -550,218 +315,17 @@ def _deep_merge(base: Mapping, over: Mapping) -> dict:
     return out
 
 
-def _check_disturbance_spec(chk: _Checker, spec: Any, dotted: str, t: np.ndarray) -> None:
-    def one(expr: Any, key: str, tt: np.ndarray) -> None:
-        if isinstance(expr, bool) or not isinstance(expr, int | float | str):
-            chk.error(key, expr, "must be a number or an expression of t (a string)")
-            return
-        if isinstance(expr, str):
-            problems = check_expression(expr)
-            if problems:
-                chk.error(
-                    key,
-                    expr,
-                    "; ".join(problems) + f"; allowed: numbers, t, pi, + - * / **, "
-                    f"{', '.join(EXPR_FUNCTIONS)}(cond, a, b) with one of < <= > >=",
-                )
-                return
-            try:
-                values = _evaluate_expression(expr, np.asarray([0.0]))
-                if tt.size:
-                    values = _evaluate_expression(expr, tt)
-            except Exception as exc:
-                chk.error(key, expr, f"cannot be evaluated: {exc}")
-                return
-            bad = ~np.isfinite(values)
-            if bad.any():
-                chk.error(key, expr, f"is not finite at t = {float(tt[bad][0]) if tt.size else 0.0} s")
-
-    if isinstance(spec, list):
-        if not spec:
-            chk.error(dotted, spec, "a list of segments needs at least one {until = .., expr = ..}")
-            return
-        lower = -math.inf
-        for i, seg in enumerate(spec):
-            key = f"{dotted}[{i}]"
-            if not chk.keys(seg, key, ("until", "expr"), required=("expr",)):
-                continue
-            last = i == len(spec) - 1
-            if "until" in seg:
-                until = chk.number(seg, "until", key)
-                if until is not None and until <= lower:
-                    chk.error(
-                        key + ".until", seg["until"], f"must be > the previous segment's until ({lower} s)"
-                    )
-                upper = until if until is not None else math.inf
-            elif not last:
-                chk.missing(key + ".until", "every segment but the last needs until [s]")
-                upper = math.inf
-            else:
-                upper = math.inf
-            if "expr" in seg:
-                one(seg["expr"], key + ".expr", t[(t >= lower) & (t < upper)])
-            lower = upper
-    else:
-        one(spec, dotted, t)
-
-
-def _check_disturbance_fmu(
-    chk: _Checker, table: Mapping, key: str, where: str, base: Path
-) -> DisturbanceFMU | None:
-    """An FMU disturbance source of [disturbances.<where>], checked as far as possible without
-    opening the FMU (that is done, with its variables, by orchestrator.runtime.master at open)."""
-    ok = True
-    fmu = table.get("fmu")
-    path: Path | None = None
-    if "fmu" not in table:
-        chk.missing(key + ".fmu", "an FMU source needs fmu = builtin name or FMU path (with outputs)")
-        ok = False
-    elif not isinstance(fmu, str) or not fmu:
-        chk.error(key + ".fmu", fmu, "must be a builtin FMU name or an FMU path relative to the scenario")
-        ok = False
-    elif fmu.endswith(".fmu") or "/" in fmu or "\\" in fmu:
-        path = (base / fmu).resolve()
-        if not path.is_file():
-            chk.error(key + ".fmu", fmu, f"no such FMU file ({path})")
-            ok = False
-    else:
-        from fmus import build
-
-        builtins = tuple(build.BUILTIN_PLANTS)
-        if fmu not in builtins:
-            hint = did_you_mean(fmu, builtins, n=2)
-            chk.error(
-                key + ".fmu",
-                fmu,
-                f"unknown builtin FMU; {hint}valid: {', '.join(builtins)} or a path ending in .fmu",
-            )
-            ok = False
-    outputs: dict[str, str] = {}
-    out_t = table.get("outputs")
-    if "outputs" not in table:
-        chk.missing(key + ".outputs", 'a table channel = FMU output variable, e.g. { tau_d1 = "F_x" }')
-        ok = False
-    elif not isinstance(out_t, Mapping) or not out_t:
-        chk.error(key + ".outputs", out_t, "must be a non-empty table channel = FMU output variable name")
-        ok = False
-    elif chk.keys(out_t, key + ".outputs", DISTURBANCE_NAMES):
-        for ch, var in out_t.items():
-            if ch not in DISTURBANCE_NAMES:
-                ok = False
-            elif not isinstance(var, str) or not var:
-                chk.error(f"{key}.outputs.{ch}", var, "must be the name of an output variable of the FMU")
-                ok = False
-            elif ch in table:
-                chk.error(
-                    f"{key}.outputs.{ch}",
-                    var,
-                    f"{key}.{ch} is also given as an expression; give one of the two",
-                )
-                ok = False
-            else:
-                outputs[ch] = var
-    scale: dict[str, float] = {ch: 1.0 for ch in outputs}
-    sc = table.get("scale", 1.0)
-    if isinstance(sc, Mapping):
-        if chk.keys(sc, key + ".scale", tuple(outputs) or DISTURBANCE_NAMES):
-            for ch in sc:
-                val = chk.number(sc, ch, key + ".scale")
-                if val is None:
-                    ok = False
-                elif ch in scale:
-                    scale[ch] = val
-        else:
-            ok = False
-    else:
-        val = chk.number(table, "scale", key, default=None) if "scale" in table else 1.0
-        if val is None:
-            chk.problems[-1] += " (or a table channel = number)"
-            ok = False
-        else:
-            scale = {ch: val for ch in outputs}
-    params: dict[str, float] = {}
-    par_t = table.get("parameters", {})
-    if not isinstance(par_t, Mapping):
-        chk.error(key + ".parameters", par_t, "must be a table of FMU variable name = number")
-        ok = False
-    else:
-        for p in par_t:
-            val = chk.number(par_t, p, key + ".parameters")
-            if val is None:
-                ok = False
-            else:
-                params[p] = val
-    interface = chk.choice(table, "interface", key, INTERFACES, default="auto")
-    if not ok or interface is None:
-        return None
-    return DisturbanceFMU(
-        where=where,
-        fmu=fmu,
-        path=path,
-        outputs=outputs,
-        scale=scale,
-        parameters=params,
-        interface=interface,
-    )
-
-
-# --------------------------------------------------------------------------------------------
-# loading
-
-
-def _resolve_plant(chk: _Checker, v: Mapping, key: str, base: Path) -> tuple[str, Path | None, Path | None]:
-    plant = v.get("plant")
-    map_path: Path | None = None
-    if "map" in v:
-        if not isinstance(v["map"], str):
-            chk.error(key + ".map", v["map"], "must be a path (string) relative to the scenario file")
-        else:
-            map_path = (base / v["map"]).resolve()
-            if not map_path.is_file():
-                chk.error(key + ".map", v["map"], f"no such interface map file ({map_path})")
-    if not isinstance(plant, str) or not plant:
-        chk.error(
-            key + ".plant", plant, "must be a builtin plant name or an FMU path relative to the scenario"
-        )
-        return str(plant), None, map_path
-    if plant.endswith(".fmu") or "/" in plant or "\\" in plant:
-        fmu = (base / plant).resolve()
-        if not fmu.is_file():
-            chk.error(key + ".plant", plant, f"no such FMU file ({fmu})")
-        if map_path is None and "map" not in v:
-            chk.missing(key + ".map", "an FMU given by path needs its interface map (a TOML file)")
-        return plant, fmu, map_path
-    from fmus import build
-
-    builtins = tuple(build.BUILTIN_PLANTS)
-    if plant not in builtins:
-        hint = did_you_mean(plant, builtins, n=2)
-        chk.error(
-            key + ".plant",
-            plant,
-            f"unknown builtin plant; {hint}valid: {', '.join(builtins)} or an FMU path ending in .fmu",
-        )
-    return plant, None, map_path
-
-
-def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
-    """Load and completely validate a scenario file; raises ScenarioError listing every problem.
-
-    check_agents=False skips ``validate_agent_config`` (for tools that only read a scenario).
-    """
-    path = Path(path)
-    chk = _Checker(path)
+def _read(path: Path) -> dict:
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError([f"{path}: no such scenario file"]) from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError([f"{path}: not valid TOML: {exc}"]) from None
-    base = path.resolve().parent
-    chk.keys(doc, "", TOP_KEYS, required=("simulation", "vehicles"))
 
-    # [simulation]
-    sim_t = doc.get("simulation", {})
+
+def _check_simulation(chk: Checker, sim_t: Any) -> tuple[float | None, float | None, int]:
+    """[simulation]: (stop_time [s], step [s], seed); None for a time that is invalid."""
     stop_time = step = None
     seed = 0
     if chk.keys(sim_t, "simulation", SIMULATION_KEYS, required=("stop_time", "step")):
@@ -776,11 +340,11 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
                     sim_t["stop_time"],
                     f"must be a whole number of steps of {step} s (e.g. {max(1, n) * step:g})",
                 )
-    steps = round(stop_time / step) if stop_time and step else 0
-    t_grid = np.arange(steps, dtype=float) * step if steps else np.zeros(0)
+    return stop_time, step, seed
 
-    # [agent] shared defaults
-    agent_defaults = doc.get("agent", {})
+
+def _check_agent_defaults(chk: Checker, agent_defaults: Any) -> Mapping:
+    """[agent]: the agent config shared by every vehicle, with [agent.leader] / [agent.follower]."""
     if not isinstance(agent_defaults, Mapping):
         chk.error("agent", agent_defaults, "must be a table (the agent config shared by every vehicle)")
         agent_defaults = {}
@@ -788,97 +352,101 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
         if r in agent_defaults and not isinstance(agent_defaults[r], Mapping):
             chk.error(f"agent.{r}", agent_defaults[r], f"must be a table (agent config shared by every {r})")
             agent_defaults = {k: v for k, v in agent_defaults.items() if k != r}
-    shared = {k: v for k, v in agent_defaults.items() if k not in ROLES}
+    return agent_defaults
 
-    # [[vehicles]]
+
+def _check_plant(chk: Checker, v: Mapping, key: str, base: Path) -> tuple[str, Path | None, Path | None]:
+    """A vehicle's plant and map: (plant as written, its FMU path or None for a builtin, map path)."""
+    plant = v.get("plant")
+    map_path: Path | None = None
+    if "map" in v:
+        if not isinstance(v["map"], str):
+            chk.error(key + ".map", v["map"], "must be a path (string) relative to the scenario file")
+        else:
+            map_path = (base / v["map"]).resolve()
+            if not map_path.is_file():
+                chk.error(key + ".map", v["map"], f"no such interface map file ({map_path})")
+    _, fmu = check_fmu_ref(chk, plant, key + ".plant", base, noun="plant", path_noun="an FMU path")
+    if fmu is not None and map_path is None and "map" not in v:
+        chk.missing(key + ".map", "an FMU given by path needs its interface map (a TOML file)")
+    return str(plant), fmu, map_path
+
+
+def _check_vehicle(
+    chk: Checker, i: int, v: Any, base: Path, taken: Sequence[str], agent_defaults: Mapping
+) -> _VehicleDraft | None:
+    """One [[vehicles]] entry (``taken``: the names before it); None when it has no usable name."""
+    key = f"vehicles[{i}]"
+    if not chk.keys(v, key, VEHICLE_KEYS, required=("name", "role", "plant")):
+        return None
+    name = v.get("name")
+    if not isinstance(name, str) or not name.isidentifier():
+        chk.error(key + ".name", name, 'must be an identifier (letters, digits, _), e.g. "F1"')
+        return None
+    if name == ALL_VEHICLES:
+        chk.error(key + ".name", name, f"{ALL_VEHICLES!r} is reserved ([disturbances.{ALL_VEHICLES}])")
+        return None
+    if name in taken:
+        chk.error(key + ".name", name, "duplicate vehicle name; names must be unique")
+        return None
+    key = f"vehicles[{i}] ({name})"
+    role = chk.choice(v, "role", key, ROLES, required=True)
+    interface = chk.choice(v, "interface", key, INTERFACES, default="auto")
+    plant, fmu, map_path = _check_plant(chk, v, key, base)
+    initial: dict[str, float] = {}
+    init_t = v.get("initial_state", {})
+    if chk.keys(init_t, key + ".initial_state", MEASUREMENT_NAMES):
+        for s in init_t:
+            if s in MEASUREMENT_NAMES:
+                val = chk.number(init_t, s, key + ".initial_state")
+                if val is not None:
+                    initial[s] = val
+    params, _ = chk.number_table(v.get("parameters", {}), key + ".parameters", "plant parameter name")
+    user_agent = v.get("agent", {})
+    if not isinstance(user_agent, Mapping):
+        chk.error(key + ".agent", user_agent, "must be a table (this vehicle's agent config)")
+        user_agent = {}
+    shared = {k: val for k, val in agent_defaults.items() if k not in ROLES}
+    merged = _deep_merge(_deep_merge(shared, agent_defaults.get(role, {})), user_agent)
+    for k in ORCHESTRATOR_AGENT_KEYS:
+        if k in merged:
+            chk.error(
+                f"{key}.agent.{k}",
+                merged[k],
+                "is set by the orchestrator from the scenario "
+                "(vehicles, topology, formation, simulation); remove it",
+            )
+            merged.pop(k)
+    return _VehicleDraft(i, name, role, plant, fmu, map_path, interface, initial, params, merged)
+
+
+def _check_vehicles(chk: Checker, doc: Mapping, base: Path, agent_defaults: Mapping) -> list[_VehicleDraft]:
+    """[[vehicles]], and that exactly one of them is the leader."""
     raw_vehicles = doc.get("vehicles", [])
     if not isinstance(raw_vehicles, list) or not raw_vehicles:
         if "vehicles" in doc:
             chk.error("vehicles", raw_vehicles, "must be a non-empty array of tables [[vehicles]]")
         raw_vehicles = []
-    names: list[str] = []
-    roles: dict[str, str] = {}
-    partial: list[dict] = []
+    drafts: list[_VehicleDraft] = []
     for i, v in enumerate(raw_vehicles):
-        key = f"vehicles[{i}]"
-        if not chk.keys(v, key, VEHICLE_KEYS, required=("name", "role", "plant")):
-            continue
-        name = v.get("name")
-        if not isinstance(name, str) or not name.isidentifier():
-            chk.error(key + ".name", name, 'must be an identifier (letters, digits, _), e.g. "F1"')
-            continue
-        if name == ALL_VEHICLES:
-            chk.error(key + ".name", name, f"{ALL_VEHICLES!r} is reserved ([disturbances.{ALL_VEHICLES}])")
-            continue
-        if name in names:
-            chk.error(key + ".name", name, "duplicate vehicle name; names must be unique")
-            continue
-        key = f"vehicles[{i}] ({name})"
-        role = chk.choice(v, "role", key, ROLES, required=True)
-        interface = chk.choice(v, "interface", key, INTERFACES, default="auto")
-        plant, fmu, map_path = _resolve_plant(chk, v, key, base)
-        initial: dict[str, float] = {}
-        init_t = v.get("initial_state", {})
-        if chk.keys(init_t, key + ".initial_state", MEASUREMENT_NAMES):
-            for s in init_t:
-                if s in MEASUREMENT_NAMES:
-                    val = chk.number(init_t, s, key + ".initial_state")
-                    if val is not None:
-                        initial[s] = val
-        params: dict[str, float] = {}
-        par_t = v.get("parameters", {})
-        if not isinstance(par_t, Mapping):
-            chk.error(key + ".parameters", par_t, "must be a table of plant parameter name = number")
-        else:
-            for p in par_t:
-                val = chk.number(par_t, p, key + ".parameters")
-                if val is not None:
-                    params[p] = val
-        user_agent = v.get("agent", {})
-        if not isinstance(user_agent, Mapping):
-            chk.error(key + ".agent", user_agent, "must be a table (this vehicle's agent config)")
-            user_agent = {}
-        merged = _deep_merge(_deep_merge(shared, agent_defaults.get(role, {})), user_agent)
-        for k in ORCHESTRATOR_AGENT_KEYS:
-            if k in merged:
-                chk.error(
-                    f"{key}.agent.{k}",
-                    merged[k],
-                    "is set by the orchestrator from the scenario "
-                    "(vehicles, topology, formation, simulation); remove it",
-                )
-                merged.pop(k)
-        names.append(name)
-        if role is not None:
-            roles[name] = role
-        partial.append(
-            dict(
-                index=i,
-                name=name,
-                role=role,
-                plant=plant,
-                fmu=fmu,
-                map=map_path,
-                interface=interface,
-                initial=initial,
-                params=params,
-                user=merged,
-            )
-        )
-    leaders = [n for n in names if roles.get(n) == "leader"]
-    if names and len(leaders) != 1:
+        draft = _check_vehicle(chk, i, v, base, [d.name for d in drafts], agent_defaults)
+        if draft is not None:
+            drafts.append(draft)
+    leaders = [d.name for d in drafts if d.role == "leader"]
+    if drafts and len(leaders) != 1:
         chk.error(
             "vehicles[*].role",
-            [roles.get(n) for n in names],
+            [d.role for d in drafts],
             f"exactly one vehicle must be the leader (found {len(leaders)}: {leaders})",
         )
-    followers = tuple(n for n in names if roles.get(n) == "follower")
-    leader = leaders[0] if len(leaders) == 1 else None
-    tnames = tuple(names)
+    return drafts
 
-    # [formation]
+
+def _check_formation(
+    chk: Checker, form_t: Any, followers: tuple[str, ...]
+) -> dict[str, tuple[float, float, float]]:
+    """[formation]: every follower's initial offset d_i0 [m]."""
     offsets: dict[str, tuple[float, float, float]] = {}
-    form_t = doc.get("formation", {})
     if chk.keys(form_t, "formation", ("offsets",), required=("offsets",) if followers else ()):
         off_t = form_t.get("offsets", {})
         if chk.keys(off_t, "formation.offsets", followers):
@@ -891,104 +459,146 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
                     chk.missing(
                         f"formation.offsets.{n}", "every follower needs its offset d_i0 [m], e.g. [-3, 0, 0]"
                     )
+    return offsets
 
-    # [topology]
+
+def _check_topology(chk: Checker, topo_t: Any, names: tuple[str, ...]) -> list[Link]:
+    """[topology]: the undirected links with their weights."""
     links: list[Link] = []
-    topo_t = doc.get("topology", {})
-    if chk.keys(topo_t, "topology", ("links",)):
-        raw_links = topo_t.get("links", [])
-        if not isinstance(raw_links, list):
-            chk.error("topology.links", raw_links, "must be an array of tables [[topology.links]]")
-            raw_links = []
-        seen: set[frozenset] = set()
-        for i, lk in enumerate(raw_links):
-            key = f"topology.links[{i}]"
-            if not chk.keys(lk, key, ("between", "weight"), required=("between",)):
-                continue
-            pair = chk.pair(lk.get("between"), key + ".between", tnames) if "between" in lk else None
-            weight = chk.number(lk, "weight", key, default=1.0, lo=0.0, lo_open=True)
-            if pair is None:
-                continue
-            if frozenset(pair) in seen:
-                chk.error(key + ".between", lk["between"], "duplicate link (links are undirected)")
-                continue
-            seen.add(frozenset(pair))
-            links.append(Link(pair[0], pair[1], weight))
-    link_set = {frozenset((lk.a, lk.b)) for lk in links}
-    link_valid = [f"{lk.a}-{lk.b}" for lk in links]
+    if not chk.keys(topo_t, "topology", ("links",)):
+        return links
+    raw_links = topo_t.get("links", [])
+    if not isinstance(raw_links, list):
+        chk.error("topology.links", raw_links, "must be an array of tables [[topology.links]]")
+        raw_links = []
+    seen: set[frozenset] = set()
+    for i, lk in enumerate(raw_links):
+        key = f"topology.links[{i}]"
+        if not chk.keys(lk, key, ("between", "weight"), required=("between",)):
+            continue
+        pair = chk.pair(lk.get("between"), key + ".between", names) if "between" in lk else None
+        weight = chk.number(lk, "weight", key, default=1.0, lo=0.0, lo_open=True)
+        if pair is None:
+            continue
+        if frozenset(pair) in seen:
+            chk.error(key + ".between", lk["between"], "duplicate link (links are undirected)")
+            continue
+        seen.add(frozenset(pair))
+        links.append(Link(pair[0], pair[1], weight))
+    return links
 
-    # [network]
-    net_t = doc.get("network", {})
+
+def _is_topology_link(
+    chk: Checker, pair: tuple[str, str], value: Any, dotted: str, links: list[Link]
+) -> bool:
+    """Whether ``pair`` is a link of [topology] (reported when it is not)."""
+    if frozenset(pair) in {frozenset((lk.a, lk.b)) for lk in links}:
+        return True
+    valid = ", ".join(f"{lk.a}-{lk.b}" for lk in links)
+    chk.error(dotted, value, f"not a link of [topology]; links: {valid}")
+    return False
+
+
+def _check_acoustic(chk: Checker, ac_t: Mapping) -> AcousticParams:
+    """[network.acoustic]: the acoustic channel's parameters (defaults: AcousticParams)."""
+    d0 = AcousticParams()
+    kw: dict[str, Any] = {}
+    for key in ("sound_speed_m_s", "bit_rate_bps", "range_50_m", "range_width_m", "max_range_m"):
+        kw[key] = chk.number(ac_t, key, "network.acoustic", default=getattr(d0, key), lo=0.0, lo_open=True)
+    kw["header_bytes"] = chk.number(
+        ac_t, "header_bytes", "network.acoustic", default=d0.header_bytes, lo=0, integer=True
+    )
+    kw["busy_policy"] = chk.choice(
+        ac_t, "busy_policy", "network.acoustic", BUSY_POLICIES, default=d0.busy_policy
+    )
+    return AcousticParams(**kw)
+
+
+def _check_network(
+    chk: Checker, net_t: Any, names: tuple[str, ...], links: list[Link]
+) -> tuple[int, float, list[ChannelOverride], AcousticParams | None]:
+    """[network]: (delay_steps, loss, the per-link overrides, the acoustic model or None)."""
     delay_steps, loss = 1, 0.0
     overrides: list[ChannelOverride] = []
     acoustic: AcousticParams | None = None
-    if chk.keys(net_t, "network", ("delay_steps", "loss", "links", "model", "acoustic")):
-        model = chk.choice(net_t, "model", "network", NETWORK_MODELS, default="ideal")
-        ac_t = net_t.get("acoustic", {})
-        if "acoustic" in net_t and model != "acoustic" and net_t.get("model", "ideal") == model:
-            chk.error("network.acoustic", ac_t, 'only valid with network.model = "acoustic"')
-        elif model == "acoustic" and chk.keys(ac_t, "network.acoustic", ACOUSTIC_KEYS):
-            d0 = AcousticParams()
-            kw: dict[str, Any] = {}
-            for key in ("sound_speed_m_s", "bit_rate_bps", "range_50_m", "range_width_m", "max_range_m"):
-                kw[key] = chk.number(
-                    ac_t, key, "network.acoustic", default=getattr(d0, key), lo=0.0, lo_open=True
-                )
-            kw["header_bytes"] = chk.number(
-                ac_t, "header_bytes", "network.acoustic", default=d0.header_bytes, lo=0, integer=True
-            )
-            kw["busy_policy"] = chk.choice(
-                ac_t, "busy_policy", "network.acoustic", BUSY_POLICIES, default=d0.busy_policy
-            )
-            acoustic = AcousticParams(**kw)
-        delay_steps = chk.number(net_t, "delay_steps", "network", default=1, lo=1, integer=True)
-        loss = chk.number(net_t, "loss", "network", default=0.0, lo=0.0, hi=1.0, hi_open=True)
-        raw = net_t.get("links", [])
-        if not isinstance(raw, list):
-            chk.error("network.links", raw, "must be an array of tables [[network.links]]")
-            raw = []
-        for i, o in enumerate(raw):
-            key = f"network.links[{i}]"
-            if not chk.keys(o, key, ("between", "delay_steps", "loss"), required=("between",)):
-                continue
-            pair = chk.pair(o.get("between"), key + ".between", tnames) if "between" in o else None
-            d = chk.number(o, "delay_steps", key, default=delay_steps, lo=1, integer=True)
-            p = chk.number(o, "loss", key, default=loss, lo=0.0, hi=1.0, hi_open=True)
-            if pair is None:
-                continue
-            if frozenset(pair) not in link_set:
-                chk.error(
-                    key + ".between",
-                    o["between"],
-                    f"not a link of [topology]; links: {', '.join(link_valid)}",
-                )
-                continue
+    if not chk.keys(net_t, "network", ("delay_steps", "loss", "links", "model", "acoustic")):
+        return delay_steps, loss, overrides, acoustic
+    model = chk.choice(net_t, "model", "network", NETWORK_MODELS, default="ideal")
+    ac_t = net_t.get("acoustic", {})
+    if "acoustic" in net_t and model != "acoustic" and net_t.get("model", "ideal") == model:
+        chk.error("network.acoustic", ac_t, 'only valid with network.model = "acoustic"')
+    elif model == "acoustic" and chk.keys(ac_t, "network.acoustic", ACOUSTIC_KEYS):
+        acoustic = _check_acoustic(chk, ac_t)
+    delay_steps = chk.number(net_t, "delay_steps", "network", default=1, lo=1, integer=True)
+    loss = chk.number(net_t, "loss", "network", default=0.0, lo=0.0, hi=1.0, hi_open=True)
+    raw = net_t.get("links", [])
+    if not isinstance(raw, list):
+        chk.error("network.links", raw, "must be an array of tables [[network.links]]")
+        raw = []
+    for i, o in enumerate(raw):
+        key = f"network.links[{i}]"
+        if not chk.keys(o, key, ("between", "delay_steps", "loss"), required=("between",)):
+            continue
+        pair = chk.pair(o.get("between"), key + ".between", names) if "between" in o else None
+        d = chk.number(o, "delay_steps", key, default=delay_steps, lo=1, integer=True)
+        p = chk.number(o, "loss", key, default=loss, lo=0.0, hi=1.0, hi_open=True)
+        if pair is not None and _is_topology_link(chk, pair, o["between"], key + ".between", links):
             overrides.append(ChannelOverride(pair[0], pair[1], d, p))
+    return delay_steps, loss, overrides, acoustic
 
-    # [disturbances]
-    dist_t = doc.get("disturbances", {})
-    disturbances: dict[str, dict[str, Any]] = {}
-    disturbance_fmus: dict[str, DisturbanceFMU] = {}
-    if chk.keys(dist_t, "disturbances", (ALL_VEHICLES, *tnames)):
-        for vname, chans in dist_t.items():
-            if vname != ALL_VEHICLES and vname not in tnames:
-                continue
-            key = f"disturbances.{vname}"
-            if not chk.keys(chans, key, (*DISTURBANCE_NAMES, *DISTURBANCE_FMU_KEYS)):
-                continue
-            disturbances[vname] = {}
-            for ch, spec in chans.items():
-                if ch in DISTURBANCE_NAMES:
-                    _check_disturbance_spec(chk, spec, f"{key}.{ch}", t_grid)
-                    disturbances[vname][ch] = copy.deepcopy(spec)
-            if any(k in chans for k in DISTURBANCE_FMU_KEYS):
-                src = _check_disturbance_fmu(chk, chans, key, vname, base)
-                if src is not None:
-                    disturbance_fmus[vname] = src
 
-    # [[events]]
+def _check_event_data(
+    chk: Checker,
+    kind: str,
+    ev: Mapping,
+    key: str,
+    names: tuple[str, ...],
+    followers: tuple[str, ...],
+    links: list[Link],
+) -> dict[str, Any]:
+    """The keys of one event of ``kind`` (its own keys, checked): empty when they are invalid."""
+    data: dict[str, Any] = {}
+    if kind in ("link_down", "link_up"):
+        pair = chk.pair(ev["between"], key + ".between", names)
+        if pair is not None and _is_topology_link(chk, pair, ev["between"], key + ".between", links):
+            data["between"] = list(pair)
+    elif kind == "formation":
+        offs = ev["offsets"]
+        if chk.keys(offs, key + ".offsets", followers):
+            data["offsets"] = {}
+            for n, vec in offs.items():
+                if n in followers:
+                    val = chk.vector3(vec, f"{key}.offsets.{n}")
+                    if val is not None:
+                        data["offsets"][n] = list(val)
+    elif kind == "kill_agent":
+        n = chk.vehicle_name(ev["vehicle"], key + ".vehicle", names)
+        if n is not None:
+            data["vehicle"] = n
+    elif kind == "set_parameter":
+        n = chk.vehicle_name(ev["vehicle"], key + ".vehicle", names)
+        target = chk.choice(ev, "target", key, PARAMETER_TARGETS)
+        pname = ev["name"]
+        if not isinstance(pname, str) or not pname:
+            chk.error(key + ".name", pname, "must be a parameter name (plant) or a dotted agent key")
+        value = chk.number(ev, "value", key)
+        if n is not None and target is not None and value is not None and isinstance(pname, str):
+            data.update(vehicle=n, target=target, name=pname, value=value)
+    return data
+
+
+def _check_events(
+    chk: Checker,
+    raw_events: Any,
+    names: tuple[str, ...],
+    followers: tuple[str, ...],
+    links: list[Link],
+    stop_time: float | None,
+    step: float | None,
+    steps: int,
+) -> list[Event]:
+    """[[events]], each landing on the first step k with t_k >= its time, sorted by (step, index)."""
     events: list[Event] = []
-    raw_events = doc.get("events", [])
     if not isinstance(raw_events, list):
         chk.error("events", raw_events, "must be an array of tables [[events]]")
         raw_events = []
@@ -1004,39 +614,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
         if not chk.keys(ev, key, EVENT_KEYS[kind], required=EVENT_KEYS[kind]):
             continue
         time = chk.number(ev, "time", key, lo=0.0)
-        data: dict[str, Any] = {}
-        if kind in ("link_down", "link_up"):
-            pair = chk.pair(ev["between"], key + ".between", tnames)
-            if pair is not None and frozenset(pair) not in link_set:
-                chk.error(
-                    key + ".between",
-                    ev["between"],
-                    f"not a link of [topology]; links: {', '.join(link_valid)}",
-                )
-            elif pair is not None:
-                data["between"] = list(pair)
-        elif kind == "formation":
-            offs = ev["offsets"]
-            if chk.keys(offs, key + ".offsets", followers):
-                data["offsets"] = {}
-                for n, vec in offs.items():
-                    if n in followers:
-                        val = chk.vector3(vec, f"{key}.offsets.{n}")
-                        if val is not None:
-                            data["offsets"][n] = list(val)
-        elif kind == "kill_agent":
-            n = chk.vehicle_name(ev["vehicle"], key + ".vehicle", tnames)
-            if n is not None:
-                data["vehicle"] = n
-        elif kind == "set_parameter":
-            n = chk.vehicle_name(ev["vehicle"], key + ".vehicle", tnames)
-            target = chk.choice(ev, "target", key, PARAMETER_TARGETS)
-            pname = ev["name"]
-            if not isinstance(pname, str) or not pname:
-                chk.error(key + ".name", pname, "must be a parameter name (plant) or a dotted agent key")
-            value = chk.number(ev, "value", key)
-            if n is not None and target is not None and value is not None and isinstance(pname, str):
-                data.update(vehicle=n, target=target, name=pname, value=value)
+        data = _check_event_data(chk, kind, ev, key, names, followers, links)
         if time is None or not data:
             continue
         k = math.ceil(time / step - 1e-9) if step else 0
@@ -1045,50 +623,84 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
             continue
         events.append(Event(time=time, step=k, kind=kind, data=data, index=i))
     events.sort(key=lambda e: (e.step, e.index))
+    return events
 
-    # [failure]
-    fail_t = doc.get("failure", {})
+
+def _check_failure(chk: Checker, fail_t: Any) -> str:
+    """[failure]: the policy when an agent fails."""
     policy = "stop"
     if chk.keys(fail_t, "failure", ("policy",)):
         policy = chk.choice(fail_t, "policy", "failure", POLICIES, default="stop")
+    return policy
 
-    # agent configs (orchestrator keys + the scenario's agent table), validated by the agents package
+
+def _complete_vehicles(
+    chk: Checker,
+    path: Path,
+    drafts: list[_VehicleDraft],
+    links: list[Link],
+    offsets: dict,
+    step: float | None,
+    check_agents: bool,
+) -> list[Vehicle]:
+    """Each vehicle with its agent config (the orchestrator's keys + the scenario's agent table),
+    validated by ``agents.agent.validate_agent_config`` when ``check_agents``."""
+    leaders = [d.name for d in drafts if d.role == "leader"]
+    leader = leaders[0] if len(leaders) == 1 else None
     vehicles: list[Vehicle] = []
-    for p in partial:
-        name, role = p["name"], p["role"]
-        config = {"name": name, "role": role, "step": step, **copy.deepcopy(p["user"])}
-        if role == "follower":
-            config["neighbours"] = {
-                (lk.b if lk.a == name else lk.a): lk.weight
-                for lk in links
-                if name in (lk.a, lk.b) and leader not in (lk.a, lk.b)
-            }
-            config["leader_weight"] = next((lk.weight for lk in links if {lk.a, lk.b} == {name, leader}), 0.0)
+    for d in drafts:
+        config = {"name": d.name, "role": d.role, "step": step, **copy.deepcopy(d.user)}
+        if d.role == "follower":
+            config["neighbours"], config["leader_weight"] = follower_topology(d.name, links, leader)
             config["offsets"] = {n: list(o) for n, o in offsets.items()}
-        if check_agents and role is not None and step is not None:
-            from agents.agent import validate_agent_config
-
+        if check_agents and d.role is not None and step is not None:
             try:  # make_agent gets the config as written (it validates again); this checks it now
                 validate_agent_config(
-                    copy.deepcopy(config), where=f"{path}: vehicles[{p['index']}] ({name}).agent"
+                    copy.deepcopy(config), where=f"{path}: vehicles[{d.index}] ({d.name}).agent"
                 )
             except ValueError as exc:
                 chk.problems.append(str(exc))
         vehicles.append(
             Vehicle(
-                name=name,
-                role=role,
-                plant=p["plant"],
-                fmu=p["fmu"],
-                map=p["map"],
-                interface=p["interface"],
-                initial_state=p["initial"],
-                parameters=p["params"],
-                agent_user=p["user"],
+                name=d.name,
+                role=d.role,
+                plant=d.plant,
+                fmu=d.fmu,
+                map=d.map,
+                interface=d.interface,
+                initial_state=d.initial,
+                parameters=d.params,
+                agent_user=d.user,
                 agent=config,
             )
         )
+    return vehicles
 
+
+def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
+    """Load and completely validate a scenario file; raises ScenarioError listing every problem.
+
+    check_agents=False skips ``validate_agent_config`` (for tools that only read a scenario).
+    """
+    path = Path(path)
+    chk = Checker(path)
+    doc = _read(path)
+    base = path.resolve().parent
+    chk.keys(doc, "", TOP_KEYS, required=("simulation", "vehicles"))
+    stop_time, step, seed = _check_simulation(chk, doc.get("simulation", {}))
+    steps = round(stop_time / step) if stop_time and step else 0
+    t_grid = np.arange(steps, dtype=float) * step if steps else np.zeros(0)
+    agent_defaults = _check_agent_defaults(chk, doc.get("agent", {}))
+    drafts = _check_vehicles(chk, doc, base, agent_defaults)
+    names = tuple(d.name for d in drafts)
+    followers = tuple(d.name for d in drafts if d.role == "follower")
+    offsets = _check_formation(chk, doc.get("formation", {}), followers)
+    links = _check_topology(chk, doc.get("topology", {}), names)
+    delay_steps, loss, overrides, acoustic = _check_network(chk, doc.get("network", {}), names, links)
+    disturbances, disturbance_fmus = check_disturbances(chk, doc.get("disturbances", {}), names, t_grid, base)
+    events = _check_events(chk, doc.get("events", []), names, followers, links, stop_time, step, steps)
+    policy = _check_failure(chk, doc.get("failure", {}))
+    vehicles = _complete_vehicles(chk, path, drafts, links, offsets, step, check_agents)
     if chk.problems:
         raise ScenarioError(chk.problems)
     return Scenario(
