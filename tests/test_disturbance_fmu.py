@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.runtime.master import open_disturbance_fmus, run_scenario
+from orchestrator.runtime.disturbance_fmus import open_disturbance_fmus
+from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]

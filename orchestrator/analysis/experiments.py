@@ -127,7 +127,6 @@ def variant_document(base: Path, case: Case, stop_time: float | None, start: str
 
     start: "scenario" keeps the initial states; "on-path" puts the leader on its reference at t = 0.
     """
-    from orchestrator.runtime.master import _plant_paths
     from orchestrator.runtime.scenario import load_scenario
 
     if start not in STARTS:
@@ -139,7 +138,7 @@ def variant_document(base: Path, case: Case, stop_time: float | None, start: str
     for entry, vehicle in zip(doc["vehicles"], scenario.vehicles, strict=True):
         if start == "on-path" and vehicle.role == "leader":
             entry["initial_state"] = on_path_state(vehicle.agent["trajectory"])
-        fmu, _ = _plant_paths(scenario, vehicle.name)
+        fmu, _ = vehicle.plant_files()
         nominal = plant_nominal(fmu, MASS_TERMS + DAMPING_TERMS)
         params = dict(entry.get("parameters", {}))
         for names, s in ((MASS_TERMS, case.mass_scale), (DAMPING_TERMS, case.damping_scale)):

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -74,9 +76,6 @@ def format_summary(summary: dict) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from orchestrator.runtime.master import run_scenario
-    from orchestrator.runtime.scenario import ScenarioError, load_scenario
-
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -89,7 +88,7 @@ def main(args: argparse.Namespace) -> int:
 
     bar = None
     if not args.no_progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # heavy, and only for the progress bar (not with --no-progress)
 
         stop = scenario.simulation.stop_time
         bar = tqdm(
@@ -113,7 +112,7 @@ def main(args: argparse.Namespace) -> int:
             )
     else:
         progress = None
-    from tqdm.contrib.logging import logging_redirect_tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm  # heavy: loaded when a run starts
 
     try:
         with logging_redirect_tqdm():

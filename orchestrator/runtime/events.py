@@ -29,23 +29,14 @@ from dataclasses import dataclass, field
 
 from agents.messages import AgentEvent
 from orchestrator.runtime.network import Network
-from orchestrator.runtime.scenario import Event, Link
+from orchestrator.runtime.scenario import Event, Link, follower_topology
 
 log = logging.getLogger(__name__)
 
 
 def topology_event(name: str, network: Network, links: Sequence[Link], leader: str) -> AgentEvent:
     """The topology a follower sees now: neighbours over up links with their weights, and b_i."""
-    neighbours: dict[str, float] = {}
-    leader_weight = 0.0
-    for lk in links:
-        if name not in (lk.a, lk.b) or not network.is_up(lk.a, lk.b):
-            continue
-        other = lk.b if lk.a == name else lk.a
-        if other == leader:
-            leader_weight = lk.weight
-        else:
-            neighbours[other] = lk.weight
+    neighbours, leader_weight = follower_topology(name, links, leader, network.is_up)
     return AgentEvent("topology", {"neighbours": neighbours, "leader_weight": leader_weight})
 
 
@@ -81,6 +72,25 @@ class EventSchedule:
     def due(self, k: int) -> list[Event]:
         return self._by_step.get(k, [])
 
+    def switch_link(
+        self, network: Network, a: str, b: str, up: bool, inactive: set[str]
+    ) -> list[tuple[str, AgentEvent]]:
+        """Set link a-b up or down; the topology event of each follower at either end (not inactive)."""
+        network.set_link(a, b, up)
+        return [
+            (n, topology_event(n, network, self.links, self.leader))
+            for n in (a, b)
+            if n != self.leader and n not in inactive
+        ]
+
+    def cut_links(self, name: str, network: Network, inactive: set[str]) -> list[tuple[str, AgentEvent]]:
+        """Take every link of vehicle ``name`` (a failed one, in ``inactive``) down; the topology
+        events of its follower neighbours, in vehicle order."""
+        out: list[tuple[str, AgentEvent]] = []
+        for a, b in network.links_of(name):
+            out += self.switch_link(network, a, b, False, inactive)
+        return out
+
     def apply(
         self, k: int, t: float, *, network: Network, host, plants: Mapping, inactive: set[str] = frozenset()
     ) -> dict[str, list[AgentEvent]]:
@@ -97,13 +107,9 @@ class EventSchedule:
                 if ev.kind == "link_up" and (a in inactive or b in inactive):
                     log.info("link %s-%s stays down: a failed vehicle's links stay down", a, b)
                     continue
-                network.set_link(a, b, ev.kind == "link_up")
-                for n in (a, b):
-                    if n != self.leader and n not in inactive:
-                        # the latest topology replaces any earlier one of this step
-                        lst = [e for e in out.get(n, []) if e.kind != "topology"]
-                        lst.append(topology_event(n, network, self.links, self.leader))
-                        out[n] = lst
+                for n, topology in self.switch_link(network, a, b, ev.kind == "link_up", inactive):
+                    # the latest topology replaces any earlier one of this step
+                    out[n] = [*(e for e in out.get(n, []) if e.kind != "topology"), topology]
             elif ev.kind == "formation":
                 for n, vec in ev.data["offsets"].items():
                     self.current_offsets[n] = tuple(float(x) for x in vec)

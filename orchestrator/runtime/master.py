@@ -1,4 +1,4 @@
-"""The execution: a fixed-step lock-step loop over plants, agents and the network (design §3).
+"""The execution: a fixed-step lock-step loop over plants, agents and the network.
 
 For each communication step k (t_k = k h):
 
@@ -16,7 +16,12 @@ Disturbances come from expressions of t (a table over the grid, scenario.disturb
 the outputs of a disturbance FMU ([disturbances.<vehicle or all>] fmu = ...): such an FMU is a
 co-simulation slave stepped in the same lock-step, after the plants, from t_k to t_k + h; its outputs
 read at t_k (before that step) are what the plants get over [t_k, t_k + h), the same zero-order hold
-as the commands.
+as the commands (orchestrator/runtime/disturbance_fmus.py).
+
+A run is set up (network, event schedule, scenario.toml; then the host, plants, disturbance FMUs,
+agents and recorder), looped (``_loop``, the in-process hot path: everything it uses per step is
+bound to a local first) and torn down (everything closed, messages.csv, timeseries.csv and
+summary.json completed) whatever happened.
 
 Faults: an AgentFailure is handled by the scenario's policy - "stop" ends the run keeping the
 results, "continue" holds that vehicle's thrust at zero and takes its links down from the next step
@@ -37,13 +42,14 @@ from typing import Any
 import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
-from orchestrator.common import did_you_mean
+from orchestrator.fmi.plant import PlantError, open_plant
 from orchestrator.hosting.factory import AGENT_MODES, make_host
 from orchestrator.hosting.host import AgentFailure
 from orchestrator.runtime import metrics
-from orchestrator.runtime.events import EventSchedule, topology_event
+from orchestrator.runtime.disturbance_fmus import DisturbanceSources, open_disturbance_fmus
+from orchestrator.runtime.events import EventSchedule
 from orchestrator.runtime.network import ChannelParams, Network
-from orchestrator.runtime.recorder import Recorder
+from orchestrator.runtime.recorder import SCENARIO, Recorder
 from orchestrator.runtime.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -70,23 +76,11 @@ class RunResult:
     summary: dict = field(default_factory=dict)
 
 
-def _plant_paths(scenario: Scenario, name: str) -> tuple[Path, Any]:
-    v = scenario.vehicle(name)
-    if v.builtin:
-        from fmus.build import builtin_map, ensure_built
-
-        fmu = Path(ensure_built(v.plant))
-        return fmu, (v.map if v.map is not None else builtin_map(v.plant))
-    return v.fmu, v.map
-
-
 def _open_plants(scenario: Scenario) -> dict[str, Any]:
-    from orchestrator.fmi.plant import open_plant
-
     plants: dict[str, Any] = {}
     try:
         for v in scenario.vehicles:
-            fmu, imap = _plant_paths(scenario, v.name)
+            fmu, imap = v.plant_files()
             plants[v.name] = open_plant(
                 fmu,
                 imap,
@@ -103,110 +97,62 @@ def _open_plants(scenario: Scenario) -> dict[str, Any]:
     return plants
 
 
-class DisturbanceSources:
-    """The scenario's disturbance FMUs, opened (raw outputs, no inputs) and stepped in lock-step."""
+def _make_network(scenario: Scenario) -> Network:
+    """The scenario's network model; its random generator is seeded with the scenario's seed."""
+    sim = scenario.simulation
+    return Network(
+        vehicles=scenario.names,
+        links=[(lk.a, lk.b) for lk in scenario.links],
+        rng=np.random.default_rng(sim.seed),
+        leader=scenario.leader,
+        default=ChannelParams(scenario.delay_steps, scenario.loss),
+        overrides={
+            frozenset((c.a, c.b)): ChannelParams(c.delay_steps, c.loss) for c in scenario.channel_overrides
+        },
+        step_s=sim.step,
+        acoustic=scenario.acoustic,
+    )
 
-    def __init__(self, scenario: Scenario, fmus: dict[str, Any], outputs: dict[str, tuple[str, ...]]):
-        self.fmus = fmus  # "all" / vehicle -> opened FMU (orchestrator.fmi.plant.Plant, raw form)
-        self._list = list(fmus.items())
-        # vehicle -> [(column j, source, index of the output in that FMU's outputs, scale)]
-        from agents.messages import DISTURBANCE_NAMES
 
-        self.channels: dict[str, list[tuple[int, str, int, float]]] = {}
-        for n in scenario.names:
-            chans = scenario.disturbance_fmu_channels(n)
-            self.channels[n] = [
-                (DISTURBANCE_NAMES.index(ch), where, outputs[where].index(var), scale)
-                for ch, (where, var, scale) in sorted(chans.items())
-            ]
+@dataclass
+class _Resources:
+    """What a run opens, in order, and closes whatever happened: the agent host, the plants, the
+    disturbance FMUs, the recorder."""
 
-    def __bool__(self) -> bool:
-        return bool(self._list)
+    host: Any = None  # an AgentHost
+    plants: dict[str, Any] = field(default_factory=dict)
+    sources: DisturbanceSources | None = None
+    recorder: Recorder | None = None
 
-    def apply(self, rows: dict[str, list[float]]) -> dict[str, list[float]]:
-        """Each vehicle's 5 disturbances at t_k: its expression row with the FMU channels replaced by
-        scale * (that FMU's output at t_k)."""
-        values = {where: fmu.measure() for where, fmu in self._list}
-        out: dict[str, list[float]] = {}
-        for n, row in rows.items():
-            chans = self.channels.get(n)
-            if chans:
-                row = list(row)
-                for j, where, i, scale in chans:
-                    row[j] = scale * values[where][i] if scale != 1.0 else values[where][i]
-            out[n] = row
-        return out
-
-    def advance(self, t: float, h: float) -> None:
-        for _, fmu in self._list:
-            fmu.advance(t, h, ())
+    def open(
+        self, scenario: Scenario, out_dir: Path, agents: str, endpoint: str | None, host_options
+    ) -> None:
+        """The host (unless given), the plants and disturbance FMUs; then, the plant events checked,
+        the agents started and the recorder opened with their diagnostics."""
+        if self.host is None:
+            self.host = make_host(agents, endpoint=endpoint, out_dir=out_dir, **(host_options or {}))
+        self.plants = _open_plants(scenario)
+        if scenario.disturbance_fmus:
+            self.sources = open_disturbance_fmus(scenario)
+        _check_plant_events(scenario, self.plants)
+        self.host.start(scenario.agent_configs())
+        diag_names = self.host.diagnostic_names()
+        self.recorder = Recorder(
+            out_dir, vehicles=scenario.names, diagnostics=diag_names, steps=scenario.simulation.steps
+        )
 
     def close(self) -> None:
-        for _, fmu in self._list:
+        """Close the host, the plants and the disturbance FMUs (an error is logged, not raised)."""
+        closers = [p.close for p in self.plants.values()]
+        if self.host is not None:
+            closers.insert(0, self.host.close)
+        if self.sources is not None:
+            closers.append(self.sources.close)
+        for closer in closers:
             try:
-                fmu.close()
+                closer()
             except Exception:
-                log.warning("error while closing a disturbance FMU", exc_info=True)
-
-
-def open_disturbance_fmus(scenario: Scenario) -> DisturbanceSources:
-    """Open every disturbance FMU of the scenario at t = 0 and check it: the FMU exists (a builtin is
-    built on demand), each named variable exists and is an output. Raises ScenarioError naming the
-    file, the key, the bad value and the valid outputs (close matches first)."""
-    from orchestrator.fmi.plant import inspect_fmu, open_fmu
-    from orchestrator.runtime.scenario import ScenarioError
-
-    fmus: dict[str, Any] = {}
-    outputs: dict[str, tuple[str, ...]] = {}
-    try:
-        for where, src in scenario.disturbance_fmus.items():
-            key = f"disturbances.{where}"
-            if src.builtin:
-                from fmus.build import ensure_built
-
-                path = Path(ensure_built(src.fmu))
-            else:
-                path = Path(src.path)
-            try:
-                md = inspect_fmu(path).model_description
-            except Exception as exc:
-                raise ScenarioError(
-                    [f"{scenario.path}: {key}.fmu = {src.fmu!r}: cannot be read ({exc})"]
-                ) from exc
-            by_name = {v.name: v for v in md.modelVariables}
-            valid = [v.name for v in md.modelVariables if v.causality == "output"]
-            problems = []
-            for ch, var in src.outputs.items():
-                if var in by_name and by_name[var].causality == "output":
-                    continue
-                hint = did_you_mean(var, valid)
-                what = (
-                    f"is not an output of {path.name} (causality {by_name[var].causality})"
-                    if var in by_name
-                    else f"no such variable in {path.name}"
-                )
-                problems.append(
-                    f"{scenario.path}: {key}.outputs.{ch} = {var!r}: {what}; {hint}"
-                    f"valid outputs: {', '.join(valid) or '(none)'}"
-                )
-            if problems:
-                raise ScenarioError(problems)
-            names = tuple(dict.fromkeys(src.outputs.values()))
-            fmus[where] = open_fmu(
-                path,
-                step=scenario.simulation.step,
-                name=f"disturbances.{where}",
-                interface=src.interface,
-                outputs=names,
-                inputs=(),
-                parameters=dict(src.parameters),
-            )
-            outputs[where] = names
-    except BaseException:
-        for f in fmus.values():
-            f.close()
-        raise
-    return DisturbanceSources(scenario, fmus, outputs)
+                log.warning("error while closing", exc_info=True)
 
 
 def run_scenario(
@@ -232,31 +178,13 @@ def run_scenario(
         scenario = scenario.with_seed(seed)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    sim = scenario.simulation
-    h, N = sim.step, sim.steps
-    names = scenario.names
-    leader = scenario.leader
     wall0 = _time.perf_counter()
-
-    rng = np.random.default_rng(sim.seed)
-    network = Network(
-        vehicles=names,
-        links=[(lk.a, lk.b) for lk in scenario.links],
-        rng=rng,
-        leader=leader,
-        default=ChannelParams(scenario.delay_steps, scenario.loss),
-        overrides={
-            frozenset((c.a, c.b)): ChannelParams(c.delay_steps, c.loss) for c in scenario.channel_overrides
-        },
-        step_s=h,
-        acoustic=scenario.acoustic,
+    network = _make_network(scenario)
+    schedule = EventSchedule(
+        scenario.events, scenario.links, scenario.leader, scenario.followers, scenario.offsets
     )
-    schedule = EventSchedule(scenario.events, scenario.links, leader, scenario.followers, scenario.offsets)
-    disturbances = {n: scenario.disturbance_table(n) for n in names}
-
-    (out_dir / "scenario.toml").write_text(
-        scenario.resolved_toml(), encoding="utf-8"
-    )  # first, whatever follows
+    disturbances = {n: scenario.disturbance_table(n) for n in scenario.names}
+    (out_dir / SCENARIO).write_text(scenario.resolved_toml(), encoding="utf-8")  # first, whatever follows
     state: dict[str, Any] = {
         "k": 0,
         "reason": "completed",
@@ -264,60 +192,27 @@ def run_scenario(
         "failures": [],
         "messages_sent": 0,
     }
-    recorder: Recorder | None = None
-    plants: dict[str, Any] = {}
-    sources: DisturbanceSources | None = None
+    res = _Resources(host=host)
     try:
-        try:
-            if host is None:
-                host = make_host(agents, endpoint=endpoint, out_dir=out_dir, **(host_options or {}))
-            plants = _open_plants(scenario)
-            if scenario.disturbance_fmus:
-                sources = open_disturbance_fmus(scenario)
-            _check_plant_events(scenario, plants)
-            host.start(scenario.agent_configs())
-            diag_names = host.diagnostic_names()
-            recorder = Recorder(out_dir, vehicles=names, diagnostics=diag_names, steps=N)
-            _loop(scenario, plants, host, network, schedule, disturbances, recorder, state, progress, sources)
-            state["completed"] = True
-        except StopRun as exc:
-            state["reason"] = str(exc)
-        except AgentFailure as exc:  # during start (k = -1) or under the "stop" policy
-            when = "during startup" if exc.k < 0 else f"at t = {exc.k * h:.6g} s (step {exc.k})"
-            state["reason"] = f"agent {exc.vehicle} failed {when}: {exc.reason}"
-            state["failures"].append(
-                {
-                    "vehicle": exc.vehicle,
-                    "step": exc.k,
-                    "time": exc.k * h if exc.k >= 0 else None,
-                    "reason": exc.reason,
-                }
-            )
-        except KeyboardInterrupt:
-            state["reason"] = f"interrupted (Ctrl-C) at t = {state['k'] * h:.6g} s (step {state['k']})"
-        except Exception as exc:  # FMU errors (PlantError) and anything unforeseen: keep the results
-            log.debug("run stopped by an exception", exc_info=True)
-            state["reason"] = f"{type(exc).__name__}: {exc}"
-    finally:
-        closers = (
-            [p.close for p in plants.values()]
-            if host is None
-            else [host.close, *(p.close for p in plants.values())]
+        res.open(scenario, out_dir, agents, endpoint, host_options)
+        _loop(
+            scenario,
+            res.plants,
+            res.host,
+            network,
+            schedule,
+            disturbances,
+            res.recorder,
+            state,
+            progress,
+            res.sources,
         )
-        if sources is not None:
-            closers.append(sources.close)
-        for closer in closers:
-            try:
-                closer()
-            except Exception:
-                log.warning("error while closing", exc_info=True)
-        if recorder is None:  # stopped before the agents were up: still write the four files
-            recorder = Recorder(out_dir, vehicles=names, diagnostics={}, steps=0)
-        recorder.record_messages(network.take_log())
-        recorder.close()
-        wall = _time.perf_counter() - wall0
-        summary = build_summary(scenario, recorder, network, schedule, state, wall)
-        recorder.write_summary(summary)
+        state["completed"] = True
+    except (StopRun, AgentFailure, KeyboardInterrupt, Exception) as exc:
+        _record_stop(state, exc, scenario.simulation.step)
+    finally:
+        res.close()
+        summary = _write_results(scenario, res.recorder, out_dir, network, schedule, state, wall0)
     if not state["completed"]:
         log.warning("run stopped: %s", state["reason"])
     return RunResult(
@@ -326,16 +221,57 @@ def run_scenario(
         stopped_reason=summary["stopped_reason"],
         stop_time=summary["stop_time"],
         step=summary["step"],
-        steps=N,
-        wall_time_s=wall,
+        steps=scenario.simulation.steps,
+        wall_time_s=summary["wall_time_s"],
         summary=summary,
     )
 
 
+def _record_stop(state: dict, exc: BaseException, h: float) -> None:
+    """Why the run stopped early, into ``state``: a fault the run records instead of raising it."""
+    if isinstance(exc, StopRun):
+        state["reason"] = str(exc)
+    elif isinstance(exc, AgentFailure):  # during start (k = -1) or under the "stop" policy
+        when = "during startup" if exc.k < 0 else f"at t = {exc.k * h:.6g} s (step {exc.k})"
+        state["reason"] = f"agent {exc.vehicle} failed {when}: {exc.reason}"
+        state["failures"].append(
+            {
+                "vehicle": exc.vehicle,
+                "step": exc.k,
+                "time": exc.k * h if exc.k >= 0 else None,
+                "reason": exc.reason,
+            }
+        )
+    elif isinstance(exc, KeyboardInterrupt):
+        state["reason"] = f"interrupted (Ctrl-C) at t = {state['k'] * h:.6g} s (step {state['k']})"
+    else:  # FMU errors (PlantError) and anything unforeseen: keep the results
+        log.debug("run stopped by an exception", exc_info=exc)
+        state["reason"] = f"{type(exc).__name__}: {exc}"
+
+
+def _write_results(
+    scenario: Scenario,
+    recorder: Recorder | None,
+    out_dir: Path,
+    network: Network,
+    schedule: EventSchedule,
+    state: dict,
+    wall0: float,
+) -> dict:
+    """The rest of the run directory, whatever happened: messages.csv and timeseries.csv completed,
+    summary.json written (its wall time counted from ``wall0``); returns the summary."""
+    if recorder is None:  # stopped before the agents were up: still write the four files
+        recorder = Recorder(out_dir, vehicles=scenario.names, diagnostics={}, steps=0)
+    recorder.record_messages(network.take_log())
+    recorder.close()
+    wall = _time.perf_counter() - wall0
+    summary = build_summary(scenario, recorder, network, schedule, state, wall)
+    recorder.write_summary(summary)
+    return summary
+
+
 def _check_plant_events(scenario: Scenario, plants: dict[str, Any]) -> None:
     """Refuse, before any step, a plant set_parameter event its plant cannot apply (not tunable)."""
-    from orchestrator.fmi.plant import PlantError
-
     for ev in scenario.events:
         if ev.kind == "set_parameter" and ev.data["target"] == "plant":
             vehicle = ev.data["vehicle"]
@@ -372,7 +308,6 @@ def _loop(
     isfinite = math.isfinite
     send = network.send
     plant_list = [(n, plants[n]) for n in names]
-    leader = scenario.leader
     for k in range(N):
         state["k"] = k
         t = k * h
@@ -399,14 +334,8 @@ def _loop(
         replies = _exchange(host, requests, policy, failed, state, h)
         for n in list(failed) if failed else ():
             if n in requests and n not in replies:  # failed at this step: its links down from now on
-                for a, b in network.links_of(n):
-                    if network.is_up(a, b):
-                        network.set_link(a, b, False)
-                for _, b in network.links_of(n):
-                    if b != leader and b not in failed:
-                        pending_events.setdefault(b, []).append(
-                            topology_event(b, network, scenario.links, scenario.leader)
-                        )
+                for b, topology in schedule.cut_links(n, network, failed):
+                    pending_events.setdefault(b, []).append(topology)
         commands: dict[str, tuple[float, ...]] = {}
         diagnostics: dict[str, tuple[float, ...]] = {}
         for n in names:

@@ -1,4 +1,4 @@
-"""The recorder: it watches a run and writes its four files; it changes nothing (libcosim's observer).
+"""The recorder: it watches a run and writes its four files; it changes nothing (an observer).
 
 Per run directory:
 
@@ -88,7 +88,7 @@ def _widen_pipe(stream: Any) -> None:
     so that a chunk handed over while the writer is still formatting the previous one (another
     process holding the other core) does not block the step loop. Elsewhere the default stays."""
     try:
-        import fcntl
+        import fcntl  # POSIX only: elsewhere the ImportError below keeps the default
 
         fcntl.fcntl(stream.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
     except (ImportError, AttributeError, OSError) as exc:  # not Linux, or above fs.pipe-max-size
@@ -152,9 +152,6 @@ class Recorder:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-    def write_scenario(self, text: str) -> None:
-        (self.out_dir / SCENARIO).write_text(text, encoding="utf-8")
 
     def record_step(
         self,
