@@ -56,7 +56,6 @@ class Checker:
         where: str,
         *,
         default: Any = None,
-        required: bool = False,
         lo: float | None = None,
         lo_open: bool = False,
         hi: float | None = None,
@@ -65,8 +64,6 @@ class Checker:
     ) -> Any:
         dotted = f"{where}.{key}" if where else key
         if key not in table:
-            if required:
-                self.missing(dotted, "a number is required")
             return default
         value = table[key]
         kind = "an integer" if integer else "a number"

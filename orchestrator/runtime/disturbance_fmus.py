@@ -25,8 +25,7 @@ class DisturbanceSources:
     """The scenario's disturbance FMUs, opened (raw outputs, no inputs) and stepped in lock-step."""
 
     def __init__(self, scenario: Scenario, fmus: dict[str, Any], outputs: dict[str, tuple[str, ...]]):
-        self.fmus = fmus  # "all" / vehicle -> opened FMU (orchestrator.fmi.plant.Plant, raw form)
-        self._list = list(fmus.items())
+        self._list = list(fmus.items())  # ("all" / vehicle, its opened FMU: a Plant in raw form)
         # vehicle -> [(column j, source, index of the output in that FMU's outputs, scale)]
         self.channels: dict[str, list[tuple[int, str, int, float]]] = {}
         for n in scenario.names:

@@ -44,10 +44,6 @@ class DisturbanceFMU:
     parameters: dict[str, float]  # FMU variable -> start value
     interface: str = "auto"  # "auto" | "cs" | "me"
 
-    @property
-    def builtin(self) -> bool:
-        return self.path is None
-
     def fmu_file(self) -> Path:
         """The FMU file (a builtin is built on demand)."""
         return fmu_file(self.fmu, self.path)

@@ -1,4 +1,4 @@
-"""The event schedule: scheduled manipulations of the network, the agents and the plants (design §3 item 2).
+"""The event schedule: scheduled manipulations of the network, the agents and the plants.
 
 Timing: an event written at time T lands on the first communication step k with t_k = k h >= T
 (computed as ``ceil(T / h - 1e-9)`` so that 120.0 s at h = 0.01 s is step 12000 despite rounding).
@@ -10,8 +10,8 @@ What each kind does:
 
 - ``link_down`` / ``link_up``: sets the link's state in the network model and hands each follower at
   either end an ``AgentEvent("topology", {"neighbours": {name: a_ij}, "leader_weight": b_i})`` with
-  its neighbours over links that are up now (so the adjacency a_ij(t) is time-varying, as in the
-  paper). The leader listens to nobody and gets no topology event.
+  its neighbours over links that are up now (so the adjacency a_ij(t) is time-varying). The leader
+  listens to nobody and gets no topology event.
 - ``formation``: ``AgentEvent("formation", {"offsets": {follower: [dx, dy, dz]}})`` to every
   follower (the offsets of every follower, the changed ones updated), and the formation error
   metric follows the new offsets from that step.

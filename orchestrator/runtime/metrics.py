@@ -1,4 +1,4 @@
-"""Performance and communication-load metrics (design §8, the paper's Section 5 and Table 1).
+"""Performance and communication-load metrics (the paper's Section 5 and Table 1, docs/paper-notes.md).
 
 Pure functions over numpy arrays; nothing here reads files or knows about the run loop.
 

@@ -1,4 +1,4 @@
-"""The acoustic network model: it relays every agent-to-agent message (design §3 item 5, §7, §8).
+"""The network model: it relays every agent-to-agent message, ideal or acoustic.
 
 Agents never talk to each other directly; each broadcast goes through this model, which decides who
 receives it and when:
@@ -57,8 +57,6 @@ from agents.messages import ReferenceMessage
 
 log = logging.getLogger(__name__)
 
-OUTCOMES: tuple[str, ...] = ("sent", "delivered", "dropped_link_down", "lost")
-ACOUSTIC_OUTCOMES: tuple[str, ...] = (*OUTCOMES, "dropped_busy")
 NETWORK_MODELS: tuple[str, ...] = ("ideal", "acoustic")
 BUSY_POLICIES: tuple[str, ...] = ("keep_newest", "drop")
 
@@ -242,9 +240,6 @@ class Network:
         self._positions: dict[str, tuple[float, float, float]] | None = None
 
     # link state -----------------------------------------------------------------------------
-    def has_link(self, a: str, b: str) -> bool:
-        return frozenset((a, b)) in self._up
-
     def is_up(self, a: str, b: str) -> bool:
         return self._up.get(frozenset((a, b)), False)
 
@@ -322,7 +317,7 @@ class Network:
         src = message.source
         per_src = self.per_source[src]
         append = self.log.append
-        for dst, ch, _key, _delay, _loss in self._routes[src]:  # offered: counted as today
+        for dst, ch, _key, _delay, _loss in self._routes[src]:  # offered: counted as by the ideal model
             ch.sent += 1
             ch.bytes += size
             per_src.sent += 1

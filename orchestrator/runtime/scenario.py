@@ -151,7 +151,6 @@ class Scenario:
     disturbances: dict[str, dict[str, Any]]  # vehicle or "all" -> channel -> spec as written
     events: tuple[Event, ...]
     failure_policy: str
-    agent_defaults: dict = field(default_factory=dict)
     acoustic: AcousticParams | None = None  # [network] model = "acoustic" (None: "ideal")
     disturbance_fmus: dict[str, DisturbanceFMU] = field(default_factory=dict)  # "all"/vehicle -> source
 
@@ -715,7 +714,6 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
         disturbances=disturbances,
         events=tuple(events),
         failure_policy=policy,
-        agent_defaults=copy.deepcopy(dict(agent_defaults)),
         acoustic=acoustic,
         disturbance_fmus=disturbance_fmus,
     )
