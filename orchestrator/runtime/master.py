@@ -296,6 +296,8 @@ def _loop(
     progress: Progress | None,
     sources: DisturbanceSources | None = None,
 ) -> None:
+    """Steps 1-6 of the module docstring for k = 0..N-1 (``state["k"]``: the steps completed). The
+    in-process hot path: what it uses per step is bound to a local first; a fault ends it by raising."""
     sim = scenario.simulation
     h, N = sim.step, sim.steps
     names = scenario.names
