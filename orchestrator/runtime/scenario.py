@@ -5,6 +5,10 @@
 (parsed safely and evaluated over the whole time grid), and every vehicle's agent configuration
 (through ``agents.agent.validate_agent_config``). Every problem is collected and reported at once;
 each line names the file, the dotted key, the bad value and what would be valid.
+
+Here: the resolved dataclasses and one checker per table, in file order; the problem collector is
+runtime/checker.py, the [disturbances] tables runtime/disturbances.py (their expressions
+runtime/expressions.py), the builtin-or-path FMU check runtime/fmu_ref.py.
 """
 
 from __future__ import annotations
