@@ -16,8 +16,9 @@ import numpy as np
 from agents.triggers import validate_trigger_config
 from orchestrator.analysis.rundir import Run
 from orchestrator.runtime import metrics
+from orchestrator.runtime.disturbances import ALL_VEHICLES
+from orchestrator.runtime.expressions import evaluate_disturbance
 from orchestrator.runtime.recorder import SCENARIO
-from orchestrator.runtime.scenario import ALL_VEHICLES, evaluate_disturbance
 
 # The paper's case-2 event times [s] (formation switch 100 s, link cut 120-150 s): the steady
 # formation error is judged outside 10 s windows after them and after t = 0.
