@@ -17,7 +17,7 @@ On a shared machine the CPU figure is the stable one; the wall figure is what th
 
 The profile (pyinstrument, a sampling profiler, when installed; otherwise cProfile) attributes every
 sample to a component by the innermost project frame of its stack: agents (agents/*.py), plants
-(orchestrator/fmi/plant.py, FMPy and the FMU), network, recorder, host (orchestrator/hosting/host.py),
+(orchestrator/fmi/, FMPy and the FMU), network, recorder, host (orchestrator/hosting/host.py),
 events, master (orchestrator/runtime/master.py), other.
 
 Target: >= 40x real time, i.e. the 20,000 steps in under 5 s.
@@ -46,7 +46,8 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENARIO = ROOT / "scenarios" / "paper" / "case2_event.toml"
 
 COMPONENTS = (  # (component, path fragment), first match from the innermost frame outwards
-    ("plants", "orchestrator/fmi/plant.py"),
+    ("plants", "orchestrator/fmi/"),
+    ("plants", "orchestrator/runtime/disturbance_fmus.py"),
     ("plants", "fmpy"),
     ("network", "orchestrator/runtime/network.py"),
     ("recorder", "orchestrator/runtime/recorder.py"),
