@@ -1,0 +1,1 @@
+"""After and across runs: run directories, the report, and studies over many runs."""
