@@ -8,8 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
 from orchestrator.runtime.network import MessageRecord
 from orchestrator.runtime.recorder import Recorder
 
@@ -70,8 +68,7 @@ def test_close_twice_is_safe_and_the_writer_is_gone(tmp_path):
     rec.close()
     rec.close()
     assert rec._writer.returncode == 0
-    with pytest.raises(ValueError):
-        rec._msg.write("x")
+    assert rec._msg_fd is None  # messages.csv closed
 
 
 def test_chunks_survive_the_death_of_the_recording_process(tmp_path):

@@ -8,9 +8,8 @@ Per run directory:
   diagnostics (its own names, e.g. ref_x ref_y ref_z of the virtual reference). One row per step k
   whose agents answered (a step that then fails in a plant keeps its row: y_k and the command).
   The rows are formatted in a small writer process (a ``python -c`` child fed raw doubles through a
-  pipe, chunk by chunk), so the float formatting runs on the other core; if the run's process dies,
-  the child still writes every chunk it was sent (a crash loses at most the rows of one chunk).
-  Floats are written with ``repr`` (shortest exact form), so two runs compare bit for bit.
+  pipe, chunk by chunk), so the float formatting runs on the other core. Floats are written with
+  ``repr`` (shortest exact form), so two runs compare bit for bit.
 - ``messages.csv``: ``step,time,source,destination,bytes,outcome,send_step`` - every copy offered to a
   channel (sent) and its fate (delivered at its delivery step, dropped_link_down or lost at its send
   step).
@@ -18,6 +17,25 @@ Per run directory:
 - ``summary.json``: written by :meth:`Recorder.write_summary` on every exit path.
 
 The rows are also kept in memory (a float array) for the metrics at the end of the run.
+
+Whole lines on every exit path. Both CSV files are written in chunks of complete lines, each chunk
+with one ``os.write`` (repeated on a short write for the rest of the chunk), never through a
+buffer that could end a write inside a line. The writer process runs in a session of its own and
+ignores SIGINT, SIGTERM and SIGHUP: a Ctrl-C, a hang-up or a signal to the run's process group
+does not reach it, and it exits when its input ends (the run closed it, or the run's process
+died). It writes only the whole rows of what it got: a chunk cut short in the pipe by the death of
+the run's process gives its complete rows. What holds:
+
+- the run stopped in any way its process survives (completed, a fault, Ctrl-C, SIGTERM, SIGHUP):
+  both files complete, every line whole;
+- the writer process died (even by SIGKILL): the run logs it, keeps going, and at ``close`` cuts a
+  torn last line of timeseries.csv and writes the rows it lacks from memory, in the same format;
+- the run's process SIGKILLed: the writer still writes every row it was sent, whole, and then
+  exits; messages.csv holds the chunks written before the kill. The one cut the kernel can make:
+  Linux ends a write to a regular file between two pages when the writer gets SIGKILL during it,
+  so a SIGKILL that lands inside a chunk's ``os.write`` of messages.csv (or inside the writer's, if
+  the writer itself is SIGKILLed and the run dies too) can leave that file ending in a cut line;
+  every earlier line is whole.
 """
 
 from __future__ import annotations
@@ -25,6 +43,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import struct
 import subprocess
 import sys
@@ -45,29 +64,48 @@ SCENARIO = "scenario.toml"
 SUMMARY = "summary.json"
 MESSAGE_COLUMNS = ("step", "time", "source", "destination", "bytes", "outcome", "send_step")
 
-# The writer child: reads chunks (header: rows, columns as two little-endian uint32; then
-# rows * columns little-endian doubles) from stdin, appends them as CSV rows (repr of each float) to
-# the file argv[1], flushing after each chunk; exits at end of input. No imports beyond the stdlib.
+_BINARY = getattr(os, "O_BINARY", 0)  # no newline translation where the OS has text-mode files
+
+# The writer child: ignores SIGINT, SIGTERM and SIGHUP; reads chunks (header: rows, columns as two
+# little-endian uint32; then rows * columns little-endian doubles) from stdin and appends each as
+# CSV rows (repr of each float) to the file argv[1] with one os.write (repeated on a short write);
+# a chunk cut short gives its whole rows; exits at end of input. No imports beyond the stdlib.
 _WRITER_SOURCE = """
-import sys, struct, array
-path = sys.argv[1]
+import array, os, signal, struct, sys
+for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+    if hasattr(signal, name):
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
+fd = os.open(sys.argv[1], os.O_WRONLY | os.O_APPEND | getattr(os, "O_BINARY", 0))
 src = sys.stdin.buffer
-with open(path, "a", encoding="utf-8", newline="") as out:
-    while True:
-        head = src.read(8)
-        if len(head) < 8:
-            break
-        rows, cols = struct.unpack("<II", head)
-        data = src.read(8 * rows * cols)
-        values = array.array("d")
-        values.frombytes(data[: 8 * cols * (len(data) // (8 * cols))] if cols else b"")
-        if sys.byteorder != "little":
-            values.byteswap()
-        lines = [",".join(map(repr, values[i * cols:(i + 1) * cols])) for i in range(len(values) // cols)]
-        if lines:
-            out.write("\\n".join(lines) + "\\n")
-            out.flush()
+while True:
+    head = src.read(8)
+    if len(head) < 8:
+        break
+    rows, cols = struct.unpack("<II", head)
+    data = src.read(8 * rows * cols)
+    values = array.array("d")
+    values.frombytes(data[: 8 * cols * (len(data) // (8 * cols))] if cols else b"")
+    if sys.byteorder != "little":
+        values.byteswap()
+    lines = [",".join(map(repr, values[i * cols:(i + 1) * cols])) for i in range(len(values) // cols)]
+    if lines:
+        out = memoryview(("\\n".join(lines) + "\\n").encode())
+        while out:
+            out = out[os.write(fd, out):]
+os.close(fd)
 """
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """Write all of ``data`` to ``fd``: one os.write, repeated for the rest after a short write."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def _csv_lines(rows: np.ndarray) -> bytes:
+    """Rows as the writer process writes them: repr of each float, comma-separated, one per line."""
+    return "".join(",".join(map(repr, row)) + "\n" for row in rows.tolist()).encode()
 
 
 def _json_clean(value: Any) -> Any:
@@ -137,14 +175,17 @@ class Recorder:
         self._msg_buffer: list[str] = []
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / TIMESERIES).write_text(",".join(self.columns) + "\n", encoding="utf-8")
-        self._msg = open(self.out_dir / MESSAGES, "w", encoding="utf-8", newline="")
-        self._msg.write(",".join(MESSAGE_COLUMNS) + "\n")
+        flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | _BINARY
+        self._msg_fd: int | None = os.open(self.out_dir / MESSAGES, flags, 0o666)
+        _write_all(self._msg_fd, (",".join(MESSAGE_COLUMNS) + "\n").encode())
         self._writer = subprocess.Popen(
             [sys.executable, "-c", _WRITER_SOURCE, str(self.out_dir / TIMESERIES)],
             stdin=subprocess.PIPE,
             stdout=subprocess.DEVNULL,
+            start_new_session=True,  # no terminal or process-group signal reaches it
         )
         _widen_pipe(self._writer.stdin)
+        self._writer_lost = False  # the writer process died: close writes the missing rows
         self._closed = False
 
     def __enter__(self) -> Recorder:
@@ -190,21 +231,29 @@ class Recorder:
         if len(self._msg_buffer) >= 4 * self.chunk_rows:
             self._flush()
 
+    def _rows(self, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop) as recorded (those beyond the planned steps included)."""
+        planned = self.data.shape[0]
+        rows = self.data[min(start, planned) : min(stop, planned)]
+        if stop > planned:
+            extra = self._extra[max(start - planned, 0) : stop - planned]
+            rows = np.vstack([rows, np.asarray(extra, dtype=float).reshape(-1, len(self.columns))])
+        return rows
+
     def _flush(self) -> None:
         if self.rows > self._sent:
-            planned = self.data.shape[0]
-            chunk = self.data[self._sent : min(self.rows, planned)]
-            if self._extra and self.rows > planned:
-                chunk = np.vstack([chunk, np.asarray(self._extra, dtype=float)])
-                self._extra.clear()
-            chunk = np.ascontiguousarray(chunk, dtype="<f8")
-            self._writer.stdin.write(struct.pack("<II", *chunk.shape) + chunk.tobytes())
-            self._writer.stdin.flush()
+            if not self._writer_lost:
+                chunk = np.ascontiguousarray(self._rows(self._sent, self.rows), dtype="<f8")
+                try:
+                    self._writer.stdin.write(struct.pack("<II", *chunk.shape) + chunk.tobytes())
+                    self._writer.stdin.flush()
+                except OSError as exc:  # BrokenPipeError: the writer process is gone
+                    self._writer_lost = True
+                    log.error("the timeseries.csv writer process is gone (%s); its rows follow at close", exc)
             self._sent = self.rows
         if self._msg_buffer:
-            self._msg.write("\n".join(self._msg_buffer) + "\n")
+            _write_all(self._msg_fd, ("\n".join(self._msg_buffer) + "\n").encode())
             self._msg_buffer.clear()
-            self._msg.flush()
 
     def column(self, name: str) -> np.ndarray:
         """One recorded column over the rows written so far."""
@@ -220,15 +269,21 @@ class Recorder:
         tmp.replace(path)
 
     def close(self) -> None:
+        """Flush both files, let the writer process finish (up to 120 s) and, if it died before it
+        wrote every row, write the rest here. Idempotent."""
         if self._closed:
             return
         self._closed = True
         try:
             self._flush()
         finally:
-            self._msg.close()
+            if self._msg_fd is not None:
+                os.close(self._msg_fd)
+                self._msg_fd = None
             try:
                 self._writer.stdin.close()
+            except OSError:  # the writer process is gone (a broken pipe)
+                self._writer_lost = True
             finally:
                 try:
                     code = self._writer.wait(timeout=120)
@@ -236,5 +291,23 @@ class Recorder:
                     self._writer.kill()
                     self._writer.wait()
                     code = "killed after 120 s"
-                if code != 0:
+                if code != 0 or self._writer_lost:
                     log.error("the timeseries.csv writer process exited with %s", code)
+                    self._complete_timeseries()
+
+    def _complete_timeseries(self) -> None:
+        """After the writer process died: cut a torn last line of timeseries.csv, then append the
+        rows it lacks from memory, formatted as the writer formats them."""
+        path = self.out_dir / TIMESERIES
+        data = path.read_bytes()
+        end = data.rfind(b"\n") + 1
+        written = max(data.count(b"\n", 0, end) - 1, 0)  # data lines (the header is the first)
+        fd = os.open(path, os.O_WRONLY | _BINARY)
+        try:
+            os.ftruncate(fd, end)
+            os.lseek(fd, end, os.SEEK_SET)
+            for start in range(written, self.rows, self.chunk_rows):
+                _write_all(fd, _csv_lines(self._rows(start, min(start + self.chunk_rows, self.rows))))
+        finally:
+            os.close(fd)
+        log.warning("timeseries.csv: %d rows written by the recorder itself", max(self.rows - written, 0))
