@@ -9,12 +9,32 @@ from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.pacing import check_factor
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
+from orchestrator.runtime.signals import SignalStop
 
 log = logging.getLogger(__name__)
 
 DEFAULT_SCENARIO = SCENARIOS_DIR / "paper" / "case2_event.toml"
 """The embedded default: the paper's case 2 with event-triggered communication."""
+
+EXIT_CODES = """exit codes:
+  0      the run completed
+  1      the run started and stopped early (an agent failure, a non-finite state, an FMU
+         error); the partial results are kept and summary.json says why
+  2      the input was refused (the scenario or the options); nothing was run
+  128+N  stopped by signal N at a step boundary, partial results kept:
+         130 Ctrl-C (SIGINT), 143 SIGTERM, 129 SIGHUP"""
+
+
+def _realtime_factor(text: str) -> float:
+    """--realtime FACTOR: a finite number > 0."""
+    try:
+        return check_factor(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"FACTOR must be a finite number > 0 (1 = real time, 2 = twice as fast), not {text!r}"
+        ) from None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,7 +62,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="--agents external: the orchestrator's router endpoint, e.g. tcp/0.0.0.0:7447",
     )
+    parser.add_argument(
+        "--realtime",
+        nargs="?",
+        const=1.0,
+        default=None,
+        type=_realtime_factor,
+        metavar="FACTOR",
+        help="pace the run: step k starts no earlier than k h / FACTOR after step 0 (FACTOR 1, the "
+        "default when it is left out: real time; 2: twice as fast), for hardware or a person in the "
+        "loop; summary.json gets realtime: factor, overruns, max and mean lateness. Give FACTOR, or "
+        "put the option after the scenario",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.epilog = EXIT_CODES
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
 
 
 def format_summary(summary: dict) -> str:
@@ -102,14 +136,14 @@ def main(args: argparse.Namespace) -> int:
         )
         last = {"t": 0.0}
 
-        def progress(done: int, steps: int, t: float, messages: int) -> None:
+        def progress(done: int, steps: int, t: float, messages: int, lateness: float | None = None) -> None:
             rate = bar.format_dict.get("elapsed") or 0.0
             bar.update(t - last["t"])
             last["t"] = t
-            bar.set_postfix_str(
-                f"{done / rate:.0f} steps/s, {messages} msgs" if rate > 0 else f"{messages} msgs",
-                refresh=False,
-            )
+            text = f"{done / rate:.0f} steps/s, {messages} msgs" if rate > 0 else f"{messages} msgs"
+            if lateness is not None:
+                text += f", late {lateness * 1e3:.1f} ms"
+            bar.set_postfix_str(text, refresh=False)
     else:
         progress = None
     from tqdm.contrib.logging import logging_redirect_tqdm  # heavy: loaded when a run starts
@@ -123,12 +157,23 @@ def main(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 progress=progress,
                 endpoint=args.endpoint,
+                realtime=args.realtime,
             )
+    except SignalStop as exc:  # a second signal while the run was stopping: no summary
+        print(f"stopped by {exc} while stopping; the run directory may be incomplete", file=sys.stderr)
+        return 128 + exc.signum
     finally:
         if bar is not None:
-            bar.close()
-    print(format_summary(result.summary))
-    print(f"results: {result.out_dir}")
+            _quietly(bar.close)
+    _quietly(lambda: print(format_summary(result.summary) + f"\nresults: {result.out_dir}"))
     if result.completed:
         return 0
-    return 130 if result.stopped_reason.startswith("interrupted") else 1
+    return 128 + result.signal if result.signal is not None else 1
+
+
+def _quietly(write) -> None:
+    """Write to the terminal, unless it is gone (a hang-up: SIGHUP, then EIO on every write)."""
+    try:
+        write()
+    except OSError:
+        log.debug("the terminal is gone; output dropped", exc_info=True)

@@ -25,14 +25,20 @@ summary.json completed) whatever happened.
 
 Faults: an AgentFailure is handled by the scenario's policy - "stop" ends the run keeping the
 results, "continue" holds that vehicle's thrust at zero and takes its links down from the next step
-(its neighbours get topology events). Ctrl-C stops cleanly. Whatever happens, the run directory gets
-its four files and summary.json says whether the run completed, why it stopped, and where.
+(its neighbours get topology events). Ctrl-C, SIGTERM and SIGHUP stop the run at a step boundary
+(orchestrator/runtime/signals.py; a second one of the same kind stops it at once). Whatever happens,
+the run directory gets its four files and summary.json says whether the run completed, why it
+stopped, and where.
+
+``realtime``: each step starts no earlier than t0 + k h / factor (orchestrator/runtime/pacing.py);
+summary.json then says how late the steps started. Without it the loop never sleeps.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import signal
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,15 +56,19 @@ from orchestrator.runtime import metrics
 from orchestrator.runtime.disturbance_fmus import DisturbanceSources, open_disturbance_fmus
 from orchestrator.runtime.events import EventSchedule
 from orchestrator.runtime.network import ChannelParams, Network
+from orchestrator.runtime.pacing import Pacer, check_factor
 from orchestrator.runtime.recorder import SCENARIO, Recorder
 from orchestrator.runtime.scenario import Scenario
+from orchestrator.runtime.signals import SignalStop, StopSignals, signal_name
 
 log = logging.getLogger(__name__)
 
 REFERENCE_NAMES = ("ref_x", "ref_y", "ref_z")  # a vehicle's own reference in its diagnostics [m]
 PROGRESS_EVERY = 50  # steps between progress callbacks
 
-Progress = Callable[[int, int, float, int], None]  # (steps done, steps, t [s], messages sent so far)
+# (steps done, steps, t [s], messages sent so far); with realtime pacing, a fifth argument: the
+# lateness of the last step [s]
+Progress = Callable[..., None]
 
 
 class StopRun(Exception):  # noqa: N818 - a reason to stop, not a bug
@@ -75,6 +85,7 @@ class RunResult:
     steps: int  # steps planned
     wall_time_s: float
     summary: dict = field(default_factory=dict)
+    signal: int | None = None  # the signal that stopped the run (SIGINT for Ctrl-C), if one did
 
 
 def _open_plants(scenario: Scenario) -> dict[str, Any]:
@@ -166,15 +177,22 @@ def run_scenario(
     host=None,
     endpoint: str | None = None,
     host_options: dict | None = None,
+    realtime: float | None = None,
 ) -> RunResult:
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
-    fault the run can record: agent failure, NaN, FMU error, Ctrl-C).
+    fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP).
 
     agents: where the agents run ("inprocess" | "processes" | "external"); host: an AgentHost to use
     instead (tests). seed: overrides the scenario's seed (the one used goes to scenario.toml).
+    realtime: pace the steps at this factor of real time (1 = real time; None: as fast as possible).
+    In the main thread, SIGINT, SIGTERM and SIGHUP stop the run at a step boundary while it runs (a
+    second one of the same kind raises SignalStop at once); the previous handlers are restored.
     """
     if agents not in AGENT_MODES:
         raise ValueError(f"agents={agents!r} is invalid; valid: {', '.join(AGENT_MODES)}")
+    pacer = Pacer(scenario.simulation.step, check_factor(realtime)) if realtime is not None else None
+    if pacer is not None and progress is not None:
+        progress = pacer.with_lateness(progress)
     if seed is not None:
         scenario = scenario.with_seed(seed)
     out_dir = Path(out_dir)
@@ -194,26 +212,32 @@ def run_scenario(
         "messages_sent": 0,
     }
     res = _Resources(host=host)
-    try:
-        res.open(scenario, out_dir, agents, endpoint, host_options)
-        _loop(
-            scenario,
-            res.plants,
-            res.host,
-            network,
-            schedule,
-            disturbances,
-            res.recorder,
-            state,
-            progress,
-            res.sources,
-        )
-        state["completed"] = True
-    except (StopRun, AgentFailure, KeyboardInterrupt, Exception) as exc:
-        _record_stop(state, exc, scenario.simulation.step)
-    finally:
-        res.close()
-        summary = _write_results(scenario, res.recorder, out_dir, network, schedule, state, wall0)
+    with StopSignals() as signals:
+        try:
+            res.open(scenario, out_dir, agents, endpoint, host_options)
+            signals.immediate = False  # from here on a signal stops the run at a step boundary
+            _loop(
+                scenario,
+                res.plants,
+                res.host,
+                network,
+                schedule,
+                disturbances,
+                res.recorder,
+                state,
+                progress,
+                res.sources,
+                stop=signals.requested,
+                pace=pacer,
+            )
+            state["completed"] = True
+        except (StopRun, AgentFailure, KeyboardInterrupt, Exception) as exc:
+            _record_stop(state, exc, scenario.simulation.step)
+        finally:
+            if pacer is not None:
+                state["realtime"] = pacer.summary()
+            res.close()
+            summary = _write_results(scenario, res.recorder, out_dir, network, schedule, state, wall0)
     if not state["completed"]:
         log.warning("run stopped: %s", state["reason"])
     return RunResult(
@@ -225,6 +249,7 @@ def run_scenario(
         steps=scenario.simulation.steps,
         wall_time_s=summary["wall_time_s"],
         summary=summary,
+        signal=state.get("signal"),
     )
 
 
@@ -243,8 +268,12 @@ def _record_stop(state: dict, exc: BaseException, h: float) -> None:
                 "reason": exc.reason,
             }
         )
-    elif isinstance(exc, KeyboardInterrupt):
-        state["reason"] = f"interrupted (Ctrl-C) at t = {state['k'] * h:.6g} s (step {state['k']})"
+    elif isinstance(exc, KeyboardInterrupt):  # Ctrl-C, or a SignalStop
+        signum = exc.signum if isinstance(exc, SignalStop) else signal.SIGINT
+        state["signal"] = int(signum)
+        at = f"at t = {state['k'] * h:.6g} s (step {state['k']})"
+        how = "interrupted (Ctrl-C)" if signum == signal.SIGINT else f"stopped by {signal_name(signum)}"
+        state["reason"] = f"{how} {at}"
     else:  # FMU errors (PlantError) and anything unforeseen: keep the results
         log.debug("run stopped by an exception", exc_info=exc)
         state["reason"] = f"{type(exc).__name__}: {exc}"
@@ -296,9 +325,14 @@ def _loop(
     state: dict,
     progress: Progress | None,
     sources: DisturbanceSources | None = None,
+    stop: list[int] | None = None,
+    pace: Pacer | None = None,
 ) -> None:
     """Steps 1-6 of the module docstring for k = 0..N-1 (``state["k"]``: the steps completed). The
-    in-process hot path: what it uses per step is bound to a local first; a fault ends it by raising."""
+    in-process hot path: what it uses per step is bound to a local first; a fault ends it by raising.
+
+    stop: the signals received (StopSignals.requested): tested before each step, a signal in it
+    ends the run there. pace: called with k before each step (realtime pacing)."""
     sim = scenario.simulation
     h, N = sim.step, sim.steps
     names = scenario.names
@@ -311,7 +345,12 @@ def _loop(
     isfinite = math.isfinite
     send = network.send
     plant_list = [(n, plants[n]) for n in names]
+    stop = stop if stop is not None else []
     for k in range(N):
+        if pace is not None:
+            pace(k)
+        if stop:
+            raise SignalStop(stop[0])
         state["k"] = k
         t = k * h
         y: dict[str, tuple[float, ...]] = {}
@@ -432,7 +471,8 @@ def build_summary(
     state: dict,
     wall_time_s: float,
 ) -> dict:
-    """summary.json: how the run ended, and per-vehicle tracking, formation and load metrics."""
+    """summary.json: how the run ended, and per-vehicle tracking, formation and load metrics (and,
+    for a paced run, ``realtime``: its factor, overruns and lateness)."""
     h = scenario.simulation.step
     rows = min(recorder.rows, recorder.data.shape[0])
     step = state["k"] if not state["completed"] else scenario.simulation.steps
@@ -494,6 +534,7 @@ def build_summary(
         "failure_policy": scenario.failure_policy,
         "wall_time_s": wall_time_s,
         "realtime_factor": (total_time / wall_time_s) if wall_time_s > 0 else None,
+        **({"realtime": state["realtime"]} if "realtime" in state else {}),
         "vehicles": vehicles,
         "network": net,
         "failures": state["failures"],
