@@ -31,7 +31,8 @@ the run's process gives its complete rows. What holds:
 - the writer process died (even by SIGKILL): the run logs it, keeps going, and at ``close`` cuts a
   torn last line of timeseries.csv and writes the rows it lacks from memory, in the same format;
 - the run's process SIGKILLed: the writer still writes every row it was sent, whole, and then
-  exits; messages.csv holds the chunks written before the kill. The one cut the kernel can make:
+  exits (the rows not yet handed over, less than one chunk, are lost); messages.csv holds the
+  chunks written before the kill. The one cut the kernel can make:
   Linux ends a write to a regular file between two pages when the writer gets SIGKILL during it,
   so a SIGKILL that lands inside a chunk's ``os.write`` of messages.csv (or inside the writer's, if
   the writer itself is SIGKILLed and the run dies too) can leave that file ending in a cut line;
