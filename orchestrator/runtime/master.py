@@ -56,7 +56,7 @@ from orchestrator.runtime import metrics
 from orchestrator.runtime.disturbance_fmus import DisturbanceSources, open_disturbance_fmus
 from orchestrator.runtime.events import EventSchedule
 from orchestrator.runtime.network import ChannelParams, Network
-from orchestrator.runtime.pacing import Pacer, check_factor
+from orchestrator.runtime.pacing import Pacer
 from orchestrator.runtime.recorder import SCENARIO, Recorder
 from orchestrator.runtime.scenario import Scenario
 from orchestrator.runtime.signals import SignalStop, StopSignals, signal_name
@@ -190,7 +190,7 @@ def run_scenario(
     """
     if agents not in AGENT_MODES:
         raise ValueError(f"agents={agents!r} is invalid; valid: {', '.join(AGENT_MODES)}")
-    pacer = Pacer(scenario.simulation.step, check_factor(realtime)) if realtime is not None else None
+    pacer = Pacer(scenario.simulation.step, realtime) if realtime is not None else None
     if pacer is not None and progress is not None:
         progress = pacer.with_lateness(progress)
     if seed is not None:
