@@ -1,12 +1,14 @@
 """What every role of the orchestrator shares, importing nothing of the project: where the shipped
-scenarios are, close-match hints for error messages, and how a number is printed in a table."""
+scenarios are, close-match hints for error messages, how a number is printed in a table, and how an
+input file (a scenario, an interface map) is read."""
 
 from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 """The shipped scenarios (`scenarios/` at the top of the repository)."""
@@ -41,3 +43,68 @@ def format_number(value: float | int | None, spec: str = ".3f") -> str:
     if isinstance(value, float) and math.isinf(value):
         return "inf" if value > 0 else "-inf"
     return format(value, spec)
+
+
+SHOW_CHARS = 80
+"""A value (or a key) in an error message is cut to this many characters."""
+
+
+def show_value(value: Any) -> str:
+    """A value as written in an error message: its repr, cut to SHOW_CHARS characters. A long string
+    or container is cut before its repr is built, so a huge value costs no more than a short one."""
+    if isinstance(value, str | list | tuple) and len(value) > SHOW_CHARS:
+        value = value[:SHOW_CHARS]
+    elif isinstance(value, Mapping) and len(value) > SHOW_CHARS:
+        value = dict(list(value.items())[:SHOW_CHARS])
+    elif isinstance(value, int) and value.bit_length() > 4 * SHOW_CHARS:
+        return f"<an integer of about {int(value.bit_length() * math.log10(2)) + 1} digits>"
+    try:
+        text = repr(value)
+    except (RecursionError, ValueError):  # a value nested too deeply, or an int too long to print
+        text = f"<a {type(value).__name__}>"
+    return text if len(text) <= SHOW_CHARS else text[: SHOW_CHARS - 3] + "..."
+
+
+def show_key(key: Any) -> str:
+    """A (dotted) key or a name in an error message, cut to SHOW_CHARS characters."""
+    text = str(key)
+    return text if len(text) <= SHOW_CHARS else text[: SHOW_CHARS - 3] + "..."
+
+
+MAX_INPUT_FILE_BYTES = 16 * 1024 * 1024
+"""A scenario or an interface map is at most this large (16 MiB)."""
+
+
+class InputFileError(ValueError):
+    """An input file that cannot be read as text; the message names the file and why."""
+
+
+def read_text_file(path: Path, what: str, max_bytes: int = MAX_INPUT_FILE_BYTES) -> str:
+    """The text of the input file ``path`` (``what`` names it in messages, e.g. "scenario file"):
+    a regular file of at most ``max_bytes``, decoded as UTF-8. Raises InputFileError naming the
+    file, and for a decoding error the byte offset and line of the first byte that is not UTF-8."""
+    try:
+        if not path.exists():
+            raise InputFileError(f"{path}: no such {what}")
+        if not path.is_file():
+            kind = "a directory" if path.is_dir() else "not a regular file"
+            raise InputFileError(f"{path}: is {kind}; valid: a {what} (a regular file)")
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise InputFileError(f"{path}: is {size} bytes; a {what} is at most {max_bytes} bytes")
+        with open(path, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except InputFileError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise InputFileError(f"{path}: cannot be read ({exc.__class__.__name__}: {exc})") from None
+    if len(data) > max_bytes:
+        raise InputFileError(f"{path}: is over {max_bytes} bytes; a {what} is at most {max_bytes} bytes")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise InputFileError(
+            f"{path}: is not UTF-8 text: byte 0x{data[exc.start]:02x} at offset {exc.start} (line {line}) "
+            f"cannot be decoded; valid: a {what} saved as UTF-8"
+        ) from None

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
-from orchestrator.common import close_matches
+from orchestrator.common import InputFileError, close_matches, read_text_file, show_key, show_value
 
 log = logging.getLogger(__name__)
 
@@ -78,12 +79,16 @@ class InterfaceMap:
 def load_interface_map(path: Path | str) -> InterfaceMap:
     """Read and validate an interface-map TOML file (not yet against an FMU)."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise InterfaceMapError(f"{path}: interface map not found")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_text_file(path, "interface map"))
+    except InputFileError as e:
+        raise InterfaceMapError(str(e)) from None
     except tomllib.TOMLDecodeError as e:
         raise InterfaceMapError(f"{path}: not valid TOML: {e}") from e
+    except RecursionError:
+        raise InterfaceMapError(f"{path}: not valid TOML: nested too deeply") from None
     return parse_interface_map(data, source=str(path))
 
 
@@ -91,18 +96,22 @@ def parse_interface_map(data: Mapping[str, Any], source: str = "<dict>") -> Inte
     """Validate the content of a map (as loaded from TOML). Raises InterfaceMapError."""
     unknown = sorted(set(data) - set(SECTIONS))
     if unknown:
-        raise InterfaceMapError(f"{source}: unknown section(s) {unknown}; valid sections: {list(SECTIONS)}")
+        raise InterfaceMapError(
+            f"{source}: unknown section(s) {_names(unknown)}; valid sections: {list(SECTIONS)}"
+        )
     for sec in SECTIONS:
         if sec in data and not isinstance(data[sec], Mapping):
-            raise InterfaceMapError(f"{source}: [{sec}] must be a table, got {data[sec]!r}")
+            raise InterfaceMapError(f"{source}: [{sec}] must be a table, got {show_value(data[sec])}")
 
     fmu_sec = data.get("fmu", {})
     bad = sorted(set(fmu_sec) - {"description"})
     if bad:
-        raise InterfaceMapError(f"{source}: [fmu] unknown key(s) {bad}; valid keys: ['description']")
+        raise InterfaceMapError(f"{source}: [fmu] unknown key(s) {_names(bad)}; valid keys: ['description']")
     description = fmu_sec.get("description", "")
     if not isinstance(description, str):
-        raise InterfaceMapError(f"{source}: [fmu] description must be a string, got {description!r}")
+        raise InterfaceMapError(
+            f"{source}: [fmu] description must be a string, got {show_value(description)}"
+        )
 
     measurement = _required_section(data, "measurement", MEASUREMENT_NAMES, source)
     command = _required_section(data, "command", COMMAND_NAMES, source)
@@ -112,18 +121,18 @@ def parse_interface_map(data: Mapping[str, Any], source: str = "<dict>") -> Inte
     if not isinstance(missing_raw, list) or not all(isinstance(m, str) for m in missing_raw):
         raise InterfaceMapError(
             f"{source}: [disturbance] missing must be a list of names from "
-            f"{list(DISTURBANCE_NAMES)}, got {missing_raw!r}"
+            f"{list(DISTURBANCE_NAMES)}, got {show_value(missing_raw)}"
         )
     for m in missing_raw:
         if m not in DISTURBANCE_NAMES:
             raise InterfaceMapError(
-                f"{source}: [disturbance] missing: unknown disturbance {m!r}; valid: "
+                f"{source}: [disturbance] missing: unknown disturbance {show_value(m)}; valid: "
                 f"{list(DISTURBANCE_NAMES)}"
             )
     bad = sorted(set(dist_sec) - set(DISTURBANCE_NAMES))
     if bad:
         raise InterfaceMapError(
-            f"{source}: [disturbance] unknown key(s) {bad}; valid keys: "
+            f"{source}: [disturbance] unknown key(s) {_names(bad)}; valid keys: "
             f"{list(DISTURBANCE_NAMES)} and 'missing'"
         )
     both = sorted(set(dist_sec) & set(missing_raw))
@@ -139,14 +148,16 @@ def parse_interface_map(data: Mapping[str, Any], source: str = "<dict>") -> Inte
         d: _binding(dist_sec[d], "disturbance", d, source) for d in DISTURBANCE_NAMES if d in dist_sec
     }
     missing = tuple(d for d in DISTURBANCE_NAMES if d in missing_raw)
+    _check_inputs_unique(source, command, disturbance)
 
     init_sec = data.get("initial", {})
     bad = sorted(set(init_sec) - set(MEASUREMENT_NAMES))
     if bad:
         raise InterfaceMapError(
-            f"{source}: [initial] unknown key(s) {bad}; valid keys: {list(MEASUREMENT_NAMES)}"
+            f"{source}: [initial] unknown key(s) {_names(bad)}; valid keys: {list(MEASUREMENT_NAMES)}"
         )
     initial = {n: _binding(init_sec[n], "initial", n, source) for n in MEASUREMENT_NAMES if n in init_sec}
+    _check_initial_unique(source, initial)
 
     par_sec = data.get("parameters", {})
     parameters = {str(k): _binding(v, "parameters", str(k), source) for k, v in par_sec.items()}
@@ -171,7 +182,7 @@ def _required_section(
         raise InterfaceMapError(f"{source}: section [{sec}] is required (keys {list(names)})")
     bad = sorted(set(table) - set(names))
     if bad:
-        raise InterfaceMapError(f"{source}: [{sec}] unknown key(s) {bad}; valid keys: {list(names)}")
+        raise InterfaceMapError(f"{source}: [{sec}] unknown key(s) {_names(bad)}; valid keys: {list(names)}")
     absent = [n for n in names if n not in table]
     if absent:
         raise InterfaceMapError(
@@ -180,34 +191,70 @@ def _required_section(
     return tuple(_binding(table[n], sec, n, source) for n in names)
 
 
+def _finite_number(value: Any) -> bool:
+    """A number (not a bool) that is finite as a float (a TOML integer may be too large for one)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    return math.isfinite(value) if isinstance(value, float) else abs(value) <= sys.float_info.max
+
+
+def _names(keys: list) -> str:
+    """Unknown keys for a message: each cut to a readable length, at most 10 of them."""
+    shown = [show_key(k) for k in keys[:10]]
+    return str(shown) + (f" and {len(keys) - 10} more" if len(keys) > 10 else "")
+
+
+def _check_inputs_unique(source: str, command: tuple[Binding, ...], disturbance: dict[str, Binding]) -> None:
+    """Each FMU input is bound by one canonical name only (a command or a disturbance)."""
+    bound: dict[str, str] = {}
+    for sec, bindings in (("command", command), ("disturbance", tuple(disturbance.values()))):
+        for b in bindings:
+            name = f"[{sec}] {b.canonical}"
+            if b.variable in bound:
+                raise InterfaceMapError(
+                    f"{source}: {bound[b.variable]} and {name} are both bound to the FMU input "
+                    f"{show_value(b.variable)}; valid: each input bound once (one value per step)"
+                )
+            bound[b.variable] = name
+
+
+def _check_initial_unique(source: str, initial: dict[str, Binding]) -> None:
+    """Each start variable of [initial] sets one canonical state only."""
+    bound: dict[str, str] = {}
+    for b in initial.values():
+        if b.variable in bound:
+            raise InterfaceMapError(
+                f"{source}: [initial] {bound[b.variable]} and [initial] {b.canonical} are both bound to "
+                f"{show_value(b.variable)}; valid: each start variable bound once"
+            )
+        bound[b.variable] = b.canonical
+
+
 def _binding(entry: Any, sec: str, key: str, source: str) -> Binding:
-    where = f"{source}: [{sec}] {key}"
+    where = f"{source}: [{sec}] {show_key(key)}"
     if isinstance(entry, str):
         entry = {"variable": entry}
     if not isinstance(entry, Mapping):
         raise InterfaceMapError(
             f'{where}: expected a table like {{ variable = "name", scale = 1.0, '
-            f"offset = 0.0 }}, got {entry!r}"
+            f"offset = 0.0 }}, got {show_value(entry)}"
         )
     bad = sorted(set(entry) - set(BINDING_KEYS))
     if bad:
-        raise InterfaceMapError(f"{where}: unknown key(s) {bad}; valid keys: {list(BINDING_KEYS)}")
+        raise InterfaceMapError(f"{where}: unknown key(s) {_names(bad)}; valid keys: {list(BINDING_KEYS)}")
     variable = entry.get("variable")
     if not isinstance(variable, str) or not variable:
         raise InterfaceMapError(
-            f"{where}: 'variable' must be a non-empty FMU variable name, got {variable!r}"
+            f"{where}: 'variable' must be a non-empty FMU variable name, got {show_value(variable)}"
         )
     scale = entry.get("scale", 1.0)
     offset = entry.get("offset", 0.0)
-    if (
-        isinstance(scale, bool)
-        or not isinstance(scale, int | float)
-        or not math.isfinite(scale)
-        or scale == 0
-    ):
-        raise InterfaceMapError(f"{where}: scale = {scale!r} is invalid; valid: a finite non-zero number")
-    if isinstance(offset, bool) or not isinstance(offset, int | float) or not math.isfinite(offset):
-        raise InterfaceMapError(f"{where}: offset = {offset!r} is invalid; valid: a finite number")
+    if not _finite_number(scale) or scale == 0:
+        raise InterfaceMapError(
+            f"{where}: scale = {show_value(scale)} is invalid; valid: a finite non-zero number"
+        )
+    if not _finite_number(offset):
+        raise InterfaceMapError(f"{where}: offset = {show_value(offset)} is invalid; valid: a finite number")
     return Binding(canonical=key, variable=variable, scale=float(scale), offset=float(offset))
 
 
