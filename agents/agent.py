@@ -217,6 +217,27 @@ def validate_agent_config(config: dict, where: str = "agent") -> dict:
     return out
 
 
+def settable_keys(resolved: dict) -> tuple[str, ...]:
+    """The keys a ``set_parameter`` event may change on an agent of the resolved config ``resolved``
+    (as ``Agent.apply_event`` takes them): a follower's ``consensus.<key>`` of SETTABLE_CONSENSUS,
+    and ``trigger.<key>`` for the numeric keys of its trigger type."""
+    keys = [f"consensus.{k}" for k in SETTABLE_CONSENSUS] if resolved["role"] == "follower" else []
+    return (*keys, *(f"trigger.{k}" for k in resolved["trigger"] if k not in ("type", "form")))
+
+
+def apply_set_parameter(resolved: dict, key: object, value: object, where: str = "set_parameter") -> dict:
+    """The resolved config after a ``set_parameter`` event {key, value}, checked by
+    ``validate_agent_config`` as the agent checks it when the event fires: so a scenario's events
+    can be checked before the run. Raises ValueError naming ``where``, the key and what is valid."""
+    valid = settable_keys(resolved)
+    if key not in valid:
+        raise ValueError(f"{where}: set_parameter key {key!r} is not valid; valid: {', '.join(valid)}")
+    section, sub = str(key).split(".", 1)
+    changed = copy.deepcopy(resolved)
+    changed[section][sub] = value
+    return validate_agent_config(changed, where)
+
+
 # ----------------------------------------------------------------------------------------------- agents
 class Agent:
     """Common part of both roles: tracker, trigger, diagnostics, events."""

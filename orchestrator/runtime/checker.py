@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from orchestrator.common import did_you_mean
+from orchestrator.common import did_you_mean, show_key, show_value
 
 
-def _show(value: Any) -> str:
-    """A value as written in a problem line (its repr, cut to 80 characters)."""
-    text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
+def is_finite(value: int | float) -> bool:
+    """Whether a number of the file is finite as a float (a TOML integer may be too large for one)."""
+    return math.isfinite(value) if isinstance(value, float) else abs(value) <= sys.float_info.max
 
 
 class Checker:
@@ -26,10 +26,10 @@ class Checker:
         self.problems: list[str] = []
 
     def error(self, key: str, value: Any, what: str) -> None:
-        self.problems.append(f"{self.file}: {key} = {_show(value)}: {what}")
+        self.problems.append(f"{self.file}: {show_key(key)} = {show_value(value)}: {what}")
 
     def missing(self, key: str, what: str) -> None:
-        self.problems.append(f"{self.file}: {key} is missing: {what}")
+        self.problems.append(f"{self.file}: {show_key(key)} is missing: {what}")
 
     def keys(self, table: Any, where: str, allowed: tuple[str, ...], required: tuple[str, ...] = ()) -> bool:
         """Unknown keys (with close matches) and missing required keys; False when not a table."""
@@ -38,7 +38,7 @@ class Checker:
             return False
         for key in table:
             if key not in allowed:
-                hint = did_you_mean(str(key), allowed, n=3)
+                hint = did_you_mean(show_key(key), allowed, n=3)
                 self.error(
                     f"{where}.{key}" if where else key,
                     table[key],
@@ -66,15 +66,15 @@ class Checker:
         if key not in table:
             return default
         value = table[key]
-        kind = "an integer" if integer else "a number"
+        kind = "integer" if integer else "number"
         if (
             isinstance(value, bool)
             or not isinstance(value, int | float)
             or (integer and not isinstance(value, int))
         ):
-            self.error(dotted, value, f"must be {kind}")
+            self.error(dotted, value, f"must be {'an' if integer else 'a'} {kind}")
             return default
-        if not math.isfinite(value):
+        if not is_finite(value):
             self.error(dotted, value, f"must be a finite {kind}")
             return default
         left = f"{'(' if lo_open else '['}{'-inf' if lo is None else lo}"
@@ -104,7 +104,7 @@ class Checker:
             return default
         value = table[key]
         if value not in valid:
-            hint = did_you_mean(str(value), valid, n=2)
+            hint = did_you_mean(show_key(value), valid, n=2)
             self.error(dotted, value, f"{hint}valid: {', '.join(valid)}")
             return default
         return value
@@ -125,7 +125,8 @@ class Checker:
                 values[name] = value
         return values, ok
 
-    def vector3(self, value: Any, dotted: str) -> tuple[float, float, float] | None:
+    def vector3(self, value: Any, dotted: str, bound: float) -> tuple[float, float, float] | None:
+        """A list of 3 finite numbers [m], each within [-bound, bound]."""
         if (
             not isinstance(value, list)
             or len(value) != 3
@@ -133,11 +134,14 @@ class Checker:
         ):
             self.error(dotted, value, "must be a list of 3 numbers [m] (x forward, y starboard, z down)")
             return None
+        if not all(is_finite(x) and abs(x) <= bound for x in value):
+            self.error(dotted, value, f"each of the 3 numbers must be in [-{bound:g}, {bound:g}] m")
+            return None
         return (float(value[0]), float(value[1]), float(value[2]))
 
     def vehicle_name(self, value: Any, dotted: str, names: tuple[str, ...]) -> str | None:
-        if value not in names:
-            hint = did_you_mean(str(value), names, n=2)
+        if not isinstance(value, str) or value not in names:
+            hint = did_you_mean(show_key(value), names, n=2)
             self.error(dotted, value, f"unknown vehicle; {hint}valid: {', '.join(names) or '(none)'}")
             return None
         return value

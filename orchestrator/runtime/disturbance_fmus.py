@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import DISTURBANCE_NAMES
-from orchestrator.common import did_you_mean
+from orchestrator.common import did_you_mean, show_key, show_value
 from orchestrator.fmi.inspection import inspect_fmu
+from orchestrator.fmi.interface_map import initial_settable
 from orchestrator.fmi.loader import open_fmu
 from orchestrator.runtime.disturbances import DisturbanceFMU
 from orchestrator.runtime.scenario import Scenario, ScenarioError
@@ -66,7 +67,8 @@ class DisturbanceSources:
 
 
 def _check_outputs(scenario: Scenario, where: str, src: DisturbanceFMU, path: Path) -> None:
-    """ScenarioError unless every variable ``src`` names is an output of the FMU at ``path``."""
+    """ScenarioError unless every variable ``src`` names is an output of the FMU at ``path`` and
+    every parameter it sets is a variable of the FMU whose start value can be set."""
     key = f"disturbances.{where}"
     try:
         md = inspect_fmu(path).model_description
@@ -87,6 +89,20 @@ def _check_outputs(scenario: Scenario, where: str, src: DisturbanceFMU, path: Pa
         problems.append(
             f"{scenario.path}: {key}.outputs.{ch} = {var!r}: {what}; {hint}"
             f"valid outputs: {', '.join(valid) or '(none)'}"
+        )
+    settable = [v.name for v in md.modelVariables if initial_settable(v)]
+    for name, value in src.parameters.items():
+        if name in by_name and initial_settable(by_name[name]):
+            continue
+        what = (
+            f"cannot be set in {path.name} (causality {by_name[name].causality}, variability "
+            f"{by_name[name].variability})"
+            if name in by_name
+            else f"no such variable in {path.name}"
+        )
+        problems.append(
+            f"{scenario.path}: {key}.parameters.{show_key(name)} = {show_value(value)}: {what}; "
+            f"{did_you_mean(show_key(name), settable)}valid parameters: {', '.join(settable) or '(none)'}"
         )
     if problems:
         raise ScenarioError(problems)

@@ -2,9 +2,10 @@
 tau_d1..tau_d5 an expression of t (orchestrator/runtime/expressions.py), or the outputs of a
 disturbance FMU (:class:`DisturbanceFMU`; opened and stepped by orchestrator/runtime/disturbance_fmus.py).
 
-Expressions are checked on their syntax and evaluated over the whole time grid, so a value that is
-not finite is found at load time; an FMU source is checked as far as it can be without opening the
-FMU (its variables are checked when it is opened).
+Expressions are checked on their syntax and evaluated over the whole time grid (piece by piece,
+within a budget of operations), so a value that is not finite is found at load time; an FMU source
+is checked as far as it can be without opening the FMU (its variables are checked when it is
+opened).
 """
 
 from __future__ import annotations
@@ -19,8 +20,16 @@ from typing import Any
 import numpy as np
 
 from agents.messages import DISTURBANCE_NAMES
-from orchestrator.runtime.checker import Checker
-from orchestrator.runtime.expressions import EXPR_FUNCTIONS, check_expression, evaluate_expression
+from orchestrator.common import show_key
+from orchestrator.runtime.checker import Checker, is_finite
+from orchestrator.runtime.expressions import (
+    EXPR_FUNCTIONS,
+    MAX_EXPR_CHARS,
+    check_expression,
+    evaluate_expression,
+    expression_operations,
+    grid_chunks,
+)
 from orchestrator.runtime.fmu_ref import INTERFACES, check_fmu_ref, fmu_file
 
 ALL_VEHICLES = "all"  # [disturbances.all] applies to every vehicle (a vehicle may not be named so)
@@ -60,62 +69,94 @@ class DisturbanceFMU:
         return d
 
 
-def _check_channel_value(chk: Checker, expr: Any, key: str, tt: np.ndarray) -> None:
-    """One number or expression, evaluated at the times tt [s] it applies to."""
+MAX_EXPR_WORK = 10**9
+"""At load, the expressions are evaluated over the whole time grid: at most this many operations
+(each expression's operations times the grid points it covers, summed over the scenario)."""
+
+
+@dataclass(frozen=True)
+class _Evaluation:
+    """One expression to evaluate at load over the grid points in [lower, upper) [s]."""
+
+    key: str
+    expr: str
+    lower: float
+    upper: float
+
+
+def _check_channel_value(chk: Checker, expr: Any, key: str, lower: float, upper: float) -> list[_Evaluation]:
+    """One number or expression applying over [lower, upper) [s]: its syntax checked now, its
+    evaluation over the grid returned (done by :func:`check_disturbances` once all are known)."""
     if isinstance(expr, bool) or not isinstance(expr, int | float | str):
         chk.error(key, expr, "must be a number or an expression of t (a string)")
-        return
-    if isinstance(expr, str):
-        problems = check_expression(expr)
-        if problems:
-            chk.error(
-                key,
-                expr,
-                "; ".join(problems) + f"; allowed: numbers, t, pi, + - * / **, "
-                f"{', '.join(EXPR_FUNCTIONS)}(cond, a, b) with one of < <= > >=",
-            )
-            return
-        try:
-            values = evaluate_expression(expr, np.asarray([0.0]))
-            if tt.size:
-                values = evaluate_expression(expr, tt)
-        except Exception as exc:
-            chk.error(key, expr, f"cannot be evaluated: {exc}")
-            return
-        bad = ~np.isfinite(values)
-        if bad.any():
-            chk.error(key, expr, f"is not finite at t = {float(tt[bad][0]) if tt.size else 0.0} s")
+        return []
+    if not isinstance(expr, str):
+        if not is_finite(expr):
+            chk.error(key, expr, "must be a finite number or an expression of t (a string)")
+        return []
+    problems = check_expression(expr)
+    if problems:
+        chk.error(
+            key,
+            expr,
+            "; ".join(problems) + f"; allowed: numbers, t, pi, + - * / **, "
+            f"{', '.join(EXPR_FUNCTIONS)}(cond, a, b) with one of < <= > >=, "
+            f"at most {MAX_EXPR_CHARS} characters",
+        )
+        return []
+    return [_Evaluation(key, expr, lower, upper)]
 
 
-def _check_channel(chk: Checker, spec: Any, dotted: str, t: np.ndarray) -> None:
-    """One channel: a number, an expression, or a list of segments {until, expr} over the grid t [s]."""
-    if isinstance(spec, list):
-        if not spec:
-            chk.error(dotted, spec, "a list of segments needs at least one {until = .., expr = ..}")
-            return
-        lower = -math.inf
-        for i, seg in enumerate(spec):
-            key = f"{dotted}[{i}]"
-            if not chk.keys(seg, key, ("until", "expr"), required=("expr",)):
+def _evaluate(chk: Checker, job: _Evaluation, steps: int, h: float) -> None:
+    """Evaluate one expression at t = 0 and over its grid points, piece by piece; report the first
+    time it is not finite, or why it cannot be evaluated."""
+    try:
+        at_zero = evaluate_expression(job.expr, np.asarray([0.0]))
+        covered = False  # whether the expression applies at a point of the grid
+        for _, t in grid_chunks(steps, h):
+            tt = t[(t >= job.lower) & (t < job.upper)]
+            if not tt.size:
                 continue
-            last = i == len(spec) - 1
-            if "until" in seg:
-                until = chk.number(seg, "until", key)
-                if until is not None and until <= lower:
-                    chk.error(
-                        key + ".until", seg["until"], f"must be > the previous segment's until ({lower} s)"
-                    )
-                upper = until if until is not None else math.inf
-            elif not last:
-                chk.missing(key + ".until", "every segment but the last needs until [s]")
-                upper = math.inf
-            else:
-                upper = math.inf
-            if "expr" in seg:
-                _check_channel_value(chk, seg["expr"], key + ".expr", t[(t >= lower) & (t < upper)])
-            lower = upper
-    else:
-        _check_channel_value(chk, spec, dotted, t)
+            covered = True
+            bad = ~np.isfinite(evaluate_expression(job.expr, tt))
+            if bad.any():
+                chk.error(job.key, job.expr, f"is not finite at t = {float(tt[bad][0])} s")
+                return
+        if not covered and not np.isfinite(at_zero).all():
+            chk.error(job.key, job.expr, "is not finite at t = 0.0 s")
+    except Exception as exc:
+        chk.error(job.key, job.expr, f"cannot be evaluated: {show_key(exc)}")
+
+
+def _check_channel(chk: Checker, spec: Any, dotted: str) -> list[_Evaluation]:
+    """One channel: a number, an expression, or a list of segments {until, expr}; the evaluations
+    it needs."""
+    if not isinstance(spec, list):
+        return _check_channel_value(chk, spec, dotted, -math.inf, math.inf)
+    if not spec:
+        chk.error(dotted, spec, "a list of segments needs at least one {until = .., expr = ..}")
+        return []
+    jobs: list[_Evaluation] = []
+    lower = -math.inf
+    for i, seg in enumerate(spec):
+        key = f"{dotted}[{i}]"
+        if not chk.keys(seg, key, ("until", "expr"), required=("expr",)):
+            continue
+        last = i == len(spec) - 1
+        if "until" in seg:
+            until = chk.number(seg, "until", key)
+            if until is not None and until <= lower:
+                chk.error(key + ".until", seg["until"], f"must be > the previous segment's until ({lower} s)")
+            upper = until if until is not None else math.inf
+        elif not last:
+            chk.missing(key + ".until", "every segment but the last needs until [s]")
+            upper = math.inf
+        else:
+            upper = math.inf
+        if "expr" in seg:
+            jobs += _check_channel_value(chk, seg["expr"], key + ".expr", lower, upper)
+        lower = upper
+    return jobs
 
 
 def _check_fmu_outputs(chk: Checker, table: Mapping, key: str) -> tuple[dict[str, str], bool]:
@@ -199,14 +240,17 @@ def _check_disturbance_fmu(
 
 
 def check_disturbances(
-    chk: Checker, table: Any, names: tuple[str, ...], t: np.ndarray, base: Path
+    chk: Checker, table: Any, names: tuple[str, ...], steps: int, h: float | None, base: Path
 ) -> tuple[dict[str, dict[str, Any]], dict[str, DisturbanceFMU]]:
-    """[disturbances] of a scenario with vehicles ``names``, time grid t [s] and directory ``base``:
-    (where -> channel -> spec as written, where -> FMU source), ``where`` "all" or a vehicle."""
+    """[disturbances] of a scenario with vehicles ``names``, time grid t_k = k h (k < steps; none
+    when the [simulation] is invalid) and directory ``base``: (where -> channel -> spec as written,
+    where -> FMU source), ``where`` "all" or a vehicle. Every expression is evaluated over the grid,
+    piece by piece, unless that would cost more than MAX_EXPR_WORK operations (then that is reported)."""
     disturbances: dict[str, dict[str, Any]] = {}
     sources: dict[str, DisturbanceFMU] = {}
     if not chk.keys(table, "disturbances", (ALL_VEHICLES, *names)):
         return disturbances, sources
+    jobs: list[_Evaluation] = []
     for where, chans in table.items():
         if where != ALL_VEHICLES and where not in names:
             continue
@@ -216,10 +260,23 @@ def check_disturbances(
         disturbances[where] = {}
         for ch, spec in chans.items():
             if ch in DISTURBANCE_NAMES:
-                _check_channel(chk, spec, f"{key}.{ch}", t)
+                jobs += _check_channel(chk, spec, f"{key}.{ch}")
                 disturbances[where][ch] = copy.deepcopy(spec)
         if any(k in chans for k in DISTURBANCE_FMU_KEYS):
             src = _check_disturbance_fmu(chk, chans, key, where, base)
             if src is not None:
                 sources[where] = src
+    if h is None:
+        steps = 0
+    work = sum(expression_operations(job.expr) for job in jobs) * max(steps, 1)
+    if work > MAX_EXPR_WORK:
+        chk.error(
+            "disturbances",
+            f"{len(jobs)} expression(s)",
+            f"evaluating them over the {steps} steps of the run costs about {work:.3g} operations; "
+            f"at most {MAX_EXPR_WORK:.0e}: shorten the run, use a larger step or simpler expressions",
+        )
+        return disturbances, sources
+    for job in jobs:
+        _evaluate(chk, job, steps, h or 1.0)
     return disturbances, sources

@@ -49,3 +49,44 @@ def fmu_file(name: str, path: Path | None) -> Path:
     """The FMU file to open: ``path``, or for a builtin (``path`` None) the builtin ``name``, built
     on demand."""
     return Path(ensure_built(name)) if path is None else Path(path)
+
+
+INT32_RANGE = (-(2**31), 2**31 - 1)
+"""An integer plant parameter must fit an FMU Integer (32 bits)."""
+BUILTIN_POSITIVE_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "auv5dof-fmi2": ("M", "mass", "I_yy", "I_zz"),
+    "auv5dof-fmi3": ("M", "mass", "I_yy", "I_zz"),
+    "remus100": ("mass", "I_yy", "I_zz", "auv.body.m", "auv.body.I_yy", "auv.body.I_zz"),
+}
+"""The builtin plants' mass and moments of inertia (map aliases and FMU names): each must be > 0."""
+BUILTIN_SUBSTEP_PARAMETERS: dict[str, str] = {"auv5dof-fmi2": "n_substeps", "auv5dof-fmi3": "n_substeps"}
+MAX_SUBSTEPS = 1000
+"""The reference AUV's RK4 substeps per communication step: an integer in [1, MAX_SUBSTEPS]."""
+
+
+def check_plant_parameter(
+    chk: Checker, plant: str | None, name: str, value: int | float, dotted: str
+) -> bool:
+    """Whether the finite number ``value`` of the parameter ``name`` of ``plant`` (a builtin name,
+    or None for an FMU given by path) may be set (reported when it may not): an integer fits 32
+    bits, a builtin's mass and moments of inertia are > 0, its substeps in [1, MAX_SUBSTEPS]."""
+    lo, hi = INT32_RANGE
+    if isinstance(value, int) and not lo <= value <= hi:
+        chk.error(
+            dotted,
+            value,
+            f"an integer must be in [{lo}, {hi}] (an FMU Integer has 32 bits); "
+            "for a Real parameter write the value as a float (e.g. 1e10)",
+        )
+        return False
+    if plant is None:
+        return True
+    if name in BUILTIN_POSITIVE_PARAMETERS.get(plant, ()) and value <= 0:
+        chk.error(dotted, value, f"must be > 0 (a mass or a moment of inertia of the builtin plant {plant})")
+        return False
+    if name == BUILTIN_SUBSTEP_PARAMETERS.get(plant) and not (
+        float(value).is_integer() and 1 <= value <= MAX_SUBSTEPS
+    ):
+        chk.error(dotted, value, f"must be an integer in [1, {MAX_SUBSTEPS}] (RK4 substeps per step)")
+        return False
+    return True

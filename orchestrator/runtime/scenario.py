@@ -28,11 +28,15 @@ import tomli_w
 from agents.agent import validate_agent_config
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES
 from fmus.build import builtin_map
+from orchestrator.common import InputFileError, read_text_file
+from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
-from orchestrator.runtime.expressions import evaluate_disturbance
-from orchestrator.runtime.fmu_ref import INTERFACES, check_fmu_ref, fmu_file
+from orchestrator.runtime.expressions import evaluate_disturbance, grid_chunks
+from orchestrator.runtime.fmu_ref import INTERFACES, check_fmu_ref, check_plant_parameter, fmu_file
+from orchestrator.runtime.limits import INITIAL_STATE_BOUNDS, MAX_STEPS, POSITION_BOUND, check_run_cost
 from orchestrator.runtime.network import BUSY_POLICIES, NETWORK_MODELS, AcousticParams
+from orchestrator.runtime.parameter_events import EventTarget, check_parameter_events
 
 ROLES = ("leader", "follower")
 POLICIES = ("stop", "continue")
@@ -186,13 +190,19 @@ class Scenario:
 
     def disturbance_table(self, name: str) -> np.ndarray:
         """Disturbances of one vehicle on the time grid t_k = k h, k = 0..N-1: array (N, 5) [N, N m]."""
-        t = np.arange(self.simulation.steps, dtype=float) * self.simulation.step
-        table = np.zeros((t.size, len(DISTURBANCE_NAMES)))
+        steps, h = self.simulation.steps, self.simulation.step
+        table = np.zeros((steps, len(DISTURBANCE_NAMES)))
         specs = {**self.disturbances.get(ALL_VEHICLES, {}), **self.disturbances.get(name, {})}
         fmu_channels = self.disturbance_fmu_channels(name)
-        for j, channel in enumerate(DISTURBANCE_NAMES):
-            if channel in specs and channel not in fmu_channels:  # an FMU channel stays 0 here
-                table[:, j] = evaluate_disturbance(specs[channel], t)
+        channels = [
+            (j, specs[channel])
+            for j, channel in enumerate(DISTURBANCE_NAMES)
+            if channel in specs and channel not in fmu_channels  # an FMU channel stays 0 here
+        ]
+        if channels:
+            for k0, t in grid_chunks(steps, h):  # piece by piece: element-wise, the same values
+                for j, spec in channels:
+                    table[k0 : k0 + t.size, j] = evaluate_disturbance(spec, t)
         return table
 
     def disturbance_fmu_channels(self, name: str) -> dict[str, tuple[str, str, float]]:
@@ -319,12 +329,15 @@ def _deep_merge(base: Mapping, over: Mapping) -> dict:
 
 
 def _read(path: Path) -> dict:
+    """The TOML document of the scenario file (a regular UTF-8 file of at most 16 MiB)."""
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError([f"{path}: no such scenario file"]) from None
+        return tomllib.loads(read_text_file(path, "scenario file"))
+    except InputFileError as exc:
+        raise ScenarioError([str(exc)]) from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError([f"{path}: not valid TOML: {exc}"]) from None
+    except RecursionError:
+        raise ScenarioError([f"{path}: not valid TOML: nested too deeply"]) from None
 
 
 def _check_simulation(chk: Checker, sim_t: Any) -> tuple[float | None, float | None, int]:
@@ -336,13 +349,30 @@ def _check_simulation(chk: Checker, sim_t: Any) -> tuple[float | None, float | N
         step = chk.number(sim_t, "step", "simulation", lo=0.0, lo_open=True)
         seed = chk.number(sim_t, "seed", "simulation", default=0, lo=0, integer=True)
         if stop_time is not None and step is not None:
-            n = round(stop_time / step)
+            ratio = stop_time / step
+            if not ratio <= MAX_STEPS + 0.5:
+                chk.error(
+                    "simulation.stop_time",
+                    sim_t["stop_time"],
+                    f"with simulation.step = {step:g} s the run would have {ratio:.3g} steps; at most "
+                    f"{MAX_STEPS:.0e} (stop_time / step): shorten the run or use a larger step",
+                )
+                return None, None, seed
+            n = round(ratio)
             if n < 1 or abs(n * step - stop_time) > 1e-9 * max(1.0, stop_time):
                 chk.error(
                     "simulation.stop_time",
                     sim_t["stop_time"],
                     f"must be a whole number of steps of {step} s (e.g. {max(1, n) * step:g})",
                 )
+            elif n == 1:
+                chk.error(
+                    "simulation.step",
+                    sim_t["step"],
+                    f"must be smaller than simulation.stop_time = {stop_time:g} s: a run of one step "
+                    "delivers no message (at least 2 steps)",
+                )
+                return stop_time, None, seed
     return stop_time, step, seed
 
 
@@ -369,6 +399,11 @@ def _check_plant(chk: Checker, v: Mapping, key: str, base: Path) -> tuple[str, P
             map_path = (base / v["map"]).resolve()
             if not map_path.is_file():
                 chk.error(key + ".map", v["map"], f"no such interface map file ({map_path})")
+            else:
+                try:  # the map on its own (its fit to the FMU is checked when the plant is opened)
+                    load_interface_map(map_path)
+                except InterfaceMapError as exc:
+                    chk.error(key + ".map", v["map"], f"invalid interface map: {exc}")
     _, fmu = check_fmu_ref(chk, plant, key + ".plant", base, noun="plant", path_noun="an FMU path")
     if fmu is not None and map_path is None and "map" not in v:
         chk.missing(key + ".map", "an FMU given by path needs its interface map (a TOML file)")
@@ -401,10 +436,16 @@ def _check_vehicle(
     if chk.keys(init_t, key + ".initial_state", MEASUREMENT_NAMES):
         for s in init_t:
             if s in MEASUREMENT_NAMES:
-                val = chk.number(init_t, s, key + ".initial_state")
+                bound = INITIAL_STATE_BOUNDS[s]
+                val = chk.number(init_t, s, key + ".initial_state", lo=-bound, hi=bound)
                 if val is not None:
                     initial[s] = val
-    params, _ = chk.number_table(v.get("parameters", {}), key + ".parameters", "plant parameter name")
+    raw_params = v.get("parameters", {})
+    params, _ = chk.number_table(raw_params, key + ".parameters", "plant parameter name")
+    builtin = plant if fmu is None else None
+    for pname in list(params):
+        if not check_plant_parameter(chk, builtin, pname, raw_params[pname], f"{key}.parameters.{pname}"):
+            params.pop(pname)
     user_agent = v.get("agent", {})
     if not isinstance(user_agent, Mapping):
         chk.error(key + ".agent", user_agent, "must be a table (this vehicle's agent config)")
@@ -455,7 +496,7 @@ def _check_formation(
         if chk.keys(off_t, "formation.offsets", followers):
             for n in followers:
                 if n in off_t:
-                    vec = chk.vector3(off_t[n], f"formation.offsets.{n}")
+                    vec = chk.vector3(off_t[n], f"formation.offsets.{n}", POSITION_BOUND)
                     if vec is not None:
                         offsets[n] = vec
                 else:
@@ -491,6 +532,42 @@ def _check_topology(chk: Checker, topo_t: Any, names: tuple[str, ...]) -> list[L
     return links
 
 
+def _check_reachable(chk: Checker, drafts: list[_VehicleDraft], links: list[Link]) -> None:
+    """Every follower hears the leader, directly or through other followers, over the links of
+    [topology]: a follower that no link path reaches would never hear anyone."""
+    leaders = [d.name for d in drafts if d.role == "leader"]
+    if len(leaders) != 1:
+        return
+    reached, frontier = {leaders[0]}, [leaders[0]]
+    while frontier:
+        here = frontier.pop()
+        for lk in links:
+            if here in (lk.a, lk.b):
+                other = lk.b if lk.a == here else lk.a
+                if other not in reached:
+                    reached.add(other)
+                    frontier.append(other)
+    for d in drafts:
+        if d.role == "follower" and d.name not in reached:
+            chk.missing(
+                f"topology.links (a path from {leaders[0]} to {d.name})",
+                f"follower {d.name} is reached by no link from the leader {leaders[0]}, directly or "
+                f"through other followers, so it would never hear anyone; add e.g. "
+                f'[[topology.links]] between = ["{leaders[0]}", "{d.name}"]',
+            )
+
+
+def _check_delay(chk: Checker, table: Mapping, where: str, delay: int, steps: int) -> None:
+    """A delivery delay of ``delay`` steps (written in ``table``) is shorter than the run (``steps``)."""
+    if steps and delay >= steps and "delay_steps" in table:
+        chk.error(
+            f"{where}.delay_steps",
+            table["delay_steps"],
+            f"a message sent at step 0 would arrive at step {delay}, after the run's last step "
+            f"{steps - 1}; at most {steps - 1}",
+        )
+
+
 def _is_topology_link(
     chk: Checker, pair: tuple[str, str], value: Any, dotted: str, links: list[Link]
 ) -> bool:
@@ -518,7 +595,7 @@ def _check_acoustic(chk: Checker, ac_t: Mapping) -> AcousticParams:
 
 
 def _check_network(
-    chk: Checker, net_t: Any, names: tuple[str, ...], links: list[Link]
+    chk: Checker, net_t: Any, names: tuple[str, ...], links: list[Link], steps: int
 ) -> tuple[int, float, list[ChannelOverride], AcousticParams | None]:
     """[network]: (delay_steps, loss, the per-link overrides, the acoustic model or None)."""
     delay_steps, loss = 1, 0.0
@@ -533,6 +610,8 @@ def _check_network(
     elif model == "acoustic" and chk.keys(ac_t, "network.acoustic", ACOUSTIC_KEYS):
         acoustic = _check_acoustic(chk, ac_t)
     delay_steps = chk.number(net_t, "delay_steps", "network", default=1, lo=1, integer=True)
+    if model == "ideal":
+        _check_delay(chk, net_t, "network", delay_steps, steps)
     loss = chk.number(net_t, "loss", "network", default=0.0, lo=0.0, hi=1.0, hi_open=True)
     raw = net_t.get("links", [])
     if not isinstance(raw, list):
@@ -544,6 +623,8 @@ def _check_network(
             continue
         pair = chk.pair(o.get("between"), key + ".between", names) if "between" in o else None
         d = chk.number(o, "delay_steps", key, default=delay_steps, lo=1, integer=True)
+        if model == "ideal" and "delay_steps" in o:
+            _check_delay(chk, o, key, d, steps)
         p = chk.number(o, "loss", key, default=loss, lo=0.0, hi=1.0, hi_open=True)
         if pair is not None and _is_topology_link(chk, pair, o["between"], key + ".between", links):
             overrides.append(ChannelOverride(pair[0], pair[1], d, p))
@@ -571,7 +652,7 @@ def _check_event_data(
             data["offsets"] = {}
             for n, vec in offs.items():
                 if n in followers:
-                    val = chk.vector3(vec, f"{key}.offsets.{n}")
+                    val = chk.vector3(vec, f"{key}.offsets.{n}", POSITION_BOUND)
                     if val is not None:
                         data["offsets"][n] = list(val)
     elif kind == "kill_agent":
@@ -622,7 +703,16 @@ def _check_events(
             continue
         k = math.ceil(time / step - 1e-9) if step else 0
         if steps and k >= steps:
-            chk.error(key + ".time", ev["time"], f"must be before simulation.stop_time ({stop_time} s)")
+            if time < stop_time:  # before the end, but the steps are too coarse to reach it
+                chk.error(
+                    "simulation.step",
+                    step,
+                    f"is too coarse for {key}.time = {time:g} s: the event would land on step {k} "
+                    f"(t = {k * step:g} s), after the run's last step {steps - 1} "
+                    f"(t = {(steps - 1) * step:g} s)",
+                )
+            else:
+                chk.error(key + ".time", ev["time"], f"must be before simulation.stop_time ({stop_time} s)")
             continue
         events.append(Event(time=time, step=k, kind=kind, data=data, index=i))
     events.sort(key=lambda e: (e.step, e.index))
@@ -650,13 +740,20 @@ def _complete_vehicles(
     validated by ``agents.agent.validate_agent_config`` when ``check_agents``."""
     leaders = [d.name for d in drafts if d.role == "leader"]
     leader = leaders[0] if len(leaders) == 1 else None
+    # a follower's offset that is missing or invalid is reported with [formation]
+    offsets_complete = all(d.name in offsets for d in drafts if d.role == "follower")
     vehicles: list[Vehicle] = []
     for d in drafts:
         config = {"name": d.name, "role": d.role, "step": step, **copy.deepcopy(d.user)}
         if d.role == "follower":
             config["neighbours"], config["leader_weight"] = follower_topology(d.name, links, leader)
             config["offsets"] = {n: list(o) for n, o in offsets.items()}
-        if check_agents and d.role is not None and step is not None:
+        if (
+            check_agents
+            and d.role is not None
+            and step is not None
+            and (offsets_complete or d.role == "leader")
+        ):
             try:  # make_agent gets the config as written (it validates again); this checks it now
                 validate_agent_config(
                     copy.deepcopy(config), where=f"{path}: vehicles[{d.index}] ({d.name}).agent"
@@ -692,18 +789,28 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     chk.keys(doc, "", TOP_KEYS, required=("simulation", "vehicles"))
     stop_time, step, seed = _check_simulation(chk, doc.get("simulation", {}))
     steps = round(stop_time / step) if stop_time and step else 0
-    t_grid = np.arange(steps, dtype=float) * step if steps else np.zeros(0)
     agent_defaults = _check_agent_defaults(chk, doc.get("agent", {}))
     drafts = _check_vehicles(chk, doc, base, agent_defaults)
+    if steps and not check_run_cost(chk, stop_time, step, steps, len(drafts)):
+        steps = 0  # too large to evaluate anything over its grid
     names = tuple(d.name for d in drafts)
     followers = tuple(d.name for d in drafts if d.role == "follower")
     offsets = _check_formation(chk, doc.get("formation", {}), followers)
     links = _check_topology(chk, doc.get("topology", {}), names)
-    delay_steps, loss, overrides, acoustic = _check_network(chk, doc.get("network", {}), names, links)
-    disturbances, disturbance_fmus = check_disturbances(chk, doc.get("disturbances", {}), names, t_grid, base)
+    _check_reachable(chk, drafts, links)
+    delay_steps, loss, overrides, acoustic = _check_network(chk, doc.get("network", {}), names, links, steps)
+    disturbances, disturbance_fmus = check_disturbances(
+        chk, doc.get("disturbances", {}), names, steps, step, base
+    )
     events = _check_events(chk, doc.get("events", []), names, followers, links, stop_time, step, steps)
     policy = _check_failure(chk, doc.get("failure", {}))
     vehicles = _complete_vehicles(chk, path, drafts, links, offsets, step, check_agents)
+    targets = {
+        v.name: EventTarget(v.plant if v.builtin else None, v.agent if check_agents and v.role else None)
+        for v in vehicles
+    }
+    ordered = [(f"events[{e.index}] ({e.kind})", e.step, e.time, e.data) for e in events]
+    check_parameter_events(chk, targets, ordered)
     if chk.problems:
         raise ScenarioError(chk.problems)
     return Scenario(
