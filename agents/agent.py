@@ -50,6 +50,7 @@ from __future__ import annotations
 import copy
 import logging
 import math
+import sys
 from collections.abc import Sequence
 
 from agents.consensus import HOLD_MODES, OWN_MODES, ConsensusGenerator
@@ -95,7 +96,7 @@ SETTABLE_CONSENSUS: tuple[str, ...] = ("k_ij", "k_i0", "leader_timeout", "max_co
 
 # ------------------------------------------------------------------------------------------ validation
 def _number(where: str, key: str, value, *, lo: float | None = None, lo_open: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not abs(value) <= sys.float_info.max:
         raise ValueError(f"{where}: key '{key}' = {value!r} is not a finite number")
     if lo is not None and (value < lo or (lo_open and value == lo)):
         raise ValueError(f"{where}: key '{key}' = {value!r} must be {'>' if lo_open else '>='} {lo}")

@@ -24,7 +24,7 @@ Discrete-time reconstruction (docs/paper-notes.md, "Tracking layer"):
 from __future__ import annotations
 
 import inspect
-import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -140,7 +140,11 @@ def make_nominal_model(config: dict | None, where: str = "nominal_model") -> Nom
     for key, value in config.items():
         if key not in valid:
             raise ValueError(f"{where}: unknown key '{key}' = {value!r}; valid keys: {', '.join(valid)}")
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not abs(value) <= sys.float_info.max
+        ):
             raise ValueError(f"{where}: key '{key}' = {value!r} is not a finite number")
     model = NominalModel(**{k: float(v) for k, v in config.items()})
     for name, m in zip(("m1", "m4", "m5", "m2", "m3"), (*model.masses, model.m2, model.m3), strict=True):
@@ -182,7 +186,7 @@ def channel_triple(where: str, key: str, value, positive: bool = True) -> tuple[
         )
     out = []
     for i, x in enumerate(value):
-        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        if isinstance(x, bool) or not isinstance(x, int | float) or not abs(x) <= sys.float_info.max:
             raise ValueError(f"{where}: key '{key}[{i}]' = {x!r} is not a finite number")
         if positive and x <= 0.0:
             raise ValueError(f"{where}: key '{key}[{i}]' = {x!r} must be > 0")

@@ -19,7 +19,7 @@ command held over [t_k, t_{k+1}].
 from __future__ import annotations
 
 import copy
-import math
+import sys
 import tomllib
 from functools import cache
 from importlib import resources
@@ -123,7 +123,7 @@ def validate_tracking_config(config: dict, where: str = "tracking") -> dict:
         if (
             isinstance(value, bool)
             or not isinstance(value, int | float)
-            or not (math.isfinite(value) and value > 0)
+            or not (abs(value) <= sys.float_info.max and value > 0)
         ):
             raise ValueError(f"{where}: key 'limits.{key}' = {value!r} must be a positive number [N or N m]")
         limits[key] = float(value)
@@ -157,7 +157,11 @@ def _kinematic_gains(table: dict, where: str) -> KinematicGains:
                 raise ValueError(f"{where}.kinematics: key '{key}' = {value!r} must be true or false")
             values[key] = value
             continue
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not abs(value) <= sys.float_info.max
+        ):
             raise ValueError(f"{where}.kinematics: key '{key}' = {value!r} is not a finite number")
         values[key] = float(value)
     gains = KinematicGains(**values)

@@ -16,6 +16,7 @@ the figure-eight helix x = A sin(w t), y = A sin(w t) cos(w t) = (A/2) sin(2 w t
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -108,7 +109,7 @@ _CLASSES = {"figure8_helix": Figure8Helix, "line": Line, "helix": Helix}
 
 
 def _number(where: str, key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not abs(value) <= sys.float_info.max:
         raise ValueError(f"{where}: key '{key}' = {value!r} is not a finite number")
     return float(value)
 

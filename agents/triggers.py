@@ -35,6 +35,7 @@ sent for that long (reason "max_silence"), a heartbeat that lets neighbours tell
 from __future__ import annotations
 
 import math
+import sys
 from typing import NamedTuple
 
 TRIGGER_TYPES: tuple[str, ...] = ("periodic", "static", "dynamic")
@@ -194,7 +195,7 @@ _CLASSES = {"periodic": PeriodicTrigger, "static": StaticTrigger, "dynamic": Dyn
 
 
 def _positive(where: str, key: str, value, *, allow_zero: bool = False, integer: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not abs(value) <= sys.float_info.max:
         raise ValueError(f"{where}: key '{key}' = {value!r} is not a finite number")
     if integer and int(value) != value:
         raise ValueError(f"{where}: key '{key}' = {value!r} must be a whole number of steps")

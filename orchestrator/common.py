@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,22 @@ def show_key(key: Any) -> str:
     """A (dotted) key or a name in an error message, cut to SHOW_CHARS characters."""
     text = str(key)
     return text if len(text) <= SHOW_CHARS else text[: SHOW_CHARS - 3] + "..."
+
+
+MAX_MESSAGE_CHARS = 1000
+"""A problem line built from another module's message is cut to this many characters."""
+_LONG_VALUE = re.compile(f"'[^'\\n]{{{SHOW_CHARS},}}'|\"[^\"\\n]{{{SHOW_CHARS},}}\"|[0-9]{{{SHOW_CHARS},}}")
+
+
+def cut_message(text: str) -> str:
+    """A message from another module (e.g. an agent's validator) fit for a problem line: each quoted
+    value or run of digits longer than SHOW_CHARS cut to it, the whole kept to MAX_MESSAGE_CHARS
+    (head and tail)."""
+    text = _LONG_VALUE.sub(lambda m: m[0][: SHOW_CHARS - 4] + "..." + m[0][0] * (m[0][0] in "'\""), text)
+    if len(text) > MAX_MESSAGE_CHARS:
+        half = MAX_MESSAGE_CHARS // 2
+        text = text[:half] + " ... " + text[-half:]
+    return text
 
 
 MAX_INPUT_FILE_BYTES = 16 * 1024 * 1024

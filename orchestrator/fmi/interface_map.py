@@ -89,6 +89,8 @@ def load_interface_map(path: Path | str) -> InterfaceMap:
         raise InterfaceMapError(f"{path}: not valid TOML: {e}") from e
     except RecursionError:
         raise InterfaceMapError(f"{path}: not valid TOML: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer of more digits than Python converts
+        raise InterfaceMapError(f"{path}: not valid TOML: {show_key(e)}") from None
     return parse_interface_map(data, source=str(path))
 
 

@@ -10,6 +10,8 @@ from typing import Any
 
 from orchestrator.common import did_you_mean, show_key, show_value
 
+INT64_MAX = 2**63 - 1
+
 
 def is_finite(value: int | float) -> bool:
     """Whether a number of the file is finite as a float (a TOML integer may be too large for one)."""
@@ -73,6 +75,9 @@ class Checker:
             or (integer and not isinstance(value, int))
         ):
             self.error(dotted, value, f"must be {'an' if integer else 'a'} {kind}")
+            return default
+        if integer and abs(value) > INT64_MAX:
+            self.error(dotted, value, f"must be an integer of at most 64 bits (|value| <= {INT64_MAX})")
             return default
         if not is_finite(value):
             self.error(dotted, value, f"must be a finite {kind}")

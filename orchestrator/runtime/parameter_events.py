@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from agents.agent import apply_set_parameter, settable_keys, validate_agent_config
+from orchestrator.common import cut_message
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.fmu_ref import check_plant_parameter
 
@@ -45,7 +46,7 @@ def check_parameter_events(
         if name not in resolved:
             try:
                 resolved[name] = validate_agent_config(copy.deepcopy(target.agent), "agent")
-            except ValueError:  # reported with the vehicle
+            except Exception:  # reported with the vehicle
                 resolved[name] = None
         if resolved[name] is None:
             continue
@@ -56,4 +57,6 @@ def check_parameter_events(
         try:
             resolved[name] = apply_set_parameter(resolved[name], pname, value)
         except ValueError as exc:
-            chk.error(key + ".value", value, f"applied to {name}'s agent at t = {time:g} s: {exc}")
+            chk.error(
+                key + ".value", value, f"applied to {name}'s agent at t = {time:g} s: {cut_message(str(exc))}"
+            )

@@ -28,7 +28,7 @@ import tomli_w
 from agents.agent import validate_agent_config
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES
 from fmus.build import builtin_map
-from orchestrator.common import InputFileError, read_text_file
+from orchestrator.common import InputFileError, cut_message, read_text_file
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
@@ -338,6 +338,8 @@ def _read(path: Path) -> dict:
         raise ScenarioError([f"{path}: not valid TOML: {exc}"]) from None
     except RecursionError:
         raise ScenarioError([f"{path}: not valid TOML: nested too deeply"]) from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ScenarioError([f"{path}: not valid TOML: {cut_message(str(exc))}"]) from None
 
 
 def _check_simulation(chk: Checker, sim_t: Any) -> tuple[float | None, float | None, int]:
@@ -754,12 +756,13 @@ def _complete_vehicles(
             and step is not None
             and (offsets_complete or d.role == "leader")
         ):
+            where = f"{path}: vehicles[{d.index}] ({d.name}).agent"
             try:  # make_agent gets the config as written (it validates again); this checks it now
-                validate_agent_config(
-                    copy.deepcopy(config), where=f"{path}: vehicles[{d.index}] ({d.name}).agent"
-                )
+                validate_agent_config(copy.deepcopy(config), where=where)
             except ValueError as exc:
-                chk.problems.append(str(exc))
+                chk.problems.append(cut_message(str(exc)))
+            except Exception as exc:  # a validator's own fault: still a problem line, not a traceback
+                chk.problems.append(cut_message(f"{where}: cannot be checked ({type(exc).__name__}: {exc})"))
         vehicles.append(
             Vehicle(
                 name=d.name,
