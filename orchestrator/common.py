@@ -100,15 +100,16 @@ def read_text_file(path: Path, what: str, max_bytes: int = MAX_INPUT_FILE_BYTES)
     """The text of the input file ``path`` (``what`` names it in messages, e.g. "scenario file"):
     a regular file of at most ``max_bytes``, decoded as UTF-8. Raises InputFileError naming the
     file, and for a decoding error the byte offset and line of the first byte that is not UTF-8."""
+    a = "an" if what[:1] in "aeiou" else "a"
     try:
         if not path.exists():
             raise InputFileError(f"{path}: no such {what}")
         if not path.is_file():
             kind = "a directory" if path.is_dir() else "not a regular file"
-            raise InputFileError(f"{path}: is {kind}; valid: a {what} (a regular file)")
+            raise InputFileError(f"{path}: is {kind}; valid: {a} {what} (a regular file)")
         size = path.stat().st_size
         if size > max_bytes:
-            raise InputFileError(f"{path}: is {size} bytes; a {what} is at most {max_bytes} bytes")
+            raise InputFileError(f"{path}: is {size} bytes; {a} {what} is at most {max_bytes} bytes")
         with open(path, "rb") as f:
             data = f.read(max_bytes + 1)
     except InputFileError:
@@ -116,12 +117,12 @@ def read_text_file(path: Path, what: str, max_bytes: int = MAX_INPUT_FILE_BYTES)
     except (OSError, ValueError) as exc:
         raise InputFileError(f"{path}: cannot be read ({exc.__class__.__name__}: {exc})") from None
     if len(data) > max_bytes:
-        raise InputFileError(f"{path}: is over {max_bytes} bytes; a {what} is at most {max_bytes} bytes")
+        raise InputFileError(f"{path}: is over {max_bytes} bytes; {a} {what} is at most {max_bytes} bytes")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
         raise InputFileError(
             f"{path}: is not UTF-8 text: byte 0x{data[exc.start]:02x} at offset {exc.start} (line {line}) "
-            f"cannot be decoded; valid: a {what} saved as UTF-8"
+            f"cannot be decoded; valid: {a} {what} saved as UTF-8"
         ) from None

@@ -75,6 +75,20 @@ def test_parse_valid_map_keeps_canonical_order_and_units():
             r"\[initial\] unknown key\(s\) \['speed'\]",
         ),
         (lambda d: d.pop("command"), r"section \[command\] is required"),
+        (
+            lambda d: d["command"].update(tau_r={"variable": "tau_q"}),
+            r"\[command\] tau_q and \[command\] tau_r are both bound to the FMU input 'tau_q'",
+        ),
+        (
+            lambda d: d["disturbance"].update(tau_d1={"variable": "tau_u"}),
+            r"\[command\] tau_u and \[disturbance\] tau_d1 are both bound to the FMU input 'tau_u'",
+        ),
+        (
+            lambda d: d.update(initial={"x": "x0", "y": {"variable": "x0"}}),
+            r"\[initial\] x and \[initial\] y are both bound to 'x0'",
+        ),
+        (lambda d: d["measurement"]["x"].update(scale=10**400), r"scale = <an integer of about 401 digits>"),
+        (lambda d: d["fmu"].update(description=["d" * 10**6]), r"description must be a string, got \['ddd"),
     ],
 )
 def test_parse_rejects_bad_maps_naming_file_key_and_value(edit, message):
@@ -92,6 +106,21 @@ def test_load_from_file_and_toml_errors(tmp_path: Path):
         load_interface_map(p)
     with pytest.raises(InterfaceMapError, match="interface map not found"):
         load_interface_map(tmp_path / "absent.toml")
+    with pytest.raises(InterfaceMapError, match=r": is a directory; valid: an interface map"):
+        load_interface_map(tmp_path)
+    p.write_bytes(b'[fmu]\ndescription = "caf\xe9"\n')
+    with pytest.raises(
+        InterfaceMapError, match=r"m\.map\.toml: is not UTF-8 text: byte 0xe9 at offset 24 \(line 2\)"
+    ):
+        load_interface_map(p)
+
+
+def test_messages_cut_long_values():
+    data = copy.deepcopy(full_map())
+    data["command"]["tau_u"] = {"variable": "v" * 10**6, "scale": "s" * 10**6}
+    with pytest.raises(InterfaceMapError) as exc:
+        parse_interface_map(data, "bad.map.toml")
+    assert len(str(exc.value)) < 400
 
 
 def test_shipped_map_fits_its_fmu(auv_fmus, auv_map):

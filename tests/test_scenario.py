@@ -1,10 +1,12 @@
 """Scenario loading: complete validation, each error naming file, key, value and the valid set."""
 
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from orchestrator.runtime import expressions
 from orchestrator.runtime.expressions import check_expression, evaluate_disturbance
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
@@ -277,3 +279,136 @@ def test_agent_config_errors_name_file_vehicle_and_key(tmp_path):
     assert sc.vehicle("L").agent["trajectory"] == {"type": "figure8_helix"}
     assert "trajectory" not in sc.vehicle("F1").agent
     assert sc.vehicle("F2").agent["tracking"] == {"method": "fosmo-fotsmc"}
+
+
+# limits and hardening: the rest of the corpus is tests/test_fuzz_inputs.py -----------------------
+def test_disturbance_table_in_pieces_is_bit_identical(tmp_path, monkeypatch):
+    """The table evaluated piece by piece (a piece of 7 steps here) holds exactly the values of one
+    evaluation over the whole grid, segments and where() included."""
+    text = BASE.replace("stop_time = 2.0", "stop_time = 10.01").replace(
+        'tau_d1 = "13*sin(0.3*t) + cos(0.5*t)"',
+        'tau_d1 = "13*sin(0.3*t) + cos(0.5*t)"\ntau_d2 = "exp(-t/3)*sqrt(t) - 2**(t/7) + t**3"\n'
+        'tau_d4 = "15*cos(0.7*t) - cos(0.2*t)"',
+    )
+    sc = load(tmp_path, text)
+    t = np.arange(sc.simulation.steps, dtype=float) * sc.simulation.step
+    whole = {ch: evaluate_disturbance(spec, t) for ch, spec in sc.disturbances["all"].items()}
+    whole_f1 = evaluate_disturbance(sc.disturbances["F1"]["tau_d5"], t)
+    monkeypatch.setattr(expressions, "GRID_CHUNK", 7)
+    table = sc.disturbance_table("F1")
+    assert table.shape == (1001, 5)
+    assert table[:, 0].tobytes() == whole["tau_d1"].tobytes()
+    assert table[:, 1].tobytes() == whole["tau_d2"].tobytes()
+    assert table[:, 3].tobytes() == whole["tau_d4"].tobytes()
+    assert table[:, 4].tobytes() == whole_f1.tobytes()
+    chunks = list(expressions.grid_chunks(1001, 0.01, 64))
+    assert np.concatenate([c for _, c in chunks]).tobytes() == (np.arange(1001, dtype=float) * 0.01).tobytes()
+
+
+@pytest.mark.parametrize(
+    ("expr", "problem"),
+    [
+        ("t.__class__", "Attribute is not allowed"),
+        ("__builtins__", "unknown name '__builtins__'"),
+        ("t[0]", "Subscript is not allowed"),
+        ("'ab' * 10**9", "is not a number"),
+        ("x" * 10_001, "is too long (10001 characters; at most 10000)"),
+        ("-" * 300 + "t", "is nested too deeply (303 levels; at most 200)"),
+        ("-" * 9_000 + "t", "is nested too deeply"),
+        ("sin(" * 250 + "t" + ")" * 250, "too many nested parentheses"),
+        ("1" * 5000, "is not an expression"),
+    ],
+)
+def test_expression_sandbox_refuses_in_bounded_time(expr, problem):
+    t0 = time.perf_counter()
+    problems = check_expression(expr)
+    assert time.perf_counter() - t0 < 2.0
+    assert any(problem in p for p in problems), problems
+
+
+def test_huge_integer_powers_are_infinite_at_once():
+    t = np.array([0.0, 1.0])
+    t0 = time.perf_counter()
+    for expr in ("9**9**9", "10**10**8", "where(t < 1, 10**10**8, 1)", "2**4000"):
+        assert check_expression(expr) == []
+        assert np.isinf(evaluate_disturbance(expr, t)[0])
+    assert evaluate_disturbance("(-3)**3**7", t)[0] == -np.inf
+    assert time.perf_counter() - t0 < 2.0
+    assert evaluate_disturbance("2**10 + 3**-1 + t**2", t).tolist() == [1024 + 1 / 3, 1024 + 1 / 3 + 1]
+    assert expressions.bounded_power(2, 1000) == 2**1000  # exact while it fits
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key", "what"),
+    [
+        ("stop_time = 2.0", "stop_time = 1e5", "simulation.stop_time = 100000.0", "GiB for its results"),
+        ("stop_time = 2.0", "stop_time = 1e300", "simulation.stop_time = 1e+300", "at most 1e+07"),
+        ("step = 0.01", "step = 2.0", "simulation.step = 2.0", "must be smaller than simulation.stop_time"),
+        ("delay_steps = 1", "delay_steps = 200", "network.delay_steps = 200", "at most 199"),
+        ("psi = 0.1", "psi = 1e308", "vehicles[0] (L).initial_state.psi = 1e+308", "must be in [-6283.18"),
+        ("F1 = [-3, 6, 0]", "F1 = [-3, 1e300, 0]", "formation.offsets.F1", "in [-1e+06, 1e+06] m"),
+        ('role = "leader"\n', 'role = "leader"\nparameters = { M = 0.0 }\n', "parameters.M = 0.0", "> 0"),
+        ("seed = 3", "seed = 2", "", ""),  # valid
+    ],
+)
+def test_limits_refused_with_the_key(tmp_path, old, new, key, what):
+    assert old in BASE
+    text = BASE.replace(old, new, 1)
+    if not key:
+        load(tmp_path, text)
+        return
+    lines = problems(tmp_path, text)
+    assert any(key in line and what in line for line in lines), lines
+
+
+def test_event_landing_after_the_end_is_a_step_problem(tmp_path):
+    text = BASE.replace("step = 0.01", "step = 1.0").replace("time = 0.5", "time = 1.5")
+    lines = problems(tmp_path, text)
+    assert any(
+        "simulation.step = 1.0: is too coarse for events[1] (formation).time = 1.5 s" in x for x in lines
+    )
+    lines = problems(tmp_path, BASE.replace("time = 0.5", "time = 2.0"))
+    assert any("events[1] (formation).time = 2.0: must be before simulation.stop_time" in x for x in lines)
+
+
+def test_followers_must_be_reachable_from_the_leader(tmp_path):
+    text = BASE.replace('{ between = ["L", "F2"], weight = 2.0 }, ', "").replace(
+        'kind = "link_down"\nbetween = ["F1", "F2"]', 'kind = "link_down"\nbetween = ["L", "F1"]'
+    )
+    load(tmp_path, text)  # F2 hears the leader through F1
+    lines = problems(
+        tmp_path, text.replace('{ between = ["L", "F1"] }, ', "").replace('["L", "F1"]', '["F1", "F2"]')
+    )
+    assert len(lines) == 2 and "follower F1 is reached by no link from the leader L" in lines[0]
+
+
+def test_set_parameter_events_checked_against_the_agent_config(tmp_path):
+    pytest.importorskip("agents.agent")
+    event = (
+        '[[events]]\ntime = {time}\nkind = "set_parameter"\nvehicle = "F1"\ntarget = "agent"\n'
+        'name = "{name}"\nvalue = {value}\n\n'
+    )
+    head = (
+        '[agent.leader.trajectory]\ntype = "figure8_helix"\n[agent.follower.trigger]\ntype = "dynamic"\n'
+        "chi_min = 0.2\nchi_max = 0.5\n\n"
+    )
+    ok = event.format(time=0.2, name="trigger.chi_max", value=1.0) + event.format(
+        time=0.3, name="trigger.chi_min", value=0.9
+    )  # valid in the order they apply
+    f = tmp_path / "s.toml"
+    f.write_text(head + BASE.replace("[failure]", ok + "[failure]"))
+    load_scenario(f)
+    bad = event.format(time=0.3, name="trigger.chi_min", value=0.9)
+    f.write_text(head + BASE.replace("[failure]", bad + "[failure]"))
+    with pytest.raises(
+        ScenarioError, match=r"events\[2\] \(set_parameter\)\.value = 0\.9: applied to F1's agent"
+    ):
+        load_scenario(f)
+    f.write_text(
+        head
+        + BASE.replace("[failure]", event.format(time=0.3, name="consensus.k_ij2", value=1) + "[failure]")
+    )
+    with pytest.raises(
+        ScenarioError, match=r"\.name = 'consensus\.k_ij2': F1's agent cannot change it; valid: consensus"
+    ):
+        load_scenario(f)

@@ -196,8 +196,10 @@ def evaluate_disturbance(spec: Any, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def grid_chunks(steps: int, h: float, chunk: int = GRID_CHUNK) -> Iterator[tuple[int, np.ndarray]]:
-    """The time grid t_k = k h, k = 0..steps-1, in pieces of at most ``chunk`` points: (k0, the
-    times t_k0 ...). The same values as ``np.arange(steps, dtype=float) * h`` sliced."""
+def grid_chunks(steps: int, h: float, chunk: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """The time grid t_k = k h, k = 0..steps-1, in pieces of at most ``chunk`` points (default
+    GRID_CHUNK): (k0, the times t_k0 ...). The same values as ``np.arange(steps, dtype=float) * h``
+    sliced."""
+    chunk = chunk or GRID_CHUNK
     for k0 in range(0, steps, chunk):
         yield k0, np.arange(k0, min(k0 + chunk, steps), dtype=float) * h

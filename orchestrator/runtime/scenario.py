@@ -699,6 +699,8 @@ def _check_events(
         key = f"events[{i}] ({kind})"
         if not chk.keys(ev, key, EVENT_KEYS[kind], required=EVENT_KEYS[kind]):
             continue
+        if any(k not in ev for k in EVENT_KEYS[kind]):  # reported as missing
+            continue
         time = chk.number(ev, "time", key, lo=0.0)
         data = _check_event_data(chk, kind, ev, key, names, followers, links)
         if time is None or not data:
