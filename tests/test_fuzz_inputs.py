@@ -70,7 +70,7 @@ STRINGS = [
     "t" * 10_000,
 ]
 OTHERS = ["x", 1, 1.5, True, [], {}, [1, 2, 3], {"a": 1}, [[[]]], ["a", 1]]
-MUTATIONS = ("drop", "number", "string", "retype", "nest")
+MUTATIONS = ("drop", "number", "string", "retype", "nest", "duplicate")
 
 
 def quick_text(old: str = "", new: str = "") -> str:
@@ -99,6 +99,11 @@ def _mutate(doc: dict, path: tuple, kind: str, value: Any) -> dict:
         del parent[leaf]
     elif kind == "nest":
         parent[leaf] = [[[parent[leaf]]]] if value else {"a": {"b": parent[leaf]}}
+    elif kind == "duplicate":  # an array element twice, or a table key again under a near name
+        if isinstance(parent, list):
+            parent.insert(leaf, copy.deepcopy(parent[leaf]))
+        else:
+            parent[f"{leaf}{value}"] = copy.deepcopy(parent[leaf])
     else:
         parent[leaf] = value
     return doc
@@ -125,12 +130,12 @@ def check_refused_or_loads(path: Path, *, expect: str | None = None) -> str | No
 
 
 # ----------------------------------------------------------------------------------- explicit cases
-def _balanced_sum(n: int, first: int = 0) -> str:
-    """a0 + ... + a(n-1) as a balanced tree (about log2(n) deep): many unknown names, not deep."""
+def _balanced_sum(n: int, first: int = 0, term: str = "a{}") -> str:
+    """term(0) + ... + term(n-1) as a balanced tree (about log2(n) deep): many terms, not deep."""
     if n == 1:
-        return f"a{first}"
+        return term.format(first)
     half = n // 2
-    return f"({_balanced_sum(half, first)} + {_balanced_sum(n - half, first + half)})"
+    return f"({_balanced_sum(half, first, term)} + {_balanced_sum(n - half, first + half, term)})"
 
 
 EXPR = 'tau_d1 = "13*sin(0.3*t) - cos(0.5*t)"'
@@ -155,6 +160,11 @@ EXPLICIT = {
     "string_repeat": (EXPR, "tau_d1 = \"'a' * 10**9\"", "is not a number"),
     "long_name": (EXPR, 'tau_d1 = "' + "x" * 1_000_000 + '"', "is too long"),
     "many_names": (EXPR, f'tau_d1 = "{_balanced_sum(256)}"', "and 251 more problem(s)"),
+    "budget": (
+        (EXPR, "stop_time = 20.0"),
+        (f'tau_d1 = "{_balanced_sum(64, term="sin({}*t)")}"', "stop_time = 20000.0"),
+        "operations; at most 2e+08",
+    ),
     "nan_number": (EXPR, "tau_d1 = nan", "must be a finite number"),
     "mass_zero": (F1_STATE, F1_STATE + "\nparameters = { mass = 0 }", "parameters.mass = 0: must be > 0"),
     "inertia_neg": (F1_STATE, F1_STATE + "\nparameters = { I_zz = -2.0 }", "parameters.I_zz = -2.0"),
@@ -196,8 +206,12 @@ EXPLICIT = {
 @pytest.mark.parametrize("name", sorted(EXPLICIT))
 def test_explicit_case_refused(tmp_path, name):
     old, new, expect = EXPLICIT[name]
+    text = quick_text()
+    for a, b in zip(*((old, new) if isinstance(old, tuple) else ((old,), (new,))), strict=True):
+        assert a in text
+        text = text.replace(a, b, 1)
     f = tmp_path / f"{name}.toml"
-    f.write_text(quick_text(old, new))
+    f.write_text(text)
     check_refused_or_loads(f, expect=expect)
 
 
@@ -253,6 +267,7 @@ def mutated_scenario(draw) -> tuple[str, dict, tuple, str]:
         "string": draw(st.sampled_from(STRINGS)),
         "retype": draw(st.sampled_from(OTHERS)),
         "nest": draw(st.booleans()),
+        "duplicate": draw(st.sampled_from(("s", "_", "2"))),
     }[kind]
     return base.name, _mutate(_DOCS[base], path, kind, value), path, kind
 
@@ -330,6 +345,7 @@ def mutated_map(draw) -> dict:
         "string": draw(st.sampled_from(STRINGS)),
         "retype": draw(st.sampled_from(OTHERS)),
         "nest": draw(st.booleans()),
+        "duplicate": draw(st.sampled_from(("s", "_", "2"))),
     }[kind]
     return _mutate(_MAP_DOCS[base], path, kind, value)
 

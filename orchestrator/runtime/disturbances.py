@@ -69,7 +69,7 @@ class DisturbanceFMU:
         return d
 
 
-MAX_EXPR_WORK = 10**9
+MAX_EXPR_WORK = 2 * 10**8
 """At load, the expressions are evaluated over the whole time grid: at most this many operations
 (each expression's operations times the grid points it covers, summed over the scenario)."""
 

@@ -2,13 +2,15 @@
 
 :func:`load_scenario` reads a TOML scenario and checks ALL of it before anything starts: unknown keys
 (with close matches), types, ranges, vehicle names in links and events, disturbance expressions
-(parsed safely and evaluated over the whole time grid), and every vehicle's agent configuration
-(through ``agents.agent.validate_agent_config``). Every problem is collected and reported at once;
-each line names the file, the dotted key, the bad value and what would be valid.
+(parsed safely and evaluated over the whole time grid), every vehicle's agent configuration
+(through ``agents.agent.validate_agent_config``) and the limits of docs/scenarios.md ("Limits":
+the run's steps and memory, checked before anything is allocated). Every problem is collected and
+reported at once; each line names the file, the dotted key, the bad value and what would be valid.
 
 Here: the resolved dataclasses and one checker per table, in file order; the problem collector is
 runtime/checker.py, the [disturbances] tables runtime/disturbances.py (their expressions
-runtime/expressions.py), the builtin-or-path FMU check runtime/fmu_ref.py.
+runtime/expressions.py), the builtin-or-path FMU check runtime/fmu_ref.py, the limits
+runtime/limits.py, the set_parameter events runtime/parameter_events.py.
 """
 
 from __future__ import annotations
