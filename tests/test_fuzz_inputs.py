@@ -68,6 +68,9 @@ STRINGS = [
     "__import__('os').system('true')",
     "9**9**9",
     "t" * 10_000,
+    "a/" * 3_000,  # a path the system refuses (too long)
+    "x" * 5_000 + ".fmu",
+    "nul\x00.fmu",
 ]
 OTHERS = ["x", 1, 1.5, True, [], {}, [1, 2, 3], {"a": 1}, [[[]]], ["a", 1]]
 MUTATIONS = ("drop", "number", "string", "retype", "nest", "duplicate")
@@ -181,6 +184,21 @@ EXPLICIT = {
     "int_4301": ("chi_min = 0.2", "chi_min = " + "9" * 4400, "not valid TOML"),
     "weight_inf": ('{ between = ["L", "F1"] }', '{ between = ["L", "F1"], weight = inf }', "weight = inf"),
     "unknown_long": ("seed = 1", "seed = 1\n" + "k" * 100_000 + " = 1", "simulation.kkkkk"),
+    "plant_path_long": (
+        'plant = "auv5dof-fmi2"\ninitial_state = { x = 0.0, y = 6.0',
+        'plant = "' + "x" * 100_000 + '.fmu"\ninitial_state = { x = 0.0, y = 6.0',
+        "File name too long",
+    ),
+    "map_path_long": (
+        'plant = "auv5dof-fmi2"\ninitial_state = { x = 0.0, y = 6.0',
+        'plant = "auv5dof-fmi2"\nmap = "' + "y/" * 3000 + '"\ninitial_state = { x = 0.0, y = 6.0',
+        "no such interface map file",
+    ),
+    "map_path_nul": (
+        'plant = "auv5dof-fmi2"\ninitial_state = { x = 0.0, y = 6.0',
+        'plant = "auv5dof-fmi2"\nmap = "m\\u0000.toml"\ninitial_state = { x = 0.0, y = 6.0',
+        "embedded null byte",
+    ),
     "set_parameter_key": (
         "[failure]",
         '[[events]]\ntime = 1.0\nkind = "set_parameter"\nvehicle = "F1"\ntarget = "agent"\n'

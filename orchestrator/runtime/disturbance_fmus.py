@@ -73,21 +73,23 @@ def _check_outputs(scenario: Scenario, where: str, src: DisturbanceFMU, path: Pa
     try:
         md = inspect_fmu(path).model_description
     except Exception as exc:
-        raise ScenarioError([f"{scenario.path}: {key}.fmu = {src.fmu!r}: cannot be read ({exc})"]) from exc
+        raise ScenarioError(
+            [f"{scenario.path}: {key}.fmu = {show_value(src.fmu)}: cannot be read ({exc})"]
+        ) from exc
     by_name = {v.name: v for v in md.modelVariables}
     valid = [v.name for v in md.modelVariables if v.causality == "output"]
     problems = []
     for ch, var in src.outputs.items():
         if var in by_name and by_name[var].causality == "output":
             continue
-        hint = did_you_mean(var, valid)
+        hint = did_you_mean(show_key(var), valid)
         what = (
             f"is not an output of {path.name} (causality {by_name[var].causality})"
             if var in by_name
             else f"no such variable in {path.name}"
         )
         problems.append(
-            f"{scenario.path}: {key}.outputs.{ch} = {var!r}: {what}; {hint}"
+            f"{scenario.path}: {key}.outputs.{ch} = {show_value(var)}: {what}; {hint}"
             f"valid outputs: {', '.join(valid) or '(none)'}"
         )
     settable = [v.name for v in md.modelVariables if initial_settable(v)]

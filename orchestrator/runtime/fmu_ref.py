@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from fmus.build import BUILTIN_PLANTS, ensure_built
-from orchestrator.common import did_you_mean
+from orchestrator.common import SHOW_CHARS, did_you_mean, show_key
 from orchestrator.runtime.checker import Checker
 
 INTERFACES = ("auto", "cs", "me")  # which FMI interface drives the FMU: the one it has, CS or ME
@@ -16,6 +16,20 @@ INTERFACES = ("auto", "cs", "me")  # which FMI interface drives the FMU: the one
 def is_fmu_path(text: str) -> bool:
     """Whether ``text`` names an FMU by path (ends in .fmu or has a directory part), not a builtin."""
     return text.endswith(".fmu") or "/" in text or "\\" in text
+
+
+def resolve_file(base: Path, value: str) -> tuple[Path, str | None]:
+    """The file ``value`` (relative to ``base``) resolved, and None when it is a file, else why not
+    (a name the system refuses, e.g. too long or with a NUL byte, is no file either)."""
+    path = base / value
+    shown = str(path) if len(str(path)) <= 4 * SHOW_CHARS else show_key(path)
+    try:
+        path = path.resolve()
+        if path.is_file():
+            return path, None
+        return path, str(path) if len(str(path)) <= 4 * SHOW_CHARS else show_key(path)
+    except (OSError, ValueError) as exc:
+        return path, f"{shown}: {type(exc).__name__}: {show_key(exc)}"
 
 
 def check_fmu_ref(
@@ -28,9 +42,9 @@ def check_fmu_ref(
         chk.error(dotted, value, f"must be a builtin {noun} name or an FMU path relative to the scenario")
         return False, None
     if is_fmu_path(value):
-        path = (base / value).resolve()
-        if not path.is_file():
-            chk.error(dotted, value, f"no such FMU file ({path})")
+        path, why = resolve_file(base, value)
+        if why is not None:
+            chk.error(dotted, value, f"no such FMU file ({why})")
             return False, path
         return True, path
     builtins = tuple(BUILTIN_PLANTS)

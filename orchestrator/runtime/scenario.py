@@ -35,7 +35,13 @@ from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
 from orchestrator.runtime.expressions import evaluate_disturbance, grid_chunks
-from orchestrator.runtime.fmu_ref import INTERFACES, check_fmu_ref, check_plant_parameter, fmu_file
+from orchestrator.runtime.fmu_ref import (
+    INTERFACES,
+    check_fmu_ref,
+    check_plant_parameter,
+    fmu_file,
+    resolve_file,
+)
 from orchestrator.runtime.limits import INITIAL_STATE_BOUNDS, MAX_STEPS, POSITION_BOUND, check_run_cost
 from orchestrator.runtime.network import BUSY_POLICIES, NETWORK_MODELS, AcousticParams
 from orchestrator.runtime.parameter_events import EventTarget, check_parameter_events
@@ -44,6 +50,7 @@ ROLES = ("leader", "follower")
 POLICIES = ("stop", "continue")
 EVENT_KINDS = ("link_down", "link_up", "formation", "kill_agent", "set_parameter")
 PARAMETER_TARGETS = ("plant", "agent")
+MAX_NAME_CHARS = 64  # a vehicle name
 
 TOP_KEYS = (
     "simulation",
@@ -400,9 +407,9 @@ def _check_plant(chk: Checker, v: Mapping, key: str, base: Path) -> tuple[str, P
         if not isinstance(v["map"], str):
             chk.error(key + ".map", v["map"], "must be a path (string) relative to the scenario file")
         else:
-            map_path = (base / v["map"]).resolve()
-            if not map_path.is_file():
-                chk.error(key + ".map", v["map"], f"no such interface map file ({map_path})")
+            map_path, why = resolve_file(base, v["map"])
+            if why is not None:
+                chk.error(key + ".map", v["map"], f"no such interface map file ({why})")
             else:
                 try:  # the map on its own (its fit to the FMU is checked when the plant is opened)
                     load_interface_map(map_path)
@@ -422,8 +429,12 @@ def _check_vehicle(
     if not chk.keys(v, key, VEHICLE_KEYS, required=("name", "role", "plant")):
         return None
     name = v.get("name")
-    if not isinstance(name, str) or not name.isidentifier():
-        chk.error(key + ".name", name, 'must be an identifier (letters, digits, _), e.g. "F1"')
+    if not isinstance(name, str) or not name.isidentifier() or len(name) > MAX_NAME_CHARS:
+        chk.error(
+            key + ".name",
+            name,
+            f'must be an identifier (letters, digits, _) of at most {MAX_NAME_CHARS} characters, e.g. "F1"',
+        )
         return None
     if name == ALL_VEHICLES:
         chk.error(key + ".name", name, f"{ALL_VEHICLES!r} is reserved ([disturbances.{ALL_VEHICLES}])")
