@@ -50,6 +50,7 @@ from __future__ import annotations
 import copy
 import logging
 import math
+import sys
 from collections.abc import Sequence
 
 from agents.consensus import HOLD_MODES, OWN_MODES, ConsensusGenerator
@@ -95,7 +96,7 @@ SETTABLE_CONSENSUS: tuple[str, ...] = ("k_ij", "k_i0", "leader_timeout", "max_co
 
 # ------------------------------------------------------------------------------------------ validation
 def _number(where: str, key: str, value, *, lo: float | None = None, lo_open: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not abs(value) <= sys.float_info.max:
         raise ValueError(f"{where}: key '{key}' = {value!r} is not a finite number")
     if lo is not None and (value < lo or (lo_open and value == lo)):
         raise ValueError(f"{where}: key '{key}' = {value!r} must be {'>' if lo_open else '>='} {lo}")
@@ -215,6 +216,27 @@ def validate_agent_config(config: dict, where: str = "agent") -> dict:
             )
     out["consensus"] = _validate_consensus(copy.deepcopy(config.get("consensus", {})), where)
     return out
+
+
+def settable_keys(resolved: dict) -> tuple[str, ...]:
+    """The keys a ``set_parameter`` event may change on an agent of the resolved config ``resolved``
+    (as ``Agent.apply_event`` takes them): a follower's ``consensus.<key>`` of SETTABLE_CONSENSUS,
+    and ``trigger.<key>`` for the numeric keys of its trigger type."""
+    keys = [f"consensus.{k}" for k in SETTABLE_CONSENSUS] if resolved["role"] == "follower" else []
+    return (*keys, *(f"trigger.{k}" for k in resolved["trigger"] if k not in ("type", "form")))
+
+
+def apply_set_parameter(resolved: dict, key: object, value: object, where: str = "set_parameter") -> dict:
+    """The resolved config after a ``set_parameter`` event {key, value}, checked by
+    ``validate_agent_config`` as the agent checks it when the event fires: so a scenario's events
+    can be checked before the run. Raises ValueError naming ``where``, the key and what is valid."""
+    valid = settable_keys(resolved)
+    if key not in valid:
+        raise ValueError(f"{where}: set_parameter key {key!r} is not valid; valid: {', '.join(valid)}")
+    section, sub = str(key).split(".", 1)
+    changed = copy.deepcopy(resolved)
+    changed[section][sub] = value
+    return validate_agent_config(changed, where)
 
 
 # ----------------------------------------------------------------------------------------------- agents
