@@ -223,8 +223,10 @@ outputs = { tau_d1 = "F_xx", tau_d4 = "ax1", tau_d5 = "M_z" }
     )
     assert "valid outputs: F_x, M_y, M_z" in text
     assert "tau_d5" not in text
-    result = run_scenario(scenario, agents="inprocess", out_dir=tmp_path / "run")  # the run says why
-    assert not result.completed and "F_xx" in result.stopped_reason
+    with pytest.raises(ScenarioError, match="F_xx"):  # refused input, raised to the caller (exit 2)
+        run_scenario(scenario, agents="inprocess", out_dir=tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())  # the run directory says why
+    assert not summary["completed"] and "F_xx" in summary["stopped_reason"]
 
 
 def test_shipped_scenario_loads_and_opens():

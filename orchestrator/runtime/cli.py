@@ -159,6 +159,9 @@ def main(args: argparse.Namespace) -> int:
                 endpoint=args.endpoint,
                 realtime=args.realtime,
             )
+    except ScenarioError as exc:  # refused when an FMU opened (its variables or parameters)
+        print(exc, file=sys.stderr)
+        return 2
     except SignalStop as exc:  # a second signal while the run was stopping: no summary
         print(f"stopped by {exc} while stopping; the run directory may be incomplete", file=sys.stderr)
         return 128 + exc.signum

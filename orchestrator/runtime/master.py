@@ -58,7 +58,7 @@ from orchestrator.runtime.events import EventSchedule
 from orchestrator.runtime.network import ChannelParams, Network
 from orchestrator.runtime.pacing import Pacer
 from orchestrator.runtime.recorder import SCENARIO, Recorder
-from orchestrator.runtime.scenario import Scenario
+from orchestrator.runtime.scenario import Scenario, ScenarioError
 from orchestrator.runtime.signals import SignalStop, StopSignals, signal_name
 
 log = logging.getLogger(__name__)
@@ -180,7 +180,9 @@ def run_scenario(
     realtime: float | None = None,
 ) -> RunResult:
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
-    fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP).
+    fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP). Input that is
+    refused only when an FMU opens (a disturbance FMU's unknown variable or parameter) raises
+    ScenarioError after the run directory is written with that reason.
 
     agents: where the agents run ("inprocess" | "processes" | "external"); host: an AgentHost to use
     instead (tests). seed: overrides the scenario's seed (the one used goes to scenario.toml).
@@ -231,6 +233,9 @@ def run_scenario(
                 pace=pacer,
             )
             state["completed"] = True
+        except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
+            _record_stop(state, exc, scenario.simulation.step)
+            raise
         except (StopRun, AgentFailure, KeyboardInterrupt, Exception) as exc:
             _record_stop(state, exc, scenario.simulation.step)
         finally:
