@@ -3,6 +3,7 @@ fmus/disturbances/OceanDisturbance.mo): its outputs reach the plants' disturbanc
 coexist with expressions, are validated at load and at open, and runs are bit-identical."""
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
