@@ -31,7 +31,10 @@ def test_inspect_prints_version_interfaces_flags_variables(model_fmus, capsys):
     assert "FMI version       2.0" in out
     assert "Co-Simulation (BouncingBall), Model Exchange (BouncingBall)" in out
     assert "linux64 + sources" in out
-    assert "needsCompletedIntegratorStep" in out
+    # FMI 2.0 flags only, in FMI 2.0 spelling (not FMI 3.0's needsCompletedIntegratorStep, hasEventMode)
+    assert "completedIntegratorStepNotNeeded" in out and "canGetAndSetFMUstate" in out
+    assert "needsCompletedIntegratorStep" not in out and "hasEventMode" not in out
+    assert "canGetAndSetFMUState" not in out and "providesAdjointDerivatives" not in out
     row = next(line for line in out.splitlines() if line.split()[:1] == ["g"])
     assert row.split()[:6] == ["g", "parameter", "fixed", "Real", "m/s2", "9.81"]
 
@@ -157,7 +160,21 @@ def test_simulate_with_map_uses_canonical_names(mworks_fmu, tmp_path):
 
 def test_simulate_errors_are_clear(mworks_fmu, model_fmus, tmp_path, capsys):
     fmu, mp = mworks_fmu
-    assert main(["fmu", "simulate", str(fmu), "--map", str(mp), "--interface", "cs", "--step", "0.003"]) == 2
+    argv = [
+        "fmu",
+        "simulate",
+        str(fmu),
+        "--map",
+        str(mp),
+        "--interface",
+        "cs",
+        "--step",
+        "0.003",
+        "--stop",
+        "0.03",
+    ]
+    assert main(argv) == 0  # FMI leaves the step to the importer: it runs (with a warning)
+    assert main([*argv, "--strict"]) == 2
     assert "not a multiple of the FMU's fixedInternalStepSize" in capsys.readouterr().err
     inp = write_inputs(tmp_path / "in.csv", ["speed"], [[0, 1]])
     assert main(["fmu", "simulate", str(model_fmus["Dahlquist"]), "--input", str(inp)]) == 2

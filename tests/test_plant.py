@@ -224,18 +224,57 @@ def test_missing_disturbance_must_be_zero(auv_fmus, auv_map, tmp_path):
 # ------------------------------------------------------------------ MWORKS emulation: flags acted on
 
 
-def test_mworks_fixed_internal_step_forces_the_step(mworks_fmu):
+def test_mworks_fixed_internal_step_runs_with_a_warning_or_strict_refuses(mworks_fmu, caplog):
+    """fixedInternalStepSize is information for the importer (FMI 3.0): a step that is not a multiple
+    runs, as in fmusim and FMPy, with one warning; strict_fmi keeps the refusal. The constant step
+    that canHandleVariableCommunicationStepSize=false asks for stays enforced."""
+    from fmpy import simulate_fmu
+    from fmpy.util import validate_result
+
     fmu, mp = mworks_fmu
     info = inspect_fmu(fmu)
     assert info.flags["cs"]["fixedInternalStepSize"] == 0.002
+    assert info.flags["cs"]["canHandleVariableCommunicationStepSize"] is False
     assert not info.has_sources
     with pytest.raises(PlantError, match=r"0\.003 s is not a multiple of .*fixedInternalStepSize 0\.002"):
-        open_plant(fmu, mp, name="mw", step=0.003, interface="cs", isolate=False)
-    with open_plant(fmu, mp, name="mw", step=0.01, interface="cs", isolate=False) as p:
+        open_plant(fmu, mp, name="mw", step=0.003, interface="cs", isolate=False, strict_fmi=True)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="orchestrator.fmi.in_process"):
+        for _ in range(2):  # one warning per FMU and step, however often it is opened
+            res, _ = run_raw(
+                fmu, 1.4, 0.0035, interface="cs", isolate=False, outputs=list(MWORKS_STATES), inputs=[]
+            )
+    warnings = [r.getMessage() for r in caplog.records if "fixedInternalStepSize" in r.getMessage()]
+    assert len(warnings) == 1, warnings
+    assert "AUV5DOF_MWORKS.fmu" in warnings[0] and "it runs" in warnings[0] and "--strict" in warnings[0]
+    ref = simulate_fmu(
+        fmu, fmi_type="CoSimulation", stop_time=1.4, output_interval=0.0035, output=list(MWORKS_STATES)
+    )
+    assert validate_result(res, ref) == 0.0
+    with open_plant(fmu, mp, name="mw", step=0.01, interface="cs", isolate=False, strict_fmi=True) as p:
         p.step(0.0, 0.01, Command(10.0), (0.0,) * 5)
         assert p.measure()[5] > 0.0
         with pytest.raises(PlantError, match="canHandleVariableCommunicationStepSize=false"):
             p.step(0.01, 0.005, Command(), (0.0,) * 5)
+
+
+MWORKS_STATES = ("auv.body.x", "auv.body.theta", "auv.body.v[1]", "auv.body.omega[3]")
+
+
+def test_needs_execution_tool_names_the_tool_when_instantiation_fails(auv_fmus, tmp_path):
+    """needsExecutionTool=true: the FMU needs its tool on the machine and reaches it itself (pythonfmu's
+    FMUs declare it: they need Python). It is opened; a failed instantiation names the tool."""
+
+    def edit(root):
+        root.set("generationTool", "ToolX 1.0")
+        root.set("instantiationToken", "{not-this-binary}")  # the binary refuses to instantiate
+        for tag in ("CoSimulation", "ModelExchange"):
+            root.find(tag).set("needsExecutionTool", "true")
+
+    fmu = rewrite_fmu(auv_fmus["auv5dof-fmi3"], tmp_path / "tool.fmu", edit_xml=edit)
+    assert inspect_fmu(fmu).flags["cs"]["needsExecutionTool"] is True
+    with pytest.raises(PlantError, match=r"instantiating .*needsExecutionTool=true: it needs ToolX 1\.0"):
+        open_fmu(fmu, step=0.01, inputs=[])
 
 
 @pytest.mark.multiprocess
@@ -267,7 +306,7 @@ def test_mworks_once_per_process_runs_isolated(mworks_fmu, auv_fmus, auv_map):
 def test_isolated_plant_reports_worker_errors(mworks_fmu):
     fmu, mp = mworks_fmu
     with pytest.raises(PlantError, match="not a multiple"):
-        open_plant(fmu, mp, name="a", step=0.003, interface="cs")
+        open_plant(fmu, mp, name="a", step=0.003, interface="cs", strict_fmi=True)
     with open_plant(fmu, mp, name="a", step=0.01, interface="cs") as p:
         with pytest.raises(PlantError, match=r"disturbance has 2 values"):
             p.step(0.0, 0.01, Command(), (0.0, 0.0))

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +31,8 @@ from pathlib import Path
 from agents.messages import MEASUREMENT_NAMES, Command, Measurement
 from agents.tracking import make_tracker
 from agents.trajectory import Line
-from orchestrator.fmi.inspection import inspect_fmu
+from orchestrator.fmi.cli import add_strict_argument
+from orchestrator.fmi.inspection import check_fmu_file, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, check_against_model, load_interface_map
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError
@@ -72,12 +74,13 @@ def check_fmu(
     open_loop_time: float = 10.0,
     closed_loop_time: float = 20.0,
     tolerance: float = 0.5,
+    strict: bool = False,
 ) -> list[CheckItem]:
     """Run the checklist on one FMU with one interface map.
 
     step: communication step h [s]; open_loop_time, closed_loop_time: run lengths [s];
     tolerance: largest final position error of the closed-loop run [m]; plot: PNG of the open-loop
-    step response (not written when the run cannot start).
+    step response (not written when the run cannot start); strict: open_plant's ``strict_fmi``.
     """
     fmu, map_path = Path(fmu), Path(map_path)
     items: list[CheckItem] = []
@@ -111,7 +114,7 @@ def check_fmu(
         return _skip_rest(items, "the map does not fit the FMU")
 
     try:
-        with open_plant(fmu, imap, name="check", step=step, interface=interface) as plant:
+        with open_plant(fmu, imap, name="check", step=step, interface=interface, strict_fmi=strict) as plant:
             m0 = plant.measure()
         if not all(math.isfinite(v) for v in m0):
             raise PlantError(f"{fmu.name}: initial measurement is not finite: {m0}")
@@ -125,12 +128,9 @@ def check_fmu(
         items.append(CheckItem("load", FAIL, str(e)))
         return _skip_rest(items, "the plant does not load")
 
-    items.append(_open_loop(fmu, imap, interface=interface, step=step, duration=open_loop_time, plot=plot))
-    items.append(
-        _closed_loop(
-            fmu, imap, interface=interface, step=step, duration=closed_loop_time, tolerance=tolerance
-        )
-    )
+    run = dict(interface=interface, step=step, strict=strict)
+    items.append(_open_loop(fmu, imap, **run, duration=open_loop_time, plot=plot))
+    items.append(_closed_loop(fmu, imap, **run, duration=closed_loop_time, tolerance=tolerance))
     return items
 
 
@@ -158,6 +158,7 @@ def _simulate(
     *,
     interface: str,
     step: float,
+    strict: bool,
     duration: float,
     initial: dict[str, float],
     control: Callable[[int, float, tuple[float, ...]], tuple[float, float, float]],
@@ -167,7 +168,7 @@ def _simulate(
     n = round(duration / step)
     try:
         with open_plant(
-            fmu, imap, name="check", step=step, interface=interface, initial_state=initial
+            fmu, imap, name="check", step=step, interface=interface, initial_state=initial, strict_fmi=strict
         ) as plant:
             states.append(plant.measure())
             for k in range(n):
@@ -183,7 +184,9 @@ def _simulate(
     return times, states, None
 
 
-def _open_loop(fmu: Path, imap, *, interface: str, step: float, duration: float, plot) -> CheckItem:
+def _open_loop(
+    fmu: Path, imap, *, interface: str, step: float, strict: bool, duration: float, plot
+) -> CheckItem:
     psi0: list[float] = []
 
     def control(k: int, t: float, m: tuple[float, ...]) -> tuple[float, float, float]:
@@ -192,7 +195,14 @@ def _open_loop(fmu: Path, imap, *, interface: str, step: float, duration: float,
         return _hold(t, m, psi0[0])
 
     times, states, error = _simulate(
-        fmu, imap, interface=interface, step=step, duration=duration, initial={}, control=control
+        fmu,
+        imap,
+        interface=interface,
+        step=step,
+        strict=strict,
+        duration=duration,
+        initial={},
+        control=control,
     )
     if plot is not None and len(states) > 1:
         _plot_step_response(Path(plot), times[: len(states)], states, fmu.name, duration)
@@ -256,7 +266,7 @@ def _plot_step_response(path: Path, times, states, title: str, duration: float) 
 
 
 def _closed_loop(
-    fmu: Path, imap, *, interface: str, step: float, duration: float, tolerance: float
+    fmu: Path, imap, *, interface: str, step: float, strict: bool, duration: float, tolerance: float
 ) -> CheckItem:
     name = "closed loop"
     line = Line(velocity=LINE_VELOCITY, origin=(0.0, 0.0, 0.0))
@@ -267,7 +277,14 @@ def _closed_loop(
         return tracker.step(t, line.reference(t), Measurement.from_sequence(m)).as_tuple()
 
     times, states, error = _simulate(
-        fmu, imap, interface=interface, step=step, duration=duration, initial=initial, control=control
+        fmu,
+        imap,
+        interface=interface,
+        step=step,
+        strict=strict,
+        duration=duration,
+        initial=initial,
+        control=control,
     )
     if error is not None:
         stopped = times[len(states) - 1]
@@ -312,9 +329,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.5,
         help="largest final position error of the closed-loop run [m] (default 0.5)",
     )
+    add_strict_argument(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    try:
+        check_fmu_file(args.fmu)  # not an FMU file at all: bad input, not a failed check
+    except PlantError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     items = check_fmu(
         args.fmu,
         args.map_path,
@@ -322,6 +345,7 @@ def main(args: argparse.Namespace) -> int:
         plot=args.plot,
         step=args.step,
         tolerance=args.tolerance,
+        strict=args.strict,
     )
     print(f"fmu check: {args.fmu} with {args.map_path}")
     for item in items:

@@ -247,6 +247,17 @@ def add_arguments_simulate(parser: argparse.ArgumentParser) -> None:
         metavar="NAME=VALUE",
         help="set a parameter (FMU variable or map alias) before initialisation; repeatable",
     )
+    add_strict_argument(parser)
+
+
+def add_strict_argument(parser: argparse.ArgumentParser) -> None:
+    """``--strict``: refuse what FMI leaves to the importer instead of running it with a warning."""
+    parser.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a communication step that is not a multiple of the FMU's fixedInternalStepSize "
+        "when it declares canHandleVariableCommunicationStepSize=false (default: run it, with a warning)",
+    )
 
 
 def _parse_params(items: Sequence[str]) -> dict[str, float]:
@@ -274,8 +285,10 @@ def simulate(
     solver: str = "cvode",
     rtol: float = 1e-8,
     parameters: dict[str, float] | None = None,
+    strict: bool = False,
 ) -> tuple[list[str], list[tuple[float, ...]]]:
-    """Simulate one FMU alone; returns (column names incl. "time", rows)."""
+    """Simulate one FMU alone; returns (column names incl. "time", rows). ``strict``: open_fmu's
+    ``strict_fmi``."""
     info = inspect_fmu(fmu)
     t0, t1, h = _experiment(info, start, stop, step)
     table = InputTable(input_csv) if input_csv else None
@@ -287,6 +300,7 @@ def simulate(
         start_time=t0,
         solver=solver,
         relative_tolerance=rtol,
+        strict_fmi=strict,
     )
     if map_path is not None:
         plant, drive = _open_mapped(fmu, map_path, table, input_csv, h, common)
@@ -439,6 +453,7 @@ def main_simulate(args: argparse.Namespace) -> int:
             solver=args.solver,
             rtol=args.rtol,
             parameters=_parse_params(args.param),
+            strict=args.strict,
         )
     except (PlantError, InterfaceMapError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

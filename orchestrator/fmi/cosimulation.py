@@ -73,7 +73,7 @@ class CoSimulationPlant(FMUPlant):
         except Exception as e:
             raise self._error("initialisation failed", e) from e
         flags = self.info.flags.get("cs", {})
-        self._fixed_h = None if flags.get("canHandleVariableCommunicationStepSize", True) else self.h
+        self._fixed_h = None if flags.get("canHandleVariableCommunicationStepSize", False) else self.h
 
     def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
         if (

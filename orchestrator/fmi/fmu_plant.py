@@ -268,7 +268,7 @@ class FMUPlant(Plant):
                     self.md, self.version, self._tmp, fmi_type, self._log
                 )
         except Exception as e:
-            raise self._error(f"instantiating the FMU ({fmi_type}) failed", e) from e
+            raise self._error(f"instantiating the FMU ({fmi_type}) failed{self._tool_hint()}", e) from e
         fmu = self._fmu
         comp = fmu.component
         v = self.version
@@ -318,6 +318,16 @@ class FMUPlant(Plant):
 
         self._get = get_values
         self._set = set_values
+
+    def _tool_hint(self) -> str:
+        """For a failed instantiation: the tool an FMU declaring needsExecutionTool=true needs."""
+        if not self.info.flags.get(self.interface, {}).get("needsExecutionTool"):
+            return ""
+        tool = self.md.generationTool or "the tool that exported it"
+        return (
+            f" (the FMU declares needsExecutionTool=true: it needs {tool} installed on this machine, "
+            f"which it starts or contacts itself)"
+        )
 
     def _set_values(self, values: dict[str, float]) -> None:
         fmu = self._fmu

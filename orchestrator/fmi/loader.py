@@ -52,6 +52,7 @@ def open_plant(
     relative_tolerance: float = 1e-8,
     solver_step: float | None = None,
     isolate: bool | None = None,
+    strict_fmi: bool = False,
 ) -> Plant:
     """Load a plant FMU through its interface map, instantiate and initialise it at ``start_time``.
 
@@ -64,6 +65,9 @@ def open_plant(
         fixed-step "rk4"/"euler" with internal step ``solver_step`` [s], default min(h, 1e-3)).
     isolate: run the FMU in its own worker process; None = when the FMU declares
         canBeInstantiatedOnlyOncePerProcess.
+    strict_fmi: refuse, rather than run with a warning, a step that FMI leaves to the importer: one
+        that is not a multiple of the FMU's fixedInternalStepSize when it declares
+        canHandleVariableCommunicationStepSize=false (docs/plants.md, capability flags).
     """
     fmu = Path(fmu)
     imap = interface_map if isinstance(interface_map, InterfaceMap) else load_interface_map(interface_map)
@@ -82,6 +86,7 @@ def open_plant(
         relative_tolerance=relative_tolerance,
         solver_step=solver_step,
         isolate=isolate,
+        strict_fmi=strict_fmi,
     )
 
 
@@ -99,11 +104,13 @@ def open_fmu(
     relative_tolerance: float = 1e-8,
     solver_step: float | None = None,
     isolate: bool | None = None,
+    strict_fmi: bool = False,
 ) -> Plant:
     """Open any FMU without an interface map (raw FMU variables; `fmu simulate`, cross-checks).
 
     outputs: variables returned by ``measure()`` (default: every output); inputs: Real variables
-    set by ``advance()`` (default: every Real input); parameters: FMU variable -> start value.
+    set by ``advance()`` (default: every Real input); parameters: FMU variable -> start value;
+    strict_fmi: as for :func:`open_plant`.
     """
     info = inspect_fmu(fmu)
     md = info.model_description
@@ -135,6 +142,7 @@ def open_fmu(
         relative_tolerance=relative_tolerance,
         solver_step=solver_step,
         isolate=isolate,
+        strict_fmi=strict_fmi,
         outputs=tuple(outputs),
         inputs=tuple(inputs),
     )
@@ -148,12 +156,13 @@ def open_inspected(
     step: float,
     interface: str,
     isolate: bool | None,
+    strict_fmi: bool = False,
     **kwargs: Any,
 ) -> Plant:
     """Open an inspected FMU (``imap`` already checked against it, or None for raw variables): in this
     process, or in a worker process when ``isolate`` is true, or None and the FMU declares
     canBeInstantiatedOnlyOncePerProcess. ``kwargs``: the adapter's other arguments (``FMUPlant``)."""
-    iface = checked_interface(info, name, step, interface)
+    iface = checked_interface(info, name, step, interface, strict=strict_fmi)
     kwargs.update(name=name, step=step, interface=iface)
     if isolate is None:
         isolate = info.only_once_per_process(iface)
@@ -164,5 +173,5 @@ def open_inspected(
                 info.path.name,
             )
     if isolate:
-        return IsolatedPlant(info.path, imap, **kwargs)
+        return IsolatedPlant(info.path, imap, strict_fmi=strict_fmi, **kwargs)
     return ADAPTERS[iface](info, imap, **kwargs)
