@@ -109,3 +109,105 @@ def test_me_interface_is_refused_for_a_cs_only_fmu(remus_fmu):
     items = {i.name: i for i in fmu_check.check_fmu(remus_fmu, REMUS_MAP, interface="me")}
     assert items["load"].status == "FAIL" and "'me'" in items["load"].detail
     assert items["closed loop"].status == "SKIP"
+
+
+# ------------------------------------------------------------------ every problem; no map; draft maps
+
+
+def test_every_absent_variable_is_listed(remus_fmu, tmp_path, capsys):
+    bad = tmp_path / "typos.map.toml"
+    text = REMUS_MAP.read_text().replace('"auv.body.u"', '"auv.body.speed_u"')
+    bad.write_text(text.replace('"auv.rudder.tau_r"', '"rudder.tau"').replace('"auv.body.q"', '"auv.q"'))
+    code, out = run_cli([str(remus_fmu), "--map", str(bad)], capsys)
+    assert code == 1 and statuses(out)["variables"] == "FAIL"
+    detail = out.split("[FAIL] variables", 1)[1].split("[SKIP]", 1)[0]
+    assert "3 problems" in detail
+    for key, name in (
+        ("[measurement] u", "auv.body.speed_u"),
+        ("[measurement] q", "auv.q"),
+        ("[command] tau_r", "rudder.tau"),
+    ):
+        assert f"{key}: variable {name!r} does not exist" in detail, detail
+
+
+def test_without_a_map_says_how_to_write_one(remus_fmu, capsys):
+    parser = argparse.ArgumentParser()
+    fmu_check.add_arguments(parser)
+    assert fmu_check.main(parser.parse_args([str(remus_fmu)])) == 2
+    err = capsys.readouterr().err
+    assert "--map MAP" in err and "docs/interface-maps.md" in err
+    assert f"auv-cosim fmu check {remus_fmu} --draft-map remus100.map.toml" in err
+
+
+def bindings(path: Path, sections=("measurement", "command", "disturbance", "initial")) -> dict:
+    from orchestrator.fmi.interface_map import load_interface_map
+
+    imap = load_interface_map(path)
+    out = {}
+    for sec in sections:
+        value = getattr(imap, sec)
+        items = value.values() if isinstance(value, dict) else value
+        out[sec] = sorted((b.canonical, b.variable, round(b.scale, 15), b.offset) for b in items)
+    out["missing"] = imap.missing
+    return out
+
+
+def test_draft_map_of_remus_is_its_shipped_map(remus_fmu, tmp_path, capsys):
+    """Hierarchical names (auv.body.x), angles and rates in degrees, initial-state parameters."""
+    draft = tmp_path / "remus.map.toml"
+    code, out = run_cli([str(remus_fmu), "--draft-map", str(draft)], capsys)
+    assert code == 0 and f"wrote {draft}" in out and "to fill in" not in out
+    assert bindings(draft) == bindings(REMUS_MAP)
+    assert "unit deg -> rad" in draft.read_text() and "unit deg/s -> rad/s" in draft.read_text()
+    parser = argparse.ArgumentParser()
+    fmu_check.add_arguments(parser)
+    assert fmu_check.main(parser.parse_args([str(remus_fmu), "--draft-map", str(draft)])) == 2
+    assert "exists (not overwritten)" in capsys.readouterr().err
+
+
+def test_draft_map_of_the_reference_fmu_passes_the_check(reference_fmu, tmp_path, capsys):
+    draft = tmp_path / "ref.map.toml"
+    assert run_cli([str(reference_fmu), "--draft-map", str(draft)], capsys)[0] == 0
+    assert bindings(draft, ("measurement", "command", "disturbance")) == bindings(
+        REFERENCE_MAP, ("measurement", "command", "disturbance")
+    )
+    items = fmu_check.check_fmu(reference_fmu, draft, open_loop_time=2.0, closed_loop_time=2.0)
+    assert [i.status for i in items[:3]] == ["PASS"] * 3, items
+
+
+def test_draft_map_of_mworks_names_and_rumoca_vectors(tmp_path, capsys):
+    """MWORKS-style names (auv.body.v[1], auv.body.omega[3], thruster.tau_u) and a Modelica model's
+    vectors (eta[1], nu[4], tau[2], tau_d[5]) are found; what is not there is left to fill in."""
+    from orchestrator.fmi.draft_map import draft_map_text
+    from tests.fixtures.plant_fixtures import MWORKS_NAMES
+
+    class Var:
+        def __init__(self, name, causality, unit=None):
+            self.name, self.causality, self.unit, self.type = name, causality, unit, "Real"
+            self.declaredType, self.shape = None, ()
+
+    class MD:
+        def __init__(self, variables):
+            self.modelVariables = variables
+
+    mworks = [Var(n, "input" if k.startswith("tau") else "output") for k, n in MWORKS_NAMES.items()]
+    mworks += [Var(f"tau_d{i}", "input") for i in range(1, 6)] + [Var("auv.body.phi", "output")]
+    text, todo = draft_map_text(MD(mworks), "m.fmu", "m.map.toml")
+    path = tmp_path / "m.map.toml"
+    path.write_text(text)
+    got = {c: v for c, v, _, _ in bindings(path)["measurement"] + bindings(path)["command"]}
+    assert got == MWORKS_NAMES and todo == []
+
+    vectors = [Var(f"eta[{i}]", "output") for i in range(1, 6)] + [
+        Var(f"nu[{i}]", "output") for i in range(1, 5)
+    ]
+    vectors += [Var(f"tau[{i}]", "input") for i in range(1, 4)] + [Var("tau_d[1]", "input")]
+    text, todo = draft_map_text(MD(vectors), "v.fmu", "v.map.toml")
+    assert todo == ["r"] and '# r = { variable = "?" }  # TODO: yaw rate [rad/s]' in text
+    assert 'theta = { variable = "eta[4]" }' in text and 'tau_q = { variable = "tau[2]" }' in text
+    assert 'missing = ["tau_d2", "tau_d3", "tau_d4", "tau_d5"]' in text
+    path.write_text(text)
+    from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
+
+    with pytest.raises(InterfaceMapError, match=r"\['r'\] not mapped"):
+        load_interface_map(path)

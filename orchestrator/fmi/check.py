@@ -1,4 +1,6 @@
 """`auv-cosim fmu check FMU --map MAP`: can this FMU, with this interface map, serve as a plant?
+(`fmu check FMU --draft-map OUT.toml` writes a draft map from the FMU's variables first:
+orchestrator/fmi/draft_map.py.)
 
 A checklist, each item PASS / FAIL / SKIP (skipped when an item it needs failed):
 
@@ -32,6 +34,7 @@ from agents.messages import MEASUREMENT_NAMES, Command, Measurement
 from agents.tracking import make_tracker
 from agents.trajectory import Line
 from orchestrator.fmi.cli import add_strict_argument
+from orchestrator.fmi.draft_map import draft_map_text
 from orchestrator.fmi.inspection import check_fmu_file, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, check_against_model, load_interface_map
 from orchestrator.fmi.loader import open_plant
@@ -305,15 +308,41 @@ def _closed_loop(
 # --------------------------------------------------------------------------------------------- CLI
 
 
+def write_draft_map(fmu: Path, out: Path, map_path: Path | None) -> int:
+    """`--draft-map OUT`: write a draft interface map of the FMU (orchestrator.fmi.draft_map)."""
+    if map_path is not None:
+        print("error: --draft-map writes a map, --map checks one: give one of them", file=sys.stderr)
+        return 2
+    if out.exists() or not out.parent.is_dir():
+        why = "exists (not overwritten)" if out.exists() else f"directory {out.parent} does not exist"
+        print(f"error: --draft-map {out}: {why}; valid: a new file", file=sys.stderr)
+        return 2
+    info = inspect_fmu(fmu)
+    text, todo = draft_map_text(info.model_description, fmu.name, str(out))
+    out.write_text(text, encoding="utf-8")
+    print(f"wrote {out}: a draft interface map for {fmu.name} (docs/interface-maps.md)")
+    if todo:
+        print(f"  to fill in (no variable matched): {', '.join(todo)}")
+    print(f"  check every binding, then: auv-cosim fmu check {fmu} --map {out}")
+    return 0
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("fmu", type=Path, metavar="FMU", help="the plant FMU")
     parser.add_argument(
         "--map",
         dest="map_path",
         type=Path,
-        required=True,
+        default=None,
         metavar="MAP",
         help="its interface map (TOML, see docs/interface-maps.md)",
+    )
+    parser.add_argument(
+        "--draft-map",
+        type=Path,
+        default=None,
+        metavar="OUT",
+        help="write a draft interface map from the FMU's variables to OUT (a TOML file) instead of checking",
     )
     parser.add_argument("--plot", type=Path, metavar="PNG", help="write the open-loop step response here")
     parser.add_argument(
@@ -335,8 +364,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     try:
         check_fmu_file(args.fmu)  # not an FMU file at all: bad input, not a failed check
+        if args.draft_map is not None:
+            return write_draft_map(args.fmu, args.draft_map, args.map_path)
     except PlantError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.map_path is None:
+        print(
+            f"error: fmu check needs the FMU's interface map (--map MAP): a TOML file binding the "
+            f"canonical names (x .. r, tau_u, tau_q, tau_r, tau_d1 .. tau_d5) to {args.fmu.name}'s "
+            f"variables; docs/interface-maps.md says how to write one, and\n"
+            f"  auv-cosim fmu check {args.fmu} --draft-map {args.fmu.stem}.map.toml\n"
+            f"writes a draft from the FMU's variables",
+            file=sys.stderr,
+        )
         return 2
     items = check_fmu(
         args.fmu,

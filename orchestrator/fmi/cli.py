@@ -19,10 +19,11 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
-from orchestrator.fmi.inspection import FMUInfo, host_platform, inspect_fmu
+from orchestrator.fmi.inspection import INTERFACE_NAMES, FMUInfo, host_platform, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.fmi.loader import open_fmu, open_plant
-from orchestrator.fmi.plant import Plant, PlantError
+from orchestrator.fmi.plant import Plant, PlantError, PlantTerminated
+from orchestrator.fmi.variables import clocks, element_names, shape, type_label, unused_variables
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +92,8 @@ def _fmt(v: Any) -> str:
 def describe_fmu(path: Path) -> str:
     """The text `fmu inspect` prints (a readable report; no FMU is instantiated)."""
     info = inspect_fmu(path)
-    return "\n".join([*_summary_lines(info), *_flag_lines(info), *_variable_lines(info.model_description)])
+    md = info.model_description
+    return "\n".join([*_summary_lines(info), *_support_lines(info), *_flag_lines(info), *_variable_lines(md)])
 
 
 def _summary_lines(info: FMUInfo) -> list[str]:
@@ -109,6 +111,7 @@ def _summary_lines(info: FMUInfo) -> list[str]:
     for label, part in (
         ("Co-Simulation", md.coSimulation),
         ("Model Exchange", md.modelExchange),
+        ("Scheduled Execution", md.scheduledExecution),
     ):
         if part is not None:
             ifaces.append(f"{label} ({part.modelIdentifier})")
@@ -133,6 +136,40 @@ def _summary_lines(info: FMUInfo) -> list[str]:
     return lines
 
 
+def _support_lines(info: FMUInfo) -> list[str]:
+    """What auv-cosim can run of the FMU, and the variables it leaves alone."""
+    md = info.model_description
+    found = clocks(md)
+    runs, cannot = [], []
+    for iface in info.declared:
+        label = INTERFACE_NAMES[iface]
+        if iface == "se":
+            cannot.append(f"{label} (auv-cosim runs Co-Simulation and Model Exchange)")
+        elif iface == "me" and found:
+            cannot.append(f"{label} (it has clocks, which auv-cosim does not activate)")
+        else:
+            runs.append(label + (" (its clocks are the FMU's own business)" if found else ""))
+    lines = [f"auv-cosim runs    {', '.join(runs) or 'nothing of this FMU'}"]
+    if cannot:
+        lines.append(f"auv-cosim cannot  {'; '.join(cannot)}")
+    if not info.has_binary and not info.has_sources:
+        lines.append(f"                  (and needs a binary for {info.binary_platform} or sources/)")
+    arrays = [v for v in md.modelVariables if shape(v)]
+    if arrays:
+        listed = ", ".join(f"{v.name} {type_label(v)}" for v in arrays[:8]) + (
+            ", ..." if len(arrays) > 8 else ""
+        )
+        lines.append(f"arrays            {listed}: one value per element (x[1], ...)")
+    unused = unused_variables(md)
+    if unused:
+        listed = ", ".join(f"{v.name} ({v.type})" for v in unused)
+        lines.append(f"left alone        {listed}: types auv-cosim does not read or set")
+    for v in found:
+        interval = f", interval {v.intervalDecimal:g} s" if v.intervalDecimal is not None else ""
+        lines.append(f"clock             {v.name} ({v.causality}, {v.intervalVariability or '?'}{interval})")
+    return lines
+
+
 def _flag_lines(info: FMUInfo) -> list[str]:
     """The capability flags, per interface."""
     lines = []
@@ -153,7 +190,7 @@ def _variable_lines(md: Any) -> list[str]:
                 v.name,
                 v.causality or "",
                 v.variability or "",
-                v.type or "",
+                type_label(v) if v.type else "",
                 unit or "",
                 _fmt(v.start),
                 (v.description or "")[:60],
@@ -286,9 +323,11 @@ def simulate(
     rtol: float = 1e-8,
     parameters: dict[str, float] | None = None,
     strict: bool = False,
+    notes: list[str] | None = None,
 ) -> tuple[list[str], list[tuple[float, ...]]]:
     """Simulate one FMU alone; returns (column names incl. "time", rows). ``strict``: open_fmu's
-    ``strict_fmi``."""
+    ``strict_fmi``. An FMU that ends the simulation itself (PlantTerminated) ends the rows at that
+    instant; the reason is appended to ``notes``."""
     info = inspect_fmu(fmu)
     t0, t1, h = _experiment(info, start, stop, step)
     table = InputTable(input_csv) if input_csv else None
@@ -312,6 +351,11 @@ def simulate(
         for k in range(n_steps):
             drive(t0 + k * h)
             rows.append((plant.time, *plant.measure()))
+    except PlantTerminated as e:
+        if plant.time > rows[-1][0]:
+            rows.append((plant.time, *plant.measure()))
+        if notes is not None:
+            notes.append(f"{e.message}; the results end there")
     finally:
         plant.close()
     return names, rows
@@ -391,7 +435,12 @@ def _open_raw(
     """The FMU without a map: input columns are FMU input variables; the others keep their starts."""
     inputs = None
     if table is not None:
-        md_inputs = {v.name for v in info.model_description.modelVariables if v.causality == "input"}
+        md_inputs = {
+            n
+            for v in info.model_description.modelVariables
+            if v.causality == "input"
+            for n in element_names(v)
+        }
         bad = [n for n in table.names if n not in md_inputs]
         if bad:
             raise ValueError(
@@ -441,6 +490,7 @@ def plot_outputs(path: Path, names: Sequence[str], rows: Sequence[Sequence[float
 
 
 def main_simulate(args: argparse.Namespace) -> int:
+    notes: list[str] = []
     try:
         names, rows = simulate(
             args.fmu,
@@ -454,10 +504,13 @@ def main_simulate(args: argparse.Namespace) -> int:
             rtol=args.rtol,
             parameters=_parse_params(args.param),
             strict=args.strict,
+            notes=notes,
         )
     except (PlantError, InterfaceMapError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    for note in notes:
+        print(f"note: {note}")
     if args.output:
         write_csv(args.output, names, rows)
         print(f"wrote {args.output} ({len(rows)} rows, columns: {', '.join(names)})")

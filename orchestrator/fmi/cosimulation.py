@@ -8,6 +8,7 @@ communication step is held to the step it was opened with.
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -81,6 +82,7 @@ class CoSimulationPlant(FMUPlant):
             and h != self._fixed_h
             and abs(h - self._fixed_h) > 1e-12 * self._fixed_h
         ):
+            self._check_not_ended()
             raise PlantError(
                 f"plant {self.name!r}: step h = {h:g} s differs from the opened step {self._fixed_h:g} s, "
                 f"but the FMU declares canHandleVariableCommunicationStepSize=false"
@@ -88,27 +90,40 @@ class CoSimulationPlant(FMUPlant):
         self._apply_inputs(inputs)
         # the library's fmiXDoStep, called directly (hot path)
         status = self._do_step(t, h)
-        if status > 1:
-            self.time = t
-            if status == 2 and self._terminated():
-                raise self._error(
-                    f"the FMU ended the simulation in doStep(t={t:.6g}, h={h:g}) (status "
-                    f"Discard, terminated = true)",
-                    cls=PlantError,
-                )
-            label = {2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}.get(status, str(status))
-            self._note_status(status)
-            raise self._error(f"doStep(t={t:.6g}, h={h:g}) returned status {status} ({label})")
-        if self.version == "3" and self._fmi3_flags[1].value:
-            raise self._error("the FMU requested termination (terminateSimulation) in doStep", cls=PlantError)
+        if status > 1 or (self.version == "3" and self._fmi3_flags[1].value):
+            self._step_failed(t, h, status)
         self.time = t + h
         self._read_measurement()
 
+    def _step_failed(self, t: float, h: float, status: int) -> None:
+        """doStep returned more than Warning, or (FMI 3.0) asked to terminate: PlantTerminated when
+        the FMU ended the simulation, else FMUStepError."""
+        self._check_not_ended()
+        self.time = t
+        if self.version == "3" and self._fmi3_flags[1].value and status <= 2:
+            last = self._fmi3_flags[3].value
+            when = min(max(last, t), t + h) if math.isfinite(last) else t + h
+            raise self._ended(when, f"fmi3DoStep(t={t:.6g}, h={h:g}): terminateSimulation = true")
+        if status == 2 and self.version == "2" and self._terminated():
+            raise self._ended(
+                self._last_successful_time(t, h),
+                f"fmi2DoStep(t={t:.6g}, h={h:g}) returned Discard, fmi2Terminated = true",
+            )
+        label = {2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}.get(status, str(status))
+        self._note_status(status)
+        raise self._error(f"doStep(t={t:.6g}, h={h:g}) returned status {status} ({label})")
+
     def _terminated(self) -> bool:
-        """After a Discard: did the FMU ask to terminate (FMI 1/2 getBooleanStatus(terminated))?"""
+        """After a Discard (FMI 2.0): did the FMU ask to terminate (getBooleanStatus(fmi2Terminated))?"""
         try:
-            if self.version == "3":
-                return bool(self._fmi3_flags[1].value)
-            return bool(self._fmu.getBooleanStatus(3))  # fmi1/2 StatusKind Terminated = 3
+            return bool(self._fmu.getBooleanStatus(3))  # fmi2StatusKind fmi2Terminated = 3
         except Exception:
             return False
+
+    def _last_successful_time(self, t: float, h: float) -> float:
+        """FMI 2.0 after a Discard: fmi2GetRealStatus(fmi2LastSuccessfulTime), within [t, t + h]."""
+        try:
+            last = float(self._fmu.getRealStatus(2))  # fmi2StatusKind fmi2LastSuccessfulTime = 2
+        except Exception:
+            return t
+        return min(max(last, t), t + h) if math.isfinite(last) else t

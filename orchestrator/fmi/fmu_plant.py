@@ -27,11 +27,27 @@ from orchestrator.fmi.compile import prepare_fmu
 from orchestrator.fmi.fmi12_log import forget_log_sink, instantiate_fmi12
 from orchestrator.fmi.inspection import REAL_TYPES, FMUInfo
 from orchestrator.fmi.interface_map import Binding, InterfaceMap, initial_settable
-from orchestrator.fmi.plant import FMUStepError, Plant, PlantError, PlantNaNError
+from orchestrator.fmi.plant import FMUStepError, Plant, PlantError, PlantNaNError, PlantTerminated
+from orchestrator.fmi.variables import (
+    FLOAT64_TYPES,
+    Element,
+    element_names,
+    is_numeric,
+    resolve,
+    shape,
+    size,
+    type_label,
+)
 
 log = logging.getLogger(__name__)
 
 LOG_LINES_KEPT = 40  # FMU log lines kept for error messages
+# FMI 3.0 numeric type -> the suffix of FMPy's get/set method (an enumeration is an Int64)
+FMI3_TYPES = {
+    **{t: t for t in ("Float64", "Float32", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32")},
+    **{t: t for t in ("Int64", "UInt64", "Boolean")},
+    "Enumeration": "Int64",
+}
 _ABANDONED: list[Any] = []  # FMU objects after a Fatal status: never freed (see FMUPlant._release)
 
 
@@ -100,14 +116,24 @@ class FMUPlant(Plant):
     def _build_arrays(self) -> None:
         Real = ctypes.c_double
         VR = ctypes.c_uint32
-        outs = [(i, b, self._by_name[b.variable]) for i, b in enumerate(self._out_bindings)]
-        real = [(i, b, v) for i, b, v in outs if v.type in REAL_TYPES]
-        self._other_out = [(i, b, v) for i, b, v in outs if v.type not in REAL_TYPES]  # read by type
+        outs = [(i, b, self._element(b.variable, "output")) for i, b in enumerate(self._out_bindings)]
+        real = [(i, b, e) for i, b, e in outs if e.variable.type in FLOAT64_TYPES]
+        self._other_out = [(i, b, e) for i, b, e in outs if e.variable.type not in FLOAT64_TYPES]  # by type
         self._real_out_index = [i for i, _, _ in real]
         self._meas_names = [b.variable for b in self._out_bindings]
-        self._meas_vr = (VR * len(real))(*[v.valueReference for _, _, v in real])
-        self._meas_buf = (Real * len(real))()
-        self._unpack_meas = struct.Struct(f"={len(real)}d").unpack_from
+        # one value reference per variable read (an array is read whole), its values in the buffer
+        read, offset = [], {}
+        for _, _, e in real:
+            if e.variable.valueReference not in offset:
+                offset[e.variable.valueReference] = sum(size(v) for v in read)
+                read.append(e.variable)
+        n_values = sum(size(v) for v in read)
+        self._meas_pick = [offset[e.variable.valueReference] + (e.index or 0) for _, _, e in real]
+        if self._meas_pick == list(range(n_values)):
+            self._meas_pick = None  # scalars, each once, in order: the buffer is the measurement
+        self._meas_vr = (VR * len(read))(*[v.valueReference for v in read])
+        self._meas_buf = (Real * n_values)()
+        self._unpack_meas = struct.Struct(f"={n_values}d").unpack_from
         self._meas_scale = [b.scale for _, b, _ in real]
         self._meas_offset = [b.offset for _, b, _ in real]
         self._all_real_out = not self._other_out
@@ -117,7 +143,8 @@ class FMUPlant(Plant):
             for s, o in zip(self._meas_scale, self._meas_offset, strict=True)
         )
         inputs = self._in_bindings
-        self._in_vr = (VR * len(inputs))(*[self._by_name[b.variable].valueReference for b in inputs])
+        in_vars = self._input_variables([b.variable for b in inputs])
+        self._in_vr = (VR * len(in_vars))(*[v.valueReference for v in in_vars])
         self._in_buf = (Real * len(inputs))()
         self._in_inv_scale = [1.0 / b.scale for b in inputs]
         self._in_offset = [b.offset for b in inputs]
@@ -133,6 +160,49 @@ class FMUPlant(Plant):
         ]
         self._last_inputs: list[float] | None = None
         self._measurement: tuple[float, ...] = ()
+
+    def _element(self, name: str, kind: str) -> Element:
+        """The scalar (variable or FMI 3.0 array element) an output or input binding names."""
+        e = resolve(name, self._by_name)
+        if e is None:
+            var = self._by_name.get(name)
+            what = (
+                f"is an array {type_label(var)}; valid: one of its elements, e.g. {element_names(var)[0]!r}"
+            )
+            raise PlantError(
+                f"{self._where()}: {kind} {name!r} "
+                + (what if var is not None else "is neither a variable nor an array element")
+            )
+        if not is_numeric(e.variable):
+            raise PlantError(
+                f"{self._where()}: {kind} {name!r} has type {e.variable.type}, which auv-cosim does not "
+                f"read or set; valid: a numeric variable"
+            )
+        return e
+
+    def _input_variables(self, names: list[str]) -> list[Any]:
+        """The variables the inputs set, each once: Float64 scalars, or whole arrays (every element,
+        in order: FMI 3.0 sets an array in one call)."""
+        out: list[Any] = []
+        k = 0
+        while k < len(names):
+            var = self._by_name.get(names[k])
+            element = resolve(names[k], self._by_name) if var is None else None
+            var = element.variable if element is not None else var
+            if var is None or var.type not in FLOAT64_TYPES:
+                found = "not a variable" if var is None else f"type {var.type}"
+                raise PlantError(
+                    f"{self._where()}: input {names[k]!r}: {found}; valid: Real / Float64 inputs"
+                )
+            whole = element_names(var) if shape(var) else [var.name]
+            if names[k : k + len(whole)] != whole:
+                raise PlantError(
+                    f"{self._where()}: input {names[k]!r} is an element of the input array "
+                    f"{var.name!r}, which is set whole; valid: all of {whole} in this order"
+                )
+            out.append(var)
+            k += len(whole)
+        return out
 
     def _where(self) -> str:
         """The plant, its FMU file and its map, for error messages."""
@@ -283,7 +353,10 @@ class FMUPlant(Plant):
         # ctypes' per-call from_param conversions (about half the cost of a call)
         comp_arg = get.argtypes[0](comp)
         size_type = get.argtypes[2]
+        # FMI 3.0 arrays: the number of value references and the number of values differ
+        self._meas_nvr = size_type(len(self._meas_vr))
         self._meas_n = size_type(len(self._meas_buf))
+        self._in_nvr = size_type(len(self._in_vr))
         self._in_n = size_type(len(self._in_buf))
         get, put = bare_function(get), bare_function(put)
 
@@ -292,27 +365,27 @@ class FMUPlant(Plant):
 
             raise self._error(f"{function} failed", FMICallException(function, status))
 
-        # n: the number of values as an instance of the size type (self._meas_n, self._in_n)
+        # nvr, n: the numbers of value references and of values, as instances of the size type
         if v == "3":
 
-            def get_values(vr: Any, n: Any, buf: Any) -> None:
-                status = get(comp_arg, vr, n, buf, n)
+            def get_values(vr: Any, nvr: Any, buf: Any, n: Any) -> None:
+                status = get(comp_arg, vr, nvr, buf, n)
                 if status > 1:
                     fail(get_name, status)
 
-            def set_values(vr: Any, n: Any, buf: Any) -> None:
-                status = put(comp_arg, vr, n, buf, n)
+            def set_values(vr: Any, nvr: Any, buf: Any, n: Any) -> None:
+                status = put(comp_arg, vr, nvr, buf, n)
                 if status > 1:
                     fail(set_name, status)
         else:
 
-            def get_values(vr: Any, n: Any, buf: Any) -> None:
-                status = get(comp_arg, vr, n, buf)
+            def get_values(vr: Any, nvr: Any, buf: Any, n: Any) -> None:
+                status = get(comp_arg, vr, nvr, buf)
                 if status > 1:
                     fail(get_name, status)
 
-            def set_values(vr: Any, n: Any, buf: Any) -> None:
-                status = put(comp_arg, vr, n, buf)
+            def set_values(vr: Any, nvr: Any, buf: Any, n: Any) -> None:
+                status = put(comp_arg, vr, nvr, buf)
                 if status > 1:
                     fail(set_name, status)
 
@@ -335,15 +408,20 @@ class FMUPlant(Plant):
             var = self._by_name[name]
             vr = [var.valueReference]
             t = var.type
-            if t in REAL_TYPES:
-                if self.version == "3":
-                    fmu.setFloat64(vr, [value])
-                else:
-                    fmu.setReal(vr, [value])
+            if shape(var):
+                raise PlantError(
+                    f"{self._where()}: {name!r} is an array {type_label(var)}; setting arrays is not "
+                    f"supported (valid: scalar parameters and start values)"
+                )
+            if self.version == "3" and t in FMI3_TYPES:
+                cast = bool if t == "Boolean" else float if t.startswith("Float") else int
+                getattr(fmu, f"set{FMI3_TYPES[t]}")(vr, [cast(value)])
+            elif t in REAL_TYPES:
+                fmu.setReal(vr, [value])
             elif t == "Boolean":
                 fmu.setBoolean(vr, [bool(value)])
-            elif t in ("Integer", "Enumeration", "Int32"):
-                fmu.setInt32(vr, [int(value)]) if self.version == "3" else fmu.setInteger(vr, [int(value)])
+            elif t in ("Integer", "Enumeration"):
+                fmu.setInteger(vr, [int(value)])
             else:
                 raise PlantError(f"plant {self.name!r}: cannot set {name!r} of type {t} (numbers only)")
 
@@ -387,26 +465,28 @@ class FMUPlant(Plant):
             else:
                 scale, offset = self._in_inv_scale, self._in_offset
                 buf[:] = [(v - o) * s for v, s, o in zip(raw, scale, offset, strict=True)]
-            self._set(self._in_vr, self._in_n, buf)
+            self._set(self._in_vr, self._in_nvr, buf, self._in_n)
         return True
 
     def _read_measurement(self) -> None:
         buf = self._meas_buf
         if len(buf):
-            self._get(self._meas_vr, self._meas_n, buf)
+            self._get(self._meas_vr, self._meas_nvr, buf, self._meas_n)
+        values = self._unpack_meas(buf)  # the doubles of the buffer in one struct call
+        if self._meas_pick is not None:
+            values = [values[j] for j in self._meas_pick]  # array elements, repeated variables
         if self._meas_identity:
-            # the doubles of the buffer unpacked in one struct call (the values buf[:] gives)
-            real = [v + 0.0 for v in self._unpack_meas(buf)]
+            real = [v + 0.0 for v in values]
         else:
-            real = [s * v + o for v, s, o in zip(buf, self._meas_scale, self._meas_offset, strict=True)]
+            real = [s * v + o for v, s, o in zip(values, self._meas_scale, self._meas_offset, strict=True)]
         if self._all_real_out:
             m = real
         else:
             m = [0.0] * len(self._out_bindings)
             for i, v in zip(self._real_out_index, real, strict=True):
                 m[i] = v
-            for i, b, var in self._other_out:
-                m[i] = b.to_canonical(float(self._get_typed(var)))
+            for i, b, e in self._other_out:
+                m[i] = b.to_canonical(float(self._get_typed(e.variable)[e.index or 0]))
         total = sum(m)  # NaN or inf anywhere makes the sum non-finite (so does an overflow: checked below)
         if total - total == 0.0:
             self._measurement = tuple(m)
@@ -420,28 +500,20 @@ class FMUPlant(Plant):
                 )
         self._measurement = tuple(m)
 
-    def _get_typed(self, var: Any) -> float:
+    def _get_typed(self, var: Any) -> list[float]:
+        """The values of a numeric variable that is not Float64 (every element of an array)."""
         fmu = self._fmu
         vr = [var.valueReference]
-        if var.type == "Boolean":
-            return float(fmu.getBoolean(vr)[0])
         if self.version == "3":
-            getter = {
-                "Int32": fmu.getInt32,
-                "Int64": fmu.getInt64,
-                "Int16": fmu.getInt16,
-                "Int8": fmu.getInt8,
-                "UInt32": fmu.getUInt32,
-                "UInt64": fmu.getUInt64,
-                "UInt16": fmu.getUInt16,
-                "UInt8": fmu.getUInt8,
-                "Enumeration": fmu.getInt64,
-            }.get(var.type)
+            getter = getattr(fmu, f"get{FMI3_TYPES.get(var.type, '-')}", None)
+        elif var.type == "Boolean":
+            getter = fmu.getBoolean
         else:
             getter = fmu.getInteger if var.type in ("Integer", "Enumeration") else None
         if getter is None:
             raise PlantError(f"plant {self.name!r}: output {var.name!r} has type {var.type}; valid: numbers")
-        return float(getter(vr)[0])
+        values = getter(vr, nValues=size(var)) if self.version == "3" else getter(vr)
+        return [float(x) for x in values]
 
     def step(self, t: float, h: float, command: Command, disturbance: Sequence[float]) -> None:
         if self.imap is None:
@@ -464,6 +536,30 @@ class FMUPlant(Plant):
             f"plant {self.name!r} ({what_fmu}): "
             f"{what} at t = {self.time:.6g} s{cause}\n  FMU log (last {len(self.log_lines)} lines):\n{lines}"
         )
+
+    def _ended(self, t: float, how: str) -> PlantTerminated:
+        """The FMU ended the simulation at ``t`` [s]: the plant's time and measurement become those of
+        that instant (as far as the FMU still answers) and no further step is taken."""
+        self.time = t
+        self._ended_at = t
+        try:
+            self._read_measurement()
+        except PlantError as e:
+            log.debug("plant %s: no measurement after the FMU ended the simulation: %s", self.name, e)
+        return PlantTerminated(
+            self.name,
+            t,
+            f"plant {self.name!r} ({self.info.path.name}): the FMU ended the simulation at t = {t:.6g} s "
+            f"({how})",
+        )
+
+    def _check_not_ended(self) -> None:
+        t = getattr(self, "_ended_at", None)
+        if t is not None:
+            raise PlantError(
+                f"plant {self.name!r} ({self.info.path.name}): the FMU ended the simulation at "
+                f"t = {t:.6g} s; valid after that: close()"
+            )
 
     def _note_status(self, status: int) -> None:
         """Remember the worst status an FMI call returned (the error path's lifecycle depends on it)."""

@@ -26,6 +26,7 @@ from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
 from orchestrator.common import close_matches
+from orchestrator.fmi.variables import FLOAT64_TYPES, element_names, resolve, shape, type_label
 
 log = logging.getLogger(__name__)
 
@@ -214,8 +215,12 @@ def _binding(entry: Any, sec: str, key: str, source: str) -> Binding:
 # --------------------------------------------------------------------------- against an FMU
 
 
-def _variable_or_error(name: str, by_name: dict, where: str) -> Any:
+def _variable_or_error(name: str, by_name: dict, where: str, element_ok: bool = False) -> Any:
+    """The variable ``name`` (or, with ``element_ok``, the array an element ``a[i]`` of it belongs to)."""
     var = by_name.get(name)
+    if var is None and element_ok:
+        e = resolve(name, by_name)
+        var = e.variable if e is not None else None
     if var is None:
         near = close_matches(name, list(by_name))
         hint = (
@@ -235,70 +240,98 @@ def check_against_model(imap: InterfaceMap, model_description: Any, fmu_name: st
     """Check every mapped variable against an FMU's modelDescription.
 
     Rules: measurements must be readable Real variables with causality output (a ``local`` variable
-    is accepted with a warning: some tools do not expose states as outputs); commands and
-    disturbances must be Real inputs; [initial] variables must be parameters or have an exact start
-    value (settable before initialisation); [parameters] must be parameters (fixed or tunable).
-    Returns the warnings; raises InterfaceMapError on the first violation.
+    is accepted with a warning: some tools do not expose states as outputs), or an element ``a[i]``
+    of such an FMI 3.0 array; commands and disturbances must be scalar Real / Float64 inputs;
+    [initial] variables must be parameters or have an exact start value (settable before
+    initialisation); [parameters] must be parameters (fixed or tunable).
+    Returns the warnings; raises InterfaceMapError listing every violation.
     """
-    by_name = {v.name: v for v in model_description.modelVariables}
-    warnings: list[str] = []
-    src = f"{imap.source} (for {fmu_name})"
+    problems, warnings = map_problems(imap, model_description, fmu_name)
+    if len(problems) == 1:
+        raise InterfaceMapError(problems[0])
+    if problems:
+        listed = "\n".join(f"  - {p}" for p in problems)
+        raise InterfaceMapError(f"{imap.source} does not fit {fmu_name}: {len(problems)} problems:\n{listed}")
+    return warnings
 
-    for b in imap.measurement:
-        where = f"{src}: [measurement] {b.canonical}"
-        var = _variable_or_error(b.variable, by_name, where)
-        if not _is_real(var):
-            raise InterfaceMapError(
-                f"{where}: variable {b.variable!r} has type {var.type}; valid: Real/Float64"
-            )
-        if var.causality == "output":
+
+def map_problems(
+    imap: InterfaceMap, model_description: Any, fmu_name: str = "FMU"
+) -> tuple[list[str], list[str]]:
+    """(every violation of :func:`check_against_model`'s rules, the warnings), in map order."""
+    by_name = {v.name: v for v in model_description.modelVariables}
+    src = f"{imap.source} (for {fmu_name})"
+    problems: list[str] = []
+    warnings: list[str] = []
+    checks = [(f"{src}: [measurement] {b.canonical}", b, _check_measurement) for b in imap.measurement]
+    checks += [(f"{src}: [command] {b.canonical}", b, _check_input) for b in imap.command]
+    checks += [(f"{src}: [disturbance] {b.canonical}", b, _check_input) for b in imap.disturbance.values()]
+    checks += [(f"{src}: [initial] {b.canonical}", b, _check_initial) for b in imap.initial.values()]
+    checks += [(f"{src}: [parameters] {b.canonical}", b, _check_parameter) for b in imap.parameters.values()]
+    for where, b, check in checks:
+        try:
+            warning = check(where, b, by_name, model_description)
+        except InterfaceMapError as e:
+            problems.append(str(e))
             continue
-        if var.causality == "local":
-            msg = (
-                f"{where}: variable {b.variable!r} has causality 'local', not 'output': readable, but the "
-                f"FMU does not promise it at communication points"
-            )
-            log.warning(msg)
-            warnings.append(msg)
-            continue
+        if warning:
+            log.warning(warning)
+            warnings.append(warning)
+    return problems, warnings
+
+
+def _check_measurement(where: str, b: Binding, by_name: dict, md: Any) -> str | None:
+    var = _variable_or_error(b.variable, by_name, where, element_ok=True)
+    if shape(var) and b.variable == var.name:
         raise InterfaceMapError(
-            f"{where}: variable {b.variable!r} has causality {var.causality!r}; valid for a "
-            f"measurement: 'output' (or 'local' with a warning)"
+            f"{where}: variable {b.variable!r} is an array {type_label(var)}; valid: one of its "
+            f"elements, e.g. {element_names(var)[0]!r}"
+        )
+    if not _is_real(var):
+        raise InterfaceMapError(f"{where}: variable {b.variable!r} has type {var.type}; valid: Real/Float64")
+    if var.causality == "output":
+        return None
+    if var.causality == "local":
+        return (
+            f"{where}: variable {b.variable!r} has causality 'local', not 'output': readable, but the "
+            f"FMU does not promise it at communication points"
+        )
+    raise InterfaceMapError(
+        f"{where}: variable {b.variable!r} has causality {var.causality!r}; valid for a "
+        f"measurement: 'output' (or 'local' with a warning)"
+    )
+
+
+def _check_input(where: str, b: Binding, by_name: dict, md: Any) -> None:
+    var = _variable_or_error(b.variable, by_name, where)
+    if var.causality != "input":
+        inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+        raise InterfaceMapError(
+            f"{where}: variable {b.variable!r} has causality {var.causality!r}; "
+            f"valid: 'input' (the FMU's inputs: {inputs})"
+        )
+    if var.type not in FLOAT64_TYPES or shape(var):
+        raise InterfaceMapError(
+            f"{where}: variable {b.variable!r} has type {type_label(var)}; valid: a scalar Real/Float64"
         )
 
-    for sec, bindings in (("command", imap.command), ("disturbance", tuple(imap.disturbance.values()))):
-        for b in bindings:
-            where = f"{src}: [{sec}] {b.canonical}"
-            var = _variable_or_error(b.variable, by_name, where)
-            if var.causality != "input":
-                inputs = [v.name for v in model_description.modelVariables if v.causality == "input"]
-                raise InterfaceMapError(
-                    f"{where}: variable {b.variable!r} has causality {var.causality!r}; "
-                    f"valid: 'input' (the FMU's inputs: {inputs})"
-                )
-            if not _is_real(var):
-                raise InterfaceMapError(
-                    f"{where}: variable {b.variable!r} has type {var.type}; valid: Real/Float64"
-                )
 
-    for b in imap.initial.values():
-        where = f"{src}: [initial] {b.canonical}"
-        var = _variable_or_error(b.variable, by_name, where)
-        if not initial_settable(var):
-            raise InterfaceMapError(
-                f"{where}: variable {b.variable!r} (causality {var.causality!r}, variability "
-                f"{var.variability!r}, initial {var.initial!r}) cannot set an initial "
-                f"state; valid: a parameter, or a variable with initial='exact' and a start value"
-            )
+def _check_initial(where: str, b: Binding, by_name: dict, md: Any) -> None:
+    var = _variable_or_error(b.variable, by_name, where)
+    if not initial_settable(var) or shape(var):
+        raise InterfaceMapError(
+            f"{where}: variable {b.variable!r} (causality {var.causality!r}, variability "
+            f"{var.variability!r}, initial {var.initial!r}) cannot set an initial "
+            f"state; valid: a scalar parameter, or a variable with initial='exact' and a start value"
+        )
 
-    for b in imap.parameters.values():
-        where = f"{src}: [parameters] {b.canonical}"
-        var = _variable_or_error(b.variable, by_name, where)
-        if var.causality not in ("parameter", "calculatedParameter") and not initial_settable(var):
-            raise InterfaceMapError(
-                f"{where}: variable {b.variable!r} has causality {var.causality!r}; valid: 'parameter'"
-            )
-    return warnings
+
+def _check_parameter(where: str, b: Binding, by_name: dict, md: Any) -> None:
+    var = _variable_or_error(b.variable, by_name, where)
+    if var.causality not in ("parameter", "calculatedParameter") and not initial_settable(var):
+        raise InterfaceMapError(
+            f"{where}: variable {b.variable!r} has causality {var.causality!r}; valid: 'parameter'"
+        )
 
 
 def initial_settable(var: Any) -> bool:

@@ -21,7 +21,7 @@ from agents.messages import Command
 from orchestrator.fmi.in_process import open_in_process
 from orchestrator.fmi.inspection import inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMap
-from orchestrator.fmi.plant import FMUStepError, Plant, PlantError, PlantNaNError
+from orchestrator.fmi.plant import FMUStepError, Plant, PlantError, PlantNaNError, PlantTerminated
 
 log = logging.getLogger(__name__)
 
@@ -49,21 +49,21 @@ def serve(conn: Any, fmu: str, imap: InterfaceMap | None, kwargs: dict) -> None:
                     plant.step(t, h, Command(*cmd), dist)
                     conn.send(("ok", plant.measure(), plant.time))
                 except BaseException as e:
-                    conn.send(("err", type(e).__name__, str(e)))
+                    conn.send(_error_reply(plant, e))
             elif op == "advance":
                 _, t, h, inputs = msg
                 try:
                     plant.advance(t, h, inputs)
                     conn.send(("ok", plant.measure(), plant.time))
                 except BaseException as e:
-                    conn.send(("err", type(e).__name__, str(e)))
+                    conn.send(_error_reply(plant, e))
             elif op in ("set_parameter", "check_parameter"):
                 _, name, value = msg
                 try:
                     getattr(plant, op)(name, value)
                     conn.send(("ok", plant.measure(), plant.time))
                 except BaseException as e:
-                    conn.send(("err", type(e).__name__, str(e)))
+                    conn.send(_error_reply(plant, e))
             elif op == "close":
                 break
     except EOFError:
@@ -71,6 +71,14 @@ def serve(conn: Any, fmu: str, imap: InterfaceMap | None, kwargs: dict) -> None:
     finally:
         plant.close()
         conn.close()
+
+
+def _error_reply(plant: Plant, e: BaseException) -> tuple:
+    """The reply for a failed call: the error's type and message; for PlantTerminated also its
+    vehicle and time, and the plant's measurement and time at that instant."""
+    if isinstance(e, PlantTerminated):
+        return ("ended", e.vehicle, e.time, e.message, plant.measure(), plant.time)
+    return ("err", type(e).__name__, str(e))
 
 
 class IsolatedPlant(Plant):
@@ -109,6 +117,9 @@ class IsolatedPlant(Plant):
             raise PlantError(
                 f"plant {self.name!r} ({self.fmu.name}): worker process died while {what} (exit code {code})"
             ) from e
+        if msg[0] == "ended":
+            _, vehicle, t, message, self._measurement, self.time = msg
+            raise PlantTerminated(vehicle, t, message)
         if msg[0] == "err":
             if what == "starting":
                 self._kill()

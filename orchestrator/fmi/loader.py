@@ -27,10 +27,18 @@ from typing import Any, Literal
 
 from orchestrator.common import close_matches
 from orchestrator.fmi.in_process import ADAPTERS, checked_interface
-from orchestrator.fmi.inspection import REAL_TYPES, FMUInfo, inspect_fmu
+from orchestrator.fmi.inspection import FMUInfo, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMap, check_against_model, load_interface_map
 from orchestrator.fmi.isolated import IsolatedPlant
 from orchestrator.fmi.plant import Plant, PlantError
+from orchestrator.fmi.variables import (
+    FLOAT64_TYPES,
+    clocks,
+    element_names,
+    is_numeric,
+    resolve,
+    unused_variables,
+)
 
 log = logging.getLogger(__name__)
 
@@ -108,27 +116,14 @@ def open_fmu(
 ) -> Plant:
     """Open any FMU without an interface map (raw FMU variables; `fmu simulate`, cross-checks).
 
-    outputs: variables returned by ``measure()`` (default: every output); inputs: Real variables
-    set by ``advance()`` (default: every Real input); parameters: FMU variable -> start value;
-    strict_fmi: as for :func:`open_plant`.
+    outputs: variables returned by ``measure()`` (default: every numeric output; an FMI 3.0 array is
+    one value per element, ``x[1]`` ..); inputs: Float64 variables set by ``advance()`` (default:
+    every Float64 input; arrays whole); parameters: FMU variable -> start value; strict_fmi: as for
+    :func:`open_plant`. Variables of types auv-cosim does not use (String, Binary, Clock) are left
+    alone (:func:`raw_variables`).
     """
     info = inspect_fmu(fmu)
-    md = info.model_description
-    by_name = {v.name: v for v in md.modelVariables}
-    if outputs is None:
-        outputs = [v.name for v in md.modelVariables if v.causality == "output"]
-    if inputs is None:
-        inputs = [v.name for v in md.modelVariables if v.causality == "input" and v.type in REAL_TYPES]
-    for kind, names in (("output", outputs), ("input", inputs)):
-        for n in names:
-            if n not in by_name:
-                raise PlantError(
-                    f"{info.path}: {kind} variable {n!r} does not exist; close matches: "
-                    f"{close_matches(n, list(by_name))}"
-                )
-    for n in inputs:
-        if by_name[n].type not in REAL_TYPES:
-            raise PlantError(f"{info.path}: input {n!r} has type {by_name[n].type}; valid: Real/Float64")
+    outputs, inputs = raw_variables(info, outputs, inputs)
     return open_inspected(
         info,
         imap=None,
@@ -148,6 +143,76 @@ def open_fmu(
     )
 
 
+def raw_variables(
+    info: FMUInfo, outputs: Sequence[str] | None, inputs: Sequence[str] | None
+) -> tuple[list[str], list[str]]:
+    """The scalars ``open_fmu`` reads and sets. Names may be variables (an FMI 3.0 array stands for
+    all its elements, ``x[1]`` ..) or array elements. By default every numeric output and every Float64
+    input; variables of the types auv-cosim does not use (String, Binary, Clock) are left alone, with
+    a note. PlantError naming the variable otherwise."""
+    md = info.model_description
+    by_name = {v.name: v for v in md.modelVariables}
+
+    def expand(kind: str, names: Sequence[str]) -> list[str]:
+        out: list[str] = []
+        for n in names:
+            var = by_name.get(n)
+            if var is not None:
+                if not is_numeric(var):
+                    raise PlantError(
+                        f"{info.path}: {kind} variable {n!r} has type {var.type}, which auv-cosim does not "
+                        f"read or set; valid: numeric variables"
+                    )
+                out += element_names(var)
+            elif resolve(n, by_name) is not None:
+                out.append(n)
+            else:
+                raise PlantError(
+                    f"{info.path}: {kind} variable {n!r} does not exist; close matches: "
+                    f"{close_matches(n, list(by_name))}"
+                )
+        return out
+
+    unused = unused_variables(md)
+    if unused and (outputs is None or inputs is None):
+        log.info(
+            "%s: left alone (types auv-cosim does not use): %s",
+            info.path.name,
+            ", ".join(f"{v.name} ({v.type} {v.causality})" for v in unused),
+        )
+    if outputs is None:
+        outputs = [v.name for v in md.modelVariables if v.causality == "output" and is_numeric(v)]
+    if inputs is None:
+        inputs = [v.name for v in md.modelVariables if v.causality == "input" and v.type in FLOAT64_TYPES]
+        held = [
+            v for v in md.modelVariables if v.causality == "input" and is_numeric(v) and v.name not in inputs
+        ]
+        if held:
+            log.info(
+                "%s: inputs set only as Float64: %s keep their start values",
+                info.path.name,
+                ", ".join(f"{v.name} ({v.type})" for v in held),
+            )
+    return expand("output", outputs), expand("input", inputs)
+
+
+def check_clocks(info: FMUInfo, iface: str) -> None:
+    """Model Exchange with clocks needs the importer to tick them in Event Mode: refused. In
+    Co-Simulation without event mode the FMU handles its clocks itself: noted."""
+    found = clocks(info.model_description)
+    if not found:
+        return
+    names = ", ".join(v.name for v in found)
+    if iface == "me":
+        raise PlantError(
+            f"{info.path}: Model Exchange with clocks ({names}): auv-cosim does not activate clocks; "
+            f"valid: Co-Simulation (the FMU handles its clocks itself), or an FMU without clocks"
+        )
+    log.info(
+        "%s: clocks %s are handled by the FMU itself (Co-Simulation without event mode)", info.path, names
+    )
+
+
 def open_inspected(
     info: FMUInfo,
     *,
@@ -163,6 +228,7 @@ def open_inspected(
     process, or in a worker process when ``isolate`` is true, or None and the FMU declares
     canBeInstantiatedOnlyOncePerProcess. ``kwargs``: the adapter's other arguments (``FMUPlant``)."""
     iface = checked_interface(info, name, step, interface, strict=strict_fmi)
+    check_clocks(info, iface)
     kwargs.update(name=name, step=step, interface=iface)
     if isolate is None:
         isolate = info.only_once_per_process(iface)

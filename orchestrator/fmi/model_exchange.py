@@ -136,9 +136,7 @@ class ModelExchangePlant(FMUPlant):
             fmu.enterEventMode()
         terminate = self._event_iteration()
         if terminate:
-            raise self._error(
-                "the FMU requested termination (terminateSimulation) at an event", cls=PlantError
-            )
+            raise self._ended(t, "terminateSimulation = true at an event")
         if self.version != "1":
             fmu.enterContinuousTimeMode()
         self._read_z()
@@ -155,7 +153,7 @@ class ModelExchangePlant(FMUPlant):
         self.n_events += 1
         self.event_times.append(self.time)
         if self._event_iteration():
-            raise self._error(f"the FMU requested termination after {variable!r} was set", cls=PlantError)
+            raise self._ended(self.time, f"terminateSimulation = true after {variable!r} was set")
         if self.version != "1":
             fmu.enterContinuousTimeMode()
         self._read_z()
@@ -174,7 +172,7 @@ class ModelExchangePlant(FMUPlant):
             return False
         enter, terminate = fmu.completedIntegratorStep()
         if terminate:
-            raise self._error("the FMU requested termination in completedIntegratorStep", cls=PlantError)
+            raise self._ended(self.time, "terminateSimulation = true in completedIntegratorStep")
         return bool(enter)
 
     def _crossed(self, prez: Any, z: Any) -> bool:
@@ -186,6 +184,7 @@ class ModelExchangePlant(FMUPlant):
     # ---- stepping
 
     def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
+        self._check_not_ended()
         fmu = self._fmu
         try:
             if self._apply_inputs(inputs):
@@ -211,12 +210,12 @@ class ModelExchangePlant(FMUPlant):
                     fmu.setTime(t_reached)
                 else:
                     state_event, t_reached = self._fixed_step(time, t_next)
+                self.time = t_reached
                 step_event = self._completed_step()
                 time_event = self._next_defined and abs(t_reached - self._next_time) <= 1e-12 * max(
                     1.0, abs(t_reached)
                 )
                 time = t_reached
-                self.time = time
                 if state_event or time_event or step_event:
                     self._handle_event(time)
             self.time = t_end

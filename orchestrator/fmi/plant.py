@@ -22,6 +22,22 @@ class FMUStepError(PlantError):
     """An FMU returned an error status (the message carries the FMU's last log lines)."""
 
 
+class PlantTerminated(PlantError):  # noqa: N818 (a valid end of the simulation, not an error)
+    """The FMU ended the simulation itself (FMI 2.0 CS: doStep Discard with fmi2Terminated; FMI 3.0:
+    terminateSimulation; ME: at an event): a valid end, not a failure. ``vehicle`` and ``time`` [s]:
+    the plant and the instant it ended; the plant's ``time`` and ``measure()`` are then those of
+    that instant, and only ``close()`` may follow."""
+
+    def __init__(self, vehicle: str, time: float, message: str) -> None:
+        super().__init__(message)
+        self.vehicle = vehicle
+        self.time = time
+        self.message = message
+
+    def __reduce__(self) -> tuple:
+        return (type(self), (self.vehicle, self.time, self.message))
+
+
 class PlantNaNError(PlantError):
     """A plant output is NaN or infinite (the message names vehicle, variable and time)."""
 
