@@ -1,4 +1,6 @@
 """`auv-cosim fmu check FMU --map MAP`: can this FMU, with this interface map, serve as a plant?
+(`fmu check FMU --draft-map OUT.toml` writes a draft map from the FMU's variables first:
+orchestrator/fmi/draft_map.py.)
 
 A checklist, each item PASS / FAIL / SKIP (skipped when an item it needs failed):
 
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +33,9 @@ from pathlib import Path
 from agents.messages import MEASUREMENT_NAMES, Command, Measurement
 from agents.tracking import make_tracker
 from agents.trajectory import Line
-from orchestrator.fmi.inspection import inspect_fmu
+from orchestrator.fmi.cli import add_strict_argument
+from orchestrator.fmi.draft_map import draft_map_text
+from orchestrator.fmi.inspection import check_fmu_file, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, check_against_model, load_interface_map
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError
@@ -72,12 +77,13 @@ def check_fmu(
     open_loop_time: float = 10.0,
     closed_loop_time: float = 20.0,
     tolerance: float = 0.5,
+    strict: bool = False,
 ) -> list[CheckItem]:
     """Run the checklist on one FMU with one interface map.
 
     step: communication step h [s]; open_loop_time, closed_loop_time: run lengths [s];
     tolerance: largest final position error of the closed-loop run [m]; plot: PNG of the open-loop
-    step response (not written when the run cannot start).
+    step response (not written when the run cannot start); strict: open_plant's ``strict_fmi``.
     """
     fmu, map_path = Path(fmu), Path(map_path)
     items: list[CheckItem] = []
@@ -111,7 +117,7 @@ def check_fmu(
         return _skip_rest(items, "the map does not fit the FMU")
 
     try:
-        with open_plant(fmu, imap, name="check", step=step, interface=interface) as plant:
+        with open_plant(fmu, imap, name="check", step=step, interface=interface, strict_fmi=strict) as plant:
             m0 = plant.measure()
         if not all(math.isfinite(v) for v in m0):
             raise PlantError(f"{fmu.name}: initial measurement is not finite: {m0}")
@@ -125,12 +131,9 @@ def check_fmu(
         items.append(CheckItem("load", FAIL, str(e)))
         return _skip_rest(items, "the plant does not load")
 
-    items.append(_open_loop(fmu, imap, interface=interface, step=step, duration=open_loop_time, plot=plot))
-    items.append(
-        _closed_loop(
-            fmu, imap, interface=interface, step=step, duration=closed_loop_time, tolerance=tolerance
-        )
-    )
+    run = dict(interface=interface, step=step, strict=strict)
+    items.append(_open_loop(fmu, imap, **run, duration=open_loop_time, plot=plot))
+    items.append(_closed_loop(fmu, imap, **run, duration=closed_loop_time, tolerance=tolerance))
     return items
 
 
@@ -158,6 +161,7 @@ def _simulate(
     *,
     interface: str,
     step: float,
+    strict: bool,
     duration: float,
     initial: dict[str, float],
     control: Callable[[int, float, tuple[float, ...]], tuple[float, float, float]],
@@ -167,7 +171,7 @@ def _simulate(
     n = round(duration / step)
     try:
         with open_plant(
-            fmu, imap, name="check", step=step, interface=interface, initial_state=initial
+            fmu, imap, name="check", step=step, interface=interface, initial_state=initial, strict_fmi=strict
         ) as plant:
             states.append(plant.measure())
             for k in range(n):
@@ -183,7 +187,9 @@ def _simulate(
     return times, states, None
 
 
-def _open_loop(fmu: Path, imap, *, interface: str, step: float, duration: float, plot) -> CheckItem:
+def _open_loop(
+    fmu: Path, imap, *, interface: str, step: float, strict: bool, duration: float, plot
+) -> CheckItem:
     psi0: list[float] = []
 
     def control(k: int, t: float, m: tuple[float, ...]) -> tuple[float, float, float]:
@@ -192,7 +198,14 @@ def _open_loop(fmu: Path, imap, *, interface: str, step: float, duration: float,
         return _hold(t, m, psi0[0])
 
     times, states, error = _simulate(
-        fmu, imap, interface=interface, step=step, duration=duration, initial={}, control=control
+        fmu,
+        imap,
+        interface=interface,
+        step=step,
+        strict=strict,
+        duration=duration,
+        initial={},
+        control=control,
     )
     if plot is not None and len(states) > 1:
         _plot_step_response(Path(plot), times[: len(states)], states, fmu.name, duration)
@@ -256,7 +269,7 @@ def _plot_step_response(path: Path, times, states, title: str, duration: float) 
 
 
 def _closed_loop(
-    fmu: Path, imap, *, interface: str, step: float, duration: float, tolerance: float
+    fmu: Path, imap, *, interface: str, step: float, strict: bool, duration: float, tolerance: float
 ) -> CheckItem:
     name = "closed loop"
     line = Line(velocity=LINE_VELOCITY, origin=(0.0, 0.0, 0.0))
@@ -267,7 +280,14 @@ def _closed_loop(
         return tracker.step(t, line.reference(t), Measurement.from_sequence(m)).as_tuple()
 
     times, states, error = _simulate(
-        fmu, imap, interface=interface, step=step, duration=duration, initial=initial, control=control
+        fmu,
+        imap,
+        interface=interface,
+        step=step,
+        strict=strict,
+        duration=duration,
+        initial=initial,
+        control=control,
     )
     if error is not None:
         stopped = times[len(states) - 1]
@@ -288,15 +308,41 @@ def _closed_loop(
 # --------------------------------------------------------------------------------------------- CLI
 
 
+def write_draft_map(fmu: Path, out: Path, map_path: Path | None) -> int:
+    """`--draft-map OUT`: write a draft interface map of the FMU (orchestrator.fmi.draft_map)."""
+    if map_path is not None:
+        print("error: --draft-map writes a map, --map checks one: give one of them", file=sys.stderr)
+        return 2
+    if out.exists() or not out.parent.is_dir():
+        why = "exists (not overwritten)" if out.exists() else f"directory {out.parent} does not exist"
+        print(f"error: --draft-map {out}: {why}; valid: a new file", file=sys.stderr)
+        return 2
+    info = inspect_fmu(fmu)
+    text, todo = draft_map_text(info.model_description, fmu.name, str(out))
+    out.write_text(text, encoding="utf-8")
+    print(f"wrote {out}: a draft interface map for {fmu.name} (docs/interface-maps.md)")
+    if todo:
+        print(f"  to fill in (no variable matched): {', '.join(todo)}")
+    print(f"  check every binding, then: auv-cosim fmu check {fmu} --map {out}")
+    return 0
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("fmu", type=Path, metavar="FMU", help="the plant FMU")
     parser.add_argument(
         "--map",
         dest="map_path",
         type=Path,
-        required=True,
+        default=None,
         metavar="MAP",
         help="its interface map (TOML, see docs/interface-maps.md)",
+    )
+    parser.add_argument(
+        "--draft-map",
+        type=Path,
+        default=None,
+        metavar="OUT",
+        help="write a draft interface map from the FMU's variables to OUT (a TOML file) instead of checking",
     )
     parser.add_argument("--plot", type=Path, metavar="PNG", help="write the open-loop step response here")
     parser.add_argument(
@@ -312,9 +358,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.5,
         help="largest final position error of the closed-loop run [m] (default 0.5)",
     )
+    add_strict_argument(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    try:
+        check_fmu_file(args.fmu)  # not an FMU file at all: bad input, not a failed check
+        if args.draft_map is not None:
+            return write_draft_map(args.fmu, args.draft_map, args.map_path)
+    except PlantError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.map_path is None:
+        print(
+            f"error: fmu check needs the FMU's interface map (--map MAP): a TOML file binding the "
+            f"canonical names (x .. r, tau_u, tau_q, tau_r, tau_d1 .. tau_d5) to {args.fmu.name}'s "
+            f"variables; docs/interface-maps.md says how to write one, and\n"
+            f"  auv-cosim fmu check {args.fmu} --draft-map {args.fmu.stem}.map.toml\n"
+            f"writes a draft from the FMU's variables",
+            file=sys.stderr,
+        )
+        return 2
     items = check_fmu(
         args.fmu,
         args.map_path,
@@ -322,6 +386,7 @@ def main(args: argparse.Namespace) -> int:
         plot=args.plot,
         step=args.step,
         tolerance=args.tolerance,
+        strict=args.strict,
     )
     print(f"fmu check: {args.fmu} with {args.map_path}")
     for item in items:
