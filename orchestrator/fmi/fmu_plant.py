@@ -413,6 +413,13 @@ class FMUPlant(Plant):
                     f"{self._where()}: {name!r} is an array {type_label(var)}; setting arrays is not "
                     f"supported (valid: scalar parameters and start values)"
                 )
+            if t in ("Integer", "Enumeration", "Int32") and not (
+                float(value).is_integer() and -(2**31) <= value <= 2**31 - 1
+            ):
+                raise PlantError(
+                    f"plant {self.name!r}: {name!r} = {value!r}: an FMU {t} takes a whole number in "
+                    "[-2147483648, 2147483647]"
+                )
             if self.version == "3" and t in FMI3_TYPES:
                 cast = bool if t == "Boolean" else float if t.startswith("Float") else int
                 getattr(fmu, f"set{FMI3_TYPES[t]}")(vr, [cast(value)])

@@ -8,6 +8,8 @@ from typing import Any
 
 from fmus.build import BUILTIN_PLANTS, ensure_built
 from orchestrator.common import SHOW_CHARS, did_you_mean, show_key
+from orchestrator.fmi.inspection import check_fmu_file
+from orchestrator.fmi.plant import PlantError
 from orchestrator.runtime.checker import Checker
 
 INTERFACES = ("auto", "cs", "me")  # which FMI interface drives the FMU: the one it has, CS or ME
@@ -44,7 +46,22 @@ def check_fmu_ref(
     if is_fmu_path(value):
         path, why = resolve_file(base, value)
         if why is not None:
+            try:  # something is there, but not a regular file (a directory, a device, a FIFO)
+                exists = path.exists()
+            except (OSError, ValueError):
+                exists = False
+            if exists:
+                try:
+                    check_fmu_file(path)
+                except PlantError as exc:
+                    chk.error(dotted, value, show_key(str(exc).removeprefix(f"{path}: ")))
+                    return False, path
             chk.error(dotted, value, f"no such FMU file ({why})")
+            return False, path
+        try:
+            check_fmu_file(path)  # a regular file, but too large
+        except PlantError as exc:
+            chk.error(dotted, value, show_key(str(exc).removeprefix(f"{path}: ")))
             return False, path
         return True, path
     builtins = tuple(BUILTIN_PLANTS)

@@ -49,7 +49,7 @@ import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
 from orchestrator.fmi.loader import open_plant
-from orchestrator.fmi.plant import PlantError
+from orchestrator.fmi.plant import PlantError, PlantTerminated
 from orchestrator.hosting.factory import AGENT_MODES, make_host
 from orchestrator.hosting.host import AgentFailure
 from orchestrator.runtime import metrics
@@ -101,6 +101,7 @@ def _open_plants(scenario: Scenario) -> dict[str, Any]:
                 interface=v.interface,
                 initial_state=dict(v.initial_state),
                 parameters=dict(v.parameters),
+                strict_fmi=scenario.simulation.strict_fmi,
             )
     except BaseException:
         for p in plants.values():
@@ -279,6 +280,10 @@ def _record_stop(state: dict, exc: BaseException, h: float) -> None:
         at = f"at t = {state['k'] * h:.6g} s (step {state['k']})"
         how = "interrupted (Ctrl-C)" if signum == signal.SIGINT else f"stopped by {signal_name(signum)}"
         state["reason"] = f"{how} {at}"
+    elif isinstance(exc, PlantTerminated):  # the FMU asked to end the simulation: results up to then
+        state["reason"] = (
+            f"plant of {exc.vehicle} ended the simulation at t = {exc.time:.6g} s ({exc.message})"
+        )
     else:  # FMU errors (PlantError) and anything unforeseen: keep the results
         log.debug("run stopped by an exception", exc_info=exc)
         state["reason"] = f"{type(exc).__name__}: {exc}"

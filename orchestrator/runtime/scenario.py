@@ -63,7 +63,7 @@ TOP_KEYS = (
     "events",
     "failure",
 )
-SIMULATION_KEYS = ("stop_time", "step", "seed")
+SIMULATION_KEYS = ("stop_time", "step", "seed", "strict_fmi")
 VEHICLE_KEYS = ("name", "role", "plant", "map", "interface", "initial_state", "parameters", "agent")
 EVENT_KEYS = {
     "link_down": ("time", "kind", "between"),
@@ -98,6 +98,7 @@ class Simulation:
     stop_time: float  # [s]
     step: float  # communication step h [s]
     seed: int
+    strict_fmi: bool = False  # refuse what FMI leaves to the importer (docs/plants.md, capability flags)
 
     @property
     def steps(self) -> int:
@@ -264,6 +265,7 @@ class Scenario:
                 "stop_time": self.simulation.stop_time,
                 "step": self.simulation.step,
                 "seed": self.simulation.seed,
+                **({"strict_fmi": True} if self.simulation.strict_fmi else {}),
             },
             "vehicles": vehicles,
             "topology": {"links": [{"between": [lk.a, lk.b], "weight": lk.weight} for lk in self.links]},
@@ -385,6 +387,15 @@ def _check_simulation(chk: Checker, sim_t: Any) -> tuple[float | None, float | N
                 )
                 return stop_time, None, seed
     return stop_time, step, seed
+
+
+def _check_strict_fmi(chk: Checker, sim_t: Any) -> bool:
+    """[simulation] strict_fmi: a boolean, false by default."""
+    value = sim_t.get("strict_fmi", False) if isinstance(sim_t, Mapping) else False
+    if not isinstance(value, bool):
+        chk.error("simulation.strict_fmi", value, "must be true or false")
+        return False
+    return value
 
 
 def _check_agent_defaults(chk: Checker, agent_defaults: Any) -> Mapping:
@@ -806,6 +817,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     base = path.resolve().parent
     chk.keys(doc, "", TOP_KEYS, required=("simulation", "vehicles"))
     stop_time, step, seed = _check_simulation(chk, doc.get("simulation", {}))
+    strict_fmi = _check_strict_fmi(chk, doc.get("simulation", {}))
     steps = round(stop_time / step) if stop_time and step else 0
     agent_defaults = _check_agent_defaults(chk, doc.get("agent", {}))
     drafts = _check_vehicles(chk, doc, base, agent_defaults)
@@ -833,7 +845,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
         raise ScenarioError(chk.problems)
     return Scenario(
         path=path,
-        simulation=Simulation(stop_time, step, seed),
+        simulation=Simulation(stop_time, step, seed, strict_fmi),
         vehicles=tuple(vehicles),
         offsets=offsets,
         links=tuple(links),
