@@ -30,7 +30,7 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("agent",): ("orchestrator.hosting.agent_process", "run one vehicle's agent process (--agents external)"),
     ("report",): ("orchestrator.analysis.report", "write figures and an HTML page from run directories"),
     ("export",): (
-        "orchestrator.analysis.export",
+        "orchestrator.runtime.export",
         "write a run's time series as a Modelica/Dymola .mat result (or a CSV copy)",
     ),
     ("reproduce",): ("orchestrator.analysis.reproduce", "run the paper's scenarios and write the report"),

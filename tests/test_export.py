@@ -92,7 +92,7 @@ def test_mat_round_trips_through_dymat_and_scipy(run_dir, tmp_path):
 
 
 def test_write_mat_default_out_and_csv_copy(run_dir, tmp_path, capsys):
-    from orchestrator.analysis.export import write_mat
+    from orchestrator.runtime.export import write_mat
 
     copy = tmp_path / "run"
     copy.mkdir()
@@ -141,3 +141,27 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, content, argv_tail, messag
 def test_not_a_run_dir_names_the_file(tmp_path, capsys):
     assert main(["export", str(tmp_path)]) == 2
     assert f"{tmp_path / 'timeseries.csv'}: not found" in capsys.readouterr().err
+
+
+def test_run_results_mat_writes_the_trajectory_of_the_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(
+        [
+            "run",
+            str(ROOT / "scenarios" / "examples" / "quick_formation.toml"),
+            "--agents",
+            "inprocess",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--results",
+            "mat",
+        ]
+    )
+    assert code == 0
+    assert f"results: {out / 'timeseries.mat'}" in capsys.readouterr().out
+    variables, _ = decode_trajectory(out / "timeseries.mat")
+    columns = read_csv_columns(out / "timeseries.csv")
+    assert list(variables) == list(columns)
+    for name, values in columns.items():
+        assert np.array_equal(variables[name], values, equal_nan=True), name

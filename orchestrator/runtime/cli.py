@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
+from orchestrator.runtime.export import write_mat
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.pacing import check_factor
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
@@ -73,6 +74,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "default when it is left out: real time; 2: twice as fast), for hardware or a person in the "
         "loop; summary.json gets realtime: factor, overruns, max and mean lateness. Give FACTOR, or "
         "put the option after the scenario",
+    )
+    parser.add_argument(
+        "--results",
+        choices=("csv", "mat"),
+        default="csv",
+        help="csv: the run directory's files (default); mat: also timeseries.mat, the time series as a "
+        "Modelica/Dymola trajectory result (as `auv-cosim export RUN_DIR --format mat`)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.epilog = EXIT_CODES
@@ -169,6 +177,8 @@ def main(args: argparse.Namespace) -> int:
         if bar is not None:
             _quietly(bar.close)
     _quietly(lambda: print(format_summary(result.summary) + f"\nresults: {result.out_dir}"))
+    if args.results == "mat":  # on every exit path that wrote the run directory, like the CSV
+        _quietly(lambda: print(f"results: {write_mat(result.out_dir, result.out_dir / 'timeseries.mat')}"))
     if result.completed:
         return 0
     return 128 + result.signal if result.signal is not None else 1
