@@ -38,6 +38,10 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
         "orchestrator.analysis.sweep",
         "scenarios over a grid of settings, a table of errors",
     ),
+    ("experiment", "montecarlo"): (
+        "orchestrator.analysis.montecarlo",
+        "N runs with spawned seeds and [randomize] draws: percentiles",
+    ),
 }
 GROUPS = {"fmu": "FMU tools: inspect, simulate, check", "experiment": "studies over many runs"}
 

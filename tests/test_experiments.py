@@ -106,7 +106,7 @@ def test_compensation_off_sets_delta_hat_to_zero_in_the_control_law():
 
 def test_results_are_reproducible_and_on_path_starts_on_the_reference(tmp_path):
     case = make_cases(["smo-smc"], [0.0], [0.3], [False])
-    a = run_mismatch(tmp_path / "a", cases=case, stop_time=0.5, jobs=1, start="on-path")
+    a = run_mismatch(tmp_path / "a", cases=case, stop_time=0.5, jobs=1, start="on-path").rows
     run_mismatch(tmp_path / "b", cases=case, stop_time=0.5, jobs=1, start="on-path")
     assert (tmp_path / "a" / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
     assert a[0]["start"] == "on-path" and a[0]["position_rmse_m"] < 0.05  # m: no initial offset

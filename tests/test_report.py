@@ -183,7 +183,7 @@ def test_steady_mask_excludes_the_transient_windows():
     assert mask[(t >= 10) & (t < 100)].all() and mask[t >= 160].all()
 
 
-def test_reproduce_runs_scenarios_in_workers_and_prints_the_tables(tmp_path, capsys):
+def test_reproduce_runs_the_scenarios_and_prints_the_tables(tmp_path, capsys):
     import tomllib
 
     import tomli_w
@@ -196,7 +196,10 @@ def test_reproduce_runs_scenarios_in_workers_and_prints_the_tables(tmp_path, cap
         doc["simulation"]["stop_time"] = 0.5
         doc.pop("events", None)
         (tmp_path / name).write_text(tomli_w.dumps(doc))
-    results, index = reproduce.reproduce(tmp_path / "out", jobs=2, scenario_dir=tmp_path, scenarios=names)
+    results, index, failures = reproduce.reproduce(
+        tmp_path / "out", jobs=1, scenario_dir=tmp_path, scenarios=names
+    )
+    assert failures == {}
     assert [Path(r["scenario"]).name for r in results] == list(names)
     assert all(r["run"].completed and r["run"].summary["steps"] == 50 for r in results)
     assert index == tmp_path / "out" / "report" / "index.html" and index.is_file()

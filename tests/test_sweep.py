@@ -105,7 +105,7 @@ def test_sweep_runs_the_grid_and_a_variant_equals_the_direct_run(tmp_path):
         sweep.parse_set("agent.tracking.method=fosmo-fotsmc,smo-smc"),
     ]
     out = tmp_path / "sweep"
-    rows = sweep.run_sweep([QUICK], axes, out, jobs=1, window_s=2.0)  # steady: 2-8 s, 10-12 s
+    rows = sweep.run_sweep([QUICK], axes, out, jobs=1, window_s=2.0).rows  # steady: 2-8 s, 10-12 s
     assert [(r["variant"], r["vehicle"]) for r in rows] == [
         (v, n)
         for v in ("stop_time=13.0,method=fosmo-fotsmc", "stop_time=13.0,method=smo-smc")

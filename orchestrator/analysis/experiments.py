@@ -13,9 +13,11 @@ The variants are built from a base scenario (default ``scenarios/paper/case1_fos
 the paper's case 1) by editing its resolved form: the plant parameters, ``agent.tracking.method``
 and ``agent.tracking.compensation``, the stop time, and with ``--start on-path`` the leader's
 initial state (on its reference at t = 0, which separates the initial-offset transient from the
-mismatch). Each case runs in-process into ``OUT/cases/<case>/``; the runs go to worker processes
-(``--jobs``). Written to OUT: ``results.csv`` (one row per case), ``results.md`` (the tables),
-``mismatch.png`` (bar chart of the position RMSE) and ``experiment.json`` (settings, wall times).
+mismatch). Each case is written as ``OUT/cases/<case>.toml`` and runs in-process into
+``OUT/cases/<case>/``, on the study executor (orchestrator/analysis/executor.py: ``--jobs``,
+``--scheduler``); a case whose directory holds its completed run is read back, not run again.
+Written to OUT: ``results.csv`` (one row per case), ``results.md`` (the tables), ``mismatch.png``
+(bar chart of the position RMSE) and ``experiment.json`` (settings, wall times).
 
 Metrics per case: the vehicle's position RMSE and MAE against its reference eta_0 over the whole
 run (summary.json), the same after the initial-offset transient (t >= ``settle_s``), and the RMSE of
@@ -35,24 +37,35 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fmpy import read_model_description
 
 from agents.tracking import method_names
 from agents.trajectory import make_trajectory
+from orchestrator.analysis.executor import (
+    Executor,
+    ExecutorError,
+    Task,
+    add_executor_arguments,
+    check_options,
+)
 from orchestrator.analysis.figures import pyplot
-from orchestrator.analysis.pool import map_in_order
 from orchestrator.analysis.rundir import load_run
 from orchestrator.analysis.study import (
     RESULTS_CSV,
     RESULTS_MD,
-    add_jobs_argument,
+    StudyResult,
+    completed_run,
+    failures_markdown,
+    plant_nominal,
+    print_failures,
+    read_summary,
+    run_tasks,
     run_timed,
     write_results,
     write_variant,
 )
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.runtime import metrics
-from orchestrator.runtime.scenario import load_scenario
+from orchestrator.runtime.scenario import Scenario, ScenarioError, load_scenario
 
 BASE_SCENARIO = SCENARIOS_DIR / "paper" / "case1_fosmo-fotsmc.toml"
 MASS_TERMS: tuple[str, ...] = ("M", "I_yy", "I_zz", "X_udot", "Y_vdot", "Z_wdot", "M_qdot", "N_rdot")
@@ -104,20 +117,6 @@ def make_cases(
     ]
 
 
-def plant_nominal(fmu: Path, names: Sequence[str]) -> dict[str, float]:
-    """Start values of the plant FMU's variables ``names`` (its own nominal coefficients)."""
-    md = read_model_description(str(fmu))
-    by_name = {v.name: v for v in md.modelVariables}
-    missing = [n for n in names if n not in by_name or by_name[n].start is None]
-    if missing:
-        raise ValueError(
-            f"{fmu.name}: the mismatch experiment scales the reference AUV's coefficients, but "
-            f"the FMU has no variable(s) {missing} with a start value; valid plants: "
-            f"auv5dof-fmi2, auv5dof-fmi3 (fmus/auv5dof)"
-        )
-    return {n: float(by_name[n].start) for n in names}
-
-
 def on_path_state(trajectory_config: dict) -> dict[str, float]:
     """The canonical state on the leader's reference at t = 0: position p_r(0), heading along
     pdot_r(0) (psi = atan2(ydot, xdot), theta = -atan2(zdot, |(xdot, ydot)|), z down), surge speed
@@ -145,7 +144,9 @@ def variant_document(base: Path, case: Case, stop_time: float | None, start: str
         if start == "on-path" and vehicle.role == "leader":
             entry["initial_state"] = on_path_state(vehicle.agent["trajectory"])
         fmu, _ = vehicle.plant_files()
-        nominal = plant_nominal(fmu, MASS_TERMS + DAMPING_TERMS)
+        nominal = plant_nominal(
+            fmu, MASS_TERMS + DAMPING_TERMS, "the mismatch experiment (the reference AUV's coefficients)"
+        )
         params = dict(entry.get("parameters", {}))
         for names, s in ((MASS_TERMS, case.mass_scale), (DAMPING_TERMS, case.damping_scale)):
             for n in names:
@@ -157,22 +158,30 @@ def variant_document(base: Path, case: Case, stop_time: float | None, start: str
     return doc
 
 
-def run_case(
-    base: str, case: Case, case_dir: str, stop_time: float | None, settle_s: float, start: str = "scenario"
-) -> dict:
-    """Build, write and run one case (in this process); return its results.csv row."""
-    out = Path(case_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def write_case(base: Path, case: Case, case_dir: Path, stop_time: float | None, start: str) -> Scenario:
+    """Build and write one case's scenario file (``<case_dir>.toml``), validated by the loader."""
     header = (
-        f"# mismatch case {case.name}: {Path(base).name} with the plant's mass terms x "
+        f"# mismatch case {case.name}: {base.name} with the plant's mass terms x "
         f"{1 + case.mass_scale:g}, damping x {1 + case.damping_scale:g}, compensation "
         f"{'on' if case.compensation else 'off'}, start {start} (orchestrator/analysis/experiments.py)\n"
     )
-    doc = variant_document(Path(base), case, stop_time, start)
-    scenario = write_variant(out.with_suffix(".toml"), doc, header)
-    result, wall = run_timed(scenario, out)
+    return write_variant(
+        case_dir.with_suffix(".toml"), variant_document(base, case, stop_time, start), header
+    )
+
+
+def run_case(
+    source: str, case: Case, case_dir: str, settle_s: float, start: str, reuse: bool = False
+) -> dict:
+    """Run one written case (in this process; ``reuse``: its directory already holds the completed
+    run, read it back); return its results.csv row, read from the run directory either way."""
+    out = Path(case_dir)
+    scenario = load_scenario(source)
+    if not reuse:
+        run_timed(scenario, out)
+    summary = read_summary(out)
     name = scenario.leader
-    vehicle = result.summary["vehicles"][name]
+    vehicle = summary["vehicles"][name]
     run = load_run(out)
     table = run.columns
     settle = min(settle_s, 0.5 * scenario.simulation.stop_time)
@@ -191,8 +200,8 @@ def run_case(
         "compensation": "on" if case.compensation else "off",
         "mass_scale": case.mass_scale,
         "damping_scale": case.damping_scale,
-        "completed": result.completed,
-        "stopped_reason": result.stopped_reason,
+        "completed": summary["completed"],
+        "stopped_reason": summary["stopped_reason"],
         "position_rmse_m": vehicle["position_rmse_m"],
         "position_mae_m": vehicle["position_mae_m"],
         "settled_rmse_m": metrics.rmse(err) if err.size else math.nan,
@@ -202,8 +211,8 @@ def run_case(
         "settled_r_rmse_radps": velocity_rmse("r"),
         "settle_s": settle,
         "start": start,
-        "stop_time_s": result.stop_time,
-        "wall_time_s": wall,
+        "stop_time_s": summary["stop_time"],
+        "wall_time_s": summary["wall_time_s"],
         "run_dir": str(out),
     }
 
@@ -214,33 +223,48 @@ def run_mismatch(
     base: str | Path = BASE_SCENARIO,
     cases: Sequence[Case] | None = None,
     stop_time: float | None = None,
-    jobs: int = 2,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    executor: Executor | None = None,
     settle_s: float = SETTLE_S,
     start: str = "scenario",
-) -> list[dict]:
-    """Run every case (``jobs`` worker processes; 1 = in this process) and write results.csv,
-    results.md, mismatch.png and experiment.json into ``out_dir``. Returns the rows in case order.
+) -> StudyResult:
+    """Write every case, run them (on ``executor``, else Executor(jobs, scheduler); jobs = 1: in
+    this process) and write results.csv, results.md, mismatch.png and experiment.json into
+    ``out_dir``. Returns the rows in case order, the failed cases and how many were resumed.
 
     start: "scenario" (the base scenario's initial state) or "on-path" (the leader starts on its
     reference, see :func:`on_path_state`).
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     base = Path(base)
     if not base.is_file():
         raise FileNotFoundError(f"{base}: no such base scenario")
     if start not in STARTS:
         raise ValueError(f"start = {start!r} is invalid; valid: {', '.join(STARTS)}")
+    check_options(jobs, scheduler)
     cases = list(cases if cases is not None else make_cases())
     if not cases:
         raise ValueError(
             "the case grid is empty; give at least one method, mass scale, damping scale and "
             "compensation setting"
         )
-    tasks = [(str(base), c, str(out / "cases" / c.name), stop_time, settle_s, start) for c in cases]
-    rows = map_in_order(run_case, tasks, jobs)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks, skipped = [], 0
+    for c in cases:
+        case_dir = (out / "cases" / c.name).resolve()
+        scenario = write_case(base, c, case_dir, stop_time, start)
+        reuse = completed_run(case_dir, scenario)
+        skipped += reuse
+        args = (str(case_dir.with_suffix(".toml")), c, str(case_dir), settle_s, start, reuse)
+        tasks.append(Task(c.name, run_case, args))
+    outcomes = run_tasks(
+        tasks, executor=executor, jobs=jobs, scheduler=scheduler, skipped=skipped, what="cases"
+    )
+    rows = [o.value for o in outcomes if o.ok]
+    failures = {o.name: o.error for o in outcomes if not o.ok}
     for row in rows:
-        row["run_dir"] = os.path.relpath(row["run_dir"], out)
+        row["run_dir"] = os.path.relpath(row["run_dir"], out.resolve())
     info = {
         "base": str(base),
         "start": start,
@@ -249,10 +273,14 @@ def run_mismatch(
         "mass_terms": MASS_TERMS,
         "damping_terms": DAMPING_TERMS,
         "wall_time_s": {r["case"]: r["wall_time_s"] for r in rows},  # not in results.csv: not reproducible
+        "resumed": skipped,
+        "failed": failures,
     }
-    write_results(out, CSV_COLUMNS, rows, markdown_table(rows, base=base.name), info)
-    write_chart(out / "mismatch.png", rows)
-    return rows
+    markdown = markdown_table(rows, base=base.name) + failures_markdown(failures)
+    write_results(out, CSV_COLUMNS, rows, markdown, info)
+    if rows:
+        write_chart(out / "mismatch.png", rows)
+    return StudyResult(rows, failures, skipped)
 
 
 def _pct(s: float) -> str:
@@ -381,7 +409,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="T",
         help="simulated time T [s] of every case (default: the base scenario's, 200 s)",
     )
-    add_jobs_argument(parser, "cases")
+    add_executor_arguments(parser, "cases")
     parser.add_argument(
         "--base",
         type=Path,
@@ -434,18 +462,25 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         cases = make_cases(methods, args.mass, args.damping, args.compensation)
-        rows = run_mismatch(
-            args.out, base=args.base, cases=cases, stop_time=args.stop, jobs=args.jobs, start=args.start
+        result = run_mismatch(
+            args.out,
+            base=args.base,
+            cases=cases,
+            stop_time=args.stop,
+            jobs=args.jobs,
+            scheduler=args.scheduler,
+            start=args.start,
         )
-    except (FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, ValueError, ScenarioError, ExecutorError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    print(f"model mismatch, {len(rows)} cases:")
+    print(f"model mismatch, {len(result.rows)} cases:")
     print((out / RESULTS_MD).read_text(encoding="utf-8"), end="")
-    stopped = [r["case"] for r in rows if not r["completed"]]
+    stopped = [r["case"] for r in result.rows if not r["completed"]]
     if stopped:
         print(f"stopped early (partial results): {', '.join(stopped)}")
+    print_failures(result.failures)
     print(f"wall time: {time.perf_counter() - t0:.1f} s")
     print(f"written: {out / RESULTS_CSV}, {out / RESULTS_MD}, {out / 'mismatch.png'}")
-    return 1 if stopped else 0
+    return 1 if stopped or result.failures else 0

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.analysis.executor import Executor, Task
 from orchestrator.analysis.figures import Figure, figures_case1, figures_formation
 from orchestrator.analysis.measures import (
     CASE1_TRANSIENT_S,
@@ -33,7 +34,6 @@ from orchestrator.analysis.measures import (
     steady_mask,
     table1,
 )
-from orchestrator.analysis.pool import map_in_order
 from orchestrator.analysis.rundir import Run, RunDirError, load_run
 
 log = logging.getLogger(__name__)
@@ -258,11 +258,13 @@ def _formation_section(runs: Sequence[Run]) -> str:
     )
 
 
-def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, *, jobs: int = 1) -> Path:
+def write_report(
+    run_dirs: Sequence[str | Path], out_dir: str | Path, *, executor: Executor | None = None
+) -> Path:
     """Load the run directories, write the figures and ``index.html`` into out_dir; return its path."""
     if not run_dirs:
         raise RunDirError("no run directory given")
-    return write_report_runs([load_run(p) for p in run_dirs], out_dir, jobs=jobs)
+    return write_report_runs([load_run(p) for p in run_dirs], out_dir, executor=executor)
 
 
 def _unique_labels(runs: Sequence[Run]) -> None:
@@ -274,14 +276,25 @@ def _unique_labels(runs: Sequence[Run]) -> None:
         run.label = base if n == 0 else f"{base}-{n + 1}"
 
 
-def _figures_task(kind: str, runs: Sequence[Run], out: Path) -> list[Figure]:
-    return figures_case1(runs, out) if kind == "case1" else figures_formation(runs[0], out)
+def draw_figure_group(kind: str, runs: Sequence[Run | tuple[str, str]], out: str | Path) -> list[Figure]:
+    """One figure group: the case-1 runs together, or one formation run. A run is a loaded Run, or
+    (run directory, label) to load here (a worker loads the runs itself rather than receive them)."""
+    loaded = []
+    for r in runs:
+        if not isinstance(r, Run):
+            path, label = r
+            r = load_run(path)
+            r.label = label
+        loaded.append(r)
+    out = Path(out)
+    return figures_case1(loaded, out) if kind == "case1" else figures_formation(loaded[0], out)
 
 
-def write_report_runs(runs: Sequence[Run], out_dir: str | Path, *, jobs: int = 1) -> Path:
+def write_report_runs(runs: Sequence[Run], out_dir: str | Path, *, executor: Executor | None = None) -> Path:
     """As write_report, for runs already loaded (labels are made unique in place).
 
-    jobs > 1 draws the figure groups (case 1; each formation run) in that many worker processes.
+    executor: draws the figure groups (case 1; each formation run) as its tasks, the runs loaded by
+    the workers from their directories; None draws them here.
     """
     _unique_labels(runs)
     out = Path(out_dir)
@@ -290,10 +303,20 @@ def write_report_runs(runs: Sequence[Run], out_dir: str | Path, *, jobs: int = 1
     sections: dict[str, str] = {}
     case1 = [r for r in runs if r.kind == "case1"]
     formation = [r for r in runs if r.kind == "formation"]
-    tasks = ([("case1", case1)] if case1 else []) + [("formation", [run]) for run in formation]
-    drawn = map_in_order(_figures_task, [(kind, group, out) for kind, group in tasks], jobs)
-    for group_figures in drawn:
-        figures += group_figures
+    groups = ([("case1", case1)] if case1 else []) + [("formation", [run]) for run in formation]
+    executor = executor or Executor(jobs=1)
+    tasks = []
+    for kind, group in groups:
+        shipped = group if executor.inline else [(str(r.path.resolve()), r.label) for r in group]
+        tasks.append(
+            Task(f"figures {kind} {group[0].label}", draw_figure_group, (kind, shipped, str(out.resolve())))
+        )
+    drawn = executor.run(tasks)
+    failed = [f"{o.name}: {o.error}" for o in drawn if not o.ok]
+    if failed:
+        raise RuntimeError("the report's figures failed: " + "; ".join(failed))
+    for outcome in drawn:
+        figures += outcome.value
     if case1:
         sections["Case 1: methods (position RMSE and MAE)"] = _case1_section(case1_table(case1))
     pairs = formation_pairs(formation)

@@ -1,9 +1,15 @@
 """`auv-cosim reproduce [--out DIR]`: run the paper's six scenarios, then the report.
 
 The four case-1 scenarios (one AUV per method) and the two case-2 scenarios (periodic and
-event-triggered formation) from ``scenarios/paper/`` run in worker processes (``--jobs``, default
-2: the runs are independent and CPU-bound), each into ``OUT/runs/<scenario>``; the report goes to
-``OUT/report/index.html``. The command prints the case-1 table, Table 1 and where the report is.
+event-triggered formation) from ``scenarios/paper/`` run on the study executor
+(orchestrator/analysis/executor.py: a local cluster of one worker process per core by default,
+``--jobs N``, or ``--scheduler ADDRESS``), each into ``OUT/runs/<scenario>``; a run directory that
+holds the completed run of the same resolved scenario is kept, not run again. The report goes to
+``OUT/report/index.html`` (its figure groups drawn on the same executor). The command prints the
+case-1 table, Table 1 and where the report is.
+
+``--agents processes`` starts every run's agents as processes of their own, which the executor's
+daemonic worker processes cannot do: it is refused unless the runs are inline (``--jobs 1``).
 """
 
 from __future__ import annotations
@@ -14,11 +20,17 @@ import sys
 import time
 from pathlib import Path
 
+from orchestrator.analysis.executor import (
+    Executor,
+    ExecutorError,
+    Task,
+    add_executor_arguments,
+    check_options,
+)
 from orchestrator.analysis.measures import case1_table, formation_error, formation_pairs, steady_mask, table1
-from orchestrator.analysis.pool import map_in_order
 from orchestrator.analysis.report import write_report_runs
 from orchestrator.analysis.rundir import load_run
-from orchestrator.analysis.study import add_jobs_argument, run_timed
+from orchestrator.analysis.study import announce, completed_run, print_failures, read_summary, run_timed
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.runtime.scenario import load_scenario
 
@@ -34,36 +46,70 @@ PAPER_SCENARIOS: tuple[str, ...] = (
 )
 
 
-def run_one(scenario_path: str, out_dir: str, agents: str = "inprocess") -> dict:
-    """Run one scenario into out_dir; return {"scenario", "out_dir", "wall_time_s"}."""
-    _, wall = run_timed(load_scenario(scenario_path), out_dir, agents)
-    return {"scenario": scenario_path, "out_dir": out_dir, "wall_time_s": wall}
+def run_one(scenario_path: str, out_dir: str, agents: str = "inprocess", reuse: bool = False) -> dict:
+    """Run one scenario into out_dir (``reuse``: it holds the completed run already); return
+    {"scenario", "out_dir", "wall_time_s"} (the run's own wall time, from its summary)."""
+    if not reuse:
+        run_timed(load_scenario(scenario_path), out_dir, agents)
+    return {
+        "scenario": scenario_path,
+        "out_dir": out_dir,
+        "wall_time_s": read_summary(out_dir)["wall_time_s"],
+    }
+
+
+def check_agents(agents: str, inline: bool) -> None:
+    """Refuse agent processes unless the runs are inline: Dask's worker processes are daemonic, and
+    a daemonic process may not start the agents' processes."""
+    if agents != "inprocess" and not inline:
+        raise ExecutorError(
+            f"--agents {agents}: the study's runs go to Dask worker processes, which are daemonic and "
+            f"cannot start agent processes; valid: --agents inprocess, or --jobs 1 (inline, in this "
+            f"process) to run each scenario's agents as processes"
+        )
 
 
 def reproduce(
     out_dir: str | Path,
     *,
     agents: str = "inprocess",
-    jobs: int = 2,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    executor: Executor | None = None,
     scenario_dir: str | Path = PAPER_SCENARIO_DIR,
     scenarios: tuple[str, ...] = PAPER_SCENARIOS,
-) -> tuple[list[dict], Path]:
-    """Run the paper's scenarios (``jobs`` worker processes; 1 = in this process) and the report.
+) -> tuple[list[dict], Path, dict[str, str]]:
+    """Run the paper's scenarios and the report, on ``executor`` (else Executor(jobs, scheduler);
+    jobs = 1: in this process).
 
-    Returns the per-run results (in ``scenarios`` order; each with its loaded ``run``) and the path
-    of the report's index.html.
+    Returns the per-run results (in ``scenarios`` order; each with its loaded ``run``; a failed
+    run is left out), the path of the report's index.html and the failed runs (name -> error).
     """
     out = Path(out_dir)
     scenario_dir = Path(scenario_dir)
     missing = [s for s in scenarios if not (scenario_dir / s).is_file()]
     if missing:
         raise FileNotFoundError(f"{scenario_dir}: missing paper scenario(s) {', '.join(missing)}")
-    tasks = [(str(scenario_dir / s), str(out / "runs" / Path(s).stem), agents) for s in scenarios]
-    results = map_in_order(run_one, tasks, jobs)
+    check_options(jobs, scheduler)
+    check_agents(agents, executor.inline if executor is not None else jobs == 1 and scheduler is None)
+    if executor is None:
+        with Executor(jobs, scheduler) as ex:
+            return reproduce(out, agents=agents, executor=ex, scenario_dir=scenario_dir, scenarios=scenarios)
+    tasks, skipped = [], 0
+    for s in scenarios:
+        run_dir = (out / "runs" / Path(s).stem).resolve()
+        reuse = completed_run(run_dir, load_scenario(scenario_dir / s))
+        skipped += reuse
+        tasks.append(
+            Task(Path(s).stem, run_one, (str((scenario_dir / s).resolve()), str(run_dir), agents, reuse))
+        )
+    announce(executor, len(tasks), skipped, "scenarios")
+    outcomes = executor.run(tasks)
+    results = [o.value for o in outcomes if o.ok]
     for r in results:
         r["run"] = load_run(r["out_dir"])
-    index = write_report_runs([r["run"] for r in results], out / "report", jobs=jobs)
-    return results, index
+    index = write_report_runs([r["run"] for r in results], out / "report", executor=executor)
+    return results, index, {o.name: o.error for o in outcomes if not o.ok}
 
 
 def print_results(results: list[dict], index: Path, wall_s: float) -> None:
@@ -134,7 +180,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("inprocess", "processes"),
         help="where the agents run (default: inprocess)",
     )
-    add_jobs_argument(parser, "scenarios")
+    add_executor_arguments(parser, "scenarios")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -142,9 +188,12 @@ def main(args: argparse.Namespace) -> int:
     if not getattr(args, "verbose", False):  # six runs' event logs would bury the tables (-v shows them)
         logging.getLogger().setLevel(logging.WARNING)
     try:
-        results, index = reproduce(args.out, agents=args.agents, jobs=args.jobs)
-    except (FileNotFoundError, ValueError) as exc:
+        results, index, failures = reproduce(
+            args.out, agents=args.agents, jobs=args.jobs, scheduler=args.scheduler
+        )
+    except (FileNotFoundError, ValueError, ExecutorError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print_results(results, index, time.perf_counter() - start)
-    return 0
+    print_failures(failures)
+    return 1 if failures else 0

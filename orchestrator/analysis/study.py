@@ -1,26 +1,32 @@
-"""What the studies over many runs share (`experiment sweep`, `experiment mismatch`, `reproduce`):
-writing a scenario variant and validating it, running a scenario in this process with its wall
-time, the ``--jobs`` option, and the results files (``results.csv``, ``results.md``,
-``experiment.json``)."""
+"""What the studies over many runs share (`experiment sweep`, `experiment mismatch`,
+`experiment montecarlo`, `reproduce`): writing a scenario variant and validating it, running a
+scenario in this process with its wall time, telling a run directory that already holds the
+variant's completed run (resuming a study), the plant's nominal coefficients, and the results files
+(``results.csv``, ``results.md``, ``experiment.json``)."""
 
 from __future__ import annotations
 
-import argparse
 import csv
+import hashlib
 import json
-import os
+import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import tomli_w
+from fmpy import read_model_description
 
+from orchestrator.analysis.executor import Executor, Outcome, Task
 from orchestrator.runtime.master import RunResult, run_scenario
+from orchestrator.runtime.recorder import SCENARIO, SUMMARY
 from orchestrator.runtime.scenario import Scenario, load_scenario
 
 RESULTS_CSV = "results.csv"
 RESULTS_MD = "results.md"
 EXPERIMENT_JSON = "experiment.json"
+INTERRUPTED = "interrupted (Ctrl-C)"  # the start of a run's stopped_reason after Ctrl-C (master.py)
 
 
 def write_variant(path: Path, doc: dict, header: str) -> Scenario:
@@ -34,21 +40,117 @@ def write_variant(path: Path, doc: dict, header: str) -> Scenario:
 
 def run_timed(scenario: Scenario, out_dir: str | Path, agents: str = "inprocess") -> tuple[RunResult, float]:
     """Run the scenario into out_dir (``agents="inprocess"``: in this process); return its result
-    and the wall time [s] of the run."""
+    and the wall time [s] of the run. A run stopped by Ctrl-C raises KeyboardInterrupt here (the
+    master records it and returns), so that an inline study stops too."""
     t0 = time.perf_counter()
     result = run_scenario(scenario, agents=agents, out_dir=out_dir)
+    if not result.completed and result.stopped_reason.startswith(INTERRUPTED):
+        raise KeyboardInterrupt(result.stopped_reason)
     return result, time.perf_counter() - t0
 
 
-def add_jobs_argument(parser: argparse.ArgumentParser, what: str) -> None:
-    """``--jobs N``: how many worker processes run the study's ``what`` (e.g. "cases") in parallel."""
-    parser.add_argument(
-        "--jobs",
-        type=int,
-        default=min(2, os.cpu_count() or 1),
-        metavar="N",
-        help=f"worker processes running {what} in parallel (default: 2; 1 = serial)",
-    )
+def digest(text: str) -> str:
+    """SHA-256 (hex) of a text's UTF-8 bytes."""
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def completed_run(run_dir: str | Path, scenario: Scenario) -> bool:
+    """Whether ``run_dir`` holds a completed run of ``scenario``: a summary.json that says
+    ``completed = true``, and a scenario.toml whose hash is that of the scenario's resolved TOML
+    (what the run wrote; a changed variant, seed or default makes it differ)."""
+    run_dir = Path(run_dir)
+    try:
+        summary = json.loads((run_dir / SUMMARY).read_text(encoding="utf-8"))
+        written = (run_dir / SCENARIO).read_text(encoding="utf-8")
+    except (OSError, ValueError):
+        return False
+    return summary.get("completed") is True and digest(written) == digest(scenario.resolved_toml())
+
+
+def read_summary(run_dir: str | Path) -> dict:
+    """A run directory's summary.json (the numbers every study reads back, fresh run or resumed)."""
+    return json.loads((Path(run_dir) / SUMMARY).read_text(encoding="utf-8"))
+
+
+def plant_nominal(fmu: Path, names: Sequence[str], what: str) -> dict[str, float]:
+    """Start values of the plant FMU's variables ``names`` (its own nominal coefficients);
+    ValueError naming ``what`` asked for them when the FMU lacks one."""
+    md = read_model_description(str(fmu))
+    by_name = {v.name: v for v in md.modelVariables}
+    missing = [n for n in names if n not in by_name or by_name[n].start is None]
+    if missing:
+        valid = sorted(
+            v.name for v in md.modelVariables if v.causality == "parameter" and v.start is not None
+        )
+        raise ValueError(
+            f"{fmu.name}: {what} names {missing}, which the FMU has no variable with a start value for; "
+            f"valid: {', '.join(valid)}"
+        )
+    return {n: float(by_name[n].start) for n in names}
+
+
+@dataclass
+class StudyResult:
+    """A study's rows (in the fixed order of its variants), the variants that failed (name ->
+    error; their rows are missing) and how many variants were skipped as already done."""
+
+    rows: list[dict]
+    failures: dict[str, str] = field(default_factory=dict)
+    skipped: int = 0
+
+
+def prebuild(scenarios: Sequence[Scenario]) -> None:
+    """Build the builtin FMUs the scenarios use (plants and disturbance sources) here, once, before
+    any worker needs them."""
+    for scenario in scenarios:
+        for vehicle in scenario.vehicles:
+            vehicle.plant_files()
+        for source in scenario.disturbance_fmus.values():
+            source.fmu_file()
+
+
+def announce(executor: Executor, n_tasks: int, skipped: int = 0, what: str = "runs") -> None:
+    """One line on stderr: how many runs go where, and how many were skipped (resumed)."""
+    if skipped:
+        print(
+            f"resuming: {skipped} of {n_tasks} {what} skipped (their run directories hold completed "
+            f"runs of the same resolved scenario; their results are read back)",
+            file=sys.stderr,
+        )
+    print(f"running {n_tasks - skipped} {what} {executor.description}", file=sys.stderr, flush=True)
+
+
+def run_tasks(
+    tasks: Sequence[Task],
+    *,
+    executor: Executor | None = None,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    progress: str | None = None,
+    skipped: int = 0,
+    what: str = "runs",
+) -> list[Outcome]:
+    """Every task's Outcome in task order, on ``executor`` when given (it stays open), else on an
+    Executor(jobs, scheduler) opened and closed here."""
+    if executor is not None:
+        announce(executor, len(tasks), skipped, what)
+        return executor.run(tasks, progress=progress)
+    with Executor(jobs, scheduler) as ex:
+        announce(ex, len(tasks), skipped, what)
+        return ex.run(tasks, progress=progress)
+
+
+def print_failures(failures: dict[str, str]) -> None:
+    """Print every failed variant (name: error) on stderr."""
+    for name, error in failures.items():
+        print(f"failed: {name}: {error}", file=sys.stderr)
+
+
+def failures_markdown(failures: dict[str, str]) -> str:
+    """The failed variants under a table (nothing when none failed)."""
+    if not failures:
+        return ""
+    return "\nFailed (no rows):\n\n" + "".join(f"- {name}: {error}\n" for name, error in failures.items())
 
 
 def write_results(

@@ -42,19 +42,31 @@ from typing import Any
 
 import numpy as np
 
+from orchestrator.analysis.executor import (
+    Executor,
+    ExecutorError,
+    Task,
+    add_executor_arguments,
+    check_options,
+)
 from orchestrator.analysis.measures import formation_error, steady_mask
-from orchestrator.analysis.pool import map_in_order
 from orchestrator.analysis.rundir import load_run
 from orchestrator.analysis.study import (
     RESULTS_CSV,
     RESULTS_MD,
-    add_jobs_argument,
+    StudyResult,
+    completed_run,
+    failures_markdown,
+    prebuild,
+    print_failures,
+    read_summary,
+    run_tasks,
     run_timed,
     write_results,
     write_variant,
 )
 from orchestrator.common import format_number
-from orchestrator.runtime.scenario import ROLES, ScenarioError, load_scenario
+from orchestrator.runtime.scenario import ROLES, Scenario, ScenarioError, load_scenario
 
 WINDOW_S = 10.0  # [s] after t = 0 and every event that moves the formation
 BOUND_M = 0.5  # [m]
@@ -143,19 +155,24 @@ def transient_starts(scenario) -> list[float]:
     return sorted({0.0, *(e.time for e in scenario.events if e.kind in TRANSIENT_EVENTS)})
 
 
-def run_variant(source: str, out_dir: str, window_s: float, bound_m: float) -> list[dict]:
-    """Run one written variant in this process; one row per vehicle."""
+def run_variant(
+    source: str, out_dir: str, window_s: float, bound_m: float, reuse: bool = False
+) -> list[dict]:
+    """Run one written variant in this process (``reuse``: its run directory already holds the
+    completed run; read it back); one row per vehicle, read from the run directory either way."""
     scenario = load_scenario(source)
-    result, wall = run_timed(scenario, out_dir)
+    if not reuse:
+        run_timed(scenario, out_dir)
+    summary = read_summary(out_dir)
     run = load_run(out_dir)
     mask = steady_mask(run.time, transient_starts(scenario), window_s)
     rows = []
-    for name, vehicle in result.summary["vehicles"].items():
+    for name, vehicle in summary["vehicles"].items():
         row = {
             "vehicle": name,
             "role": vehicle["role"],
-            "completed": result.completed,
-            "stopped_reason": result.stopped_reason,
+            "completed": summary["completed"],
+            "stopped_reason": summary["stopped_reason"],
             "position_rmse_m": vehicle["position_rmse_m"],
             "position_mae_m": vehicle["position_mae_m"],
             "formation_error_rmse_m": vehicle.get("formation_error_rmse_m"),
@@ -166,7 +183,7 @@ def run_variant(source: str, out_dir: str, window_s: float, bound_m: float) -> l
             "broadcasts": vehicle["broadcasts"],
             "reduction_ratio": vehicle["reduction_ratio"],
             "run_dir": out_dir,
-            "wall_time_s": wall,
+            "wall_time_s": summary["wall_time_s"],
         }
         e = formation_error(run, name) if vehicle["role"] == "follower" else None
         if e is not None and mask.any():
@@ -181,8 +198,22 @@ def run_variant(source: str, out_dir: str, window_s: float, bound_m: float) -> l
     return rows
 
 
-def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -> list[tuple[str, str, str]]:
-    """Write every (scenario, grid point) variant and validate it; -> [(scenario, variant, source)]."""
+@dataclass(frozen=True)
+class Variant:
+    """One written variant: its scenario's stem, its name, its file and its loaded scenario."""
+
+    scenario: str
+    name: str
+    source: Path
+    loaded: Scenario
+
+    @property
+    def run_dir(self) -> Path:
+        return self.source.with_suffix("")
+
+
+def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -> list[Variant]:
+    """Write every (scenario, grid point) variant and validate it, in scenario then grid order."""
     grid = [
         list(zip((a.key for a in axes), point, strict=True))
         for point in itertools.product(*(a.values for a in axes))
@@ -205,9 +236,24 @@ def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -
                 apply_setting(doc, key, value)
             source = out / "runs" / path.stem / f"{name}.toml"
             header = "".join(f"# sweep: {k} = {json.dumps(v)}\n" for k, v in settings)
-            write_variant(source, doc, f"# {path.name} with (orchestrator/analysis/sweep.py):\n{header}")
-            written.append((path.stem, name, str(source)))
+            loaded = write_variant(
+                source, doc, f"# {path.name} with (orchestrator/analysis/sweep.py):\n{header}"
+            )
+            written.append(Variant(path.stem, name, source, loaded))
     return written
+
+
+def variant_tasks(variants: Sequence[Variant], window_s: float, bound_m: float) -> tuple[list[Task], int]:
+    """One task per variant (run_variant; reuse when its run directory holds the completed run of
+    the same resolved scenario), and how many reuse. Paths are absolute: a worker's working
+    directory is its own."""
+    tasks, skipped = [], 0
+    for v in variants:
+        reuse = completed_run(v.run_dir, v.loaded)
+        skipped += reuse
+        args = (str(v.source.resolve()), str(v.run_dir.resolve()), window_s, bound_m, reuse)
+        tasks.append(Task(f"{v.scenario}/{v.name}", run_variant, args))
+    return tasks, skipped
 
 
 def run_sweep(
@@ -215,13 +261,16 @@ def run_sweep(
     axes: Sequence[Axis],
     out_dir: str | Path,
     *,
-    jobs: int = 2,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    executor: Executor | None = None,
     window_s: float = WINDOW_S,
     bound_m: float = BOUND_M,
     progress: bool = False,
-) -> list[dict]:
-    """Run the grid; write results.csv, results.md, experiment.json into out_dir; return the rows.
-    progress: a progress bar on stderr (runs finished, the last one's name)."""
+) -> StudyResult:
+    """Run the grid; write results.csv, results.md, experiment.json into out_dir; return the rows
+    (scenario then grid order), the failed variants and how many were resumed. The runs go to
+    ``executor``, else to Executor(jobs, scheduler). progress: a progress bar on stderr."""
     out = Path(out_dir)
     paths = [Path(s) for s in scenarios]
     for p in paths:
@@ -234,42 +283,44 @@ def run_sweep(
         raise ValueError(f"--set: a key is given twice: {keys}")
     if not window_s >= 0.0 or not bound_m > 0.0:
         raise ValueError(f"--window = {window_s!r} must be >= 0 and --bound = {bound_m!r} > 0")
+    check_options(jobs, scheduler)
     out.mkdir(parents=True, exist_ok=True)
     variants = write_variants(paths, axes, out)
-    tasks = [(src, str(Path(src).with_suffix("")), window_s, bound_m) for _, _, src in variants]
-    bar = None
-    if progress:
-        from tqdm import tqdm  # loaded only for the progress bar (an interactive stderr)
-
-        bar = tqdm(total=len(tasks), unit="run", desc="sweep", dynamic_ncols=True)
-
-    def done(i: int, _rows: list[dict]) -> None:
-        if bar is not None:
-            bar.set_postfix_str(f"{variants[i][0]}/{variants[i][1]}", refresh=False)
-            bar.update(1)
-
-    try:
-        results = map_in_order(run_variant, tasks, jobs, on_done=done)
-    finally:
-        if bar is not None:
-            bar.close()
+    prebuild([v.loaded for v in variants])
+    tasks, skipped = variant_tasks(variants, window_s, bound_m)
+    outcomes = run_tasks(
+        tasks,
+        executor=executor,
+        jobs=jobs,
+        scheduler=scheduler,
+        progress="sweep" if progress else None,
+        skipped=skipped,
+        what="variants",
+    )
     rows = []
-    for (scenario, variant, _), vehicle_rows in zip(variants, results, strict=True):
-        for r in vehicle_rows:
+    for v, outcome in zip(variants, outcomes, strict=True):
+        for r in outcome.value if outcome.ok else ():
             rows.append(
-                {"scenario": scenario, "variant": variant, **r, "run_dir": os.path.relpath(r["run_dir"], out)}
+                {
+                    "scenario": v.scenario,
+                    "variant": v.name,
+                    **r,
+                    "run_dir": os.path.relpath(r["run_dir"], out),
+                }
             )
+    failures = {o.name: o.error for o in outcomes if not o.ok}
     info = {
         "scenarios": [str(p) for p in paths],
         "axes": {a.key: list(a.values) for a in axes},
         "window_s": window_s,
         "bound_m": bound_m,
         "wall_time_s": {f"{r['scenario']}/{r['variant']}": r["wall_time_s"] for r in rows},
+        "resumed": skipped,
+        "failed": failures,
     }
-    write_results(
-        out, CSV_COLUMNS, rows, markdown_table(rows, bound_m, window_s), info, line_end=CSV_LINE_END
-    )
-    return rows
+    markdown = markdown_table(rows, bound_m, window_s) + failures_markdown(failures)
+    write_results(out, CSV_COLUMNS, rows, markdown, info, line_end=CSV_LINE_END)
+    return StudyResult(rows, failures, skipped)
 
 
 def markdown_table(rows: Sequence[dict], bound_m: float = BOUND_M, window_s: float = WINDOW_S) -> str:
@@ -325,7 +376,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="output directory: results.csv, results.md, runs/ (default: ./runs/sweep)",
     )
-    add_jobs_argument(parser, "variants")
+    add_executor_arguments(parser, "variants")
     parser.add_argument(
         "--window",
         type=float,
@@ -346,22 +397,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
-        rows = run_sweep(
+        result = run_sweep(
             args.scenarios,
             args.axes,
             args.out,
             jobs=args.jobs,
+            scheduler=args.scheduler,
             window_s=args.window,
             bound_m=args.bound,
             progress=not args.no_progress and sys.stderr.isatty(),
         )
-    except (FileNotFoundError, ValueError, ScenarioError) as exc:
+    except (FileNotFoundError, ValueError, ScenarioError, ExecutorError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
     print((out / RESULTS_MD).read_text(encoding="utf-8"), end="")
-    stopped = sorted({f"{r['scenario']}/{r['variant']}" for r in rows if not r["completed"]})
+    stopped = sorted({f"{r['scenario']}/{r['variant']}" for r in result.rows if not r["completed"]})
     if stopped:
         print(f"stopped early (partial results): {', '.join(stopped)}")
+    print_failures(result.failures)
     print(f"wall time: {time.perf_counter() - t0:.1f} s; written: {out / RESULTS_CSV}, {out / RESULTS_MD}")
-    return 1 if stopped else 0
+    return 1 if stopped or result.failures else 0

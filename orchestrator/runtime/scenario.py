@@ -33,6 +33,7 @@ from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, chec
 from orchestrator.runtime.expressions import evaluate_disturbance
 from orchestrator.runtime.fmu_ref import INTERFACES, check_fmu_ref, fmu_file
 from orchestrator.runtime.network import BUSY_POLICIES, NETWORK_MODELS, AcousticParams
+from orchestrator.runtime.randomize import check_randomize
 
 ROLES = ("leader", "follower")
 POLICIES = ("stop", "continue")
@@ -49,6 +50,7 @@ TOP_KEYS = (
     "disturbances",
     "events",
     "failure",
+    "randomize",
 )
 SIMULATION_KEYS = ("stop_time", "step", "seed")
 VEHICLE_KEYS = ("name", "role", "plant", "map", "interface", "initial_state", "parameters", "agent")
@@ -703,6 +705,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     disturbances, disturbance_fmus = check_disturbances(chk, doc.get("disturbances", {}), names, t_grid, base)
     events = _check_events(chk, doc.get("events", []), names, followers, links, stop_time, step, steps)
     policy = _check_failure(chk, doc.get("failure", {}))
+    check_randomize(chk, doc.get("randomize", {}), names)  # used by `experiment montecarlo` only
     vehicles = _complete_vehicles(chk, path, drafts, links, offsets, step, check_agents)
     if chk.problems:
         raise ScenarioError(chk.problems)
