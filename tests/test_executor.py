@@ -40,6 +40,11 @@ def check_outcomes(executor: Executor) -> None:
     assert sorted(seen) == [0, 1, 2, 3]
 
 
+def test_a_local_cluster_is_no_bigger_than_the_study():
+    assert Executor(jobs=4, tasks=3).workers == 3 and Executor(jobs=2, tasks=9).workers == 2
+    assert Executor(tasks=1).workers == 1 and Executor().workers == os.cpu_count()
+
+
 def test_inline_results_in_task_order_and_a_failure_does_not_stop_the_others():
     with Executor(jobs=1) as ex:
         assert ex.inline and ex.client is None and "inline" in ex.description
@@ -80,6 +85,7 @@ def test_the_study_verbs_exit_2_on_a_bad_executor_option(tmp_path, capsys, flags
 def test_local_cluster_results_in_task_order_and_closed_after():
     with Executor(jobs=2) as ex:
         assert "local cluster of 2 worker processes" in ex.description
+        ex.wait_ready()  # the cluster starts in the background
         ex.client.wait_for_workers(2, timeout=120)
         check_outcomes(ex)
         cluster = ex.cluster
@@ -95,6 +101,7 @@ def test_an_interrupt_cancels_the_futures_and_closes_the_cluster():
 
     ex = Executor(jobs=2)
     with pytest.raises(KeyboardInterrupt), ex:
+        ex.wait_ready()
         ex.client.wait_for_workers(2, timeout=120)
         cluster = ex.cluster
         ex.run(tasks(range(6)), on_done=interrupt)

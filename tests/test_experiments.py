@@ -109,6 +109,9 @@ def test_results_are_reproducible_and_on_path_starts_on_the_reference(tmp_path):
     a = run_mismatch(tmp_path / "a", cases=case, stop_time=0.5, jobs=1, start="on-path").rows
     run_mismatch(tmp_path / "b", cases=case, stop_time=0.5, jobs=1, start="on-path")
     assert (tmp_path / "a" / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
+    again = run_mismatch(tmp_path / "a", cases=case, stop_time=0.5, jobs=1, start="on-path")
+    assert again.skipped == 1 and again.rows == a  # resumed: read back, not run again
+    assert (tmp_path / "a" / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
     assert a[0]["start"] == "on-path" and a[0]["position_rmse_m"] < 0.05  # m: no initial offset
     state = on_path_state({"type": "figure8_helix"})  # pdot(0) = (3, 3, 0.5) m/s
     assert (state["x"], state["y"], state["z"]) == (0.0, 0.0, 0.0)
@@ -117,7 +120,8 @@ def test_results_are_reproducible_and_on_path_starts_on_the_reference(tmp_path):
 
 
 @pytest.mark.multiprocess
-def test_worker_processes_give_the_same_results_as_one_process(tmp_path):
+@pytest.mark.timeout(300)
+def test_a_local_cluster_gives_the_same_results_as_one_process(tmp_path):
     cases = make_cases(["fosmo-fotsmc"], [-0.3], [0.0, 0.3], [True])
     run_mismatch(tmp_path / "serial", cases=cases, stop_time=0.5, jobs=1)
     run_mismatch(tmp_path / "pool", cases=cases, stop_time=0.5, jobs=2)

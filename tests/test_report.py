@@ -208,3 +208,42 @@ def test_reproduce_runs_the_scenarios_and_prints_the_tables(tmp_path, capsys):
     assert "smo-smc" in printed and "Table 1" in printed and f"report: {index}" in printed
     with pytest.raises(FileNotFoundError, match="missing paper scenario"):
         reproduce.reproduce(tmp_path / "out2", scenario_dir=tmp_path, scenarios=("case1_nope.toml",))
+
+
+def test_reproduce_refuses_agent_processes_on_a_cluster(tmp_path, capsys):
+    from orchestrator import cli
+
+    code = cli.main(["reproduce", "--agents", "processes", "--jobs", "2", "--out", str(tmp_path / "o")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "--agents processes: the study's runs go to Dask worker processes, which are daemonic" in err
+    assert "--jobs 1" in err and not (tmp_path / "o").exists()
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(300)
+def test_reproduce_on_a_local_cluster_equals_inline_runs_and_report(tmp_path):
+    import tomllib
+
+    import tomli_w
+
+    from orchestrator.analysis import reproduce
+
+    names = ("case1_smo-smc.toml", "case2_event.toml")
+    for name in names:
+        doc = tomllib.loads((PAPER / name).read_text())
+        doc["simulation"]["stop_time"] = 0.5
+        doc.pop("events", None)
+        (tmp_path / name).write_text(tomli_w.dumps(doc))
+    for where, jobs in (("inline", 1), ("cluster", 2)):
+        _, index, failures = reproduce.reproduce(
+            tmp_path / where, jobs=jobs, scenario_dir=tmp_path, scenarios=names
+        )
+        assert failures == {} and index.is_file()
+    for stem in ("case1_smo-smc", "case2_event"):
+        for name in ("timeseries.csv", "messages.csv"):
+            a = (tmp_path / "inline" / "runs" / stem / name).read_bytes()
+            assert a == (tmp_path / "cluster" / "runs" / stem / name).read_bytes()
+    inline_pngs = sorted(p.name for p in (tmp_path / "inline" / "report").glob("*.png"))
+    assert inline_pngs == sorted(p.name for p in (tmp_path / "cluster" / "report").glob("*.png"))
+    assert len(inline_pngs) > 5

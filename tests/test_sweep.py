@@ -138,3 +138,79 @@ def test_cli_sweep_reports_errors_with_exit_2(tmp_path, capsys):
     code = cli.main(["experiment", "sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")])
     assert code == 2
     assert "missing.toml: no such scenario file" in capsys.readouterr().err
+
+
+def _short_quick(tmp_path: Path, stop_time: float = 3.0) -> Path:
+    """The quick scenario cut to ``stop_time`` [s], without its events (they lie later)."""
+    text = QUICK.read_text(encoding="utf-8").split("[[events]]")[0] + '[failure]\npolicy = "stop"\n'
+    path = tmp_path / "quick_formation.toml"
+    path.write_text(text.replace("stop_time = 20.0", f"stop_time = {stop_time}"), encoding="utf-8")
+    return path
+
+
+def test_a_rerun_skips_the_completed_variants_and_writes_the_same_results(tmp_path, capsys):
+    source = _short_quick(tmp_path)
+    axes = [sweep.parse_set("agent.follower.trigger.chi_min=0.2,0.3")]
+    out = tmp_path / "out"
+    first = sweep.run_sweep([source], axes, out, jobs=1, window_s=1.0)
+    assert first.skipped == 0 and first.failures == {}
+    csv_bytes = (out / "results.csv").read_bytes()
+    run_dir = out / "runs" / "quick_formation" / "chi_min=0.2"
+    stamp = (run_dir / "timeseries.csv").stat().st_mtime_ns
+    capsys.readouterr()
+    again = sweep.run_sweep([source], axes, out, jobs=1, window_s=1.0)
+    assert again.skipped == 2 and again.rows == first.rows
+    assert "resuming: 2 of 2 variants skipped" in capsys.readouterr().err
+    assert (out / "results.csv").read_bytes() == csv_bytes
+    assert (run_dir / "timeseries.csv").stat().st_mtime_ns == stamp  # not run again
+    # a run directory whose scenario.toml differs from the variant's resolved TOML runs again
+    written = run_dir / "scenario.toml"
+    written.write_text(written.read_text(encoding="utf-8").replace("chi_min = 0.2", "chi_min = 0.21"))
+    third = sweep.run_sweep([source], axes, out, jobs=1, window_s=1.0)
+    assert third.skipped == 1 and (out / "results.csv").read_bytes() == csv_bytes
+    # so does one that did not complete
+    summary = json.loads((run_dir / "summary.json").read_text())
+    (run_dir / "summary.json").write_text(json.dumps({**summary, "completed": False}))
+    assert sweep.run_sweep([source], axes, out, jobs=1, window_s=1.0).skipped == 1
+    # a different grid point is a different variant: it runs
+    more = [sweep.parse_set("agent.follower.trigger.chi_min=0.2,0.3,0.4")]
+    assert sweep.run_sweep([source], more, out, jobs=1, window_s=1.0).skipped == 2
+
+
+def test_a_failing_variant_is_reported_and_the_others_still_run(tmp_path, capsys, monkeypatch):
+    source = _short_quick(tmp_path)
+    real = sweep.run_timed
+
+    def failing(scenario, out_dir):
+        if "chi_min=0.3" in str(out_dir):
+            raise RuntimeError("the plant diverged")
+        return real(scenario, out_dir)
+
+    monkeypatch.setattr(sweep, "run_timed", failing)
+    out = tmp_path / "out"
+    args = ["experiment", "sweep", str(source), "--set", "agent.follower.trigger.chi_min=0.2,0.3,0.4"]
+    code = cli.main([*args, "--jobs", "1", "--window", "1", "--out", str(out), "--no-progress"])
+    assert code == 1
+    printed = capsys.readouterr()
+    assert "failed: quick_formation/chi_min=0.3: RuntimeError: the plant diverged" in printed.err
+    assert "| quick_formation | chi_min=0.4 | F2 |" in printed.out
+    with (out / "results.csv").open(newline="") as fh:
+        variants = [r["variant"] for r in csv.DictReader(fh)]
+    assert variants == ["chi_min=0.2"] * 3 + ["chi_min=0.4"] * 3
+    info = json.loads((out / "experiment.json").read_text())
+    assert info["failed"] == {"quick_formation/chi_min=0.3": "RuntimeError: the plant diverged"}
+    assert (
+        "- quick_formation/chi_min=0.3: RuntimeError: the plant diverged" in (out / "results.md").read_text()
+    )
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(300)
+def test_a_local_cluster_sweep_writes_the_bytes_of_the_inline_sweep(tmp_path):
+    source = _short_quick(tmp_path)
+    axes = [sweep.parse_set("agent.tracking.method=fosmo-fotsmc,smo-smc,eso-fotsmc")]
+    sweep.run_sweep([source], axes, tmp_path / "inline", jobs=1, window_s=1.0)
+    sweep.run_sweep([source], axes, tmp_path / "cluster", jobs=2, window_s=1.0)
+    inline = (tmp_path / "inline" / "results.csv").read_bytes()
+    assert inline == (tmp_path / "cluster" / "results.csv").read_bytes()
+    assert inline.count(b"\r\n") == 1 + 3 * 3

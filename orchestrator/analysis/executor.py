@@ -23,6 +23,7 @@ import argparse
 import logging
 import os
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,12 +94,17 @@ class Executor:
     of one worker per core. scheduler: the address or scheduler file of a running cluster.
     """
 
-    def __init__(self, jobs: int | None = None, scheduler: str | None = None) -> None:
+    def __init__(
+        self, jobs: int | None = None, scheduler: str | None = None, *, tasks: int | None = None
+    ) -> None:
         check_options(jobs, scheduler)
         self.jobs = jobs
         self.scheduler = scheduler
+        self.workers = max(1, min(jobs or default_workers(), tasks or default_workers()))  # a LocalCluster's
         self.client = None
         self.cluster = None
+        self._starting: threading.Thread | None = None
+        self._start_error: BaseException | None = None
 
     @property
     def inline(self) -> bool:
@@ -111,25 +117,22 @@ class Executor:
         if self.scheduler is not None:
             n = len(self.client.scheduler_info().get("workers", {})) if self.client is not None else 0
             return f"on the cluster at {self.scheduler} ({n} worker(s) connected)"
-        return f"on a local cluster of {self.jobs or default_workers()} worker processes"
+        return f"on a local cluster of {self.workers} worker processes"
 
     def __enter__(self) -> Executor:
+        """Connect to the scheduler, or start the LocalCluster in the background (the study writes
+        its variants meanwhile; :meth:`run` waits for it)."""
         if self.inline:
             return self
-        from distributed import Client, LocalCluster  # heavy: loaded only when a cluster is used
-
-        for name in QUIET_LOGGERS:  # after the import: importing distributed sets its loggers' levels
-            logging.getLogger(name).setLevel(logging.ERROR)
         if self.scheduler is None:
-            self.cluster = LocalCluster(
-                n_workers=self.jobs or default_workers(),
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",  # any free port: two studies at once never collide
-                silence_logs=logging.ERROR,
+            self._starting = threading.Thread(
+                target=self._start_local, name="start-local-cluster", daemon=True
             )
-            self.client = Client(self.cluster)
+            self._starting.start()
             return self
+        from distributed import Client  # heavy: loaded only when a cluster is used
+
+        quiet()
         try:
             if Path(self.scheduler).is_file():
                 self.client = Client(scheduler_file=self.scheduler, timeout=CONNECT_TIMEOUT_S)
@@ -143,11 +146,40 @@ class Executor:
             ) from None
         return self
 
+    def _start_local(self) -> None:
+        try:
+            from distributed import Client, LocalCluster  # heavy: loaded only when a cluster is used
+
+            quiet()
+            self.cluster = LocalCluster(
+                n_workers=self.workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",  # any free port: two studies at once never collide
+                silence_logs=logging.ERROR,
+            )
+            self.client = Client(self.cluster)
+        except BaseException as exc:  # handed to the thread that waits for the cluster
+            self._start_error = exc
+
+    def wait_ready(self) -> None:
+        """Wait until the LocalCluster started in the background is up (re-raising its error)."""
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+        if self._start_error is not None:
+            exc, self._start_error = self._start_error, None
+            raise RuntimeError(f"the local cluster did not start: {_error_text(exc)}") from exc
+
     def __exit__(self, *exc) -> None:
         self.close()
 
     def close(self) -> None:
-        """Close the client, and the cluster when this executor started it (idempotent)."""
+        """Close the client, and the cluster when this executor started it (idempotent; waits for
+        a cluster still starting, to close it too)."""
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
         client, cluster = self.client, self.cluster
         self.client = self.cluster = None
         for closer in (client, cluster):
@@ -179,6 +211,7 @@ class Executor:
         try:
             if self.inline or not tasks:
                 return self._run_inline(tasks, done)
+            self.wait_ready()
             if self.client is None:
                 raise RuntimeError("Executor.run outside its `with` block: no client")
             return self._run_distributed(tasks, done)
@@ -218,6 +251,12 @@ class Executor:
             self.client.cancel([f for f in futures if not f.done()])
             raise
         return [o for o in outcomes if o is not None]
+
+
+def quiet() -> None:
+    """Dask's own INFO lines off (after importing distributed, which sets its loggers' levels)."""
+    for name in QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(logging.ERROR)
 
 
 def _progress_bar(label: str, total: int):

@@ -55,6 +55,7 @@ from orchestrator.analysis.study import (
     StudyResult,
     completed_run,
     failures_markdown,
+    open_executor,
     plant_nominal,
     print_failures,
     read_summary,
@@ -250,17 +251,16 @@ def run_mismatch(
             "compensation setting"
         )
     out.mkdir(parents=True, exist_ok=True)
-    tasks, skipped = [], 0
-    for c in cases:
-        case_dir = (out / "cases" / c.name).resolve()
-        scenario = write_case(base, c, case_dir, stop_time, start)
-        reuse = completed_run(case_dir, scenario)
-        skipped += reuse
-        args = (str(case_dir.with_suffix(".toml")), c, str(case_dir), settle_s, start, reuse)
-        tasks.append(Task(c.name, run_case, args))
-    outcomes = run_tasks(
-        tasks, executor=executor, jobs=jobs, scheduler=scheduler, skipped=skipped, what="cases"
-    )
+    with open_executor(executor, jobs, scheduler, len(cases)) as ex:
+        tasks, skipped = [], 0
+        for c in cases:
+            case_dir = (out / "cases" / c.name).resolve()
+            scenario = write_case(base, c, case_dir, stop_time, start)
+            reuse = completed_run(case_dir, scenario)
+            skipped += reuse
+            args = (str(case_dir.with_suffix(".toml")), c, str(case_dir), settle_s, start, reuse)
+            tasks.append(Task(c.name, run_case, args))
+        outcomes = run_tasks(ex, tasks, skipped=skipped, what="cases")
     rows = [o.value for o in outcomes if o.ok]
     failures = {o.name: o.error for o in outcomes if not o.ok}
     for row in rows:

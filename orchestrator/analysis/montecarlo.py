@@ -49,6 +49,7 @@ from orchestrator.analysis.study import (
     StudyResult,
     completed_run,
     failures_markdown,
+    open_executor,
     plant_nominal,
     prebuild,
     print_failures,
@@ -74,10 +75,14 @@ CDF_PNG = "montecarlo_cdf.png"
 
 
 def parse_setting(text: str) -> Axis:
-    """``KEY=VALUE`` (one value: the study's fixed setting), as the sweep's ``--set``."""
-    axis = parse_set(text)
+    """``KEY=VALUE`` (one value: the study's fixed setting), as the sweep's ``--set``; an
+    ArgumentTypeError (shown by the parser) for anything else."""
+    try:
+        axis = parse_set(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
     if len(axis.values) != 1:
-        raise ValueError(
+        raise argparse.ArgumentTypeError(
             f"--set {text!r}: montecarlo takes one value per key (got {len(axis.values)}); a grid of "
             f"values is `experiment sweep`"
         )
@@ -188,24 +193,17 @@ def run_montecarlo(
         fixed = next((a.values[0] for a in settings if a.key == "simulation.seed"), None)
         root = int(fixed) if fixed is not None else load_scenario(path).simulation.seed
     out.mkdir(parents=True, exist_ok=True)
-    written, spec = write_runs(path, runs, root, settings, out)
-    prebuild([w[2] for w in written[:1]])
-    tasks, skipped = [], 0
-    for name, source, loaded, _ in written:
-        run_dir = source.with_suffix("")
-        reuse = completed_run(run_dir, loaded)
-        skipped += reuse
-        tasks.append(
-            Task(name, run_variant, (str(source.resolve()), str(run_dir.resolve()), window_s, bound_m, reuse))
-        )
-    outcomes = run_tasks(
-        tasks,
-        executor=executor,
-        jobs=jobs,
-        scheduler=scheduler,
-        progress="montecarlo" if progress else None,
-        skipped=skipped,
-    )
+    with open_executor(executor, jobs, scheduler, runs) as ex:
+        written, spec = write_runs(path, runs, root, settings, out)
+        prebuild([w[2] for w in written[:1]])
+        tasks, skipped = [], 0
+        for name, source, loaded, _ in written:
+            run_dir = source.with_suffix("")
+            reuse = completed_run(run_dir, loaded)
+            skipped += reuse
+            args = (str(source.resolve()), str(run_dir.resolve()), window_s, bound_m, reuse)
+            tasks.append(Task(name, run_variant, args))
+        outcomes = run_tasks(ex, tasks, progress="montecarlo" if progress else None, skipped=skipped)
     rows = []
     for (name, _, _, draws), outcome in zip(written, outcomes, strict=True):
         for r in outcome.value if outcome.ok else ():

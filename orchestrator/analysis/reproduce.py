@@ -30,7 +30,7 @@ from orchestrator.analysis.executor import (
 from orchestrator.analysis.measures import case1_table, formation_error, formation_pairs, steady_mask, table1
 from orchestrator.analysis.report import write_report_runs
 from orchestrator.analysis.rundir import load_run
-from orchestrator.analysis.study import announce, completed_run, print_failures, read_summary, run_timed
+from orchestrator.analysis.study import completed_run, print_failures, read_summary, run_tasks, run_timed
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.runtime.scenario import load_scenario
 
@@ -93,7 +93,7 @@ def reproduce(
     check_options(jobs, scheduler)
     check_agents(agents, executor.inline if executor is not None else jobs == 1 and scheduler is None)
     if executor is None:
-        with Executor(jobs, scheduler) as ex:
+        with Executor(jobs, scheduler, tasks=len(scenarios)) as ex:
             return reproduce(out, agents=agents, executor=ex, scenario_dir=scenario_dir, scenarios=scenarios)
     tasks, skipped = [], 0
     for s in scenarios:
@@ -103,8 +103,7 @@ def reproduce(
         tasks.append(
             Task(Path(s).stem, run_one, (str((scenario_dir / s).resolve()), str(run_dir), agents, reuse))
         )
-    announce(executor, len(tasks), skipped, "scenarios")
-    outcomes = executor.run(tasks)
+    outcomes = run_tasks(executor, tasks, skipped=skipped, what="scenarios")
     results = [o.value for o in outcomes if o.ok]
     for r in results:
         r["run"] = load_run(r["out_dir"])

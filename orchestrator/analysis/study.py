@@ -6,12 +6,13 @@ variant's completed run (resuming a study), the plant's nominal coefficients, an
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -120,24 +121,32 @@ def announce(executor: Executor, n_tasks: int, skipped: int = 0, what: str = "ru
     print(f"running {n_tasks - skipped} {what} {executor.description}", file=sys.stderr, flush=True)
 
 
+@contextlib.contextmanager
+def open_executor(
+    executor: Executor | None, jobs: int | None, scheduler: str | None, tasks: int
+) -> Iterator[Executor]:
+    """``executor`` when given (left open), else an Executor(jobs, scheduler) for ``tasks`` tasks,
+    opened here (a LocalCluster starts in the background while the study writes its variants) and
+    closed on the way out."""
+    if executor is not None:
+        yield executor
+        return
+    with Executor(jobs, scheduler, tasks=tasks) as ex:
+        yield ex
+
+
 def run_tasks(
+    executor: Executor,
     tasks: Sequence[Task],
     *,
-    executor: Executor | None = None,
-    jobs: int | None = None,
-    scheduler: str | None = None,
     progress: str | None = None,
     skipped: int = 0,
     what: str = "runs",
 ) -> list[Outcome]:
-    """Every task's Outcome in task order, on ``executor`` when given (it stays open), else on an
-    Executor(jobs, scheduler) opened and closed here."""
-    if executor is not None:
-        announce(executor, len(tasks), skipped, what)
-        return executor.run(tasks, progress=progress)
-    with Executor(jobs, scheduler) as ex:
-        announce(ex, len(tasks), skipped, what)
-        return ex.run(tasks, progress=progress)
+    """Every task's Outcome in task order, once the executor is ready (announced on stderr)."""
+    executor.wait_ready()
+    announce(executor, len(tasks), skipped, what)
+    return executor.run(tasks, progress=progress)
 
 
 def print_failures(failures: dict[str, str]) -> None:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import os
 import re
 import sys
@@ -57,6 +58,7 @@ from orchestrator.analysis.study import (
     StudyResult,
     completed_run,
     failures_markdown,
+    open_executor,
     prebuild,
     print_failures,
     read_summary,
@@ -285,18 +287,12 @@ def run_sweep(
         raise ValueError(f"--window = {window_s!r} must be >= 0 and --bound = {bound_m!r} > 0")
     check_options(jobs, scheduler)
     out.mkdir(parents=True, exist_ok=True)
-    variants = write_variants(paths, axes, out)
-    prebuild([v.loaded for v in variants])
-    tasks, skipped = variant_tasks(variants, window_s, bound_m)
-    outcomes = run_tasks(
-        tasks,
-        executor=executor,
-        jobs=jobs,
-        scheduler=scheduler,
-        progress="sweep" if progress else None,
-        skipped=skipped,
-        what="variants",
-    )
+    with open_executor(executor, jobs, scheduler, len(paths) * math.prod(len(a.values) for a in axes)) as ex:
+        variants = write_variants(paths, axes, out)
+        prebuild([v.loaded for v in variants])
+        tasks, skipped = variant_tasks(variants, window_s, bound_m)
+        progress_label = "sweep" if progress else None
+        outcomes = run_tasks(ex, tasks, progress=progress_label, skipped=skipped, what="variants")
     rows = []
     for v, outcome in zip(variants, outcomes, strict=True):
         for r in outcome.value if outcome.ok else ():

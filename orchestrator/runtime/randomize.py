@@ -121,7 +121,7 @@ def _range(
         chk.error(dotted, value, f"low must be <= high, e.g. {example}")
         return None
     if (lo is not None and low < lo) or (hi is not None and high >= hi):
-        bounds = f"[{'-inf' if lo is None else lo:g}, {'inf' if hi is None else hi:g})"
+        bounds = f"[{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'})"
         chk.error(dotted, value, f"must lie in {bounds}, e.g. {example}")
         return None
     return low, high
