@@ -181,6 +181,9 @@ def test_montecarlo_writes_rerunnable_runs_percentiles_and_the_share_within_boun
     assert cli.main(args) == 0
     assert "resuming: 3 of 3 runs skipped" in capsys.readouterr().err
     assert (out / "results.csv").read_bytes() == csv_bytes
+    # child i is the same whatever N: a bigger study repeats the smaller one's runs, and resumes them
+    bigger = montecarlo.run_montecarlo(path, 4, out, seed=11, jobs=1, window_s=1.0, bound_m=5.0)
+    assert bigger.skipped == 3 and (out / "results.csv").read_bytes().startswith(csv_bytes)
 
 
 def test_set_edits_the_runs_and_the_randomize_table(tmp_path):

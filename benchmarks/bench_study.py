@@ -1,0 +1,126 @@
+"""Study executor benchmark: a 16-variant `experiment sweep` inline against a LocalCluster of 2 workers.
+
+Run from the project root:
+
+    .venv/bin/python benchmarks/bench_study.py              # 3 back-to-back pairs + the task overhead
+    .venv/bin/python benchmarks/bench_study.py --repeat 5 --json out.json
+
+What is timed:
+
+1. The whole command, as a user runs it: ``auv-cosim experiment sweep
+   scenarios/examples/quick_formation.toml`` with ``--set agent.follower.trigger.chi_min=0.15,0.2,
+   0.25,0.3 --set agent.follower.trigger.chi_max=0.5,0.6,0.7,0.8`` (16 variants of 20 s simulated,
+   three vehicles), once with ``--jobs 1`` (inline) and once with ``--jobs 2`` (a LocalCluster of
+   two worker processes, started and closed by the command), back to back, each into a fresh
+   output directory (nothing resumed), ``--repeat`` times. Each pair's wall times and their ratio
+   (inline / cluster) are reported; results.csv must be byte-identical across every run.
+2. The executor's per-task overhead, two ways: (a) 16 trivial tasks (a function returning its
+   argument) on a LocalCluster of 2 workers that is already up, wall time / 16; (b) from the sweep
+   pairs: (cluster wall - inline wall / 2) / 16, the time the cluster command spends per task beyond
+   a perfect 2-way split of the inline command (this includes starting and closing the cluster and
+   the workers' first imports, so it is the pessimistic figure).
+
+The 1-minute load average is printed before and after each pair: the machine is shared (2 cores),
+and a neighbour's job takes a core from the cluster and not from the inline run.
+
+Targets: the cluster command >= 1.7x faster than inline on 2 cores; executor overhead < 50 ms per task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from orchestrator.analysis.executor import Executor, Task  # noqa: E402 (after the path set-up)
+
+QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
+AXES = ("agent.follower.trigger.chi_min=0.15,0.2,0.25,0.3", "agent.follower.trigger.chi_max=0.5,0.6,0.7,0.8")
+VARIANTS = 16
+
+
+def identity(x: int) -> int:
+    return x
+
+
+def sweep_wall(out: Path, jobs: int) -> float:
+    """Wall time [s] of the whole sweep command (a fresh process, as a user runs it)."""
+    cmd = [sys.executable, "-m", "orchestrator.cli", "experiment", "sweep", str(QUICK), "--no-progress"]
+    for axis in AXES:
+        cmd += ["--set", axis]
+    cmd += ["--jobs", str(jobs), "--out", str(out)]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    return time.perf_counter() - t0
+
+
+def trivial_overhead(n: int = VARIANTS) -> dict:
+    """Per-task wall time [s] of n trivial tasks, inline and on a 2-worker LocalCluster already up."""
+    tasks = [Task(f"t{i}", identity, (i,)) for i in range(n)]
+    out = {}
+    for label, jobs in (("inline", 1), ("cluster", 2)):
+        with Executor(jobs=jobs) as ex:
+            ex.wait_ready()
+            if ex.client is not None:
+                ex.client.wait_for_workers(2, timeout=120)
+                ex.run(tasks)  # warm: the first round trip to each worker
+            t0 = time.perf_counter()
+            outcomes = ex.run(tasks)
+            out[label] = (time.perf_counter() - t0) / n
+            assert [o.value for o in outcomes] == list(range(n))
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3, metavar="N", help="back-to-back pairs (default 3)")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write every number here")
+    args = parser.parse_args()
+    pairs = []
+    reference = None
+    with tempfile.TemporaryDirectory(prefix="bench-study-") as tmp:
+        for i in range(args.repeat):
+            load0 = os.getloadavg()[0]
+            inline = sweep_wall(Path(tmp) / f"inline{i}", 1)
+            cluster = sweep_wall(Path(tmp) / f"cluster{i}", 2)
+            load1 = os.getloadavg()[0]
+            for where in (f"inline{i}", f"cluster{i}"):
+                data = (Path(tmp) / where / "results.csv").read_bytes()
+                reference = reference or data
+                assert data == reference, f"{where}: results.csv differs"
+            pair = {
+                "inline_s": inline,
+                "cluster_s": cluster,
+                "ratio": inline / cluster,
+                "overhead_per_task_s": (cluster - inline / 2) / VARIANTS,
+                "load_before": load0,
+                "load_after": load1,
+            }
+            pairs.append(pair)
+            print(
+                f"pair {i + 1}: inline {inline:6.2f} s, cluster (2 workers) {cluster:6.2f} s, ratio "
+                f"{pair['ratio']:.2f}x; (cluster - inline/2) / {VARIANTS} = "
+                f"{1000 * pair['overhead_per_task_s']:.0f} ms/task; load {load0:.1f} -> {load1:.1f}",
+                flush=True,
+            )
+    trivial = trivial_overhead()
+    print(
+        f"{VARIANTS} trivial tasks: inline {1e6 * trivial['inline']:.0f} us/task, LocalCluster of 2 "
+        f"(already up) {1000 * trivial['cluster']:.2f} ms/task"
+    )
+    print("results.csv byte-identical across every run: yes")
+    if args.json:
+        args.json.write_text(json.dumps({"pairs": pairs, "trivial_per_task_s": trivial}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
