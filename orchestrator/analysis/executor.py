@@ -283,8 +283,3 @@ def add_executor_arguments(parser: argparse.ArgumentParser, what: str) -> None:
         help=f"run the {what} on a running Dask cluster: its scheduler's tcp://HOST:PORT or scheduler "
         "file (the workers must see --out: a shared filesystem)",
     )
-
-
-def executor_from_args(args: argparse.Namespace) -> Executor:
-    """The Executor of the parsed --jobs / --scheduler (ExecutorError for a bad value)."""
-    return Executor(jobs=getattr(args, "jobs", None), scheduler=getattr(args, "scheduler", None))

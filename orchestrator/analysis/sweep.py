@@ -15,7 +15,9 @@ Values are TOML values (``1.5``, ``true``, ``"soe"``, ``[0.0, 6.0, 5.0]``); a ba
 Each variant is the scenario's resolved form with the settings applied, written as
 ``OUT/runs/<scenario>/<variant>.toml`` and validated by the scenario loader (a bad key or value
 fails there with the loader's message) before any run starts; it then runs in-process into
-``OUT/runs/<scenario>/<variant>/``, in ``--jobs`` worker processes.
+``OUT/runs/<scenario>/<variant>/`` on the study executor (orchestrator/analysis/executor.py:
+``--jobs``, ``--scheduler``); a variant whose directory holds its completed run is read back, not
+run again.
 
 Written to OUT: ``results.csv`` (one row per run and vehicle; floats in repr, they read back bit for
 bit), ``results.md`` (the table) and ``experiment.json`` (the grid, wall times). Per vehicle: the
