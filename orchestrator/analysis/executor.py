@@ -273,13 +273,13 @@ def add_executor_arguments(parser: argparse.ArgumentParser, what: str) -> None:
         type=int,
         default=None,
         metavar="N",
-        help=f"run the {what} in a local cluster of N worker processes (default: one per core, "
-        f"{default_workers()} here); 1 = inline in this process",
+        help=f"the {what} on a local cluster of N worker processes (default: one per core, "
+        f"{default_workers()} here); 1 = inline, one after the other in this process",
     )
     group.add_argument(
         "--scheduler",
         default=None,
         metavar="ADDRESS",
-        help=f"run the {what} on a running Dask cluster: its scheduler's tcp://HOST:PORT or scheduler "
+        help=f"the {what} on a running Dask cluster: its scheduler's tcp://HOST:PORT or scheduler "
         "file (the workers must see --out: a shared filesystem)",
     )
