@@ -18,7 +18,9 @@ What is timed:
    argument) on a LocalCluster of 2 workers that is already up, wall time / 16; (b) from the sweep
    pairs: (cluster wall - inline wall / 2) / 16, the time the cluster command spends per task beyond
    a perfect 2-way split of the inline command (this includes starting and closing the cluster and
-   the workers' first imports, so it is the pessimistic figure).
+   the workers' first imports, so it is the pessimistic figure). The CPU time of both commands (user
+   + sys, the worker processes included) is printed too: (cluster CPU - inline CPU) / 16 is the
+   executor's cost per task that the neighbours' load does not change.
 
 The 1-minute load average is printed before and after each pair: the machine is shared (2 cores),
 and a neighbour's job takes a core from the cluster and not from the inline run.
@@ -31,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -51,15 +54,19 @@ def identity(x: int) -> int:
     return x
 
 
-def sweep_wall(out: Path, jobs: int) -> float:
-    """Wall time [s] of the whole sweep command (a fresh process, as a user runs it)."""
+def sweep_wall(out: Path, jobs: int) -> tuple[float, float]:
+    """Wall time and CPU time (user + sys of the command and its worker processes) [s] of the whole
+    sweep command (a fresh process, as a user runs it)."""
     cmd = [sys.executable, "-m", "orchestrator.cli", "experiment", "sweep", str(QUICK), "--no-progress"]
     for axis in AXES:
         cmd += ["--set", axis]
     cmd += ["--jobs", str(jobs), "--out", str(out)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def trivial_overhead(n: int = VARIANTS) -> dict:
@@ -89,8 +96,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-study-") as tmp:
         for i in range(args.repeat):
             load0 = os.getloadavg()[0]
-            inline = sweep_wall(Path(tmp) / f"inline{i}", 1)
-            cluster = sweep_wall(Path(tmp) / f"cluster{i}", 2)
+            inline, inline_cpu = sweep_wall(Path(tmp) / f"inline{i}", 1)
+            cluster, cluster_cpu = sweep_wall(Path(tmp) / f"cluster{i}", 2)
             load1 = os.getloadavg()[0]
             for where in (f"inline{i}", f"cluster{i}"):
                 data = (Path(tmp) / where / "results.csv").read_bytes()
@@ -101,6 +108,9 @@ def main() -> int:
                 "cluster_s": cluster,
                 "ratio": inline / cluster,
                 "overhead_per_task_s": (cluster - inline / 2) / VARIANTS,
+                "inline_cpu_s": inline_cpu,
+                "cluster_cpu_s": cluster_cpu,
+                "cpu_overhead_per_task_s": (cluster_cpu - inline_cpu) / VARIANTS,
                 "load_before": load0,
                 "load_after": load1,
             }
@@ -108,7 +118,9 @@ def main() -> int:
             print(
                 f"pair {i + 1}: inline {inline:6.2f} s, cluster (2 workers) {cluster:6.2f} s, ratio "
                 f"{pair['ratio']:.2f}x; (cluster - inline/2) / {VARIANTS} = "
-                f"{1000 * pair['overhead_per_task_s']:.0f} ms/task; load {load0:.1f} -> {load1:.1f}",
+                f"{1000 * pair['overhead_per_task_s']:.0f} ms/task; CPU {inline_cpu:.1f} s / "
+                f"{cluster_cpu:.1f} s ({1000 * pair['cpu_overhead_per_task_s']:.0f} ms/task more); "
+                f"load {load0:.1f} -> {load1:.1f}",
                 flush=True,
             )
     trivial = trivial_overhead()
