@@ -242,9 +242,10 @@ class Executor:
                 i = index[future.key]
                 if future.status == "finished":
                     outcomes[i] = Outcome(tasks[i].name, future.result())
-                else:
-                    exc = future.exception()
-                    outcomes[i] = Outcome(tasks[i].name, error=_error_text(exc))
+                elif future.status == "error":
+                    outcomes[i] = Outcome(tasks[i].name, error=_error_text(future.exception()))
+                else:  # e.g. cancelled by the scheduler (lost): no exception to fetch
+                    outcomes[i] = Outcome(tasks[i].name, error=f"the task was {future.status}")
                 future.release()
                 done(i, outcomes[i])
         except BaseException:  # Ctrl-C: nothing left running behind the command
