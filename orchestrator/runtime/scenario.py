@@ -45,6 +45,7 @@ from orchestrator.runtime.fmu_ref import (
 from orchestrator.runtime.limits import INITIAL_STATE_BOUNDS, MAX_STEPS, POSITION_BOUND, check_run_cost
 from orchestrator.runtime.network import BUSY_POLICIES, NETWORK_MODELS, AcousticParams
 from orchestrator.runtime.parameter_events import EventTarget, check_parameter_events
+from orchestrator.runtime.randomize import check_randomize
 
 ROLES = ("leader", "follower")
 POLICIES = ("stop", "continue")
@@ -62,6 +63,7 @@ TOP_KEYS = (
     "disturbances",
     "events",
     "failure",
+    "randomize",
 )
 SIMULATION_KEYS = ("stop_time", "step", "seed", "strict_fmi")
 VEHICLE_KEYS = ("name", "role", "plant", "map", "interface", "initial_state", "parameters", "agent")
@@ -834,6 +836,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     )
     events = _check_events(chk, doc.get("events", []), names, followers, links, stop_time, step, steps)
     policy = _check_failure(chk, doc.get("failure", {}))
+    check_randomize(chk, doc.get("randomize", {}), names)  # used by `experiment montecarlo` only
     vehicles = _complete_vehicles(chk, path, drafts, links, offsets, step, check_agents)
     targets = {
         v.name: EventTarget(v.plant if v.builtin else None, v.agent if check_agents and v.role else None)
