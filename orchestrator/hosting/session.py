@@ -15,6 +15,7 @@ import json
 import logging
 import os
 import socket
+import threading
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -105,3 +106,31 @@ def undeclare_all(entities: Iterable[Any], logger: logging.Logger) -> None:
             entity.undeclare()
         except Exception as exc:
             logger.debug("undeclare failed: %s", exc)
+
+
+def close_session(session: Any, timeout_s: float, logger: logging.Logger) -> bool:
+    """Close a Zenoh session, waiting for it at most ``timeout_s``; True if it closed cleanly.
+
+    A close normally takes milliseconds; over a lost link Zenoh's own close may take up to 10 s and
+    then fail ("close operation timed out"). Past ``timeout_s`` the close goes on in a daemon thread
+    and the caller moves on (one log line, no traceback).
+    """
+    done = threading.Event()
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            session.close()
+        except Exception as exc:
+            failed.append(exc)
+        finally:
+            done.set()
+
+    threading.Thread(target=run, name="zenoh-session-close", daemon=True).start()
+    if not done.wait(timeout_s):
+        logger.warning("the Zenoh session did not close within %g s (a lost link?); not waiting", timeout_s)
+        return False
+    if failed:
+        logger.warning("closing the Zenoh session failed: %s", failed[0])
+        return False
+    return True
