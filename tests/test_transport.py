@@ -289,7 +289,7 @@ def agent_children() -> list[int]:
                 cmd = f.read()
         except OSError:
             continue
-        if ppid == me and b"agent_runtime" in cmd:
+        if ppid == me and b"orchestrator.hosting.agent_process" in cmd:
             found.append(int(entry))
     return found
 
@@ -401,7 +401,7 @@ def test_a_step_longer_than_the_lease_needs_step_in_receiver_off():
     with ProcessHost(factory=PROBE, step_timeout_s=10.0, lease_ms=lease_ms) as host:
         failure, _ = failure_at(host, configs, 2)
         assert (failure.vehicle, failure.k) == ("F1", 2)
-        assert "liveliness token gone" in failure.reason
+        assert "agent process exited/lost" in failure.reason
     assert agent_children() == []
 
 

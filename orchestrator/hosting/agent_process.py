@@ -1,11 +1,14 @@
-"""`auv-cosim agent`: one vehicle's agent process bound to Zenoh (see orchestrator/hosting/zenoh_hosts.py).
+"""`auv-cosim agent`: one agent process bound to Zenoh, hosting one or more vehicles' agents (see
+orchestrator/hosting/zenoh_hosts.py).
 
 The process opens a Zenoh session (client mode by default, to reach an orchestrator running as a
 router on another host; ``--mode peer`` when spawned by ``--agents processes``), waits for the
-orchestrator's liveliness token, fetches its config from the orchestrator's queryable (so an agent
-on another host needs no scenario file), builds the agent with ``make_agent(config)``, announces
-itself (READY frame, then its liveliness token) and serves steps in order until the orchestrator
-sends STOP or its liveliness token disappears. It logs to stderr.
+orchestrator's liveliness token, fetches each vehicle's config from the orchestrator's queryable (so
+an agent on another host needs no scenario file), builds the agents with ``make_agent(config)``,
+announces itself (one READY frame for the group, then one liveliness token per vehicle) and serves
+steps in order until the orchestrator sends STOP or its liveliness token disappears. Repeat
+``--vehicle`` to host several vehicles in this one process (a group, stepped in the order given).
+It logs to stderr.
 """
 
 from __future__ import annotations
@@ -21,12 +24,15 @@ import socket
 import sys
 import time
 import traceback
+from collections.abc import Sequence
 from typing import Any
 
 from agents.messages import Command, StepReply
+from orchestrator.hosting.placement import group_label
 from orchestrator.hosting.session import (
     AGENT_RUNTIME,
     LEASE_MS,
+    close_session,
     session_config,
     undeclare_all,
     use_zenoh_runtime,
@@ -35,14 +41,19 @@ from orchestrator.hosting.wire import (
     BYE,
     DEFAULT_KEY_PREFIX,
     ERROR,
+    GROUP_REPLY,
+    GROUP_STEP,
     KILL,
     READY,
-    STEP,
+    START_ERROR,
     STOP,
     Keys,
     check_vehicle_name,
+    decode_control,
+    decode_group,
     decode_step_request,
     encode_control,
+    encode_group,
     encode_step_reply,
 )
 
@@ -52,7 +63,14 @@ EXIT_OK, EXIT_ERROR, EXIT_ORCHESTRATOR_LOST = 0, 1, 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--vehicle", required=True, help="vehicle name, as in the scenario's [[vehicles]]")
+    parser.add_argument(
+        "--vehicle",
+        required=True,
+        action="append",
+        metavar="NAME",
+        help="vehicle name, as in the scenario's [[vehicles]]; repeat it to host several vehicles' "
+        "agents in this one process (stepped in the order given)",
+    )
     parser.add_argument(
         "--connect",
         required=True,
@@ -113,14 +131,19 @@ class _StopServing(Exception):  # noqa: N818 - control flow, not an error
 class _AgentLink:
     """One agent process's Zenoh session: what it has declared on it and the queue its callbacks feed
     ("orch": the orchestrator's token came or went; "match": the reply subscriber; "msg": a frame
-    before the agent is built; "exit": the process is done)."""
+    before the agents are built; "kill": drop one vehicle; "exit": the process is done)."""
 
-    def __init__(self, zenoh, session, keys: Keys, vehicle: str, connect: str, wait_s: float) -> None:
+    def __init__(
+        self, zenoh, session, keys: Keys, vehicles: list[str], connect: str, wait_s: float, lease_s: float
+    ) -> None:
         self.zenoh, self.session, self.keys = zenoh, session, keys
-        self.vehicle, self.connect, self.wait_s = vehicle, connect, wait_s
+        self.vehicles, self.connect, self.wait_s, self.lease_s = vehicles, connect, wait_s, lease_s
+        self.gid = vehicles[0]
+        self.label = f"agent {group_label(vehicles)}"
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.entities: list[Any] = []
-        self.deadline = time.monotonic() + wait_s  # of every wait before the agent is built
+        self.tokens: dict[str, Any] = {}
+        self.deadline = time.monotonic() + wait_s  # of every wait before the agents are built
 
     def wait_for(self, what: str, ok) -> None:
         """Take events until ``ok(event)``; ConnectionError at the deadline, _StopServing if the
@@ -130,7 +153,7 @@ class _AgentLink:
             remaining = self.deadline - time.monotonic()
             if remaining <= 0:
                 raise ConnectionError(
-                    f"agent {self.vehicle}: {what} not seen within {self.wait_s:g} s "
+                    f"{self.label}: {what} not seen within {self.wait_s:g} s "
                     f"(endpoint {self.connect}, key prefix {self.keys.prefix})"
                 )
             try:
@@ -155,12 +178,12 @@ class _AgentLink:
             )
         )
         self.wait_for("the orchestrator's liveliness token", lambda item: item == ("orch", True))
-        log.info("agent %s: orchestrator found at %s", self.vehicle, self.connect)
+        log.info("%s: orchestrator found at %s", self.label, self.connect)
 
-    def fetch_config(self) -> dict:
-        """The orchestrator's answer to the config query: factory, config, step_in_receiver, ...
-        (a vehicle that is not in the run is refused here)."""
-        vehicle, key = self.vehicle, self.keys.config(self.vehicle)
+    def fetch_config(self, vehicle: str) -> dict:
+        """The orchestrator's answer to the config query of one vehicle: factory, config,
+        step_in_receiver, ... (a vehicle that is not in the run is refused here)."""
+        key = self.keys.config(vehicle)
         body = None
         for _attempt in range(10):  # the queryable may reach us a moment after the token
             for reply in self.session.get(key, timeout=2.0):
@@ -177,14 +200,14 @@ class _AgentLink:
         raise ConnectionError(f"agent {vehicle}: no reply to the config query {key}")
 
     def open_step_channels(self, step_in_receiver: bool) -> tuple[Any, list]:
-        """Subscribe to the requests and declare the reply publisher; return once the orchestrator's
-        reply subscriber matches it. Returns (publisher, dispatch): ``dispatch[0]`` is called with
-        each request frame; until it is replaced, frames go to the queue as ("msg", frame)."""
-        zenoh, session, keys, vehicle, events = self.zenoh, self.session, self.keys, self.vehicle, self.events
-        # Until the agent is built, frames go to the queue; then (see _StepServer) they are served
-        # right in the callback. By default (step_in_receiver) that is Zenoh's receiving worker
-        # thread itself (indirect=False): no hand-off to a Python thread of zenoh-python's, one
-        # thread wake-up per step less, but the link is not served while a step runs.
+        """Subscribe to the group's requests and declare its reply publisher; return once the
+        orchestrator's reply subscriber matches it. Returns (publisher, dispatch): ``dispatch[0]`` is
+        called with each request frame; until it is replaced, frames go to the queue as ("msg", frame)."""
+        zenoh, session, keys, events = self.zenoh, self.session, self.keys, self.events
+        # Until the agents are built, frames go to the queue; then (see _GroupServer) they are
+        # served right in the callback. By default (step_in_receiver) that is Zenoh's receiving
+        # worker thread itself (indirect=False): no hand-off to a Python thread of zenoh-python's,
+        # one thread wake-up per step less, but the link is not served while a step runs.
         dispatch = [lambda data: events.put(("msg", data))]
 
         def on_request(sample) -> None:
@@ -193,73 +216,95 @@ class _AgentLink:
         indirect = not step_in_receiver
         self.entities.append(
             session.declare_subscriber(
-                keys.request(vehicle), zenoh.handlers.Callback(on_request, indirect=indirect)
+                keys.request(self.gid), zenoh.handlers.Callback(on_request, indirect=indirect)
             )
         )
         pub = session.declare_publisher(
-            keys.reply(vehicle),
+            keys.reply(self.gid),
             congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE,
             express=True,
         )
         self.entities.append(pub)
-        self.entities.append(
-            pub.declare_matching_listener(lambda status: events.put(("match", status.matching)))
-        )
+        listener = pub.declare_matching_listener(lambda status: events.put(("match", status.matching)))
         if not pub.matching_status.matching:
             self.wait_for("the orchestrator's reply subscriber", lambda item: item == ("match", True))
+        # Not needed any more; left declared, it made closing the session over a lost link block
+        # for Zenoh's whole close timeout (10 s).
+        listener.undeclare()
         return pub, dispatch
 
     def announce(self) -> None:
-        """Declare this agent's liveliness token: the orchestrator's barrier waits for it."""
-        self.entities.append(self.session.liveliness().declare_token(self.keys.agent_alive(self.vehicle)))
+        """Declare one liveliness token per hosted vehicle: the orchestrator's barrier waits for them."""
+        for vehicle in self.vehicles:
+            self.tokens[vehicle] = self.session.liveliness().declare_token(self.keys.agent_alive(vehicle))
+
+    def drop_token(self, vehicle: str) -> None:
+        token = self.tokens.pop(vehicle, None)
+        if token is not None:
+            undeclare_all([token], log)
 
     def close(self) -> None:
+        undeclare_all(self.tokens.values(), log)
         undeclare_all(reversed(self.entities), log)
-        self.session.close()
+        close_session(self.session, max(1.0, self.lease_s), log)
 
 
-def _start_agent(body: dict, vehicle: str, pub, events: queue.SimpleQueue) -> _StepServer:
-    """Build the agent from the config answer and send READY (or ERROR, then raise)."""
-    try:
-        agent = _load_factory(body["factory"])(body["config"])
-        names = tuple(agent.diagnostic_names)
-    except Exception as exc:
-        pub.put(encode_control(ERROR, f"{type(exc).__name__}: {exc}"))
-        raise
-    pub.put(
-        encode_control(
-            READY,
-            {
-                "vehicle": vehicle,
-                "diagnostic_names": list(names),
-                "role": getattr(agent, "role", ""),
-                "pid": os.getpid(),
-                "host": socket.gethostname(),
-            },
-        )
-    )
-    return _StepServer(agent, vehicle, pub, events)
+def _start_group(
+    bodies: list[dict], vehicles: list[str], pub, events: queue.SimpleQueue, zid: str
+) -> _GroupServer:
+    """Build every agent of the group from its config answer and send READY (with ``zid``, this
+    session's Zenoh id) or START_ERROR naming the vehicle, then raise."""
+    pid, host = os.getpid(), socket.gethostname()
+    members = []
+    for vehicle, body in zip(vehicles, bodies, strict=True):
+        try:
+            agent = _load_factory(body["factory"])(body["config"])
+            names = tuple(agent.diagnostic_names)
+        except Exception as exc:
+            error = f"{type(exc).__name__}: {exc}"
+            failure = {"vehicle": vehicle, "error": error, "group": vehicles, "pid": pid, "host": host}
+            pub.put(encode_control(START_ERROR, failure))
+            raise
+        members.append(_Member(vehicle, agent, names))
+    ready = {
+        "group": vehicles,
+        "vehicles": {
+            m.name: {"diagnostic_names": list(m.diagnostic_names), "role": getattr(m.agent, "role", "")}
+            for m in members
+        },
+        "pid": pid,
+        "host": host,
+        "zid": zid,
+    }
+    pub.put(encode_control(READY, ready))
+    return _GroupServer(members, pub, events)
 
 
-def _serve_steps(server: _StepServer, events: queue.SimpleQueue) -> int:
-    """The main thread once the agent is built: frames queued before (or handed over by a callback
-    thread), the orchestrator's token, the exit code; returns that code."""
+def _serve_steps(server: _GroupServer, link: _AgentLink) -> int:
+    """The main thread once the agents are built: frames queued before (or handed over by a callback
+    thread), the orchestrator's token, a vehicle to drop, the exit code; returns that code."""
+    events = link.events
     while True:
         item = events.get()
         if item[0] == "orch":
             if server.stop_code is not None:
                 return server.stop_code
             if not item[1]:
-                raise _StopServing(EXIT_ORCHESTRATOR_LOST if not server.failure else EXIT_ERROR)
+                raise _StopServing(EXIT_ORCHESTRATOR_LOST if not server.failed() else EXIT_ERROR)
         elif item[0] == "msg":
             server.on_frame(item[1])
+        elif item[0] == "kill":
+            link.drop_token(item[1])
+            if all(m.killed for m in server.members):
+                log.warning("%s: kill requested for every hosted vehicle; SIGKILL self", link.label)
+                os.kill(os.getpid(), signal.SIGKILL)
         elif item[0] == "exit":
             return item[1]
 
 
 def serve(
-    vehicle: str,
+    vehicles: str | Sequence[str],
     connect: str,
     *,
     mode: str = "client",
@@ -267,105 +312,150 @@ def serve(
     wait_s: float = 300.0,
     lease_ms: int | None = None,
 ) -> int:
-    """Run one agent until the orchestrator stops it; returns the process exit code."""
+    """Run the agents of one or more vehicles until the orchestrator stops them; returns the exit code."""
     import zenoh  # heavy; loaded by an agent process alone, when it opens its session
 
-    check_vehicle_name(vehicle)
+    vehicles = [vehicles] if isinstance(vehicles, str) else list(vehicles)
+    for vehicle in vehicles:
+        check_vehicle_name(vehicle)
+    twice = sorted({v for v in vehicles if vehicles.count(v) > 1})
+    if twice:
+        raise ValueError(f"--vehicle {', '.join(twice)} given more than once (each vehicle once)")
     keys = Keys(key_prefix or DEFAULT_KEY_PREFIX)
-    conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms or LEASE_MS}
-    link = _AgentLink(zenoh, _open_session(zenoh, conf_args, wait_s), keys, vehicle, connect, wait_s)
+    lease_ms = lease_ms or LEASE_MS
+    conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms}
+    session = _open_session(zenoh, conf_args, wait_s)
+    link = _AgentLink(zenoh, session, keys, vehicles, connect, wait_s, lease_ms / 1000)
     try:
         link.find_orchestrator()
-        body = link.fetch_config()
-        pub, dispatch = link.open_step_channels(body.get("step_in_receiver", True))
-        server = _start_agent(body, vehicle, pub, link.events)
+        bodies = [link.fetch_config(vehicle) for vehicle in vehicles]
+        pub, dispatch = link.open_step_channels(bodies[0].get("step_in_receiver", True))
+        server = _start_group(bodies, vehicles, pub, link.events, str(session.info.zid()))
         dispatch[0] = server.on_frame
         link.announce()
-        log.info("agent %s ready (pid %d): serving steps", vehicle, os.getpid())
-        return _serve_steps(server, link.events)
+        log.info("%s ready (pid %d): serving steps", link.label, os.getpid())
+        return _serve_steps(server, link)
     except _StopServing as stop:
         if stop.code == EXIT_ORCHESTRATOR_LOST:
-            log.warning("agent %s: the orchestrator's liveliness token disappeared; exiting", vehicle)
+            log.warning("%s: the orchestrator's liveliness token disappeared; exiting", link.label)
         return stop.code
     finally:
         link.close()
 
 
-class _StepServer:
-    """The hot path: decode, apply events, step, reply; one publish per step.
+class _Member:
+    """One hosted vehicle's agent and its state in the group."""
+
+    __slots__ = ("agent", "diagnostic_names", "failure", "killed", "name")
+
+    def __init__(self, name: str, agent, diagnostic_names: tuple[str, ...]) -> None:
+        self.name, self.agent, self.diagnostic_names = name, agent, diagnostic_names
+        self.failure = ""  # once set, every step of it is answered with it (until STOP)
+        self.killed = False
+
+
+class _GroupServer:
+    """The hot path: decode the group frame, step each requested agent in the group's order (apply
+    events, step, diagnostics), reply with one group frame; one publish per step.
 
     ``on_frame`` runs in Zenoh's receiving thread, in zenoh-python's callback thread
-    (``step_in_receiver`` false) or in the main thread; anything that ends the process is handed to
-    the main thread through the queue as ("exit", code).
+    (``step_in_receiver`` false) or in the main thread; anything that ends the process, or needs the
+    session (dropping a vehicle's token), is handed to the main thread through the queue.
     """
 
-    def __init__(self, agent, vehicle: str, pub, events: queue.SimpleQueue) -> None:
-        self.agent, self.vehicle, self.pub, self.events = agent, vehicle, pub, events
+    def __init__(self, members: list[_Member], pub, events: queue.SimpleQueue) -> None:
+        self.members, self.pub, self.events = members, pub, events
+        self.by_name = {m.name: m for m in members}
+        self.label = f"agent {group_label(m.name for m in members)}"
         self.last_k: int | None = None
         self.stop_code: int | None = None
+        self.failure = ""  # the group's own (a step out of sequence): every entry is answered with it
         self.served = 0
         self.busy_s = 0.0  # wall time spent serving steps [s]
         self.busy_cpu_s = 0.0  # CPU time of the serving thread spent serving steps [s]
-        self.step_cpu_s = 0.0  # of which in the agent (apply_event, step, diagnostics) [s]
+        self.step_cpu_s = 0.0  # of which in the agents (apply_event, step, diagnostics) [s]
         self.cpu0 = time.process_time()  # the process's CPU (Zenoh's threads too) from here [s]
-        self.failure = ""  # once set, every step is answered with it (the process stays up so the
-        # ERROR frame reaches the orchestrator before the liveliness token goes) until STOP
+
+    def failed(self) -> bool:
+        return bool(self.failure) or any(m.failure for m in self.members)
 
     def on_frame(self, data: bytes) -> None:
         kind = data[0]
-        if kind == STEP:
-            t0 = time.perf_counter()
-            c0 = time.thread_time()
-            req = decode_step_request(data)
-            if not self.failure and self.last_k is not None and req.k != self.last_k + 1:
-                self.failure = f"step k={req.k} received after k={self.last_k} (expected k={self.last_k + 1})"
-                log.error("agent %s: %s", self.vehicle, self.failure)
-            if self.failure:
-                self.pub.put(encode_control(ERROR, self.failure))
-                return
-            self.last_k = req.k
-            agent = self.agent
-            try:
-                c1 = time.thread_time()
-                for event in req.events:
-                    agent.apply_event(event)
-                command, outbox = agent.step(req.k, req.t, req.measurement, req.inbox)
-                diag = tuple(map(float, agent.diagnostics()))
-                self.step_cpu_s += time.thread_time() - c1
-                if not isinstance(command, Command):
-                    command = Command(*command)
-                reply = StepReply(k=req.k, command=command, outbox=tuple(outbox), diagnostics=diag)
-            except Exception as exc:
-                log.error("agent %s failed at step %d:\n%s", self.vehicle, req.k, traceback.format_exc())
-                self.failure = f"{type(exc).__name__}: {exc} (step {req.k})"
-                self.pub.put(encode_control(ERROR, self.failure))
-                return
-            self.pub.put(encode_step_reply(reply))
-            self.busy_s += time.perf_counter() - t0
-            self.busy_cpu_s += time.thread_time() - c0
-            self.served += 1
+        if kind == GROUP_STEP:
+            self._step(data)
         elif kind == STOP:
-            n = max(self.served, 1)
-            log.info(
-                "agent %s: stop received after step %s; %d steps served, %.1f us each (decode, "
-                "step, encode, publish; wall time), %.1f us of the thread's CPU, of which %.1f us "
-                "in the agent's step; the process's CPU %.1f us per step",
-                self.vehicle,
-                self.last_k,
-                self.served,
-                1e6 * self.busy_s / n,
-                1e6 * self.busy_cpu_s / n,
-                1e6 * self.step_cpu_s / n,
-                1e6 * (time.process_time() - self.cpu0) / n,
-            )
-            self.stop_code = EXIT_ERROR if self.failure else EXIT_OK  # before BYE: the orchestrator
-            self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
-            self.pub.put(encode_control(BYE))
+            self._stop()
         elif kind == KILL:
-            log.warning("agent %s: kill requested; SIGKILL self", self.vehicle)
-            os.kill(os.getpid(), signal.SIGKILL)
+            name = decode_control(data)[1]
+            member = self.by_name.get(name)
+            if member is None:
+                log.warning("%s: kill requested for %r, which is not hosted here; ignored", self.label, name)
+                return
+            log.warning("%s: kill requested for %s: its agent is dropped", self.label, name)
+            member.killed = True
+            self.events.put(("kill", name))
         else:
-            log.warning("agent %s: unknown frame kind %#x ignored", self.vehicle, kind)
+            log.warning("%s: unknown frame kind %#x ignored", self.label, kind)
+
+    def _step(self, data: bytes) -> None:
+        t0 = time.perf_counter()
+        c0 = time.thread_time()
+        k, entries = decode_group(data, GROUP_STEP)
+        if not self.failure and self.last_k is not None and k != self.last_k + 1:
+            self.failure = f"step k={k} received after k={self.last_k} (expected k={self.last_k + 1})"
+            log.error("%s: %s", self.label, self.failure)
+        if self.failure:
+            error = encode_control(ERROR, self.failure)
+            self.pub.put(encode_group(GROUP_REPLY, k, [(i, error) for i, _, _ in entries]))
+            return
+        self.last_k = k
+        members = self.members
+        subs = [(i, self._serve(members[i], data, start, end)) for i, start, end in entries]
+        self.pub.put(encode_group(GROUP_REPLY, k, subs))
+        self.busy_s += time.perf_counter() - t0
+        self.busy_cpu_s += time.thread_time() - c0
+        self.served += 1
+
+    def _serve(self, member: _Member, data: bytes, start: int, end: int) -> bytes:
+        """One vehicle's sub-frame of the reply: its REPLY, or an ERROR if its agent raised."""
+        if member.failure or member.killed:
+            return encode_control(ERROR, member.failure or "killed (kill_agent event)")
+        req = decode_step_request(data, start, end)
+        agent = member.agent
+        try:
+            c1 = time.thread_time()
+            for event in req.events:
+                agent.apply_event(event)
+            command, outbox = agent.step(req.k, req.t, req.measurement, req.inbox)
+            diag = tuple(map(float, agent.diagnostics()))
+            self.step_cpu_s += time.thread_time() - c1
+            if not isinstance(command, Command):
+                command = Command(*command)
+            return encode_step_reply(
+                StepReply(k=req.k, command=command, outbox=tuple(outbox), diagnostics=diag)
+            )
+        except Exception as exc:
+            log.error("agent %s failed at step %d:\n%s", member.name, req.k, traceback.format_exc())
+            member.failure = f"{type(exc).__name__}: {exc} (step {req.k})"
+            return encode_control(ERROR, member.failure)
+
+    def _stop(self) -> None:
+        n = max(self.served, 1)
+        log.info(
+            "%s: stop received after step %s; %d steps served, %.1f us each (decode, step, encode, "
+            "publish; wall time), %.1f us of the thread's CPU, of which %.1f us in the agents' steps; "
+            "the process's CPU %.1f us per step",
+            self.label,
+            self.last_k,
+            self.served,
+            1e6 * self.busy_s / n,
+            1e6 * self.busy_cpu_s / n,
+            1e6 * self.step_cpu_s / n,
+            1e6 * (time.process_time() - self.cpu0) / n,
+        )
+        self.stop_code = EXIT_ERROR if self.failed() else EXIT_OK  # before BYE: the orchestrator
+        self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
+        self.pub.put(encode_control(BYE))
 
 
 def main(args: argparse.Namespace) -> int:

@@ -1,17 +1,21 @@
 """The wire contract between the orchestrator and its agent processes: key expressions and frames.
 
-Key expressions, all under a key prefix (default ``auv-cosim``)::
+An agent process hosts a *group* of one or more vehicles' agents; the group's id (gid) is the name of
+its first vehicle. Key expressions, all under a key prefix (default ``auv-cosim``)::
 
     <prefix>/orchestrator/alive        liveliness token of the orchestrator
-    <prefix>/agent/<name>/alive        liveliness token of one agent
-    <prefix>/config/<name>             queryable (orchestrator): the agent's config as JSON
-    <prefix>/agent/<name>/request      orchestrator -> agent: STEP / STOP / KILL frames
-    <prefix>/agent/<name>/reply        agent -> orchestrator: REPLY / READY / ERROR / BYE frames
-                                       (the orchestrator has one subscriber on <prefix>/agent/*/reply)
+    <prefix>/agent/<name>/alive        liveliness token of one hosted vehicle (one per vehicle)
+    <prefix>/config/<name>             queryable (orchestrator): a vehicle's config as JSON
+    <prefix>/group/<gid>/request       orchestrator -> group: GROUP_STEP / STOP / KILL frames
+    <prefix>/group/<gid>/reply         group -> orchestrator: GROUP_REPLY / READY / START_ERROR / BYE
+                                       (the orchestrator has one subscriber on <prefix>/group/*/reply)
 
-Wire format (one Zenoh sample per frame, the first byte is the frame kind). Floats are packed as
-little-endian IEEE doubles so they cross bit for bit; the only JSON on the step path is the events
-list, present only on steps where the schedule hands the agent an event.
+Wire format (one Zenoh sample per frame, the first byte is the frame kind). Per step, one
+GROUP_STEP frame goes to each group and one GROUP_REPLY frame comes back: a head (kind, version, k,
+the number of entries) and one entry per vehicle (its index in the group, the length, and that
+vehicle's STEP sub-frame, resp. its REPLY or ERROR sub-frame). Floats are packed as little-endian
+IEEE doubles so they cross bit for bit; the only JSON on the step path is the events list, present
+only on steps where the schedule hands an agent an event.
 
 Frames are plain bytes: this module needs no Zenoh session (and does not import zenoh).
 """
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,17 +40,20 @@ from agents.messages import (
 
 DEFAULT_KEY_PREFIX = "auv-cosim"
 
-WIRE_VERSION = 1
+WIRE_VERSION = 2
 
-# Frame kinds (first byte of every sample on the request / reply keys).
-STEP, STOP, KILL = 0x01, 0x02, 0x03
-REPLY, READY, ERROR, BYE = 0x11, 0x12, 0x13, 0x14
+# Frame kinds (first byte of every sample on the request / reply keys, and of every sub-frame).
+STEP, STOP, KILL, GROUP_STEP = 0x01, 0x02, 0x03, 0x04
+REPLY, READY, ERROR, BYE, GROUP_REPLY, START_ERROR = 0x11, 0x12, 0x13, 0x14, 0x15, 0x16
 
 _REQ_HEAD = struct.Struct("<BBqd10dHI")  # kind, version, k, t [s], measurement, n_inbox, events bytes
 _REP_HEAD = struct.Struct("<BBq3dHH")  # kind, version, k, command, n_diagnostics, n_outbox
 _LEN = struct.Struct("<H")
 FRAME_K = struct.Struct("<q")
-"""The step k of a STEP or REPLY frame, at byte offset 2: ``FRAME_K.unpack_from(frame, 2)[0]``."""
+"""The step k of a (GROUP_)STEP or (GROUP_)REPLY frame, at byte offset 2:
+``FRAME_K.unpack_from(frame, 2)[0]``."""
+GROUP_HEAD = struct.Struct("<BBqH")  # kind, version, k, number of entries
+GROUP_ENTRY = struct.Struct("<HI")  # the vehicle's index in its group, the sub-frame's length
 _MSG_HEAD = struct.Struct(ReferenceMessage.HEAD_FORMAT)  # the numeric head of a ReferenceMessage's wire form
 
 
@@ -69,7 +77,7 @@ class Keys:
 
     @property
     def replies(self) -> str:
-        return f"{self.prefix}/agent/*/reply"
+        return f"{self.prefix}/group/*/reply"
 
     @property
     def configs(self) -> str:
@@ -81,14 +89,15 @@ class Keys:
     def config(self, name: str) -> str:
         return f"{self.prefix}/config/{name}"
 
-    def request(self, name: str) -> str:
-        return f"{self.prefix}/agent/{name}/request"
+    def request(self, gid: str) -> str:
+        return f"{self.prefix}/group/{gid}/request"
 
-    def reply(self, name: str) -> str:
-        return f"{self.prefix}/agent/{name}/reply"
+    def reply(self, gid: str) -> str:
+        return f"{self.prefix}/group/{gid}/reply"
 
     def name_from(self, key: str) -> str:
-        """The vehicle name in ``<prefix>/agent/<name>/...`` or ``<prefix>/config/<name>``."""
+        """The name in ``<prefix>/agent/<name>/...``, ``<prefix>/group/<gid>/...`` or
+        ``<prefix>/config/<name>``."""
         rest = key[len(self.prefix) + 1 :]
         return rest.split("/")[1]
 
@@ -154,16 +163,16 @@ def encode_step_request(req: StepRequest, wire_cache: dict[int, bytes] | None = 
     return b"".join(parts)
 
 
-def decode_step_request(data: bytes) -> StepRequest:
-    """The inverse of :func:`encode_step_request` (bit for bit)."""
-    head = _REQ_HEAD.unpack_from(data, 0)
+def decode_step_request(data: bytes, start: int = 0, end: int | None = None) -> StepRequest:
+    """The inverse of :func:`encode_step_request` (bit for bit), of the frame ``data[start:end]``."""
+    head = _REQ_HEAD.unpack_from(data, start)
     kind, version, k, t = head[:4]
     if kind != STEP:
         raise ValueError(f"frame kind {kind:#x} is not a STEP request ({STEP:#x})")
     _check_version(version, "StepRequest")
     measurement = Measurement(*head[4:14])
     n_inbox, n_events = head[14], head[15]
-    pos = _REQ_HEAD.size
+    pos = start + _REQ_HEAD.size
     inbox = []
     for _ in range(n_inbox):
         (n,) = _LEN.unpack_from(data, pos)
@@ -176,8 +185,9 @@ def decode_step_request(data: bytes) -> StepRequest:
             AgentEvent(kind=e["kind"], data=e["data"]) for e in json.loads(bytes(data[pos : pos + n_events]))
         )
         pos += n_events
-    if pos != len(data):
-        raise ValueError(f"StepRequest frame has {len(data) - pos} trailing bytes (corrupt frame)")
+    end = len(data) if end is None else end
+    if pos != end:
+        raise ValueError(f"StepRequest frame has {end - pos} trailing bytes (corrupt frame)")
     return StepRequest(k=k, t=t, measurement=measurement, inbox=tuple(inbox), events=events)
 
 
@@ -197,13 +207,13 @@ def encode_step_reply(rep: StepReply) -> bytes:
     return b"".join(parts)
 
 
-def decode_step_reply(data: bytes) -> StepReply:
-    """The inverse of :func:`encode_step_reply` (bit for bit)."""
-    kind, version, k, tau_u, tau_q, tau_r, n_diag, n_out = _REP_HEAD.unpack_from(data, 0)
+def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> StepReply:
+    """The inverse of :func:`encode_step_reply` (bit for bit), of the frame ``data[start:end]``."""
+    kind, version, k, tau_u, tau_q, tau_r, n_diag, n_out = _REP_HEAD.unpack_from(data, start)
     if kind != REPLY:
         raise ValueError(f"frame kind {kind:#x} is not a STEP reply ({REPLY:#x})")
     _check_version(version, "StepReply")
-    pos = _REP_HEAD.size
+    pos = start + _REP_HEAD.size
     diagnostics: tuple[float, ...] = ()
     if n_diag:
         diagnostics = struct.unpack_from(f"<{n_diag}d", data, pos)
@@ -214,15 +224,46 @@ def decode_step_reply(data: bytes) -> StepReply:
         pos += 2
         outbox.append(_message_from(data, pos, n))
         pos += n
-    if pos != len(data):
-        raise ValueError(f"StepReply frame has {len(data) - pos} trailing bytes (corrupt frame)")
+    end = len(data) if end is None else end
+    if pos != end:
+        raise ValueError(f"StepReply frame has {end - pos} trailing bytes (corrupt frame)")
     return StepReply(
         k=k, command=Command(tau_u, tau_q, tau_r), outbox=tuple(outbox), diagnostics=tuple(diagnostics)
     )
 
 
+def encode_group(kind: int, k: int, subs: Sequence[tuple[int, bytes]]) -> bytes:
+    """A GROUP_STEP or GROUP_REPLY frame for step k from (index in the group, sub-frame) pairs."""
+    parts = [GROUP_HEAD.pack(kind, WIRE_VERSION, k, len(subs))]
+    entry = GROUP_ENTRY.pack
+    for index, sub in subs:
+        parts.append(entry(index, len(sub)))
+        parts.append(sub)
+    return b"".join(parts)
+
+
+def decode_group(data: bytes, kind: int) -> tuple[int, list[tuple[int, int, int]]]:
+    """(k, [(index in the group, start, end) of each sub-frame]) of a group frame of ``kind``; the
+    sub-frames are decoded in place (``decode_step_request(data, start, end)``, ...)."""
+    got, version, k, n = GROUP_HEAD.unpack_from(data, 0)
+    if got != kind:
+        raise ValueError(f"frame kind {got:#x} is not a group frame of kind {kind:#x}")
+    _check_version(version, "group frame")
+    pos, size, entries = GROUP_HEAD.size, len(data), []
+    unpack = GROUP_ENTRY.unpack_from
+    for _ in range(n):
+        index, length = unpack(data, pos)
+        pos += GROUP_ENTRY.size
+        entries.append((index, pos, pos + length))
+        pos += length
+    if pos != size:
+        raise ValueError(f"group frame has {size - pos} trailing bytes (corrupt frame)")
+    return k, entries
+
+
 def encode_control(kind: int, payload: dict | str | None = None) -> bytes:
-    """A non-step frame: STOP / KILL (no payload), READY (JSON object), ERROR (text)."""
+    """A non-step frame: STOP (no payload), KILL (the vehicle's name), READY and START_ERROR (JSON
+    objects), ERROR (text: a vehicle's entry in a GROUP_REPLY frame)."""
     if payload is None:
         return bytes((kind,))
     if isinstance(payload, str):
@@ -230,12 +271,13 @@ def encode_control(kind: int, payload: dict | str | None = None) -> bytes:
     return bytes((kind,)) + json.dumps(payload).encode()
 
 
-def decode_control(data: bytes) -> tuple[int, Any]:
-    """(kind, payload) of a non-step frame; payload is a dict (READY), str (ERROR) or None."""
-    kind = data[0]
-    body = bytes(data[1:])
-    if kind == READY:
+def decode_control(data: bytes, start: int = 0, end: int | None = None) -> tuple[int, Any]:
+    """(kind, payload) of the non-step frame ``data[start:end]``; payload is a dict (READY,
+    START_ERROR), str (ERROR, KILL) or None."""
+    kind = data[start]
+    body = bytes(data[start + 1 : end])
+    if kind in (READY, START_ERROR):
         return kind, json.loads(body)
-    if kind == ERROR:
+    if kind in (ERROR, KILL):
         return kind, body.decode(errors="replace")
     return kind, None

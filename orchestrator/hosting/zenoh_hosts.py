@@ -3,22 +3,31 @@
 Two hosts implement the ``AgentHost`` protocol of ``orchestrator/hosting/host.py`` over Eclipse Zenoh
 (keys and frames: ``orchestrator/hosting/wire.py``; session configs: ``orchestrator/hosting/session.py``):
 
-- :class:`ProcessHost` (``--agents processes``): spawns one agent process per vehicle
-  (``python -m orchestrator.hosting.agent_process``) on loopback. Every session is a Zenoh *peer* with
-  multicast and gossip scouting off; the orchestrator listens on ``tcp/127.0.0.1:<free port>`` and
-  the agents connect to it.
+- :class:`ProcessHost` (``--agents processes``): spawns the agent processes
+  (``python -m orchestrator.hosting.agent_process``) on loopback, one per vehicle or one per group of
+  vehicles (``groups``). Every session is a Zenoh *peer* with multicast and gossip scouting off; the
+  orchestrator listens on ``tcp/127.0.0.1:<free port>`` and the agents connect to it.
 - :class:`ExternalHost` (``--agents external``): the orchestrator's session is a Zenoh *router*
-  listening on a configurable endpoint; agents started by hand (``auv-cosim agent --vehicle NAME
-  --connect tcp/HOST:PORT``), possibly on other hosts, connect to it as *clients*.
+  listening on a configurable endpoint; agent processes started by hand (``auv-cosim agent --vehicle
+  NAME [--vehicle NAME2 ...] --connect tcp/HOST:PORT``), possibly on other hosts, connect to it as
+  *clients*. The placement is learned from their READY frames.
 
-Startup barrier: ``start`` returns when every agent has sent READY, its liveliness token is
-present and the orchestrator's request publisher to it reports a matching subscriber (Zenoh drops
-a sample put before the publisher has a matching subscriber). No sleeps: every wait is on a queue
-fed by callbacks.
+An agent process hosts a group of one or more vehicles (``orchestrator/hosting/placement.py``): one
+request frame and one reply frame per group and step, one liveliness token per hosted vehicle.
 
-Failure detection: a killed agent's liveliness token disappears within milliseconds; a frozen one's
-after the lease (``transport/link/tx/lease`` = 1 s here); either wakes ``exchange`` at once and it
-raises ``AgentFailure(vehicle, k, reason)``. A reply missing after ``step_timeout_s`` raises too.
+Startup barrier: ``start`` returns when every vehicle is in a group that has sent READY, its
+liveliness token is present and the orchestrator's request publisher to its group reports a
+matching subscriber (Zenoh drops a sample put before the publisher has a matching subscriber). No
+sleeps: every wait is on a queue fed by callbacks. The matching listeners are undeclared once the
+barrier is reached: with one left on a publisher whose link is lost, closing the session blocked
+until Zenoh's own close timeout (10 s).
+
+Failure detection: a killed agent process's liveliness tokens disappear within milliseconds; a
+frozen one's, or those of agents behind a pulled cable, after the lease (``transport/link/tx/lease``
+= 1 s here); either wakes ``exchange`` at once and it raises ``AgentFailure(vehicle, k, reason)``
+for the first vehicle of the process (the others are failed too and raise when asked again). A
+reply missing after ``step_timeout_s`` raises too. After a failure the orchestrator waits for the
+goodbyes of the other agents for at most one lease, and closing its session is bounded too.
 
 An agent runs its step right in its Zenoh worker thread (``step_in_receiver``, the default): one
 thread wake-up per step in an agent process. The price: the agent's link is not served during a
@@ -40,15 +49,18 @@ import tempfile
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from agents.messages import StepReply, StepRequest
 from orchestrator.hosting.host import AgentFailure
+from orchestrator.hosting.placement import check_groups, group_label, normalize_groups
 from orchestrator.hosting.session import (
     LEASE_MS,
     ORCHESTRATOR_RUNTIME,
     agent_environ,
+    close_session,
     free_tcp_port,
     session_config,
     undeclare_all,
@@ -57,17 +69,21 @@ from orchestrator.hosting.session import (
 from orchestrator.hosting.wire import (
     BYE,
     DEFAULT_KEY_PREFIX,
-    ERROR,
     FRAME_K,
+    GROUP_REPLY,
+    GROUP_STEP,
     KILL,
     READY,
     REPLY,
+    START_ERROR,
     STOP,
     Keys,
     check_vehicle_name,
     decode_control,
+    decode_group,
     decode_step_reply,
     encode_control,
+    encode_group,
     encode_step_request,
 )
 
@@ -75,11 +91,34 @@ log = logging.getLogger(__name__)
 
 DEFAULT_EXTERNAL_ENDPOINT = "tcp/0.0.0.0:7447"
 DEFAULT_FACTORY = "agents.agent:make_agent"
+TOKEN_GONE, LINK_DOWN = "liveliness token gone", "its Zenoh link went down"
+
+
+@dataclass(frozen=True)
+class AgentGroup:
+    """One agent process as it announced itself (READY): its vehicles in stepping order, pid, host."""
+
+    vehicles: tuple[str, ...]
+    pid: int | None
+    host: str
+
+    @property
+    def gid(self) -> str:
+        return self.vehicles[0]
+
+    def where(self) -> str:
+        """``pid 123 on host-b`` (plus ``, hosting L, F1`` for a group of several vehicles)."""
+        text = f"pid {self.pid} on {self.host}"
+        return text + (f", hosting {', '.join(self.vehicles)}" if len(self.vehicles) > 1 else "")
+
+    def lost(self, how: str) -> str:
+        """The reason of a failure of this process's vehicles: ``how`` it was found lost."""
+        return f"agent process exited/lost ({how}; {self.where()})"
 
 
 class _ReplyCollector:
-    """Gathers the REPLY frames of one step in Zenoh's callback threads and wakes the waiting
-    orchestrator once, when the last one is in (one thread hand-off per step, not one per agent)."""
+    """Gathers the GROUP_REPLY frames of one step in Zenoh's callback threads and wakes the waiting
+    orchestrator once, when the last one is in (one thread hand-off per step, not one per group)."""
 
     def __init__(self, events: queue.SimpleQueue) -> None:
         self._lock = threading.Lock()
@@ -88,29 +127,29 @@ class _ReplyCollector:
         self._expect: set[str] = set()
         self._frames: dict[str, bytes] = {}
 
-    def arm(self, k: int, names: Sequence[str]) -> None:
+    def arm(self, k: int, gids) -> None:
         with self._lock:
-            self._k, self._expect, self._frames = k, set(names), {}
+            self._k, self._expect, self._frames = k, set(gids), {}
 
-    def offer(self, name: str, data: bytes) -> bool:
-        """Take a frame if it is an expected REPLY of the current step (callback thread)."""
-        if data[0] != REPLY:
+    def offer(self, gid: str, data: bytes) -> bool:
+        """Take a frame if it is an expected GROUP_REPLY of the current step (callback thread)."""
+        if data[0] != GROUP_REPLY:
             return False
         with self._lock:
-            if name not in self._expect or FRAME_K.unpack_from(data, 2)[0] != self._k:
+            if gid not in self._expect or FRAME_K.unpack_from(data, 2)[0] != self._k:
                 return False
-            self._expect.discard(name)
-            self._frames[name] = data
+            self._expect.discard(gid)
+            self._frames[gid] = data
             last = not self._expect
         if last:
             self._events.put(("", "all", None))
         return True
 
-    def drop(self, name: str) -> bool:
-        """Stop waiting for ``name``; True if it was still awaited (it has failed this step)."""
+    def drop(self, gid: str) -> bool:
+        """Stop waiting for ``gid``; True if it was still awaited (it has failed this step)."""
         with self._lock:
-            if name in self._expect:
-                self._expect.discard(name)
+            if gid in self._expect:
+                self._expect.discard(gid)
                 return True
             return False
 
@@ -120,8 +159,8 @@ class _ReplyCollector:
 
     def missing(self) -> list[str]:
         with self._lock:
-            names, self._expect = sorted(self._expect), set()
-            return names
+            gids, self._expect = sorted(self._expect), set()
+            return gids
 
     def take(self) -> dict[str, bytes]:
         with self._lock:
@@ -159,14 +198,20 @@ class _ZenohHost:
         self.lease_ms = int(lease_ms)
         self.step_in_receiver = bool(step_in_receiver)
         self._session: Any = None
+        self._zenoh: Any = None
         self._entities: list[Any] = []
-        self._pubs: dict[str, Any] = {}
+        self._listeners: list[Any] = []  # matching listeners, until the barrier
+        self._pubs: dict[str, Any] = {}  # gid -> the request publisher of that group
+        self._groups: dict[str, AgentGroup] = {}  # gid -> the group, from its READY
+        self._gid_of: dict[str, str] = {}  # vehicle -> gid
+        self._index: dict[str, int] = {}  # vehicle -> its index in its group
+        self._zids: dict[str, str] = {}  # gid -> the Zenoh id of that process's session
         self._configs: dict[str, dict] = {}
         self._diag_names: dict[str, tuple[str, ...]] = {}
-        self._ready: dict[str, dict] = {}
         self._alive: set[str] = set()
         self._lost: set[str] = set()
         self._failed: dict[str, str] = {}
+        self._killed: set[str] = set()
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._collector = _ReplyCollector(self._events)
         self._closed = False
@@ -182,18 +227,21 @@ class _ZenohHost:
     def _listen_endpoints(self) -> list[str]:
         raise NotImplementedError
 
+    def _prepare(self) -> None:
+        """Check the configs against the host's own settings, before anything is opened."""
+
     def _launch(self) -> None:
         """Start the agents (ProcessHost) or tell the user how to (ExternalHost)."""
 
-    def _dead_agents(self) -> list[tuple[str, str]]:
-        """(vehicle, reason) of agents known to be dead by other means than liveliness."""
+    def _dead_groups(self) -> list[tuple[str, str]]:
+        """(gid, reason) of agent processes known to be dead by other means than liveliness."""
         return []
 
     def _missing_message(self, missing: list[str]) -> str:
         return f"vehicles still missing: {', '.join(missing)}"
 
-    def _on_failure(self, name: str) -> None:
-        """Called once an agent has been declared failed."""
+    def _on_group_failure(self, gid: str) -> None:
+        """Called when a vehicle of group ``gid`` has been declared failed."""
 
     # -- protocol
     def start(self, configs: dict[str, dict]) -> None:
@@ -207,6 +255,7 @@ class _ZenohHost:
         for name in configs:
             check_vehicle_name(name)
         self._configs = {name: dict(cfg) for name, cfg in configs.items()}
+        self._prepare()
         try:
             self._open(zenoh)
             self._launch()
@@ -215,13 +264,17 @@ class _ZenohHost:
             self.close()
             raise
 
+    def placement(self) -> list[AgentGroup]:
+        """The agent processes of the run and the vehicles each hosts (after start)."""
+        return list(self._groups.values())
+
     def _open(self, zenoh) -> None:
+        self._zenoh = zenoh
         self._session = self._open_session(zenoh)
         s = self._session
         ev = self._events
         keys = self.keys
         collector = self._collector
-        block, reliable = zenoh.CongestionControl.BLOCK, zenoh.Reliability.RELIABLE
         self._entities.append(s.declare_queryable(keys.configs, self._answer_config))
 
         def on_liveliness(sample) -> None:
@@ -234,32 +287,27 @@ class _ZenohHost:
                 self._lost.add(name)
                 ev.put((name, "lost", None))
 
-        configs = self._configs
-
         def on_reply(sample) -> None:
-            name = keys.name_from(str(sample.key_expr))
-            if name in configs:
-                data = sample.payload.to_bytes()
-                if not collector.offer(name, data):
-                    ev.put((name, "msg", data))
+            gid = keys.name_from(str(sample.key_expr))
+            data = sample.payload.to_bytes()
+            if not collector.offer(gid, data):
+                ev.put((gid, "msg", data))
 
-        # One subscriber for every agent's replies: zenoh-python runs each subscriber's Python
-        # callback in a thread of its own, so one thread wakes per step instead of one per agent
-        # (6.5-6.9 s against 7.1-7.6 s for 4,000 steps of case 2 in A/B runs; docs/multi-host.md).
+        # One subscriber for every group's replies: zenoh-python runs each subscriber's Python
+        # callback in a thread of its own, so one thread wakes per step instead of one per group.
         self._entities.append(s.declare_subscriber(keys.replies, on_reply))
-        for name in self._configs:
-            pub = s.declare_publisher(
-                keys.request(name), congestion_control=block, reliability=reliable, express=True
-            )
-            self._pubs[name] = pub
-
-            def on_match(status, name=name) -> None:
-                ev.put((name, "match", status.matching))
-
-            self._entities.append(pub.declare_matching_listener(on_match))
         self._entities.append(
             s.liveliness().declare_subscriber(keys.agents_alive, on_liveliness, history=True)
         )
+
+        # A link that goes down is a lost agent process even when its liveliness tokens are not
+        # reported gone: over a pulled cable, with several links expiring at once, Zenoh reported
+        # every link's removal but sometimes not the tokens of one of them (run after run).
+        def on_link(event) -> None:
+            if event.kind == zenoh.SampleKind.DELETE:
+                ev.put((str(event.link.zid), "link_down", None))
+
+        self._entities.append(s.info.declare_link_events_listener(on_link))
         # last: the token tells agents that everything they need is declared
         self._entities.append(s.liveliness().declare_token(keys.orchestrator_alive))
 
@@ -279,6 +327,7 @@ class _ZenohHost:
         name = self.keys.name_from(str(query.key_expr))
         cfg = self._configs.get(name)
         if cfg is None:
+            log.warning("an agent process asked for the config of %r, which is not in this run", name)
             query.reply_err(f"vehicle {name!r} is not in this run (valid: {', '.join(self._configs)})")
             return
         body = {
@@ -290,15 +339,16 @@ class _ZenohHost:
         }
         query.reply(query.key_expr, json.dumps(body))
 
+    # -- startup
+    def _ready(self, name: str) -> bool:
+        gid = self._gid_of.get(name)
+        return gid is not None and name in self._alive and self._pubs[gid].matching_status.matching
+
     def _barrier(self) -> None:
         deadline = time.monotonic() + self.startup_timeout_s
         next_note = time.monotonic() + 10.0
         while True:
-            missing = [
-                n
-                for n in self._configs
-                if n not in self._ready or n not in self._alive or not self._pubs[n].matching_status.matching
-            ]
+            missing = [n for n in self._configs if not self._ready(n)]
             if not missing:
                 break
             now = time.monotonic()
@@ -313,130 +363,279 @@ class _ZenohHost:
             try:
                 name, what, payload = self._events.get(timeout=min(0.5, deadline - now, next_note - now))
             except queue.Empty:
-                dead = self._dead_agents()
+                dead = self._dead_groups()
                 if dead:
-                    raise AgentFailure(dead[0][0], -1, dead[0][1] + " during startup") from None
+                    gid, reason = dead[0]
+                    raise AgentFailure(gid, -1, reason + " during startup") from None
                 continue
             if what == "msg":
-                kind, body = decode_control(payload)
-                if kind == READY:
-                    first = self._ready.get(name)
-                    if first is not None and (first.get("pid"), first.get("host")) != (
-                        body.get("pid"),
-                        body.get("host"),
-                    ):
-                        raise AgentFailure(
-                            name,
-                            -1,
-                            f"two agents were started for {name!r} (pid "
-                            f"{first.get('pid')} on {first.get('host')} and pid "
-                            f"{body.get('pid')} on {body.get('host')}); stop one",
-                        )
-                    self._ready[name] = body
-                    self._diag_names[name] = tuple(body.get("diagnostic_names", ()))
-                    log.debug("agent %s ready (pid %s on %s)", name, body.get("pid"), body.get("host"))
-                elif kind == ERROR:
-                    raise AgentFailure(name, -1, f"agent could not start: {body}")
-            elif what == "lost" and name in self._ready:
+                self._on_startup_frame(name, payload)
+            elif what == "lost" and name in self._gid_of:
+                group = self._groups[self._gid_of[name]]
+                raise AgentFailure(name, -1, f"{group.lost(TOKEN_GONE)} during startup")
+            elif what == "link_down":
+                for gid in self._link_down(name):
+                    raise AgentFailure(gid, -1, f"{self._groups[gid].lost(LINK_DOWN)} during startup")
+        undeclare_all(self._listeners, log)  # see the module docstring
+        self._listeners.clear()
+        log.info(
+            "startup barrier reached: %d agents ready in %d processes", len(self._configs), len(self._groups)
+        )
+
+    def _on_startup_frame(self, gid: str, payload: bytes) -> None:
+        kind, body = decode_control(payload)
+        if kind == READY:
+            self._register(gid, body)
+        elif kind == START_ERROR:
+            group = AgentGroup(tuple(body.get("group") or (gid,)), body.get("pid"), str(body.get("host")))
+            raise AgentFailure(
+                str(body.get("vehicle", gid)),
+                -1,
+                f"agent could not start: {body.get('error')} ({group.where()})",
+            )
+
+    def _register(self, gid: str, body: dict) -> None:
+        """A group's READY: check that its vehicles are this run's and claimed by no other process,
+        then declare the request publisher to it."""
+        group = AgentGroup(tuple(body.get("group") or ()), body.get("pid"), str(body.get("host")))
+        if not group.vehicles or group.gid != gid:
+            raise AgentFailure(gid, -1, f"malformed READY frame from the agent process of {gid!r}: {body}")
+        for n in group.vehicles:
+            if n not in self._configs:
                 raise AgentFailure(
-                    name, -1, "agent process exited/lost during startup (liveliness token gone)"
+                    n,
+                    -1,
+                    f"vehicle {n!r} is not in this run (valid: {', '.join(self._configs)}); {group.where()}",
                 )
-        log.info("startup barrier reached: %d agents ready", len(self._configs))
+            other = self._groups.get(self._gid_of.get(n, ""))
+            if other is not None and other != group:
+                raise AgentFailure(
+                    n,
+                    -1,
+                    f"vehicle {n!r} is claimed by two agent processes: pid {other.pid} on {other.host} "
+                    f"({group_label(other.vehicles)}) and pid {group.pid} on {group.host} "
+                    f"({group_label(group.vehicles)}); stop one",
+                )
+        if gid in self._groups:
+            return  # the same READY again
+        self._groups[gid] = group
+        self._zids[gid] = str(body.get("zid"))
+        for i, n in enumerate(group.vehicles):
+            self._gid_of[n] = gid
+            self._index[n] = i
+            self._diag_names[n] = tuple(body.get("vehicles", {}).get(n, {}).get("diagnostic_names", ()))
+        zenoh, ev = self._zenoh, self._events
+        pub = self._session.declare_publisher(
+            self.keys.request(gid),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+            express=True,
+        )
+        self._pubs[gid] = pub
+        self._listeners.append(pub.declare_matching_listener(lambda status: ev.put((gid, "match", None))))
+        log.debug("agent process %s ready (%s)", group_label(group.vehicles), group.where())
 
     def diagnostic_names(self) -> dict[str, tuple[str, ...]]:
-        return dict(self._diag_names)
+        return {n: self._diag_names[n] for n in self._configs if n in self._diag_names}
 
+    # -- steps
     def exchange(self, requests: dict[str, StepRequest]) -> dict[str, StepReply]:
-        """Send each agent its StepRequest and return its StepReply (same order as ``requests``)."""
+        """Send each group its requests in one frame; return every StepReply (same order as ``requests``)."""
         if self._session is None or self._closed:
             raise RuntimeError("exchange() called on a host that is not started or already closed")
+        gid_of, failed = self._gid_of, self._failed
         failures: dict[str, str] = {}
+        by_gid: dict[str, list[str]] = {}
         for name in requests:
-            if name not in self._pubs:
-                raise KeyError(f"vehicle {name!r} is not hosted here (valid: {', '.join(self._pubs)})")
-            if name in self._failed:
-                failures[name] = f"agent already failed: {self._failed[name]}"
+            gid = gid_of.get(name)
+            if gid is None:
+                raise KeyError(f"vehicle {name!r} is not hosted here (valid: {', '.join(self._configs)})")
+            if name in failed:
+                failures[name] = f"agent already failed: {failed[name]}"
+            elif name in self._killed:
+                failures[name] = "killed (kill_agent event)"
             elif name in self._lost:
-                failures[name] = "agent process exited/lost (liveliness token gone)"
-        sent = [name for name in requests if name not in failures]
-        collector = self._collector
+                failures[name] = self._groups[gid].lost(TOKEN_GONE)
+            else:
+                names = by_gid.get(gid)
+                if names is None:
+                    by_gid[gid] = [name]
+                else:
+                    names.append(name)
         k = next(iter(requests.values())).k if requests else -1
-        collector.arm(k, sent)
+        self._collector.arm(k, by_gid)
         wires: dict[int, bytes] = {}  # the requests hold the messages until the loop is done
-        for name in sent:
-            self._pubs[name].put(encode_step_request(requests[name], wires))
+        index, pubs = self._index, self._pubs
+        for gid, names in by_gid.items():
+            if len(names) > 1:
+                names.sort(key=index.__getitem__)  # the group's vehicle order
+            subs = [(index[n], encode_step_request(requests[n], wires)) for n in names]
+            pubs[gid].put(encode_group(GROUP_STEP, k, subs))
+        self._await_replies(k, by_gid, failures)
+        replies: dict[str, StepReply] = {}
+        for gid, data in self._collector.take().items():
+            self._read_reply(gid, data, by_gid[gid], replies, failures)
+        if failures:
+            self._raise(k, requests, failures, replies)
+        return {name: replies[name] for name in requests}
+
+    def _await_replies(self, k: int, by_gid: dict[str, list[str]], failures: dict[str, str]) -> None:
+        """Wait until every group has replied to step k, or is known to have failed (``failures``)."""
+        collector = self._collector
         deadline = time.monotonic() + self.step_timeout_s
         get = self._events.get
         while not collector.done():
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                for late in collector.missing():
-                    failures[late] = f"no reply within {self.step_timeout_s:g} s (step timeout)"
-                break
+                for gid in collector.missing():
+                    for n in by_gid[gid]:
+                        failures[n] = f"no reply within {self.step_timeout_s:g} s (step timeout)"
+                return
             try:
                 name, what, payload = get(timeout=min(remaining, 0.5))
             except queue.Empty:
-                for dead, reason in self._dead_agents():
-                    if collector.drop(dead):
-                        failures[dead] = reason
+                for gid, reason in self._dead_groups():
+                    if collector.drop(gid):
+                        failures.update(dict.fromkeys(by_gid[gid], reason))
                 continue
-            if what == "msg":
-                if name in requests and payload[0] == ERROR and collector.drop(name):
-                    failures[name] = f"agent raised: {decode_control(payload)[1]}"
-                elif payload[0] == REPLY and not collector.offer(name, payload):  # a late reply
-                    log.warning(
-                        "agent %s replied for step %d during step %d; ignored",
-                        name,
-                        FRAME_K.unpack_from(payload, 2)[0],
-                        k,
-                    )
-            elif what == "lost" and collector.drop(name):
-                failures[name] = "agent process exited/lost (liveliness token gone)"
-        frames = collector.take()
-        replies = {name: decode_step_reply(frames[name]) for name in requests if name in frames}
-        if failures:
-            for name, reason in failures.items():
-                self._failed.setdefault(name, reason)
-                self._on_failure(name)
-            first = next(n for n in requests if n in failures)
-            raise AgentFailure(first, requests[first].k, failures[first], replies)
-        return {name: replies[name] for name in requests}
+            if what == "lost":
+                gid = self._gid_of.get(name)
+                if gid in by_gid and name in by_gid[gid] and collector.drop(gid):
+                    failures.update(dict.fromkeys(by_gid[gid], self._groups[gid].lost(TOKEN_GONE)))
+            elif what == "link_down":
+                for gid in self._link_down(name):
+                    if gid in by_gid and collector.drop(gid):
+                        failures.update(dict.fromkeys(by_gid[gid], self._groups[gid].lost(LINK_DOWN)))
+            elif what == "msg" and payload[0] == GROUP_REPLY and not collector.offer(name, payload):
+                log.warning(
+                    "agent process %s replied for step %d during step %d; ignored",
+                    name,
+                    FRAME_K.unpack_from(payload, 2)[0],
+                    k,
+                )
+            elif what == "msg" and payload[0] == READY and self._stranger(name, payload):
+                body = decode_control(payload)[1]
+                log.warning(
+                    "another agent process (pid %s on %s) announced %s during the run; ignored: stop it",
+                    body.get("pid"),
+                    body.get("host"),
+                    ", ".join(body.get("group") or ()),
+                )
+
+    def _link_down(self, zid: str) -> list[str]:
+        """The groups whose session had the link that went down (``zid``): their vehicles are lost."""
+        gids = [gid for gid, z in self._zids.items() if z == zid]
+        for gid in gids:
+            vehicles = self._groups[gid].vehicles
+            self._lost.update(vehicles)
+            self._alive.difference_update(vehicles)
+            log.debug("the Zenoh link of agent process %s went down", group_label(vehicles))
+        return gids
+
+    def _stranger(self, gid: str, ready: bytes) -> bool:
+        """Whether a READY frame comes from another process than the one registered for ``gid``."""
+        body = decode_control(ready)[1]
+        group = self._groups.get(gid)
+        return group is None or (group.pid, group.host) != (body.get("pid"), str(body.get("host")))
+
+    def _read_reply(
+        self, gid: str, data: bytes, names: list[str], replies: dict[str, StepReply], failures: dict[str, str]
+    ) -> None:
+        """Decode one group's GROUP_REPLY: a REPLY or an ERROR entry for each of ``names``."""
+        vehicles = self._groups[gid].vehicles
+        _, entries = decode_group(data, GROUP_REPLY)
+        for i, start, end in entries:
+            name = vehicles[i]
+            if data[start] == REPLY:
+                replies[name] = decode_step_reply(data, start, end)
+            else:
+                failures[name] = f"agent raised: {decode_control(data, start, end)[1]}"
+        for name in names:
+            if name not in replies and name not in failures:
+                failures[name] = f"no entry for it in the reply of its agent process ({gid}): corrupt frame"
+
+    def _raise(
+        self,
+        k: int,
+        requests: dict[str, StepRequest],
+        failures: dict[str, str],
+        replies: dict[str, StepReply],
+    ) -> None:
+        """Record the failures of step k and raise AgentFailure for the first, naming the others."""
+        new = [n for n in requests if n in failures and n not in self._failed]
+        for name in new:
+            self._failed[name] = failures[name]
+        for gid in dict.fromkeys(self._gid_of[n] for n in new):
+            self._on_group_failure(gid)
+        first = next(n for n in requests if n in failures)
+        reason = failures[first]
+        others = [n for n in new if n != first]
+        if others:
+            reason += f"; also failed at step {k}: {', '.join(others)}"
+        raise AgentFailure(first, k, reason, replies)
 
     def kill(self, name: str) -> None:
         raise NotImplementedError
 
-    def _send(self, name: str, frame: bytes) -> None:
-        pub = self._pubs.get(name)
+    def _check_hosted(self, name: str) -> str:
+        gid = self._gid_of.get(name)
+        if gid is None:
+            raise KeyError(f"vehicle {name!r} is not hosted here (valid: {', '.join(self._configs)})")
+        return gid
+
+    # -- shutdown
+    def _send(self, gid: str, frame: bytes) -> None:
+        pub = self._pubs.get(gid)
         if pub is not None:
             try:
                 pub.put(frame)
             except Exception as exc:  # the session may already be half-closed on an error path
-                log.debug("could not send to %s: %s", name, exc)
+                log.debug("could not send to %s: %s", gid, exc)
 
     def _shutdown_agents(self, timeout_s: float = 5.0) -> None:
-        """STOP every agent and wait (up to ``timeout_s``) for each live one's BYE or its token to go.
+        """STOP every agent process and wait for the BYE (or the tokens going) of each one that hosts a
+        vehicle neither lost nor failed: up to ``timeout_s``, or one lease once a vehicle has failed
+        (a live link answers within milliseconds, a lost one's tokens go within the lease).
 
         Waiting matters: the liveliness token of this session could otherwise overtake the STOP
         sample (declarations travel at a higher priority), and the agent would think we crashed.
         """
-        for name in self._pubs:
-            self._send(name, encode_control(STOP))
-        waiting = {n for n in self._pubs if n in self._alive and n not in self._lost}
+        for gid in self._pubs:
+            self._send(gid, encode_control(STOP))
+        if self._failed or self._lost:
+            timeout_s = min(timeout_s, self.lease_ms / 1000)
+        alive, failed = self._alive, self._failed
+        groups = self._groups
+        waiting = {
+            gid
+            for gid, g in groups.items()
+            if any(n in alive for n in g.vehicles) and not all(n in failed for n in g.vehicles)
+        }
         deadline = time.monotonic() + timeout_s
         while waiting:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                log.warning("no goodbye from agents %s within %g s", ", ".join(sorted(waiting)), timeout_s)
+                log.warning(
+                    "no goodbye from the agent processes of %s within %g s",
+                    ", ".join(group_label(groups[g].vehicles) for g in sorted(waiting)),
+                    timeout_s,
+                )
                 return
             try:
                 name, what, payload = self._events.get(timeout=remaining)
             except queue.Empty:
                 continue
-            if what == "lost" or (what == "msg" and payload[0] == BYE):
+            if what == "msg" and payload[0] == BYE:
                 waiting.discard(name)
+            elif what == "link_down":
+                waiting.difference_update(self._link_down(name))
+            elif what == "lost" and name in self._gid_of:
+                gid = self._gid_of[name]
+                if not any(n in alive for n in groups[gid].vehicles):
+                    waiting.discard(gid)
 
     def close(self) -> None:
-        """Stop every agent, reap spawned processes, close the session. Idempotent."""
+        """Stop every agent, reap spawned processes, close the session (bounded). Idempotent."""
         if self._closed:
             return
         self._closed = True
@@ -446,9 +645,12 @@ class _ZenohHost:
             self._reap()
         finally:
             if self._session is not None:
+                undeclare_all(self._listeners, log)
                 undeclare_all(reversed(self._entities), log)
                 undeclare_all(self._pubs.values(), log)
-                self._session.close()
+                # bounded: over a lost link Zenoh's close may block for its own 10 s timeout
+                close_s = 0.5 if self._failed or self._lost else max(1.0, self.lease_ms / 1000)
+                close_session(self._session, close_s, log)
                 self._session = None
 
     def _reap(self) -> None:
@@ -456,29 +658,40 @@ class _ZenohHost:
 
 
 class ProcessHost(_ZenohHost):
-    """One agent process per vehicle, spawned on loopback, Zenoh peers (``--agents processes``)."""
+    """The agent processes spawned on loopback, Zenoh peers (``--agents processes``): one per vehicle
+    by default, or one per group of vehicles."""
 
     _mode = "peer"
 
     def __init__(
         self,
         *,
+        groups: Sequence[Sequence[str]] | None = None,
         log_dir: str | Path | None = None,
         shutdown_timeout_s: float = 5.0,
         python: str | None = None,
         **kwargs: Any,
     ) -> None:
-        """log_dir: where each agent's stderr goes (``agent-<name>.log``); a temporary dir if None."""
+        """groups: the vehicles of each agent process, in stepping order (every vehicle exactly once,
+        checked at start); None: one process per vehicle. log_dir: where each process's stderr goes
+        (``agent-<name>.log``, ``agent-<A>+<B>.log`` for a group); a temporary dir if None."""
         kwargs.setdefault("startup_timeout_s", 60.0)
         kwargs.setdefault("key_prefix", f"{DEFAULT_KEY_PREFIX}/run-{os.getpid()}-{time.monotonic_ns()}")
         super().__init__(**kwargs)
+        self.groups = normalize_groups(groups) if groups is not None else None
         self.shutdown_timeout_s = float(shutdown_timeout_s)
         self.python = python or sys.executable
         self._tmpdir: tempfile.TemporaryDirectory | None = None
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self.endpoint = ""
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.procs: dict[str, subprocess.Popen] = {}  # gid -> its process
+        self._spawned: dict[str, list[str]] = {}  # gid -> the vehicles of that process
         self._logs: dict[str, Any] = {}
+
+    def _prepare(self) -> None:
+        names = list(self._configs)
+        groups = check_groups(self.groups, names) if self.groups is not None else [[n] for n in names]
+        self._spawned = {g[0]: g for g in groups}
 
     def _listen_endpoints(self) -> list[str]:
         self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -494,6 +707,9 @@ class ProcessHost(_ZenohHost):
                 log.debug("%s; trying another port", exc)
         raise AssertionError("unreachable")
 
+    def _log_path(self, gid: str) -> Path:
+        return Path(self.log_dir or ".") / f"agent-{group_label(self._spawned[gid])}.log"
+
     def _launch(self) -> None:
         if self.log_dir is None:
             self._tmpdir = tempfile.TemporaryDirectory(prefix="auv-cosim-agents-")
@@ -506,66 +722,82 @@ class ProcessHost(_ZenohHost):
         # threads in four processes only add to the contention for the cores.
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env.setdefault(var, "1")
-        for name in self._configs:
-            cmd = [
-                self.python,
-                "-m",
-                "orchestrator.hosting.agent_process",
-                "--vehicle",
-                name,
-                "--connect",
-                self.endpoint,
-                "--mode",
-                "peer",
-                "--key-prefix",
-                self.keys.prefix,
-                "--lease-ms",
-                str(self.lease_ms),
-            ]
-            logf = open(self.log_dir / f"agent-{name}.log", "wb")  # closed in _reap
-            self._logs[name] = logf
+        for gid, vehicles in self._spawned.items():
+            cmd = [self.python, "-m", "orchestrator.hosting.agent_process"]
+            for name in vehicles:
+                cmd += ["--vehicle", name]
+            cmd += ["--connect", self.endpoint, "--mode", "peer", "--key-prefix", self.keys.prefix]
+            cmd += ["--lease-ms", str(self.lease_ms)]
+            logf = open(self._log_path(gid), "wb")  # closed in _reap
+            self._logs[gid] = logf
             # Own session: Ctrl-C goes to the orchestrator alone, which then stops the agents.
-            self.procs[name] = subprocess.Popen(
+            self.procs[gid] = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=logf, env=env, start_new_session=True
             )
-            log.debug("spawned agent %s: pid %d", name, self.procs[name].pid)
+            log.debug("spawned the agent process of %s: pid %d", group_label(vehicles), self.procs[gid].pid)
 
-    def _tail(self, name: str, lines: int = 8) -> str:
+    def process_of(self, name: str) -> subprocess.Popen:
+        """The process that hosts vehicle ``name``."""
+        for gid, vehicles in self._spawned.items():
+            if name in vehicles and gid in self.procs:
+                return self.procs[gid]
+        raise KeyError(f"vehicle {name!r} has no agent process (valid: {', '.join(self._configs)})")
+
+    def _tail(self, gid: str, lines: int = 8) -> str:
         if self.log_dir is None:
             return ""
         try:
-            text = (self.log_dir / f"agent-{name}.log").read_text(errors="replace").strip().splitlines()
+            text = self._log_path(gid).read_text(errors="replace").strip().splitlines()
         except OSError:
             return ""
         return (" | last log lines: " + " / ".join(text[-lines:])) if text else ""
 
-    def _dead_agents(self) -> list[tuple[str, str]]:
+    def _exit_reason(self, gid: str, code: int) -> str:
+        vehicles = self._spawned[gid]
+        what = f"the agent process of {', '.join(vehicles)}" if len(vehicles) > 1 else "agent process"
+        return f"{what} (pid {self.procs[gid].pid}) exited with code {code}{self._tail(gid)}"
+
+    def _dead_groups(self) -> list[tuple[str, str]]:
         return [
-            (name, f"agent process exited with code {proc.returncode}{self._tail(name)}")
-            for name, proc in self.procs.items()
-            if name not in self._failed and proc.poll() is not None
+            (gid, self._exit_reason(gid, proc.returncode))
+            for gid, proc in self.procs.items()
+            if proc.poll() is not None and not all(n in self._failed for n in self._spawned[gid])
         ]
 
     def _missing_message(self, missing: list[str]) -> str:
         parts = []
-        for name in missing:
-            proc = self.procs.get(name)
+        for gid, vehicles in self._spawned.items():
+            absent = [n for n in vehicles if n in missing]
+            if not absent:
+                continue
+            proc = self.procs.get(gid)
             rc = proc.poll() if proc is not None else None
-            state = f"exited with code {rc}{self._tail(name)}" if rc is not None else "not ready"
-            parts.append(f"{name} ({state})")
+            state = self._exit_reason(gid, rc) if rc is not None else "not ready"
+            parts.append(f"{', '.join(absent)} ({state})")
         return "vehicles still missing: " + ", ".join(parts)
 
-    def _on_failure(self, name: str) -> None:
-        proc = self.procs.get(name)
-        if proc is not None and proc.poll() is None:  # hung or failed: make sure it does not linger
-            proc.kill()
+    def _on_group_failure(self, gid: str) -> None:
+        proc = self.procs.get(gid)
+        vehicles = self._spawned.get(gid, ())
+        if proc is not None and proc.poll() is None and all(n in self._failed for n in vehicles):
+            proc.kill()  # hung or failed, every vehicle of it: make sure it does not linger
             proc.wait()
 
     def kill(self, name: str) -> None:
-        """Scheduled kill_agent: SIGKILL that vehicle's process (detection follows via liveliness)."""
-        proc = self.procs.get(name)
-        if proc is None:
-            raise KeyError(f"vehicle {name!r} has no agent process (valid: {', '.join(self.procs)})")
+        """Scheduled kill_agent: SIGKILL that vehicle's process if it hosts no other live vehicle;
+        otherwise the process drops that agent (and its liveliness token) and serves the others."""
+        proc = self.process_of(name)
+        gid = next(g for g, p in self.procs.items() if p is proc)
+        self._killed.add(name)
+        others = [
+            n for n in self._spawned[gid] if n != name and n not in self._killed and n not in self._failed
+        ]
+        if others:
+            self._send(gid, encode_control(KILL, name))
+            log.info(
+                "killed agent %s (its process, pid %d, goes on with %s)", name, proc.pid, ", ".join(others)
+            )
+            return
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait()
@@ -573,13 +805,13 @@ class ProcessHost(_ZenohHost):
 
     def _reap(self) -> None:
         deadline = time.monotonic() + self.shutdown_timeout_s
-        for name, proc in self.procs.items():
+        for gid, proc in self.procs.items():
             try:
                 proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 log.warning(
-                    "agent %s (pid %d) did not stop within %g s; killing it",
-                    name,
+                    "the agent process of %s (pid %d) did not stop within %g s; killing it",
+                    group_label(self._spawned[gid]),
                     proc.pid,
                     self.shutdown_timeout_s,
                 )
@@ -597,7 +829,8 @@ class ProcessHost(_ZenohHost):
 
 
 class ExternalHost(_ZenohHost):
-    """Agents started by hand, possibly on other hosts; the orchestrator is a Zenoh router."""
+    """Agent processes started by hand, possibly on other hosts, each hosting one or more vehicles;
+    the orchestrator is a Zenoh router and learns the placement from their READY frames."""
 
     _mode = "router"
 
@@ -620,15 +853,18 @@ class ExternalHost(_ZenohHost):
             host = socket.gethostname()
         return f"{proto}/{host}:{port}"
 
-    def agent_command(self, name: str) -> str:
-        cmd = f"auv-cosim agent --vehicle {name} --connect {self.connect_endpoint()}"
+    def agent_command(self, *names: str) -> str:
+        """The command that starts one agent process hosting ``names``."""
+        cmd = "auv-cosim agent " + " ".join(f"--vehicle {n}" for n in names)
+        cmd += f" --connect {self.connect_endpoint()}"
         if self.keys.prefix != DEFAULT_KEY_PREFIX:
             cmd += f" --key-prefix {self.keys.prefix}"
         return cmd
 
     def _launch(self) -> None:
         log.info(
-            "router listening on %s; waiting for %d agents. Start each with:",
+            "router listening on %s; waiting for %d agents. Start each with (or several in one "
+            "process: --vehicle A --vehicle B ...):",
             self.endpoint,
             len(self._configs),
         )
@@ -644,8 +880,9 @@ class ExternalHost(_ZenohHost):
         )
 
     def kill(self, name: str) -> None:
-        """Scheduled kill_agent: the agent SIGKILLs itself on request (it may be on another host)."""
-        if name not in self._pubs:
-            raise KeyError(f"vehicle {name!r} is not hosted here (valid: {', '.join(self._pubs)})")
-        self._send(name, encode_control(KILL))
-        log.info("sent kill to agent %s", name)
+        """Scheduled kill_agent: the agent process drops that vehicle's agent, and SIGKILLs itself
+        when it hosts no other (it may be on another host)."""
+        gid = self._check_hosted(name)
+        self._killed.add(name)
+        self._send(gid, encode_control(KILL, name))
+        log.info("sent kill to agent %s (agent process %s)", name, group_label(self._groups[gid].vehicles))
