@@ -99,19 +99,40 @@ def _run(sc, agents: str, out: Path, **kw):
     return run_scenario(sc, agents=agents, out_dir=out, **kw)
 
 
+@pytest.fixture(scope="module")
+def case2_in_process(tmp_path_factory) -> Path:
+    """The in-process run of case 2 cut to 3 s: the reference every placement must give byte for byte."""
+    out = tmp_path_factory.mktemp("case2-inprocess")
+    res = _run(case2(3.0), "inprocess", out)
+    assert res.completed, res.stopped_reason
+    assert res.summary["network"]["sent"] > 0
+    return out
+
+
+PLACEMENTS = {
+    "one-per-vehicle": None,
+    "pairs": [["L", "F1"], ["F2", "F3"]],
+    "all-in-one": [["L", "F1", "F2", "F3"]],
+    "uneven": [["F1"], ["L", "F3", "F2"]],
+}
+
+
+def same_results(a: Path, b: Path) -> bool:
+    return all((a / f).read_bytes() == (b / f).read_bytes() for f in ("timeseries.csv", "messages.csv"))
+
+
 @pytest.mark.timeout(600)
-def test_master_formation_in_processes_matches_in_process_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("placement", list(PLACEMENTS))
+def test_master_formation_in_processes_matches_in_process_bit_for_bit(tmp_path, case2_in_process, placement):
     sc = case2(3.0)
-    a = _run(sc, "inprocess", tmp_path / "inprocess")
-    b = _run(sc, "processes", tmp_path / "processes")
-    assert a.completed and b.completed, (a.stopped_reason, b.stopped_reason)
-    assert a.step == b.step == sc.simulation.steps
-    ts_a = (tmp_path / "inprocess" / "timeseries.csv").read_bytes()
-    assert ts_a == (tmp_path / "processes" / "timeseries.csv").read_bytes()
-    assert (tmp_path / "inprocess" / "messages.csv").read_bytes() == (
-        tmp_path / "processes" / "messages.csv"
-    ).read_bytes()
-    assert a.summary["network"]["sent"] > 0
+    groups = PLACEMENTS[placement]
+    options = {"groups": groups} if groups is not None else {}
+    b = _run(sc, "processes", tmp_path / "processes", host_options=options)
+    assert b.completed, b.stopped_reason
+    assert b.step == sc.simulation.steps
+    assert same_results(case2_in_process, tmp_path / "processes")
+    logs = sorted(p.name for p in (tmp_path / "processes" / "agents").iterdir())
+    assert logs == sorted(f"agent-{'+'.join(g)}.log" for g in (groups or [[n] for n in sc.names]))
     assert agent_children() == []
 
 
@@ -131,6 +152,13 @@ def test_scheduled_kill_agent_is_detected_and_the_policy_applied(tmp_path):
     assert all(float(r["F2.tau_u"]) == 0.0 for r in rows[kill_step:])
     assert any(float(r["F2.tau_u"]) != 0.0 for r in rows[:kill_step])
 
+    # kill_agent takes down F2 alone wherever it runs: with F2 and F3 in one process, the same bytes
+    grouped = {"step_timeout_s": 5.0, "groups": [["L", "F1"], ["F2", "F3"]]}
+    res = _run(sc, "processes", tmp_path / "grouped", host_options=grouped)
+    assert res.completed, res.stopped_reason
+    assert [f["vehicle"] for f in res.summary["failures"]] == ["F2"]
+    assert same_results(tmp_path / "continue", tmp_path / "grouped")
+
     stop = with_event(case2(1.0), 0.5, "kill_agent", "stop", vehicle="F2")
     res = _run(stop, "processes", tmp_path / "stop", host_options={"step_timeout_s": 5.0})
     assert not res.completed
@@ -139,14 +167,15 @@ def test_scheduled_kill_agent_is_detected_and_the_policy_applied(tmp_path):
     assert agent_children() == []
 
 
-def _start_cli_agent(name: str, endpoint: str, log_path: Path) -> subprocess.Popen:
-    """As a user would: `auv-cosim agent --vehicle NAME --connect ENDPOINT`."""
+def _start_cli_agent(names: str | list[str], endpoint: str, log_path: Path) -> subprocess.Popen:
+    """As a user would: `auv-cosim agent --vehicle NAME [--vehicle NAME2 ...] --connect ENDPOINT`."""
     exe = shutil.which("auv-cosim", path=str(Path(sys.executable).parent)) or "auv-cosim"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    vehicles = [x for n in ([names] if isinstance(names, str) else names) for x in ("--vehicle", n)]
     logf = open(log_path, "wb")  # handed to the child, closed below
     try:
         return subprocess.Popen(
-            [exe, "agent", "--vehicle", name, "--connect", endpoint, "--wait", "120"],
+            [exe, "agent", *vehicles, "--connect", endpoint, "--wait", "120"],
             stdin=subprocess.DEVNULL,
             stdout=logf,
             stderr=logf,
@@ -158,12 +187,16 @@ def _start_cli_agent(name: str, endpoint: str, log_path: Path) -> subprocess.Pop
 
 
 @pytest.mark.timeout(600)
-def test_external_mode_with_agents_started_by_hand(tmp_path):
+@pytest.mark.parametrize("groups", [None, [["F3", "L"], ["F1", "F2"]]], ids=["one-per-vehicle", "groups"])
+def test_external_mode_with_agents_started_by_hand(tmp_path, groups):
     sc = case2(1.0)
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     ref = _run(sc, "inprocess", tmp_path / "inprocess")
-    procs = {n: _start_cli_agent(n, endpoint, tmp_path / f"{n}.log") for n in sc.names}  # before the router
+    groups = groups or [[n] for n in sc.names]
+    procs = {  # before the router
+        "+".join(g): _start_cli_agent(g, endpoint, tmp_path / f"{'+'.join(g)}.log") for g in groups
+    }
     try:
         result: dict = {}
         runner = threading.Thread(
@@ -184,9 +217,7 @@ def test_external_mode_with_agents_started_by_hand(tmp_path):
         assert res.completed, res.stopped_reason
         for name, proc in procs.items():  # every agent got STOP and exited by itself
             assert proc.wait(timeout=30) == 0, (tmp_path / f"{name}.log").read_text()
-        assert (tmp_path / "external" / "timeseries.csv").read_bytes() == (
-            tmp_path / "inprocess" / "timeseries.csv"
-        ).read_bytes()
+        assert same_results(tmp_path / "external", tmp_path / "inprocess")
         assert ref.completed
     finally:
         for proc in procs.values():
@@ -235,6 +266,35 @@ def test_external_host_kill_and_unknown_vehicle(tmp_path):
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+
+
+@pytest.mark.timeout(600)
+def test_a_killed_group_process_reports_every_vehicle_it_hosted(tmp_path):
+    sc = dataclasses.replace(case2(1.0), failure_policy="continue")
+    host = ProcessHost(groups=[["L", "F1"], ["F2", "F3"]], log_dir=tmp_path / "agents")
+    killed: list[int] = []
+
+    def progress(done, total, t, sent):  # after step 49: the process of F2 and F3 dies
+        if not killed:
+            victim = host.process_of("F2")
+            victim.kill()
+            victim.wait()
+            killed.append(done)
+
+    res = _run(sc, "processes", tmp_path / "run", host=host, progress=progress)
+    assert res.completed, res.stopped_reason  # policy "continue": L and F1 go on
+    failures = res.summary["failures"]
+    assert {f["vehicle"] for f in failures} == {"F2", "F3"}, failures
+    assert {f["step"] for f in failures} == {killed[0]}
+    assert "hosting F2, F3" in failures[0]["reason"]
+    import csv
+
+    with open(tmp_path / "run" / "timeseries.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for n in ("F2", "F3"):
+        assert all(float(r[f"{n}.tau_u"]) == 0.0 for r in rows[killed[0] :])
+    assert any(float(r["F1.tau_u"]) != 0.0 for r in rows[killed[0] :])
+    assert agent_children() == []
 
 
 CTRL_C_CHILD = """

@@ -61,12 +61,14 @@ class Orchestrator:
         return "".join(self.lines)
 
 
-def start_agents(hosts: Hosts, names: list[str], logs: Path) -> list[subprocess.Popen]:
+def start_agents(hosts: Hosts, groups: list[list[str]], logs: Path) -> list[subprocess.Popen]:
+    """One `auv-cosim agent --vehicle A [--vehicle B ...]` in namespace b per group."""
     logs.mkdir(parents=True, exist_ok=True)
     procs = []
-    for name in names:
-        argv = [CLI, "agent", "--vehicle", name, "--connect", f"tcp/{hosts.addr_a}:{PORT}", "--wait", "60"]
-        with open(logs / f"{name}.log", "wb") as log:
+    for group in groups:
+        argv = [CLI, "agent", *(x for n in group for x in ("--vehicle", n))]
+        argv += ["--connect", f"tcp/{hosts.addr_a}:{PORT}", "--wait", "60"]
+        with open(logs / f"{'+'.join(group)}.log", "wb") as log:
             procs.append(hosts.popen(hosts.ns_b, argv, stdout=log, stderr=log))
     return procs
 
@@ -84,31 +86,35 @@ def stop(procs: list[subprocess.Popen], timeout: float = 20.0) -> list[int | Non
 
 
 @pytest.mark.timeout(240)
-def test_agents_on_another_host_give_the_in_process_bytes(tmp_path: Path):
+@pytest.mark.parametrize("placement", ["one-per-vehicle", "groups"])
+def test_agents_on_another_host_give_the_in_process_bytes(tmp_path: Path, placement: str):
     scenario = load_scenario(QUICK)
     run_scenario(scenario, out_dir=tmp_path / "inprocess", agents="inprocess")
     names = [v.name for v in scenario.vehicles]
+    groups = [[n] for n in names] if placement == "one-per-vehicle" else [["F2", "L"], ["F1"]]
     with two_hosts() as hosts:
         orch = Orchestrator(hosts, QUICK, tmp_path / "external")
-        agents = start_agents(hosts, names, tmp_path / "agent-logs")
+        agents = start_agents(hosts, groups, tmp_path / "agent-logs")
         try:
             code = orch.wait(timeout=180)
         finally:
             agent_codes = stop(agents)
     assert code == 0, orch.stderr()[-3000:]
     assert orch.barrier.is_set()
-    assert agent_codes == [0] * len(names)
+    assert agent_codes == [0] * len(groups)
     for f in ("timeseries.csv", "messages.csv", "scenario.toml"):
         assert (tmp_path / "external" / f).read_bytes() == (tmp_path / "inprocess" / f).read_bytes(), f
 
 
 @pytest.mark.timeout(240)
-def test_a_pulled_cable_is_reported_and_the_partial_results_kept(tmp_path: Path):
+@pytest.mark.parametrize("placement", ["one-per-vehicle", "one-group"])
+def test_a_pulled_cable_is_reported_and_the_partial_results_kept(tmp_path: Path, placement: str):
     out = tmp_path / "cut"
     names = [v.name for v in load_scenario(QUICK).vehicles]
+    groups = [[n] for n in names] if placement == "one-per-vehicle" else [names]
     with two_hosts() as hosts:
         orch = Orchestrator(hosts, QUICK, out)
-        agents = start_agents(hosts, names, tmp_path / "agent-logs")
+        agents = start_agents(hosts, groups, tmp_path / "agent-logs")
         try:
             # mid-run: the quick scenario cuts a follower link at t = 8 s (of 20 s)
             assert orch.link_down.wait(timeout=120), orch.stderr()[-3000:]
@@ -117,13 +123,16 @@ def test_a_pulled_cable_is_reported_and_the_partial_results_kept(tmp_path: Path)
             code = orch.wait(timeout=120)
             took = time.monotonic() - cut
         finally:
-            stop(agents, timeout=30)
+            agent_codes = stop(agents, timeout=30)
     assert code == 1, orch.stderr()[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] is False
     reason = summary["stopped_reason"]
     assert any(n in reason for n in names), reason
+    if placement == "one-group":  # one process, one link: every vehicle it hosted is named
+        assert all(n in reason for n in names) and "hosting " + ", ".join(names) in reason, reason
     assert "t =" in reason or "at step" in reason, reason
+    assert agent_codes == [3] * len(groups)  # "the orchestrator's liveliness token disappeared"
     rows = (out / "timeseries.csv").read_text().splitlines()
     assert 1 < len(rows) < summary["steps"] + 1
-    print(f"pulled cable: orchestrator exited {took:.1f} s after the cut; {reason}")
+    print(f"pulled cable ({placement}): orchestrator exited {took:.1f} s after the cut; {reason}")
