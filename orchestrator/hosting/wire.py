@@ -54,6 +54,9 @@ FRAME_K = struct.Struct("<q")
 ``FRAME_K.unpack_from(frame, 2)[0]``."""
 GROUP_HEAD = struct.Struct("<BBqH")  # kind, version, k, number of entries
 GROUP_ENTRY = struct.Struct("<HI")  # the vehicle's index in its group, the sub-frame's length
+_GROUP_HEAD_FROM, _GROUP_HEAD_SIZE = GROUP_HEAD.unpack_from, GROUP_HEAD.size
+_GROUP_ENTRY_FROM, _GROUP_ENTRY_SIZE = GROUP_ENTRY.unpack_from, GROUP_ENTRY.size
+_GROUP_HEAD_PACK, _GROUP_ENTRY_PACK = GROUP_HEAD.pack, GROUP_ENTRY.pack
 _MSG_HEAD = struct.Struct(ReferenceMessage.HEAD_FORMAT)  # the numeric head of a ReferenceMessage's wire form
 
 
@@ -234,10 +237,9 @@ def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> St
 
 def encode_group(kind: int, k: int, subs: Sequence[tuple[int, bytes]]) -> bytes:
     """A GROUP_STEP or GROUP_REPLY frame for step k from (index in the group, sub-frame) pairs."""
-    parts = [GROUP_HEAD.pack(kind, WIRE_VERSION, k, len(subs))]
-    entry = GROUP_ENTRY.pack
+    parts = [_GROUP_HEAD_PACK(kind, WIRE_VERSION, k, len(subs))]
     for index, sub in subs:
-        parts.append(entry(index, len(sub)))
+        parts.append(_GROUP_ENTRY_PACK(index, len(sub)))
         parts.append(sub)
     return b"".join(parts)
 
@@ -245,19 +247,20 @@ def encode_group(kind: int, k: int, subs: Sequence[tuple[int, bytes]]) -> bytes:
 def decode_group(data: bytes, kind: int) -> tuple[int, list[tuple[int, int, int]]]:
     """(k, [(index in the group, start, end) of each sub-frame]) of a group frame of ``kind``; the
     sub-frames are decoded in place (``decode_step_request(data, start, end)``, ...)."""
-    got, version, k, n = GROUP_HEAD.unpack_from(data, 0)
+    got, version, k, n = _GROUP_HEAD_FROM(data, 0)
     if got != kind:
         raise ValueError(f"frame kind {got:#x} is not a group frame of kind {kind:#x}")
-    _check_version(version, "group frame")
-    pos, size, entries = GROUP_HEAD.size, len(data), []
-    unpack = GROUP_ENTRY.unpack_from
+    if version != WIRE_VERSION:
+        _check_version(version, "group frame")
+    pos, entries = _GROUP_HEAD_SIZE, []
     for _ in range(n):
-        index, length = unpack(data, pos)
-        pos += GROUP_ENTRY.size
-        entries.append((index, pos, pos + length))
-        pos += length
-    if pos != size:
-        raise ValueError(f"group frame has {size - pos} trailing bytes (corrupt frame)")
+        index, length = _GROUP_ENTRY_FROM(data, pos)
+        pos += _GROUP_ENTRY_SIZE
+        end = pos + length
+        entries.append((index, pos, end))
+        pos = end
+    if pos != len(data):
+        raise ValueError(f"group frame has {len(data) - pos} trailing bytes (corrupt frame)")
     return k, entries
 
 

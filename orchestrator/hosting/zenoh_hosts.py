@@ -206,6 +206,7 @@ class _ZenohHost:
         self._gid_of: dict[str, str] = {}  # vehicle -> gid
         self._index: dict[str, int] = {}  # vehicle -> its index in its group
         self._zids: dict[str, str] = {}  # gid -> the Zenoh id of that process's session
+        self._plans: dict[tuple[str, ...], tuple[dict, list]] = {}  # see _plan
         self._configs: dict[str, dict] = {}
         self._diag_names: dict[str, tuple[str, ...]] = {}
         self._alive: set[str] = set()
@@ -285,6 +286,7 @@ class _ZenohHost:
             else:
                 self._alive.discard(name)
                 self._lost.add(name)
+                self._plans.clear()
                 ev.put((name, "lost", None))
 
         def on_reply(sample) -> None:
@@ -443,7 +445,38 @@ class _ZenohHost:
         """Send each group its requests in one frame; return every StepReply (same order as ``requests``)."""
         if self._session is None or self._closed:
             raise RuntimeError("exchange() called on a host that is not started or already closed")
-        gid_of, failed = self._gid_of, self._failed
+        key = tuple(requests)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan, failures = self._plan(requests)
+            if not failures:
+                self._plans[key] = plan
+        else:
+            failures = {}
+        by_gid, sends = plan
+        k = next(iter(requests.values())).k if requests else -1
+        self._collector.arm(k, by_gid)
+        wires: dict[int, bytes] = {}  # the requests hold the messages until the loop is done
+        for pub, members in sends:
+            pub.put(
+                encode_group(
+                    GROUP_STEP, k, [(i, encode_step_request(requests[n], wires)) for n, i in members]
+                )
+            )
+        self._await_replies(k, by_gid, failures)
+        replies: dict[str, StepReply] = {}
+        for gid, data in self._collector.take().items():
+            self._read_reply(gid, data, by_gid[gid], replies, failures)
+        if failures:
+            self._raise(k, requests, failures, replies)
+        return {name: replies[name] for name in requests}
+
+    def _plan(self, requests: dict[str, StepRequest]) -> tuple[tuple[dict, list], dict[str, str]]:
+        """Where the requests of a step go: ({gid: its requested vehicles}, [(publisher, ((vehicle,
+        index in the group), ...)) per group, in the group's vehicle order]), and the vehicles that
+        are known to have failed already (not sent). Kept per set of requested vehicles until a
+        vehicle fails, is killed or lost (``_plans`` is cleared then)."""
+        gid_of, failed, index = self._gid_of, self._failed, self._index
         failures: dict[str, str] = {}
         by_gid: dict[str, list[str]] = {}
         for name in requests:
@@ -457,27 +490,12 @@ class _ZenohHost:
             elif name in self._lost:
                 failures[name] = self._groups[gid].lost(TOKEN_GONE)
             else:
-                names = by_gid.get(gid)
-                if names is None:
-                    by_gid[gid] = [name]
-                else:
-                    names.append(name)
-        k = next(iter(requests.values())).k if requests else -1
-        self._collector.arm(k, by_gid)
-        wires: dict[int, bytes] = {}  # the requests hold the messages until the loop is done
-        index, pubs = self._index, self._pubs
+                by_gid.setdefault(gid, []).append(name)
+        sends = []
         for gid, names in by_gid.items():
-            if len(names) > 1:
-                names.sort(key=index.__getitem__)  # the group's vehicle order
-            subs = [(index[n], encode_step_request(requests[n], wires)) for n in names]
-            pubs[gid].put(encode_group(GROUP_STEP, k, subs))
-        self._await_replies(k, by_gid, failures)
-        replies: dict[str, StepReply] = {}
-        for gid, data in self._collector.take().items():
-            self._read_reply(gid, data, by_gid[gid], replies, failures)
-        if failures:
-            self._raise(k, requests, failures, replies)
-        return {name: replies[name] for name in requests}
+            names.sort(key=index.__getitem__)  # the group's vehicle order
+            sends.append((self._pubs[gid], tuple((n, index[n]) for n in names)))
+        return (by_gid, sends), failures
 
     def _await_replies(self, k: int, by_gid: dict[str, list[str]], failures: dict[str, str]) -> None:
         """Wait until every group has replied to step k, or is known to have failed (``failures``)."""
@@ -525,6 +543,7 @@ class _ZenohHost:
     def _link_down(self, zid: str) -> list[str]:
         """The groups whose session had the link that went down (``zid``): their vehicles are lost."""
         gids = [gid for gid, z in self._zids.items() if z == zid]
+        self._plans.clear()
         for gid in gids:
             vehicles = self._groups[gid].vehicles
             self._lost.update(vehicles)
@@ -565,6 +584,7 @@ class _ZenohHost:
         new = [n for n in requests if n in failures and n not in self._failed]
         for name in new:
             self._failed[name] = failures[name]
+        self._plans.clear()
         for gid in dict.fromkeys(self._gid_of[n] for n in new):
             self._on_group_failure(gid)
         first = next(n for n in requests if n in failures)
@@ -789,6 +809,7 @@ class ProcessHost(_ZenohHost):
         proc = self.process_of(name)
         gid = next(g for g, p in self.procs.items() if p is proc)
         self._killed.add(name)
+        self._plans.clear()
         others = [
             n for n in self._spawned[gid] if n != name and n not in self._killed and n not in self._failed
         ]
@@ -884,5 +905,6 @@ class ExternalHost(_ZenohHost):
         when it hosts no other (it may be on another host)."""
         gid = self._check_hosted(name)
         self._killed.add(name)
+        self._plans.clear()
         self._send(gid, encode_control(KILL, name))
         log.info("sent kill to agent %s (agent process %s)", name, group_label(self._groups[gid].vehicles))
