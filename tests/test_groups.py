@@ -12,6 +12,7 @@ import select
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -315,6 +316,44 @@ def test_external_host_refuses_a_vehicle_claimed_by_two_processes():
             proc.communicate(timeout=30)
     finally:
         reap(procs)
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(120)
+def test_external_host_refuses_a_group_with_a_vehicle_not_in_the_run():
+    configs = probe_configs(2)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    host = ExternalHost(endpoint=endpoint, factory=PROBE, startup_timeout_s=60.0)
+    started: list[BaseException | None] = []
+
+    def start() -> None:
+        try:
+            host.start(configs)
+            started.append(None)
+        except BaseException as exc:
+            started.append(exc)
+
+    runner = threading.Thread(target=start)
+    runner.start()
+    stray = start_group(["L", "X9"], endpoint)
+    good = None
+    try:
+        _, err = stray.communicate(timeout=60)  # refused: the orchestrator does not know X9
+        assert stray.returncode == 1, err
+        assert "vehicle 'X9' is not in this run (valid: L, F1)" in err
+        good = start_group(["L", "F1"], endpoint)
+        runner.join(timeout=60)
+        assert started == [None]
+        assert [g.vehicles for g in host.placement()] == [("L", "F1")]
+        expected = in_process_replies(configs, 3)
+        steps(host, configs, expected, 0, 3)
+        host.close()
+        _, err = good.communicate(timeout=30)
+        assert good.returncode == 0, err
+    finally:
+        host.close()
+        runner.join(timeout=60)
+        reap([stray] + ([good] if good else []))
 
 
 def wait_gone(pids: list[int], timeout_s: float) -> float:
