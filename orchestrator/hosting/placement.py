@@ -8,6 +8,7 @@ process per agent (``ProcessHost`` by default). Where the agents are placed neve
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 
 
 def pack_groups(names: Sequence[str], per_process: int) -> list[list[str]]:
@@ -66,3 +67,25 @@ def check_groups(groups: Sequence[Sequence[str]], names: Sequence[str]) -> list[
             f"{'; '.join(problems)} (valid vehicles: {valid})"
         )
     return groups
+
+
+@dataclass(frozen=True)
+class AgentGroup:
+    """One agent process as it announced itself (READY): its vehicles in stepping order, pid, host."""
+
+    vehicles: tuple[str, ...]
+    pid: int | None
+    host: str
+
+    @property
+    def gid(self) -> str:
+        return self.vehicles[0]
+
+    def where(self) -> str:
+        """``pid 123 on host-b`` (plus ``, hosting L, F1`` for a group of several vehicles)."""
+        text = f"pid {self.pid} on {self.host}"
+        return text + (f", hosting {', '.join(self.vehicles)}" if len(self.vehicles) > 1 else "")
+
+    def lost(self, how: str) -> str:
+        """The reason of a failure of this process's vehicles: ``how`` it was found lost."""
+        return f"agent process exited/lost ({how}; {self.where()})"

@@ -46,16 +46,15 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from agents.messages import StepReply, StepRequest
+from orchestrator.hosting.collector import ReplyCollector
 from orchestrator.hosting.host import AgentFailure
-from orchestrator.hosting.placement import check_groups, group_label, normalize_groups
+from orchestrator.hosting.placement import AgentGroup, check_groups, group_label, normalize_groups
 from orchestrator.hosting.session import (
     LEASE_MS,
     ORCHESTRATOR_RUNTIME,
@@ -92,80 +91,6 @@ log = logging.getLogger(__name__)
 DEFAULT_EXTERNAL_ENDPOINT = "tcp/0.0.0.0:7447"
 DEFAULT_FACTORY = "agents.agent:make_agent"
 TOKEN_GONE, LINK_DOWN = "liveliness token gone", "its Zenoh link went down"
-
-
-@dataclass(frozen=True)
-class AgentGroup:
-    """One agent process as it announced itself (READY): its vehicles in stepping order, pid, host."""
-
-    vehicles: tuple[str, ...]
-    pid: int | None
-    host: str
-
-    @property
-    def gid(self) -> str:
-        return self.vehicles[0]
-
-    def where(self) -> str:
-        """``pid 123 on host-b`` (plus ``, hosting L, F1`` for a group of several vehicles)."""
-        text = f"pid {self.pid} on {self.host}"
-        return text + (f", hosting {', '.join(self.vehicles)}" if len(self.vehicles) > 1 else "")
-
-    def lost(self, how: str) -> str:
-        """The reason of a failure of this process's vehicles: ``how`` it was found lost."""
-        return f"agent process exited/lost ({how}; {self.where()})"
-
-
-class _ReplyCollector:
-    """Gathers the GROUP_REPLY frames of one step in Zenoh's callback threads and wakes the waiting
-    orchestrator once, when the last one is in (one thread hand-off per step, not one per group)."""
-
-    def __init__(self, events: queue.SimpleQueue) -> None:
-        self._lock = threading.Lock()
-        self._events = events
-        self._k = -1
-        self._expect: set[str] = set()
-        self._frames: dict[str, bytes] = {}
-
-    def arm(self, k: int, gids) -> None:
-        with self._lock:
-            self._k, self._expect, self._frames = k, set(gids), {}
-
-    def offer(self, gid: str, data: bytes) -> bool:
-        """Take a frame if it is an expected GROUP_REPLY of the current step (callback thread)."""
-        if data[0] != GROUP_REPLY:
-            return False
-        with self._lock:
-            if gid not in self._expect or FRAME_K.unpack_from(data, 2)[0] != self._k:
-                return False
-            self._expect.discard(gid)
-            self._frames[gid] = data
-            last = not self._expect
-        if last:
-            self._events.put(("", "all", None))
-        return True
-
-    def drop(self, gid: str) -> bool:
-        """Stop waiting for ``gid``; True if it was still awaited (it has failed this step)."""
-        with self._lock:
-            if gid in self._expect:
-                self._expect.discard(gid)
-                return True
-            return False
-
-    def done(self) -> bool:
-        with self._lock:
-            return not self._expect
-
-    def missing(self) -> list[str]:
-        with self._lock:
-            gids, self._expect = sorted(self._expect), set()
-            return gids
-
-    def take(self) -> dict[str, bytes]:
-        with self._lock:
-            frames, self._frames, self._expect = self._frames, {}, set()
-            return frames
 
 
 class _ZenohHost:
@@ -214,7 +139,7 @@ class _ZenohHost:
         self._failed: dict[str, str] = {}
         self._killed: set[str] = set()
         self._events: queue.SimpleQueue = queue.SimpleQueue()
-        self._collector = _ReplyCollector(self._events)
+        self._collector = ReplyCollector(self._events)
         self._closed = False
 
     # -- context manager
