@@ -60,6 +60,7 @@ from orchestrator.hosting.wire import (
 log = logging.getLogger("orchestrator.hosting.agent_process")
 
 EXIT_OK, EXIT_ERROR, EXIT_ORCHESTRATOR_LOST = 0, 1, 3
+_perf_counter, _thread_time = time.perf_counter, time.thread_time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -398,8 +399,8 @@ class _GroupServer:
             log.warning("%s: unknown frame kind %#x ignored", self.label, kind)
 
     def _step(self, data: bytes) -> None:
-        t0 = time.perf_counter()
-        c0 = time.thread_time()
+        t0 = _perf_counter()
+        c0 = _thread_time()
         k, entries = decode_group(data, GROUP_STEP)
         if not self.failure and self.last_k is not None and k != self.last_k + 1:
             self.failure = f"step k={k} received after k={self.last_k} (expected k={self.last_k + 1})"
@@ -409,11 +410,12 @@ class _GroupServer:
             self.pub.put(encode_group(GROUP_REPLY, k, [(i, error) for i, _, _ in entries]))
             return
         self.last_k = k
-        members = self.members
-        subs = [(i, self._serve(members[i], data, start, end)) for i, start, end in entries]
-        self.pub.put(encode_group(GROUP_REPLY, k, subs))
-        self.busy_s += time.perf_counter() - t0
-        self.busy_cpu_s += time.thread_time() - c0
+        members, serve = self.members, self._serve
+        self.pub.put(
+            encode_group(GROUP_REPLY, k, [(i, serve(members[i], data, s, e)) for i, s, e in entries])
+        )
+        self.busy_s += _perf_counter() - t0
+        self.busy_cpu_s += _thread_time() - c0
         self.served += 1
 
     def _serve(self, member: _Member, data: bytes, start: int, end: int) -> bytes:
@@ -423,17 +425,16 @@ class _GroupServer:
         req = decode_step_request(data, start, end)
         agent = member.agent
         try:
-            c1 = time.thread_time()
-            for event in req.events:
-                agent.apply_event(event)
+            c1 = _thread_time()
+            if req.events:
+                for event in req.events:
+                    agent.apply_event(event)
             command, outbox = agent.step(req.k, req.t, req.measurement, req.inbox)
             diag = tuple(map(float, agent.diagnostics()))
-            self.step_cpu_s += time.thread_time() - c1
-            if not isinstance(command, Command):
+            self.step_cpu_s += _thread_time() - c1
+            if command.__class__ is not Command:
                 command = Command(*command)
-            return encode_step_reply(
-                StepReply(k=req.k, command=command, outbox=tuple(outbox), diagnostics=diag)
-            )
+            return encode_step_reply(StepReply(req.k, command, tuple(outbox), diag))
         except Exception as exc:
             log.error("agent %s failed at step %d:\n%s", member.name, req.k, traceback.format_exc())
             member.failure = f"{type(exc).__name__}: {exc} (step {req.k})"
