@@ -297,7 +297,7 @@ class _ZenohHost:
                 continue
             if what == "msg":
                 self._on_startup_frame(name, payload)
-            elif what == "lost" and name in self._gid_of:
+            elif what == "lost" and name in self._gid_of and not self._token_present(name):
                 group = self._groups[self._gid_of[name]]
                 raise AgentFailure(name, -1, f"{group.lost(TOKEN_GONE)} during startup")
             elif what == "link_down":
@@ -308,6 +308,24 @@ class _ZenohHost:
         log.info(
             "startup barrier reached: %d agents ready in %d processes", len(self._configs), len(self._groups)
         )
+
+    def _token_present(self, name: str) -> bool:
+        """Whether vehicle ``name``'s liveliness token is there, asked of Zenoh (a liveliness query).
+
+        During startup, now and then (about one run in 25 with agents started by hand, the same
+        before agent groups), a router reported a client's token gone a millisecond after it came,
+        the client alive and connected. Such a report is checked before the vehicle is failed."""
+        try:
+            replies = self._session.liveliness().get(self.keys.agent_alive(name), timeout=1.0)
+            present = any(reply.ok is not None for reply in replies)
+        except Exception as exc:  # the session may be closing
+            log.debug("liveliness query for %s failed: %s", name, exc)
+            return False
+        if present:
+            log.warning("agent %s: its liveliness token was reported gone, but it is there; going on", name)
+            self._lost.discard(name)
+            self._alive.add(name)
+        return present
 
     def _on_startup_frame(self, gid: str, payload: bytes) -> None:
         kind, body = decode_control(payload)
