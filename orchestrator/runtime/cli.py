@@ -76,6 +76,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "put the option after the scenario",
     )
     parser.add_argument(
+        "--agents-per-process",
+        type=int,
+        default=None,
+        metavar="N",
+        help="--agents processes: N vehicles' agents per process, packed in scenario order (default: "
+        "the scenario's [hosting] groups, else one process per vehicle)",
+    )
+    parser.add_argument(
         "--results",
         choices=("csv", "mat"),
         default="csv",
@@ -127,6 +135,13 @@ def main(args: argparse.Namespace) -> int:
     if args.endpoint is not None and args.agents != "external":
         print("--endpoint is only for --agents external", file=sys.stderr)
         return 2
+    if args.agents_per_process is not None and (args.agents != "processes" or args.agents_per_process < 1):
+        print(
+            f"--agents-per-process {args.agents_per_process}: valid only with --agents processes, "
+            "an integer >= 1",
+            file=sys.stderr,
+        )
+        return 2
 
     bar = None
     if not args.no_progress:
@@ -166,6 +181,7 @@ def main(args: argparse.Namespace) -> int:
                 progress=progress,
                 endpoint=args.endpoint,
                 realtime=args.realtime,
+                agents_per_process=args.agents_per_process,
             )
     except ScenarioError as exc:  # refused when an FMU opened (its variables or parameters)
         print(exc, file=sys.stderr)

@@ -52,6 +52,7 @@ from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError, PlantTerminated
 from orchestrator.hosting.factory import AGENT_MODES, make_host
 from orchestrator.hosting.host import AgentFailure
+from orchestrator.hosting.placement import pack_groups
 from orchestrator.runtime import metrics
 from orchestrator.runtime.disturbance_fmus import DisturbanceSources, open_disturbance_fmus
 from orchestrator.runtime.events import EventSchedule
@@ -179,6 +180,7 @@ def run_scenario(
     endpoint: str | None = None,
     host_options: dict | None = None,
     realtime: float | None = None,
+    agents_per_process: int | None = None,
 ) -> RunResult:
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
     fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP). Input that is
@@ -188,11 +190,14 @@ def run_scenario(
     agents: where the agents run ("inprocess" | "processes" | "external"); host: an AgentHost to use
     instead (tests). seed: overrides the scenario's seed (the one used goes to scenario.toml).
     realtime: pace the steps at this factor of real time (1 = real time; None: as fast as possible).
+    agents_per_process (agents="processes"): pack the vehicles in scenario order, N per agent
+    process; without it the scenario's [hosting] groups place them, else one process per vehicle.
     In the main thread, SIGINT, SIGTERM and SIGHUP stop the run at a step boundary while it runs (a
     second one of the same kind raises SignalStop at once); the previous handlers are restored.
     """
     if agents not in AGENT_MODES:
         raise ValueError(f"agents={agents!r} is invalid; valid: {', '.join(AGENT_MODES)}")
+    host_options = _placement(scenario, agents, agents_per_process, host_options)
     pacer = Pacer(scenario.simulation.step, realtime) if realtime is not None else None
     if pacer is not None and progress is not None:
         progress = pacer.with_lateness(progress)
@@ -257,6 +262,22 @@ def run_scenario(
         summary=summary,
         signal=state.get("signal"),
     )
+
+
+def _placement(scenario: Scenario, agents: str, per_process: int | None, options: dict | None) -> dict:
+    """The host options with the agent groups of a processes run: ``per_process`` vehicles each (in
+    scenario order), else the scenario's [hosting] groups, else none (one process per vehicle)."""
+    options = dict(options or {})
+    if per_process is not None and agents != "processes":
+        raise ValueError(
+            f"agents per process = {per_process} is only for agents='processes' (not {agents!r})"
+        )
+    if agents == "processes" and "groups" not in options:
+        if per_process is not None:
+            options["groups"] = pack_groups(scenario.names, per_process)
+        elif scenario.hosting_groups is not None:
+            options["groups"] = [list(g) for g in scenario.hosting_groups]
+    return options
 
 
 def _record_stop(state: dict, exc: BaseException, h: float) -> None:

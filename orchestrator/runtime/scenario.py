@@ -32,6 +32,7 @@ from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES
 from fmus.build import builtin_map
 from orchestrator.common import InputFileError, cut_message, read_text_file
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
+from orchestrator.hosting.placement import check_groups
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
 from orchestrator.runtime.expressions import evaluate_disturbance, grid_chunks
@@ -64,6 +65,7 @@ TOP_KEYS = (
     "events",
     "failure",
     "randomize",
+    "hosting",
 )
 SIMULATION_KEYS = ("stop_time", "step", "seed", "strict_fmi")
 VEHICLE_KEYS = ("name", "role", "plant", "map", "interface", "initial_state", "parameters", "agent")
@@ -173,6 +175,8 @@ class Scenario:
     failure_policy: str
     acoustic: AcousticParams | None = None  # [network] model = "acoustic" (None: "ideal")
     disturbance_fmus: dict[str, DisturbanceFMU] = field(default_factory=dict)  # "all"/vehicle -> source
+    # [hosting] groups: the vehicles of each agent process with --agents processes (None: one each)
+    hosting_groups: tuple[tuple[str, ...], ...] | None = None
 
     # -- lookups ------------------------------------------------------------------------------
     @property
@@ -282,6 +286,8 @@ class Scenario:
             out.setdefault("disturbances", {}).setdefault(where, {}).update(src.to_dict())
         if self.events:
             out["events"] = [{"time": e.time, "kind": e.kind, **copy.deepcopy(e.data)} for e in self.events]
+        if self.hosting_groups is not None:
+            out["hosting"] = {"groups": [list(g) for g in self.hosting_groups]}
         return out
 
     def resolved_toml(self) -> str:
@@ -389,6 +395,21 @@ def _check_simulation(chk: Checker, sim_t: Any) -> tuple[float | None, float | N
                 )
                 return stop_time, None, seed
     return stop_time, step, seed
+
+
+def _check_hosting(chk: Checker, hosting: Any, names: Sequence[str]) -> tuple[tuple[str, ...], ...] | None:
+    """[hosting] groups = [["L", "F1"], ["F2", "F3"]]: the vehicles of each agent process (with
+    --agents processes), every vehicle exactly once; None when the table is absent."""
+    if hosting is None:
+        return None
+    if not chk.keys(hosting, "hosting", ("groups",), required=("groups",)) or "groups" not in hosting:
+        return None
+    try:
+        groups = check_groups(hosting["groups"], names)
+    except ValueError as exc:
+        chk.error("hosting.groups", hosting["groups"], str(exc))
+        return None
+    return tuple(tuple(g) for g in groups)
 
 
 def _check_strict_fmi(chk: Checker, sim_t: Any) -> bool:
@@ -837,6 +858,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     events = _check_events(chk, doc.get("events", []), names, followers, links, stop_time, step, steps)
     policy = _check_failure(chk, doc.get("failure", {}))
     check_randomize(chk, doc.get("randomize", {}), names)  # used by `experiment montecarlo` only
+    hosting_groups = _check_hosting(chk, doc.get("hosting"), names)
     vehicles = _complete_vehicles(chk, path, drafts, links, offsets, step, check_agents)
     targets = {
         v.name: EventTarget(v.plant if v.builtin else None, v.agent if check_agents and v.role else None)
@@ -860,4 +882,5 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
         failure_policy=policy,
         acoustic=acoustic,
         disturbance_fmus=disturbance_fmus,
+        hosting_groups=hosting_groups,
     )
