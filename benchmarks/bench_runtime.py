@@ -301,7 +301,7 @@ def bench_wake(repeats: int = 2000) -> dict:
 
 _AGENT_LINE = re.compile(
     r"([\d.]+) us each .*?, ([\d.]+) us of the thread's CPU, of which ([\d.]+) us in "
-    r"the agent's step; the process's CPU ([\d.]+) us per step"
+    r"the agents' steps; the process's CPU ([\d.]+) us per step"
 )
 
 

@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import queue
+import resource
 import signal
 import socket
 import sys
@@ -445,7 +446,7 @@ class _GroupServer:
         log.info(
             "%s: stop received after step %s; %d steps served, %.1f us each (decode, step, encode, "
             "publish; wall time), %.1f us of the thread's CPU, of which %.1f us in the agents' steps; "
-            "the process's CPU %.1f us per step",
+            "the process's CPU %.1f us per step; peak resident memory %d kB",
             self.label,
             self.last_k,
             self.served,
@@ -453,6 +454,7 @@ class _GroupServer:
             1e6 * self.busy_cpu_s / n,
             1e6 * self.step_cpu_s / n,
             1e6 * (time.process_time() - self.cpu0) / n,
+            resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,  # kB on Linux
         )
         self.stop_code = EXIT_ERROR if self.failed() else EXIT_OK  # before BYE: the orchestrator
         self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
