@@ -62,6 +62,7 @@ def scenario_copy(path: Path, stop: float | None, out: Path) -> tuple[Path, floa
     doc = tomllib.loads(path.read_text())
     if stop is not None:
         doc["simulation"]["stop_time"] = float(stop)
+        doc["events"] = [e for e in doc.get("events", []) if e["time"] < stop]  # those inside the run
     target = out / path.name
     target.write_text(tomli_w.dumps(doc))
     sim = doc["simulation"]
