@@ -41,12 +41,15 @@ from orchestrator.hosting.wire import (
     BYE,
     DEFAULT_KEY_PREFIX,
     ERROR,
+    GROUP_ENTRY,
+    GROUP_HEAD,
     GROUP_REPLY,
     GROUP_STEP,
     KILL,
     READY,
     START_ERROR,
     STOP,
+    WIRE_VERSION,
     Keys,
     check_vehicle_name,
     decode_control,
@@ -61,6 +64,7 @@ log = logging.getLogger("orchestrator.hosting.agent_process")
 
 EXIT_OK, EXIT_ERROR, EXIT_ORCHESTRATOR_LOST = 0, 1, 3
 _perf_counter, _thread_time = time.perf_counter, time.thread_time
+_GROUP_HEAD_PACK, _GROUP_ENTRY_PACK = GROUP_HEAD.pack, GROUP_ENTRY.pack
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -411,9 +415,12 @@ class _GroupServer:
             return
         self.last_k = k
         members, serve = self.members, self._serve
-        self.pub.put(
-            encode_group(GROUP_REPLY, k, [(i, serve(members[i], data, s, e)) for i, s, e in entries])
-        )
+        parts = [_GROUP_HEAD_PACK(GROUP_REPLY, WIRE_VERSION, k, len(entries))]  # encode_group, inlined
+        for i, start, end in entries:
+            sub = serve(members[i], data, start, end)
+            parts.append(_GROUP_ENTRY_PACK(i, len(sub)))
+            parts.append(sub)
+        self.pub.put(b"".join(parts))
         self.busy_s += _perf_counter() - t0
         self.busy_cpu_s += _thread_time() - c0
         self.served += 1

@@ -119,6 +119,17 @@ def check_vehicle_name(name: str) -> str:
 # Wire codec
 
 
+_DOUBLES: dict[int, struct.Struct] = {}
+
+
+def _doubles(n: int) -> struct.Struct:
+    """The Struct of n little-endian doubles (a vehicle's diagnostics), built once per n."""
+    codec = _DOUBLES.get(n)
+    if codec is None:
+        codec = _DOUBLES[n] = struct.Struct(f"<{n}d")
+    return codec
+
+
 def _check_version(version: int, what: str) -> None:
     if version != WIRE_VERSION:
         raise ValueError(f"{what} wire version {version} is not supported (expected {WIRE_VERSION})")
@@ -202,7 +213,7 @@ def encode_step_reply(rep: StepReply) -> bytes:
         )
     ]
     if rep.diagnostics:
-        parts.append(struct.pack(f"<{len(rep.diagnostics)}d", *rep.diagnostics))
+        parts.append(_doubles(len(rep.diagnostics)).pack(*rep.diagnostics))
     for msg in rep.outbox:
         wire = msg.to_wire()
         parts.append(_LEN.pack(len(wire)))
@@ -219,7 +230,7 @@ def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> St
     pos = start + _REP_HEAD.size
     diagnostics: tuple[float, ...] = ()
     if n_diag:
-        diagnostics = struct.unpack_from(f"<{n_diag}d", data, pos)
+        diagnostics = _doubles(n_diag).unpack_from(data, pos)
         pos += 8 * n_diag
     outbox = []
     for _ in range(n_out):

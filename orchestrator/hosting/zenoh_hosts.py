@@ -69,6 +69,8 @@ from orchestrator.hosting.wire import (
     BYE,
     DEFAULT_KEY_PREFIX,
     FRAME_K,
+    GROUP_ENTRY,
+    GROUP_HEAD,
     GROUP_REPLY,
     GROUP_STEP,
     KILL,
@@ -76,18 +78,19 @@ from orchestrator.hosting.wire import (
     REPLY,
     START_ERROR,
     STOP,
+    WIRE_VERSION,
     Keys,
     check_vehicle_name,
     decode_control,
     decode_group,
     decode_step_reply,
     encode_control,
-    encode_group,
     encode_step_request,
 )
 
 log = logging.getLogger(__name__)
 
+_GROUP_HEAD_PACK, _GROUP_ENTRY_PACK = GROUP_HEAD.pack, GROUP_ENTRY.pack  # the step path's
 DEFAULT_EXTERNAL_ENDPOINT = "tcp/0.0.0.0:7447"
 DEFAULT_FACTORY = "agents.agent:make_agent"
 TOKEN_GONE, LINK_DOWN = "liveliness token gone", "its Zenoh link went down"
@@ -401,16 +404,24 @@ class _ZenohHost:
         self._collector.arm(k, by_gid)
         wires: dict[int, bytes] = {}  # the requests hold the messages until the loop is done
         for pub, members in sends:
-            pub.put(
-                encode_group(
-                    GROUP_STEP, k, [(i, encode_step_request(requests[n], wires)) for n, i in members]
-                )
-            )
+            parts = [_GROUP_HEAD_PACK(GROUP_STEP, WIRE_VERSION, k, len(members))]  # encode_group, inlined
+            for name, i in members:
+                sub = encode_step_request(requests[name], wires)
+                parts.append(_GROUP_ENTRY_PACK(i, len(sub)))
+                parts.append(sub)
+            pub.put(b"".join(parts))
         self._await_replies(k, by_gid, failures)
         replies: dict[str, StepReply] = {}
+        groups = self._groups
         for gid, data in self._collector.take().items():
-            self._read_reply(gid, data, by_gid[gid], replies, failures)
-        if failures:
+            vehicles = groups[gid].vehicles
+            for i, start, end in decode_group(data, GROUP_REPLY)[1]:
+                if data[start] == REPLY:
+                    replies[vehicles[i]] = decode_step_reply(data, start, end)
+                else:
+                    failures[vehicles[i]] = f"agent raised: {decode_control(data, start, end)[1]}"
+        if failures or len(replies) != len(requests):
+            self._check_entries(by_gid, replies, failures)
             self._raise(k, requests, failures, replies)
         return {name: replies[name] for name in requests}
 
@@ -500,21 +511,15 @@ class _ZenohHost:
         group = self._groups.get(gid)
         return group is None or (group.pid, group.host) != (body.get("pid"), str(body.get("host")))
 
-    def _read_reply(
-        self, gid: str, data: bytes, names: list[str], replies: dict[str, StepReply], failures: dict[str, str]
-    ) -> None:
-        """Decode one group's GROUP_REPLY: a REPLY or an ERROR entry for each of ``names``."""
-        vehicles = self._groups[gid].vehicles
-        _, entries = decode_group(data, GROUP_REPLY)
-        for i, start, end in entries:
-            name = vehicles[i]
-            if data[start] == REPLY:
-                replies[name] = decode_step_reply(data, start, end)
-            else:
-                failures[name] = f"agent raised: {decode_control(data, start, end)[1]}"
-        for name in names:
-            if name not in replies and name not in failures:
-                failures[name] = f"no entry for it in the reply of its agent process ({gid}): corrupt frame"
+    @staticmethod
+    def _check_entries(by_gid: dict[str, list[str]], replies: dict, failures: dict[str, str]) -> None:
+        """A vehicle sent to that got neither a REPLY nor an ERROR entry back fails too."""
+        for gid, names in by_gid.items():
+            for name in names:
+                if name not in replies and name not in failures:
+                    failures[name] = (
+                        f"no entry for it in the reply of its agent process ({gid}): corrupt frame"
+                    )
 
     def _raise(
         self,
