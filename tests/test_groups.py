@@ -120,6 +120,12 @@ def test_process_host_refuses_groups_that_do_not_place_every_vehicle_once():
     assert host.procs == {}  # refused before anything was started
     assert isinstance(make_host("processes", groups=[["L", "F1"]]), ProcessHost)
     assert make_host("processes", groups=[["L", "F1"]]).groups == [["L", "F1"]]
+    assert make_host("processes", groups=None).groups is None
+    assert isinstance(make_host("external", groups=None), ExternalHost)
+    with pytest.raises(
+        ValueError, match=r"run one `auv-cosim agent --vehicle A --vehicle B \.\.\.` per group"
+    ):
+        make_host("external", groups=[["L", "F1"]])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -12,7 +12,11 @@ AGENT_MODES = ("inprocess", "processes", "external")
 
 
 def make_host(agents: str, *, endpoint: str | None = None, out_dir: Path | None = None, **options: Any):
-    """The AgentHost for a mode: "inprocess", "processes" (spawned, Zenoh) or "external" (Zenoh, by hand)."""
+    """The AgentHost for a mode: "inprocess", "processes" (spawned, Zenoh) or "external" (Zenoh, by hand).
+
+    options go to the host: e.g. ``groups=[["L", "F1"], ["F2", "F3"]]`` (ProcessHost: the vehicles of
+    each agent process; ``pack_groups(names, n)`` makes chunks of n), ``step_timeout_s``, ...
+    """
     if agents == "inprocess":
         return InProcessHost()
     if agents == "processes":
@@ -20,6 +24,13 @@ def make_host(agents: str, *, endpoint: str | None = None, out_dir: Path | None 
             options.setdefault("log_dir", out_dir / "agents")
         return ProcessHost(**options)
     if agents == "external":
+        if options.get("groups") is not None:
+            raise ValueError(
+                "agent groups are chosen where the agents are started with --agents external: "
+                "run one `auv-cosim agent --vehicle A --vehicle B ...` per group (groups= is for "
+                "--agents processes)"
+            )
+        options.pop("groups", None)
         if endpoint is not None:
             options["endpoint"] = endpoint
         return ExternalHost(**options)
