@@ -29,7 +29,8 @@ CUT_START_S, CUT_END_S = 120.0, 150.0
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, rundir.Run]:
     out = tmp_path_factory.mktemp("paper")
-    results, index = reproduce(out, jobs=2)
+    results, index, failures = reproduce(out, jobs=2)
+    assert failures == {}
     assert index.is_file()
     loaded = {}
     for r in results:
