@@ -27,7 +27,10 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("fmu", "simulate"): ("orchestrator.fmi.cli", "simulate one plant FMU alone, inputs from a CSV"),
     ("fmu", "check"): ("orchestrator.fmi.check", "can this FMU (with its map) serve as a plant?"),
     ("run",): ("orchestrator.runtime.cli", "run a formation scenario"),
-    ("agent",): ("orchestrator.hosting.agent_process", "run one vehicle's agent process (--agents external)"),
+    ("agent",): (
+        "orchestrator.hosting.agent_process",
+        "run one agent process hosting one or more vehicles (--agents external)",
+    ),
     ("report",): ("orchestrator.analysis.report", "write figures and an HTML page from run directories"),
     ("export",): (
         "orchestrator.runtime.export",
