@@ -32,6 +32,7 @@ import statistics
 import struct
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -57,7 +58,41 @@ REPLY_BYTES = struct.calcsize("<BBq3dHH") + 8 * 12 + 2 + 90  # header + 12 diagn
 # 1. The bare floor
 
 
-def echo_main(name: str, endpoint: str, prefix: str, indirect: bool = False) -> int:
+# Zenoh settings tried for the step round trip (``--zenoh-options``): name -> (config keys set on both
+# sides, JSON5 values; the link: "tcp" on loopback or "unixsock" for a Unix domain socket)
+ZENOH_OPTIONS: dict[str, tuple[dict[str, str], str]] = {
+    "tcp (as shipped)": ({}, "tcp"),
+    "tcp, QoS off": ({"transport/unicast/qos/enabled": "false"}, "tcp"),
+    "tcp, low-latency transport": (
+        {"transport/unicast/lowlatency": "true", "transport/unicast/qos/enabled": "false"},
+        "tcp",
+    ),
+    "tcp, shared memory on": ({"transport/shared_memory/enabled": "true"}, "tcp"),
+    "unixsock": ({}, "unixsock"),
+    "unixsock, low-latency transport": (
+        {"transport/unicast/lowlatency": "true", "transport/unicast/qos/enabled": "false"},
+        "unixsock",
+    ),
+}
+
+
+def _apply_settings(conf, settings: dict[str, str]):
+    for key, value in settings.items():
+        conf.insert_json5(key, value)
+    return conf
+
+
+def _endpoint(link: str, tmp: str) -> str:
+    if link == "tcp":
+        return f"tcp/127.0.0.1:{free_tcp_port()}"
+    if link == "unixsock":
+        return f"unixsock-stream/{tmp}/floor.sock"
+    raise ValueError(f"link {link!r} is not valid (valid: tcp, unixsock)")
+
+
+def echo_main(
+    name: str, endpoint: str, prefix: str, indirect: bool = False, settings: dict[str, str] | None = None
+) -> int:
     """The bare agent: reply REPLY_BYTES to every request, until the orchestrator's token goes.
 
     Like the agent runtime: the reply is published right in Zenoh's receiving worker
@@ -66,7 +101,7 @@ def echo_main(name: str, endpoint: str, prefix: str, indirect: bool = False) -> 
     """
     import zenoh  # heavy; only the Zenoh benchmarks need it
 
-    conf = session_config(mode="peer", connect=[endpoint])
+    conf = _apply_settings(session_config(mode="peer", connect=[endpoint]), settings or {})
     q: queue.SimpleQueue = queue.SimpleQueue()
     with zenoh.open(conf) as s:
         pub = s.declare_publisher(
@@ -96,17 +131,31 @@ def echo_main(name: str, endpoint: str, prefix: str, indirect: bool = False) -> 
     return 0
 
 
-def bench_floor(n_agents: int, steps: int, combined: bool = False, indirect: bool = False) -> dict:
+def bench_floor(
+    n_agents: int,
+    steps: int,
+    combined: bool = False,
+    indirect: bool = False,
+    settings: dict[str, str] | None = None,
+    link: str = "tcp",
+) -> dict:
     """combined: one put per step on ``<prefix>/*/req`` (every agent gets the same frame, n times the
-    size) instead of one put per agent."""
+    size) instead of one put per agent. settings: Zenoh config keys (JSON5 values) set in both the
+    orchestrator's and the echo processes' sessions; link: "tcp" (loopback) or "unixsock"."""
+    with tempfile.TemporaryDirectory(prefix="bench-floor-") as tmp:
+        return _floor(n_agents, steps, combined, indirect, settings or {}, _endpoint(link, tmp))
+
+
+def _floor(
+    n_agents: int, steps: int, combined: bool, indirect: bool, settings: dict[str, str], endpoint: str
+) -> dict:
     import zenoh  # heavy; only the Zenoh benchmarks need it
 
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = f"bench/{os.getpid()}"
     names = [f"a{i}" for i in range(n_agents)]
     q: queue.SimpleQueue = queue.SimpleQueue()
     procs = []
-    with zenoh.open(session_config(mode="peer", listen=[endpoint])) as s:
+    with zenoh.open(_apply_settings(session_config(mode="peer", listen=[endpoint]), settings)) as s:
         entities = [s.liveliness().declare_token(f"{prefix}/orch")]
         alive: set[str] = set()
         entities.append(
@@ -156,6 +205,7 @@ def bench_floor(n_agents: int, steps: int, combined: bool = False, indirect: boo
                             "--prefix",
                             prefix,
                             *(["--indirect"] if indirect else []),
+                            *(["--settings", json.dumps(settings)] if settings else []),
                         ],
                         start_new_session=True,
                         env=agent_environ(os.environ),
@@ -349,6 +399,35 @@ def _rtt_text(r: dict) -> str:
     )
 
 
+def zenoh_options(n_agents: int, steps: int, repeat: int, json_path: Path | None) -> int:
+    """The bare lock-step floor under each of ZENOH_OPTIONS, the settings interleaved round by round
+    (the same machine state for each): steps/s and the step round trip, with the load average."""
+    rows = []
+    print("| round | setting | load | steps/s | step round trip, median / p90 / p99 us | vs as shipped |")
+    print("|---|---|---|---|---|---|")
+    for rnd in range(repeat):
+        base = None
+        for name, (settings, link) in ZENOH_OPTIONS.items():
+            load = os.getloadavg()[0]
+            try:
+                r = bench_floor(n_agents, steps, settings=settings, link=link)
+            except Exception as exc:  # a setting this Zenoh build refuses: reported, not fatal
+                rows.append({"round": rnd, "setting": name, "error": f"{type(exc).__name__}: {exc}"})
+                print(f"| {rnd} | {name} | {load:.1f} | failed: {type(exc).__name__}: {exc} | | |")
+                continue
+            base = r["steps_per_s"] if base is None else base
+            r.update(round=rnd, setting=name, load_average_1min=load, link=link, settings=settings)
+            rows.append(r)
+            print(
+                f"| {rnd} | {name} | {load:.1f} | {r['steps_per_s']:.0f} | {_rtt_text(r)} | "
+                f"{r['steps_per_s'] / base:.2f} |",
+                flush=True,
+            )
+    if json_path:
+        json_path.write_text(json.dumps(rows, indent=2))
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -371,10 +450,20 @@ def main() -> int:
     parser.add_argument("--echo", help=argparse.SUPPRESS)
     parser.add_argument("--connect", help=argparse.SUPPRESS)
     parser.add_argument("--prefix", help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--zenoh-options",
+        action="store_true",
+        help="only the step round trip of 1 orchestrator + --agents echo processes under each Zenoh "
+        "setting of ZENOH_OPTIONS (QoS off, low-latency transport, shared memory, a Unix socket), "
+        "interleaved --repeat times",
+    )
+    parser.add_argument("--repeat", type=int, default=3, help="--zenoh-options: rounds (default 3)")
     parser.add_argument("--indirect", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--settings", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.echo:
-        return echo_main(args.echo, args.connect, args.prefix, args.indirect)
+        settings = json.loads(args.settings) if args.settings else None
+        return echo_main(args.echo, args.connect, args.prefix, args.indirect, settings)
 
     # before the first session: Zenoh reads it once per process (the echo processes inherit it)
     if args.zenoh_defaults:
@@ -387,6 +476,8 @@ def main() -> int:
         f"{'in a Python thread' if args.zenoh_defaults else 'in the Zenoh receiving thread'}"
     )
 
+    if args.zenoh_options:
+        return zenoh_options(args.agents, args.steps, args.repeat, args.json)
     results: dict = {
         "cpus": os.cpu_count(),
         "load_average_1min": os.getloadavg()[0],
