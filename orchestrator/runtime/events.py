@@ -72,6 +72,10 @@ class EventSchedule:
     def due(self, k: int) -> list[Event]:
         return self._by_step.get(k, [])
 
+    def steps(self) -> frozenset[int]:
+        """The steps that have events (``apply`` does nothing at any other step)."""
+        return frozenset(self._by_step)
+
     def switch_link(
         self, network: Network, a: str, b: str, up: bool, inactive: set[str]
     ) -> list[tuple[str, AgentEvent]]:

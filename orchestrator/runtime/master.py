@@ -374,9 +374,17 @@ def _loop(
     pending_events: dict[str, list[AgentEvent]] = {}
     zero = ZERO_COMMAND.as_tuple()
     nan_diag = {n: () for n in names}
-    dist_rows = {n: disturbances[n].tolist() for n in names}  # [k] -> 5 floats [N, N m]
+    # the disturbances of step k as {vehicle: 5 floats [N, N m]}, built once for every step (the
+    # same float objects the per-step lookups gave: tolist() of each vehicle's table)
+    dist_steps = [
+        dict(zip(names, row, strict=True))
+        for row in zip(*(disturbances[n].tolist() for n in names), strict=True)
+    ]
     isfinite = math.isfinite
     send = network.send
+    take_log = network.take_log
+    record_messages = recorder.record_messages
+    event_steps = schedule.steps()  # the steps with events: the schedule is asked only there
     plant_list = [(n, plants[n]) for n in names]
     stop = stop if stop is not None else []
     noise = SensorNoise(scenario.measurement_noise, names, sim.seed) if scenario.measurement_noise else None
@@ -397,18 +405,27 @@ def _loop(
                 )
                 raise StopRun(f"plant of {n} returned {name} = {v} at t = {t:.6g} s (step {k})")
             y[n] = values
-        agent_events = schedule.apply(k, t, network=network, host=host, plants=plants, inactive=failed)
+        agent_events = (
+            schedule.apply(k, t, network=network, host=host, plants=plants, inactive=failed)
+            if k in event_steps
+            else {}
+        )
         if pending_events:
             for n, evs in pending_events.items():
                 agent_events[n] = [*evs, *agent_events.get(n, [])]
             pending_events = {}
         inboxes = network.deliver(k, t, y)  # y: positions for the acoustic model
         seen = noise.apply(y) if noise is not None else y  # what the agents measure
-        requests = {
-            n: StepRequest(k, t, Measurement(*seen[n]), inboxes.get(n, ()), tuple(agent_events.get(n, ())))
-            for n in names
-            if n not in failed
-        }
+        active = [n for n in names if n not in failed] if failed else names
+        if agent_events:
+            requests = {
+                n: StepRequest(
+                    k, t, Measurement(*seen[n]), inboxes.get(n, ()), tuple(agent_events.get(n, ()))
+                )
+                for n in active
+            }
+        else:  # most steps: no events
+            requests = {n: StepRequest(k, t, Measurement(*seen[n]), inboxes.get(n, ()), ()) for n in active}
         replies = _exchange(host, requests, policy, failed, state, h)
         for n in list(failed) if failed else ():
             if n in requests and n not in replies:  # failed at this step: its links down from now on
@@ -428,14 +445,17 @@ def _loop(
                 if msg.source != n:
                     raise StopRun(f"agent {n} sent a message as {msg.source!r} at t = {t:.6g} s (step {k})")
                 send(k, t, msg)
-        dist_k = {n: dist_rows[n][k] for n in names}
+        dist_k = dist_steps[k]
         if sources:  # disturbance FMUs: their outputs at t_k replace their channels
             dist_k = sources.apply(dist_k)
         recorder.record_step(t, y, commands, dist_k, diagnostics)
-        recorder.record_messages(network.take_log())
+        log_k = take_log()
+        if log_k:
+            record_messages(log_k)
         for n, plant in plant_list:
-            rep = replies.get(n)
-            command = rep.command if rep is not None else ZERO_COMMAND
+            command = commands[n]
+            if command is zero:  # no reply (a failed agent): zero thrust
+                command = ZERO_COMMAND
             plant.step(t, h, lag.apply(n, command) if lag is not None else command, dist_k[n])
         if sources:
             sources.advance(t, h)
