@@ -219,6 +219,9 @@ class FOTSMC(VelocityController):
         inv_h = 1.0 / h
         Dprev, Lh, sig, side, cside = self._Dn_prev, self.L_hat3, self.sigma, self.side, self.cont_side
         freeze = self.freeze_memory
+        # may_step inlined (the hot path): the "continuous" rule reads cont_side, the others side
+        continuous = self.anti_windup == "continuous"
+        never_hold = self.anti_windup == "none"
         shift = sing = _ZERO3  # "rl": the samples of g as they are
         if self.initial_value != "rl":
             if self._g0 is None:  # g at switch-on (the first update after reset)
@@ -244,8 +247,10 @@ class FOTSMC(VelocityController):
             # limit, the memory gets 0 instead of g unless g moves the command back (a sample g
             # changes tau by -m k_U w0 g (1/h + K2 + ..), w0 > 0: its sign is -g); "caputo": the
             # memory holds g - g(0)
-            if freeze and not self.may_step(i, -g):
-                g = 0.0
+            if freeze:
+                c = cside[i]
+                if not ((c == 0.0 or c * -g < 0.0) if continuous else (never_hold or side[i] == 0.0)):
+                    g = 0.0
             Dn = op(g)
             Dn1 = (Dn - Dprev[i]) * inv_h - sing[i]
             Dprev[i] = Dn
@@ -270,7 +275,8 @@ class FOTSMC(VelocityController):
             else:
                 side[i] = 0.0
             # L_hat3 grows by h K3 |s| >= 0, which changes tau by -m dL sign(s): conditional integration
-            if self.may_step(i, -s):
+            c = cside[i]
+            if (c == 0.0 or c * -s < 0.0) if continuous else (never_hold or side[i] == 0.0):
                 L += hK3 * (s if s > 0.0 else -s)
                 Lh[i] = L if L < L3max else L3max
             sig[i] = s

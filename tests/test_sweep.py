@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator import cli
-from orchestrator.analysis import sweep
+from orchestrator.analysis import study, sweep
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
@@ -179,14 +179,14 @@ def test_a_rerun_skips_the_completed_variants_and_writes_the_same_results(tmp_pa
 
 def test_a_failing_variant_is_reported_and_the_others_still_run(tmp_path, capsys, monkeypatch):
     source = _short_quick(tmp_path)
-    real = sweep.run_timed
+    real = study.run_timed
 
     def failing(scenario, out_dir):
         if "chi_min=0.3" in str(out_dir):
             raise RuntimeError("the plant diverged")
         return real(scenario, out_dir)
 
-    monkeypatch.setattr(sweep, "run_timed", failing)
+    monkeypatch.setattr(study, "run_timed", failing)  # where a study's variant runs (run_or_load)
     out = tmp_path / "out"
     args = ["experiment", "sweep", str(source), "--set", "agent.follower.trigger.chi_min=0.2,0.3,0.4"]
     code = cli.main([*args, "--jobs", "1", "--window", "1", "--out", str(out), "--no-progress"])

@@ -48,7 +48,6 @@ from orchestrator.analysis.executor import (
     check_options,
 )
 from orchestrator.analysis.figures import pyplot
-from orchestrator.analysis.rundir import load_run
 from orchestrator.analysis.study import (
     RESULTS_CSV,
     RESULTS_MD,
@@ -58,9 +57,8 @@ from orchestrator.analysis.study import (
     open_executor,
     plant_nominal,
     print_failures,
-    read_summary,
+    run_or_load,
     run_tasks,
-    run_timed,
     write_results,
     write_variant,
 )
@@ -175,15 +173,13 @@ def run_case(
     source: str, case: Case, case_dir: str, settle_s: float, start: str, reuse: bool = False
 ) -> dict:
     """Run one written case (in this process; ``reuse``: its directory already holds the completed
-    run, read it back); return its results.csv row, read from the run directory either way."""
+    run, read it back); return its results.csv row (a fresh run's series from memory, study.run_or_load)."""
     out = Path(case_dir)
     scenario = load_scenario(source)
-    if not reuse:
-        run_timed(scenario, out)
-    summary = read_summary(out)
+    run = run_or_load(scenario, out, reuse)
+    summary = run.summary
     name = scenario.leader
     vehicle = summary["vehicles"][name]
-    run = load_run(out)
     table = run.columns
     settle = min(settle_s, 0.5 * scenario.simulation.stop_time)
     settled = run.time >= settle - 1e-9

@@ -50,7 +50,7 @@ from agents.tracking import validate_tracking_config
 from orchestrator.analysis.executor import ExecutorError, Task, add_executor_arguments, check_options
 from orchestrator.analysis.experiments import Case, variant_document
 from orchestrator.analysis.methods_report import write_report
-from orchestrator.analysis.rundir import load_run
+from orchestrator.analysis.rundir import Run, load_run
 from orchestrator.analysis.study import (
     RESULTS_CSV,
     RESULTS_MD,
@@ -59,9 +59,8 @@ from orchestrator.analysis.study import (
     open_executor,
     prebuild,
     print_failures,
-    read_summary,
+    run_or_load,
     run_tasks,
-    run_timed,
     write_variant,
 )
 from orchestrator.analysis.sweep import BOUND_M, WINDOW_S, run_variant
@@ -162,12 +161,13 @@ def lumped_disturbance(model, h: float, vel: np.ndarray, tau: np.ndarray) -> np.
     return out
 
 
-def case1_row(run_dir: str | Path, scenario: Scenario) -> dict:
+def case1_row(run_dir: str | Path, scenario: Scenario, run: Run | None = None) -> dict:
     """The numbers of one case-1 run (module docstring), and its observer error every DECIMATE
-    steps (key ``fig8``: t and one list per channel)."""
+    steps (key ``fig8``: t and one list per channel); run: the Run of run_dir when at hand (else
+    it is loaded)."""
     name = scenario.leader
-    summary = read_summary(run_dir)
-    run = load_run(run_dir)
+    run = run if run is not None else load_run(run_dir)
+    summary = run.summary
     t = run.time
     err = metrics.position_errors(run.position(name), run.reference(name))
     after = t >= TRANSIENT_S - 1e-9
@@ -201,9 +201,7 @@ def case1_row(run_dir: str | Path, scenario: Scenario) -> dict:
 def run_case1(source: str, run_dir: str, reuse: bool = False) -> dict:
     """Run one written case-1 variant in this process (``reuse``: read its completed run back)."""
     scenario = load_scenario(source)
-    if not reuse:
-        run_timed(scenario, run_dir)
-    return case1_row(run_dir, scenario)
+    return case1_row(run_dir, scenario, run_or_load(scenario, run_dir, reuse))
 
 
 @dataclass(frozen=True)

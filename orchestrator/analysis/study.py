@@ -12,6 +12,7 @@ import hashlib
 import json
 import sys
 import time
+import tomllib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ import tomli_w
 from fmpy import read_model_description
 
 from orchestrator.analysis.executor import Executor, Outcome, Task
+from orchestrator.analysis.rundir import Run, load_run
 from orchestrator.runtime.master import RunResult, run_scenario
 from orchestrator.runtime.recorder import SCENARIO, SUMMARY
 from orchestrator.runtime.scenario import Scenario, load_scenario
@@ -48,6 +50,24 @@ def run_timed(scenario: Scenario, out_dir: str | Path, agents: str = "inprocess"
     if not result.completed and result.stopped_reason.startswith(INTERRUPTED):
         raise KeyboardInterrupt(result.stopped_reason)
     return result, time.perf_counter() - t0
+
+
+def run_or_load(scenario: Scenario, out_dir: str | Path, reuse: bool = False) -> Run:
+    """The Run of ``scenario`` in ``out_dir``: run here in this process (``reuse``: the directory
+    already holds the completed run: read it back with load_run). A fresh run's time series come
+    from the recorder's memory, not from parsing timeseries.csv back (about as long as the run
+    itself): the same values bit for bit (the file holds their repr), the same Run as load_run's."""
+    if reuse:
+        return load_run(out_dir)
+    result, _ = run_timed(scenario, out_dir)
+    path = Path(out_dir)
+    return Run(
+        path=path,
+        summary=read_summary(path),
+        scenario=tomllib.loads((path / SCENARIO).read_text()),
+        columns=result.timeseries,
+        label=path.name,
+    )
 
 
 def digest(text: str) -> str:

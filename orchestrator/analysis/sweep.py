@@ -53,7 +53,6 @@ from orchestrator.analysis.executor import (
     check_options,
 )
 from orchestrator.analysis.measures import formation_error, steady_mask
-from orchestrator.analysis.rundir import load_run
 from orchestrator.analysis.study import (
     RESULTS_CSV,
     RESULTS_MD,
@@ -63,9 +62,8 @@ from orchestrator.analysis.study import (
     open_executor,
     prebuild,
     print_failures,
-    read_summary,
+    run_or_load,
     run_tasks,
-    run_timed,
     write_results,
     write_variant,
 )
@@ -163,12 +161,11 @@ def run_variant(
     source: str, out_dir: str, window_s: float, bound_m: float, reuse: bool = False
 ) -> list[dict]:
     """Run one written variant in this process (``reuse``: its run directory already holds the
-    completed run; read it back); one row per vehicle, read from the run directory either way."""
+    completed run; read it back); one row per vehicle (a fresh run's series come from memory,
+    study.run_or_load)."""
     scenario = load_scenario(source)
-    if not reuse:
-        run_timed(scenario, out_dir)
-    summary = read_summary(out_dir)
-    run = load_run(out_dir)
+    run = run_or_load(scenario, out_dir, reuse)
+    summary = run.summary
     mask = steady_mask(run.time, transient_starts(scenario), window_s)
     rows = []
     for name, vehicle in summary["vehicles"].items():

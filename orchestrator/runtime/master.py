@@ -88,6 +88,9 @@ class RunResult:
     wall_time_s: float
     summary: dict = field(default_factory=dict)
     signal: int | None = None  # the signal that stopped the run (SIGINT for Ctrl-C), if one did
+    # the recorded time series by column, as timeseries.csv holds them (bit for bit): what a study
+    # reads of its run without parsing the file back
+    timeseries: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
 
 def _open_plants(scenario: Scenario) -> dict[str, Any]:
@@ -263,6 +266,7 @@ def run_scenario(
         wall_time_s=summary["wall_time_s"],
         summary=summary,
         signal=state.get("signal"),
+        timeseries=state.get("timeseries", {}),
     )
 
 
@@ -330,6 +334,7 @@ def _write_results(
     wall = _time.perf_counter() - wall0
     summary = build_summary(scenario, recorder, network, schedule, state, wall)
     recorder.write_summary(summary)
+    state["timeseries"] = recorder.timeseries()
     return summary
 
 

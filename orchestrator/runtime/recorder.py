@@ -256,6 +256,12 @@ class Recorder:
             _write_all(self._msg_fd, ("\n".join(self._msg_buffer) + "\n").encode())
             self._msg_buffer.clear()
 
+    def timeseries(self) -> dict[str, np.ndarray]:
+        """Every recorded row by column (the rows beyond the planned steps included): the values of
+        timeseries.csv, bit for bit (the file holds their repr, which reads back exactly)."""
+        rows = self._rows(0, self.rows)
+        return {name: rows[:, i] for i, name in enumerate(self.columns)}
+
     def column(self, name: str) -> np.ndarray:
         """One recorded column over the rows written so far."""
         return self.data[: min(self.rows, self.data.shape[0]), self.index[name]]
