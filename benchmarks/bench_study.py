@@ -26,6 +26,13 @@ The 1-minute load average is printed before and after each pair: the machine is 
 and a neighbour's job takes a core from the cluster and not from the inline run.
 
 Targets: the cluster command >= 1.7x faster than inline on 2 cores; executor overhead < 50 ms per task.
+
+``--read-back [SCENARIO]`` (default scenarios/paper/case2_event.toml) measures instead what a study's
+worker saves per run by taking a fresh run's time series from the recorder's memory
+(``orchestrator.analysis.study.run_or_load``) instead of parsing its timeseries.csv back
+(``load_run``): the CPU time (``time.process_time``, load-independent but for cache effects) of the
+run in this process, of the recorder's writer subprocess, and of ``load_run`` on the run directory,
+``--repeat`` times; the Run from memory is checked equal to the one read back, column by column.
 """
 
 from __future__ import annotations
@@ -86,11 +93,69 @@ def trivial_overhead(n: int = VARIANTS) -> dict:
     return out
 
 
+def read_back(scenario_path: Path, repeat: int) -> list[dict]:
+    """CPU [s] of one in-process run, of its writer subprocess, and of load_run on its directory."""
+    import numpy as np
+
+    from orchestrator.analysis.rundir import load_run
+    from orchestrator.analysis.study import run_or_load
+    from orchestrator.runtime.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-readback-") as tmp:
+        for i in range(repeat):
+            out = Path(tmp) / f"run{i}"
+            load0 = os.getloadavg()[0]
+            child0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            c0 = time.process_time()
+            memory = run_or_load(scenario, out)
+            run_cpu = time.process_time() - c0
+            child1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            c0, w0 = time.process_time(), time.perf_counter()
+            disk = load_run(out)
+            read_cpu, read_wall = time.process_time() - c0, time.perf_counter() - w0
+            for name, col in disk.columns.items():
+                assert np.array_equal(memory.columns[name], col, equal_nan=True), name
+            writer = (child1.ru_utime - child0.ru_utime) + (child1.ru_stime - child0.ru_stime)
+            row = {
+                "run_cpu_s": run_cpu,
+                "writer_cpu_s": writer,
+                "load_run_cpu_s": read_cpu,
+                "load_run_wall_s": read_wall,
+                "timeseries_mb": (out / "timeseries.csv").stat().st_size / 1e6,
+                "load_average_1min": load0,
+            }
+            rows.append(row)
+            print(
+                f"run {i + 1}: run CPU {run_cpu:.2f} s + writer subprocess {writer:.2f} s; load_run of "
+                f"its {row['timeseries_mb']:.0f} MB timeseries.csv: CPU {read_cpu:.2f} s (wall "
+                f"{read_wall:.2f} s), {100 * read_cpu / (run_cpu + writer):.0f} % of the run's CPU; "
+                f"load {load0:.1f}",
+                flush=True,
+            )
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, metavar="N", help="back-to-back pairs (default 3)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write every number here")
+    parser.add_argument(
+        "--read-back",
+        nargs="?",
+        type=Path,
+        const=ROOT / "scenarios" / "paper" / "case2_event.toml",
+        default=None,
+        metavar="SCENARIO",
+        help="the CPU a study saves per run by not parsing timeseries.csv back (see above)",
+    )
     args = parser.parse_args()
+    if args.read_back is not None:
+        rows = read_back(args.read_back, args.repeat)
+        if args.json:
+            args.json.write_text(json.dumps(rows, indent=2))
+        return 0
     pairs = []
     reference = None
     with tempfile.TemporaryDirectory(prefix="bench-study-") as tmp:
