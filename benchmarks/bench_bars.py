@@ -30,8 +30,11 @@ The bars (each a ratio of two commands of the same round):
 | 32 vehicles in-process >= 8x real time | 60 s / fleet32 wall |
 | 32 vehicles in groups of 8 within 1.3x of in-process | fleet32-groups-8 / fleet32 |
 
-The 1-minute load average is printed beside every command: on a shared machine a ratio of two
-commands run seconds apart is the number to read, an absolute time is not. ``timeseries.csv`` of
+The CPU time of every command (its own and that of the processes it waited for) is printed too,
+and the in-process bars on CPU time: informative, not the bars (those are wall time), but what the
+neighbours' load changes least. The 1-minute load average is printed beside every command: on a
+shared machine a ratio of two commands run seconds apart is the number to read, an absolute time
+is not. ``timeseries.csv`` of
 the process placements is compared with the in-process one (they must be byte-identical).
 """
 
@@ -40,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -115,13 +119,17 @@ def peer_main(ssp: str, stop: float, step: float) -> int:
     return 0
 
 
-def timed(cmd: list[str], what: str) -> float:
+def timed(cmd: list[str], what: str) -> tuple[float, float]:
+    """Wall time and CPU time (user + sys of the command and of every process it waited for: the
+    recorder's writer, agent processes) [s] of one whole command."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise RuntimeError(f"{what}: exited {proc.returncode}: {proc.stderr[-2000:]}")
-    return wall
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def run_cmd(scenario: Path, out: Path, *placement: str) -> list[str]:
@@ -139,9 +147,9 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
 
     def measure(key: str, cmd: list[str]) -> float:
         load = os.getloadavg()[0]
-        wall = timed(cmd, key)
-        r[key] = {"wall_s": wall, "load_average_1min": load}
-        print(f"  {key}: {wall:.2f} s (load {load:.1f})", flush=True)
+        wall, cpu = timed(cmd, key)
+        r[key] = {"wall_s": wall, "cpu_s": cpu, "load_average_1min": load}
+        print(f"  {key}: {wall:.2f} s wall, {cpu:.2f} s CPU (load {load:.1f})", flush=True)
         return wall
 
     peer = measure("peer", [sys.executable, __file__, "--peer", str(ssp), str(stop), str(step)])
@@ -149,6 +157,11 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
     r["bars"] = {
         "case2 x real time (>= 60)": stop / case2,
         "case2 / peer (<= 0.5)": case2 / peer,
+    }
+    # the same two on CPU time (informative: what a loaded machine does not change as much)
+    r["cpu"] = {
+        "case2 x real time on CPU": stop / r["case2"]["cpu_s"],
+        "case2 / peer on CPU": r["case2"]["cpu_s"] / r["peer"]["cpu_s"],
     }
     if only != "inprocess":
         steps = round(stop / step)
@@ -169,6 +182,7 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
         }
     fleet = measure("fleet32", run_cmd(FLEET32, tmp / f"fleet32-{rnd}", "--agents", "inprocess"))
     r["bars"]["fleet32 x real time (>= 8)"] = 60.0 / fleet
+    r["cpu"]["fleet32 x real time on CPU"] = 60.0 / r["fleet32"]["cpu_s"]
     if only != "inprocess":
         g8 = measure(
             "fleet32-groups-8",
@@ -238,6 +252,8 @@ def main() -> int:
             else "some rounds"
         )
         print(f"| {bar} | " + " | ".join(f"{v:.2f}" for v in values) + f" | {verdict} |")
+    for name in rounds[0]["cpu"]:
+        print(f"{name}: " + " | ".join(f"{r['cpu'][name]:.2f}" for r in rounds))
     for r in rounds:
         if "identical" in r:
             print(f"round {r['round'] + 1}: timeseries.csv byte-identical to in-process: {r['identical']}")
