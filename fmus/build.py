@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from fmus.auv_system import build as auv_system
 from fmus.builder import (
     COMMON_DIR,
     ENV_FMU_DIR,
@@ -42,6 +43,13 @@ BUILTIN_PLANTS: dict[str, BuiltinPlant] = {
         sources=(remus100.SOURCE, Path(remus100.__file__).resolve()),
         map_path=remus100.MAP,
         description="REMUS-100-class AUV, FMI 2.0 CS (pythonfmu), angles in degrees",
+    ),
+    "auv-system": BuiltinPlant(  # an SSP system: hull + thrusters + sensors (fmus/auv_system/)
+        filename=auv_system.SSP_NAME,
+        build=auv_system.build_auv_system,
+        sources=auv_system.SOURCES,
+        map_path=auv_system.MAP,
+        description="reference AUV system (.ssp): hull, thrusters and sensors FMUs, FMI 2.0",
     ),
     "ocean-disturbance": BuiltinPlant(  # a disturbance source, not a plant (fmus/disturbances/)
         filename=OCEAN_FILENAME,

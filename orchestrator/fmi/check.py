@@ -37,8 +37,9 @@ from orchestrator.fmi.cli import add_strict_argument
 from orchestrator.fmi.draft_map import draft_map_text
 from orchestrator.fmi.inspection import check_fmu_file, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, check_against_model, load_interface_map
-from orchestrator.fmi.loader import open_plant
+from orchestrator.fmi.loader import is_system, open_plant
 from orchestrator.fmi.plant import PlantError
+from orchestrator.fmi.system_cli import system_model
 
 log = logging.getLogger(__name__)
 
@@ -102,8 +103,8 @@ def check_fmu(
         return _skip_rest(items, "the interface map is invalid")
 
     try:
-        info = inspect_fmu(fmu)
-        warnings = check_against_model(imap, info.model_description, fmu_name=fmu.name)
+        md = system_model(fmu) if is_system(fmu) else inspect_fmu(fmu).model_description
+        warnings = check_against_model(imap, md, fmu_name=fmu.name)
         detail = (
             f"{len(imap.measurement)} measurements (outputs), {len(imap.command)} commands and "
             f"{len(imap.disturbance)} disturbances (inputs), {len(imap.initial)} initial, "
@@ -317,8 +318,8 @@ def write_draft_map(fmu: Path, out: Path, map_path: Path | None) -> int:
         why = "exists (not overwritten)" if out.exists() else f"directory {out.parent} does not exist"
         print(f"error: --draft-map {out}: {why}; valid: a new file", file=sys.stderr)
         return 2
-    info = inspect_fmu(fmu)
-    text, todo = draft_map_text(info.model_description, fmu.name, str(out))
+    md = system_model(fmu) if is_system(fmu) else inspect_fmu(fmu).model_description
+    text, todo = draft_map_text(md, fmu.name, str(out))
     out.write_text(text, encoding="utf-8")
     print(f"wrote {out}: a draft interface map for {fmu.name} (docs/interface-maps.md)")
     if todo:
@@ -328,7 +329,7 @@ def write_draft_map(fmu: Path, out: Path, map_path: Path | None) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("fmu", type=Path, metavar="FMU", help="the plant FMU")
+    parser.add_argument("fmu", type=Path, metavar="FMU", help="the plant FMU, or an .ssp system of FMUs")
     parser.add_argument(
         "--map",
         dest="map_path",

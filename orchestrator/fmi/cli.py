@@ -21,8 +21,10 @@ from typing import Any
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
 from orchestrator.fmi.inspection import INTERFACE_NAMES, FMUInfo, host_platform, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
-from orchestrator.fmi.loader import open_fmu, open_plant
+from orchestrator.fmi.loader import is_system, open_fmu, open_plant
 from orchestrator.fmi.plant import Plant, PlantError, PlantTerminated
+from orchestrator.fmi.system_cli import describe_system, open_system_raw, split_variables, system_experiment
+from orchestrator.fmi.system_plant import DEFAULT_MASTER, MASTERS
 from orchestrator.fmi.variables import clocks, element_names, shape, type_label, unused_variables
 
 log = logging.getLogger(__name__)
@@ -78,7 +80,9 @@ class InputTable:
 
 
 def add_arguments_inspect(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("fmu", type=Path, metavar="FMU", help="the .fmu file")
+    parser.add_argument(
+        "fmu", type=Path, metavar="FMU", help="the .fmu file, or an .ssp (SSP system of FMUs)"
+    )
 
 
 def _fmt(v: Any) -> str:
@@ -209,7 +213,7 @@ def _variable_lines(md: Any) -> list[str]:
 
 def main_inspect(args: argparse.Namespace) -> int:
     try:
-        print(describe_fmu(args.fmu))
+        print(describe_system(args.fmu) if is_system(args.fmu) else describe_fmu(args.fmu))
     except PlantError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -220,7 +224,9 @@ def main_inspect(args: argparse.Namespace) -> int:
 
 
 def add_arguments_simulate(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("fmu", type=Path, metavar="FMU", help="the .fmu file")
+    parser.add_argument(
+        "fmu", type=Path, metavar="FMU", help="the .fmu file, or an .ssp (SSP system of FMUs)"
+    )
     parser.add_argument(
         "--map",
         type=Path,
@@ -285,6 +291,25 @@ def add_arguments_simulate(parser: argparse.ArgumentParser) -> None:
         help="set a parameter (FMU variable or map alias) before initialisation; repeatable",
     )
     add_strict_argument(parser)
+    parser.add_argument(
+        "--master",
+        choices=MASTERS,
+        default=DEFAULT_MASTER,
+        help=f"an .ssp system: how its components step (default {DEFAULT_MASTER}; docs/plants.md)",
+    )
+    parser.add_argument(
+        "--parameter-set",
+        default=None,
+        metavar="SSV",
+        help="an .ssp system: a parameter set (an .ssv in the archive, or a file) over the SSD's bindings",
+    )
+    parser.add_argument(
+        "--variables",
+        action="append",
+        default=[],
+        metavar="COMP.VAR,...",
+        help="an .ssp system: also write these component outputs as component.variable columns",
+    )
 
 
 def add_strict_argument(parser: argparse.ArgumentParser) -> None:
@@ -324,12 +349,16 @@ def simulate(
     parameters: dict[str, float] | None = None,
     strict: bool = False,
     notes: list[str] | None = None,
+    system: dict[str, Any] | None = None,
 ) -> tuple[list[str], list[tuple[float, ...]]]:
     """Simulate one FMU alone; returns (column names incl. "time", rows). ``strict``: open_fmu's
     ``strict_fmi``. An FMU that ends the simulation itself (PlantTerminated) ends the rows at that
-    instant; the reason is appended to ``notes``."""
-    info = inspect_fmu(fmu)
-    t0, t1, h = _experiment(info, start, stop, step)
+    instant; the reason is appended to ``notes``. ``system``: open_system's keywords (an .ssp)."""
+    if is_system(fmu):
+        t0, t1, h = system_experiment(fmu, start, stop, step)
+    else:
+        info = inspect_fmu(fmu)
+        t0, t1, h = _experiment(info, start, stop, step)
     table = InputTable(input_csv) if input_csv else None
     n_steps = _step_count(t0, t1, h)
     common = dict(
@@ -342,7 +371,9 @@ def simulate(
         strict_fmi=strict,
     )
     if map_path is not None:
-        plant, drive = _open_mapped(fmu, map_path, table, input_csv, h, common)
+        plant, drive = _open_mapped(fmu, map_path, table, input_csv, h, {**common, **(system or {})})
+    elif is_system(fmu):
+        plant, drive = open_system_raw(fmu, table, input_csv, h, common, system or {})
     else:
         plant, drive = _open_raw(fmu, info, table, input_csv, h, common)
     names = ["time", *plant.output_names]
@@ -489,6 +520,20 @@ def plot_outputs(path: Path, names: Sequence[str], rows: Sequence[Sequence[float
     plt.close(fig)
 
 
+def _system_arguments(args: argparse.Namespace) -> dict[str, Any] | None:
+    """open_system's keywords from --master, --parameter-set, --variables (an .ssp only)."""
+    if not is_system(args.fmu):
+        given = [
+            f for f, v in (("--parameter-set", args.parameter_set), ("--variables", args.variables)) if v
+        ]
+        if given:
+            raise ValueError(f"{' and '.join(given)}: for an .ssp system only; {args.fmu.name} is an FMU")
+        return None
+    return dict(
+        master=args.master, parameter_set=args.parameter_set, extra_outputs=split_variables(args.variables)
+    )
+
+
 def main_simulate(args: argparse.Namespace) -> int:
     notes: list[str] = []
     try:
@@ -505,6 +550,7 @@ def main_simulate(args: argparse.Namespace) -> int:
             parameters=_parse_params(args.param),
             strict=args.strict,
             notes=notes,
+            system=_system_arguments(args),
         )
     except (PlantError, InterfaceMapError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -522,6 +522,11 @@ class FMUPlant(Plant):
         values = getter(vr, nValues=size(var)) if self.version == "3" else getter(vr)
         return [float(x) for x in values]
 
+    def set_inputs(self, inputs: Sequence[float]) -> None:
+        self._check_not_ended()
+        self._apply_inputs(list(inputs))
+        self._read_measurement()
+
     def step(self, t: float, h: float, command: Command, disturbance: Sequence[float]) -> None:
         if self.imap is None:
             raise PlantError(f"plant {self.name!r}: opened without an interface map; use advance()")

@@ -31,6 +31,8 @@ from orchestrator.fmi.inspection import FMUInfo, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMap, check_against_model, load_interface_map
 from orchestrator.fmi.isolated import IsolatedPlant
 from orchestrator.fmi.plant import Plant, PlantError
+from orchestrator.fmi.ssp import read_parameter_set, read_system
+from orchestrator.fmi.system_plant import DEFAULT_MASTER, SystemPlant
 from orchestrator.fmi.variables import (
     FLOAT64_TYPES,
     clocks,
@@ -61,8 +63,10 @@ def open_plant(
     solver_step: float | None = None,
     isolate: bool | None = None,
     strict_fmi: bool = False,
+    **system: Any,
 ) -> Plant:
-    """Load a plant FMU through its interface map, instantiate and initialise it at ``start_time``.
+    """Load a plant FMU through its interface map, instantiate and initialise it at ``start_time``
+    (an .ssp system: :func:`open_system`, ``system`` its keywords).
 
     step: the communication step h [s] the master will use (checked against a fixed internal step).
     interface: "cs" | "me" | "auto" (Co-Simulation when the FMU has it, else Model Exchange).
@@ -79,6 +83,13 @@ def open_plant(
     """
     fmu = Path(fmu)
     imap = interface_map if isinstance(interface_map, InterfaceMap) else load_interface_map(interface_map)
+    if is_system(fmu):
+        return open_system(
+            fmu, imap, name=name, step=step, interface=interface, initial_state=initial_state,
+            parameters=parameters, start_time=start_time, solver=solver,
+            relative_tolerance=relative_tolerance, solver_step=solver_step, strict_fmi=strict_fmi,
+            **system,
+        )  # fmt: skip
     info = inspect_fmu(fmu)
     check_against_model(imap, info.model_description, fmu_name=fmu.name)
     return open_inspected(
@@ -113,8 +124,10 @@ def open_fmu(
     solver_step: float | None = None,
     isolate: bool | None = None,
     strict_fmi: bool = False,
+    **system: Any,
 ) -> Plant:
-    """Open any FMU without an interface map (raw FMU variables; `fmu simulate`, cross-checks).
+    """Open any FMU without an interface map (raw FMU variables; `fmu simulate`, cross-checks); an
+    .ssp system too (``system``: :func:`open_system`'s keywords).
 
     outputs: variables returned by ``measure()`` (default: every numeric output; an FMI 3.0 array is
     one value per element, ``x[1]`` ..); inputs: Float64 variables set by ``advance()`` (default:
@@ -122,6 +135,12 @@ def open_fmu(
     :func:`open_plant`. Variables of types auv-cosim does not use (String, Binary, Clock) are left
     alone (:func:`raw_variables`).
     """
+    if is_system(fmu):
+        return open_system(
+            fmu, None, step=step, name=name, interface=interface, parameters=parameters,
+            start_time=start_time, solver=solver, relative_tolerance=relative_tolerance,
+            solver_step=solver_step, strict_fmi=strict_fmi, **system,
+        )  # fmt: skip
     info = inspect_fmu(fmu)
     outputs, inputs = raw_variables(info, outputs, inputs)
     return open_inspected(
@@ -141,6 +160,44 @@ def open_fmu(
         outputs=tuple(outputs),
         inputs=tuple(inputs),
     )
+
+
+def is_system(path: Path | str) -> bool:
+    """Whether ``path`` names an SSP system (an .ssp file) rather than an FMU."""
+    return Path(path).suffix.lower() == ".ssp"
+
+
+def open_system(
+    ssp: Path | str,
+    imap: InterfaceMap | None,
+    *,
+    name: str,
+    step: float,
+    master: str = DEFAULT_MASTER,
+    parameter_set: str | Path | None = None,
+    extra_outputs: Sequence[str] = (),
+    parameters: dict[str, Any] | None = None,
+    initial_state: dict[str, float] | None = None,
+    **kwargs: Any,
+) -> SystemPlant:
+    """Open an SSP system as one plant (orchestrator/fmi/system_plant.py). master: "jacobi" |
+    "gauss-seidel"; parameter_set: an .ssv (an archive member or a file) with ``component.variable``
+    names, applied over the SSD's bindings; parameters: ``component.variable`` or map aliases,
+    applied last; extra_outputs: ``component.variable`` outputs after the system's outputs.
+    ``kwargs``: :func:`open_fmu`'s, for every component."""
+    system = read_system(ssp)
+    try:
+        if parameter_set is not None:
+            for comp, values in read_parameter_set(system, parameter_set).items():
+                system.component(comp).parameters.update(values)
+    except BaseException:
+        system.close()
+        raise
+    return SystemPlant(
+        system, imap, name=name, step=step, master=master, parameters=dict(parameters or {}),
+        initial_state=dict(initial_state or {}), extra_outputs=extra_outputs, open_component=open_fmu,
+        **kwargs,
+    )  # fmt: skip
 
 
 def raw_variables(

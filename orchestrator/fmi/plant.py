@@ -66,6 +66,11 @@ class Plant:
         """Advance from t to t + h [s] with ``inputs`` (``input_names`` order) held over the step."""
         raise NotImplementedError
 
+    def set_inputs(self, inputs: Sequence[float]) -> None:
+        """Set ``inputs`` (``input_names`` order) at ``self.time`` without stepping; ``measure()`` then
+        gives the outputs for them (direct feed-through). A system's master uses it at the start."""
+        raise PlantError(f"plant {self.name!r} ({type(self).__name__}): cannot set inputs between steps")
+
     def check_parameter(self, name: str, value: float) -> None:
         """Raise PlantError unless ``set_parameter(name, value)`` can change it during the run."""
         raise PlantError(
