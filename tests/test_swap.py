@@ -26,6 +26,10 @@ SWAPS = {
         ROOT / "scenarios" / "swap" / "case2_mixed.toml",
         {"L": "remus100", "F1": "auv5dof-fmi2", "F2": "auv5dof-fmi2", "F3": "auv5dof-fmi2"},
     ),
+    "case2_ssp": (
+        ROOT / "scenarios" / "swap" / "case2_ssp.toml",
+        {"L": "auv5dof-fmi2", "F1": "auv-system", "F2": "auv-system", "F3": "auv-system"},
+    ),
 }
 TOLERANCE = 0.5  # formation error bound after the transients [m]
 # Windows after the transients [s]: 30 s after the start, then from 10 s after the last disruption
@@ -105,7 +109,7 @@ def steady(t: np.ndarray, err: np.ndarray) -> list[np.ndarray]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [pytest.param("case2_remus"), pytest.param("case2_mixed")])
+@pytest.mark.parametrize("name", ["case2_remus", "case2_mixed", "case2_ssp"])
 def test_swapped_formation_converges(name, swap_runs):
     """The run completes, and every follower converges to the formation after each transient: within
     TOLERANCE at least 95% of the time in the steady windows, and at the end."""
@@ -126,7 +130,7 @@ def test_swapped_formation_converges(name, swap_runs):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [pytest.param("case2_remus"), pytest.param("case2_mixed")])
+@pytest.mark.parametrize("name", ["case2_remus", "case2_mixed", "case2_ssp"])
 def test_swapped_formation_stays_within_bound(name, swap_runs):
     """The issue's criterion: after the transients the formation error never exceeds TOLERANCE."""
     _, result, t, errors = swap_runs(name)

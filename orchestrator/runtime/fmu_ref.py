@@ -16,8 +16,9 @@ INTERFACES = ("auto", "cs", "me")  # which FMI interface drives the FMU: the one
 
 
 def is_fmu_path(text: str) -> bool:
-    """Whether ``text`` names an FMU by path (ends in .fmu or has a directory part), not a builtin."""
-    return text.endswith(".fmu") or "/" in text or "\\" in text
+    """Whether ``text`` names an FMU (or an .ssp system) by path (ends in .fmu / .ssp or has a directory
+    part), not a builtin."""
+    return text.endswith((".fmu", ".ssp")) or "/" in text or "\\" in text
 
 
 def resolve_file(base: Path, value: str) -> tuple[Path, str | None]:
@@ -88,6 +89,7 @@ BUILTIN_POSITIVE_PARAMETERS: dict[str, tuple[str, ...]] = {
     "auv5dof-fmi2": ("M", "mass", "I_yy", "I_zz"),
     "auv5dof-fmi3": ("M", "mass", "I_yy", "I_zz"),
     "remus100": ("mass", "I_yy", "I_zz", "auv.body.m", "auv.body.I_yy", "auv.body.I_zz"),
+    "auv-system": ("mass", "hull.M", "hull.I_yy", "hull.I_zz"),
 }
 """The builtin plants' mass and moments of inertia (map aliases and FMU names): each must be > 0."""
 BUILTIN_SUBSTEP_PARAMETERS: dict[str, str] = {"auv5dof-fmi2": "n_substeps", "auv5dof-fmi3": "n_substeps"}

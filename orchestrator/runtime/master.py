@@ -104,6 +104,7 @@ def _open_plants(scenario: Scenario) -> dict[str, Any]:
                 initial_state=dict(v.initial_state),
                 parameters=dict(v.parameters),
                 strict_fmi=scenario.simulation.strict_fmi,
+                **v.system,
             )
     except BaseException:
         for p in plants.values():

@@ -48,6 +48,7 @@ from orchestrator.runtime.limits import INITIAL_STATE_BOUNDS, MAX_STEPS, POSITIO
 from orchestrator.runtime.network import NETWORK_MODELS, AcousticParams, check_acoustic
 from orchestrator.runtime.parameter_events import EventTarget, check_parameter_events
 from orchestrator.runtime.randomize import check_randomize
+from orchestrator.runtime.system_keys import SYSTEM_KEYS, check_system_keys
 from orchestrator.runtime.vehicle_io import check_vehicle_io, io_to_dict
 
 ROLES = ("leader", "follower")
@@ -73,6 +74,7 @@ TOP_KEYS = (
 )
 SIMULATION_KEYS = ("stop_time", "step", "seed", "strict_fmi")
 VEHICLE_KEYS = ("name", "role", "plant", "map", "interface", "initial_state", "parameters", "agent")
+VEHICLE_KEYS += SYSTEM_KEYS  # an SSP plant's master and parameter set (system_keys.py)
 EVENT_KEYS = {
     "link_down": ("time", "kind", "between"),
     "link_up": ("time", "kind", "between"),
@@ -126,6 +128,7 @@ class Vehicle:
     parameters: dict[str, float]
     agent_user: dict  # the scenario's agent table for this vehicle ([agent] merged with vehicles.agent)
     agent: dict  # the config handed to make_agent (orchestrator keys + agent_user), validated at load
+    system: dict = field(default_factory=dict)  # an SSP plant's master, parameter_set (system_keys.py)
 
     @property
     def builtin(self) -> bool:
@@ -261,6 +264,7 @@ class Scenario:
             d["initial_state"] = dict(v.initial_state)
             d["parameters"] = dict(v.parameters)
             d["agent"] = copy.deepcopy(v.agent_user)
+            d.update(v.system)
             vehicles.append(d)
         network: dict[str, Any] = {"delay_steps": self.delay_steps, "loss": self.loss}
         if self.acoustic is not None:  # only then: an ideal scenario resolves without a model key
@@ -344,6 +348,7 @@ class _VehicleDraft:
     initial: dict[str, float]
     params: dict[str, float]
     user: dict  # the merged agent table ([agent], [agent.<role>], the vehicle's own)
+    system: dict = field(default_factory=dict)  # an SSP plant's keys (system_keys.py)
 
 
 def _deep_merge(base: Mapping, over: Mapping) -> dict:
@@ -489,6 +494,7 @@ def _check_vehicle(
     role = chk.choice(v, "role", key, ROLES, required=True)
     interface = chk.choice(v, "interface", key, INTERFACES, default="auto")
     plant, fmu, map_path = _check_plant(chk, v, key, base)
+    system = check_system_keys(chk, v, key, base, v.get("plant"), fmu)
     initial: dict[str, float] = {}
     init_t = v.get("initial_state", {})
     if chk.keys(init_t, key + ".initial_state", MEASUREMENT_NAMES):
@@ -519,7 +525,7 @@ def _check_vehicle(
                 "(vehicles, topology, formation, simulation); remove it",
             )
             merged.pop(k)
-    return _VehicleDraft(i, name, role, plant, fmu, map_path, interface, initial, params, merged)
+    return _VehicleDraft(i, name, role, plant, fmu, map_path, interface, initial, params, merged, system)
 
 
 def _check_vehicles(chk: Checker, doc: Mapping, base: Path, agent_defaults: Mapping) -> list[_VehicleDraft]:
@@ -821,6 +827,7 @@ def _complete_vehicles(
                 parameters=d.params,
                 agent_user=d.user,
                 agent=config,
+                system=d.system,
             )
         )
     return vehicles
