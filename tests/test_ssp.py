@@ -336,7 +336,6 @@ def _bad(tmp_path: Path, parts, **change) -> Path:
             {"conns": [(None, "f", "hul", "tau_u"), ("hull", "x", None, "y")]},
             ["element 'hul' does not exist", "hull"],
         ),
-        ({"inputs": ["tau_u", "tau_q"]}, ["'hull.tau_q'", "unbound input"]),
         ({"conns": [(None, "f", "hull", "tau_u")]}, ["system output 'y'", "unbound input"]),
         ({"types": {"tau_u": "Integer"}}, ["type mismatch"]),
         (
@@ -369,6 +368,15 @@ def test_bad_systems_are_refused_with_exit_2(parts, tmp_path, capsys, change, ex
     for text in expected:
         assert text in err, err
     assert not list(Path(tempfile.gettempdir()).glob("ssp-*/000/hull.fmu"))  # nothing left extracted
+
+
+def test_an_unconnected_component_input_keeps_its_start_value_or_is_refused_strictly(parts, tmp_path, capsys):
+    ssp = _bad(tmp_path, parts, inputs=["tau_u", "tau_q"])
+    code, err = _run_cli("fmu", "simulate", str(ssp), "--stop", "0.1", "--strict", capsys=capsys)
+    assert code == 2 and "'hull.tau_q'" in err and "unbound input" in err and str(ssp) in err
+    with open_fmu(ssp, step=H, master="jacobi") as p:
+        assert p.system.component("hull").unconnected == ["tau_q"]
+        p.advance(0.0, H, [5.0])
 
 
 def test_missing_binary_for_this_platform(parts, tmp_path, capsys):

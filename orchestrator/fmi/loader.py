@@ -185,7 +185,7 @@ def open_system(
     names, applied over the SSD's bindings; parameters: ``component.variable`` or map aliases,
     applied last; extra_outputs: ``component.variable`` outputs after the system's outputs.
     ``kwargs``: :func:`open_fmu`'s, for every component."""
-    system = read_system(ssp)
+    system = read_system(ssp, strict=kwargs.get("strict_fmi", False))
     try:
         if parameter_set is not None:
             for comp, values in read_parameter_set(system, parameter_set).items():

@@ -25,6 +25,8 @@ Integer, Enumeration), connections to or from parameter connectors, ``inout`` co
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import shutil
 import tempfile
@@ -38,6 +40,8 @@ from lxml import etree
 
 from orchestrator.common import close_matches
 from orchestrator.fmi.plant import PlantError
+
+log = logging.getLogger(__name__)
 
 NS = fssd.ns
 FMU_TYPES = ("application/x-fmu-sharedlibrary", None)  # no type: SSP's default is an FMU
@@ -87,6 +91,7 @@ class ComponentSpec:
     inputs: list[Connector] = field(default_factory=list)
     outputs: list[Connector] = field(default_factory=list)
     parameters: dict[str, Any] = field(default_factory=dict)  # FMU variable -> start value (bindings)
+    unconnected: list[str] = field(default_factory=list)  # input connectors left at their start values
 
 
 @dataclass
@@ -146,19 +151,34 @@ def _parse_ssd(path: Path, zf: zipfile.ZipFile) -> tuple[Any, Any]:
             f"(namespace {NS['ssd']})"
         )
     version = root.get("version", "")
-    # FMPy's schema is SSP 1.0's; an SSP 2.0 file is read without schema validation (its elements
-    # are checked below, as they are used)
-    validate = version.startswith("1.")
+    # FMPy's schema is SSP 1.0's: an SSP 1.x SystemStructure.ssd is validated against it, a 2.0 one is
+    # not (its elements are checked below, as they are used). FMPy would also validate every .ssv it
+    # reads against SSV 1.0, even with validate=False; tools write SSV files of other versions, so
+    # only the SSD is validated (the values of an .ssv are checked when they are used).
     try:
-        desc = fssd.read_ssd(str(path), validate=validate)
+        if version.startswith("1."):
+            fssd.validate_tree(root, "SystemStructureDescription.xsd")
+        with _no_schema_checks():
+            desc = fssd.read_ssd(str(path), validate=False)
     except KeyError as e:  # a referenced .ssv / .ssm / signal dictionary missing from the archive
         raise SSPError(f"{path}: SystemStructure.ssd refers to {e} which is not in the archive") from e
     except etree.XMLSyntaxError as e:
         raise SSPError(f"{path}: a parameter file referenced by SystemStructure.ssd is not XML: {e}") from e
     except Exception as e:  # FMPy raises a bare Exception listing the schema violations
         text = str(e).replace("Failed to validate SystemStructure.ssd:", "").strip()
-        raise SSPError(f"{path}: SystemStructure.ssd is not valid SSP {version}: {text}") from e
+        raise SSPError(f"{path}: SystemStructure.ssd is not valid SSP {version} (schema): {text}") from e
     return desc, root
+
+
+@contextlib.contextmanager
+def _no_schema_checks() -> Any:
+    """FMPy's parser with its schema validation (fmpy.ssp.ssd.validate_tree) switched off."""
+    saved = fssd.validate_tree
+    fssd.validate_tree = lambda *_: None
+    try:
+        yield
+    finally:
+        fssd.validate_tree = saved
 
 
 def _xml_extras(root: Any) -> tuple[dict[str, tuple[str | None, str | None]], list[Any], dict[str, float]]:
@@ -202,8 +222,10 @@ def _connector_type(c: Any) -> tuple[str | None, str | None]:
     return None, None
 
 
-def read_system(path: Path | str) -> SystemDescription:
-    """Read and check an .ssp file; the FMUs are extracted to a temporary directory (``close()``)."""
+def read_system(path: Path | str, *, strict: bool = False) -> SystemDescription:
+    """Read and check an .ssp file; the FMUs are extracted to a temporary directory (``close()``).
+    A component input connected to nothing keeps the FMU's start value (a warning); ``strict``
+    refuses it."""
     path = Path(path)
     zf = _open_archive(path)
     tmp = Path(tempfile.mkdtemp(prefix="ssp-"))
@@ -213,6 +235,7 @@ def read_system(path: Path | str) -> SystemDescription:
             members = set(zf.namelist())
             types, xml_connections, experiment = _xml_extras(root)
             reader = _Flattener(path, zf, members, types, tmp)
+            reader.strict = strict
             reader.system(desc.system, "")
             links = reader.resolve(xml_connections)
             units = {u.name: u for u in desc.units}
@@ -240,6 +263,8 @@ def read_system(path: Path | str) -> SystemDescription:
 class _Flattener:
     """Walks FMPy's System tree: components by path, connectors, parameter bindings."""
 
+    strict = False  # refuse a component input connected to nothing
+
     def __init__(self, path: Path, zf: zipfile.ZipFile, members: set[str], types: dict, tmp: Path) -> None:
         self.path, self.zf, self.members, self.types, self.tmp = path, zf, members, types, tmp
         self.components: list[ComponentSpec] = []
@@ -250,6 +275,8 @@ class _Flattener:
         self.elements: dict[str, set[str]] = {}  # system prefix -> element names in it
         self.system_bindings: list[tuple[str, Any]] = []  # (system prefix, binding)
         self.no_unit_conversion: set[str] = set()  # ends of connections with suppressUnitConversion
+        self.connector_values: dict[str, Any] = {}  # system parameter connector -> its bound value
+        self.parameter_links: list[tuple[str, str]] = []  # parameter connections (start, end)
 
     def where(self, element: str) -> str:
         return f"{self.path}: SystemStructure.ssd: {element}"
@@ -339,11 +366,6 @@ class _Flattener:
 
     def _binding_values(self, b: Any, label: str, prefix: str) -> dict[str, Any]:
         """The values of one ssd:ParameterBinding, names relative to the bound element."""
-        if any(m.mappingEntries for m in b.parameterMapping) or b.parameterMapping:
-            raise SSPError(
-                f"{self.where(label)}: ssd:ParameterMapping (.ssm) is not supported; valid: parameter "
-                f"names in the .ssv that are the variables' own names"
-            )
         if b.type not in (None, "application/x-ssp-parameter-set"):
             raise SSPError(
                 f"{self.where(label)}: ParameterBinding type {b.type!r}; valid: "
@@ -355,8 +377,17 @@ class _Flattener:
                 name = p.name
                 if b.prefix and name.startswith(b.prefix):
                     name = name[len(b.prefix) :]
-                out[prefix + name] = _parameter_value(self.path, label, p)
-        return out
+                out[name] = _parameter_value(self.path, label, p)
+        for mapping in b.parameterMapping:  # ssm:MappingEntry source (name in the set) -> target
+            for entry in mapping.mappingEntries:
+                if entry.source not in out:
+                    continue
+                value = out.pop(entry.source)
+                t = entry.transformation
+                if t is not None:
+                    value = float(t.factor) * float(value) + float(t.offset)
+                out[entry.target] = value
+        return {prefix + k: v for k, v in out.items()}
 
     def apply_system_bindings(self) -> None:
         """Bindings on a system: ``component.variable`` names (relative to that system)."""
@@ -365,6 +396,10 @@ class _Flattener:
             label = f"system {prefix[:-1]!r}" if prefix else "the root system"
             for name, value in self._binding_values(b, label, prefix).items():
                 comp = _owner(name, by_name)
+                conn = self.connectors.get(name)
+                if conn is not None and conn.kind in ("parameter", "input") and conn.element != name:
+                    self.connector_values[name] = value  # a system's parameter connector
+                    continue
                 if comp is None:
                     raise SSPError(
                         f"{self.where(label)}: parameter {name!r} names no component variable; valid: "
@@ -375,6 +410,7 @@ class _Flattener:
 
     def endpoint(self, prefix: str, element: str | None, connector: str, n: int, side: str) -> str:
         where = self.where(f"connection {n} ({side})")
+        element = element or None  # startElement="" names the system itself, as no attribute does
         if element is not None and element not in self.elements.get(prefix, ()):
             raise SSPError(
                 f"{where}: element {element!r} does not exist in "
@@ -400,7 +436,9 @@ class _Flattener:
             start = self.endpoint(prefix, c.get("startElement"), c.get("startConnector"), n, "start")
             end = self.endpoint(prefix, c.get("endElement"), c.get("endConnector"), n, "end")
             factor, offset = self._transformation(c, n)
-            self._check_direction(prefix, start, end, n)
+            start, end = self._check_direction(prefix, start, end, n)
+            if (start, end) in self.parameter_links:
+                continue
             if end in driven:
                 raise SSPError(
                     f"{self.where(f'connection {n}')}: {end!r} is already driven by connection "
@@ -409,17 +447,28 @@ class _Flattener:
             driven[end] = (start, factor, offset, n)
             if c.get("suppressUnitConversion") in ("true", "1"):
                 self.no_unit_conversion.add(end)
+        self._pass_parameters()
         links = []
         sinks = [k for c in self.components for k in c.inputs] + self.root_outputs
         for sink in sinks:
             path = sink.path
             factor, offset, seen = 1.0, 0.0, [path]
+            if path not in driven and sink.element is not None and not self.strict:
+                spec = next(c for c in self.components if c.name == sink.element)
+                spec.inputs.remove(sink)
+                spec.unconnected.append(sink.name)
+                log.warning(
+                    "%s: component input %r is connected to nothing: it keeps its start value",
+                    self.path,
+                    path,
+                )
+                continue
             if path not in driven:
                 what = "component input" if sink.element else "system output"
                 raise SSPError(
-                    f"{self.where(f'{what} {path!r}')}: connected to nothing (an unbound input); valid: a "
-                    f"connection into it from a component output or a system input (or remove the "
-                    f"connector, and the FMU keeps the variable's start value)"
+                    f"{self.where(f'{what} {path!r}')}: connected to nothing (an unbound input"
+                    f"{', refused with --strict / strict_fmi' if sink.element else ''}); valid: a "
+                    f"connection into it from a component output or a system input"
                 )
             src = path
             while src in driven:
@@ -435,6 +484,23 @@ class _Flattener:
                 )
             links.append(Link(self.connectors[src], sink, factor, offset))
         return links
+
+    def _pass_parameters(self) -> None:
+        """Parameter connections: a bound system parameter's value becomes the start value of the
+        component parameters (or inputs) it is connected to, through any depth of sub-systems."""
+        values = dict(self.connector_values)
+        changed = True
+        while changed:
+            changed = False
+            for start, end in self.parameter_links:
+                if start in values and end not in values:
+                    values[end] = values[start]
+                    changed = True
+        comps = {c.name: c for c in self.components}
+        for path, value in values.items():
+            k = self.connectors[path]
+            if k.element in comps:
+                comps[k.element].parameters.setdefault(k.name, value)
 
     def _transformation(self, c: Any, n: int) -> tuple[float, float]:
         for t in UNSUPPORTED_TRANSFORMATIONS:
@@ -455,21 +521,31 @@ class _Flattener:
                 f"{self.where(f'connection {n}')}: LinearTransformation: {e}; valid: numbers"
             ) from e
 
-    def _check_direction(self, prefix: str, start: str, end: str, n: int) -> None:
+    def _check_direction(self, prefix: str, start: str, end: str, n: int) -> tuple[str, str]:
+        """(start, end) of a valid connection, the ends swapped when it is written end to start."""
         s, e = self.connectors[start], self.connectors[end]
         where = self.where(f"connection {n} ({start} -> {end})")
-        for conn, side in ((s, "start"), (e, "end")):
-            if conn.kind == "parameter":
+        if s.kind == "parameter" or e.kind == "parameter":  # a start value, passed on before the run
+            if s.kind != "parameter" or e.kind not in ("parameter", "input"):
+                s, e, start, end = e, s, end, start
+            if s.kind != "parameter" or e.kind not in ("parameter", "input"):
                 raise SSPError(
-                    f"{where}: the {side} {conn.path!r} is a parameter connector: parameter connections are "
-                    f"not supported; valid: set parameters through a ParameterBinding (.ssv)"
+                    f"{where}: a parameter connection runs from a parameter connector to a parameter (or "
+                    f"input) connector; here from a {s.kind} to a {e.kind}"
                 )
-        # a connector of the system that holds the connection is seen from inside: its input is a source
-        inside = start.startswith(prefix) and start[len(prefix) :].count(".") == 0
-        start_ok = s.kind == "input" if inside else s.kind in ("output", "calculatedParameter")
-        end_inside = end[len(prefix) :].count(".") == 0
-        end_ok = e.kind == "output" if end_inside else e.kind == "input"
-        if not start_ok or not end_ok:
+            self.parameter_links.append((start, end))
+            return start, end
+        own = prefix[:-1] if prefix else None  # the connectors of the system holding the connection
+
+        def source(k: Connector) -> bool:  # seen from inside, a system's input drives its contents
+            return k.kind == "input" if k.element == own else k.kind in ("output", "calculatedParameter")
+
+        def sink(k: Connector) -> bool:
+            return k.kind == "output" if k.element == own else k.kind == "input"
+
+        if not (source(s) and sink(e)):
+            if source(e) and sink(s):  # written end to start (FMPy and OMSimulator accept it too)
+                return self._check_direction(prefix, end, start, n)
             raise SSPError(
                 f"{where}: runs from a {s.kind} to a {e.kind}; valid: from a component output (or a "
                 f"system input) to a component input (or a system output)"
@@ -479,6 +555,7 @@ class _Flattener:
                 f"{where}: type mismatch: {start!r} is {s.type}, {end!r} is {e.type}; valid: connectors of "
                 f"the same type"
             )
+        return start, end
 
 
 def _owner(name: str, by_name: dict[str, ComponentSpec]) -> ComponentSpec | None:

@@ -113,6 +113,8 @@ def _describe(system: SystemDescription) -> list[str]:
             lines.append(f"    {'':<14} fixedInternalStepSize {fixed:g} s")
         lines.append(f"    {'':<14} in:  {', '.join(k.name for k in c.inputs) or '-'}")
         lines.append(f"    {'':<14} out: {', '.join(k.name for k in c.outputs) or '-'}")
+        if c.unconnected:
+            lines.append(f"    {'':<14} connected to nothing (start values kept): {', '.join(c.unconnected)}")
         if c.parameters:
             bound = ", ".join(f"{k} = {v!r}" for k, v in c.parameters.items())
             lines.append(f"    {'':<14} bound parameters: {bound}")

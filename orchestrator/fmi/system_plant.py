@@ -223,8 +223,9 @@ class SystemPlant(Plant):
                 self._check_connectors(spec, mds[i])
                 values = {**spec.parameters, **starts.get(spec.name, {})}
                 self.components.append(
-                    open_component(
-                        spec.fmu,
+                    self._open(
+                        open_component,
+                        spec,
                         step=step,
                         name=f"{name}.{spec.name}",
                         interface=spec.interface if override == "auto" else override,
@@ -242,6 +243,14 @@ class SystemPlant(Plant):
             raise
 
     # ---- set-up
+
+    def _open(self, open_component: Any, spec: ComponentSpec, **kwargs: Any) -> Plant:
+        """A component opened raw; its errors name the system and the component, not the temporary file."""
+        try:
+            return open_component(spec.fmu, **kwargs)
+        except PlantError as e:
+            text = str(e).replace(str(spec.fmu), spec.source)
+            raise SSPError(f"{self.system.path}: component {spec.name!r} ({spec.source}): {text}") from e
 
     def _where(self) -> str:
         return f"plant {self.name!r} ({self.system.path.name})"
