@@ -25,7 +25,12 @@ from orchestrator.cli import main as cli_main
 from orchestrator.fmi.loader import open_fmu
 from orchestrator.fmi.plant import PlantError
 from orchestrator.fmi.ssp import SSPError, read_system
+from tests.fixtures import plant_fixtures as _fx
 from tests.fixtures.ssp_files import Comp, Sub, write_ssp
+
+auv_fmus = _fx.auv_fmus  # pytest fixture
+auv_map = _fx.auv_map  # pytest fixture
+mworks_fmu = _fx.mworks_fmu  # pytest fixture
 
 STATES = ["x", "y", "z", "theta", "psi", "u", "v", "w", "q", "r"]
 TAUS = ["tau_u", "tau_q", "tau_r"]
@@ -461,3 +466,39 @@ def test_parameters_errors_name_the_component(tmp_path):
         open_fmu(ssp, step=H, parameters={"nosuch.M": 1.0})
     with pytest.raises(PlantError, match=r"'fmu.hull' \(hull.fmu\).*NoSuchVariable"):
         open_fmu(ssp, step=H, parameters={"hull.NoSuchVariable": 1.0})
+
+
+def test_component_flags_as_for_a_single_fmu(mworks_fmu, tmp_path, capsys):
+    """An MWORKS-like component (FMI 3.0 CS, fixedInternalStepSize 0.002 s without variable steps,
+    canBeInstantiatedOnlyOncePerProcess: its own worker process): --strict refuses a step that is not
+    a multiple of its fixed step, naming the system and the component; 0.01 s runs, and
+    gauss-seidel's start-up pass reaches the worker."""
+    fmu, _ = mworks_fmu
+    comps = [Comp("auv", fmu, ["thruster.tau_u"], ["auv.body.x"])]
+    conns = [(None, "f", "auv", "thruster.tau_u"), ("auv", "auv.body.x", None, "y")]
+    ssp = write_ssp(tmp_path / "mw.ssp", ["f"], ["y"], comps, conns)
+    code, err = _run_cli(
+        "fmu", "simulate", str(ssp), "--step", "0.003", "--stop", "0.03", "--strict", capsys=capsys
+    )
+    assert code == 2 and "fixedInternalStepSize" in err and "component 'auv'" in err and str(ssp) in err
+    with open_fmu(ssp, step=0.01, master="gauss-seidel") as p:
+        assert type(p.components[0]).__name__ == "IsolatedPlant"
+        for k in range(20):
+            p.advance(k * 0.01, 0.01, [20.0])
+        assert p.measure()[0] > 0.0
+
+
+def test_a_model_exchange_component(parts, tmp_path):
+    """implementation="ModelExchange": the component runs through the integrator adapter."""
+    ssp = _bad(tmp_path, parts)
+    text = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+    text = text.replace(
+        'source="resources/hull.fmu"', 'source="resources/hull.fmu" implementation="ModelExchange"'
+    )
+    ssp2 = _bad(tmp_path, parts, ssd=text)
+    with open_fmu(ssp2, step=0.01, master="gauss-seidel") as me, open_fmu(ssp, step=0.01) as cs:
+        assert type(me.components[0]).__name__ == "ModelExchangePlant"
+        for k in range(100):
+            me.advance(k * 0.01, 0.01, [30.0])
+            cs.advance(k * 0.01, 0.01, [30.0])
+        assert me.measure()[0] == pytest.approx(cs.measure()[0], rel=1e-6, abs=1e-9)

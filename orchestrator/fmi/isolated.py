@@ -57,6 +57,12 @@ def serve(conn: Any, fmu: str, imap: InterfaceMap | None, kwargs: dict) -> None:
                     conn.send(("ok", plant.measure(), plant.time))
                 except BaseException as e:
                     conn.send(_error_reply(plant, e))
+            elif op == "set_inputs":
+                try:
+                    plant.set_inputs(msg[1])
+                    conn.send(("ok", plant.measure(), plant.time))
+                except BaseException as e:
+                    conn.send(_error_reply(plant, e))
             elif op in ("set_parameter", "check_parameter"):
                 _, name, value = msg
                 try:
@@ -140,6 +146,12 @@ class IsolatedPlant(Plant):
             raise PlantError(f"plant {self.name!r}: advance after close")
         self._conn.send(("advance", t, h, tuple(inputs)))
         self._measurement, self.time = self._reply(CALL_TIMEOUT, f"stepping at t = {t:g} s")
+
+    def set_inputs(self, inputs: Sequence[float]) -> None:
+        if self._closed:
+            raise PlantError(f"plant {self.name!r}: set_inputs after close")
+        self._conn.send(("set_inputs", tuple(inputs)))
+        self._measurement, self.time = self._reply(CALL_TIMEOUT, f"setting inputs at t = {self.time:g} s")
 
     def check_parameter(self, name: str, value: float) -> None:
         if self._closed:

@@ -182,8 +182,9 @@ def _no_schema_checks() -> Any:
 
 
 def _xml_extras(root: Any) -> tuple[dict[str, tuple[str | None, str | None]], list[Any], dict[str, float]]:
-    """What FMPy's parser drops: connector (type, unit) by path, the ssd:Connection elements in
-    document order per system path, the DefaultExperiment."""
+    """What FMPy's parser drops: connector (type, unit) by path, each component's implementation
+    attribute (key ``<component path>\\0implementation``, value (None, attribute)), the ssd:Connection
+    elements in document order per system path, the DefaultExperiment."""
     types: dict[str, tuple[str | None, str | None]] = {}
     connections: list[tuple[str, Any]] = []
 
@@ -197,6 +198,7 @@ def _xml_extras(root: Any) -> tuple[dict[str, tuple[str | None, str | None]], li
             else:
                 for c in elem.findall("ssd:Connectors/ssd:Connector", NS):
                     types[f"{prefix}{name}.{c.get('name')}"] = _connector_type(c)
+                types[f"{prefix}{name}\0implementation"] = (None, elem.get("implementation"))
         for c in system.findall("ssd:Connections/ssd:Connection", NS):
             connections.append((prefix, c))
 
@@ -344,16 +346,17 @@ class _Flattener:
                 f"{self.where(label)}: source {source!r} is not in the archive (a missing resource); "
                 f"FMUs in it: {fmus or 'none'}"
             )
-        if c.implementation not in IMPLEMENTATIONS:
+        implementation = self.types.get(f"{name}\0implementation", (None, c.implementation))[1]
+        if implementation not in IMPLEMENTATIONS:
             raise SSPError(
-                f"{self.where(label)}: implementation {c.implementation!r}; valid: any, CoSimulation, "
+                f"{self.where(label)}: implementation {implementation!r}; valid: any, CoSimulation, "
                 f"ModelExchange"
             )
         target = self.tmp / f"{len(self.components):03d}" / Path(member).name
         target.parent.mkdir()
         with self.zf.open(member) as src, target.open("wb") as dst:
             shutil.copyfileobj(src, dst)
-        spec = ComponentSpec(name, source, target, IMPLEMENTATIONS[c.implementation])
+        spec = ComponentSpec(name, source, target, IMPLEMENTATIONS[implementation])
         for conn in c.connectors:
             k = self._connector(name, conn, label)
             if k.kind == "input":
