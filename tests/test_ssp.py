@@ -502,3 +502,29 @@ def test_a_model_exchange_component(parts, tmp_path):
             me.advance(k * 0.01, 0.01, [30.0])
             cs.advance(k * 0.01, 0.01, [30.0])
         assert me.measure()[0] == pytest.approx(cs.measure()[0], rel=1e-6, abs=1e-9)
+
+
+SYSPLORER = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "mworks-sysplorer-2024a"
+SYSPLORER_CS = SYSPLORER / "2.0" / "cs" / "linux64"
+
+
+@pytest.mark.skipif(not SYSPLORER_CS.is_dir(), reason=f"the Sysplorer fixture FMUs are not at {SYSPLORER}")
+def test_third_party_components_match_fmpy(parts, tmp_path):
+    """The reference hull feeding MWORKS Sysplorer's CoupledClutches (FMI 2.0 CS, a third-party FMU),
+    beside Sysplorer's BouncingBall: 20 s at 0.01 s, every system output against FMPy."""
+    cc, bb = (SYSPLORER_CS / m / f"{m}.fmu" for m in ("CoupledClutches", "BouncingBall"))
+    comps = [
+        Comp("hull", parts["hull"], ["tau_u", "tau_r"], ["x", "u", "psi"]),
+        Comp("cc", cc, ["step2"], ["J1_w", "J4_w"]),
+        Comp("bb", bb, [], ["h"]),
+    ]
+    conns = [(None, "f", "hull", "tau_u"), (None, "g", "hull", "tau_r"), ("hull", "u", "cc", "step2")]
+    conns += [("hull", "x", None, "x"), ("hull", "psi", None, "psi"), ("cc", "J1_w", None, "w1")]
+    conns += [("cc", "J4_w", None, "w4"), ("bb", "h", None, "h")]
+    outs = ["x", "psi", "w1", "w4", "h"]
+    ssp = write_ssp(tmp_path / "tp.ssp", ["f", "g"], outs, comps, conns)
+    csv_path = _inputs_csv(tmp_path / "in.csv", ["f", "g"], stop=20.0)
+    argv = ["fmu", "simulate", str(ssp), "--input", str(csv_path), "--output", str(tmp_path / "o.csv")]
+    assert cli_main([*argv, "--step", "0.01", "--stop", "20", "--master", "jacobi"]) == 0
+    ours = _read_csv(tmp_path / "o.csv")
+    _compare(ours, _fmpy(ssp, csv_path, ["f", "g"], stop=20.0), outs)
