@@ -528,3 +528,27 @@ def test_third_party_components_match_fmpy(parts, tmp_path):
     assert cli_main([*argv, "--step", "0.01", "--stop", "20", "--master", "jacobi"]) == 0
     ours = _read_csv(tmp_path / "o.csv")
     _compare(ours, _fmpy(ssp, csv_path, ["f", "g"], stop=20.0), outs)
+
+
+def test_a_set_bound_to_a_component_with_fmpy_style_names(parts, tmp_path):
+    """One .ssv for both engines: bound to the component in the SSD (names relative to it, or with
+    the component's name in front, as FMPy's parameter_set needs them) and given to FMPy."""
+    member = "resources/hull.ssv"
+    comps = [Comp("hull", parts["hull"], TAUS, STATES, binding=member)]
+    conns = [(None, c, "hull", c) for c in TAUS] + [("hull", s, None, s) for s in STATES]
+    ssp = write_ssp(
+        tmp_path / "b.ssp", TAUS, STATES, comps, conns, ssv={member: {"hull.M": 60.0, "hull.u0": 1.0}}
+    )
+    csv_path = _inputs_csv(tmp_path / "in.csv", TAUS)
+    ours = _simulate(ssp, csv_path, tmp_path / "o.csv", "--master", "jacobi")
+    assert ours["u"][0] == 1.0  # the set applied (the hull starts at 1 m/s)
+    _compare(ours, _fmpy(ssp, csv_path, TAUS, parameter_set=read_ssv(str(ssp), resource=member)), STATES)
+
+
+def test_set_parameter_during_a_run_names_component_and_rule(tmp_path):
+    ssp = ensure_built("auv-system")
+    with open_fmu(ssp, step=H) as p:
+        with pytest.raises(PlantError, match=r"'thrusters.T'|variable 'T'.*tunable"):
+            p.check_parameter("thrusters.T", 0.3)
+        with pytest.raises(PlantError, match="components"):
+            p.check_parameter("T", 0.3)

@@ -183,6 +183,18 @@ def system_model_description(system: SystemDescription, component_mds: Sequence[
     return md
 
 
+def _own_names(spec: ComponentSpec, md: Any) -> dict[str, Any]:
+    """The component's bound parameters by FMU variable name: a name written with the component's
+    path in front (``hull.M`` in a set bound to ``hull``, as FMPy's parameter sets name them) that is
+    not itself a variable is taken as the variable after the path."""
+    names = {v.name for v in md.modelVariables}
+    out: dict[str, Any] = {}
+    for key, value in spec.parameters.items():
+        own = key[len(spec.name) + 1 :] if key.startswith(spec.name + ".") else None
+        out[own if key not in names and own in names else key] = value
+    return out
+
+
 class SystemPlant(Plant):
     """The components of an SSP system stepped by one master; raw (``imap`` None: ``measure()``
     gives ``output_names``, ``advance()`` takes ``input_names``) or through an interface map."""
@@ -221,7 +233,7 @@ class SystemPlant(Plant):
             override = component_kwargs.pop("interface", "auto")
             for i, spec in enumerate(system.components):
                 self._check_connectors(spec, mds[i])
-                values = {**spec.parameters, **starts.get(spec.name, {})}
+                values = {**_own_names(spec, mds[i]), **starts.get(spec.name, {})}
                 self.components.append(
                     self._open(
                         open_component,
