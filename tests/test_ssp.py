@@ -552,3 +552,18 @@ def test_set_parameter_during_a_run_names_component_and_rule(tmp_path):
             p.check_parameter("thrusters.T", 0.3)
         with pytest.raises(PlantError, match="components"):
             p.check_parameter("T", 0.3)
+
+
+def test_nothing_left_extracted_after_close_or_failure(tmp_path, monkeypatch):
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    tempfile.tempdir = None  # re-read TMPDIR
+    try:
+        ssp = ensure_built("auv-system")
+        open_fmu(ssp, step=H).close()
+        with pytest.raises(PlantError, match="master"):
+            open_fmu(ssp, step=H, master="newton")
+        with pytest.raises(PlantError):
+            open_fmu(ssp, step=H, parameters={"hull.NoSuch": 1.0})
+        assert [p.name for p in tmp_path.iterdir()] == []
+    finally:
+        tempfile.tempdir = None

@@ -214,9 +214,10 @@ class SystemPlant(Plant):
         open_component: Any,
         **component_kwargs: Any,
     ) -> None:
-        if master not in MASTERS:
-            raise PlantError(f"plant {name!r}: master {master!r} is invalid; valid: {', '.join(MASTERS)}")
         self.system, self.imap, self.name, self.master = system, imap, name, master
+        if master not in MASTERS:
+            system.close()
+            raise PlantError(f"plant {name!r}: master {master!r} is invalid; valid: {', '.join(MASTERS)}")
         self.h = float(step)
         self.time = float(start_time)
         self.components: list[Plant] = []
@@ -251,7 +252,6 @@ class SystemPlant(Plant):
             self._wire(extra)
         except BaseException:
             self.close()
-            system.close()
             raise
 
     # ---- set-up
@@ -496,5 +496,4 @@ class SystemPlant(Plant):
                 c.close()
             except Exception as e:
                 log.debug("%s: closing a component failed: %s", self._where(), e)
-        if comps:
-            self.system.close()
+        self.system.close()  # the extracted archive (idempotent)
