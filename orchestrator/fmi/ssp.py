@@ -414,6 +414,8 @@ class _Flattener:
     def endpoint(self, prefix: str, element: str | None, connector: str, n: int, side: str) -> str:
         where = self.where(f"connection {n} ({side})")
         element = element or None  # startElement="" names the system itself, as no attribute does
+        if not connector:
+            raise SSPError(f"{where}: no {side}Connector attribute; valid: the name of a connector")
         if element is not None and element not in self.elements.get(prefix, ()):
             raise SSPError(
                 f"{where}: element {element!r} does not exist in "
