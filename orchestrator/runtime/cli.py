@@ -9,7 +9,9 @@ from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.runtime.export import write_mat
+from orchestrator.runtime.live import DEFAULT_HOST, DEFAULT_PORT, LiveError, LiveView
 from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.mcap_export import RECORDING, write_mcap
 from orchestrator.runtime.pacing import check_factor
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
 from orchestrator.runtime.shared_acoustic import DROP_REASONS
@@ -37,6 +39,17 @@ def _realtime_factor(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"FACTOR must be a finite number > 0 (1 = real time, 2 = twice as fast), not {text!r}"
         ) from None
+
+
+def _port(text: str) -> int:
+    """--live PORT: an integer 0-65535."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"PORT must be a TCP port 0-65535 (0: any free port), not {text!r}")
+    return port
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -86,10 +99,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--results",
-        choices=("csv", "mat"),
+        choices=("csv", "mat", "mcap"),
         default="csv",
         help="csv: the run directory's files (default); mat: also timeseries.mat, the time series as a "
-        "Modelica/Dymola trajectory result (as `auv-cosim export RUN_DIR --format mat`)",
+        "Modelica/Dymola trajectory result (as `auv-cosim export RUN_DIR --format mat`); mcap: also "
+        "run.mcap, the run as an MCAP recording for Foxglove / Lichtblick (as `auv-cosim export RUN_DIR "
+        "--format mcap`)",
+    )
+    parser.add_argument(
+        "--live",
+        nargs="?",
+        const=DEFAULT_PORT,
+        default=None,
+        type=_port,
+        metavar="PORT",
+        help=f"stream the run to Foxglove / Lichtblick while it runs: a Foxglove WebSocket server on "
+        f"--live-host (default {DEFAULT_HOST}) port PORT (default {DEFAULT_PORT}; 0: any free port), the "
+        "channels of an MCAP export (docs/visualisation.md); a slow or absent client never slows the "
+        "run down. Give PORT, or put the option after the scenario",
+    )
+    parser.add_argument(
+        "--live-host",
+        default=DEFAULT_HOST,
+        metavar="ADDRESS",
+        help=f"--live: the address the server listens on (default {DEFAULT_HOST}, this machine only)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.epilog = EXIT_CODES
@@ -147,6 +180,25 @@ def main(args: argparse.Namespace) -> int:
         )
         return 2
 
+    if args.live_host != DEFAULT_HOST and args.live is None:
+        print("--live-host is only for --live", file=sys.stderr)
+        return 2
+    live = None
+    if args.live is not None:
+        try:
+            live = LiveView(args.live, args.live_host)
+        except LiveError as exc:
+            print(exc, file=sys.stderr)
+            return 2
+        print(f"live: Foxglove WebSocket server at {live.url}", file=sys.stderr, flush=True)
+    try:
+        return _run(args, scenario, out, live)
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _run(args: argparse.Namespace, scenario, out: Path, live: LiveView | None) -> int:
     bar = None
     if not args.no_progress:
         from tqdm import tqdm  # heavy, and only for the progress bar (not with --no-progress)
@@ -195,6 +247,7 @@ def main(args: argparse.Namespace) -> int:
                 endpoint=args.endpoint,
                 realtime=args.realtime,
                 agents_per_process=args.agents_per_process,
+                observers=[live] if live is not None else [],
             )
     except ScenarioError as exc:  # refused when an FMU opened (its variables or parameters)
         print(exc, file=sys.stderr)
@@ -206,8 +259,14 @@ def main(args: argparse.Namespace) -> int:
         if bar is not None:
             _quietly(bar.close)
     _quietly(lambda: print(format_summary(result.summary) + f"\nresults: {result.out_dir}"))
+    if live is not None:
+        stats = live.stats()
+        text = ", ".join(f"{v} {k}" for k, v in stats.items())
+        _quietly(lambda: print(f"live: steps {text} (idle: no client subscribed)", file=sys.stderr))
     if args.results == "mat":  # on every exit path that wrote the run directory, like the CSV
         _quietly(lambda: print(f"results: {write_mat(result.out_dir, result.out_dir / 'timeseries.mat')}"))
+    elif args.results == "mcap":
+        _quietly(lambda: print(f"results: {write_mcap(result.out_dir, result.out_dir / RECORDING)}"))
     if result.completed:
         return 0
     return 128 + result.signal if result.signal is not None else 1

@@ -1,4 +1,4 @@
-"""`auv-cosim export RUN_DIR --format mat|csv [--out FILE]`: a run's time series for other tools.
+"""`auv-cosim export RUN_DIR --format mat|csv|mcap [--out FILE]`: a run for other tools.
 
 ``--format mat`` (:func:`write_mat`) writes ``timeseries.csv`` as a Modelica trajectory result: the
 MAT v4 file Dymola and OpenModelica write, which Dymola, OpenModelica's OMEdit, DyMat and the
@@ -17,13 +17,14 @@ other Modelica result readers read. Its matrices (the "binTrans" layout, one col
   exactly as recorded (a missing value is NaN).
 
 ``--format csv`` copies ``timeseries.csv``.
+
+``--format mcap`` writes the whole run (poses, a 3-D scene, per-vehicle plots, the network's
+messages, the events) as an MCAP recording for Foxglove / Lichtblick: orchestrator/runtime/mcap_export.py.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import math
 import shutil
 import sys
 from pathlib import Path
@@ -31,9 +32,13 @@ from pathlib import Path
 import numpy as np
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
+from orchestrator.runtime.mcap_export import RECORDING, write_mcap
 from orchestrator.runtime.recorder import TIMESERIES
+from orchestrator.runtime.runfiles import ExportError, read_timeseries
 
-FORMATS = ("mat", "csv")
+__all__ = ["ExportError", "read_timeseries", "write_csv", "write_mat", "write_mcap"]
+
+FORMATS = ("mat", "csv", "mcap")
 
 # canonical name -> (description, unit in Modelica syntax), the units of agents/messages.py
 CANONICAL: dict[str, tuple[str, str]] = {
@@ -59,10 +64,6 @@ CANONICAL: dict[str, tuple[str, str]] = {
 CANONICAL_NAMES = (*MEASUREMENT_NAMES, *COMMAND_NAMES, *DISTURBANCE_NAMES)  # the keys of CANONICAL
 
 
-class ExportError(ValueError):
-    """A run directory or output that cannot be exported; the message names the file and why."""
-
-
 def describe(column: str) -> tuple[str, str]:
     """(description, unit) of a ``timeseries.csv`` column; the unit is "" where it is not known."""
     if column == "time":
@@ -72,32 +73,6 @@ def describe(column: str) -> tuple[str, str]:
         text, unit = CANONICAL[name]
         return f"{vehicle}: {text}", unit
     return (f"{vehicle}: agent diagnostic {name}" if vehicle else column), ""
-
-
-def read_timeseries(path: Path) -> tuple[list[str], np.ndarray]:
-    """The columns and rows (float64; an empty field is NaN) of a timeseries.csv. A last line cut
-    short by a crash is left out, as the report does."""
-    if not path.is_file():
-        raise ExportError(f"{path}: not found; a run directory holds {TIMESERIES} (auv-cosim run --out DIR)")
-    with path.open(newline="", encoding="utf-8") as f:
-        rows = list(csv.reader(f))
-    if not rows or not rows[0]:
-        raise ExportError(f"{path}: empty; expected a header row starting with 'time'")
-    header = rows[0]
-    if header[0] != "time" or len(set(header)) != len(header):
-        raise ExportError(f"{path}: header {header[:3]}...: expected 'time' first and distinct column names")
-    body = rows[1:]
-    if body and len(body[-1]) != len(header):
-        body = body[:-1]  # a crashed run's truncated last line
-    values = np.empty((len(body), len(header)))
-    for i, row in enumerate(body, start=2):
-        if len(row) != len(header):
-            raise ExportError(f"{path}: line {i} has {len(row)} fields, the header {len(header)}")
-        try:
-            values[i - 2] = [float(v) if v else math.nan for v in row]
-        except ValueError as e:
-            raise ExportError(f"{path}: line {i}: {e}; valid: numbers (or empty for a missing value)") from e
-    return header, values
 
 
 def char_matrix(strings: list[str]) -> np.ndarray:
@@ -173,14 +148,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--format",
         choices=FORMATS,
         default="mat",
-        help="mat: Modelica/Dymola trajectory result (MAT v4), csv: a copy of timeseries.csv (default: mat)",
+        help="mat: Modelica/Dymola trajectory result (MAT v4), csv: a copy of timeseries.csv, mcap: the "
+        "whole run as an MCAP recording for Foxglove / Lichtblick (docs/visualisation.md) (default: mat)",
     )
     parser.add_argument(
         "--out",
         type=Path,
         default=None,
         metavar="FILE",
-        help="the file to write (default for mat: RUN_DIR/timeseries.mat; csv needs --out)",
+        help="the file to write (default for mat: RUN_DIR/timeseries.mat, for mcap: RUN_DIR/run.mcap; "
+        "csv needs --out)",
     )
 
 
@@ -191,6 +168,8 @@ def main(args: argparse.Namespace) -> int:
             raise ExportError(f"{run_dir}: not a directory; valid: a run directory (auv-cosim run --out DIR)")
         if args.format == "mat":
             out = write_mat(run_dir, args.out or run_dir / "timeseries.mat")
+        elif args.format == "mcap":
+            out = write_mcap(run_dir, args.out or run_dir / RECORDING)
         else:
             if args.out is None:
                 raise ExportError(

@@ -40,7 +40,7 @@ import logging
 import math
 import signal
 import time as _time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,6 +67,12 @@ log = logging.getLogger(__name__)
 
 REFERENCE_NAMES = ("ref_x", "ref_y", "ref_z")  # a vehicle's own reference in its diagnostics [m]
 PROGRESS_EVERY = 50  # steps between progress callbacks
+
+# called once per step after it is recorded: (k, t_k, y, commands, disturbances, diagnostics, the
+# message records of the step), each a mapping by vehicle (records: a list); it must not block. Its
+# start(scenario, diagnostic names, applied events, failures) is called once the agents are up, its
+# finish(summary) after the run directory is written (orchestrator/runtime/live.py)
+StepObserver = Any
 
 # (steps done, steps, t [s], messages sent so far, step_times={vehicle or agent process: mean wall
 # time per step [s] since the last call}); with realtime pacing also lateness= of the last step [s]
@@ -183,6 +189,7 @@ def run_scenario(
     host_options: dict | None = None,
     realtime: float | None = None,
     agents_per_process: int | None = None,
+    observers: Sequence[StepObserver] = (),
 ) -> RunResult:
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
     fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP). Input that is
@@ -194,6 +201,8 @@ def run_scenario(
     realtime: pace the steps at this factor of real time (1 = real time; None: as fast as possible).
     agents_per_process (agents="processes"): pack the vehicles in scenario order, N per agent
     process; without it the scenario's [hosting] groups place them, else one process per vehicle.
+    observers: called once per step (``StepObserver``; a call must neither block nor raise; an error
+    in ``finish`` is logged).
     In the main thread, SIGINT, SIGTERM and SIGHUP stop the run at a step boundary while it runs (a
     second one of the same kind raises SignalStop at once); the previous handlers are restored.
     """
@@ -226,6 +235,8 @@ def run_scenario(
         try:
             res.open(scenario, out_dir, agents, endpoint, host_options)
             signals.immediate = False  # from here on a signal stops the run at a step boundary
+            for o in observers:
+                o.start(scenario, res.host.diagnostic_names(), schedule.applied, state["failures"])
             _loop(
                 scenario,
                 res.plants,
@@ -239,6 +250,7 @@ def run_scenario(
                 res.sources,
                 stop=signals.requested,
                 pace=pacer,
+                observers=observers,
             )
             state["completed"] = True
         except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
@@ -251,6 +263,7 @@ def run_scenario(
                 state["realtime"] = pacer.summary()
             res.close()
             summary = _write_results(scenario, res.recorder, out_dir, network, schedule, state, wall0)
+            _finish_observers(observers, summary)
     if not state["completed"]:
         log.warning("run stopped: %s", state["reason"])
     return RunResult(
@@ -264,6 +277,14 @@ def run_scenario(
         summary=summary,
         signal=state.get("signal"),
     )
+
+
+def _finish_observers(observers: Sequence[StepObserver], summary: dict) -> None:
+    for o in observers:
+        try:
+            o.finish(summary)
+        except Exception:
+            log.warning("an observer failed at the end of the run", exc_info=True)
 
 
 def _placement(scenario: Scenario, agents: str, per_process: int | None, options: dict | None) -> dict:
@@ -360,12 +381,14 @@ def _loop(
     sources: DisturbanceSources | None = None,
     stop: list[int] | None = None,
     pace: Pacer | None = None,
+    observers: Sequence[StepObserver] = (),
 ) -> None:
     """Steps 1-6 of the module docstring for k = 0..N-1 (``state["k"]``: the steps completed). The
     in-process hot path: what it uses per step is bound to a local first; a fault ends it by raising.
 
     stop: the signals received (StopSignals.requested): tested before each step, a signal in it
-    ends the run there. pace: called with k before each step (realtime pacing)."""
+    ends the run there. pace: called with k before each step (realtime pacing). observers: called
+    with each step once it is recorded."""
     sim = scenario.simulation
     h, N = sim.step, sim.steps
     names = scenario.names
@@ -432,7 +455,10 @@ def _loop(
         if sources:  # disturbance FMUs: their outputs at t_k replace their channels
             dist_k = sources.apply(dist_k)
         recorder.record_step(t, y, commands, dist_k, diagnostics)
-        recorder.record_messages(network.take_log())
+        records = network.take_log()
+        recorder.record_messages(records)
+        for observe in observers:
+            observe(k, t, y, commands, dist_k, diagnostics, records)
         for n, plant in plant_list:
             rep = replies.get(n)
             command = rep.command if rep is not None else ZERO_COMMAND

@@ -1,0 +1,210 @@
+"""`auv-cosim run --live [PORT]`: the run streamed to Foxglove / Lichtblick while it runs.
+
+A :class:`LiveView` is an observer of the master loop (``run_scenario(observers=[...])``): the loop
+calls it once per step with what it already has (y_k, the commands, the disturbances, the
+diagnostics, the message records of the step). That call only appends a reference to a bounded
+queue; a worker thread takes the steps off the queue and logs them through
+:class:`~orchestrator.runtime.foxglove_stream.FoxgloveStream` (the channels of an MCAP export) on a
+``foxglove.Context`` served by the Foxglove SDK's WebSocket server, which also sends clients the
+simulated time (the server's ``time`` capability).
+
+Never stalling the run:
+
+- nothing is encoded while no client subscribes to a channel (the SDK tells whether a channel has a
+  subscriber); the worker then only keeps the state a later client needs (links in flight, the
+  leader's path, broadcast counts);
+- the worker skips the messages of a step (a dropped frame, counted) when it is more than
+  ``max_behind`` steps behind the loop, and the queue holds at most ``max_queue`` steps: a step that
+  finds it full is dropped (counted, and its message records are then missing from the live link
+  colours);
+- the SDK's server keeps a bounded backlog per client (``message_backlog_size``) and drops that
+  client's oldest messages when it does not read, so a slow or vanished client costs a bounded
+  amount of memory and never blocks the worker;
+- every error in the worker is logged and ends the live view, never the run.
+
+The run's files do not depend on the live view (it reads, never writes, what the loop hands it).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import deque
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from orchestrator.runtime.foxglove_stream import FoxgloveStream, layout_of, nanoseconds
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PORT = 8765
+DEFAULT_HOST = "127.0.0.1"
+IDLE_WAIT_S = 0.02  # the worker's poll interval when the queue is empty
+
+
+class LiveError(ValueError):
+    """The live view could not start (the address is taken, a bad port); the message says why."""
+
+
+class LiveView:
+    """The Foxglove WebSocket server and the worker that feeds it; an observer of one run.
+
+    Started by the constructor (so a taken port is refused before the run starts); ``start`` is
+    called by the master once the agents are up, the instance is called once per step, ``finish``
+    after the run's files are written; ``close`` stops the server (idempotent)."""
+
+    def __init__(
+        self,
+        port: int = DEFAULT_PORT,
+        host: str = DEFAULT_HOST,
+        *,
+        max_queue: int = 4096,
+        max_behind: int = 64,
+        backlog: int = 1024,
+    ):
+        import foxglove  # the Foxglove SDK (a native library): only for a live view
+
+        if not 0 <= port <= 65535:
+            raise LiveError(f"--live {port}: valid: a TCP port 0-65535 (0: any free port)")
+        self.context = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(
+                name="auv-cosim",
+                host=host,
+                port=port,
+                context=self.context,
+                capabilities=[foxglove.Capability.Time],
+                message_backlog_size=backlog,
+            )
+        except Exception as exc:  # the SDK raises its own error for a taken or bad address
+            raise LiveError(
+                f"--live {port} (host {host}): the Foxglove server could not start: {exc}"
+            ) from exc
+        self.host = host
+        self.port = int(self.server.port)
+        self.max_queue = max_queue
+        self.max_behind = max_behind
+        self.queue: deque = deque()
+        self.published = 0  # steps sent to the subscribed clients
+        self.idle = 0  # steps with no client subscribed (nothing to send)
+        self.skipped = 0  # dropped frames: steps not sent because the worker was behind
+        self.dropped = 0  # dropped frames: steps the loop could not queue (queue full)
+        self.stream: FoxgloveStream | None = None
+        self.worker: threading.Thread | None = None
+        self.done = threading.Event()
+        self.failed: str | None = None
+        self.events: Sequence[Any] = ()
+        self.failures: Sequence[Mapping[str, Any]] = ()
+        self.summary: Mapping[str, Any] | None = None
+        self.widths: dict[str, int] = {}
+        self.closed = False
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    # ------------------------------------------------------------------ the master's calls
+
+    def start(
+        self, scenario, diagnostics: Mapping[str, Sequence[str]], events: Sequence[Any], failures: Sequence
+    ) -> None:
+        """The run's vehicles and diagnostic names; ``events`` the schedule's applied-events list
+        and ``failures`` the run's failure list (both read as they grow, never written)."""
+        try:
+            layout = layout_of(scenario, diagnostics)
+            self.widths = {n: len(layout.diagnostics[n]) for n in layout.vehicles}
+            self.events = events
+            self.failures = failures
+            self.stream = FoxgloveStream(self.context, layout)
+            self.worker = threading.Thread(target=self._work, name="auv-cosim-live", daemon=True)
+            self.worker.start()
+        except Exception as exc:  # the live view ends; the run goes on
+            self._stop_on(exc)
+
+    def __call__(self, k: int, t: float, y, commands, disturbances, diagnostics, records) -> None:
+        """One step of the loop: queued as references (nothing is copied or encoded here)."""
+        if len(self.queue) >= self.max_queue:
+            self.dropped += 1
+            return
+        self.queue.append((k, t, y, commands, disturbances, diagnostics, records))
+
+    def finish(self, summary: Mapping[str, Any] | None) -> None:
+        """After the run: let the worker send what is queued and the run's end, then stop it."""
+        self.summary = summary
+        self.done.set()
+        if self.worker is not None:
+            self.worker.join(timeout=30)
+            if self.worker.is_alive():
+                log.warning("live view: the worker did not finish within 30 s")
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.done.set()
+        try:
+            self.server.stop()
+        except Exception:
+            log.warning("live view: error while stopping the server", exc_info=True)
+
+    def stats(self) -> dict[str, Any]:
+        """Steps sent, idle (no client), skipped (behind) and dropped (queue full), and why the view
+        stopped early (if it did)."""
+        out: dict[str, Any] = {
+            "published": self.published,
+            "idle": self.idle,
+            "skipped": self.skipped,
+            "dropped": self.dropped,
+        }
+        if self.failed:
+            out["failed"] = self.failed
+        return out
+
+    # ------------------------------------------------------------------ the worker
+
+    def _subscribed(self) -> bool:
+        return any(c.has_sinks() for c in self.stream.channels())
+
+    def _work(self) -> None:
+        try:
+            events_seen = 0
+            queue = self.queue
+            while True:
+                if not queue:
+                    if self.done.is_set():
+                        break
+                    self.done.wait(IDLE_WAIT_S)
+                    continue
+                k, t, y, commands, dist, diagnostics, records = queue.popleft()
+                events = []
+                applied = self.events
+                while events_seen < len(applied) and applied[events_seen].step <= k:
+                    ev = applied[events_seen]
+                    events.append({"step": ev.step, "time": ev.t, "kind": ev.kind, **ev.data})
+                    events_seen += 1
+                blocks = {}
+                for n, width in self.widths.items():
+                    diag = diagnostics.get(n)
+                    if diag is None or len(diag) != width:
+                        diag = (math.nan,) * width
+                    blocks[n] = [float(v) for part in (y[n], commands[n], dist[n], diag) for v in part]
+                subscribed = self._subscribed()
+                publish = subscribed and len(queue) <= self.max_behind
+                self.stream.step(k, t, blocks, records, events, self.failures, publish=publish)
+                if publish:
+                    self.server.broadcast_time(nanoseconds(t))
+                    self.published += 1
+                elif subscribed:
+                    self.skipped += 1
+                else:
+                    self.idle += 1
+            self.stream.finish(self.summary)
+        except Exception as exc:  # the live view ends; the run goes on
+            self._stop_on(exc)
+
+    def _stop_on(self, exc: Exception) -> None:
+        self.failed = f"{type(exc).__name__}: {exc}"
+        log.error("live view stopped: %s", self.failed, exc_info=True)
+        self.max_queue = 0  # the loop's calls drop from now on
+        self.queue.clear()

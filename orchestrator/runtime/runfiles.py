@@ -1,0 +1,73 @@
+"""Reading a run directory's CSV files back: timeseries.csv as numbers, messages.csv as records.
+
+Shared by the exports (orchestrator/runtime/export.py, orchestrator/runtime/mcap_export.py). A last
+line cut short by a crash is left out, as the report does; any other bad line is an
+:class:`ExportError` naming the file, the line and what is valid.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from orchestrator.runtime.netlog import MessageRecord
+from orchestrator.runtime.recorder import MESSAGE_COLUMNS, MESSAGES, TIMESERIES
+
+
+class ExportError(ValueError):
+    """A run directory or output that cannot be exported; the message names the file and why."""
+
+
+def read_timeseries(path: Path) -> tuple[list[str], np.ndarray]:
+    """The columns and rows (float64; an empty field is NaN) of a timeseries.csv. A last line cut
+    short by a crash is left out, as the report does."""
+    if not path.is_file():
+        raise ExportError(f"{path}: not found; a run directory holds {TIMESERIES} (auv-cosim run --out DIR)")
+    with path.open(newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    if not rows or not rows[0]:
+        raise ExportError(f"{path}: empty; expected a header row starting with 'time'")
+    header = rows[0]
+    if header[0] != "time" or len(set(header)) != len(header):
+        raise ExportError(f"{path}: header {header[:3]}...: expected 'time' first and distinct column names")
+    body = rows[1:]
+    if body and len(body[-1]) != len(header):
+        body = body[:-1]  # a crashed run's truncated last line
+    values = np.empty((len(body), len(header)))
+    for i, row in enumerate(body, start=2):
+        if len(row) != len(header):
+            raise ExportError(f"{path}: line {i} has {len(row)} fields, the header {len(header)}")
+        try:
+            values[i - 2] = [float(v) if v else math.nan for v in row]
+        except ValueError as e:
+            raise ExportError(f"{path}: line {i}: {e}; valid: numbers (or empty for a missing value)") from e
+    return header, values
+
+
+def read_messages(path: Path) -> list[MessageRecord]:
+    """The lines of a messages.csv as records; a last line cut short by a crash is left out."""
+    if not path.is_file():
+        raise ExportError(f"{path}: not found; a run directory holds {MESSAGES} (auv-cosim run --out DIR)")
+    with path.open(newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    if not rows or tuple(rows[0]) != MESSAGE_COLUMNS:
+        raise ExportError(f"{path}: header {rows[0] if rows else []}: expected {','.join(MESSAGE_COLUMNS)}")
+    body = rows[1:]
+    if body and len(body[-1]) != len(MESSAGE_COLUMNS):
+        body = body[:-1]
+    out = []
+    for i, r in enumerate(body, start=2):
+        try:
+            step, t, source, destination, size, outcome, send_step = r
+            out.append(
+                MessageRecord(int(step), float(t), source, destination, int(size), outcome, int(send_step))
+            )
+        except ValueError as e:
+            raise ExportError(
+                f"{path}: line {i} {','.join(r)!r}: {e}; valid: {len(MESSAGE_COLUMNS)} fields, integer "
+                "step, bytes and send_step, a number time"
+            ) from e
+    return out
