@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -124,6 +125,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ADDRESS",
         help=f"--live: the address the server listens on (default {DEFAULT_HOST}, this machine only)",
     )
+    parser.add_argument(
+        "--live-wait",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="--live: once the agents are up, wait up to SECONDS for a client to subscribe before the "
+        "first step, so the viewer sees the whole run (default 0: start at once)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.epilog = EXIT_CODES
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -180,13 +189,16 @@ def main(args: argparse.Namespace) -> int:
         )
         return 2
 
-    if args.live_host != DEFAULT_HOST and args.live is None:
-        print("--live-host is only for --live", file=sys.stderr)
+    if (args.live_host != DEFAULT_HOST or args.live_wait) and args.live is None:
+        print("--live-host and --live-wait are only for --live", file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.live_wait) and args.live_wait >= 0):
+        print(f"--live-wait {args.live_wait}: valid: a number of seconds >= 0", file=sys.stderr)
         return 2
     live = None
     if args.live is not None:
         try:
-            live = LiveView(args.live, args.live_host)
+            live = LiveView(args.live, args.live_host, wait_s=args.live_wait)
         except LiveError as exc:
             print(exc, file=sys.stderr)
             return 2

@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -51,8 +52,10 @@ class LiveView:
     """The Foxglove WebSocket server and the worker that feeds it; an observer of one run.
 
     Started by the constructor (so a taken port is refused before the run starts); ``start`` is
-    called by the master once the agents are up, the instance is called once per step, ``finish``
-    after the run's files are written; ``close`` stops the server (idempotent)."""
+    called by the master once the agents are up (with ``wait_s`` > 0 it then waits up to that long
+    for a client to subscribe to a channel, so that a viewer sees the run from its first step), the
+    instance is called once per step, ``finish`` after the run's files are written; ``close``
+    stops the server (idempotent)."""
 
     def __init__(
         self,
@@ -62,6 +65,7 @@ class LiveView:
         max_queue: int = 4096,
         max_behind: int = 64,
         backlog: int = 1024,
+        wait_s: float = 0.0,
     ):
         import foxglove  # the Foxglove SDK (a native library): only for a live view
 
@@ -83,6 +87,7 @@ class LiveView:
             ) from exc
         self.host = host
         self.port = int(self.server.port)
+        self.wait_s = wait_s
         self.max_queue = max_queue
         self.max_behind = max_behind
         self.queue: deque = deque()
@@ -117,6 +122,8 @@ class LiveView:
             self.events = events
             self.failures = failures
             self.stream = FoxgloveStream(self.context, layout)
+            if self.wait_s > 0:
+                self._wait_for_client()
             self.worker = threading.Thread(target=self._work, name="auv-cosim-live", daemon=True)
             self.worker.start()
         except Exception as exc:  # the live view ends; the run goes on
@@ -160,6 +167,15 @@ class LiveView:
         if self.failed:
             out["failed"] = self.failed
         return out
+
+    def _wait_for_client(self) -> None:
+        end = time.monotonic() + self.wait_s
+        log.info("live view: waiting up to %g s for a client to subscribe at %s", self.wait_s, self.url)
+        while not self._subscribed():
+            if time.monotonic() >= end:
+                log.warning("live view: no client subscribed within %g s; the run starts", self.wait_s)
+                return
+            self.done.wait(IDLE_WAIT_S)
 
     # ------------------------------------------------------------------ the worker
 

@@ -1,0 +1,313 @@
+"""`auv-cosim export --format mcap` and `run --results mcap`: a run directory as an MCAP recording
+with Foxglove's well-known schemas, read back with the `mcap` library's reader and the decoders of
+the encodings used (protobuf through mcap-protobuf-support, JSON), and compared with the run's own
+files: every channel, the message counts, the poses to the float, the messages line by line, the
+CSVs rebuilt byte for byte."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from orchestrator.cli import main
+from orchestrator.runtime.foxglove_stream import from_json_number, yaw_pitch_quaternion
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.mcap_export import METADATA, read_recording, run_files, write_mcap
+from orchestrator.runtime.runfiles import ExportError
+from orchestrator.runtime.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory) -> tuple[Path, object]:
+    """The shipped quick formation (leader + 2 followers, a link cut at 8-12 s), 20 s in process,
+    and its recording read back."""
+    out = tmp_path_factory.mktemp("quick") / "run"
+    run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=out)
+    mcap = write_mcap(out, out / "run.mcap")
+    return out, read_recording(mcap)
+
+
+def csv_rows(path: Path) -> list[list[str]]:
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.reader(f))
+
+
+def columns(run: Path) -> dict[str, list[float]]:
+    rows = csv_rows(run / "timeseries.csv")
+    return {c: [float(r[i]) for r in rows[1:]] for i, c in enumerate(rows[0])}
+
+
+def test_every_channel_with_its_schema_and_encoding(quick):
+    _, rec = quick
+    vehicles = ("L", "F1", "F2")
+    expected = {
+        "/tf": ("foxglove.FrameTransforms", "protobuf"),
+        "/scene": ("foxglove.SceneUpdate", "protobuf"),
+        "/scene/leader_path": ("foxglove.SceneUpdate", "protobuf"),
+        "/events": ("foxglove.Log", "protobuf"),
+        "/network/messages": ("auv_cosim.NetworkMessage", "json"),
+        "/network/load": ("auv_cosim.NetworkLoad", "json"),
+    }
+    for v in vehicles:
+        expected[f"/vehicles/{v}/state"] = ("auv_cosim.VehicleState", "json")
+        expected[f"/vehicles/{v}/plots"] = ("auv_cosim.VehiclePlots", "json")
+        expected[f"/vehicles/{v}/broadcasts"] = ("auv_cosim.Broadcast", "json")
+    assert {t: (rec.schemas[t], rec.encodings[t]) for t in rec.schemas} == expected
+    assert rec.message_count == sum(len(m) for m in rec.messages.values())
+
+
+def test_counts_equal_the_steps_and_events(quick):
+    run, rec = quick
+    summary = json.loads((run / "summary.json").read_text())
+    steps = summary["step"]
+    assert steps == 2000
+    for topic in ("/tf", "/scene", "/network/load"):
+        assert rec.count(topic) == steps, topic
+    for v, entry in summary["vehicles"].items():
+        assert rec.count(f"/vehicles/{v}/state") == steps
+        assert rec.count(f"/vehicles/{v}/plots") == steps
+        assert rec.count(f"/vehicles/{v}/broadcasts") == entry["broadcasts"], v
+    assert rec.count("/network/messages") == len(csv_rows(run / "messages.csv")) - 1
+    # the leader's path once a second of simulated time (steps 0, 100, .., 1900) and at the last step
+    assert rec.count("/scene/leader_path") == 20 + 1
+    # two link events and the run's end
+    assert [m.message for _, m in rec.messages["/events"]] == [
+        'link_down {"between": ["F1", "F2"]}',
+        'link_up {"between": ["F1", "F2"]}',
+        "completed",
+    ]
+    assert [t for t, _ in rec.messages["/events"]] == [8_000_000_000, 12_000_000_000, 19_990_000_000]
+
+
+def test_poses_equal_the_timeseries_to_the_float(quick):
+    run, rec = quick
+    cols = columns(run)
+    for i, (log_time, msg) in enumerate(rec.messages["/tf"]):
+        t = cols["time"][i]
+        assert log_time == round(t * 1e9)
+        frames = {tf.child_frame_id: tf for tf in msg.transforms}
+        assert frames["ned"].parent_frame_id == "world"
+        for v in ("L", "F1", "F2"):
+            tf = frames[v]
+            assert tf.parent_frame_id == "ned"
+            assert tf.timestamp.seconds * 10**9 + tf.timestamp.nanos == log_time
+            assert (tf.translation.x, tf.translation.y, tf.translation.z) == (
+                cols[f"{v}.x"][i],
+                cols[f"{v}.y"][i],
+                cols[f"{v}.z"][i],
+            )
+            theta, psi = cols[f"{v}.theta"][i], cols[f"{v}.psi"][i]
+            q = (tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w)
+            assert q == yaw_pitch_quaternion(theta, psi)
+            if i % 97 == 0:  # the rotation itself, by a library: yaw, pitch, roll back
+                yaw, pitch, roll = Rotation.from_quat(q).as_euler("ZYX")
+                assert math.isclose(pitch, theta, abs_tol=1e-12) and abs(roll) < 1e-12
+                assert math.isclose(math.remainder(yaw - psi, 2 * math.pi), 0.0, abs_tol=1e-12)
+
+
+def test_vehicle_state_is_every_column_and_the_csvs_rebuild_byte_for_byte(quick):
+    run, rec = quick
+    cols = columns(run)
+    names = [c.partition(".")[2] for c in cols if c.startswith("F1.")]
+    states = [m for _, m in rec.messages["/vehicles/F1/state"]]
+    assert list(states[0]) == ["t", "k", *names]
+    for i in (0, 1, 999, 1999):
+        assert states[i]["k"] == i
+        got = [from_json_number(states[i][n]) for n in names]
+        assert np.array_equal(got, [cols[f"F1.{n}"][i] for n in names], equal_nan=True)
+    timeseries, messages = run_files(rec)
+    assert timeseries.encode() == (run / "timeseries.csv").read_bytes()
+    assert messages.encode() == (run / "messages.csv").read_bytes()
+    assert rec.attachments["scenario.toml"] == (run / "scenario.toml").read_bytes()
+    assert rec.attachments["summary.json"] == (run / "summary.json").read_bytes()
+    assert json.loads(rec.metadata[METADATA]["columns"]) == list(cols)
+
+
+def test_network_messages_equal_messages_csv(quick):
+    run, rec = quick
+    rows = csv_rows(run / "messages.csv")
+    header, body = rows[0], rows[1:]
+    got = [m for _, m in rec.messages["/network/messages"]]
+    assert len(got) == len(body)
+    for m, r in zip(got, body, strict=True):
+        assert [str(m[c]) if c != "time" else repr(m[c]) for c in header] == r
+    assert {m["outcome"] for m in got} == {"sent", "delivered", "dropped_link_down"}
+    last = [m for _, m in rec.messages["/network/load"]][-1]
+    summary = json.loads((run / "summary.json").read_text())
+    for key in ("sent", "delivered", "dropped_link_down"):
+        assert last[key] == summary["network"][key]
+
+
+def link_states(rec, link: str) -> list[str]:
+    out = []
+    for _, update in rec.messages["/scene"]:
+        (entity,) = [e for e in update.entities if e.id == f"link/{link}"]
+        out.append({kv.key: kv.value for kv in entity.metadata}["state"])
+    return out
+
+
+def test_links_are_down_while_cut_and_in_flight_while_a_copy_travels(quick):
+    run, rec = quick
+    states = link_states(rec, "F1-F2")
+    assert set(states[800:1200]) == {"down"} and "down" not in states[:800] + states[1200:]
+    # independently of the stream: a copy over F1-F2 in flight after step k = sent at or before k,
+    # its fate (delivered / dropped) after k
+    body = csv_rows(run / "messages.csv")[1:]
+    flying = np.zeros(2000, dtype=int)
+    for step, _t, src, dst, _b, outcome, send_step in body:
+        if {src, dst} == {"F1", "F2"} and outcome != "sent" and int(step) > int(send_step):
+            flying[int(send_step) : int(step)] += 1
+    for k in range(2000):
+        if not 800 <= k < 1200:
+            assert states[k] == ("in_flight" if flying[k] else "up"), k
+    assert "in_flight" in states and "up" in states
+    # the leader broadcasts every step with a one-step delay: its links always carry a copy
+    assert set(link_states(rec, "L-F1")) == {"in_flight"}
+
+
+def test_plots_slots_and_broadcast_events(quick):
+    run, rec = quick
+    cols = columns(run)
+    plots = [m for _, m in rec.messages["/vehicles/F1/plots"]]
+    casts = [m for _, m in rec.messages["/vehicles/F1/broadcasts"]]
+    cast_steps = {c["k"] for c in casts}
+    for i in (5, 500, 1500):
+        p = plots[i]
+        ref = [cols[f"F1.ref_{c}"][i] for c in "xyz"]
+        pos = [cols[f"F1.{c}"][i] for c in "xyz"]
+        assert p["position_error_m"] == math.dist(pos, ref)
+        assert p["tau_u"] == cols["F1.tau_u"][i] and p["tau_u_limit"] == 150.0
+        assert p["tau_u_at_limit"] == int(abs(cols["F1.tau_u"][i]) >= 150.0)
+        assert p["trigger_threshold"] == cols["F1.trigger_threshold"][i]
+        assert p["broadcast"] == int(i in cast_steps)
+        assert p["broadcasts_per_s"] == len([s for s in cast_steps if i - 100 < s <= i]) / 1.0
+    slot = next(e for e in rec.messages["/scene"][700][1].entities if e.id == "slot/F1")
+    centre = slot.spheres[0].pose.position
+    assert (centre.x, centre.y, centre.z) == tuple(cols[f"F1.ref_{c}"][700] for c in "xyz")
+    path = rec.messages["/scene/leader_path"][-1][1].entities[0].lines[0].points
+    assert len(path) == 2000 and (path[-1].x, path[-1].y) == (cols["L.ref_x"][-1], cols["L.ref_y"][-1])
+
+
+def test_a_run_with_a_failed_agent(tmp_path):
+    """kill_agent under the 'continue' policy: the failure is logged, the vehicle's links go down
+    from the next step and the scenario's later link_up of F1-F2 leaves that link down (as the
+    master does), the recording still rebuilds the files."""
+    text = QUICK.read_text().replace("stop_time = 20.0", "stop_time = 14.0")
+    assert 'policy = "stop"' in text
+    text = text.replace('policy = "stop"', 'policy = "continue"')
+    text += '\n[[events]]\ntime = 3.0\nkind = "kill_agent"\nvehicle = "F2"\n'
+    path = tmp_path / "kill.toml"
+    path.write_text(text)
+    out = tmp_path / "run"
+    run_scenario(load_scenario(path), agents="inprocess", out_dir=out)
+    summary = json.loads((out / "summary.json").read_text())
+    (fail,) = summary["failures"]
+    rec = read_recording(write_mcap(out, tmp_path / "x.mcap"))
+    texts = [m.message for _, m in rec.messages["/events"]]
+    assert texts[0].startswith("kill_agent") and texts[1].startswith(
+        f"agent F2 failed at step {fail['step']}"
+    )
+    states = link_states(rec, "L-F2")
+    assert states[fail["step"]] != "down" and set(states[fail["step"] + 1 :]) == {"down"}
+    assert set(link_states(rec, "F1-F2")[fail["step"] + 1 :]) == {"down"}
+    levels = [m.level for _, m in rec.messages["/events"]]
+    assert texts[-1] == "completed" and levels[1] == 4  # the failure is an error entry (foxglove.LogLevel)
+    timeseries, messages = run_files(rec)
+    assert timeseries.encode() == (out / "timeseries.csv").read_bytes()
+    assert messages.encode() == (out / "messages.csv").read_bytes()
+
+
+def test_a_run_cut_short_keeps_its_whole_rows(quick, tmp_path):
+    run, _ = quick
+    cut = tmp_path / "cut"
+    shutil.copytree(run, cut, ignore=shutil.ignore_patterns("*.mcap"))
+    lines = (run / "timeseries.csv").read_text().splitlines(keepends=True)
+    (cut / "timeseries.csv").write_text("".join(lines[:301]) + lines[301][:17])  # 300 rows, a torn line
+    rec = read_recording(write_mcap(cut, tmp_path / "cut.mcap"))
+    assert rec.count("/tf") == 300
+    assert run_files(rec)[0] == "".join(lines[:301])
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        (lambda d: (d / "timeseries.csv").unlink(), "timeseries.csv: not found"),
+        (lambda d: (d / "scenario.toml").unlink(), "scenario.toml: not found"),
+        (lambda d: (d / "messages.csv").write_text("a,b\n"), "messages.csv: header"),
+        (
+            lambda d: (d / "messages.csv").write_text(
+                "step,time,source,destination,bytes,outcome,send_step\nx,0.0,L,F1,81,sent,0\n1,0.0,L,F1,8,sent,1\n"
+            ),
+            "messages.csv: line 2",
+        ),
+        (lambda d: (d / "summary.json").write_text("{"), "summary.json: not JSON"),
+        (
+            lambda d: (d / "timeseries.csv").write_text("time,L.x\n0.0,1.0\n"),
+            "columns do not match the vehicles",
+        ),
+    ],
+)
+def test_bad_run_directories_are_refused_by_name(quick, tmp_path, capsys, change, needle):
+    run, _ = quick
+    bad = tmp_path / "bad"
+    shutil.copytree(run, bad, ignore=shutil.ignore_patterns("*.mcap"))
+    change(bad)
+    with pytest.raises(ExportError, match=needle.replace(".", r"\.")):
+        write_mcap(bad, tmp_path / "out.mcap")
+    assert main(["export", str(bad), "--format", "mcap", "--out", str(tmp_path / "o.mcap")]) == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "o.mcap").exists() and not list(tmp_path.glob(".o.mcap*"))
+
+
+def test_export_verb_default_name_and_bad_out(quick, tmp_path, capsys):
+    run, _ = quick
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy, ignore=shutil.ignore_patterns("*.mcap"))
+    assert main(["export", str(copy), "--format", "mcap"]) == 0
+    assert read_recording(copy / "run.mcap").count("/tf") == 2000
+    assert main(["export", str(copy), "--format", "mcap", "--out", str(tmp_path / "no" / "x.mcap")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["export", str(copy), "--format", "mcap", "--out", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+def test_run_results_mcap_keeps_the_run_files(tmp_path):
+    """`run --results mcap` writes run.mcap beside the four files, which stay those of a plain run."""
+    plain, with_mcap = tmp_path / "plain", tmp_path / "mcap"
+    base = ["run", str(QUICK), "--agents", "inprocess", "--no-progress"]
+    assert main([*base, "--out", str(plain)]) == 0
+    assert main([*base, "--out", str(with_mcap), "--results", "mcap"]) == 0
+    for name in ("timeseries.csv", "messages.csv", "scenario.toml"):
+        assert (plain / name).read_bytes() == (with_mcap / name).read_bytes(), name
+    rec = read_recording(with_mcap / "run.mcap")
+    assert run_files(rec)[0].encode() == (plain / "timeseries.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_case2_round_trips_exactly(tmp_path):
+    """The paper's case 2 (20,000 steps, four vehicles): the recording rebuilds timeseries.csv and
+    messages.csv byte for byte, and holds one pose per vehicle and step."""
+    out = tmp_path / "case2"
+    run_scenario(
+        load_scenario(ROOT / "scenarios" / "paper" / "case2_event.toml"), agents="inprocess", out_dir=out
+    )
+    rec = read_recording(write_mcap(out, out / "run.mcap"))
+    timeseries, messages = run_files(rec)
+    assert timeseries.encode() == (out / "timeseries.csv").read_bytes()
+    assert messages.encode() == (out / "messages.csv").read_bytes()
+    assert rec.count("/tf") == 20000
+    summary = json.loads((out / "summary.json").read_text())
+    assert [m.message.split(" ")[0] for _, m in rec.messages["/events"]] == [
+        *(e["kind"] for e in summary["events"]),
+        "completed",
+    ]
