@@ -82,9 +82,7 @@ class LiveView:
                 message_backlog_size=backlog,
             )
         except Exception as exc:  # the SDK raises its own error for a taken or bad address
-            raise LiveError(
-                f"--live {port} (host {host}): the Foxglove server could not start: {exc}"
-            ) from exc
+            raise LiveError(f"--live {port} (host {host}): the Foxglove server did not start: {exc}") from exc
         self.host = host
         self.port = int(self.server.port)
         self.wait_s = wait_s

@@ -1,0 +1,239 @@
+"""`auv-cosim run --live`: the Foxglove SDK's WebSocket server streaming a run while it runs.
+
+Real clients speak the Foxglove WebSocket protocol to a real run (`websockets`, the subprotocol the
+SDK serves): they wait for the channels to be advertised, subscribe, and get the poses and scenes in
+order and equal to what the run records. A client that stops reading or vanishes changes neither the
+run's completion nor its bytes. The barrier is the protocol itself: the run waits (``--live-wait``)
+until a client has subscribed; every wait has a timeout."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import csv
+import json
+import re
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.runtime.live import LiveError, LiveView
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+MESSAGE_DATA = 1  # binary opcode: subscription id (uint32 LE), log time (uint64 LE), payload
+TIMEOUT_S = 120
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory) -> Path:
+    """The quick formation without a live view (in process: the same bytes as agent processes)."""
+    out = tmp_path_factory.mktemp("baseline") / "run"
+    run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=out)
+    return out
+
+
+def same_files(a: Path, b: Path) -> None:
+    for name in ("timeseries.csv", "messages.csv"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
+    live = LiveView(port=0)
+    try:
+        run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=tmp_path / "run", observers=[live])
+    finally:
+        live.close()
+    same_files(baseline, tmp_path / "run")
+    assert live.stats() == {"published": 0, "idle": 2000, "skipped": 0, "dropped": 0}
+
+
+def test_a_taken_port_is_refused_before_the_run(tmp_path, capsys):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(LiveError, match=f"--live {port}"):
+            LiveView(port=port)
+        assert main(["run", str(QUICK), "--out", str(tmp_path / "r"), "--live", str(port)]) == 2
+    assert "the Foxglove server did not start" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--live", "70000"], "PORT must be a TCP port 0-65535"),
+        (["--live", "x"], "PORT must be a TCP port"),
+        (["--live-wait", "5"], "only for --live"),
+        (["--live", "0", "--live-wait", "-1"], "--live-wait -1.0: valid"),
+    ],
+)
+def test_bad_live_options(argv, needle, tmp_path, capsys):
+    code = None
+    try:
+        code = main(["run", str(QUICK), "--out", str(tmp_path / "r"), *argv])
+    except SystemExit as exc:  # argparse refuses a bad type with exit 2
+        code = exc.code
+    assert code == 2
+    assert needle in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- real clients
+
+
+def start_run(out: Path, *extra: str) -> tuple[subprocess.Popen, str, Path]:
+    """`auv-cosim run --live 0` in a process of its own; returns it, the server's URL (read from its
+    stderr, which goes to a file) and that file."""
+    err = out.parent / f"{out.name}.stderr"
+    cmd = [sys.executable, "-m", "orchestrator.cli", "run", str(QUICK), "--out", str(out), "--no-progress"]
+    cmd += ["--live", "0", "--live-wait", "60", *extra]
+    with err.open("wb") as f:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=f, cwd=ROOT)
+    end = time.monotonic() + TIMEOUT_S
+    while time.monotonic() < end:
+        found = re.search(r"live: Foxglove WebSocket server at (ws://\S+)", err.read_text(errors="replace"))
+        if found:
+            return proc, found.group(1), err
+        if proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    raise AssertionError(f"no server URL from the run: {err.read_text(errors='replace')}")
+
+
+def protobuf_class(channel: dict):
+    """The message class of an advertised protobuf channel, from its schema (a FileDescriptorSet)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
+    pool = descriptor_pool.DescriptorPool()
+    for fd in fds.file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
+
+
+async def subscribe(url: str, topics: list[str]):
+    """Connect, wait for the topics to be advertised, subscribe (subscription id i + 1 for topic i)."""
+    import websockets
+
+    ws = await websockets.connect(url, subprotocols=SUBPROTOCOLS, proxy=None, max_size=None)
+    channels: dict[str, dict] = {}
+    while not set(topics) <= set(channels):
+        msg = await asyncio.wait_for(ws.recv(), TIMEOUT_S)
+        if isinstance(msg, str):
+            m = json.loads(msg)
+            if m["op"] == "advertise":
+                channels.update({c["topic"]: c for c in m["channels"]})
+    subs = [{"id": i + 1, "channelId": channels[t]["id"]} for i, t in enumerate(topics)]
+    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+    return ws, channels
+
+
+async def read_all(url: str, topics: list[str]) -> tuple[dict[str, list[tuple[int, bytes]]], dict]:
+    """Everything sent on the topics until the server closes the connection (the run ended)."""
+    import websockets
+
+    ws, channels = await subscribe(url, topics)
+    got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
+    try:
+        while True:
+            msg = await asyncio.wait_for(ws.recv(), TIMEOUT_S)
+            if isinstance(msg, bytes) and msg[0] == MESSAGE_DATA:
+                sub, log_time = struct.unpack_from("<IQ", msg, 1)
+                got[topics[sub - 1]].append((log_time, msg[13:]))
+    except websockets.ConnectionClosed:
+        pass
+    return got, channels
+
+
+def rows(run: Path) -> dict[int, dict[str, float]]:
+    with (run / "timeseries.csv").open(newline="") as f:
+        return {round(float(r["time"]) * 1e9): {k: float(v) for k, v in r.items()} for r in csv.DictReader(f)}
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(300)
+def test_a_client_gets_poses_and_scenes_in_order_from_agent_processes(baseline, tmp_path):
+    out = tmp_path / "live"
+    proc, url, err = start_run(out, "--agents", "processes")
+    try:
+        topics = ["/tf", "/scene", "/events", "/vehicles/F1/state"]
+        got, channels = asyncio.run(asyncio.wait_for(read_all(url, topics), TIMEOUT_S * 2))
+        assert proc.wait(timeout=TIMEOUT_S) == 0, err.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    same_files(baseline, out)
+    stats = re.search(
+        r"live: steps (\d+) published, (\d+) idle, (\d+) skipped, (\d+) dropped", err.read_text()
+    )
+    published, idle, skipped, dropped = map(int, stats.groups())
+    assert published + skipped + idle + dropped == 2000 and idle == 0 and published > 0
+    recorded = rows(baseline)
+    tf_class, scene_class, log_class = (protobuf_class(channels[t]) for t in ("/tf", "/scene", "/events"))
+    for topic in ("/tf", "/scene", "/vehicles/F1/state"):
+        times = [t for t, _ in got[topic]]
+        assert times and times == sorted(set(times)), topic  # in order, each step once
+        assert len(times) <= published and set(times) <= set(recorded)
+    assert got["/tf"][0][0] == 0  # subscribed before the first step (--live-wait)
+    for log_time, payload in got["/tf"]:
+        row = recorded[log_time]
+        frames = {tf.child_frame_id: tf for tf in tf_class.FromString(payload).transforms}
+        for v in ("L", "F1", "F2"):
+            p = frames[v].translation
+            assert (p.x, p.y, p.z) == (row[f"{v}.x"], row[f"{v}.y"], row[f"{v}.z"])
+    for log_time, payload in got["/scene"][:50]:
+        ids = {e.id for e in scene_class.FromString(payload).entities}
+        assert {"vehicle/L", "vehicle/F1", "slot/F1", "link/F1-F2"} <= ids, log_time
+    for log_time, payload in got["/vehicles/F1/state"][::100]:
+        assert json.loads(payload)["x"] == recorded[log_time]["F1.x"]
+    texts = [log_class.FromString(p).message for _, p in got["/events"]]
+    assert texts == ['link_down {"between": ["F1", "F2"]}', 'link_up {"between": ["F1", "F2"]}', "completed"]
+
+
+async def stall_and_vanish(url: str, proc: subprocess.Popen) -> int:
+    """One client subscribes to every channel and never reads; another reads a little and drops its
+    connection without a close handshake. The first stays connected until the run has ended; the
+    run's exit code."""
+    topics = ["/tf", "/scene", "/scene/leader_path", "/events", "/network/messages", "/network/load"]
+    topics += [f"/vehicles/{v}/{k}" for v in ("L", "F1", "F2") for k in ("state", "plots", "broadcasts")]
+    stalled, _ = await subscribe(url, topics)
+    vanishing, _ = await subscribe(url, ["/tf", "/scene"])
+    for _ in range(20):
+        await asyncio.wait_for(vanishing.recv(), TIMEOUT_S)
+    vanishing.transport.abort()
+    code = await asyncio.to_thread(proc.wait, TIMEOUT_S)
+    stalled.transport.abort()
+    return code
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("paced", [False, True], ids=["unpaced", "paced"])
+def test_a_client_that_stops_reading_or_vanishes_changes_nothing(baseline, tmp_path, paced):
+    out = tmp_path / "live"
+    extra = ["--agents", "processes", *(["--realtime", "8"] if paced else [])]
+    proc, url, err = start_run(out, *extra)
+    try:
+        code = asyncio.run(asyncio.wait_for(stall_and_vanish(url, proc), TIMEOUT_S * 2))
+        assert code == 0, err.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    same_files(baseline, out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] and ("realtime" in summary) == paced
+    assert re.search(r"live: steps \d+ published", err.read_text())
