@@ -16,7 +16,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from orchestrator.analysis.mcap_figure import main as figure_main
 from orchestrator.cli import main
+from orchestrator.runtime.foxglove_layout import layout, layout_text
+from orchestrator.runtime.foxglove_layout import main as layout_main
 from orchestrator.runtime.foxglove_stream import from_json_number, yaw_pitch_quaternion
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.mcap_export import METADATA, read_recording, run_files, write_mcap
@@ -311,3 +314,51 @@ def test_case2_round_trips_exactly(tmp_path):
         *(e["kind"] for e in summary["events"]),
         "completed",
     ]
+
+
+def layout_topics(doc: dict) -> set[tuple[str, str | None]]:
+    """(topic, field) of every series, 3-D topic and log topic of a layout."""
+    out: set[tuple[str, str | None]] = set()
+    for key, cfg in doc["configById"].items():
+        if key.startswith("Plot!"):
+            for s in cfg["paths"]:
+                topic, _, field = s["value"].partition(".")
+                out.add((topic, field))
+        elif key.startswith("3D!"):
+            out |= {(t, None) for t in cfg["topics"]}
+        elif key.startswith("RosOut!"):
+            out.add((cfg["topicToRender"], None))
+    return out
+
+
+def test_the_layout_names_only_channels_and_fields_of_a_recording(quick):
+    _, rec = quick
+    refs = layout_topics(layout(["L", "F1", "F2"]))
+    assert {t for t, _ in refs} >= {"/scene", "/scene/leader_path", "/events", "/vehicles/F2/plots"}
+    for topic, field in refs:
+        assert topic in rec.messages, topic
+        if field is not None:
+            assert field in rec.messages[topic][-1][1], (topic, field)
+    mosaic = json.dumps(layout(["L", "F1", "F2"])["layout"])
+    assert all(f'"{key}"' in mosaic for key in layout(["L", "F1", "F2"])["configById"])  # every panel placed
+
+
+def test_the_shipped_layout_is_the_paper_fleets(capsys, tmp_path):
+    shipped = ROOT / "docs" / "foxglove" / "auv-cosim-layout.json"
+    assert shipped.read_text() == layout_text(["L", "F1", "F2", "F3"])
+    assert layout_main(["--vehicles", "L", "F1", "--out", str(tmp_path / "x.json")]) == 0
+    assert json.loads((tmp_path / "x.json").read_text())["configById"]["3D!scene"]["followTf"] == "L"
+    assert layout_main(["--vehicles", "L", "L"]) == 2
+    assert "distinct" in capsys.readouterr().err
+    assert layout_main(["--vehicles", "L", "F1", "--leader", "X"]) == 2
+
+
+def test_the_figure_command_draws_from_the_recording(quick, tmp_path, capsys):
+    run, _ = quick
+    out = tmp_path / "fig.png"
+    assert figure_main([str(run / "run.mcap"), "--at", "10", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert figure_main([str(tmp_path / "none.mcap"), "--at", "1", "--out", str(out)]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert figure_main([str(run / "run.mcap"), "--at", "-1", "--out", str(out)]) == 2
+    assert "no message at or before" in capsys.readouterr().err

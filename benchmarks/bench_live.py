@@ -1,0 +1,99 @@
+"""Live view benchmark: the paper's case 2 with ``--live`` and no client against the same run without.
+
+Run from the project root:
+
+    .venv/bin/python benchmarks/bench_live.py                        # in process, 3 pairs
+    .venv/bin/python benchmarks/bench_live.py --agents processes --pairs 3
+    .venv/bin/python benchmarks/bench_live.py --export               # also time the MCAP export
+    .venv/bin/python benchmarks/bench_live.py --json out.json
+
+Each pair is one run without and one with a live view (a Foxglove WebSocket server on a free
+loopback port, no client), back to back, the order alternating from pair to pair so that a drift
+of the machine's speed does not favour either; each run in a fresh process (``auv-cosim run``, as a
+user runs it). Prints every wall time (the run's ``wall_time_s`` in summary.json: setup, the loop
+and the files), the ratio of each pair and the median ratio, and checks that the two runs of a pair
+wrote the same timeseries.csv and messages.csv. Target: median ratio <= 1.05.
+
+``--export``: then the time of ``auv-cosim export RUN_DIR --format mcap`` on the last run and the
+size of the recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_SCENARIO = ROOT / "scenarios" / "paper" / "case2_event.toml"
+
+
+def run(scenario: Path, out: Path, agents: str, live: bool) -> float:
+    cmd = [sys.executable, "-m", "orchestrator.cli", "run", str(scenario), "--agents", agents]
+    cmd += ["--out", str(out), "--no-progress", *(["--live", "0"] if live else [])]
+    subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return json.loads((out / "summary.json").read_text())["wall_time_s"]
+
+
+def same(a: Path, b: Path) -> bool:
+    return all((a / n).read_bytes() == (b / n).read_bytes() for n in ("timeseries.csv", "messages.csv"))
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO)
+    p.add_argument("--agents", choices=("inprocess", "processes"), default="inprocess")
+    p.add_argument("--pairs", type=int, default=3)
+    p.add_argument("--export", action="store_true", help="also time the MCAP export of the last run")
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.pairs):
+            order = (False, True) if i % 2 == 0 else (True, False)
+            walls = {}
+            for live in order:
+                walls[live] = run(args.scenario, Path(tmp) / f"{i}-{int(live)}", args.agents, live)
+            identical = same(Path(tmp) / f"{i}-0", Path(tmp) / f"{i}-1")
+            rows.append({"without": walls[False], "live": walls[True], "ratio": walls[True] / walls[False]})
+            print(
+                f"pair {i + 1}: without {walls[False]:.2f} s, --live {walls[True]:.2f} s, "
+                f"ratio {rows[-1]['ratio']:.3f}, same files: {identical}",
+                flush=True,
+            )
+            if not identical:
+                print("the files differ", file=sys.stderr)
+                return 1
+        result = {
+            "scenario": str(args.scenario.relative_to(ROOT)),
+            "agents": args.agents,
+            "pairs": rows,
+            "median_ratio": statistics.median(r["ratio"] for r in rows),
+            "load": os.getloadavg(),
+        }
+        print(f"median ratio --live / without: {result['median_ratio']:.3f} (target <= 1.05)")
+        if args.export:
+            last = Path(tmp) / f"{args.pairs - 1}-0"
+            t0 = time.perf_counter()
+            subprocess.run(
+                [sys.executable, "-m", "orchestrator.cli", "export", str(last), "--format", "mcap"],
+                check=True,
+                cwd=ROOT,
+                stdout=subprocess.DEVNULL,
+            )
+            result["export_s"] = time.perf_counter() - t0
+            result["mcap_bytes"] = (last / "run.mcap").stat().st_size
+            print(f"export --format mcap: {result['export_s']:.1f} s, {result['mcap_bytes'] / 1e6:.1f} MB")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
