@@ -192,6 +192,7 @@ class FoxgloveStream:
         self.context = context
         self.layout = layout
         self.names = {n: layout.names(n) for n in layout.vehicles}
+        self.leader = layout.leader
         self.tf = fc.FrameTransformsChannel(TF, context=context)
         self.scene = fc.SceneUpdateChannel(SCENE, context=context)
         self.path_channel = fc.SceneUpdateChannel(LEADER_PATH, context=context)
@@ -221,6 +222,9 @@ class FoxgloveStream:
         self.load = self._json(NETWORK_LOAD, _number_schema("auv_cosim.NetworkLoad", ("t", "in_flight")))
         self.up = {frozenset(lk): True for lk in layout.links}
         self.in_flight = {frozenset(lk): 0 for lk in layout.links}
+        self.pairs = {}  # (source, destination) -> its link's key
+        for a, b in layout.links:
+            self.pairs[(a, b)] = self.pairs[(b, a)] = frozenset((a, b))
         self.failed: set[str] = set()
         self.failures_seen = 0
         self.outcomes: dict[str, int] = {"sent": 0, "delivered": 0}
@@ -280,7 +284,8 @@ class FoxgloveStream:
     ) -> None:
         """One step: ``blocks[v]`` the values of the vehicle's timeseries.csv block (floats, in
         :meth:`StreamLayout.names` order), ``records`` the messages.csv lines of the step, ``events``
-        the scenario events applied at it (``kind``, ``time``, ``step`` and the event's keys)."""
+        the scenario events applied at it (``kind``, ``time``, ``step`` and the event's keys). With
+        ``publish=False`` only the leader's block is read, and only where :meth:`wants_path`."""
         ns = nanoseconds(t)
         self._failures(k, failures, ns, publish)
         self._events(k, events, ns, publish)
@@ -289,8 +294,8 @@ class FoxgloveStream:
             q = self.recent[n]
             while q and q[0] <= k - self.window:
                 q.popleft()
-        leader = self.layout.leader
-        self._remember_path(k, blocks[leader], leader)
+        if k % self.path_stride == 0:
+            self._remember_path(blocks[self.leader])
         self.last = (k, t)
         if not publish:
             return
@@ -354,10 +359,14 @@ class FoxgloveStream:
         casts: dict[str, list[int]] = {}
         in_flight = self.in_flight
         outcomes = self.outcomes
+        pairs = self.pairs
         for r in records:
             step, t, source, destination, size, outcome, send_step = r
-            key = frozenset((source, destination))
-            outcomes[outcome] = outcomes.get(outcome, 0) + 1
+            key = pairs.get((source, destination))
+            if outcome in outcomes:
+                outcomes[outcome] += 1
+            else:
+                outcomes[outcome] = 1
             if outcome == "sent":
                 if key in in_flight:
                     in_flight[key] += 1
@@ -387,10 +396,13 @@ class FoxgloveStream:
                 self.recent[n].append(k)
         return casts
 
-    def _remember_path(self, k: int, block: Sequence[float], leader: str) -> None:
-        if k % self.path_stride:
-            return
-        ref = self.ref_index[leader]
+    def wants_path(self, k: int) -> bool:
+        """Whether :meth:`step` reads the leader's block at step k when it does not publish (the
+        path keeps one point every ``path_stride`` steps): the live view builds it only then."""
+        return k % self.path_stride == 0
+
+    def _remember_path(self, block: Sequence[float]) -> None:
+        ref = self.ref_index[self.leader]
         p = (block[ref[0]], block[ref[1]], block[ref[2]]) if ref else (block[0], block[1], block[2])
         if all(map(math.isfinite, p)):
             self.path.append(p)

@@ -33,6 +33,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Mapping, Sequence
+from itertools import chain
 from typing import Any
 
 from orchestrator.runtime.foxglove_stream import FoxgloveStream, layout_of, nanoseconds
@@ -42,6 +43,7 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
 IDLE_WAIT_S = 0.02  # the worker's poll interval when the queue is empty
+SUBSCRIPTION_CHECK_S = 0.05  # how often the worker asks the SDK whether a client subscribes
 
 
 class LiveError(ValueError):
@@ -101,6 +103,9 @@ class LiveView:
         self.failures: Sequence[Mapping[str, Any]] = ()
         self.summary: Mapping[str, Any] | None = None
         self.widths: dict[str, int] = {}
+        self.nans: dict[str, tuple[float, ...]] = {}
+        self.subscribed = False
+        self.next_check = 0.0
         self.closed = False
 
     @property
@@ -117,6 +122,7 @@ class LiveView:
         try:
             layout = layout_of(scenario, diagnostics)
             self.widths = {n: len(layout.diagnostics[n]) for n in layout.vehicles}
+            self.nans = {n: (math.nan,) * w for n, w in self.widths.items()}
             self.events = events
             self.failures = failures
             self.stream = FoxgloveStream(self.context, layout)
@@ -178,12 +184,19 @@ class LiveView:
     # ------------------------------------------------------------------ the worker
 
     def _subscribed(self) -> bool:
-        return any(c.has_sinks() for c in self.stream.channels())
+        """Whether a client subscribes to a channel (asked of the SDK at most every 50 ms)."""
+        now = time.monotonic()
+        if now >= self.next_check:
+            self.next_check = now + SUBSCRIPTION_CHECK_S
+            self.subscribed = any(c.has_sinks() for c in self.stream.channels())
+        return self.subscribed
 
     def _work(self) -> None:
         try:
             events_seen = 0
             queue = self.queue
+            stream = self.stream
+            leader = stream.leader
             while True:
                 if not queue:
                     if self.done.is_set():
@@ -197,15 +210,15 @@ class LiveView:
                     ev = applied[events_seen]
                     events.append({"step": ev.step, "time": ev.t, "kind": ev.kind, **ev.data})
                     events_seen += 1
-                blocks = {}
-                for n, width in self.widths.items():
-                    diag = diagnostics.get(n)
-                    if diag is None or len(diag) != width:
-                        diag = (math.nan,) * width
-                    blocks[n] = [float(v) for part in (y[n], commands[n], dist[n], diag) for v in part]
                 subscribed = self._subscribed()
                 publish = subscribed and len(queue) <= self.max_behind
-                self.stream.step(k, t, blocks, records, events, self.failures, publish=publish)
+                blocks = {}
+                for n in self.widths if publish else (leader,) if stream.wants_path(k) else ():
+                    diag = diagnostics.get(n)
+                    if diag is None or len(diag) != self.widths[n]:
+                        diag = self.nans[n]
+                    blocks[n] = list(map(float, chain(y[n], commands[n], dist[n], diag)))
+                stream.step(k, t, blocks, records, events, self.failures, publish=publish)
                 if publish:
                     self.server.broadcast_time(nanoseconds(t))
                     self.published += 1
@@ -213,7 +226,7 @@ class LiveView:
                     self.skipped += 1
                 else:
                     self.idle += 1
-            self.stream.finish(self.summary)
+            stream.finish(self.summary)
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)
 
