@@ -11,8 +11,10 @@ Each pair is one run without and one with a live view (a Foxglove WebSocket serv
 loopback port, no client), back to back, the order alternating from pair to pair so that a drift
 of the machine's speed does not favour either; each run in a fresh process (``auv-cosim run``, as a
 user runs it). Prints every wall time (the run's ``wall_time_s`` in summary.json: setup, the loop
-and the files), the ratio of each pair and the median ratio, and checks that the two runs of a pair
-wrote the same timeseries.csv and messages.csv. Target: median ratio <= 1.05.
+and the files) and CPU time (the run's process and those it waited for: the recorder's writer, the
+agent processes), the ratios of each pair and their medians, the load average, and checks that the
+two runs of a pair wrote the same timeseries.csv and messages.csv. Target: median wall ratio <= 1.05.
+On a machine shared with other jobs the CPU ratio is the steadier figure.
 
 ``--export``: then the time of ``auv-cosim export RUN_DIR --format mcap`` on the last run and the
 size of the recording.
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -34,11 +37,19 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENARIO = ROOT / "scenarios" / "paper" / "case2_event.toml"
 
 
-def run(scenario: Path, out: Path, agents: str, live: bool) -> float:
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run(scenario: Path, out: Path, agents: str, live: bool) -> tuple[float, float]:
+    """The run's wall time (summary.json) and the CPU time of its process and the processes it
+    waited for (the recorder's writer, agent processes) [s]."""
     cmd = [sys.executable, "-m", "orchestrator.cli", "run", str(scenario), "--agents", agents]
     cmd += ["--out", str(out), "--no-progress", *(["--live", "0"] if live else [])]
+    cpu0 = _children_cpu()
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return json.loads((out / "summary.json").read_text())["wall_time_s"]
+    return json.loads((out / "summary.json").read_text())["wall_time_s"], _children_cpu() - cpu0
 
 
 def same(a: Path, b: Path) -> bool:
@@ -57,14 +68,27 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.pairs):
             order = (False, True) if i % 2 == 0 else (True, False)
-            walls = {}
+            walls, cpus = {}, {}
             for live in order:
-                walls[live] = run(args.scenario, Path(tmp) / f"{i}-{int(live)}", args.agents, live)
+                walls[live], cpus[live] = run(
+                    args.scenario, Path(tmp) / f"{i}-{int(live)}", args.agents, live
+                )
             identical = same(Path(tmp) / f"{i}-0", Path(tmp) / f"{i}-1")
-            rows.append({"without": walls[False], "live": walls[True], "ratio": walls[True] / walls[False]})
+            rows.append(
+                {
+                    "without": walls[False],
+                    "live": walls[True],
+                    "ratio": walls[True] / walls[False],
+                    "cpu_without": cpus[False],
+                    "cpu_live": cpus[True],
+                    "cpu_ratio": cpus[True] / cpus[False],
+                    "load": os.getloadavg()[0],
+                }
+            )
             print(
                 f"pair {i + 1}: without {walls[False]:.2f} s, --live {walls[True]:.2f} s, "
-                f"ratio {rows[-1]['ratio']:.3f}, same files: {identical}",
+                f"ratio {rows[-1]['ratio']:.3f}; CPU {cpus[False]:.2f} s, {cpus[True]:.2f} s, "
+                f"ratio {rows[-1]['cpu_ratio']:.3f}; load {rows[-1]['load']:.1f}; same files: {identical}",
                 flush=True,
             )
             if not identical:
@@ -75,9 +99,13 @@ def main() -> int:
             "agents": args.agents,
             "pairs": rows,
             "median_ratio": statistics.median(r["ratio"] for r in rows),
+            "median_cpu_ratio": statistics.median(r["cpu_ratio"] for r in rows),
             "load": os.getloadavg(),
         }
-        print(f"median ratio --live / without: {result['median_ratio']:.3f} (target <= 1.05)")
+        print(
+            f"median ratio --live / without: wall {result['median_ratio']:.3f} (target <= 1.05), "
+            f"CPU {result['median_cpu_ratio']:.3f}"
+        )
         if args.export:
             last = Path(tmp) / f"{args.pairs - 1}-0"
             t0 = time.perf_counter()

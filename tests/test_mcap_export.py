@@ -241,6 +241,34 @@ def test_a_run_cut_short_keeps_its_whole_rows(quick, tmp_path):
     assert run_files(rec)[0] == "".join(lines[:301])
 
 
+def test_a_run_stopped_before_its_first_step(quick, tmp_path):
+    run, _ = quick
+    cut = tmp_path / "cut"
+    shutil.copytree(run, cut, ignore=shutil.ignore_patterns("*.mcap"))
+    header = (run / "timeseries.csv").read_text().splitlines(keepends=True)[0]
+    (cut / "timeseries.csv").write_text(header)
+    (cut / "messages.csv").write_text("step,time,source,destination,bytes,outcome,send_step\n")
+    summary = json.loads((cut / "summary.json").read_text())
+    summary.update(completed=False, stopped_reason="agent F1 failed during startup", events=[], step=0)
+    (cut / "summary.json").write_text(json.dumps(summary))
+    rec = read_recording(write_mcap(cut, tmp_path / "cut.mcap"))
+    assert rec.count("/tf") == 0 and rec.count("/network/messages") == 0
+    assert [(t, m.message) for t, m in rec.messages["/events"]] == [
+        (0, "stopped: agent F1 failed during startup")
+    ]
+    assert run_files(rec) == (header, "step,time,source,destination,bytes,outcome,send_step\n")
+
+
+def test_the_out_file_is_never_a_run_file(quick, tmp_path):
+    run, _ = quick
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy, ignore=shutil.ignore_patterns("*.mcap"))
+    before = (copy / "timeseries.csv").read_bytes()
+    with pytest.raises(ExportError, match=r"the run.s own timeseries\.csv"):
+        write_mcap(copy, copy / "timeseries.csv")
+    assert (copy / "timeseries.csv").read_bytes() == before
+
+
 @pytest.mark.parametrize(
     ("change", "needle"),
     [

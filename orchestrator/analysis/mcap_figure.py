@@ -5,8 +5,8 @@
 Reads the recording with the ``mcap`` reader and its decoders
 (:func:`orchestrator.runtime.mcap_export.read_recording`), nothing of the run directory, and draws
 
-- left: the 3-D scene at simulated time T seen from above (x north up, y east right, as the ``ned``
-  frame of ``/tf``): each vehicle at its ``/tf`` pose with its heading, the formation slots and the
+- left: the 3-D scene at simulated time T around the fleet (east, north and up: the ``ned`` frame of
+  ``/tf`` with z turned up): each vehicle at its ``/tf`` pose with its heading, the formation slots and the
   links of the last ``/scene`` message at or before T (coloured by state as the scene colours
   them: green up, amber a message in flight, red down) and the leader's path of
   ``/scene/leader_path`` up to T;
@@ -30,7 +30,7 @@ from orchestrator.runtime.foxglove_stream import COLOURS, EVENTS, LEADER_PATH, S
 from orchestrator.runtime.mcap_export import read_recording
 from orchestrator.runtime.runfiles import ExportError
 
-ZOOM_MARGIN_M = 12.0  # the scene view: the fleet's extent and this margin around it
+ZOOM_MARGIN_M = 6.0  # the scene view: the fleet's extent and this margin around it
 
 
 def _last_at(messages: list, ns: int):
@@ -42,59 +42,74 @@ def _last_at(messages: list, ns: int):
     return messages[i][1]
 
 
+def _enu(p) -> tuple[float, float, float]:
+    """A point of the ned frame as drawn: (east, north, up)."""
+    return p.y, p.x, -p.z
+
+
 def _scene_view(ax, rec, ns: int) -> None:
+    """The /tf poses and /scene entities at ns in 3-D (east, north, up), around the fleet."""
     tf = _last_at(rec.messages[TF], ns)
     poses = {f.child_frame_id: f for f in tf.transforms if f.parent_frame_id == "ned"}
     scene = _last_at(rec.messages[SCENE], ns)
     path = _last_at(rec.messages[LEADER_PATH], ns)
+    centre = [sum(_enu(f.translation)[i] for f in poses.values()) / len(poses) for i in range(3)]
+    extent = max(abs(_enu(f.translation)[i] - centre[i]) for f in poses.values() for i in range(3))
+    half = extent + ZOOM_MARGIN_M
+
+    def inside(q) -> bool:
+        return all(abs(v - c) <= half for v, c in zip(_enu(q), centre, strict=True))
+
     for line in path.entities[0].lines:
-        ax.plot(
-            [p.y for p in line.points],
-            [p.x for p in line.points],
-            color=COLOURS["path"][:3],
-            lw=1,
-            label="leader's reference path (/scene/leader_path)",
-        )
+        pts = [_enu(q) if inside(q) else (math.nan,) * 3 for q in line.points]
+        ax.plot(*zip(*pts, strict=True), color=COLOURS["path"][:3], lw=1, label="leader's reference path")
     for e in scene.entities:
         if e.id.startswith("link/"):
             state = {kv.key: kv.value for kv in e.metadata}.get("state", "up")
-            pts = e.lines[0].points
-            ax.plot([p.y for p in pts], [p.x for p in pts], color=COLOURS[state][:3], lw=2.5, alpha=0.9)
+            ax.plot(*zip(*map(_enu, e.lines[0].points), strict=True), color=COLOURS[state][:3], lw=2.5)
         elif e.id.startswith("slot/"):
-            c = e.spheres[0].pose.position
-            ax.scatter([c.y], [c.x], s=160, facecolors="none", edgecolors=COLOURS["follower"][:3], lw=1.5)
+            ax.scatter(
+                *([v] for v in _enu(e.spheres[0].pose.position)),
+                s=160,
+                facecolors="none",
+                edgecolors=COLOURS["follower"][:3],
+                lw=1.5,
+                depthshade=False,
+            )
     for e in scene.entities:
         if e.id.startswith("vehicle/"):
             name = e.id.partition("/")[2]
             p, q = poses[name].translation, poses[name].rotation
             psi = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
-            colour = e.arrows[0].color
+            theta = math.asin(max(-1.0, min(1.0, 2 * (q.w * q.y - q.x * q.z))))
+            east, north, up = _enu(p)
+            c = e.arrows[0].color
             ax.quiver(
-                [p.y],
-                [p.x],
-                [math.sin(psi)],
-                [math.cos(psi)],
-                color=(colour.r, colour.g, colour.b),
-                scale=18,
-                width=0.012,
-                zorder=5,
+                east,
+                north,
+                up,
+                math.sin(psi) * math.cos(theta),
+                math.cos(psi) * math.cos(theta),
+                math.sin(theta),
+                length=3.0,
+                normalize=True,
+                color=(c.r, c.g, c.b),
+                lw=2.5,
             )
-            ax.annotate(name, (p.y, p.x), textcoords="offset points", xytext=(6, 6), fontsize=9)
+            ax.text(east, north, up + 0.8, name, fontsize=9)
     for state in ("up", "in_flight", "down"):
         ax.plot([], [], color=COLOURS[state][:3], lw=2.5, label=f"link {state.replace('_', ' ')}")
     ax.scatter([], [], s=80, facecolors="none", edgecolors=COLOURS["follower"][:3], label="formation slot")
-    xs = [poses[n].translation.y for n in poses]
-    ys = [poses[n].translation.x for n in poses]
-    half = max(max(xs) - min(xs), max(ys) - min(ys)) / 2 + ZOOM_MARGIN_M
-    cx, cy = (max(xs) + min(xs)) / 2, (max(ys) + min(ys)) / 2
-    ax.set_xlim(cx - half, cx + half)
-    ax.set_ylim(cy - half, cy + half)
-    ax.set_aspect("equal")
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=25, azim=-60)
     ax.set_xlabel("y east [m]")
     ax.set_ylabel("x north [m]")
-    ax.set_title(f"/tf and /scene at t = {ns / 1e9:g} s, seen from above", fontsize=10)
-    ax.legend(fontsize=7, loc="best")
-    ax.grid(alpha=0.3)
+    ax.set_zlabel("-z up [m]")
+    ax.set_title(f"/tf and /scene at t = {ns / 1e9:g} s", fontsize=10)
+    ax.legend(fontsize=7, loc="upper left")
 
 
 def _series(rec, topic: str, field: str) -> tuple[list[float], list[float]]:
@@ -150,7 +165,7 @@ def write_figure(mcap: Path, at_s: float, out: Path) -> Path:
     fig = plt.figure(figsize=(13, 6.5))
     grid = fig.add_gridspec(3, 2, width_ratios=(1.1, 1))
     ns = round(at_s * 1e9)
-    _scene_view(fig.add_subplot(grid[:, 0]), rec, ns)
+    _scene_view(fig.add_subplot(grid[:, 0], projection="3d"), rec, ns)
     first = fig.add_subplot(grid[0, 1])
     axes = [first, fig.add_subplot(grid[1, 1], sharex=first), fig.add_subplot(grid[2, 1], sharex=first)]
     _plots(axes, rec, vehicles, ns)

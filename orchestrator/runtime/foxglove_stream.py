@@ -314,12 +314,11 @@ class FoxgloveStream:
             self._records(records[0].step, records, nanoseconds(records[0].t), True)
 
     def finish(self, summary: Mapping[str, Any] | None = None) -> None:
-        """The last path (if the last step did not log one) and the run's end as a Log entry."""
-        if self.last is None:
-            return
-        k, t = self.last
+        """The last path (if the last step did not log one) and the run's end as a Log entry (at
+        t = 0 for a run that stopped before its first step)."""
+        k, t = self.last if self.last is not None else (0, 0.0)
         ns = nanoseconds(t)
-        if k % self.layout.path_every() != 0:
+        if self.last is not None and k % self.layout.path_every() != 0:
             self._log_path(t, ns)
         if summary is not None:
             completed = bool(summary.get("completed"))

@@ -94,6 +94,9 @@ def write_mcap(run_dir: Path | str, out_file: Path | str) -> Path:
     summary = _summary(run_dir)
     if out_file.is_dir():
         raise ExportError(f"--out {out_file}: is a directory; valid: a file name")
+    for name in (TIMESERIES, MESSAGES, SCENARIO, SUMMARY):
+        if out_file.resolve() == (run_dir / name).resolve():
+            raise ExportError(f"--out {out_file}: is the run's own {name}; valid: another file")
     if not out_file.parent.is_dir():
         raise ExportError(f"--out {out_file}: directory {out_file.parent} does not exist")
     tmp = out_file.with_name(f".{out_file.name}.tmp{os.getpid()}")
