@@ -203,8 +203,9 @@ def test_plots_slots_and_broadcast_events(quick):
 
 def test_a_run_with_a_failed_agent(tmp_path):
     """kill_agent under the 'continue' policy: the failure is logged, the vehicle's links go down
-    from the next step and the scenario's later link_up of F1-F2 leaves that link down (as the
-    master does), the recording still rebuilds the files."""
+    at the step of the failure (the copies sent to it then are dropped) and the scenario's later
+    link_up of F1-F2 leaves that link down (as the master does); the recording still rebuilds the
+    files."""
     text = QUICK.read_text().replace("stop_time = 20.0", "stop_time = 14.0")
     assert 'policy = "stop"' in text
     text = text.replace('policy = "stop"', 'policy = "continue"')
@@ -221,8 +222,12 @@ def test_a_run_with_a_failed_agent(tmp_path):
         f"agent F2 failed at step {fail['step']}"
     )
     states = link_states(rec, "L-F2")
-    assert states[fail["step"]] != "down" and set(states[fail["step"] + 1 :]) == {"down"}
-    assert set(link_states(rec, "F1-F2")[fail["step"] + 1 :]) == {"down"}
+    assert states[fail["step"] - 1] != "down" and set(states[fail["step"] :]) == {"down"}
+    assert set(link_states(rec, "F1-F2")[fail["step"] :]) == {"down"}
+    body = csv_rows(out / "messages.csv")[1:]
+    assert ["dropped_link_down"] == [
+        r[5] for r in body if r[6] == str(fail["step"]) and r[2:4] == ["L", "F2"] and r[5] != "sent"
+    ]
     levels = [m.level for _, m in rec.messages["/events"]]
     assert texts[-1] == "completed" and levels[1] == 4  # the failure is an error entry (foxglove.LogLevel)
     timeseries, messages = run_files(rec)
@@ -338,6 +343,8 @@ def test_case2_round_trips_exactly(tmp_path):
     assert messages.encode() == (out / "messages.csv").read_bytes()
     assert rec.count("/tf") == 20000
     summary = json.loads((out / "summary.json").read_text())
+    for v, entry in summary["vehicles"].items():
+        assert rec.count(f"/vehicles/{v}/broadcasts") == entry["broadcasts"], v
     assert [m.message.split(" ")[0] for _, m in rec.messages["/events"]] == [
         *(e["kind"] for e in summary["events"]),
         "completed",

@@ -263,12 +263,6 @@ class FoxgloveStream:
         m = self.m
         self.colour = {k: m.Color(r=c[0], g=c[1], b=c[2], a=c[3]) for k, c in COLOURS.items()}
         self.identity = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-        self.world_ned = m.FrameTransform(
-            parent_frame_id=ROOT_FRAME,
-            child_frame_id=NED_FRAME,
-            translation=m.Vector3(x=0.0, y=0.0, z=0.0),
-            rotation=m.Quaternion(x=1.0, y=0.0, z=0.0, w=0.0),
-        )
 
     # ------------------------------------------------------------------------------ per step
 
@@ -287,8 +281,8 @@ class FoxgloveStream:
         the scenario events applied at it (``kind``, ``time``, ``step`` and the event's keys). With
         ``publish=False`` only the leader's block is read, and only where :meth:`wants_path`."""
         ns = nanoseconds(t)
-        self._failures(k, failures, ns, publish)
-        self._events(k, events, ns, publish)
+        self._events(events, ns)  # before the failures: a kill_agent event comes before its failure
+        self._failures(k, failures, ns)
         casts = self._records(k, records, ns, publish)
         for n in self.layout.vehicles:
             q = self.recent[n]
@@ -328,12 +322,17 @@ class FoxgloveStream:
 
     # ------------------------------------------------------------------------------ state
 
-    def _failures(self, k: int, failures: Sequence[Mapping[str, Any]], ns: int, publish: bool) -> None:
-        """An agent failure at step s takes the vehicle's links down from step s + 1 (as the master)."""
-        for f in failures[self.failures_seen :]:
-            if f.get("step", -1) is None or f["step"] >= k:
+    def _failures(self, k: int, failures: Sequence[Mapping[str, Any]], ns: int) -> None:
+        """An agent failure at step s takes the vehicle's links down at that step (the master cuts
+        them once the step's replies are in, before it routes the step's messages)."""
+        while self.failures_seen < len(failures):
+            f = failures[self.failures_seen]
+            step = f.get("step")
+            if step is not None and step > k:
                 break
             self.failures_seen += 1
+            if step is None or step < 0:  # during startup: the run has no steps
+                continue
             name = f["vehicle"]
             self.failed.add(name)
             for link in self.up:
@@ -342,7 +341,7 @@ class FoxgloveStream:
             reason = f"agent {name} failed at step {f['step']}: {f.get('reason', '')}"
             self._log(ns, self.m.LogLevel.Error, "failure", reason)  # events are never skipped
 
-    def _events(self, k: int, events: Sequence[Mapping[str, Any]], ns: int, publish: bool) -> None:
+    def _events(self, events: Sequence[Mapping[str, Any]], ns: int) -> None:
         for ev in events:
             kind = ev["kind"]
             data = {key: v for key, v in ev.items() if key not in ("kind", "time", "step")}
