@@ -52,9 +52,10 @@ from __future__ import annotations
 
 import json
 import math
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from operator import itemgetter
 from typing import Any
 
 from agents.controllers import DEFAULT_LIMITS
@@ -69,6 +70,7 @@ NETWORK_MESSAGES = "/network/messages"
 NETWORK_LOAD = "/network/load"
 ROOT_FRAME = "world"
 NED_FRAME = "ned"
+IDLE_BACKLOG_S = 60.0  # [s] of simulated time: longer than any copy stays in flight
 PATH_POINTS = 2000  # the leader's path keeps at most about this many points (every m-th step)
 LINK_STATES = ("up", "in_flight", "down")
 COLOURS = {
@@ -81,6 +83,7 @@ COLOURS = {
     "slot": (0.15, 0.45, 0.95, 0.35),
     "path": (1.0, 0.45, 0.0, 0.8),
 }
+_OUTCOME = itemgetter(5)  # MessageRecord.outcome
 BLOCK_NAMES = (*MEASUREMENT_NAMES, *COMMAND_NAMES, *DISTURBANCE_NAMES)  # before the diagnostics
 
 
@@ -227,7 +230,10 @@ class FoxgloveStream:
             self.pairs[(a, b)] = self.pairs[(b, a)] = frozenset((a, b))
         self.failed: set[str] = set()
         self.failures_seen = 0
-        self.outcomes: dict[str, int] = {"sent": 0, "delivered": 0}
+        self.outcomes: Counter[str] = Counter({"sent": 0, "delivered": 0})
+        # the message records of the last steps nobody watched (idle): replayed into the links in
+        # flight and the broadcast counts when a step is published again
+        self.backlog: deque = deque(maxlen=max(1, round(IDLE_BACKLOG_S / layout.step)))
         self.window = max(1, round(1.0 / layout.step))
         self.recent = {n: deque() for n in layout.vehicles}  # broadcast steps in the last window
         self.path: list[tuple[float, float, float]] = []
@@ -283,6 +289,8 @@ class FoxgloveStream:
         ns = nanoseconds(t)
         self._events(events, ns)  # before the failures: a kill_agent event comes before its failure
         self._failures(k, failures, ns)
+        if self.backlog:
+            self._catch_up()
         casts = self._records(k, records, ns, publish)
         for n in self.layout.vehicles:
             q = self.recent[n]
@@ -301,6 +309,41 @@ class FoxgloveStream:
         )
         if k % self.layout.path_every() == 0:
             self._log_path(t, ns)
+
+    def idle(
+        self,
+        k: int,
+        t: float,
+        blocks: Mapping[str, Sequence[float]],
+        records: Sequence[MessageRecord],
+        events: Sequence[Mapping[str, Any]] = (),
+        failures: Sequence[Mapping[str, Any]] = (),
+    ) -> None:
+        """A step nobody watches (the live view with no client): the events, failures, totals by
+        outcome and the leader's path kept (``blocks`` needs only the leader's, where
+        :meth:`wants_path`), the records only remembered for the last ``IDLE_BACKLOG_S`` of
+        simulated time; the next :meth:`step` replays them into the links in flight and the
+        broadcast counts. Nothing is logged but the events."""
+        ns = nanoseconds(t)
+        if events:
+            self._events(events, ns)
+        if len(failures) > self.failures_seen:
+            self._failures(k, failures, ns)
+        if records:
+            self.backlog.append((k, records))
+            self.outcomes.update(map(_OUTCOME, records))
+        if k % self.path_stride == 0:
+            self._remember_path(blocks[self.leader])
+        self.last = (k, t)
+
+    def _catch_up(self) -> None:
+        """Replay the idle steps' records (counted already) into the links in flight and the
+        broadcast windows."""
+        counted = self.outcomes.copy()
+        while self.backlog:
+            k, records = self.backlog.popleft()
+            self._records(k, records, 0, False)
+        self.outcomes = counted
 
     def records(self, records: Sequence[MessageRecord]) -> None:
         """Message records logged after the last step (a run that stopped inside a step)."""
@@ -361,10 +404,7 @@ class FoxgloveStream:
         for r in records:
             step, t, source, destination, size, outcome, send_step = r
             key = pairs.get((source, destination))
-            if outcome in outcomes:
-                outcomes[outcome] += 1
-            else:
-                outcomes[outcome] = 1
+            outcomes[outcome] += 1
             if outcome == "sent":
                 if key in in_flight:
                     in_flight[key] += 1

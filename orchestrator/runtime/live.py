@@ -11,8 +11,10 @@ simulated time (the server's ``time`` capability).
 Never stalling the run:
 
 - nothing is encoded while no client subscribes to a channel (the SDK tells whether a channel has a
-  subscriber); the worker then only keeps the state a later client needs (links in flight, the
-  leader's path, broadcast counts);
+  subscriber; asked every 50 ms); the worker then keeps only what a later client needs at little
+  cost (:meth:`FoxgloveStream.idle`: the events, the totals by outcome, the leader's path, the
+  records of the last minute of simulated time, replayed into the links in flight and the
+  broadcast counts when a client subscribes);
 - the worker skips the messages of a step (a dropped frame, counted) when it is more than
   ``max_behind`` steps behind the loop, and the queue holds at most ``max_queue`` steps: a step that
   finds it full is dropped (counted, and its message records are then missing from the live link
@@ -44,6 +46,7 @@ DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
 IDLE_WAIT_S = 0.02  # the worker's poll interval when the queue is empty
 SUBSCRIPTION_CHECK_S = 0.05  # how often the worker asks the SDK whether a client subscribes
+CHECK_EVERY = 16  # steps between two looks at the clock for that
 
 
 class LiveError(ValueError):
@@ -106,6 +109,7 @@ class LiveView:
         self.nans: dict[str, tuple[float, ...]] = {}
         self.subscribed = False
         self.next_check = 0.0
+        self.calls = CHECK_EVERY  # the first call asks the SDK
         self.closed = False
 
     @property
@@ -175,7 +179,7 @@ class LiveView:
     def _wait_for_client(self) -> None:
         end = time.monotonic() + self.wait_s
         log.info("live view: waiting up to %g s for a client to subscribe at %s", self.wait_s, self.url)
-        while not self._subscribed():
+        while not self._ask():
             if time.monotonic() >= end:
                 log.warning("live view: no client subscribed within %g s; the run starts", self.wait_s)
                 return
@@ -184,11 +188,19 @@ class LiveView:
     # ------------------------------------------------------------------ the worker
 
     def _subscribed(self) -> bool:
-        """Whether a client subscribes to a channel (asked of the SDK at most every 50 ms)."""
-        now = time.monotonic()
-        if now >= self.next_check:
-            self.next_check = now + SUBSCRIPTION_CHECK_S
-            self.subscribed = any(c.has_sinks() for c in self.stream.channels())
+        """Whether a client subscribes to a channel: asked of the SDK at most every 50 ms, and the
+        clock read every ``CHECK_EVERY`` calls only (reading it costs microseconds on some hosts)."""
+        self.calls += 1
+        if self.calls >= CHECK_EVERY:
+            self.calls = 0
+            now = time.monotonic()
+            if now >= self.next_check:
+                self.next_check = now + SUBSCRIPTION_CHECK_S
+                self._ask()
+        return self.subscribed
+
+    def _ask(self) -> bool:
+        self.subscribed = any(c.has_sinks() for c in self.stream.channels())
         return self.subscribed
 
     def _work(self) -> None:
@@ -206,7 +218,7 @@ class LiveView:
                 k, t, y, commands, dist, diagnostics, records = queue.popleft()
                 events = []
                 applied = self.events
-                while events_seen < len(applied) and applied[events_seen].step <= k:
+                while len(applied) > events_seen and applied[events_seen].step <= k:
                     ev = applied[events_seen]
                     events.append({"step": ev.step, "time": ev.t, "kind": ev.kind, **ev.data})
                     events_seen += 1
@@ -218,7 +230,10 @@ class LiveView:
                     if diag is None or len(diag) != self.widths[n]:
                         diag = self.nans[n]
                     blocks[n] = list(map(float, chain(y[n], commands[n], dist[n], diag)))
-                stream.step(k, t, blocks, records, events, self.failures, publish=publish)
+                if subscribed:
+                    stream.step(k, t, blocks, records, events, self.failures, publish=publish)
+                else:
+                    stream.idle(k, t, blocks, records, events, self.failures)
                 if publish:
                     self.server.broadcast_time(nanoseconds(t))
                     self.published += 1
