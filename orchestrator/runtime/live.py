@@ -109,6 +109,8 @@ class LiveView:
         self.nans: dict[str, tuple[float, ...]] = {}
         self.subscribed = False
         self.next_check = 0.0
+        self.events_seen = 0
+        self.lock = threading.Lock()  # held while a step goes into the stream (the loop or the worker)
         self.calls = CHECK_EVERY  # the first call asks the SDK
         self.closed = False
 
@@ -138,11 +140,22 @@ class LiveView:
             self._stop_on(exc)
 
     def __call__(self, k: int, t: float, y, commands, disturbances, diagnostics, records) -> None:
-        """One step of the loop: queued as references (nothing is copied or encoded here)."""
+        """One step of the loop. While no client subscribes and the worker has nothing queued, the
+        step's bookkeeping (a few microseconds: nothing is encoded) is done here, which spares the
+        hand-over to the worker thread; otherwise the step is queued as references."""
+        item = (k, t, y, commands, disturbances, diagnostics, records)
+        if self.failed is None and not self.subscribed and not self.queue and self.lock.acquire(False):
+            try:
+                self._process(item, inline=True)
+            except Exception as exc:  # the live view ends; the run goes on
+                self._stop_on(exc)
+            finally:
+                self.lock.release()
+            return
         if len(self.queue) >= self.max_queue:
             self.dropped += 1
             return
-        self.queue.append((k, t, y, commands, disturbances, diagnostics, records))
+        self.queue.append(item)
 
     def finish(self, summary: Mapping[str, Any] | None) -> None:
         """After the run: let the worker send what is queued and the run's end, then stop it."""
@@ -205,45 +218,51 @@ class LiveView:
 
     def _work(self) -> None:
         try:
-            events_seen = 0
             queue = self.queue
-            stream = self.stream
-            leader = stream.leader
             while True:
                 if not queue:
                     if self.done.is_set():
                         break
                     self.done.wait(IDLE_WAIT_S)
+                    self._ask()  # the loop may be doing the idle steps itself: keep the answer fresh
                     continue
-                k, t, y, commands, dist, diagnostics, records = queue.popleft()
-                events = []
-                applied = self.events
-                while len(applied) > events_seen and applied[events_seen].step <= k:
-                    ev = applied[events_seen]
-                    events.append({"step": ev.step, "time": ev.t, "kind": ev.kind, **ev.data})
-                    events_seen += 1
-                subscribed = self._subscribed()
-                publish = subscribed and len(queue) <= self.max_behind
-                blocks = {}
-                for n in self.widths if publish else (leader,) if stream.wants_path(k) else ():
-                    diag = diagnostics.get(n)
-                    if diag is None or len(diag) != self.widths[n]:
-                        diag = self.nans[n]
-                    blocks[n] = list(map(float, chain(y[n], commands[n], dist[n], diag)))
-                if subscribed:
-                    stream.step(k, t, blocks, records, events, self.failures, publish=publish)
-                else:
-                    stream.idle(k, t, blocks, records, events, self.failures)
-                if publish:
-                    self.server.broadcast_time(nanoseconds(t))
-                    self.published += 1
-                elif subscribed:
-                    self.skipped += 1
-                else:
-                    self.idle += 1
-            stream.finish(self.summary)
+                with self.lock:
+                    self._process(queue.popleft(), inline=False)
+            with self.lock:
+                self.stream.finish(self.summary)
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)
+
+    def _process(self, item: tuple, inline: bool) -> None:
+        """One step into the stream (under ``lock``): published when a client subscribes and the
+        worker is not too far behind, else kept as state only."""
+        k, t, y, commands, dist, diagnostics, records = item
+        stream = self.stream
+        events = []
+        applied = self.events
+        while len(applied) > self.events_seen and applied[self.events_seen].step <= k:
+            ev = applied[self.events_seen]
+            events.append({"step": ev.step, "time": ev.t, "kind": ev.kind, **ev.data})
+            self.events_seen += 1
+        subscribed = self.subscribed if inline else self._subscribed()
+        publish = subscribed and len(self.queue) <= self.max_behind
+        blocks = {}
+        for n in self.widths if publish else (stream.leader,) if stream.wants_path(k) else ():
+            diag = diagnostics.get(n)
+            if diag is None or len(diag) != self.widths[n]:
+                diag = self.nans[n]
+            blocks[n] = list(map(float, chain(y[n], commands[n], dist[n], diag)))
+        if subscribed:
+            stream.step(k, t, blocks, records, events, self.failures, publish=publish)
+        else:
+            stream.idle(k, t, blocks, records, events, self.failures)
+        if publish:
+            self.server.broadcast_time(nanoseconds(t))
+            self.published += 1
+        elif subscribed:
+            self.skipped += 1
+        else:
+            self.idle += 1
 
     def _stop_on(self, exc: Exception) -> None:
         self.failed = f"{type(exc).__name__}: {exc}"
