@@ -40,7 +40,7 @@ import logging
 import math
 import signal
 import time as _time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,6 +67,12 @@ log = logging.getLogger(__name__)
 
 REFERENCE_NAMES = ("ref_x", "ref_y", "ref_z")  # a vehicle's own reference in its diagnostics [m]
 PROGRESS_EVERY = 50  # steps between progress callbacks
+
+# called once per step after it is recorded: (k, t_k, y, commands, disturbances, diagnostics, the
+# message records of the step), each a mapping by vehicle (records: a list); it must not block. Its
+# start(scenario, diagnostic names, applied events, failures) is called once the agents are up, its
+# finish(summary) after the run directory is written (orchestrator/runtime/live.py)
+StepObserver = Any
 
 # (steps done, steps, t [s], messages sent so far, step_times={vehicle or agent process: mean wall
 # time per step [s] since the last call}); with realtime pacing also lateness= of the last step [s]
@@ -187,6 +193,7 @@ def run_scenario(
     host_options: dict | None = None,
     realtime: float | None = None,
     agents_per_process: int | None = None,
+    observers: Sequence[StepObserver] = (),
 ) -> RunResult:
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
     fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP). Input that is
@@ -198,6 +205,8 @@ def run_scenario(
     realtime: pace the steps at this factor of real time (1 = real time; None: as fast as possible).
     agents_per_process (agents="processes"): pack the vehicles in scenario order, N per agent
     process; without it the scenario's [hosting] groups place them, else one process per vehicle.
+    observers: called once per step (``StepObserver``; a call must neither block nor raise; an error
+    in ``finish`` is logged).
     In the main thread, SIGINT, SIGTERM and SIGHUP stop the run at a step boundary while it runs (a
     second one of the same kind raises SignalStop at once); the previous handlers are restored.
     """
@@ -230,6 +239,8 @@ def run_scenario(
         try:
             res.open(scenario, out_dir, agents, endpoint, host_options)
             signals.immediate = False  # from here on a signal stops the run at a step boundary
+            for o in observers:
+                o.start(scenario, res.host.diagnostic_names(), schedule.applied, state["failures"])
             _loop(
                 scenario,
                 res.plants,
@@ -243,6 +254,7 @@ def run_scenario(
                 res.sources,
                 stop=signals.requested,
                 pace=pacer,
+                observers=observers,
             )
             state["completed"] = True
         except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
@@ -255,6 +267,7 @@ def run_scenario(
                 state["realtime"] = pacer.summary()
             res.close()
             summary = _write_results(scenario, res.recorder, out_dir, network, schedule, state, wall0)
+            _finish_observers(observers, summary)
     if not state["completed"]:
         log.warning("run stopped: %s", state["reason"])
     return RunResult(
@@ -269,6 +282,14 @@ def run_scenario(
         signal=state.get("signal"),
         timeseries=state.get("timeseries", {}),
     )
+
+
+def _finish_observers(observers: Sequence[StepObserver], summary: dict) -> None:
+    for o in observers:
+        try:
+            o.finish(summary)
+        except Exception:
+            log.warning("an observer failed at the end of the run", exc_info=True)
 
 
 def _placement(scenario: Scenario, agents: str, per_process: int | None, options: dict | None) -> dict:
@@ -366,12 +387,14 @@ def _loop(
     sources: DisturbanceSources | None = None,
     stop: list[int] | None = None,
     pace: Pacer | None = None,
+    observers: Sequence[StepObserver] = (),
 ) -> None:
     """Steps 1-6 of the module docstring for k = 0..N-1 (``state["k"]``: the steps completed). The
     in-process hot path: what it uses per step is bound to a local first; a fault ends it by raising.
 
     stop: the signals received (StopSignals.requested): tested before each step, a signal in it
-    ends the run there. pace: called with k before each step (realtime pacing)."""
+    ends the run there. pace: called with k before each step (realtime pacing). observers: called
+    with each step once it is recorded."""
     sim = scenario.simulation
     h, N = sim.step, sim.steps
     names = scenario.names
@@ -458,6 +481,8 @@ def _loop(
         log_k = take_log()
         if log_k:
             record_messages(log_k)
+        for observe in observers:
+            observe(k, t, y, commands, dist_k, diagnostics, log_k)
         for n, plant in plant_list:
             command = commands[n]
             if command is zero:  # no reply (a failed agent): zero thrust

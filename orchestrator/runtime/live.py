@@ -1,0 +1,271 @@
+"""`auv-cosim run --live [PORT]`: the run streamed to Foxglove / Lichtblick while it runs.
+
+A :class:`LiveView` is an observer of the master loop (``run_scenario(observers=[...])``): the loop
+calls it once per step with what it already has (y_k, the commands, the disturbances, the
+diagnostics, the message records of the step). That call only appends a reference to a bounded
+queue; a worker thread takes the steps off the queue and logs them through
+:class:`~orchestrator.runtime.foxglove_stream.FoxgloveStream` (the channels of an MCAP export) on a
+``foxglove.Context`` served by the Foxglove SDK's WebSocket server, which also sends clients the
+simulated time (the server's ``time`` capability).
+
+Never stalling the run:
+
+- nothing is encoded while no client subscribes to a channel (the SDK tells whether a channel has a
+  subscriber; asked every 50 ms); the worker then keeps only what a later client needs at little
+  cost (:meth:`FoxgloveStream.idle`: the events, the totals by outcome, the leader's path, the
+  records of the last minute of simulated time, replayed into the links in flight and the
+  broadcast counts when a client subscribes);
+- the worker skips the messages of a step (a dropped frame, counted) when it is more than
+  ``max_behind`` steps behind the loop, and the queue holds at most ``max_queue`` steps: a step that
+  finds it full is dropped (counted, and its message records are then missing from the live link
+  colours);
+- the SDK's server keeps a bounded backlog per client (``message_backlog_size``) and drops that
+  client's oldest messages when it does not read, so a slow or vanished client costs a bounded
+  amount of memory and never blocks the worker;
+- every error in the worker is logged and ends the live view, never the run.
+
+The run's files do not depend on the live view (it reads, never writes, what the loop hands it).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from itertools import chain
+from typing import Any
+
+from orchestrator.runtime.foxglove_stream import FoxgloveStream, layout_of, nanoseconds
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PORT = 8765
+DEFAULT_HOST = "127.0.0.1"
+IDLE_WAIT_S = 0.02  # the worker's poll interval when the queue is empty
+SUBSCRIPTION_CHECK_S = 0.05  # how often the worker asks the SDK whether a client subscribes
+CHECK_EVERY = 16  # steps between two looks at the clock for that
+
+
+class LiveError(ValueError):
+    """The live view could not start (the address is taken, a bad port); the message says why."""
+
+
+class LiveView:
+    """The Foxglove WebSocket server and the worker that feeds it; an observer of one run.
+
+    Started by the constructor (so a taken port is refused before the run starts); ``start`` is
+    called by the master once the agents are up (with ``wait_s`` > 0 it then waits up to that long
+    for a client to subscribe to a channel, so that a viewer sees the run from its first step), the
+    instance is called once per step, ``finish`` after the run's files are written; ``close``
+    stops the server (idempotent)."""
+
+    def __init__(
+        self,
+        port: int = DEFAULT_PORT,
+        host: str = DEFAULT_HOST,
+        *,
+        max_queue: int = 4096,
+        max_behind: int = 64,
+        backlog: int = 1024,
+        wait_s: float = 0.0,
+    ):
+        import foxglove  # the Foxglove SDK (a native library): only for a live view
+
+        if not 0 <= port <= 65535:
+            raise LiveError(f"--live {port}: valid: a TCP port 0-65535 (0: any free port)")
+        self.context = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(
+                name="auv-cosim",
+                host=host,
+                port=port,
+                context=self.context,
+                capabilities=[foxglove.Capability.Time],
+                message_backlog_size=backlog,
+            )
+        except Exception as exc:  # the SDK raises its own error for a taken or bad address
+            raise LiveError(f"--live {port} (host {host}): the Foxglove server did not start: {exc}") from exc
+        self.host = host
+        self.port = int(self.server.port)
+        self.wait_s = wait_s
+        self.max_queue = max_queue
+        self.max_behind = max_behind
+        self.queue: deque = deque()
+        self.published = 0  # steps sent to the subscribed clients
+        self.idle = 0  # steps with no client subscribed (nothing to send)
+        self.skipped = 0  # dropped frames: steps not sent because the worker was behind
+        self.dropped = 0  # dropped frames: steps the loop could not queue (queue full)
+        self.stream: FoxgloveStream | None = None
+        self.worker: threading.Thread | None = None
+        self.done = threading.Event()
+        self.failed: str | None = None
+        self.events: Sequence[Any] = ()
+        self.failures: Sequence[Mapping[str, Any]] = ()
+        self.summary: Mapping[str, Any] | None = None
+        self.widths: dict[str, int] = {}
+        self.nans: dict[str, tuple[float, ...]] = {}
+        self.subscribed = False
+        self.next_check = 0.0
+        self.events_seen = 0
+        self.lock = threading.Lock()  # held while a step goes into the stream (the loop or the worker)
+        self.calls = CHECK_EVERY  # the first call asks the SDK
+        self.closed = False
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    # ------------------------------------------------------------------ the master's calls
+
+    def start(
+        self, scenario, diagnostics: Mapping[str, Sequence[str]], events: Sequence[Any], failures: Sequence
+    ) -> None:
+        """The run's vehicles and diagnostic names; ``events`` the schedule's applied-events list
+        and ``failures`` the run's failure list (both read as they grow, never written)."""
+        try:
+            layout = layout_of(scenario, diagnostics)
+            self.widths = {n: len(layout.diagnostics[n]) for n in layout.vehicles}
+            self.nans = {n: (math.nan,) * w for n, w in self.widths.items()}
+            self.events = events
+            self.failures = failures
+            self.stream = FoxgloveStream(self.context, layout)
+            if self.wait_s > 0:
+                self._wait_for_client()
+            self.worker = threading.Thread(target=self._work, name="auv-cosim-live", daemon=True)
+            self.worker.start()
+        except Exception as exc:  # the live view ends; the run goes on
+            self._stop_on(exc)
+
+    def __call__(self, k: int, t: float, y, commands, disturbances, diagnostics, records) -> None:
+        """One step of the loop. While no client subscribes and the worker has nothing queued, the
+        step's bookkeeping (a few microseconds: nothing is encoded) is done here, which spares the
+        hand-over to the worker thread; otherwise the step is queued as references."""
+        item = (k, t, y, commands, disturbances, diagnostics, records)
+        if self.failed is None and not self.subscribed and not self.queue and self.lock.acquire(False):
+            try:
+                self._process(item, inline=True)
+            except Exception as exc:  # the live view ends; the run goes on
+                self._stop_on(exc)
+            finally:
+                self.lock.release()
+            return
+        if len(self.queue) >= self.max_queue:
+            self.dropped += 1
+            return
+        self.queue.append(item)
+
+    def finish(self, summary: Mapping[str, Any] | None) -> None:
+        """After the run: let the worker send what is queued and the run's end, then stop it."""
+        self.summary = summary
+        self.done.set()
+        if self.worker is not None:
+            self.worker.join(timeout=30)
+            if self.worker.is_alive():
+                log.warning("live view: the worker did not finish within 30 s")
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.done.set()
+        try:
+            self.server.stop()
+        except Exception:
+            log.warning("live view: error while stopping the server", exc_info=True)
+
+    def stats(self) -> dict[str, Any]:
+        """Steps sent, idle (no client), skipped (behind) and dropped (queue full), and why the view
+        stopped early (if it did)."""
+        out: dict[str, Any] = {
+            "published": self.published,
+            "idle": self.idle,
+            "skipped": self.skipped,
+            "dropped": self.dropped,
+        }
+        if self.failed:
+            out["failed"] = self.failed
+        return out
+
+    def _wait_for_client(self) -> None:
+        end = time.monotonic() + self.wait_s
+        log.info("live view: waiting up to %g s for a client to subscribe at %s", self.wait_s, self.url)
+        while not self._ask():
+            if time.monotonic() >= end:
+                log.warning("live view: no client subscribed within %g s; the run starts", self.wait_s)
+                return
+            self.done.wait(IDLE_WAIT_S)
+
+    # ------------------------------------------------------------------ the worker
+
+    def _subscribed(self) -> bool:
+        """Whether a client subscribes to a channel: asked of the SDK at most every 50 ms, and the
+        clock read every ``CHECK_EVERY`` calls only (reading it costs microseconds on some hosts)."""
+        self.calls += 1
+        if self.calls >= CHECK_EVERY:
+            self.calls = 0
+            now = time.monotonic()
+            if now >= self.next_check:
+                self.next_check = now + SUBSCRIPTION_CHECK_S
+                self._ask()
+        return self.subscribed
+
+    def _ask(self) -> bool:
+        self.subscribed = any(c.has_sinks() for c in self.stream.channels())
+        return self.subscribed
+
+    def _work(self) -> None:
+        try:
+            queue = self.queue
+            while True:
+                if not queue:
+                    if self.done.is_set():
+                        break
+                    self.done.wait(IDLE_WAIT_S)
+                    self._ask()  # the loop may be doing the idle steps itself: keep the answer fresh
+                    continue
+                with self.lock:
+                    self._process(queue.popleft(), inline=False)
+            with self.lock:
+                self.stream.finish(self.summary)
+        except Exception as exc:  # the live view ends; the run goes on
+            self._stop_on(exc)
+
+    def _process(self, item: tuple, inline: bool) -> None:
+        """One step into the stream (under ``lock``): published when a client subscribes and the
+        worker is not too far behind, else kept as state only."""
+        k, t, y, commands, dist, diagnostics, records = item
+        stream = self.stream
+        events = []
+        applied = self.events
+        while len(applied) > self.events_seen and applied[self.events_seen].step <= k:
+            ev = applied[self.events_seen]
+            events.append({"step": ev.step, "time": ev.t, "kind": ev.kind, **ev.data})
+            self.events_seen += 1
+        subscribed = self.subscribed if inline else self._subscribed()
+        publish = subscribed and len(self.queue) <= self.max_behind
+        blocks = {}
+        for n in self.widths if publish else (stream.leader,) if stream.wants_path(k) else ():
+            diag = diagnostics.get(n)
+            if diag is None or len(diag) != self.widths[n]:
+                diag = self.nans[n]
+            blocks[n] = list(map(float, chain(y[n], commands[n], dist[n], diag)))
+        if subscribed:
+            stream.step(k, t, blocks, records, events, self.failures, publish=publish)
+        else:
+            stream.idle(k, t, blocks, records, events, self.failures)
+        if publish:
+            self.server.broadcast_time(nanoseconds(t))
+            self.published += 1
+        elif subscribed:
+            self.skipped += 1
+        else:
+            self.idle += 1
+
+    def _stop_on(self, exc: Exception) -> None:
+        self.failed = f"{type(exc).__name__}: {exc}"
+        log.error("live view stopped: %s", self.failed, exc_info=True)
+        self.max_queue = 0  # the loop's calls drop from now on
+        self.queue.clear()
