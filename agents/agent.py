@@ -97,6 +97,7 @@ CONSENSUS_DEFAULTS: dict = {
     "initial_reference": "own_position",
     "restart_trigger_on_formation": False,
     "max_correction_speed": None,
+    "max_heading_rate": 0.3,
 }
 """k_ij, k_i0 [1/s], leader_timeout [s]: not given by the paper (docs/paper-notes.md)."""
 DEFAULT_TRACKING: dict = {"method": "fosmo-fotsmc"}
@@ -145,6 +146,9 @@ def _validate_consensus(config, where: str) -> dict:
         out[key] = _number(where, f"consensus.{key}", out[key], lo=0.0)
     out["leader_timeout"] = _number(
         where, "consensus.leader_timeout", out["leader_timeout"], lo=0.0, lo_open=True
+    )
+    out["max_heading_rate"] = _number(
+        where, "consensus.max_heading_rate", out["max_heading_rate"], lo=0.0, lo_open=True
     )
     if out["max_correction_speed"] is not None:
         out["max_correction_speed"] = _number(
@@ -468,6 +472,7 @@ class FollowerAgent(Agent):
             leader_timeout=c["leader_timeout"],
             initial_reference=c["initial_reference"],
             max_correction_speed=c["max_correction_speed"],
+            max_heading_rate=c["max_heading_rate"],
             predictor=config["trigger"].get("predictor")
             if config["trigger"]["type"] == "predictive"
             else None,

@@ -25,12 +25,24 @@ Reconstructions and choices (docs/paper-notes.md, "Consensus trajectory generati
   follower extrapolates the latest one to t_k with the velocity and the acceleration / heading rate
   estimated from the last two messages. It is "fresh" while its age is <= ``leader_timeout`` [s].
   A follower that hears no fresh leader message (not linked, or the link is cut) sets the leader
-  term to zero and takes eta0_dot, psi_0 and psi0_dot relayed by its neighbours: every follower
-  message carries, in ``heading``, the psi_0 its sender uses, and in ``velocity`` its reference
-  velocity; the receiver estimates psi0_dot from a sender's last two headings, removes the sender's
-  offset feedforward psi0_dot S R d_j0 from its velocity, and takes a_ij-weighted means (circular
-  for the heading). With no neighbour values either it holds the last leader velocity and heading
-  it had (zero before any).
+  term to zero and takes eta0_dot, psi_0 and psi0_dot relayed by its neighbours, as a_ij-weighted
+  means (circular for the heading) of what each neighbour last sent: with zero-order hold a
+  follower message carries in ``velocity`` the sender's leader velocity estimate eta0_dot (not its
+  reference velocity) and in ``heading`` the psi_0 it uses; the receiver estimates psi0_dot from a
+  sender's last two headings. With first-order hold or a predictor the message must carry the
+  reference velocity (the receivers extrapolate with it): the receiver then removes the sender's
+  offset feedforward psi0_dot S R d_j0 from it. With no neighbour values either it holds the last
+  leader velocity and heading it had (zero before any).
+  Why the relay is built so (a follower without its leader must keep a bounded reference): relaying
+  the senders' reference velocities, which contain their coupling corrections, closes a loop that
+  integrates those corrections when no follower of a group hears the leader (the relay's averaging
+  matrix has the eigenvalue 1, and -1 on a tree); extrapolating each relayed heading with a rate
+  estimated from it does the same to the heading rates around a ring; and a sender that switches
+  from its relayed heading to a fresh leader sample makes its heading jump, which differentiated is
+  a large spurious rate. So the relay averages estimates (a convex combination of what the leader
+  sent, bounded by it), relayed headings are not extrapolated, and a heading rate estimate above
+  ``max_heading_rate`` [rad/s] (default 0.3) is taken as such a switch and the neighbour's previous
+  rate kept.
 - ``hold``: "zero_order" (the paper: a neighbour's value is held constant until its next broadcast)
   or "first_order" (beyond the paper: held values are extrapolated with the broadcast velocity; the
   trigger error is then the deviation from that extrapolation, which a vehicle moving along the path
@@ -150,6 +162,7 @@ class ConsensusGenerator:
         initial_reference: str | Iterable[float] = "own_position",
         max_correction_speed: float | None = None,
         predictor: str | None = None,
+        max_heading_rate: float = 0.3,
     ) -> None:
         if predictor is not None and predictor not in PREDICTORS:
             raise ValueError(
@@ -167,8 +180,12 @@ class ConsensusGenerator:
         self.k_i0 = float(k_i0)
         self.own = own
         self.first_order = hold == "first_order"
+        # messages carry the reference velocity (first-order hold, predictors extrapolate it) or,
+        # zero-order hold, the leader velocity estimate (module docstring, "Leader information")
+        self.relays_reference = self.first_order or predictor is not None
         self.offset_feedforward = bool(offset_feedforward)
         self.leader_timeout = float(leader_timeout)
+        self.max_heading_rate = float(max_heading_rate)
         self.max_correction_speed = None if max_correction_speed is None else float(max_correction_speed)
         self.initial_reference = (
             initial_reference
@@ -235,7 +252,10 @@ class ConsensusGenerator:
                 if old is None or msg.step > old.step:
                     refresh = True
                     if old is not None and held.t > old.t:
-                        held.rate = _wrap(held.heading - old.heading) / (held.t - old.t)
+                        rate = _wrap(held.heading - old.heading) / (held.t - old.t)
+                        # a change faster than max_heading_rate is the sender switching its
+                        # estimate (relayed -> a fresh leader sample), not a turn: keep the rate
+                        held.rate = rate if abs(rate) <= self.max_heading_rate else old.rate
                     nbr[msg.source] = held
         if refresh and self.predictor == "formation":
             self._refresh_deviations()
@@ -313,13 +333,14 @@ class ConsensusGenerator:
             held = self._nbr.get(n)
             if a <= 0.0 or held is None:
                 continue
-            psi = held.heading + held.rate * (t - held.t)
+            psi = held.heading  # not extrapolated: a ring of leaderless followers would integrate
+            # their own rate estimates (module docstring)
             V = held.velocity
             wsum += a
             vx += a * V[0]
             vy += a * V[1]
             vz += a * V[2]
-            if self.offset_feedforward and held.rate != 0.0 and n in self.offsets:
+            if self.relays_reference and self.offset_feedforward and held.rate != 0.0 and n in self.offsets:
                 c, s = math.cos(held.heading), math.sin(held.heading)
                 dx, dy, _ = self.offsets[n]
                 vx += a * held.rate * (s * dx + c * dy)
@@ -416,7 +437,13 @@ class ConsensusGenerator:
         elif record.fired:
             self._own.velocity = f0
             message = ReferenceMessage(
-                source=self.name, step=k, t=t, position=tuple(eta), velocity=f0, heading=psi0, role="follower"
+                source=self.name,
+                step=k,
+                t=t,
+                position=tuple(eta),
+                velocity=f0 if self.relays_reference else v0,
+                heading=psi0,
+                role="follower",
             )
         deviation = math.nan
         if fresh:

@@ -126,7 +126,7 @@ def _steady_max(run, mask) -> dict[str, float]:
 def test_case2_steady_formation_error_within_half_a_metre(runs, name):
     """The issue's criterion exactly: outside 10 s windows after t = 0, 100, 120 and 150 s."""
     run = runs[name]
-    worst = _steady_max(run, measures.steady_mask(run.time))
+    worst = _steady_max(run, measures.steady_mask(run.time, measures.run_windows(run)))
     assert max(worst.values()) <= STEADY_FORMATION_ERROR_M, worst
 
 

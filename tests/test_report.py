@@ -176,8 +176,11 @@ def test_not_a_run_dir_names_the_missing_file(tmp_path, run_dirs, capsys):
 def test_steady_mask_excludes_the_transient_windows():
     import numpy as np
 
+    from orchestrator.runtime import metrics
+
     t = np.arange(0.0, 200.0, 0.5)
-    mask = measures.steady_mask(t)
+    events = [("formation", 100.0), ("link_down", 120.0), ("link_up", 150.0), ("set_parameter", 40.0)]
+    mask = measures.steady_mask(t, metrics.transient_windows(events))
     windows = (t < 10) | ((t >= 100) & (t < 110)) | ((t >= 120) & (t < 130)) | ((t >= 150) & (t < 160))
     assert not mask[windows].any()
     assert mask[(t >= 10) & (t < 100)].all() and mask[t >= 160].all()

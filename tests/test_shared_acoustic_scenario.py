@@ -31,7 +31,7 @@ def run(tmp_path_factory) -> rundir.Run:
 
 
 def test_every_followers_steady_formation_error_is_within_half_a_metre(run):
-    mask = measures.steady_mask(run.time)
+    mask = measures.steady_mask(run.time, measures.run_windows(run))
     worst = {}
     for f in run.followers:
         e = measures.formation_error(run, f)

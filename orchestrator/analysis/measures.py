@@ -20,10 +20,7 @@ from orchestrator.runtime.disturbances import ALL_VEHICLES
 from orchestrator.runtime.expressions import evaluate_disturbance
 from orchestrator.runtime.recorder import SCENARIO
 
-# The paper's case-2 event times [s] (formation switch 100 s, link cut 120-150 s): the steady
-# formation error is judged outside 10 s windows after them and after t = 0.
-TRANSIENT_STARTS_S: tuple[float, ...] = (0.0, 100.0, 120.0, 150.0)
-TRANSIENT_WINDOW_S = 10.0
+TRANSIENT_WINDOW_S = metrics.STEADY_WINDOW_S  # [s] the default transient window
 # Case 1 starts 3.6 m off its reference: the method table also gives the errors after this [s].
 CASE1_TRANSIENT_S = 10.0
 
@@ -97,14 +94,29 @@ def true_disturbance(run: Run, vehicle: str, channel: str) -> np.ndarray | None:
     return evaluate_disturbance(spec, run.time)
 
 
-def steady_mask(
-    time: np.ndarray, starts: Sequence[float] = TRANSIENT_STARTS_S, window_s: float = TRANSIENT_WINDOW_S
-) -> np.ndarray:
-    """True where t lies outside every window [start, start + window_s)."""
-    mask = np.ones_like(time, dtype=bool)
-    for t0 in starts:
-        mask &= ~((time >= t0) & (time < t0 + window_s))
-    return mask
+def run_windows(run: Run, window_s: float = TRANSIENT_WINDOW_S) -> list[tuple[float, float]]:
+    """The transient windows of a run from its own scenario.toml: after t = 0 and after each of its
+    formation, link and kill events (``orchestrator.runtime.metrics.transient_windows``, the rule
+    summary.json uses)."""
+    events = [(str(e.get("kind")), float(e["time"])) for e in run.scenario.get("events", []) if "time" in e]
+    return metrics.transient_windows(events, window_s)
+
+
+def steady_mask(time: np.ndarray, windows: Sequence[tuple[float, float]]) -> np.ndarray:
+    """True where t lies outside every window [start, end) (``metrics.steady_mask``)."""
+    return metrics.steady_mask(time, windows)
+
+
+def steady_formation_error(
+    run: Run, follower: str, window_s: float = TRANSIENT_WINDOW_S
+) -> tuple[float | None, float | None]:
+    """(max formation error outside the run's transient windows [m], its time [s]); (None, None)
+    without a formation error or a steady sample. With the default window it is summary.json's
+    ``steady_formation_error_max_m`` of the same run."""
+    e = formation_error(run, follower)
+    if e is None:
+        return None, None
+    return metrics.steady_max(run.time, e, run_windows(run, window_s))
 
 
 def case1_table(runs: Sequence[Run]) -> list[dict]:

@@ -17,21 +17,18 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from orchestrator.analysis.executor import Executor, Task
 from orchestrator.analysis.figures import Figure, figures_case1, figures_formation
 from orchestrator.analysis.measures import (
     CASE1_TRANSIENT_S,
     PAPER_CASE1_ORDER,
     PAPER_TABLE1,
-    TRANSIENT_STARTS_S,
     TRANSIENT_WINDOW_S,
     case1_table,
-    formation_error,
     formation_pairs,
     number_or_inf,
-    steady_mask,
+    run_windows,
+    steady_formation_error,
     table1,
 )
 from orchestrator.analysis.rundir import Run, RunDirError, load_run
@@ -208,11 +205,7 @@ def _formation_section(runs: Sequence[Run]) -> str:
     for run in runs:
         for f in run.followers:
             s = run.summary.get("vehicles", {}).get(f, {})
-            e = formation_error(run, f)
-            steady = None
-            if e is not None and len(e):
-                m = steady_mask(run.time) & np.isfinite(e)
-                steady = float(np.max(e[m])) if m.any() else None
+            steady, _when = steady_formation_error(run, f)
             rows.append(
                 [
                     run.label,
@@ -252,10 +245,13 @@ def _formation_section(runs: Sequence[Run]) -> str:
         "broadcasts",
         "bytes sent",
     ]
-    return (
-        _table(headers, rows) + f"<p>Steady: outside {TRANSIENT_WINDOW_S:g} s windows after t = "
-        f"{', '.join(f'{t:g}' for t in TRANSIENT_STARTS_S)} s.</p>"
+    notes = "".join(
+        f"<p>{html.escape(run.label)}: steady = outside {TRANSIENT_WINDOW_S:g} s windows after t = "
+        f"{', '.join(f'{t0:g}' for t0, _t1 in run_windows(run))} s (t = 0 and the run's own formation, "
+        "link and kill events).</p>"
+        for run in runs
     )
+    return _table(headers, rows) + notes
 
 
 def write_report(

@@ -27,7 +27,14 @@ from orchestrator.analysis.executor import (
     add_executor_arguments,
     check_options,
 )
-from orchestrator.analysis.measures import case1_table, formation_error, formation_pairs, steady_mask, table1
+from orchestrator.analysis.measures import (
+    case1_table,
+    formation_error,
+    formation_pairs,
+    run_windows,
+    steady_mask,
+    table1,
+)
 from orchestrator.analysis.report import write_report_runs
 from orchestrator.analysis.rundir import load_run
 from orchestrator.analysis.study import completed_run, print_failures, read_summary, run_tasks, run_timed
@@ -145,13 +152,16 @@ def print_results(results: list[dict], index: Path, wall_s: float) -> None:
             )
     formation = [run for run in runs if run.kind == "formation"]
     if formation:
-        print("formation error per follower [m] (steady: outside 10 s after t = 0, 100, 120, 150 s):")
+        print(
+            "formation error per follower [m] (steady: outside 10 s after t = 0 and each formation or link "
+            "event):"
+        )
         print(
             f"  {'run':16s} {'follower':9s} {'RMSE':>8s} {'max steady':>11s} {'max 120-160 s':>14s} "
             f"{'final':>8s}"
         )
         for run in formation:
-            steady = steady_mask(run.time)
+            steady = steady_mask(run.time, run_windows(run))
             cut = (run.time >= 120.0) & (run.time < 160.0)
             for f in run.followers:
                 e = formation_error(run, f)

@@ -43,8 +43,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from orchestrator.analysis.executor import (
     Executor,
     ExecutorError,
@@ -52,7 +50,7 @@ from orchestrator.analysis.executor import (
     add_executor_arguments,
     check_options,
 )
-from orchestrator.analysis.measures import formation_error, steady_mask
+from orchestrator.analysis.measures import formation_error, run_windows, steady_mask
 from orchestrator.analysis.rundir import load_run
 from orchestrator.analysis.study import (
     RESULTS_CSV,
@@ -70,11 +68,12 @@ from orchestrator.analysis.study import (
     write_variant,
 )
 from orchestrator.common import format_number
+from orchestrator.runtime import metrics
 from orchestrator.runtime.scenario import ROLES, Scenario, ScenarioError, load_scenario
 
 WINDOW_S = 10.0  # [s] after t = 0 and every event that moves the formation
 BOUND_M = 0.5  # [m]
-TRANSIENT_EVENTS: tuple[str, ...] = ("formation", "link_down", "link_up", "kill_agent")
+TRANSIENT_EVENTS: tuple[str, ...] = metrics.TRANSIENT_EVENTS
 CSV_COLUMNS: tuple[str, ...] = (
     "scenario", "variant", "vehicle", "role", "completed", "stopped_reason", "position_rmse_m",
     "position_mae_m", "formation_error_rmse_m", "steady_formation_error_max_m", "steady_max_time_s",
@@ -156,7 +155,7 @@ def variant_name(settings: Sequence[tuple[str, Any]]) -> str:
 
 def transient_starts(scenario) -> list[float]:
     """t = 0 and the times of the scenario's events that move the formation (TRANSIENT_EVENTS)."""
-    return sorted({0.0, *(e.time for e in scenario.events if e.kind in TRANSIENT_EVENTS)})
+    return [t0 for t0, _t1 in metrics.transient_windows([(e.kind, e.time) for e in scenario.events])]
 
 
 def run_variant(
@@ -169,7 +168,8 @@ def run_variant(
         run_timed(scenario, out_dir)
     summary = read_summary(out_dir)
     run = load_run(out_dir)
-    mask = steady_mask(run.time, transient_starts(scenario), window_s)
+    windows = run_windows(run, window_s)  # the run's own scenario.toml: the rule of summary.json
+    mask = steady_mask(run.time, windows)
     rows = []
     for name, vehicle in summary["vehicles"].items():
         row = {
@@ -191,10 +191,9 @@ def run_variant(
         }
         e = formation_error(run, name) if vehicle["role"] == "follower" else None
         if e is not None and mask.any():
-            steady = np.where(mask, e, -np.inf)
-            i = int(np.argmax(steady))
-            row["steady_formation_error_max_m"] = float(e[i])
-            row["steady_max_time_s"] = float(run.time[i])
+            row["steady_formation_error_max_m"], row["steady_max_time_s"] = metrics.steady_max(
+                run.time, e, windows
+            )
             above = run.time[mask & (e > bound_m)]
             if above.size:
                 row["above_bound_from_s"], row["above_bound_to_s"] = float(above[0]), float(above[-1])

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.runtime.export import write_mat
+from orchestrator.runtime.load_warnings import scenario_warnings
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.pacing import check_factor
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
@@ -126,7 +127,24 @@ def format_summary(summary: dict) -> str:
     if all(r in n for r in DROP_REASONS):  # the shared acoustic channel: why copies were lost
         reasons = ", ".join(f"{n[r]} {r}" for r in DROP_REASONS)
         lines.append(f"shared channel: {n['packets']} packets on the air; {reasons}")
+    lines += separation_warnings(summary)
     return "\n".join(lines)
+
+
+def separation_warnings(summary: dict) -> list[str]:
+    """One line per pair of vehicles that came closer than summary's ``safety_distance_m``."""
+    safety = summary.get("safety_distance_m")
+    seen, lines = set(), []
+    for name, v in summary["vehicles"].items():
+        d, other = v.get("min_separation_m"), v.get("min_separation_with")
+        if safety is None or d is None or d >= safety or frozenset((name, other)) in seen:
+            continue
+        seen.add(frozenset((name, other)))
+        lines.append(
+            f"warning: {name} and {other} came within {d:.3g} m of each other at t = "
+            f"{v['min_separation_time_s']:.6g} s (simulation.safety_distance_m = {safety:g} m)"
+        )
+    return lines
 
 
 def main(args: argparse.Namespace) -> int:
@@ -135,6 +153,8 @@ def main(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
+    for line in scenario_warnings(scenario):
+        print(f"warning: {line}", file=sys.stderr)
     out = args.out if args.out is not None else Path("runs") / args.scenario.stem
     if args.endpoint is not None and args.agents != "external":
         print("--endpoint is only for --agents external", file=sys.stderr)

@@ -56,6 +56,7 @@ from orchestrator.hosting.placement import pack_groups
 from orchestrator.runtime import metrics
 from orchestrator.runtime.disturbance_fmus import DisturbanceSources, open_disturbance_fmus
 from orchestrator.runtime.events import EventSchedule
+from orchestrator.runtime.guards import DivergenceGuard, min_separation
 from orchestrator.runtime.network import ChannelParams, Network
 from orchestrator.runtime.pacing import Pacer
 from orchestrator.runtime.recorder import SCENARIO, Recorder
@@ -381,6 +382,7 @@ def _loop(
     stop = stop if stop is not None else []
     noise = SensorNoise(scenario.measurement_noise, names, sim.seed) if scenario.measurement_noise else None
     lag = ActuatorLag(scenario.actuator_lag, names, h) if scenario.actuator_lag else None
+    guard = DivergenceGuard(sim.guards, recorder.diagnostic_names)
     for k in range(N):
         if pace is not None:
             pace(k)
@@ -432,6 +434,10 @@ def _loop(
         if sources:  # disturbance FMUs: their outputs at t_k replace their channels
             dist_k = sources.apply(dist_k)
         recorder.record_step(t, y, commands, dist_k, diagnostics)
+        diverged = guard.check(k, t, y, diagnostics)
+        if diverged is not None:
+            state["k"] = k + 1  # this step's row is recorded: the reason is in it
+            raise StopRun(diverged)
         recorder.record_messages(network.take_log())
         for n, plant in plant_list:
             rep = replies.get(n)
@@ -517,11 +523,20 @@ def build_summary(
     leader = scenario.leader
     leader_ref, leader_heading = _leader_path(recorder, leader) if rows else (None, None)
     vehicles: dict[str, dict] = {}
+    windows = metrics.transient_windows([(e.kind, e.time) for e in scenario.events])
+    time = recorder.column("time") if rows else np.zeros(0)
+    positions = {
+        v.name: np.column_stack([recorder.column(f"{v.name}.{c}") for c in ("x", "y", "z")])
+        for v in scenario.vehicles
+        if rows
+    }
+    closest = min_separation(time, positions) if rows else {}
     for v in scenario.vehicles:
         n = v.name
         entry: dict[str, Any] = {"role": v.role}
+        steady: tuple[float | None, float | None] = (None, None)
         if rows:
-            pos = np.column_stack([recorder.column(f"{n}.{c}") for c in ("x", "y", "z")])
+            pos = positions[n]
             ref = leader_ref if v.role == "leader" else _reference(recorder, n)
             err = metrics.position_errors(pos, ref) if ref is not None else np.full(rows, math.nan)
             entry["position_rmse_m"] = metrics.rmse(err)
@@ -531,6 +546,7 @@ def build_summary(
                 ferr = metrics.formation_errors(pos, leader_ref, leader_heading, d)
                 entry["formation_error_rmse_m"] = metrics.rmse(ferr)
                 entry["formation_error_final_m"] = float(ferr[-1])
+                steady = metrics.steady_max(time, ferr, windows)
             else:
                 entry["formation_error_rmse_m"] = None
                 entry["formation_error_final_m"] = None
@@ -553,6 +569,11 @@ def build_summary(
             bytes_sent=network.broadcast_bytes[n],
             network=network.per_source[n].as_dict(),
         )
+        entry["steady_formation_error_max_m"], entry["steady_formation_error_max_time_s"] = steady
+        near = closest.get(n) or {}
+        entry["min_separation_m"] = near.get("min_separation_m")
+        entry["min_separation_with"] = near.get("min_separation_with")
+        entry["min_separation_time_s"] = near.get("min_separation_time_s")
         fails = [f for f in state["failures"] if f["vehicle"] == n]
         if fails:
             entry["failed"] = fails[0]
@@ -569,6 +590,8 @@ def build_summary(
         "step_size_s": h,
         "seed": scenario.simulation.seed,
         "failure_policy": scenario.failure_policy,
+        "steady_windows_s": [list(w) for w in windows],
+        "safety_distance_m": scenario.simulation.guards.safety_distance_m,
         "wall_time_s": wall_time_s,
         "realtime_factor": (total_time / wall_time_s) if wall_time_s > 0 else None,
         **({"realtime": state["realtime"]} if "realtime" in state else {}),

@@ -139,3 +139,42 @@ def inter_event_stats(trigger_times_s: Sequence[float]) -> tuple[float, float]:
     if dt.size == 0:
         return math.nan, math.nan
     return float(dt.min()), float(dt.mean())
+
+
+# -- the steady part of a run: one rule for summary.json, the report and the sweep ----------------
+TRANSIENT_EVENTS: tuple[str, ...] = ("formation", "link_down", "link_up", "kill_agent")
+"""The event kinds that move the formation: a transient window follows each of them."""
+STEADY_WINDOW_S = 10.0
+"""The default length of a transient window [s]."""
+
+
+def transient_windows(
+    events: Sequence[tuple[str, float]], window_s: float = STEADY_WINDOW_S
+) -> list[tuple[float, float]]:
+    """The transient windows [start, start + window_s) [s] after t = 0 and after every event of a
+    TRANSIENT_EVENTS kind; ``events``: (kind, time [s]) of the run's own events. Sorted, one per
+    distinct start."""
+    starts = sorted({0.0, *(float(t) for kind, t in events if kind in TRANSIENT_EVENTS)})
+    return [(t0, t0 + float(window_s)) for t0 in starts]
+
+
+def steady_mask(time_s: np.ndarray, windows: Sequence[tuple[float, float]]) -> np.ndarray:
+    """True where t lies outside every window [start, end)."""
+    time_s = np.asarray(time_s, dtype=float)
+    mask = np.ones(time_s.shape, dtype=bool)
+    for t0, t1 in windows:
+        mask &= ~((time_s >= t0) & (time_s < t1))
+    return mask
+
+
+def steady_max(
+    time_s: np.ndarray, errors: np.ndarray, windows: Sequence[tuple[float, float]]
+) -> tuple[float | None, float | None]:
+    """(the largest finite error outside the windows, its time [s]); (None, None) when there is
+    no such sample (a run shorter than its windows, or NaN errors only)."""
+    errors = np.asarray(errors, dtype=float)
+    mask = steady_mask(time_s, windows) & np.isfinite(errors)
+    if not mask.any():
+        return None, None
+    i = int(np.argmax(np.where(mask, errors, -np.inf)))
+    return float(errors[i]), float(np.asarray(time_s)[i])

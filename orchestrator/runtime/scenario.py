@@ -44,6 +44,7 @@ from orchestrator.runtime.fmu_ref import (
     fmu_file,
     resolve_file,
 )
+from orchestrator.runtime.guards import GUARD_DEFAULTS, GuardBounds, check_guard_keys
 from orchestrator.runtime.limits import INITIAL_STATE_BOUNDS, MAX_STEPS, POSITION_BOUND, check_run_cost
 from orchestrator.runtime.network import NETWORK_MODELS, AcousticParams, check_acoustic
 from orchestrator.runtime.parameter_events import EventTarget, check_parameter_events
@@ -71,7 +72,7 @@ TOP_KEYS = (
     "measurement_noise",
     "actuators",
 )
-SIMULATION_KEYS = ("stop_time", "step", "seed", "strict_fmi")
+SIMULATION_KEYS = ("stop_time", "step", "seed", "strict_fmi", *GUARD_DEFAULTS)
 VEHICLE_KEYS = ("name", "role", "plant", "map", "interface", "initial_state", "parameters", "agent")
 EVENT_KEYS = {
     "link_down": ("time", "kind", "between"),
@@ -107,6 +108,7 @@ class Simulation:
     step: float  # communication step h [s]
     seed: int
     strict_fmi: bool = False  # refuse what FMI leaves to the importer (docs/plants.md, capability flags)
+    guards: GuardBounds = field(default_factory=GuardBounds)  # runtime/guards.py
 
     @property
     def steps(self) -> int:
@@ -281,6 +283,7 @@ class Scenario:
                 "step": self.simulation.step,
                 "seed": self.simulation.seed,
                 **({"strict_fmi": True} if self.simulation.strict_fmi else {}),
+                **self.simulation.guards.as_dict(),
             },
             "vehicles": vehicles,
             "topology": {"links": [{"between": [lk.a, lk.b], "weight": lk.weight} for lk in self.links]},
@@ -838,6 +841,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     chk.keys(doc, "", TOP_KEYS, required=("simulation", "vehicles"))
     stop_time, step, seed = _check_simulation(chk, doc.get("simulation", {}))
     strict_fmi = _check_strict_fmi(chk, doc.get("simulation", {}))
+    guards = check_guard_keys(chk, doc.get("simulation", {}))
     steps = round(stop_time / step) if stop_time and step else 0
     agent_defaults = _check_agent_defaults(chk, doc.get("agent", {}))
     drafts = _check_vehicles(chk, doc, base, agent_defaults)
@@ -868,7 +872,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
         raise ScenarioError(chk.problems)
     return Scenario(
         path=path,
-        simulation=Simulation(stop_time, step, seed, strict_fmi),
+        simulation=Simulation(stop_time, step, seed, strict_fmi, guards),
         vehicles=tuple(vehicles),
         offsets=offsets,
         links=tuple(links),

@@ -1,0 +1,224 @@
+"""No silent divergence: the leaderless relay stays bounded, the divergence guard stops a run that
+leaves physics, load warnings name what cannot work, summary.json's steady error and separation."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+
+from agents.consensus import ConsensusGenerator
+from agents.messages import ReferenceMessage
+from agents.triggers import make_trigger
+from orchestrator.runtime import metrics
+from orchestrator.runtime.guards import DivergenceGuard, GuardBounds, min_separation, separation_over_time
+from orchestrator.runtime.load_warnings import scenario_warnings
+from orchestrator.runtime.scenario import ScenarioError, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
+
+
+def _relay_fleet(names, links, leader_links, offsets, *, every_s=8.0, steps=6000, h=0.01):
+    """Followers of a leader on a 40 m circle at 0.8 m/s that broadcasts only every ``every_s``
+    (a static trigger's silence) while the followers' leader_timeout is 1 s: most of the time every
+    follower is leaderless and lives on its neighbours' relay. Returns the largest reference speed
+    [m/s] seen."""
+    from agents.trajectory import make_trajectory
+
+    path = make_trajectory({"type": "helix", "radius": 40.0, "omega": 0.02})
+    gens = {}
+    for n in names:
+        nbrs = {b if a == n else a: 1.0 for a, b in links if n in (a, b)}
+        lw = 1.0 if n in leader_links else 0.0
+        gens[n] = ConsensusGenerator(n, h, neighbours=nbrs, leader_weight=lw, offsets=offsets)
+    trig = {n: make_trigger({"type": "dynamic", "chi_min": 0.2, "chi_max": 0.5}) for n in names}
+    inbox = {n: [] for n in names}
+    every = round(every_s / h)
+    worst = 0.0
+    for k in range(steps):
+        t = k * h
+        out = {}
+        for n, g in gens.items():
+            res = g.step(k, t, inbox[n], trig[n], own_position=tuple(offsets[n]))
+            out[n] = res.message
+            worst = max(worst, math.hypot(*res.reference.velocity))
+        inbox = {n: [] for n in names}
+        if k % every == 0:
+            p, v, _a = path.derivatives(t)
+            msg = ReferenceMessage("L", k, t, p, v, math.atan2(v[1], v[0]), role="leader")
+            for n in leader_links:
+                inbox[n].append(msg)
+        for a, b in links:
+            if out[a] is not None:
+                inbox[b].append(out[a])
+            if out[b] is not None:
+                inbox[a].append(out[b])
+    return worst
+
+
+@pytest.mark.parametrize(
+    "links, leader_links",
+    [
+        ([("F1", "F2"), ("F1", "F3"), ("F2", "F4"), ("F3", "F5")], ("F1", "F2")),  # a tree over 3 hops
+        ([("F1", "F2"), ("F2", "F3"), ("F3", "F4"), ("F4", "F5"), ("F5", "F1")], ("F1",)),  # a ring
+    ],
+)
+def test_the_leaderless_relay_stays_bounded(links, leader_links):
+    names = ["F1", "F2", "F3", "F4", "F5"]
+    offsets = {
+        "F1": [-5, -5, 0],
+        "F2": [-5, 5, 0],
+        "F3": [-10, -10, 0],
+        "F4": [-10, 10, 0],
+        "F5": [-15, -15, 0],
+    }
+    worst = _relay_fleet(names, links, leader_links, offsets)
+    # the leader moves at 0.8 m/s; the consensus corrections after each fresh leader message add a
+    # few m/s at most (the relay averages leader estimates, it does not integrate the corrections)
+    assert worst < 10.0, worst
+
+
+def test_guard_names_vehicle_quantity_and_time():
+    guard = DivergenceGuard(
+        GuardBounds(max_reference_speed_m_s=10.0),
+        {"F1": ("ref_x", "ref_y", "ref_z", "ref_vx", "ref_vy", "ref_vz")},
+    )
+    y = {"F1": (0.0,) * 10}
+    assert guard.check(3, 0.03, y, {"F1": (0.0, 0.0, 0.0, 1.0, 0.0, 0.0)}) is None
+    why = guard.check(4, 0.04, y, {"F1": (0.0, 0.0, 0.0, 30.0, 40.0, 0.0)})
+    assert "F1" in why and "reference speed = 50 m/s" in why and "max_reference_speed_m_s = 10" in why
+    assert "t = 0.04 s (step 4)" in why
+    why = guard.check(5, 0.05, y, {"F1": (math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)})
+    assert "not finite" in why and "ref_x = nan" in why
+    why = guard.check(6, 0.06, y, {"F1": (900.0, 0.0, 0.0, 0.0, 0.0, 0.0)})
+    assert "tracking error" in why and "900 m" in why
+    fast = {"F1": (0.0,) * 5 + (25.0, 0.0, 0.0, 0.0, 0.0)}
+    assert "F1 speed = 25 m/s > simulation.max_speed_m_s = 20" in guard.check(7, 0.07, fast, {"F1": ()})
+
+
+def _write(tmp_path: Path, doc: dict, name="s.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(tomli_w.dumps(doc))
+    return p
+
+
+def _quick(**simulation) -> dict:
+    doc = tomllib.loads(QUICK.read_text())
+    doc["simulation"].update(simulation)
+    doc["events"] = [e for e in doc["events"] if e["time"] < doc["simulation"]["stop_time"]]
+    return doc
+
+
+def test_a_diverging_run_stops_with_exit_1_and_keeps_its_results(tmp_path):
+    src = _write(tmp_path, _quick(stop_time=4.0, max_reference_speed_m_s=0.3))
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orchestrator.cli",
+            "run",
+            str(src),
+            "--agents",
+            "inprocess",
+            "--no-progress",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert p.returncode == 1, p.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["completed"]
+    assert "divergence:" in s["stopped_reason"] and "reference speed" in s["stopped_reason"]
+    assert "max_reference_speed_m_s = 0.3" in s["stopped_reason"]
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert 1 <= len(rows) - 1 < 400  # stopped early, the rows up to the stop kept
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("max_speed_m_s", 0.0),
+        ("max_tracking_error_m", -1.0),
+        ("safety_distance_m", 1e300),
+        ("max_reference_speed_m_s", "fast"),
+    ],
+)
+def test_guard_bounds_are_checked_at_load(tmp_path, key, value):
+    src = _write(tmp_path, _quick(**{key: value}))
+    with pytest.raises(ScenarioError, match=f"simulation.{key}"):
+        load_scenario(src)
+
+
+def test_resolved_scenario_holds_the_bounds(tmp_path):
+    sc = load_scenario(QUICK)
+    sim = tomllib.loads(sc.resolved_toml())["simulation"]
+    assert sim["max_speed_m_s"] == 20.0 and sim["safety_distance_m"] == 1.0
+
+
+def test_leader_silence_longer_than_the_timeout_is_warned(tmp_path):
+    doc = _quick()
+    doc["agent"]["leader"]["trigger"] = {"type": "static", "chi": 0.5}
+    lines = scenario_warnings(load_scenario(_write(tmp_path, doc)))
+    assert any("consensus.leader_timeout = 1 s of F1, F2" in line and "static" in line for line in lines), (
+        lines
+    )
+    doc["agent"]["leader"]["trigger"]["max_silence"] = 0.5
+    assert not [x for x in scenario_warnings(load_scenario(_write(tmp_path, doc))) if "leader_timeout" in x]
+    assert scenario_warnings(load_scenario(QUICK)) == []
+
+
+def test_slots_under_the_safety_distance_are_warned(tmp_path):
+    doc = _quick(safety_distance_m=4.0)
+    doc["events"].append(
+        {"time": 15.0, "kind": "formation", "offsets": {"F1": [-3.0, 1.0, 0.0], "F2": [-3.0, -1.0, 0.0]}}
+    )
+    lines = scenario_warnings(load_scenario(_write(tmp_path, doc)))
+    assert any("formation, t = 15 s" in x and "F1 and F2 are 2 m apart" in x for x in lines), lines
+
+
+def test_min_separation_pairs_and_times():
+    t = np.array([0.0, 1.0, 2.0])
+    pos = {
+        "A": np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0]], float),
+        "B": np.array([[10, 0, 0], [3, 0, 0], [10, 0, 0]], float),
+        "C": np.array([[0, 50, 0], [0, 40, 0], [0, 8, 0]], float),
+    }
+    m = min_separation(t, pos)
+    assert m["A"] == {"min_separation_m": 3.0, "min_separation_with": "B", "min_separation_time_s": 1.0}
+    assert m["C"]["min_separation_with"] == "A" and m["C"]["min_separation_m"] == 8.0
+    assert separation_over_time(pos).tolist() == [10.0, 3.0, 8.0]
+    assert min_separation(t, {"A": pos["A"]}) == {"A": None}
+
+
+def test_summary_steady_error_uses_the_runs_own_events(tmp_path):
+    from orchestrator.analysis.measures import steady_formation_error
+    from orchestrator.analysis.rundir import load_run
+    from orchestrator.runtime.master import run_scenario
+
+    out = tmp_path / "run"
+    run_scenario(load_scenario(QUICK), out_dir=out, agents="inprocess")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["steady_windows_s"] == [[0.0, 10.0], [8.0, 18.0], [12.0, 22.0]]
+    run = load_run(out)
+    for n, v in s["vehicles"].items():
+        assert v["min_separation_m"] > 0 and v["min_separation_with"] in s["vehicles"]
+        if v["role"] == "leader":
+            assert v["steady_formation_error_max_m"] is None
+        else:  # quick_formation has no steady sample: 0-10, 8-18, 12-22 cover its 20 s
+            assert v["steady_formation_error_max_m"] is None
+            assert steady_formation_error(run, n) == (None, None)
+    windows = metrics.transient_windows([("link_down", 8.0), ("set_parameter", 3.0), ("formation", 8.0)], 2.0)
+    assert windows == [(0.0, 2.0), (8.0, 10.0)]
