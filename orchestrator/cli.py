@@ -27,6 +27,11 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("fmu", "simulate"): ("orchestrator.fmi.cli", "simulate one plant FMU alone, inputs from a CSV"),
     ("fmu", "check"): ("orchestrator.fmi.check", "can this FMU (with its map) serve as a plant?"),
     ("run",): ("orchestrator.runtime.cli", "run a formation scenario"),
+    ("scenario", "new"): ("orchestrator.runtime.scenario_cli", "write a commented scenario that runs"),
+    ("scenario", "check"): (
+        "orchestrator.runtime.scenario_cli",
+        "validate a scenario without running it; print it resolved with every default",
+    ),
     ("agent",): (
         "orchestrator.hosting.agent_process",
         "run one agent process hosting one or more vehicles (--agents external)",
@@ -54,7 +59,11 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
         "the paper's four methods under conditions where they can differ",
     ),
 }
-GROUPS = {"fmu": "FMU tools: inspect, simulate, check", "experiment": "studies over many runs"}
+GROUPS = {
+    "fmu": "FMU tools: inspect, simulate, check",
+    "experiment": "studies over many runs",
+    "scenario": "scenario files: new, check",
+}
 
 
 def _verb_list() -> str:

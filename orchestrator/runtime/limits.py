@@ -73,3 +73,33 @@ def check_run_cost(chk: Checker, stop_time: float, step: float, steps: int, vehi
         f"or use a larger step",
     )
     return False
+
+
+AGENT_NUMBER_BOUND = 1e6
+"""Every number of an agent table (gains, limits, thresholds, path parameters, times) is at most
+this in magnitude: a gain of 1e300 is refused at load, not found when the run blows up."""
+
+
+def check_agent_numbers(chk: Checker, vehicles) -> None:
+    """Refuse, naming the vehicle and the dotted key, any number of a vehicle's agent table (as
+    merged from [agent], [agent.<role>] and its own) beyond AGENT_NUMBER_BOUND."""
+    for i, v in enumerate(vehicles):
+        for dotted, value in _numbers(v.agent_user, "agent"):
+            if abs(value) > AGENT_NUMBER_BOUND:
+                chk.error(
+                    f"vehicles[{i}] ({v.name}).{dotted}",
+                    value,
+                    f"must be within +-{AGENT_NUMBER_BOUND:g} (a gain, limit or threshold of that size "
+                    "is not a setting of a vehicle)",
+                )
+
+
+def _numbers(value, dotted: str):
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from _numbers(v, f"{dotted}.{k}")
+    elif isinstance(value, list | tuple):
+        for j, v in enumerate(value):
+            yield from _numbers(v, f"{dotted}[{j}]")
+    elif isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+        yield dotted, value
