@@ -88,7 +88,7 @@ def check_agent_numbers(chk: Checker, vehicles) -> None:
             if abs(value) > AGENT_NUMBER_BOUND:
                 chk.error(
                     f"vehicles[{i}] ({v.name}).{dotted}",
-                    value,
+                    value if abs(value) < 1e300 else float("inf") if value > 0 else float("-inf"),
                     f"must be within +-{AGENT_NUMBER_BOUND:g} (a gain, limit or threshold of that size "
                     "is not a setting of a vehicle)",
                 )
@@ -101,5 +101,7 @@ def _numbers(value, dotted: str):
     elif isinstance(value, list | tuple):
         for j, v in enumerate(value):
             yield from _numbers(v, f"{dotted}[{j}]")
-    elif isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+    elif isinstance(value, int) and not isinstance(value, bool):
+        yield dotted, value
+    elif isinstance(value, float) and math.isfinite(value):  # nan and inf are the agent's to refuse
         yield dotted, value
