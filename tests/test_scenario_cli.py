@@ -176,3 +176,21 @@ def test_report_of_a_user_scenario_names_only_its_own_events(tmp_path):
     for t in ("100", "120", "150"):  # the paper's event times, which this scenario lacks
         assert f"{t} s" not in text and f"t = {t}" not in text
     assert "15, 22.5, 30" in text  # its own events
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    # `auv-cosim scenario check FILE | head -1`: the reader leaves after one line
+    src = tmp_path / "s.toml"
+    src.write_text(new_scenario(12, "grid", "helix", 6.0, 60.0))
+    p = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "scenario", "check", str(src)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=ROOT,
+    )
+    p.stdout.readline()
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    p.stderr.close()
+    assert p.wait(timeout=120) == 141
+    assert "Traceback" not in err and "BrokenPipe" not in err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
@@ -168,7 +169,9 @@ def main(args: argparse.Namespace) -> int:
         return 2
 
     bar = None
-    if not args.no_progress:
+    if not args.no_progress and not sys.stderr.isatty():  # a log, not a terminal: a plain line
+        progress = plain_progress(scenario.path.stem, scenario.simulation.stop_time)
+    elif not args.no_progress:
         from tqdm import tqdm  # heavy, and only for the progress bar (not with --no-progress)
 
         stop = scenario.simulation.stop_time
@@ -231,6 +234,21 @@ def main(args: argparse.Namespace) -> int:
     if result.completed:
         return 0
     return 128 + result.signal if result.signal is not None else 1
+
+
+def plain_progress(label: str, stop_time: float, every_s: float = 5.0, clock=time.monotonic):
+    """A progress callback for a stderr that is not a terminal: one plain line every ``every_s``
+    seconds of wall time (and at the end), no carriage-return frames."""
+    last = {"wall": clock()}
+
+    def progress(done: int, steps: int, t: float, messages: int, lateness=None, step_times=None) -> None:
+        now = clock()
+        if now - last["wall"] < every_s and done < steps:
+            return
+        last["wall"] = now
+        print(f"{label}: t = {t:.1f}/{stop_time:g} s, {done}/{steps} steps, {messages} msgs", file=sys.stderr)
+
+    return progress
 
 
 def slowest_text(step_times: dict[str, float]) -> str:
