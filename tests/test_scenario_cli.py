@@ -194,3 +194,25 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
     p.stderr.close()
     assert p.wait(timeout=120) == 141
     assert "Traceback" not in err and "BrokenPipe" not in err
+
+
+def test_a_typo_in_a_shared_table_is_reported_once_where_written(tmp_path):
+    from orchestrator.runtime.scenario import ScenarioError
+
+    doc = tomllib.loads(new_scenario(6, "v", "helix", 6.0, 60.0))
+    doc["agent"]["follower"]["trigger"]["chi_mn"] = 0.1
+    doc["agent"]["follower"]["consensus"]["k_ij"] = 1e300
+    doc["agent"]["tracking"]["limits"] = {"tau_u": 1e12}  # "no limits" stays allowed
+    doc["vehicles"][2]["agent"] = {"consensus": {"leader_timout": 3.0}}  # its own typo: its own line
+    src = tmp_path / "s.toml"
+    src.write_text(tomli_w.dumps(doc))
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(src)
+    lines = err.value.problems
+    typo = [x for x in lines if "chi_mn" in x]
+    assert len(typo) == 1 and "agent.follower.trigger.chi_mn" in typo[0] and "did you mean chi_min" in typo[0]
+    assert [x for x in lines if "k_ij" in x] == [
+        f"{src}: agent.follower.consensus.k_ij = 1e+300: must be within +-1e+06 (a gain or threshold of "
+        "that size is not a setting of a vehicle)"
+    ]
+    assert not [x for x in lines if "tau_u" in x]

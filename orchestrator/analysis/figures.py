@@ -9,6 +9,7 @@ Lines are drawn from a thinned view of a run (:meth:`Run.thinned`); the numbers 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,10 +17,23 @@ from pathlib import Path
 import numpy as np
 
 from agents.observers import make_nominal_model
+from orchestrator.analysis.figures_events import (
+    closed,
+    dense,
+    event_note,
+    figure_broadcast_rate,
+    figure_commands,
+    figure_separation,
+    formation_order,
+    mark_events,
+    offsets_at,
+    zoom_window,
+)
 from orchestrator.analysis.measures import (
     PAPER_CASE1_ORDER,
     case1_table,
     formation_error,
+    is_paper_case2,
     number_or_inf,
     position_error,
     true_disturbance,
@@ -266,8 +280,10 @@ class _Formation:
     """What the figures of one formation run share: the run (full resolution, and thinned for long
     lines), where they go, and the names, colours and paper figure numbers they use."""
 
-    def __init__(self, run: Run, out: Path) -> None:
+    def __init__(self, run: Run, out: Path, equal_aspect: bool = False) -> None:
         self.full = run
+        self.paper = is_paper_case2(run)
+        self.equal_aspect = equal_aspect
         self.run = run.thinned()
         self.out = out
         self.figures: list[Figure] = []
@@ -285,16 +301,27 @@ class _Formation:
         self.followers = self.run.followers
 
     def save(self, fig, suffix: str, caption: str) -> None:
-        """Write fig as <run label>_<suffix>.png with the caption prefixed by the run's tag."""
+        """Write fig as <run label>_<suffix>.png with the caption prefixed by the run's tag (the
+        paper's figure number only for a run of the paper's scenarios)."""
+        if not self.paper:
+            caption = re.sub(r" \(paper Figs?\. [0-9/, ]+\)", "", caption)
         _save(fig, self.out, f"{self.prefix}_{suffix}.png", f"{self.tag}: {caption}", self.figures)
+
+    def snapshot_shape(self, i: int) -> tuple[list[str], bool]:
+        """The vehicles of snapshot row i in formation order, and whether the shape is closed."""
+        slots = offsets_at(self.full, float(self.run.time[i]))
+        order = formation_order(slots)
+        return order, closed(order, slots)
 
     def marker(self, vehicle: str) -> str:
         return "s" if self.run.role(vehicle) == "leader" else "o"
 
 
-def figures_formation(run: Run, out: Path) -> list[Figure]:
-    """Figs. 9-19 of the paper for one formation run (periodic: 9-13; event-triggered: 14-19)."""
-    page = _Formation(run, out)
+def figures_formation(run: Run, out: Path, equal_aspect: bool = False) -> list[Figure]:
+    """Figs. 9-19 of the paper for one formation run (periodic: 9-13; event-triggered: 14-19), and
+    for any run the commands against their limits, the minimum separation and, when broadcasts are
+    dense, broadcasts per second. equal_aspect: the 3-D tracks at true scale."""
+    page = _Formation(run, out, equal_aspect)
     _formation_track3d(page)
     _formation_track_xy(page)
     _formation_error(page)
@@ -302,9 +329,19 @@ def figures_formation(run: Run, out: Path) -> list[Figure]:
     _formation_velocity_error(page)
     if page.event:
         _formation_threshold(page)
-        instants = {f: page.full.trigger_times(f) for f in page.followers}
-        _formation_trigger_instants(page, instants)
-        _formation_inter_event(page, instants)
+        instants = {v: page.full.trigger_times(v) for v in page.vehicles}
+        if page.paper:  # the paper's Figs. 18-19 show the followers
+            followers = {f: instants[f] for f in page.followers}
+            _formation_trigger_instants(page, followers)
+            _formation_inter_event(page, followers)
+        else:
+            _formation_inter_event(page, instants)
+        if dense(instants):
+            figure_broadcast_rate(page, pyplot, page.save, instants)
+        elif not page.paper:
+            _formation_trigger_instants(page, instants)
+    figure_commands(page, pyplot, page.save)
+    figure_separation(page, pyplot, page.save)
     return page.figures
 
 
@@ -319,20 +356,30 @@ def _formation_track3d(page: _Formation) -> None:
         p = run.position(v)
         ax.plot(p[:, 0], p[:, 1], p[:, 2], color=colors[v], lw=0.9, label=v)
         ax.scatter(p[snaps, 0], p[snaps, 1], p[snaps, 2], color=colors[v], marker=page.marker(v), s=22)
-    if len(page.followers) >= 3:
-        for i in snaps:
-            pts = [run.position(f)[i] for f in page.followers]
+    for i in snaps:
+        order, is_closed = page.snapshot_shape(i)
+        pts = np.array([run.position(v)[i] for v in order])
+        if is_closed:
             ax.add_collection3d(Poly3DCollection([pts], facecolor="0.6", alpha=0.35, edgecolor="0.4"))
+        elif len(pts) >= 2:
+            ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color="0.45", lw=0.8)
+        if run.leader:
+            p = run.position(run.leader)[i]
+            ax.text(p[0], p[1], p[2], f" {run.time[i]:.0f} s", fontsize=7)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m] (down)")
+    if page.equal_aspect:
+        ranges = [np.ptp(np.concatenate([run.position(v)[:, k] for v in page.vehicles])) for k in range(3)]
+        ax.set_box_aspect([max(r, 1e-6) for r in ranges])
     ax.invert_zaxis()
     ax.legend(fontsize=8)
+    scale = "true scale" if page.equal_aspect else "axes scaled to fill the box"
     page.save(
         fig,
         "track3d",
-        "3D tracks, snapshots (squares leader, circles followers) and the followers' area "
-        f"(paper Fig. {page.fig_no['3d']})",
+        f"3D tracks ({scale}), snapshots with their times (squares leader, circles followers) and the "
+        f"formation's shape, leader included (paper Fig. {page.fig_no['3d']})",
     )
 
 
@@ -340,20 +387,24 @@ def _formation_track_xy(page: _Formation) -> None:
     """Figs. 10/15: x-y tracks with formation snapshots and the followers' covered area."""
     from matplotlib.patches import Polygon  # heavy: matplotlib, for this figure only
 
-    run, colors, snaps, followers = page.run, page.colors, page.snaps, page.followers
+    run, colors, snaps = page.run, page.colors, page.snaps
     fig, ax = pyplot().subplots(figsize=(8, 6))
     for v in page.vehicles:
         p = run.position(v)
         ax.plot(p[:, 0], p[:, 1], color=colors[v], lw=0.9, label=v)
         ax.scatter(p[snaps, 0], p[snaps, 1], color=colors[v], marker=page.marker(v), s=26, zorder=3)
-    if len(followers) >= 3:
-        for i in snaps:
-            pts = np.array([run.position(f)[i, :2] for f in followers])
+    for i in snaps:
+        order, is_closed = page.snapshot_shape(i)
+        pts = np.array([run.position(v)[i, :2] for v in order])
+        if is_closed:
             ax.add_patch(Polygon(pts, closed=True, facecolor="0.6", alpha=0.35, edgecolor="0.4"))
-    if len(followers) >= 2:
-        for i in snaps:
-            pts = np.array([run.position(f)[i, :2] for f in followers])
+        elif len(pts) >= 2:
             ax.plot(pts[:, 0], pts[:, 1], color="0.45", lw=0.8)
+        if run.leader:
+            p = run.position(run.leader)[i]
+            ax.annotate(
+                f"{run.time[i]:.0f} s", (p[0], p[1]), fontsize=7, xytext=(3, 3), textcoords="offset points"
+            )
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -362,7 +413,8 @@ def _formation_track_xy(page: _Formation) -> None:
     page.save(
         fig,
         "track_xy",
-        f"x-y tracks with formation snapshots and the followers' area (paper Fig. {page.fig_no['xy']})",
+        "x-y tracks with formation snapshots (their times beside the leader) and the formation's shape, "
+        f"leader included (paper Fig. {page.fig_no['xy']})",
     )
 
 
@@ -376,61 +428,79 @@ def _formation_error(page: _Formation) -> None:
     for f, e in errors.items():
         if e is not None:
             ax.plot(run.time, e, color=page.colors[f], lw=0.9, label=f)
+    mark_events(ax, page.full, labels=True)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("|e_f| [m]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    page.save(fig, "formation_error", "formation error per follower (paper Fig. 11)")
+    page.save(fig, "formation_error", "formation error per follower (paper Fig. 11)" + event_note(page.full))
 
 
 def _formation_position_error(page: _Formation) -> None:
-    """Figs. 12/16: position tracking errors, with the 120-150 s link-cut interval enlarged."""
+    """Figs. 12/16: position tracking errors, the first link-down interval enlarged (when any)."""
     run, colors = page.run, page.colors
-    fig, axes = pyplot().subplots(2, 1, figsize=(8, 6))
+    window = zoom_window(page.full, "cut")
+    fig, axes = pyplot().subplots(2 if window else 1, 1, figsize=(8, 6 if window else 3.6), squeeze=False)
+    axes = axes[:, 0]
     for v in page.vehicles:
         err = position_error(run, v)
         if err is None:
             continue
         norm = np.linalg.norm(err, axis=1)
         axes[0].plot(run.time, norm, color=colors[v], lw=0.9, label=v)
-        zoom = (run.time >= 115.0) & (run.time <= 155.0)
-        if zoom.any():
+        if window:
+            zoom = (run.time >= window[0]) & (run.time <= window[1])
             axes[1].plot(run.time[zoom], norm[zoom], color=colors[v], lw=0.9)
     axes[0].set_ylabel("|eta_i - eta_ri| [m]")
-    axes[1].set_ylabel("enlarged 115-155 s [m]")
+    if window:
+        axes[1].set_title(window[2], fontsize=9)
+        axes[1].set_ylabel("[m]")
     for ax in axes:
+        mark_events(ax, page.full)
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, ncol=len(page.vehicles))
-    page.save(fig, "position_error", f"position tracking errors (paper Fig. {page.fig_no['pos']})")
+    page.save(
+        fig,
+        "position_error",
+        f"position tracking errors (paper Fig. {page.fig_no['pos']})" + event_note(page.full),
+    )
 
 
 def _formation_velocity_error(page: _Formation) -> None:
-    """Fig. 13: velocity errors, with the link restore at 150 s enlarged (full resolution)."""
+    """Fig. 13: velocity errors, the last link restore or formation change enlarged (full
+    resolution; no zoom without such an event)."""
     run, full, colors = page.run, page.full, page.colors
-    fig, axes = pyplot().subplots(3, 2, figsize=(11, 7), gridspec_kw={"width_ratios": [2.2, 1]})
-    zoom = (full.time >= 145.0) & (full.time <= 155.0)
+    window = zoom_window(full, "restore")
+    if window:
+        fig, axes = pyplot().subplots(3, 2, figsize=(11, 7), gridspec_kw={"width_ratios": [2.2, 1]})
+        zoom = (full.time >= window[0]) & (full.time <= window[1])
+    else:
+        fig, axes = pyplot().subplots(3, 1, figsize=(8, 7), squeeze=False)
     for v in page.vehicles:
         for row, (state, desired) in enumerate(VELOCITY_CHANNELS):
             err = _velocity_error(run, v, state, desired)
             if err is not None:
                 axes[row, 0].plot(run.time, err, color=colors[v], lw=0.8, label=v)
-                if zoom.any():
+                if window:
                     zoomed = full.series(v, state)[zoom] - full.series(v, desired)[zoom]
                     axes[row, 1].plot(full.time[zoom], zoomed, color=colors[v], lw=0.8)
     for row, label in enumerate(VELOCITY_LABELS):
         axes[row, 0].set_ylabel(label)
         for ax in axes[row]:
+            mark_events(ax, full)
             ax.grid(alpha=0.3)
-    axes[0, 1].set_title("enlarged 145-155 s (link restore at 150 s)", fontsize=9)
+    if window:
+        axes[0, 1].set_title(window[2], fontsize=9)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     axes[0, 0].legend(fontsize=8, ncol=len(page.vehicles))
-    page.save(fig, "velocity_error", "velocity errors (paper Fig. 13)")
+    page.save(fig, "velocity_error", "velocity errors (paper Fig. 13)" + event_note(full))
 
 
 def _formation_threshold(page: _Formation) -> None:
-    """Fig. 17: the state error against the dynamic threshold, 1-70 s (full resolution)."""
+    """Fig. 17: the state error against the dynamic threshold from t = 1 s to the end (full
+    resolution)."""
     run = page.full
     with_threshold = [f for f in page.followers if run.has(f, "trigger_error", "trigger_threshold")]
     if not with_threshold:
@@ -438,7 +508,8 @@ def _formation_threshold(page: _Formation) -> None:
     fig, axes = pyplot().subplots(
         len(with_threshold), 1, figsize=(8, 2.4 * len(with_threshold)), sharex=True, squeeze=False
     )
-    zoom = (run.time >= 1.0) & (run.time <= 70.0)
+    zoom = run.time >= 1.0
+    end = float(run.time[-1]) if len(run.time) else 1.0
     for ax, f in zip(axes[:, 0], with_threshold, strict=True):
         ax.plot(
             run.time[zoom],
@@ -448,37 +519,42 @@ def _formation_threshold(page: _Formation) -> None:
             label=f"{f} |e_i|",
         )
         ax.plot(run.time[zoom], run.series(f, "trigger_threshold")[zoom], "k--", lw=0.9, label="chi_i")
+        mark_events(ax, run)
         ax.set_ylabel("[m]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper right")
     axes[-1, 0].set_xlabel("t [s]")
     page.save(
-        fig, "threshold", "state error |e_i| against the dynamic threshold chi_i, 1-70 s (paper Fig. 17)"
+        fig,
+        "threshold",
+        f"state error |e_i| against the threshold chi_i, 1-{end:g} s (paper Fig. 17)" + event_note(run),
     )
 
 
 def _formation_trigger_instants(page: _Formation, instants: dict[str, np.ndarray]) -> None:
-    """Fig. 18: the trigger instants per follower."""
-    run, followers = page.full, page.followers
+    """Fig. 18: the trigger instants per vehicle, the leader included."""
+    run, followers = page.full, list(instants)
     fig, ax = pyplot().subplots(figsize=(8, 3.2))
     for i, f in enumerate(followers):
         ax.eventplot([instants[f]], lineoffsets=i + 1, linelengths=0.7, colors=page.colors[f], linewidths=0.5)
     ax.set_yticks(range(1, len(followers) + 1), followers)
     ax.set_xlabel("t [s]")
     ax.set_xlim(run.time[0] if len(run.time) else 0, run.time[-1] if len(run.time) else 1)
-    page.save(fig, "trigger_instants", "trigger instants per follower (paper Fig. 18)")
+    mark_events(ax, run)
+    page.save(fig, "trigger_instants", "trigger instants (paper Fig. 18)")
 
 
 def _formation_inter_event(page: _Formation, instants: dict[str, np.ndarray]) -> None:
     """Fig. 19: the inter-event intervals per follower."""
     fig, ax = pyplot().subplots(figsize=(8, 3.6))
-    for f in page.followers:
+    for f in instants:
         t = instants[f]
         if len(t) > 1:
             ax.plot(t[1:], np.diff(t), ".", color=page.colors[f], ms=2.5, label=f)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("inter-event interval [s]")
     ax.set_yscale("log")
+    mark_events(ax, page.full)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     page.save(fig, "inter_event", "inter-event intervals (paper Fig. 19)")

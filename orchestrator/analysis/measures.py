@@ -31,6 +31,16 @@ PAPER_TABLE1: dict[str, tuple[int, int, float]] = {
     "Follower 3": (6837, 20000, 0.658),
 }
 PAPER_CASE1_ORDER: tuple[str, ...] = ("fosmo-fotsmc", "fosmo-tsmc", "eso-fotsmc", "smo-smc")
+PAPER_CASE2_FILES: tuple[str, ...] = ("case2_event.toml", "case2_periodic.toml")
+"""The paper's case-2 scenario files (scenarios/paper/): only their runs are shown beside the paper's
+numbers and figure numbers."""
+
+
+def is_paper_case2(run: Run) -> bool:
+    """Whether the run is of one of the paper's case-2 scenarios (its summary's scenario file)."""
+    scenario = str(run.summary.get("scenario", ""))
+    parts = scenario.replace("\\", "/").split("/")
+    return len(parts) >= 2 and parts[-2] == "paper" and parts[-1] in PAPER_CASE2_FILES
 
 
 def number_or_inf(value) -> float:

@@ -26,6 +26,7 @@ from orchestrator.analysis.measures import (
     TRANSIENT_WINDOW_S,
     case1_table,
     formation_pairs,
+    is_paper_case2,
     number_or_inf,
     run_windows,
     steady_formation_error,
@@ -165,38 +166,34 @@ def _table1_section(pairs: list[tuple[Run | None, Run]]) -> str:
             f"periodic run {periodic.label}" if periodic else "the periodic baseline T/T_s (no periodic run)"
         )
         parts.append(f"<h3>{html.escape(event.label)} against {html.escape(against)}</h3>")
-        paper = list(PAPER_TABLE1.values())
-        parts.append(
-            _table(
-                [
-                    "follower",
-                    "event-triggered",
-                    "periodic",
-                    "reduction",
-                    "min inter-event [s]",
-                    "mean inter-event [s]",
-                    "most allowed by chi_min (L_i/chi_min + 1)",
-                    "paper: event / periodic / reduction",
-                ],
-                [
-                    [
-                        r["follower"],
-                        r["event_triggered"],
-                        r["periodic"],
-                        _pct(r["reduction"]),
-                        r["min_inter_event_s"],
-                        r["mean_inter_event_s"],
-                        None if r["bound_chi_min"] is None else int(r["bound_chi_min"]),
-                        (
-                            f"{paper[i][0]:,} / {paper[i][1]:,} / {100 * paper[i][2]:.1f} %"
-                            if i < len(paper)
-                            else None
-                        ),
-                    ]
-                    for i, r in enumerate(rows)
-                ],
-            )
-        )
+        paper = list(PAPER_TABLE1.values()) if is_paper_case2(event) else []  # the paper's runs only
+        headers = [
+            "follower",
+            "event-triggered",
+            "periodic",
+            "reduction",
+            "min inter-event [s]",
+            "mean inter-event [s]",
+            "most allowed by chi_min (L_i/chi_min + 1)",
+        ]
+        table_rows = [
+            [
+                r["follower"],
+                r["event_triggered"],
+                r["periodic"],
+                _pct(r["reduction"]),
+                r["min_inter_event_s"],
+                r["mean_inter_event_s"],
+                None if r["bound_chi_min"] is None else int(r["bound_chi_min"]),
+            ]
+            for r in rows
+        ]
+        if paper:
+            headers.append("paper: event / periodic / reduction")
+            for i, row in enumerate(table_rows):
+                p = paper[i] if i < len(paper) else None
+                row.append(f"{p[0]:,} / {p[1]:,} / {100 * p[2]:.1f} %" if p else None)
+        parts.append(_table(headers, table_rows))
     return "".join(parts)
 
 
@@ -255,12 +252,18 @@ def _formation_section(runs: Sequence[Run]) -> str:
 
 
 def write_report(
-    run_dirs: Sequence[str | Path], out_dir: str | Path, *, executor: Executor | None = None
+    run_dirs: Sequence[str | Path],
+    out_dir: str | Path,
+    *,
+    executor: Executor | None = None,
+    equal_aspect: bool = False,
 ) -> Path:
-    """Load the run directories, write the figures and ``index.html`` into out_dir; return its path."""
+    """Load the run directories, write the figures and ``index.html`` into out_dir; return its path
+    (equal_aspect: the 3-D tracks at true scale)."""
     if not run_dirs:
         raise RunDirError("no run directory given")
-    return write_report_runs([load_run(p) for p in run_dirs], out_dir, executor=executor)
+    runs = [load_run(p) for p in run_dirs]
+    return write_report_runs(runs, out_dir, executor=executor, equal_aspect=equal_aspect)
 
 
 def _unique_labels(runs: Sequence[Run]) -> None:
@@ -272,7 +275,9 @@ def _unique_labels(runs: Sequence[Run]) -> None:
         run.label = base if n == 0 else f"{base}-{n + 1}"
 
 
-def draw_figure_group(kind: str, runs: Sequence[Run | tuple[str, str]], out: str | Path) -> list[Figure]:
+def draw_figure_group(
+    kind: str, runs: Sequence[Run | tuple[str, str]], out: str | Path, equal_aspect: bool = False
+) -> list[Figure]:
     """One figure group: the case-1 runs together, or one formation run. A run is a loaded Run, or
     (run directory, label) to load here (a worker loads the runs itself rather than receive them)."""
     loaded = []
@@ -283,10 +288,12 @@ def draw_figure_group(kind: str, runs: Sequence[Run | tuple[str, str]], out: str
             r.label = label
         loaded.append(r)
     out = Path(out)
-    return figures_case1(loaded, out) if kind == "case1" else figures_formation(loaded[0], out)
+    return figures_case1(loaded, out) if kind == "case1" else figures_formation(loaded[0], out, equal_aspect)
 
 
-def write_report_runs(runs: Sequence[Run], out_dir: str | Path, *, executor: Executor | None = None) -> Path:
+def write_report_runs(
+    runs: Sequence[Run], out_dir: str | Path, *, executor: Executor | None = None, equal_aspect: bool = False
+) -> Path:
     """As write_report, for runs already loaded (labels are made unique in place).
 
     executor: draws the figure groups (case 1; each formation run) as its tasks, the runs loaded by
@@ -305,7 +312,11 @@ def write_report_runs(runs: Sequence[Run], out_dir: str | Path, *, executor: Exe
     for kind, group in groups:
         shipped = group if executor.inline else [(str(r.path.resolve()), r.label) for r in group]
         tasks.append(
-            Task(f"figures {kind} {group[0].label}", draw_figure_group, (kind, shipped, str(out.resolve())))
+            Task(
+                f"figures {kind} {group[0].label}",
+                draw_figure_group,
+                (kind, shipped, str(out.resolve()), equal_aspect),
+            )
         )
     drawn = executor.run(tasks)
     failed = [f"{o.name}: {o.error}" for o in drawn if not o.ok]
@@ -339,11 +350,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="output directory for the figures and index.html (default: ./report)",
     )
+    parser.add_argument(
+        "--equal-aspect", action="store_true", help="draw the 3-D tracks at true scale (depth not stretched)"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
     try:
-        index = write_report(args.run_dirs, args.out)
+        index = write_report(args.run_dirs, args.out, equal_aspect=args.equal_aspect)
     except RunDirError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

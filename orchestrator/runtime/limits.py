@@ -78,19 +78,28 @@ def check_run_cost(chk: Checker, stop_time: float, step: float, steps: int, vehi
 AGENT_NUMBER_BOUND = 1e6
 """Every number of an agent table (gains, limits, thresholds, path parameters, times) is at most
 this in magnitude: a gain of 1e300 is refused at load, not found when the run blows up."""
+UNBOUNDED_PREFIX = "tracking.limits."
+"""The command limits may be larger (1e12: no saturation, as ``experiment methods`` sets them)."""
 
 
-def check_agent_numbers(chk: Checker, vehicles) -> None:
-    """Refuse, naming the vehicle and the dotted key, any number of a vehicle's agent table (as
-    merged from [agent], [agent.<role>] and its own) beyond AGENT_NUMBER_BOUND."""
-    for i, v in enumerate(vehicles):
-        for dotted, value in _numbers(v.agent_user, "agent"):
-            if abs(value) > AGENT_NUMBER_BOUND:
+def check_agent_numbers(chk: Checker, doc: dict) -> None:
+    """Refuse, once where it is written (``agent.<...>`` for the shared tables, ``vehicles[i]
+    (name).agent.<...>`` for a vehicle's own), any number of an agent table beyond
+    AGENT_NUMBER_BOUND (``tracking.limits`` excepted)."""
+    tables = [("agent", doc.get("agent"))]
+    for i, v in enumerate(doc.get("vehicles", []) if isinstance(doc.get("vehicles"), list) else []):
+        if isinstance(v, dict):
+            tables.append((f"vehicles[{i}] ({v.get('name')}).agent", v.get("agent")))
+    for where, table in tables:
+        for dotted, value in _numbers(table, where):
+            key = dotted.split(".agent.", 1)[-1] if ".agent." in dotted else dotted.split("agent.", 1)[-1]
+            key = key.split(".", 1)[1] if key.startswith(("leader.", "follower.")) else key
+            if abs(value) > AGENT_NUMBER_BOUND and not key.startswith(UNBOUNDED_PREFIX):
                 chk.error(
-                    f"vehicles[{i}] ({v.name}).{dotted}",
-                    value if abs(value) < 1e300 else float("inf") if value > 0 else float("-inf"),
-                    f"must be within +-{AGENT_NUMBER_BOUND:g} (a gain, limit or threshold of that size "
-                    "is not a setting of a vehicle)",
+                    dotted,
+                    value,
+                    f"must be within +-{AGENT_NUMBER_BOUND:g} (a gain or threshold of that size is not a "
+                    "setting of a vehicle)",
                 )
 
 

@@ -34,6 +34,7 @@ from orchestrator.common import InputFileError, cut_message, read_text_file
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.hosting.placement import check_groups
 from orchestrator.runtime.acoustic_physics import SharedAcousticParams, check_shared_acoustic
+from orchestrator.runtime.agent_tables import check_agent_tables
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
 from orchestrator.runtime.expressions import evaluate_disturbance, grid_chunks
@@ -45,13 +46,7 @@ from orchestrator.runtime.fmu_ref import (
     resolve_file,
 )
 from orchestrator.runtime.guards import GUARD_DEFAULTS, GuardBounds, check_guard_keys
-from orchestrator.runtime.limits import (
-    INITIAL_STATE_BOUNDS,
-    MAX_STEPS,
-    POSITION_BOUND,
-    check_agent_numbers,
-    check_run_cost,
-)
+from orchestrator.runtime.limits import INITIAL_STATE_BOUNDS, MAX_STEPS, POSITION_BOUND, check_run_cost
 from orchestrator.runtime.network import NETWORK_MODELS, AcousticParams, check_acoustic
 from orchestrator.runtime.parameter_events import EventTarget, check_parameter_events
 from orchestrator.runtime.randomize import check_randomize
@@ -868,7 +863,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     hosting_groups = _check_hosting(chk, doc.get("hosting"), names)
     noise, lag = check_vehicle_io(chk, doc)
     vehicles = _complete_vehicles(chk, path, drafts, links, offsets, step, check_agents)
-    check_agent_numbers(chk, vehicles)
+    check_agent_tables(chk, doc)
     targets = {
         v.name: EventTarget(v.plant if v.builtin else None, v.agent if check_agents and v.role else None)
         for v in vehicles
