@@ -222,3 +222,17 @@ def test_summary_steady_error_uses_the_runs_own_events(tmp_path):
             assert steady_formation_error(run, n) == (None, None)
     windows = metrics.transient_windows([("link_down", 8.0), ("set_parameter", 3.0), ("formation", 8.0)], 2.0)
     assert windows == [(0.0, 2.0), (8.0, 10.0)]
+
+
+def test_plain_progress_writes_a_line_every_few_seconds(capsys):
+    from orchestrator.runtime.cli import plain_progress
+
+    now = [0.0]
+    progress = plain_progress("x", 20.0, every_s=5.0, clock=lambda: now[0])
+    for k in range(1, 11):
+        now[0] = k * 1.0  # one wall second per call
+        progress(k * 100, 1000, k * 2.0, k)
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    lines = err.splitlines()
+    assert lines == ["x: t = 10.0/20 s, 500/1000 steps, 5 msgs", "x: t = 20.0/20 s, 1000/1000 steps, 10 msgs"]
