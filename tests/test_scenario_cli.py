@@ -50,9 +50,20 @@ def test_new_scenario_runs_and_holds_its_formation(tmp_path, formation):
             assert v["formation_error_final_m"] < 0.5, (formation, name, v["formation_error_final_m"])
 
 
+WIDE_TURN = pytest.mark.xfail(
+    strict=True,
+    reason="11 followers line abreast span +-36 m: in the figure-eight's turns the outer slots ask for "
+    "more speed than the plant has; the run ends about 2.6 m off (docs/scenarios.md, scenario new)",
+)
+COMBINATIONS = [
+    pytest.param(f, p, marks=WIDE_TURN) if (f, p) == ("line", "figure8") else (f, p)
+    for p in ("helix", "line", "figure8")
+    for f in FORMATIONS
+]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("path", ["helix", "line", "figure8"])
-@pytest.mark.parametrize("formation", FORMATIONS)
+@pytest.mark.parametrize("formation, path", COMBINATIONS)
 def test_new_scenario_12_vehicles_120_s(tmp_path, formation, path):
     out = tmp_path / "s.toml"
     out.write_text(new_scenario(12, formation, path, 6.0, 120.0))

@@ -30,13 +30,13 @@ FORMATIONS: tuple[str, ...] = ("v", "wedge", "column", "line", "grid")
 LEADER_PATHS: dict[str, dict] = {
     "helix": {"type": "helix", "radius": 50.0, "omega": 0.02, "dive_rate": 0.05},
     "line": {"type": "line", "velocity": [1.0, 0.0, 0.02]},
-    "figure8": {"type": "figure8_helix", "amplitude": 60.0, "omega": 0.02, "dive_rate": 0.05},
+    "figure8": {"type": "figure8_helix", "amplitude": 120.0, "omega": 0.01, "dive_rate": 0.05},
 }
 """The leader paths of ``--leader-path``: about 1 m/s, the reference AUV's cruising speed."""
 PATH_NOTES = {
     "helix": "x = 50 sin(0.02 t), y = 50 (1 - cos(0.02 t)), z = 0.05 t: a 50 m circle at 1 m/s, diving",
     "line": "a straight line at 1 m/s, diving 0.02 m/s",
-    "figure8": "x = 60 sin(0.02 t), y = 30 sin(0.04 t), z = 0.05 t: the figure-eight helix at 1.2-1.7 m/s",
+    "figure8": "x = 120 sin(0.01 t), y = 60 sin(0.02 t), z = 0.05 t: a figure-eight helix at 1.2-1.7 m/s",
 }
 INTERNAL_KEYS = ("name", "role", "step", "neighbours", "leader_weight", "offsets")
 """What the orchestrator fills into an agent config (not scenario keys)."""
