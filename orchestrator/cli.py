@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -27,6 +28,11 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("fmu", "simulate"): ("orchestrator.fmi.cli", "simulate one plant FMU alone, inputs from a CSV"),
     ("fmu", "check"): ("orchestrator.fmi.check", "can this FMU (with its map) serve as a plant?"),
     ("run",): ("orchestrator.runtime.cli", "run a formation scenario"),
+    ("scenario", "new"): ("orchestrator.runtime.scenario_cli", "write a commented scenario that runs"),
+    ("scenario", "check"): (
+        "orchestrator.runtime.scenario_cli",
+        "validate a scenario without running it; print it resolved with every default",
+    ),
     ("agent",): (
         "orchestrator.hosting.agent_process",
         "run one agent process hosting one or more vehicles (--agents external)",
@@ -54,7 +60,11 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
         "the paper's four methods under conditions where they can differ",
     ),
 }
-GROUPS = {"fmu": "FMU tools: inspect, simulate, check", "experiment": "studies over many runs"}
+GROUPS = {
+    "fmu": "FMU tools: inspect, simulate, check",
+    "experiment": "studies over many runs",
+    "scenario": "scenario files: new, check",
+}
 
 
 def _verb_list() -> str:
@@ -112,10 +122,16 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the try, not at interpreter exit
+        return code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `auv-cosim fmu inspect X | head`: the reader left; end quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush does not fail
+        return 141  # 128 + SIGPIPE, as a program killed by the closed pipe
 
 
 if __name__ == "__main__":

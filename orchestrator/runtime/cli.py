@@ -6,11 +6,13 @@ import argparse
 import logging
 import math
 import sys
+import time
 from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.runtime.export import write_mat
 from orchestrator.runtime.live import DEFAULT_HOST, DEFAULT_PORT, LiveError, LiveView
+from orchestrator.runtime.load_warnings import scenario_warnings
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.mcap_export import RECORDING, write_mcap
 from orchestrator.runtime.pacing import check_factor
@@ -168,7 +170,24 @@ def format_summary(summary: dict) -> str:
     if all(r in n for r in DROP_REASONS):  # the shared acoustic channel: why copies were lost
         reasons = ", ".join(f"{n[r]} {r}" for r in DROP_REASONS)
         lines.append(f"shared channel: {n['packets']} packets on the air; {reasons}")
+    lines += separation_warnings(summary)
     return "\n".join(lines)
+
+
+def separation_warnings(summary: dict) -> list[str]:
+    """One line per pair of vehicles that came closer than summary's ``safety_distance_m``."""
+    safety = summary.get("safety_distance_m")
+    seen, lines = set(), []
+    for name, v in summary["vehicles"].items():
+        d, other = v.get("min_separation_m"), v.get("min_separation_with")
+        if safety is None or d is None or d >= safety or frozenset((name, other)) in seen:
+            continue
+        seen.add(frozenset((name, other)))
+        lines.append(
+            f"warning: {name} and {other} came within {d:.3g} m of each other at t = "
+            f"{v['min_separation_time_s']:.6g} s (simulation.safety_distance_m = {safety:g} m)"
+        )
+    return lines
 
 
 def main(args: argparse.Namespace) -> int:
@@ -177,6 +196,8 @@ def main(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
         return 2
+    for line in scenario_warnings(scenario):
+        print(f"warning: {line}", file=sys.stderr)
     out = args.out if args.out is not None else Path("runs") / args.scenario.stem
     if args.endpoint is not None and args.agents != "external":
         print("--endpoint is only for --agents external", file=sys.stderr)
@@ -212,7 +233,9 @@ def main(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, scenario, out: Path, live: LiveView | None) -> int:
     bar = None
-    if not args.no_progress:
+    if not args.no_progress and not sys.stderr.isatty():  # a log, not a terminal: a plain line
+        progress = plain_progress(scenario.path.stem, scenario.simulation.stop_time)
+    elif not args.no_progress:
         from tqdm import tqdm  # heavy, and only for the progress bar (not with --no-progress)
 
         stop = scenario.simulation.stop_time
@@ -282,6 +305,21 @@ def _run(args: argparse.Namespace, scenario, out: Path, live: LiveView | None) -
     if result.completed:
         return 0
     return 128 + result.signal if result.signal is not None else 1
+
+
+def plain_progress(label: str, stop_time: float, every_s: float = 5.0, clock=time.monotonic):
+    """A progress callback for a stderr that is not a terminal: one plain line every ``every_s``
+    seconds of wall time (and at the end), no carriage-return frames."""
+    last = {"wall": clock()}
+
+    def progress(done: int, steps: int, t: float, messages: int, lateness=None, step_times=None) -> None:
+        now = clock()
+        if now - last["wall"] < every_s and done < steps:
+            return
+        last["wall"] = now
+        print(f"{label}: t = {t:.1f}/{stop_time:g} s, {done}/{steps} steps, {messages} msgs", file=sys.stderr)
+
+    return progress
 
 
 def slowest_text(step_times: dict[str, float]) -> str:

@@ -73,3 +73,44 @@ def check_run_cost(chk: Checker, stop_time: float, step: float, steps: int, vehi
         f"or use a larger step",
     )
     return False
+
+
+AGENT_NUMBER_BOUND = 1e6
+"""Every number of an agent table (gains, limits, thresholds, path parameters, times) is at most
+this in magnitude: a gain of 1e300 is refused at load, not found when the run blows up."""
+UNBOUNDED_PREFIX = "tracking.limits."
+"""The command limits may be larger (1e12: no saturation, as ``experiment methods`` sets them)."""
+
+
+def check_agent_numbers(chk: Checker, doc: dict) -> None:
+    """Refuse, once where it is written (``agent.<...>`` for the shared tables, ``vehicles[i]
+    (name).agent.<...>`` for a vehicle's own), any number of an agent table beyond
+    AGENT_NUMBER_BOUND (``tracking.limits`` excepted)."""
+    tables = [("agent", doc.get("agent"))]
+    for i, v in enumerate(doc.get("vehicles", []) if isinstance(doc.get("vehicles"), list) else []):
+        if isinstance(v, dict):
+            tables.append((f"vehicles[{i}] ({v.get('name')}).agent", v.get("agent")))
+    for where, table in tables:
+        for dotted, value in _numbers(table, where):
+            key = dotted.split(".agent.", 1)[-1] if ".agent." in dotted else dotted.split("agent.", 1)[-1]
+            key = key.split(".", 1)[1] if key.startswith(("leader.", "follower.")) else key
+            if abs(value) > AGENT_NUMBER_BOUND and not key.startswith(UNBOUNDED_PREFIX):
+                chk.error(
+                    dotted,
+                    value,
+                    f"must be within +-{AGENT_NUMBER_BOUND:g} (a gain or threshold of that size is not a "
+                    "setting of a vehicle)",
+                )
+
+
+def _numbers(value, dotted: str):
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from _numbers(v, f"{dotted}.{k}")
+    elif isinstance(value, list | tuple):
+        for j, v in enumerate(value):
+            yield from _numbers(v, f"{dotted}[{j}]")
+    elif isinstance(value, int) and not isinstance(value, bool):
+        yield dotted, value
+    elif isinstance(value, float) and math.isfinite(value):  # nan and inf are the agent's to refuse
+        yield dotted, value

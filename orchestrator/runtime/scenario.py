@@ -34,6 +34,7 @@ from orchestrator.common import InputFileError, cut_message, read_text_file
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.hosting.placement import check_groups
 from orchestrator.runtime.acoustic_physics import SharedAcousticParams, check_shared_acoustic
+from orchestrator.runtime.agent_tables import check_agent_tables
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
 from orchestrator.runtime.expressions import evaluate_disturbance, grid_chunks
@@ -44,6 +45,7 @@ from orchestrator.runtime.fmu_ref import (
     fmu_file,
     resolve_file,
 )
+from orchestrator.runtime.guards import GUARD_DEFAULTS, GuardBounds, check_guard_keys
 from orchestrator.runtime.limits import INITIAL_STATE_BOUNDS, MAX_STEPS, POSITION_BOUND, check_run_cost
 from orchestrator.runtime.network import NETWORK_MODELS, AcousticParams, check_acoustic
 from orchestrator.runtime.parameter_events import EventTarget, check_parameter_events
@@ -72,7 +74,7 @@ TOP_KEYS = (
     "measurement_noise",
     "actuators",
 )
-SIMULATION_KEYS = ("stop_time", "step", "seed", "strict_fmi")
+SIMULATION_KEYS = ("stop_time", "step", "seed", "strict_fmi", *GUARD_DEFAULTS)
 VEHICLE_KEYS = ("name", "role", "plant", "map", "interface", "initial_state", "parameters", "agent")
 VEHICLE_KEYS += SYSTEM_KEYS  # an SSP plant's master and parameter set (system_keys.py)
 EVENT_KEYS = {
@@ -109,6 +111,7 @@ class Simulation:
     step: float  # communication step h [s]
     seed: int
     strict_fmi: bool = False  # refuse what FMI leaves to the importer (docs/plants.md, capability flags)
+    guards: GuardBounds = field(default_factory=GuardBounds)  # runtime/guards.py
 
     @property
     def steps(self) -> int:
@@ -285,6 +288,7 @@ class Scenario:
                 "step": self.simulation.step,
                 "seed": self.simulation.seed,
                 **({"strict_fmi": True} if self.simulation.strict_fmi else {}),
+                **self.simulation.guards.as_dict(),
             },
             "vehicles": vehicles,
             "topology": {"links": [{"between": [lk.a, lk.b], "weight": lk.weight} for lk in self.links]},
@@ -845,6 +849,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     chk.keys(doc, "", TOP_KEYS, required=("simulation", "vehicles"))
     stop_time, step, seed = _check_simulation(chk, doc.get("simulation", {}))
     strict_fmi = _check_strict_fmi(chk, doc.get("simulation", {}))
+    guards = check_guard_keys(chk, doc.get("simulation", {}))
     steps = round(stop_time / step) if stop_time and step else 0
     agent_defaults = _check_agent_defaults(chk, doc.get("agent", {}))
     drafts = _check_vehicles(chk, doc, base, agent_defaults)
@@ -865,6 +870,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     hosting_groups = _check_hosting(chk, doc.get("hosting"), names)
     noise, lag = check_vehicle_io(chk, doc)
     vehicles = _complete_vehicles(chk, path, drafts, links, offsets, step, check_agents)
+    check_agent_tables(chk, doc)
     targets = {
         v.name: EventTarget(v.plant if v.builtin else None, v.agent if check_agents and v.role else None)
         for v in vehicles
@@ -875,7 +881,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
         raise ScenarioError(chk.problems)
     return Scenario(
         path=path,
-        simulation=Simulation(stop_time, step, seed, strict_fmi),
+        simulation=Simulation(stop_time, step, seed, strict_fmi, guards),
         vehicles=tuple(vehicles),
         offsets=offsets,
         links=tuple(links),
