@@ -31,6 +31,10 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
         "orchestrator.hosting.agent_process",
         "run one agent process hosting one or more vehicles (--agents external)",
     ),
+    ("credentials", "new"): (
+        "orchestrator.hosting.certificates",
+        "make a CA and mutual-TLS certificates for agents on other hosts",
+    ),
     ("report",): ("orchestrator.analysis.report", "write figures and an HTML page from run directories"),
     ("export",): (
         "orchestrator.runtime.export",
@@ -54,7 +58,11 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
         "the paper's four methods under conditions where they can differ",
     ),
 }
-GROUPS = {"fmu": "FMU tools: inspect, simulate, check", "experiment": "studies over many runs"}
+GROUPS = {
+    "fmu": "FMU tools: inspect, simulate, check",
+    "experiment": "studies over many runs",
+    "credentials": "authenticated sessions for agents on other hosts",
+}
 
 
 def _verb_list() -> str:

@@ -267,7 +267,7 @@ def start_group(vehicles, endpoint: str, *extra: str) -> subprocess.Popen:
     argv = [sys.executable, "-m", "orchestrator.hosting.agent_process"]
     for name in vehicles:
         argv += ["--vehicle", name]
-    argv += ["--connect", endpoint, "--wait", "60", *extra]
+    argv += ["--connect", endpoint, "--wait", "60", "--factory", PROBE, *extra]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 

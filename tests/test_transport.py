@@ -504,6 +504,8 @@ def test_external_host_router_with_client_agents_started_first():
                 endpoint,
                 "--wait",
                 "60",
+                "--factory",
+                PROBE,
             ],
             env=env,
             stderr=subprocess.PIPE,

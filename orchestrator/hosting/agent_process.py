@@ -14,8 +14,6 @@ It logs to stderr.
 from __future__ import annotations
 
 import argparse
-import importlib
-import json
 import logging
 import os
 import queue
@@ -29,6 +27,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from agents.messages import Command, StepReply
+from orchestrator.hosting.agent_factories import FactoryRegistry, check_factory_spec, parse_config_answer
 from orchestrator.hosting.placement import group_label
 from orchestrator.hosting.session import (
     AGENT_RUNTIME,
@@ -104,13 +103,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--lease-ms", type=int, default=LEASE_MS, help=f"Zenoh link lease [ms] (default {LEASE_MS})"
     )
+    parser.add_argument(
+        "--factory",
+        action="append",
+        default=[],
+        metavar="MODULE:FUNCTION",
+        type=_factory_arg,
+        help="an agent factory this process may use besides the project's own (agents.agent:make_agent) "
+        "and those installed as 'auv_cosim.agent_factories' entry points; repeat for several. The "
+        "orchestrator's config answer only names a factory: one not known here is refused",
+    )
 
 
-def _load_factory(spec: str):
-    module_name, _, attr = spec.partition(":")
-    if not module_name or not attr:
-        raise ValueError(f"agent factory {spec!r} is not valid (valid: 'module:function')")
-    return getattr(importlib.import_module(module_name), attr)
+def _factory_arg(text: str) -> str:
+    try:
+        return check_factory_spec(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _open_session(zenoh, conf_args: dict, wait_s: float):
@@ -194,7 +203,7 @@ class _AgentLink:
         for _attempt in range(10):  # the queryable may reach us a moment after the token
             for reply in self.session.get(key, timeout=2.0):
                 if reply.ok is not None:
-                    body = json.loads(reply.ok.payload.to_bytes())
+                    body = parse_config_answer(reply.ok.payload.to_bytes(), vehicle)
                 else:
                     raise ValueError(
                         f"agent {vehicle}: the orchestrator refused the config query: "
@@ -257,15 +266,21 @@ class _AgentLink:
 
 
 def _start_group(
-    bodies: list[dict], vehicles: list[str], pub, events: queue.SimpleQueue, zid: str
+    bodies: list[dict],
+    vehicles: list[str],
+    pub,
+    events: queue.SimpleQueue,
+    zid: str,
+    factories: FactoryRegistry,
 ) -> _GroupServer:
-    """Build every agent of the group from its config answer and send READY (with ``zid``, this
-    session's Zenoh id) or START_ERROR naming the vehicle, then raise."""
+    """Build every agent of the group from its config answer, through a factory this process knows
+    (``factories``), and send READY (with ``zid``, this session's Zenoh id) or START_ERROR naming the
+    vehicle, then raise."""
     pid, host = os.getpid(), socket.gethostname()
     members = []
     for vehicle, body in zip(vehicles, bodies, strict=True):
         try:
-            agent = _load_factory(body["factory"])(body["config"])
+            agent = factories.resolve(body["factory"])(body["config"])
             names = tuple(agent.diagnostic_names)
         except Exception as exc:
             error = f"{type(exc).__name__}: {exc}"
@@ -317,8 +332,12 @@ def serve(
     key_prefix: str | None = None,
     wait_s: float = 300.0,
     lease_ms: int | None = None,
+    factories: Sequence[str] = (),
 ) -> int:
-    """Run the agents of one or more vehicles until the orchestrator stops them; returns the exit code."""
+    """Run the agents of one or more vehicles until the orchestrator stops them; returns the exit code.
+
+    factories: the ``module:function`` agent factories this process may use besides the project's
+    own and the installed entry points (the config answer names one; see agent_factories.py)."""
     import zenoh  # heavy; loaded by an agent process alone, when it opens its session
 
     vehicles = [vehicles] if isinstance(vehicles, str) else list(vehicles)
@@ -327,6 +346,7 @@ def serve(
     twice = sorted({v for v in vehicles if vehicles.count(v) > 1})
     if twice:
         raise ValueError(f"--vehicle {', '.join(twice)} given more than once (each vehicle once)")
+    registry = FactoryRegistry(factories)
     keys = Keys(key_prefix or DEFAULT_KEY_PREFIX)
     lease_ms = lease_ms or LEASE_MS
     conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms}
@@ -336,7 +356,7 @@ def serve(
         link.find_orchestrator()
         bodies = [link.fetch_config(vehicle) for vehicle in vehicles]
         pub, dispatch = link.open_step_channels(bodies[0].get("step_in_receiver", True))
-        server = _start_group(bodies, vehicles, pub, link.events, str(session.info.zid()))
+        server = _start_group(bodies, vehicles, pub, link.events, str(session.info.zid()), registry)
         dispatch[0] = server.on_frame
         link.announce()
         log.info("%s ready (pid %d): serving steps", link.label, os.getpid())
@@ -487,6 +507,7 @@ def main(args: argparse.Namespace) -> int:
             key_prefix=args.key_prefix,
             wait_s=args.wait,
             lease_ms=args.lease_ms,
+            factories=args.factory,
         )
     except (ConnectionError, ValueError) as exc:
         log.error("%s", exc)

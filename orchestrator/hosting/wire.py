@@ -17,6 +17,10 @@ vehicle's STEP sub-frame, resp. its REPLY or ERROR sub-frame). Floats are packed
 IEEE doubles so they cross bit for bit; the only JSON on the step path is the events list, present
 only on steps where the schedule hands an agent an event.
 
+Every decoder here is total: whatever the bytes (short, truncated, an entry out of range, an
+unknown version or kind, bad JSON, too big), it returns a frame or raises :class:`FrameError` naming
+what is wrong; never another exception. The receivers drop such a frame, count it and log it once.
+
 Frames are plain bytes: this module needs no Zenoh session (and does not import zenoh).
 """
 
@@ -41,6 +45,15 @@ from agents.messages import (
 DEFAULT_KEY_PREFIX = "auv-cosim"
 
 WIRE_VERSION = 2
+MAX_FRAME_BYTES = 16 * 1024 * 1024
+"""The largest frame a receiver decodes [bytes]; a bigger one is refused unread."""
+MAX_CONTROL_JSON = 1024 * 1024
+"""The largest JSON body of a READY / START_ERROR frame [bytes]."""
+
+
+class FrameError(ValueError):
+    """A received frame that does not decode: the message names why."""
+
 
 # Frame kinds (first byte of every sample on the request / reply keys, and of every sub-frame).
 STEP, STOP, KILL, GROUP_STEP = 0x01, 0x02, 0x03, 0x04
@@ -179,7 +192,21 @@ def encode_step_request(req: StepRequest, wire_cache: dict[int, bytes] | None = 
 
 
 def decode_step_request(data: bytes, start: int = 0, end: int | None = None) -> StepRequest:
-    """The inverse of :func:`encode_step_request` (bit for bit), of the frame ``data[start:end]``."""
+    """The inverse of :func:`encode_step_request` (bit for bit), of the frame ``data[start:end]``;
+    FrameError if it does not decode."""
+    try:
+        return _decode_step_request(data, start, len(data) if end is None else end)
+    except FrameError:
+        raise
+    except (struct.error, IndexError, ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise FrameError(f"StepRequest frame does not decode: {type(exc).__name__}: {exc}") from None
+
+
+def _decode_step_request(data: bytes, start: int, end: int) -> StepRequest:
+    if end - start < _REQ_HEAD.size:
+        raise FrameError(
+            f"StepRequest frame of {end - start} bytes is shorter than its head ({_REQ_HEAD.size})"
+        )
     head = _REQ_HEAD.unpack_from(data, start)
     kind, version, k, t = head[:4]
     if kind != STEP:
@@ -192,15 +219,19 @@ def decode_step_request(data: bytes, start: int = 0, end: int | None = None) -> 
     for _ in range(n_inbox):
         (n,) = _LEN.unpack_from(data, pos)
         pos += 2
+        if pos + n > end:
+            raise FrameError("StepRequest frame: an inbox message runs past the end of the frame")
         inbox.append(_message_from(data, pos, n))
         pos += n
     events: tuple[AgentEvent, ...] = ()
     if n_events:
+        if pos + n_events > end:
+            raise FrameError("StepRequest frame: the events run past the end of the frame")
         events = tuple(
-            AgentEvent(kind=e["kind"], data=e["data"]) for e in json.loads(bytes(data[pos : pos + n_events]))
+            AgentEvent(kind=str(e["kind"]), data=e["data"])
+            for e in json.loads(bytes(data[pos : pos + n_events]))
         )
         pos += n_events
-    end = len(data) if end is None else end
     if pos != end:
         raise ValueError(f"StepRequest frame has {end - pos} trailing bytes (corrupt frame)")
     return StepRequest(k=k, t=t, measurement=measurement, inbox=tuple(inbox), events=events)
@@ -223,7 +254,21 @@ def encode_step_reply(rep: StepReply) -> bytes:
 
 
 def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> StepReply:
-    """The inverse of :func:`encode_step_reply` (bit for bit), of the frame ``data[start:end]``."""
+    """The inverse of :func:`encode_step_reply` (bit for bit), of the frame ``data[start:end]``;
+    FrameError if it does not decode."""
+    try:
+        return _decode_step_reply(data, start, len(data) if end is None else end)
+    except FrameError:
+        raise
+    except (struct.error, IndexError, ValueError, TypeError, AttributeError) as exc:
+        raise FrameError(f"StepReply frame does not decode: {type(exc).__name__}: {exc}") from None
+
+
+def _decode_step_reply(data: bytes, start: int, end: int) -> StepReply:
+    if end - start < _REP_HEAD.size:
+        raise FrameError(
+            f"StepReply frame of {end - start} bytes is shorter than its head ({_REP_HEAD.size})"
+        )
     kind, version, k, tau_u, tau_q, tau_r, n_diag, n_out = _REP_HEAD.unpack_from(data, start)
     if kind != REPLY:
         raise ValueError(f"frame kind {kind:#x} is not a STEP reply ({REPLY:#x})")
@@ -231,15 +276,18 @@ def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> St
     pos = start + _REP_HEAD.size
     diagnostics: tuple[float, ...] = ()
     if n_diag:
+        if pos + 8 * n_diag > end:
+            raise FrameError(f"StepReply frame: {n_diag} diagnostics run past the end of the frame")
         diagnostics = _doubles(n_diag).unpack_from(data, pos)
         pos += 8 * n_diag
     outbox = []
     for _ in range(n_out):
         (n,) = _LEN.unpack_from(data, pos)
         pos += 2
+        if pos + n > end:
+            raise FrameError("StepReply frame: an outbox message runs past the end of the frame")
         outbox.append(_message_from(data, pos, n))
         pos += n
-    end = len(data) if end is None else end
     if pos != end:
         raise ValueError(f"StepReply frame has {end - pos} trailing bytes (corrupt frame)")
     return StepReply(
@@ -256,23 +304,42 @@ def encode_group(kind: int, k: int, subs: Sequence[tuple[int, bytes]]) -> bytes:
     return b"".join(parts)
 
 
-def decode_group(data: bytes, kind: int) -> tuple[int, list[tuple[int, int, int]]]:
+def decode_group(data: bytes, kind: int, size: int | None = None) -> tuple[int, list[tuple[int, int, int]]]:
     """(k, [(index in the group, start, end) of each sub-frame]) of a group frame of ``kind``; the
-    sub-frames are decoded in place (``decode_step_request(data, start, end)``, ...)."""
+    sub-frames are decoded in place (``decode_step_request(data, start, end)``, ...).
+
+    size: the number of vehicles in the group; an index out of ``range(size)`` or given twice is a
+    FrameError (as is a frame that is short, truncated, too big or of another kind or version)."""
+    total = len(data)
+    if total < _GROUP_HEAD_SIZE or total > MAX_FRAME_BYTES:
+        raise FrameError(f"group frame of {total} bytes (valid: {_GROUP_HEAD_SIZE} to {MAX_FRAME_BYTES})")
     got, version, k, n = _GROUP_HEAD_FROM(data, 0)
     if got != kind:
-        raise ValueError(f"frame kind {got:#x} is not a group frame of kind {kind:#x}")
+        raise FrameError(f"frame kind {got:#x} is not a group frame of kind {kind:#x}")
     if version != WIRE_VERSION:
-        _check_version(version, "group frame")
+        raise FrameError(f"group frame wire version {version} is not supported (expected {WIRE_VERSION})")
+    if size is not None and n > size:
+        raise FrameError(f"group frame has {n} entries for a group of {size} vehicles")
     pos, entries = _GROUP_HEAD_SIZE, []
     for _ in range(n):
+        if pos + _GROUP_ENTRY_SIZE > total:
+            raise FrameError("group frame truncated in an entry's head")
         index, length = _GROUP_ENTRY_FROM(data, pos)
         pos += _GROUP_ENTRY_SIZE
         end = pos + length
+        if end > total or length == 0:
+            raise FrameError(f"group frame entry {index} of {length} bytes is empty or runs past the end")
         entries.append((index, pos, end))
         pos = end
-    if pos != len(data):
-        raise ValueError(f"group frame has {len(data) - pos} trailing bytes (corrupt frame)")
+    if pos != total:
+        raise FrameError(f"group frame has {total - pos} trailing bytes (corrupt frame)")
+    if size is not None:
+        indices = {e[0] for e in entries}
+        if len(indices) != n or (indices and max(indices) >= size):
+            raise FrameError(
+                f"group frame entry indices {sorted(e[0] for e in entries)} "
+                f"(valid: each of 0..{size - 1} once)"
+            )
     return k, entries
 
 
@@ -288,11 +355,29 @@ def encode_control(kind: int, payload: dict | str | None = None) -> bytes:
 
 def decode_control(data: bytes, start: int = 0, end: int | None = None) -> tuple[int, Any]:
     """(kind, payload) of the non-step frame ``data[start:end]``; payload is a dict (READY,
-    START_ERROR), str (ERROR, KILL) or None."""
+    START_ERROR), str (ERROR, KILL) or None. FrameError for an empty frame, an unknown kind, a READY
+    or START_ERROR that is not a JSON object (or too big)."""
+    end = len(data) if end is None else end
+    if end <= start:
+        raise FrameError("empty frame")
     kind = data[start]
     body = bytes(data[start + 1 : end])
     if kind in (READY, START_ERROR):
-        return kind, json.loads(body)
+        if len(body) > MAX_CONTROL_JSON:
+            raise FrameError(
+                f"frame kind {kind:#x}: a JSON body of {len(body)} bytes (at most {MAX_CONTROL_JSON})"
+            )
+        try:
+            payload = json.loads(body)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise FrameError(f"frame kind {kind:#x}: the body is not JSON ({exc})") from None
+        if not isinstance(payload, dict):
+            raise FrameError(
+                f"frame kind {kind:#x}: the body is JSON {type(payload).__name__}, not an object"
+            )
+        return kind, payload
     if kind in (ERROR, KILL):
         return kind, body.decode(errors="replace")
-    return kind, None
+    if kind in (STOP, BYE):
+        return kind, None
+    raise FrameError(f"unknown control frame kind {kind:#x}")

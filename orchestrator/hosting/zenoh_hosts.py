@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import StepReply, StepRequest
+from orchestrator.hosting.agent_factories import DEFAULT_FACTORY, check_factory_spec
 from orchestrator.hosting.collector import ReplyCollector
 from orchestrator.hosting.host import AgentFailure, StepTimes
 from orchestrator.hosting.placement import AgentGroup, check_groups, group_label, normalize_groups
@@ -92,7 +93,6 @@ log = logging.getLogger(__name__)
 
 _GROUP_HEAD_PACK, _GROUP_ENTRY_PACK = GROUP_HEAD.pack, GROUP_ENTRY.pack  # the step path's
 DEFAULT_EXTERNAL_ENDPOINT = "tcp/0.0.0.0:7447"
-DEFAULT_FACTORY = "agents.agent:make_agent"
 TOKEN_GONE, LINK_DOWN = "liveliness token gone", "its Zenoh link went down"
 
 
@@ -122,7 +122,7 @@ class _ZenohHost:
         self.keys = Keys(key_prefix)
         self.step_timeout_s = float(step_timeout_s)
         self.startup_timeout_s = float(startup_timeout_s)
-        self.factory = factory
+        self.factory = check_factory_spec(factory)
         self.lease_ms = int(lease_ms)
         self.step_in_receiver = bool(step_in_receiver)
         self._session: Any = None
@@ -703,6 +703,8 @@ class ProcessHost(_ZenohHost):
                 cmd += ["--vehicle", name]
             cmd += ["--connect", self.endpoint, "--mode", "peer", "--key-prefix", self.keys.prefix]
             cmd += ["--lease-ms", str(self.lease_ms)]
+            if self.factory != DEFAULT_FACTORY:  # the agents build only through factories they know
+                cmd += ["--factory", self.factory]
             logf = open(self._log_path(gid), "wb")  # closed in _reap
             self._logs[gid] = logf
             # Own session: Ctrl-C goes to the orchestrator alone, which then stops the agents.

@@ -1,0 +1,163 @@
+"""Authenticated Zenoh sessions: per-run user/password for spawned agents, mutual-TLS credentials
+for agents on other hosts, and the `auv-cosim credentials new DIR` verb that makes them.
+
+Nothing here is home-made cryptography: the sessions use Zenoh's own mechanisms (the
+``transport/auth/usrpwd`` authenticator and the ``tls`` link with ``enable_mtls``), and the
+certificates are made with the ``cryptography`` package.
+
+- ``--agents processes``: :class:`RunSecret` makes a random user and password per run for the
+  orchestrator and one for its agents, writes Zenoh's dictionary file (mode 0600 in a 0700
+  directory) and hands the agents theirs through the environment of the processes it spawns (not
+  their command line: ``ps`` shows that to every user). A session without them is refused at the
+  transport: it can neither read nor publish anything.
+- ``--agents external``: ``auv-cosim credentials new DIR`` (orchestrator/hosting/certificates.py)
+  writes a certificate authority, the orchestrator's and the agents' certificates and keys, and the
+  matching Zenoh configs;
+  ``--credentials DIR`` on ``run`` and on ``agent`` uses them (mutual TLS: each side proves it holds
+  a certificate of that authority).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import secrets
+import shutil
+import stat
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+USER_ENV, PASSWORD_ENV = "AUV_COSIM_ZENOH_USER", "AUV_COSIM_ZENOH_PASSWORD"
+"""The environment variables that carry a spawned agent's user and password (read, then removed)."""
+
+CA, ORCHESTRATOR, AGENT = "ca", "orchestrator", "agent"
+FILES = {
+    "ca": "ca.pem",
+    "orchestrator_cert": "orchestrator.pem",
+    "orchestrator_key": "orchestrator-key.pem",
+    "agent_cert": "agent.pem",
+    "agent_key": "agent-key.pem",
+}
+ZENOH_CONFIGS = {ORCHESTRATOR: "zenoh-orchestrator.json5", AGENT: "zenoh-agent.json5"}
+
+
+@dataclass(frozen=True)
+class Auth:
+    """What a session authenticates with: ``settings`` (Zenoh config key -> JSON value, inserted
+    over the session's config) and a label for summary.json (``usrpwd``, ``mtls``, ``zenoh-config``
+    or empty: none)."""
+
+    settings: tuple[tuple[str, str], ...] = ()
+    kind: str = ""
+    config_file: str | None = None
+
+    @property
+    def authenticated(self) -> bool:
+        return bool(self.kind)
+
+    def apply(self, conf: Any) -> Any:
+        for key, value in self.settings:
+            conf.insert_json5(key, value)
+        return conf
+
+
+NO_AUTH = Auth()
+
+
+def _usrpwd(user: str, password: str, dictionary: str | None = None) -> tuple[tuple[str, str], ...]:
+    items = [
+        ("transport/auth/usrpwd/user", json.dumps(user)),
+        ("transport/auth/usrpwd/password", json.dumps(password)),
+    ]
+    if dictionary is not None:
+        items.append(("transport/auth/usrpwd/dictionary_file", json.dumps(dictionary)))
+    return tuple(items)
+
+
+class RunSecret:
+    """The user/password pair of one run (``--agents processes``); :meth:`cleanup` removes its files."""
+
+    def __init__(self) -> None:
+        self._dir = tempfile.mkdtemp(prefix="auv-cosim-auth-")  # mode 0700
+        os.chmod(self._dir, stat.S_IRWXU)
+        self.orchestrator = ("orchestrator", secrets.token_urlsafe(24))
+        self.agent = ("agent", secrets.token_urlsafe(24))
+        self.dictionary = os.path.join(self._dir, "users.txt")
+        fd = os.open(self.dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{self.orchestrator[0]}:{self.orchestrator[1]}\n{self.agent[0]}:{self.agent[1]}\n")
+
+    def orchestrator_auth(self) -> Auth:
+        return Auth(_usrpwd(*self.orchestrator, self.dictionary), "usrpwd")
+
+    def agent_environment(self) -> dict[str, str]:
+        return {USER_ENV: self.agent[0], PASSWORD_ENV: self.agent[1]}
+
+    def cleanup(self) -> None:
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+
+def auth_from_environment(environ: dict[str, str] | None = None) -> Auth:
+    """The user/password handed to a spawned agent (then removed from the environment), or NO_AUTH."""
+    env = os.environ if environ is None else environ
+    user, password = env.pop(USER_ENV, None), env.pop(PASSWORD_ENV, None)
+    if not user or not password:
+        return NO_AUTH
+    return Auth(_usrpwd(user, password), "usrpwd")
+
+
+def tls_auth(directory: str | Path, role: str) -> Auth:
+    """Mutual TLS with the credentials in ``directory`` (from `credentials new`) for ``role``
+    ("orchestrator" listens, "agent" connects). ValueError naming a missing or unreadable file."""
+    d = Path(directory).expanduser().resolve()
+    if not d.is_dir():
+        raise ValueError(
+            f"--credentials {directory}: not a directory (make one: auv-cosim credentials new DIR)"
+        )
+    cert, key = FILES[f"{role}_cert"], FILES[f"{role}_key"]
+    for name in (FILES["ca"], cert, key):
+        path = d / name
+        if not path.is_file():
+            raise ValueError(
+                f"--credentials {directory}: {name} is missing (valid: a directory made by "
+                f"`auv-cosim credentials new DIR`, holding {', '.join(sorted(FILES.values()))})"
+            )
+    if (d / key).stat().st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        log.warning("%s is readable by other users: chmod 600 it", d / key)
+    side = "listen" if role == ORCHESTRATOR else "connect"
+    items = [
+        ("transport/link/tls/root_ca_certificate", json.dumps(str(d / FILES["ca"]))),
+        (f"transport/link/tls/{side}_certificate", json.dumps(str(d / cert))),
+        (f"transport/link/tls/{side}_private_key", json.dumps(str(d / key))),
+        ("transport/link/tls/enable_mtls", "true"),
+        ("transport/link/tls/verify_name_on_connect", "false"),
+    ]
+    return Auth(tuple(items), "mtls")
+
+
+def file_auth(path: str | Path) -> Auth:
+    """A Zenoh config file given with --zenoh-config: read by Zenoh itself (any of its options:
+    access control, other authentication); its endpoints and mode are overridden by the run's."""
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise ValueError(f"--zenoh-config {path}: no such file")
+    import zenoh  # heavy: loaded only when a session is made
+
+    try:
+        conf = zenoh.Config.from_file(str(p))
+    except Exception as exc:
+        raise ValueError(f"--zenoh-config {path}: Zenoh refused it: {exc}") from None
+    kinds = []
+    for key, kind in (("transport/auth/usrpwd/user", "usrpwd"), ("transport/link/tls/enable_mtls", "mtls")):
+        try:
+            value = json.loads(conf.get_json(key))
+        except Exception:
+            value = None
+        if value:
+            kinds.append(kind)
+    return Auth((), "+".join(kinds) or "", str(p))

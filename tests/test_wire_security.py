@@ -1,0 +1,196 @@
+"""What an agent process and the orchestrator do with bytes from the wire, without a network: the
+agent factories an agent process knows, the checked config answer, and decoders that are total
+(any bytes give a frame or a FrameError, never another exception), generated with hypothesis."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agents.messages import AgentEvent, Command, Measurement, ReferenceMessage, StepReply, StepRequest
+from orchestrator.hosting.agent_factories import (
+    DEFAULT_FACTORY,
+    MAX_CONFIG_BYTES,
+    FactoryRegistry,
+    check_factory_spec,
+    parse_config_answer,
+)
+from orchestrator.hosting.wire import (
+    BYE,
+    ERROR,
+    GROUP_REPLY,
+    GROUP_STEP,
+    KILL,
+    READY,
+    REPLY,
+    START_ERROR,
+    STOP,
+    FrameError,
+    decode_control,
+    decode_group,
+    decode_step_reply,
+    decode_step_request,
+    encode_control,
+    encode_group,
+    encode_step_reply,
+    encode_step_request,
+)
+
+# -- factories
+
+
+def test_an_unknown_factory_is_refused_by_name_and_nothing_is_imported(tmp_path, monkeypatch):
+    registry = FactoryRegistry()
+    assert registry.resolve(DEFAULT_FACTORY).__name__ == "make_agent"
+    marker = tmp_path / "ran"
+    for name in ("os:system", "subprocess:run", "tests.attacker:make_marker", "builtins:exec", 42, None):
+        with pytest.raises(ValueError) as info:
+            registry.resolve(name)
+        msg = str(info.value)
+        assert repr(name) in msg and "not known to this agent process" in msg, msg
+        assert DEFAULT_FACTORY in msg and "--factory" in msg
+    assert not marker.exists()
+    import sys
+
+    monkeypatch.delitem(sys.modules, "tests.attacker", raising=False)
+    with pytest.raises(ValueError):
+        registry.resolve("tests.attacker:make_marker")
+    assert "tests.attacker" not in sys.modules  # refused before any import
+
+
+def test_factories_named_on_the_command_line_are_known_and_specs_are_checked():
+    spec = "tests.test_transport:make_probe_agent"
+    assert callable(FactoryRegistry([spec]).resolve(spec))
+    for bad in ("os", "os:", ":system", "os:sys tem", "a b:c", "os:system;rm"):
+        with pytest.raises(ValueError, match="is not valid"):
+            check_factory_spec(bad)
+
+
+def _answer(**over) -> bytes:
+    body = {"vehicle": "L", "config": {"role": "leader"}, "factory": DEFAULT_FACTORY}
+    body.update(over)
+    return json.dumps(body).encode()
+
+
+def test_the_config_answer_is_data_checked_key_by_key():
+    assert parse_config_answer(_answer(), "L")["factory"] == DEFAULT_FACTORY
+    cases = {
+        b"not json": "is not JSON",
+        b"[1, 2]": "not a JSON object",
+        _answer(vehicle="F1"): "key 'vehicle' = 'F1', expected 'L'",
+        _answer(config="touch /tmp/x"): "key 'config' must be an object",
+        _answer(factory=["os", "system"]): "key 'factory'",
+        _answer(step_timeout_s=-1): "step_timeout_s",
+        _answer(step_in_receiver="yes"): "step_in_receiver",
+        _answer(code="print(1)"): "unknown keys ['code']",
+        json.dumps({"vehicle": "L", "factory": DEFAULT_FACTORY}).encode(): "lacks ['config']",
+        _answer(config={"role": "leader", "step": float("nan")}): "config.step = nan is not a finite number",
+        b" " * (MAX_CONFIG_BYTES + 1): "bytes (at most",
+    }
+    for payload, expected in cases.items():
+        with pytest.raises(ValueError) as info:
+            parse_config_answer(payload, "L")
+        assert expected in str(info.value), (payload[:60], str(info.value))
+
+
+# -- total decoders
+
+MSG = ReferenceMessage("L", 3, 0.3, (1.0, 2.0, 0.0), (0.5, 0.0, 0.0), 0.1, "leader")
+REQ = StepRequest(3, 0.3, Measurement(*range(10)), (MSG,), (AgentEvent(kind="set_gain", data={"k": 1.5}),))
+REP = StepReply(3, Command(1.0, -2.0, 0.5), (MSG,), (0.25, 1e300))
+
+
+def _valid_frames() -> list[bytes]:
+    req, rep = encode_step_request(REQ), encode_step_reply(REP)
+    return [
+        encode_group(GROUP_STEP, 3, [(0, req), (1, req)]),
+        encode_group(GROUP_REPLY, 3, [(0, rep), (1, encode_control(ERROR, "boom"))]),
+        encode_control(READY, {"group": ["L"]}),
+        encode_control(START_ERROR, {"vehicle": "L"}),
+        encode_control(STOP),
+        encode_control(KILL, "L"),
+        encode_control(BYE),
+    ]
+
+
+def _decode_any(data: bytes) -> None:
+    """Decode ``data`` the way the receivers do: a group frame and its entries, or a control frame."""
+    if data[:1] in (bytes([GROUP_STEP]), bytes([GROUP_REPLY])):
+        _k, entries = decode_group(data, data[0], size=2)
+        for _i, start, end in entries:
+            if data[0] == GROUP_STEP:
+                decode_step_request(data, start, end)
+            elif data[start] == REPLY:
+                decode_step_reply(data, start, end)
+            else:
+                decode_control(data, start, end)
+    else:
+        decode_control(data)
+
+
+def test_valid_frames_round_trip_bit_for_bit():
+    req, rep = encode_step_request(REQ), encode_step_reply(REP)
+    assert decode_step_request(req) == REQ
+    got = decode_step_reply(rep)
+    assert struct.pack("<3d", *got.command) == struct.pack("<3d", *REP.command) and got == REP
+    for frame in _valid_frames():
+        _decode_any(frame)
+
+
+@pytest.mark.parametrize(
+    "frame, why",
+    [
+        (b"", "empty frame"),
+        (bytes([GROUP_REPLY]), "group frame of 1 bytes"),
+        (encode_group(GROUP_REPLY, 1, [(0, encode_step_reply(REP))])[:-1], "runs past the end"),
+        (encode_group(GROUP_REPLY, 1, [(5, encode_step_reply(REP))]), "entry indices [5]"),
+        (encode_group(GROUP_REPLY, 1, [(0, b"\x11"), (0, b"\x11")]), "entry indices [0, 0]"),
+        (bytes([GROUP_REPLY, 99]) + bytes(10), "wire version 99"),
+        (bytes([READY]) + b"not json", "not JSON"),
+        (bytes([READY]) + b"[]", "not an object"),
+        (bytes([0x7F]), "unknown control frame kind 0x7f"),
+        (bytes([GROUP_REPLY, 2]) + b"\xff" * (17 << 20), "group frame of"),
+    ],
+)
+def test_each_malformed_frame_is_a_frame_error_naming_why(frame, why):
+    with pytest.raises(FrameError) as info:
+        _decode_any(frame)
+    assert why in str(info.value), str(info.value)
+
+
+def _mutations(frame: bytes):
+    return st.one_of(
+        st.integers(0, len(frame)).map(lambda n: frame[:n]),  # truncated
+        st.tuples(st.integers(0, len(frame) - 1), st.integers(0, 255)).map(
+            lambda p: frame[: p[0]] + bytes([p[1]]) + frame[p[0] + 1 :]  # one byte changed
+        ),
+        st.binary(max_size=64).map(lambda extra: frame + extra),  # trailing garbage
+    )
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(st.binary(max_size=300), st.sampled_from(_valid_frames()).flatmap(_mutations)))
+def test_any_bytes_decode_or_raise_frame_error_only(data):
+    try:
+        _decode_any(data)
+    except FrameError:
+        pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=3, max_size=3),
+    st.lists(st.floats(), max_size=6),
+)
+def test_any_reply_round_trips_bit_for_bit(command, diagnostics):
+    rep = StepReply(7, Command(*command), (), tuple(diagnostics))
+    got = decode_step_reply(encode_step_reply(rep))
+    assert struct.pack(f"<{3 + len(diagnostics)}d", *got.command, *got.diagnostics) == struct.pack(
+        f"<{3 + len(diagnostics)}d", *command, *diagnostics
+    )
+    assert all(math.isfinite(x) for x in command) == all(math.isfinite(x) for x in got.command)
