@@ -47,5 +47,5 @@ def test_no_module_of_agents_imports_zenoh_or_fmpy_anywhere():
     offenders = {f.name: sorted(r & banned) for f in files if (r := _imported_roots(f)) & banned}
     assert offenders == {}
     # the scan sees lazy imports: the orchestrator's transport imports zenoh inside functions
-    transport = Path(agents.__file__).resolve().parents[1] / "orchestrator" / "hosting" / "zenoh_hosts.py"
+    transport = Path(agents.__file__).resolve().parents[1] / "orchestrator" / "hosting" / "zenoh_base.py"
     assert "zenoh" in _imported_roots(transport)

@@ -175,7 +175,7 @@ def _start_cli_agent(names: str | list[str], endpoint: str, log_path: Path) -> s
     logf = open(log_path, "wb")  # handed to the child, closed below
     try:
         return subprocess.Popen(
-            [exe, "agent", *vehicles, "--connect", endpoint, "--wait", "120"],
+            [exe, "agent", *vehicles, "--connect", endpoint, "--wait", "120", "--insecure"],
             stdin=subprocess.DEVNULL,
             stdout=logf,
             stderr=logf,
@@ -206,7 +206,7 @@ def test_external_mode_with_agents_started_by_hand(tmp_path, groups):
                     "external",
                     tmp_path / "external",
                     endpoint=endpoint,
-                    host_options={"startup_timeout_s": 120.0},
+                    host_options={"startup_timeout_s": 120.0, "insecure": True},
                 )
             )
         )
@@ -228,7 +228,7 @@ def test_external_mode_with_agents_started_by_hand(tmp_path, groups):
 
 @pytest.mark.timeout(120)
 def test_external_host_reports_missing_vehicles_with_the_command_to_start_them():
-    host = ExternalHost(endpoint=f"tcp/127.0.0.1:{free_tcp_port()}", startup_timeout_s=1.0)
+    host = ExternalHost(endpoint=f"tcp/127.0.0.1:{free_tcp_port()}", insecure=True, startup_timeout_s=1.0)
     with pytest.raises(TimeoutError) as info:
         host.start({"L": {}, "F1": {}})
     msg = str(info.value)
@@ -245,7 +245,9 @@ def test_external_host_kill_and_unknown_vehicle(tmp_path):
     stray = _start_cli_agent("X9", endpoint, tmp_path / "X9.log")  # not in the run: refused
     procs = {n: _start_cli_agent(n, endpoint, tmp_path / f"{n}.log") for n in configs}
     try:
-        with ExternalHost(endpoint=endpoint, startup_timeout_s=120.0, step_timeout_s=5.0) as host:
+        with ExternalHost(
+            endpoint=endpoint, insecure=True, startup_timeout_s=120.0, step_timeout_s=5.0
+        ) as host:
             host.start(configs)
             assert stray.wait(timeout=60) == 1
             assert "vehicle 'X9' is not in this run" in (tmp_path / "X9.log").read_text()

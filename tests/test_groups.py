@@ -104,7 +104,7 @@ def test_group_frames_carry_each_vehicles_sub_frame_bit_for_bit():
         decode_group(frame + b"x", GROUP_STEP)
     with pytest.raises(ValueError, match="not a group frame"):
         decode_group(frame, GROUP_REPLY)
-    with pytest.raises(ValueError, match="trailing bytes"):
+    with pytest.raises(ValueError, match="runs past the end of the frame"):
         decode_step_reply(back, s0, e0 - 1)
 
 
@@ -121,7 +121,7 @@ def test_process_host_refuses_groups_that_do_not_place_every_vehicle_once():
     assert isinstance(make_host("processes", groups=[["L", "F1"]]), ProcessHost)
     assert make_host("processes", groups=[["L", "F1"]]).groups == [["L", "F1"]]
     assert make_host("processes", groups=None).groups is None
-    assert isinstance(make_host("external", groups=None), ExternalHost)
+    assert isinstance(make_host("external", groups=None, insecure=True), ExternalHost)
     with pytest.raises(
         ValueError, match=r"run one `auv-cosim agent --vehicle A --vehicle B \.\.\.` per group"
     ):
@@ -267,7 +267,7 @@ def start_group(vehicles, endpoint: str, *extra: str) -> subprocess.Popen:
     argv = [sys.executable, "-m", "orchestrator.hosting.agent_process"]
     for name in vehicles:
         argv += ["--vehicle", name]
-    argv += ["--connect", endpoint, "--wait", "60", "--factory", PROBE, *extra]
+    argv += ["--connect", endpoint, "--wait", "60", "--factory", PROBE, "--insecure", *extra]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
@@ -287,7 +287,7 @@ def test_external_host_learns_the_groups_started_by_hand():
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     procs = [start_group(["F2", "L"], endpoint), start_group(["F1", "F3"], endpoint)]
     try:
-        with ExternalHost(endpoint=endpoint, factory=PROBE, startup_timeout_s=60.0) as host:
+        with ExternalHost(endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=60.0) as host:
             host.start(configs)
             assert sorted(g.vehicles for g in host.placement()) == [("F1", "F3"), ("F2", "L")]
             assert {g.pid for g in host.placement()} == {p.pid for p in procs}
@@ -314,7 +314,7 @@ def test_external_host_refuses_a_vehicle_claimed_by_two_processes():
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     procs = [start_group(["L", "F1"], endpoint), start_group(["F1", "F2"], endpoint)]
     try:
-        host = ExternalHost(endpoint=endpoint, factory=PROBE, startup_timeout_s=60.0)
+        host = ExternalHost(endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=60.0)
         with pytest.raises(AgentFailure) as info:  # whichever READY comes second is refused
             host.start(probe_configs(3))
         host.close()
@@ -333,7 +333,7 @@ def test_external_host_refuses_a_vehicle_claimed_by_two_processes():
 def test_external_host_refuses_a_group_with_a_vehicle_not_in_the_run():
     configs = probe_configs(2)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    host = ExternalHost(endpoint=endpoint, factory=PROBE, startup_timeout_s=60.0)
+    host = ExternalHost(endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=60.0)
     started: list[BaseException | None] = []
 
     def start() -> None:

@@ -450,6 +450,7 @@ def test_agents_exit_when_the_orchestrator_disappears():
     # an orchestrator session that declares its token and config queryable, then vanishes
     host = ProcessHost(factory=PROBE)
     host._configs = probe_configs(1)
+    host._prepare()  # this run's credentials
     host._open(zenoh)
     agent = subprocess.Popen(
         [
@@ -464,12 +465,16 @@ def test_agents_exit_when_the_orchestrator_disappears():
             "peer",
             "--key-prefix",
             host.keys.prefix,
+            "--factory",
+            PROBE,
         ],
         stderr=subprocess.PIPE,
+        env=dict(os.environ, **host._secret.agent_environment()),
     )
     try:
         host._barrier()
         host._session.close()  # no STOP: the agent must notice the token going
+        host._secret.cleanup()
         _, err = agent.communicate(timeout=30)
         assert agent.returncode == 3, err.decode()
         assert b"orchestrator's liveliness token disappeared" in err
@@ -506,6 +511,7 @@ def test_external_host_router_with_client_agents_started_first():
                 "60",
                 "--factory",
                 PROBE,
+                "--insecure",
             ],
             env=env,
             stderr=subprocess.PIPE,
@@ -513,7 +519,7 @@ def test_external_host_router_with_client_agents_started_first():
         for n in configs
     ]
     try:
-        with ExternalHost(endpoint=endpoint, factory=PROBE, startup_timeout_s=60.0) as host:
+        with ExternalHost(endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=60.0) as host:
             host.start(configs)
             last: dict[str, StepReply] = {}
             for k in range(steps):
@@ -538,7 +544,7 @@ def test_external_host_names_the_endpoint_it_cannot_listen_on():
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
-        host = ExternalHost(endpoint=endpoint, startup_timeout_s=1.0)
+        host = ExternalHost(endpoint=endpoint, insecure=True, startup_timeout_s=1.0)
         with pytest.raises(OSError, match=f"cannot open a Zenoh router listening on {endpoint}.*in use"):
             host.start({"L": {}})
         host.close()

@@ -28,6 +28,8 @@ from typing import Any
 
 from agents.messages import Command, StepReply
 from orchestrator.hosting.agent_factories import FactoryRegistry, check_factory_spec, parse_config_answer
+from orchestrator.hosting.credentials import Auth, agent_auth
+from orchestrator.hosting.integrity import FrameLedger, sender_zid, source_info
 from orchestrator.hosting.placement import group_label
 from orchestrator.hosting.session import (
     AGENT_RUNTIME,
@@ -50,6 +52,7 @@ from orchestrator.hosting.wire import (
     START_ERROR,
     STOP,
     WIRE_VERSION,
+    FrameError,
     Keys,
     check_vehicle_name,
     decode_control,
@@ -113,6 +116,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "and those installed as 'auv_cosim.agent_factories' entry points; repeat for several. The "
         "orchestrator's config answer only names a factory: one not known here is refused",
     )
+    parser.add_argument(
+        "--credentials",
+        metavar="DIR",
+        default=None,
+        help="authenticate with mutual TLS using the agent certificate in DIR (made by `auv-cosim "
+        "credentials new DIR`); the endpoint is then tls/HOST:PORT",
+    )
+    parser.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        default=None,
+        help="a Zenoh config file (JSON5) for anything else Zenoh offers (user/password, access "
+        "control); its endpoints and mode are replaced by this command's",
+    )
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="connect without authentication (a trusted network only: anyone who reaches the "
+        "endpoint can then read and send frames); without it the agent needs --credentials or "
+        "--zenoh-config",
+    )
 
 
 def _factory_arg(text: str) -> str:
@@ -130,9 +154,17 @@ def _open_session(zenoh, conf_args: dict, wait_s: float):
             return zenoh.open(session_config(**conf_args, connect_timeout_ms=2000))
         except zenoh.ZError as exc:
             if time.monotonic() >= deadline:
+                auth = conf_args.get("auth")
+                hint = (
+                    "; the orchestrator refused this session or did not answer: do both sides use "
+                    "credentials from the same `auv-cosim credentials new` directory (tls/ endpoints), "
+                    "or both --insecure (tcp/)?"
+                    if auth is None or auth.kind != "usrpwd"
+                    else ""
+                )
                 raise ConnectionError(
                     f"could not reach the orchestrator at {conf_args['connect'][0]} "
-                    f"within {wait_s:g} s: {exc}"
+                    f"within {wait_s:g} s: {exc}{hint}"
                 ) from exc
             log.info("orchestrator at %s not reachable yet (%s); retrying", conf_args["connect"][0], exc)
 
@@ -159,6 +191,8 @@ class _AgentLink:
         self.entities: list[Any] = []
         self.tokens: dict[str, Any] = {}
         self.deadline = time.monotonic() + wait_s  # of every wait before the agents are built
+        self.orchestrator_zids: set[str] = set()
+        self.ledger = FrameLedger(log, self.label)
 
     def wait_for(self, what: str, ok) -> None:
         """Take events until ``ok(event)``; ConnectionError at the deadline, _StopServing if the
@@ -193,15 +227,35 @@ class _AgentLink:
             )
         )
         self.wait_for("the orchestrator's liveliness token", lambda item: item == ("orch", True))
-        log.info("%s: orchestrator found at %s", self.label, self.connect)
+        info = self.session.info
+        # the session this one is linked to: the orchestrator (a peer, or the router of a client)
+        self.orchestrator_zids = {str(z) for z in (*info.peers_zid(), *info.routers_zid())}
+        log.info(
+            "%s: orchestrator found at %s (session %s)",
+            self.label,
+            self.connect,
+            ", ".join(sorted(self.orchestrator_zids)),
+        )
 
     def fetch_config(self, vehicle: str) -> dict:
         """The orchestrator's answer to the config query of one vehicle: factory, config,
         step_in_receiver, ... (a vehicle that is not in the run is refused here)."""
         key = self.keys.config(vehicle)
         body = None
+        zenoh = self.zenoh
         for _attempt in range(10):  # the queryable may reach us a moment after the token
-            for reply in self.session.get(key, timeout=2.0):
+            replies = self.session.get(
+                key,
+                target=zenoh.QueryTarget.ALL,  # every answer, so that a rival's cannot hide the real one
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=2.0,
+            )
+            for reply in replies:
+                replier = reply.replier_id
+                zid = str(replier.zid) if replier is not None else None
+                if zid not in self.orchestrator_zids:
+                    self.ledger.foreign_frame(key, zid, ", ".join(sorted(self.orchestrator_zids)))
+                    continue
                 if reply.ok is not None:
                     body = parse_config_answer(reply.ok.payload.to_bytes(), vehicle)
                 else:
@@ -224,9 +278,19 @@ class _AgentLink:
         # worker thread itself (indirect=False): no hand-off to a Python thread of zenoh-python's,
         # one thread wake-up per step less, but the link is not served while a step runs.
         dispatch = [lambda data: events.put(("msg", data))]
+        ledger, orchestrator, key = self.ledger, self.orchestrator_zids, keys.request(self.gid)
 
         def on_request(sample) -> None:
-            dispatch[0](sample.payload.to_bytes())
+            try:
+                zid = sender_zid(sample)
+                if zid not in orchestrator:  # only the orchestrator's requests and control frames
+                    ledger.foreign_frame(key, zid, ", ".join(sorted(orchestrator)))
+                    return
+                dispatch[0](sample.payload.to_bytes())
+            except Exception as exc:  # never a traceback out of Zenoh's callback
+                log.error(
+                    "%s: a request frame could not be served: %s: %s", self.label, type(exc).__name__, exc
+                )
 
         indirect = not step_in_receiver
         self.entities.append(
@@ -241,6 +305,7 @@ class _AgentLink:
             express=True,
         )
         self.entities.append(pub)
+        self.source = source_info(zenoh, pub)
         listener = pub.declare_matching_listener(lambda status: events.put(("match", status.matching)))
         if not pub.matching_status.matching:
             self.wait_for("the orchestrator's reply subscriber", lambda item: item == ("match", True))
@@ -266,17 +331,13 @@ class _AgentLink:
 
 
 def _start_group(
-    bodies: list[dict],
-    vehicles: list[str],
-    pub,
-    events: queue.SimpleQueue,
-    zid: str,
-    factories: FactoryRegistry,
+    bodies: list[dict], vehicles: list[str], link: _AgentLink, pub, factories: FactoryRegistry
 ) -> _GroupServer:
     """Build every agent of the group from its config answer, through a factory this process knows
     (``factories``), and send READY (with ``zid``, this session's Zenoh id) or START_ERROR naming the
     vehicle, then raise."""
     pid, host = os.getpid(), socket.gethostname()
+    zid, si = str(link.session.info.zid()), link.source
     members = []
     for vehicle, body in zip(vehicles, bodies, strict=True):
         try:
@@ -285,7 +346,7 @@ def _start_group(
         except Exception as exc:
             error = f"{type(exc).__name__}: {exc}"
             failure = {"vehicle": vehicle, "error": error, "group": vehicles, "pid": pid, "host": host}
-            pub.put(encode_control(START_ERROR, failure))
+            pub.put(encode_control(START_ERROR, failure), source_info=si)
             raise
         members.append(_Member(vehicle, agent, names))
     ready = {
@@ -298,8 +359,8 @@ def _start_group(
         "host": host,
         "zid": zid,
     }
-    pub.put(encode_control(READY, ready))
-    return _GroupServer(members, pub, events)
+    pub.put(encode_control(READY, ready), source_info=si)
+    return _GroupServer(members, pub, link.events, si, link.ledger)
 
 
 def _serve_steps(server: _GroupServer, link: _AgentLink) -> int:
@@ -333,11 +394,13 @@ def serve(
     wait_s: float = 300.0,
     lease_ms: int | None = None,
     factories: Sequence[str] = (),
+    auth: Auth | None = None,
 ) -> int:
     """Run the agents of one or more vehicles until the orchestrator stops them; returns the exit code.
 
     factories: the ``module:function`` agent factories this process may use besides the project's
-    own and the installed entry points (the config answer names one; see agent_factories.py)."""
+    own and the installed entry points (the config answer names one; see agent_factories.py).
+    auth: how the session authenticates (orchestrator/hosting/credentials.py); None: none."""
     import zenoh  # heavy; loaded by an agent process alone, when it opens its session
 
     vehicles = [vehicles] if isinstance(vehicles, str) else list(vehicles)
@@ -349,14 +412,14 @@ def serve(
     registry = FactoryRegistry(factories)
     keys = Keys(key_prefix or DEFAULT_KEY_PREFIX)
     lease_ms = lease_ms or LEASE_MS
-    conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms}
+    conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms, "auth": auth}
     session = _open_session(zenoh, conf_args, wait_s)
     link = _AgentLink(zenoh, session, keys, vehicles, connect, wait_s, lease_ms / 1000)
     try:
         link.find_orchestrator()
         bodies = [link.fetch_config(vehicle) for vehicle in vehicles]
         pub, dispatch = link.open_step_channels(bodies[0].get("step_in_receiver", True))
-        server = _start_group(bodies, vehicles, pub, link.events, str(session.info.zid()), registry)
+        server = _start_group(bodies, vehicles, link, pub, registry)
         dispatch[0] = server.on_frame
         link.announce()
         log.info("%s ready (pid %d): serving steps", link.label, os.getpid())
@@ -366,6 +429,11 @@ def serve(
             log.warning("%s: the orchestrator's liveliness token disappeared; exiting", link.label)
         return stop.code
     finally:
+        counts = link.ledger.counts()
+        if any(counts.values()):
+            log.warning(
+                "%s: frames dropped: %s", link.label, ", ".join(f"{v} {k}" for k, v in counts.items())
+            )
         link.close()
 
 
@@ -389,8 +457,11 @@ class _GroupServer:
     session (dropping a vehicle's token), is handed to the main thread through the queue.
     """
 
-    def __init__(self, members: list[_Member], pub, events: queue.SimpleQueue) -> None:
+    def __init__(
+        self, members: list[_Member], pub, events: queue.SimpleQueue, source, ledger: FrameLedger
+    ) -> None:
         self.members, self.pub, self.events = members, pub, events
+        self.source, self.ledger = source, ledger
         self.by_name = {m.name: m for m in members}
         self.label = f"agent {group_label(m.name for m in members)}"
         self.last_k: int | None = None
@@ -406,7 +477,13 @@ class _GroupServer:
         return bool(self.failure) or any(m.failure for m in self.members)
 
     def on_frame(self, data: bytes) -> None:
-        kind = data[0]
+        try:
+            self._on_frame(data)
+        except FrameError as exc:  # the orchestrator's own frame (foreign ones are dropped before)
+            self.ledger.malformed_frame("the request key", "the orchestrator", str(exc))
+
+    def _on_frame(self, data: bytes) -> None:
+        kind = data[0] if data else None
         if kind == GROUP_STEP:
             self._step(data)
         elif kind == STOP:
@@ -421,18 +498,20 @@ class _GroupServer:
             member.killed = True
             self.events.put(("kill", name))
         else:
-            log.warning("%s: unknown frame kind %#x ignored", self.label, kind)
+            raise FrameError(f"unknown frame kind {kind!r}")
 
     def _step(self, data: bytes) -> None:
         t0 = _perf_counter()
         c0 = _thread_time()
-        k, entries = decode_group(data, GROUP_STEP)
+        k, entries = decode_group(data, GROUP_STEP, len(self.members))
         if not self.failure and self.last_k is not None and k != self.last_k + 1:
             self.failure = f"step k={k} received after k={self.last_k} (expected k={self.last_k + 1})"
             log.error("%s: %s", self.label, self.failure)
         if self.failure:
             error = encode_control(ERROR, self.failure)
-            self.pub.put(encode_group(GROUP_REPLY, k, [(i, error) for i, _, _ in entries]))
+            self.pub.put(
+                encode_group(GROUP_REPLY, k, [(i, error) for i, _, _ in entries]), source_info=self.source
+            )
             return
         self.last_k = k
         members, serve = self.members, self._serve
@@ -441,7 +520,7 @@ class _GroupServer:
             sub = serve(members[i], data, start, end)
             parts.append(_GROUP_ENTRY_PACK(i, len(sub)))
             parts.append(sub)
-        self.pub.put(b"".join(parts))
+        self.pub.put(b"".join(parts), source_info=self.source)
         self.busy_s += _perf_counter() - t0
         self.busy_cpu_s += _thread_time() - c0
         self.served += 1
@@ -450,7 +529,12 @@ class _GroupServer:
         """One vehicle's sub-frame of the reply: its REPLY, or an ERROR if its agent raised."""
         if member.failure or member.killed:
             return encode_control(ERROR, member.failure or "killed (kill_agent event)")
-        req = decode_step_request(data, start, end)
+        try:
+            req = decode_step_request(data, start, end)
+        except FrameError as exc:
+            member.failure = f"malformed request from the orchestrator: {exc}"
+            log.error("agent %s: %s", member.name, member.failure)
+            return encode_control(ERROR, member.failure)
         agent = member.agent
         try:
             c1 = _thread_time()
@@ -485,7 +569,7 @@ class _GroupServer:
         )
         self.stop_code = EXIT_ERROR if self.failed() else EXIT_OK  # before BYE: the orchestrator
         self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
-        self.pub.put(encode_control(BYE))
+        self.pub.put(encode_control(BYE), source_info=self.source)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -500,6 +584,7 @@ def main(args: argparse.Namespace) -> int:
 
     zenoh.init_log_from_env_or("error")  # RUST_LOG=debug shows Zenoh's own log
     try:
+        auth = agent_auth(args.credentials, args.zenoh_config, args.insecure, args.connect, log)
         return serve(
             args.vehicle,
             args.connect,
@@ -508,6 +593,7 @@ def main(args: argparse.Namespace) -> int:
             wait_s=args.wait,
             lease_ms=args.lease_ms,
             factories=args.factory,
+            auth=auth,
         )
     except (ConnectionError, ValueError) as exc:
         log.error("%s", exc)

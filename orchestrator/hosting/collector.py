@@ -6,12 +6,22 @@ import queue
 import threading
 import time
 
-from orchestrator.hosting.wire import FRAME_K, GROUP_REPLY
+from orchestrator.hosting.wire import FRAME_K, GROUP_HEAD, GROUP_REPLY
+
+_MIN = GROUP_HEAD.size
+
+TAKEN, DUPLICATE, CONFLICT, OTHER = "taken", "duplicate", "conflict", ""
+"""What :meth:`ReplyCollector.offer` did with a frame: took it, saw it again (the same bytes),
+found a second, different reply of the same group and step (an integrity failure), or left it to
+the caller (another kind of frame, a frame too short to be a group reply, another step's reply)."""
 
 
 class ReplyCollector:
     """Gathers the GROUP_REPLY frames of one step in Zenoh's callback threads and wakes the waiting
-    orchestrator once, when the last one is in (one thread hand-off per step, not one per group)."""
+    orchestrator once, when the last one is in (one thread hand-off per step, not one per group).
+
+    It keeps the last reply frame of each group: a second reply of that group for the same step is a
+    duplicate when its bytes are the same, else a conflict (never "first wins")."""
 
     def __init__(self, events: queue.SimpleQueue) -> None:
         self._lock = threading.Lock()
@@ -19,27 +29,41 @@ class ReplyCollector:
         self._k = -1
         self._expect: set[str] = set()
         self._frames: dict[str, bytes] = {}
+        self._last: dict[str, tuple[int, bytes]] = {}  # gid -> (k, frame) of its last reply taken
+        self.conflicts: list[tuple[str, int]] = []  # (gid, k) of each conflicting reply seen
         self.arrivals: dict[str, float] = {}  # gid -> time.perf_counter() when its frame came in
 
     def arm(self, k: int, gids) -> None:
         with self._lock:
             self._k, self._expect, self._frames, self.arrivals = k, set(gids), {}, {}
 
-    def offer(self, gid: str, data: bytes) -> bool:
+    def offer(self, gid: str, data: bytes) -> str:
         """Take a frame if it is an expected GROUP_REPLY of the current step (callback thread)."""
-        if data[0] != GROUP_REPLY:
-            return False
+        if len(data) < _MIN or data[0] != GROUP_REPLY:
+            return OTHER
         now = time.perf_counter()
+        k = FRAME_K.unpack_from(data, 2)[0]
         with self._lock:
-            if gid not in self._expect or FRAME_K.unpack_from(data, 2)[0] != self._k:
-                return False
-            self._expect.discard(gid)
-            self._frames[gid] = data
-            self.arrivals[gid] = now
-            last = not self._expect
-        if last:
+            last = self._last.get(gid)
+            if last is not None and last[0] == k:
+                if last[1] == data:
+                    return DUPLICATE
+                conflict = True
+            else:
+                conflict = False
+                if gid not in self._expect or k != self._k:
+                    return OTHER
+                self._expect.discard(gid)
+                self._frames[gid] = data
+                self._last[gid] = (k, data)
+                self.arrivals[gid] = now
+                last_one = not self._expect
+        if conflict:
+            self.conflicts.append((gid, k))  # read by the orchestrator after each step
+            return CONFLICT
+        if last_one:
             self._events.put(("", "all", None))
-        return True
+        return TAKEN
 
     def drop(self, gid: str) -> bool:
         """Stop waiting for ``gid``; True if it was still awaited (it has failed this step)."""

@@ -161,3 +161,69 @@ def file_auth(path: str | Path) -> Auth:
         if value:
             kinds.append(kind)
     return Auth((), "+".join(kinds) or "", str(p))
+
+
+_WARNED: set[str] = set()
+
+
+def _insecure_warning(logger: logging.Logger, who: str) -> None:
+    if who not in _WARNED:  # once per process
+        _WARNED.add(who)
+        logger.warning(
+            "%s: --insecure: the Zenoh session is not authenticated; anyone who reaches the endpoint "
+            "can read every frame and send its own (use it on a trusted network only; see "
+            "docs/security.md)",
+            who,
+        )
+
+
+def choose_auth(
+    role: str,
+    endpoint: str,
+    credentials: str | Path | None,
+    zenoh_config: str | Path | None,
+    insecure: bool,
+    logger: logging.Logger,
+) -> Auth:
+    """The authentication of an ``--agents external`` orchestrator (role "orchestrator") or a
+    hand-started agent ("agent") from its options; ValueError naming the option and what is valid.
+
+    Authenticated by default: mutual TLS with ``credentials`` (a ``tls/`` endpoint), or what the
+    ``zenoh_config`` file sets up; without either, only ``insecure`` (explicit, warned once)."""
+    tls = endpoint.startswith("tls/")
+    auth = NO_AUTH
+    if credentials is not None:
+        if not tls:
+            raise ValueError(
+                f"--credentials authenticates with mutual TLS: the endpoint must be tls/HOST:PORT, "
+                f"not {endpoint}"
+            )
+        auth = tls_auth(credentials, role)
+    if zenoh_config is not None:
+        base = file_auth(zenoh_config)
+        auth = Auth(auth.settings, "+".join(k for k in (auth.kind, base.kind) if k), base.config_file)
+    if credentials is None and zenoh_config is None:
+        if tls:
+            raise ValueError(
+                f"the endpoint {endpoint} is TLS: give --credentials DIR (made by `auv-cosim credentials "
+                "new DIR`) or a --zenoh-config FILE with the transport/link/tls settings"
+            )
+        if not insecure:
+            raise ValueError(
+                "an external run authenticates its sessions: give --credentials DIR (made by `auv-cosim "
+                "credentials new DIR`, with a tls/ endpoint) or --zenoh-config FILE, or --insecure on a "
+                "trusted network (on both the run and every agent)"
+            )
+        _insecure_warning(logger, role)
+    return auth
+
+
+def agent_auth(
+    credentials: str | None, zenoh_config: str | None, insecure: bool, endpoint: str, logger: logging.Logger
+) -> Auth:
+    """A hand-started agent's authentication (:func:`choose_auth`), or, for an agent spawned by
+    ``--agents processes``, the per-run user and password its environment carries."""
+    spawned = auth_from_environment()
+    if spawned.authenticated and credentials is None and zenoh_config is None:
+        return spawned
+    return choose_auth(AGENT, endpoint, credentials, zenoh_config, insecure, logger)

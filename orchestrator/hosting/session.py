@@ -32,17 +32,21 @@ def session_config(
     connect: Sequence[str] = (),
     lease_ms: int = LEASE_MS,
     connect_timeout_ms: int | None = None,
+    auth: Any = None,
 ) -> Any:
     """A ``zenoh.Config`` with explicit endpoints and no scouting (multicast and gossip off).
 
     mode: "peer" | "client" | "router". ``listen``/``connect``: Zenoh endpoints such as
     ``tcp/127.0.0.1:7447``. ``lease_ms`` [ms]: how long a silent link lives (``transport/link/tx/lease``).
+    auth: an ``orchestrator.hosting.credentials.Auth`` (its Zenoh config file, if any, is the base;
+    its settings go over everything else), or None.
     """
     import zenoh  # heavy and needed only with agent processes: in-process runs never load it
 
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"Zenoh mode {mode!r} is not valid (valid: peer, client, router)")
-    conf = zenoh.Config()
+    base = getattr(auth, "config_file", None)
+    conf = zenoh.Config.from_file(base) if base else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
@@ -51,6 +55,8 @@ def session_config(
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     if connect_timeout_ms is not None:
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
+    if auth is not None:
+        auth.apply(conf)
     return conf
 
 

@@ -128,6 +128,17 @@ def check_vehicle_name(name: str) -> str:
     return name
 
 
+def check_key_prefix(prefix: str) -> str:
+    """A key prefix: one or more '/'-separated chunks, none empty or holding '*', '$', '?', '#'."""
+    chunks = prefix.split("/")
+    if not prefix or any(not c or any(x in c for x in "*$?#") or c != c.strip() for c in chunks):
+        raise ValueError(
+            f"key prefix {prefix!r} is not valid (valid: chunks separated by '/', none empty, without "
+            "'*', '$', '?', '#' or surrounding spaces, e.g. auv-cosim/lab-run-3)"
+        )
+    return prefix
+
+
 # ---------------------------------------------------------------------------------------------
 # Wire codec
 

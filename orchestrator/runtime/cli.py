@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
+import socket
 import sys
 from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
+from orchestrator.hosting.credentials import choose_auth
+from orchestrator.hosting.wire import check_key_prefix
 from orchestrator.runtime.export import write_mat
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.pacing import check_factor
@@ -62,7 +66,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--endpoint",
         default=None,
-        help="--agents external: the orchestrator's router endpoint, e.g. tcp/0.0.0.0:7447",
+        help="--agents external: the orchestrator's router endpoint, e.g. tls/192.168.1.10:7447 "
+        "(default: loopback port 7447, tls/ with --credentials, tcp/ otherwise)",
+    )
+    parser.add_argument(
+        "--key-prefix",
+        default=None,
+        metavar="PREFIX",
+        help="Zenoh key expression prefix of the run (--agents external: default auv-cosim, give the "
+        "same to every `auv-cosim agent`; --agents processes: default a fresh one per run)",
+    )
+    parser.add_argument(
+        "--credentials",
+        metavar="DIR",
+        default=None,
+        help="--agents external: mutual TLS with the certificates made by `auv-cosim credentials new "
+        "DIR` (the agents use the same DIR); the endpoint is then tls/HOST:PORT",
+    )
+    parser.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        default=None,
+        help="--agents external: a Zenoh config file (JSON5) for anything else Zenoh offers "
+        "(user/password, access control); its endpoints and mode are replaced by the run's",
+    )
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="--agents external without authentication, on a trusted network only (warns); the "
+        "agents need --insecure too. --agents processes always authenticates (per-run credentials)",
     )
     parser.add_argument(
         "--realtime",
@@ -118,6 +150,9 @@ def format_summary(summary: dict) -> str:
             f"{format_number(v['min_inter_event_s'], '.2f'):>9}{v['bytes_sent']:>9}"
             + ("  FAILED" if "failed" in v else "")
         )
+    integrity = summary.get("integrity")
+    if integrity is not None:
+        lines.append(integrity_text(integrity))
     n = summary["network"]
     lines.append(
         f"network: {n['sent']} sent, {n['delivered']} delivered, {n['dropped_link_down']} dropped "
@@ -129,6 +164,63 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def integrity_text(integrity: dict) -> str:
+    """The closing line of a run with agent processes: authentication and the frames dropped."""
+    how = integrity.get("authentication", "none")
+    auth = f"authenticated ({how})" if integrity.get("authenticated") else "NOT authenticated (--insecure)"
+    return (
+        f"integrity: {auth}; {integrity['foreign_frames_dropped']} foreign and "
+        f"{integrity['malformed_frames_dropped']} malformed frames dropped, "
+        f"{integrity['conflicting_replies']} conflicting replies"
+    )
+
+
+def _host_options(args: argparse.Namespace) -> dict:
+    """The host options of --key-prefix, --credentials, --zenoh-config, --insecure, checked
+    (ValueError naming the option and what is valid)."""
+    external_only = {"--credentials": args.credentials, "--zenoh-config": args.zenoh_config}
+    if args.insecure:
+        external_only["--insecure"] = True
+    given = [name for name, value in external_only.items() if value]
+    if args.agents != "external" and given:
+        raise ValueError(
+            f"{', '.join(given)}: only for --agents external (--agents processes authenticates every "
+            "session with per-run credentials; --agents inprocess has no sessions)"
+        )
+    if args.key_prefix is not None and args.agents == "inprocess":
+        raise ValueError("--key-prefix: only for --agents processes or external")
+    options: dict = {}
+    if args.key_prefix is not None:
+        options["key_prefix"] = check_key_prefix(args.key_prefix)
+    if args.agents == "external":
+        endpoint = args.endpoint or ("tls/127.0.0.1:7447" if args.credentials else "tcp/127.0.0.1:7447")
+        choose_auth("orchestrator", endpoint, args.credentials, args.zenoh_config, args.insecure, log)
+        _check_port_free(endpoint)
+        options.update(credentials=args.credentials, zenoh_config=args.zenoh_config, insecure=args.insecure)
+    return options
+
+
+def _check_port_free(endpoint: str) -> None:
+    """ValueError naming the port if the TCP port of a tcp/ or tls/ endpoint is taken right now."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.partition("#")[0].rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return
+    host = host.strip("[]") or "0.0.0.0"
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, int(port)))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise ValueError(
+                    f"--endpoint {endpoint}: port {port} on {host} is in use (another run?); choose "
+                    "another port, e.g. --endpoint " + endpoint.replace(f":{port}", f":{int(port) + 1}")
+                ) from None
+            raise ValueError(f"--endpoint {endpoint}: cannot listen on {host}:{port}: {exc}") from None
+
+
 def main(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario)
@@ -138,6 +230,11 @@ def main(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("runs") / args.scenario.stem
     if args.endpoint is not None and args.agents != "external":
         print("--endpoint is only for --agents external", file=sys.stderr)
+        return 2
+    try:
+        host_options = _host_options(args)
+    except ValueError as exc:
+        print(exc, file=sys.stderr)
         return 2
     if args.agents_per_process is not None and (args.agents != "processes" or args.agents_per_process < 1):
         print(
@@ -195,6 +292,7 @@ def main(args: argparse.Namespace) -> int:
                 endpoint=args.endpoint,
                 realtime=args.realtime,
                 agents_per_process=args.agents_per_process,
+                host_options=host_options or None,
             )
     except ScenarioError as exc:  # refused when an FMU opened (its variables or parameters)
         print(exc, file=sys.stderr)

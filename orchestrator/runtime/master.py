@@ -250,6 +250,8 @@ def run_scenario(
             if pacer is not None:
                 state["realtime"] = pacer.summary()
             res.close()
+            if hasattr(res.host, "integrity"):  # the Zenoh hosts: who was heard, what was dropped
+                state["integrity"] = res.host.integrity()
             summary = _write_results(scenario, res.recorder, out_dir, network, schedule, state, wall0)
     if not state["completed"]:
         log.warning("run stopped: %s", state["reason"])
@@ -572,6 +574,7 @@ def build_summary(
         "wall_time_s": wall_time_s,
         "realtime_factor": (total_time / wall_time_s) if wall_time_s > 0 else None,
         **({"realtime": state["realtime"]} if "realtime" in state else {}),
+        **({"integrity": state["integrity"]} if "integrity" in state else {}),
         "vehicles": vehicles,
         "network": net,
         "failures": state["failures"],
