@@ -1,7 +1,8 @@
 """A stranger on the same host: a separate process with the project's code and what ``ps`` shows
 (endpoints, key prefixes), but no secret. Run as ``python -m tests.attacker ROLE ...``; it prints
 ``READY`` once its Zenoh session is open and its entities declared (the test's barrier), then one
-``COUNT <n>`` line per second of what it received, and ``DONE <n>`` when its stdin closes.
+``COUNT <n>`` line per 0.2 s of what it received, and ``DONE <n>`` when its stdin closes (or
+``REFUSED <why>`` and exit code 3 when its session cannot open: a client refused at the transport).
 
 Roles:
   fake-orchestrator ENDPOINT PREFIX FACTORY  a router listening on ENDPOINT that answers every config
@@ -63,7 +64,11 @@ def main(argv: list[str]) -> int:
         entities.append(session.liveliness().declare_token(f"{prefix}/orchestrator/alive"))
     else:
         mode = argv[3]
-        session = zenoh.open(_conf(mode, endpoint, listen=False))
+        try:
+            session = zenoh.open(_conf(mode, endpoint, listen=False))
+        except zenoh.ZError as exc:  # a client refused at the transport
+            print("REFUSED", str(exc).splitlines()[0], flush=True)
+            return 3
         if role == "eavesdrop":
 
             def seen(sample) -> None:
@@ -126,8 +131,8 @@ def _forger(zenoh, session, prefix: str, count: list[int], kind: str) -> list:
             pubs[key] = session.declare_publisher(key)
         return pubs[key]
 
-    def malformed(k: int) -> list[bytes]:
-        frames = {
+    def malformed(k: int) -> dict[str, list[bytes]]:
+        return {
             "one-byte": [b"\x15"],
             "empty": [b""],
             "truncated": [encode_group(GROUP_REPLY, k, [(0, b"\x11\x02")])[:-1]],
@@ -136,14 +141,18 @@ def _forger(zenoh, session, prefix: str, count: list[int], kind: str) -> list:
             ],
             "version": [bytes([GROUP_REPLY, 99]) + b"\x00" * 12],
             "ready-not-json": [bytes([READY]) + b"not json", bytes([READY]) + b"[]"],
-            "huge": [bytes([GROUP_REPLY, 2]) + b"\xff" * (1 << 20)],
+            "huge": [bytes([GROUP_REPLY, 2]) + b"\xff" * (1 << 16)],
             "nan": [
                 encode_group(
                     GROUP_REPLY, k, [(0, encode_step_reply(StepReply(k, Command(float("nan"), 0.0, 0.0))))]
                 )
             ],
         }
-        return frames[kind]
+
+    def malformed_frames(name: str, k: int) -> list[bytes]:
+        return malformed(k)[name]
+
+    kinds = list(malformed(0)) if kind == "all" else [kind]
 
     def on_request(sample) -> None:
         data = sample.payload.to_bytes()
@@ -154,9 +163,10 @@ def _forger(zenoh, session, prefix: str, count: list[int], kind: str) -> list:
             return
         k, entries = decode_group(data, GROUP_STEP)
         if kind:
-            for frame in malformed(k):
+            for frame in malformed_frames(kinds[k % len(kinds)], k):
                 pub(reply_key).put(frame)
                 pub(key).put(frame)
+                pub(f"{prefix}/group/X9/reply").put(frame)  # a group of no one: decoded, counted
             return
         forged = encode_step_reply(
             StepReply(

@@ -298,9 +298,13 @@ class _AgentLink:
                 keys.request(self.gid), zenoh.handlers.Callback(on_request, indirect=indirect)
             )
         )
+        # DROP, not BLOCK: routed on to a peer that does not read (a stranger's subscriber whose
+        # queue is full), a BLOCK frame stalled the router's whole routing, and the run with it;
+        # between the orchestrator and its agents one frame is in flight per group, the queue never
+        # fills, and a frame lost all the same is a step timeout (bounded, reported).
         pub = session.declare_publisher(
             keys.reply(self.gid),
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP,
             reliability=zenoh.Reliability.RELIABLE,
             express=True,
         )
@@ -328,6 +332,29 @@ class _AgentLink:
         undeclare_all(self.tokens.values(), log)
         undeclare_all(reversed(self.entities), log)
         close_session(self.session, max(1.0, self.lease_s), log)
+
+
+def _check_factories(
+    bodies: list[dict], vehicles: list[str], link: _AgentLink, registry: FactoryRegistry
+) -> None:
+    """Refuse a factory this process does not know before anything is built or imported for it: a
+    START_ERROR to the orchestrator (if its reply subscriber shows up within 5 s: a fake one may
+    never subscribe), then ValueError naming it."""
+    for vehicle, body in zip(vehicles, bodies, strict=True):
+        if body["factory"] in registry.specs:
+            continue
+        try:
+            registry.resolve(body["factory"])
+        except ValueError as exc:
+            link.deadline = min(link.deadline, time.monotonic() + 5.0)
+            failure = {"vehicle": vehicle, "error": str(exc), "group": vehicles, "pid": os.getpid()}
+            failure["host"] = socket.gethostname()
+            try:
+                pub, _ = link.open_step_channels(True)
+                pub.put(encode_control(START_ERROR, failure), source_info=link.source)
+            except ConnectionError as lost:
+                log.debug("the START_ERROR could not be sent: %s", lost)
+            raise ValueError(f"agent {vehicle}: {exc}") from None
 
 
 def _start_group(
@@ -418,6 +445,7 @@ def serve(
     try:
         link.find_orchestrator()
         bodies = [link.fetch_config(vehicle) for vehicle in vehicles]
+        _check_factories(bodies, vehicles, link, registry)
         pub, dispatch = link.open_step_channels(bodies[0].get("step_in_receiver", True))
         server = _start_group(bodies, vehicles, link, pub, registry)
         dispatch[0] = server.on_frame

@@ -392,3 +392,24 @@ def decode_control(data: bytes, start: int = 0, end: int | None = None) -> tuple
     if kind in (STOP, BYE):
         return kind, None
     raise FrameError(f"unknown control frame kind {kind:#x}")
+
+
+def frame_problem(data: bytes) -> str:
+    """Why ``data`` is not a frame of the reply or request keys (empty if it decodes as one: a group
+    frame with all its entries, or a control frame)."""
+    try:
+        kind = data[0] if data else None
+        if kind in (GROUP_STEP, GROUP_REPLY):
+            _k, entries = decode_group(data, kind)
+            for _i, start, end in entries:
+                if kind == GROUP_STEP:
+                    decode_step_request(data, start, end)
+                elif data[start] == REPLY:
+                    decode_step_reply(data, start, end)
+                else:
+                    decode_control(data, start, end)
+        else:
+            decode_control(data)
+    except FrameError as exc:
+        return str(exc)
+    return ""

@@ -81,6 +81,7 @@ from orchestrator.hosting.wire import (
     decode_step_reply,
     encode_control,
     encode_step_request,
+    frame_problem,
 )
 
 log = logging.getLogger(__name__)
@@ -217,7 +218,14 @@ class ZenohHost:
                 self._plans.clear()
                 ev.put((name, "lost", None))
 
-        zids, ledger = self._zids, self._ledger
+        zids, ledger, configs = self._zids, self._ledger, self._configs
+
+        def drop_stranger(key: str, data: bytes, zid: str | None, want: str | None) -> None:
+            why = frame_problem(data)
+            if why:
+                ledger.malformed_frame(key, zid, why)
+            else:
+                ledger.foreign_frame(key, zid, want)
 
         def on_reply(sample) -> None:
             try:
@@ -225,8 +233,9 @@ class ZenohHost:
                 gid = keys.name_from(key)
                 zid = sender_zid(sample)
                 want = zids.get(gid)
-                if want is not None and zid != want:  # only the session that sent the group's READY
-                    ledger.foreign_frame(key, zid, want)
+                if (want is not None and zid != want) or (want is None and gid not in configs):
+                    # only the session that sent the group's READY; no group of no vehicle of the run
+                    drop_stranger(key, sample.payload.to_bytes(), zid, want)
                     return
                 data = sample.payload.to_bytes()
                 if want is None or collector.offer(gid, data) is OTHER:
@@ -411,7 +420,7 @@ class ZenohHost:
         zenoh, ev = self._zenoh, self._events
         pub = self._session.declare_publisher(
             self.keys.request(gid),
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP,  # never stalled by a slow peer: agent_process.py
             reliability=zenoh.Reliability.RELIABLE,
             express=True,
         )

@@ -1,0 +1,312 @@
+"""Attacks on the distributed runtime by a stranger on the same host (tests/attacker.py: a separate
+process with the project's code and what ``ps`` shows, but no secret), as peer and as client,
+against real runs with real agent processes over real Zenoh sessions.
+
+Bars: every run completes with the bytes of the undisturbed in-process run; no code from the wire
+runs; a stranger on an authenticated run reads nothing; what was dropped is counted in summary.json.
+The strangers join at an explicit barrier: the orchestrator's session is open and each stranger has
+printed READY (or REFUSED) before the agents are started.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import queue
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from orchestrator.common import SCENARIOS_DIR
+from orchestrator.hosting.credentials import NO_AUTH
+from orchestrator.hosting.session import free_tcp_port
+from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import load_scenario
+from tests.attacker import MARKER_FACTORY
+from tests.test_transport import agent_children
+
+pytestmark = pytest.mark.multiprocess
+
+ROOT = Path(__file__).resolve().parent.parent
+CLI = str(Path(sys.executable).with_name("auv-cosim"))
+QUICK = SCENARIOS_DIR / "examples" / "quick_formation.toml"
+ENV = dict(os.environ, PYTHONPATH=str(ROOT))
+
+
+def scenario():
+    """The quick formation (a leader, two followers, a link cut at 8 s), cut to 9 s."""
+    sc = load_scenario(QUICK)
+    return dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, stop_time=9.0))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("inprocess")
+    assert run_scenario(scenario(), agents="inprocess", out_dir=out).completed
+    return out
+
+
+def same_results(a: Path, b: Path) -> bool:
+    return all((a / f).read_bytes() == (b / f).read_bytes() for f in ("timeseries.csv", "messages.csv"))
+
+
+class Stranger:
+    """``python -m tests.attacker ROLE ...`` with its output lines in a queue."""
+
+    def __init__(self, *args: str) -> None:
+        self.args = args
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tests.attacker", *args],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=ENV,
+            cwd=ROOT,
+        )
+        self.lines: queue.Queue = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.put(line.strip())
+        self.lines.put("EOF")
+
+    def ready(self, timeout: float = 60.0) -> str:
+        """Its first line other than COUNT: READY or REFUSED (the barrier)."""
+        while True:
+            line = self.lines.get(timeout=timeout)
+            if not line.startswith("COUNT"):
+                assert line.startswith(("READY", "REFUSED")), (line, self.proc.stderr.read())
+                return line
+
+    def finish(self) -> int | None:
+        """Close its stdin; the count of frames it received (None if it was refused)."""
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:  # its session's close hung: its last count is the answer
+            self.kill()
+        last = None
+        while True:
+            line = self.lines.get(timeout=10)
+            if line == "EOF":
+                return last
+            if line.startswith(("DONE", "COUNT")):
+                last = int(line.split()[1])
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def start_agent(vehicles, endpoint: str, log: Path, *extra: str) -> subprocess.Popen:
+    argv = [CLI, "agent", *(x for n in vehicles for x in ("--vehicle", n)), "--connect", endpoint]
+    argv += ["--wait", "60", *extra]
+    with open(log, "wb") as f:
+        return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=f, stderr=f, env=ENV, cwd=ROOT)
+
+
+def with_strangers(host, make: list) -> list[Stranger]:
+    """Start the strangers ``make(host)`` gives once the host's session is open, before its agents
+    (the barrier: each has printed READY or REFUSED)."""
+    strangers: list[Stranger] = []
+    launch = host._launch
+
+    def launch_after_strangers() -> None:
+        for args in make(host):
+            s = Stranger(*args)
+            strangers.append(s)
+            s.ready()
+        launch()
+
+    host._launch = launch_after_strangers
+    return strangers
+
+
+@pytest.mark.timeout(300)
+def test_a_stranger_reads_nothing_and_changes_nothing_in_a_processes_run(tmp_path, reference):
+    host = ProcessHost(log_dir=tmp_path / "agents")
+    strangers = with_strangers(
+        host,
+        lambda h: [
+            ("eavesdrop", h.endpoint, h.keys.prefix, "peer"),
+            ("eavesdrop", h.endpoint, h.keys.prefix, "client"),
+            ("passive", h.endpoint, h.keys.prefix, "client"),
+            ("forge", h.endpoint, h.keys.prefix, "peer"),
+            ("malformed", h.endpoint, h.keys.prefix, "peer", "all"),
+        ],
+    )
+    cmdlines: list[bytes] = []
+    launch = host._launch
+
+    def launch_and_look() -> None:
+        launch()
+        for proc in host.procs.values():  # what `ps` shows of the agents
+            cmdlines.append(Path(f"/proc/{proc.pid}/cmdline").read_bytes())
+
+    host._launch = launch_and_look
+    try:
+        res = run_scenario(scenario(), agents="processes", out_dir=tmp_path / "run", host=host)
+    finally:
+        counts = [s.finish() for s in strangers]
+        for s in strangers:
+            s.kill()
+    assert res.completed, res.stopped_reason
+    assert same_results(reference, tmp_path / "run")
+    assert counts == [0, None, None, 0, 0]  # the peers heard nothing, the clients were refused
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["integrity"] == {
+        "authenticated": True,
+        "authentication": "usrpwd",
+        "foreign_frames_dropped": 0,  # nothing of theirs even reached the orchestrator
+        "malformed_frames_dropped": 0,
+        "conflicting_replies": 0,
+    }
+    secret = host._secret.agent[1]
+    assert cmdlines and not any(secret.encode() in c for c in cmdlines)
+    assert agent_children() == []
+
+
+@pytest.mark.timeout(300)
+def test_forged_and_malformed_frames_on_an_insecure_external_run_are_not_heard(tmp_path, reference):
+    """On --insecure a stranger can join: its forged replies, forged leader broadcasts, STOP, KILL
+    and step-jump frames toward the agents and its malformed frames are all dropped, counted."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    host = ExternalHost(endpoint=endpoint, insecure=True, startup_timeout_s=120.0)
+    marker = tmp_path / "rival-ran"
+    agents: list[subprocess.Popen] = []
+    strangers = with_strangers(
+        host,
+        lambda h: [
+            ("forge", endpoint, h.keys.prefix, "client"),
+            ("malformed", endpoint, h.keys.prefix, "client", "all"),
+            ("passive", endpoint, h.keys.prefix, "client"),
+            ("rival-config", endpoint, h.keys.prefix, "client", MARKER_FACTORY, str(marker)),
+        ],
+    )
+    launch = host._launch
+
+    def launch_agents() -> None:
+        launch()
+        for n in ("L", "F1", "F2"):
+            agents.append(start_agent([n], endpoint, tmp_path / f"agent-{n}.log", "--insecure"))
+
+    host._launch = launch_agents
+    try:
+        res = run_scenario(scenario(), agents="external", out_dir=tmp_path / "run", host=host)
+        codes = [a.wait(timeout=30) for a in agents]
+    finally:
+        counts = [s.finish() for s in strangers]
+        for p in agents:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        for s in strangers:
+            s.kill()
+    logs = {n: (tmp_path / f"agent-{n}.log").read_text() for n in ("L", "F1", "F2")}
+    assert res.completed, (res.stopped_reason, logs)
+    assert codes == [0, 0, 0], logs
+    assert same_results(reference, tmp_path / "run")
+    assert not marker.exists()  # the rival's factory never ran
+    assert counts[0] > 0 and counts[1] > 0  # insecure: they did see the requests
+    integrity = json.loads((tmp_path / "run" / "summary.json").read_text())["integrity"]
+    assert integrity["authenticated"] is False
+    assert integrity["foreign_frames_dropped"] > 0, integrity
+    assert integrity["malformed_frames_dropped"] > 0, integrity
+    assert integrity["conflicting_replies"] == 0
+    for n, text in logs.items():  # the agents dropped the forged control frames and the rival's config
+        assert "dropped a foreign frame" in text, (n, text[-2000:])
+        assert "Traceback" not in text
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("factory", [MARKER_FACTORY, "os:system"])
+def test_a_fake_orchestrator_cannot_run_code_on_an_agent(tmp_path, factory):
+    """A router squatting the endpoint before the real orchestrator, answering with a code-running
+    factory: the agent refuses it, naming it, and nothing runs."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    marker = tmp_path / "ran"
+    fake = Stranger("fake-orchestrator", endpoint, "auv-cosim", factory, str(marker))
+    try:
+        assert fake.ready().startswith("READY")
+        agent = start_agent(["L"], endpoint, tmp_path / "agent.log", "--insecure")
+        code = agent.wait(timeout=60)
+        asked = fake.finish()
+    finally:
+        fake.kill()
+    text = (tmp_path / "agent.log").read_text()
+    assert code == 1, text
+    assert f"agent factory {factory!r} is not known to this agent process, refused" in text, text
+    assert "Traceback" not in text
+    assert asked and asked >= 1
+    assert not marker.exists()
+
+
+@pytest.mark.timeout(300)
+def test_a_passive_subscriber_that_never_reads_does_not_stall_the_run(tmp_path, reference):
+    """A client subscribed to every group's replies whose queue is never read: with BLOCK congestion
+    control its full queue stalled the router's routing, and the run stopped on a step timeout."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    host = ExternalHost(endpoint=endpoint, insecure=True, startup_timeout_s=120.0)
+    agents: list[subprocess.Popen] = []
+    strangers = with_strangers(host, lambda h: [("passive", endpoint, h.keys.prefix, "client")])
+    launch = host._launch
+
+    def launch_agents() -> None:
+        launch()
+        agents.append(start_agent(["L", "F1", "F2"], endpoint, tmp_path / "agents.log", "--insecure"))
+
+    host._launch = launch_agents
+    try:
+        res = run_scenario(scenario(), agents="external", out_dir=tmp_path / "run", host=host)
+        code = agents[0].wait(timeout=30)
+    finally:
+        for s in strangers:
+            s.finish()
+            s.kill()
+        for p in agents:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert res.completed, res.stopped_reason
+    assert code == 0
+    assert same_results(reference, tmp_path / "run")
+
+
+@pytest.mark.timeout(300)
+def test_a_passive_subscriber_on_an_unauthenticated_peer_orchestrator_does_not_stall_it(tmp_path, reference):
+    """The stall as first found: a processes run (the orchestrator a Zenoh peer), here with its
+    authentication taken off so that the stranger can join, and a client subscribed to the replies
+    that never reads. With BLOCK congestion control the orchestrator's Zenoh runtime blocked on the
+    frames toward it, its keep-alives stopped, and the agents left after one lease (exit code 3)."""
+    wrapper = tmp_path / "python-insecure"
+    wrapper.write_text(f'#!/bin/sh\nexec {sys.executable} "$@" --insecure\n')
+    wrapper.chmod(0o700)
+    host = ProcessHost(python=str(wrapper))
+    prepare = host._prepare
+
+    def prepare_without_auth() -> None:
+        prepare()
+        host._auth = NO_AUTH
+        host._secret.cleanup()
+        host._secret = None
+
+    host._prepare = prepare_without_auth
+    strangers = with_strangers(host, lambda h: [("passive", h.endpoint, h.keys.prefix, "client")])
+    try:
+        res = run_scenario(scenario(), agents="processes", out_dir=tmp_path / "run", host=host)
+    finally:
+        for s in strangers:
+            s.finish()
+            s.kill()
+    assert res.completed, res.stopped_reason
+    assert same_results(reference, tmp_path / "run")
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["integrity"]["authenticated"] is False
