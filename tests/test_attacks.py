@@ -252,8 +252,8 @@ def test_a_fake_orchestrator_cannot_run_code_on_an_agent(tmp_path, factory):
 
 @pytest.mark.timeout(300)
 def test_a_passive_subscriber_that_never_reads_does_not_stall_the_run(tmp_path, reference):
-    """A client subscribed to every group's replies whose queue is never read: with BLOCK congestion
-    control its full queue stalled the router's routing, and the run stopped on a step timeout."""
+    """A client subscribed to every group's replies whose queue is never read (the router's link to
+    it is closed after half a lease blocked): the run goes on, bytes unchanged."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     host = ExternalHost(endpoint=endpoint, insecure=True, startup_timeout_s=120.0)
     agents: list[subprocess.Popen] = []
@@ -285,8 +285,9 @@ def test_a_passive_subscriber_that_never_reads_does_not_stall_the_run(tmp_path, 
 def test_a_passive_subscriber_on_an_unauthenticated_peer_orchestrator_does_not_stall_it(tmp_path, reference):
     """The stall as first found: a processes run (the orchestrator a Zenoh peer), here with its
     authentication taken off so that the stranger can join, and a client subscribed to the replies
-    that never reads. With BLOCK congestion control the orchestrator's Zenoh runtime blocked on the
-    frames toward it, its keep-alives stopped, and the agents left after one lease (exit code 3)."""
+    that never reads. The orchestrator's Zenoh runtime blocked on the BLOCK frames toward it for
+    Zenoh's 5 s, sent no keep-alives meanwhile, and the agents left after one lease (exit code 3);
+    a link blocked for half a lease is now closed instead."""
     wrapper = tmp_path / "python-insecure"
     wrapper.write_text(f'#!/bin/sh\nexec {sys.executable} "$@" --insecure\n')
     wrapper.chmod(0o700)

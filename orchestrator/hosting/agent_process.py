@@ -298,13 +298,12 @@ class _AgentLink:
                 keys.request(self.gid), zenoh.handlers.Callback(on_request, indirect=indirect)
             )
         )
-        # DROP, not BLOCK: routed on to a peer that does not read (a stranger's subscriber whose
-        # queue is full), a BLOCK frame stalled the router's whole routing, and the run with it;
-        # between the orchestrator and its agents one frame is in flight per group, the queue never
-        # fills, and a frame lost all the same is a step timeout (bounded, reported).
+        # BLOCK: a step frame is never dropped. Routed on to a peer that does not read (a stranger's
+        # subscriber whose queue is full), it blocked the router's runtime and the run with it; a
+        # link blocked for half a lease is now closed (session_config: wait_before_close).
         pub = session.declare_publisher(
             keys.reply(self.gid),
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=zenoh.CongestionControl.BLOCK,
             reliability=zenoh.Reliability.RELIABLE,
             express=True,
         )

@@ -53,6 +53,11 @@ def session_config(
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    # A link whose queue stays full (a peer that does not read) is closed after half a lease instead
+    # of Zenoh's 5 s: blocked that long, a session's runtime sent no keep-alives to its other links.
+    conf.insert_json5(
+        "transport/link/tx/queue/congestion_control/block/wait_before_close", str(int(lease_ms) * 500)
+    )
     if connect_timeout_ms is not None:
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
     if auth is not None:

@@ -420,7 +420,7 @@ class ZenohHost:
         zenoh, ev = self._zenoh, self._events
         pub = self._session.declare_publisher(
             self.keys.request(gid),
-            congestion_control=zenoh.CongestionControl.DROP,  # never stalled by a slow peer: agent_process.py
+            congestion_control=zenoh.CongestionControl.BLOCK,  # bounded: see agent_process.py
             reliability=zenoh.Reliability.RELIABLE,
             express=True,
         )
