@@ -65,7 +65,7 @@ from orchestrator.hosting.wire import (
 
 log = logging.getLogger("orchestrator.hosting.agent_process")
 
-EXIT_OK, EXIT_ERROR, EXIT_ORCHESTRATOR_LOST = 0, 1, 3
+EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_ORCHESTRATOR_LOST = 0, 1, 2, 3
 _perf_counter, _thread_time = time.perf_counter, time.thread_time
 _GROUP_HEAD_PACK, _GROUP_ENTRY_PACK = GROUP_HEAD.pack, GROUP_ENTRY.pack
 
@@ -612,6 +612,10 @@ def main(args: argparse.Namespace) -> int:
     zenoh.init_log_from_env_or("error")  # RUST_LOG=debug shows Zenoh's own log
     try:
         auth = agent_auth(args.credentials, args.zenoh_config, args.insecure, args.connect, log)
+    except ValueError as exc:  # refused input: nothing was started
+        log.error("%s", exc)
+        return EXIT_REFUSED
+    try:
         return serve(
             args.vehicle,
             args.connect,

@@ -9,9 +9,9 @@ Two hosts (orchestrator/hosting/zenoh_hosts.py) build on :class:`ZenohHost` to i
   vehicles (``groups``). Every session is a Zenoh *peer* with multicast and gossip scouting off; the
   orchestrator listens on ``tcp/127.0.0.1:<free port>`` and the agents connect to it.
 - :class:`ExternalHost` (``--agents external``): the orchestrator's session is a Zenoh *router*
-  listening on a configurable endpoint; agent processes started by hand (``auv-cosim agent --vehicle
-  NAME [--vehicle NAME2 ...] --connect tcp/HOST:PORT``), possibly on other hosts, connect to it as
-  *clients*. The placement is learned from their READY frames.
+  listening on a configurable endpoint; agent processes started by hand (``auv-cosim agent
+  --vehicle NAME [--vehicle NAME2 ...] --connect tls/HOST:PORT --credentials DIR``), possibly on other
+  hosts, connect to it as *clients*. The placement is learned from their READY frames.
 
 An agent process hosts a group of one or more vehicles (``orchestrator/hosting/placement.py``): one
 request frame and one reply frame per group and step, one liveliness token per hosted vehicle.
@@ -29,6 +29,13 @@ frozen one's, or those of agents behind a pulled cable, after the lease (``trans
 for the first vehicle of the process (the others are failed too and raise when asked again). A
 reply missing after ``step_timeout_s`` raises too. After a failure the orchestrator waits for the
 goodbyes of the other agents for at most one lease, and closing its session is bounded too.
+
+Who is heard (docs/security.md): the sessions authenticate (``orchestrator/hosting/credentials.py``);
+every frame carries its sender's Zenoh source id, and from a group's READY on, its reply key is heard
+only from the session that sent that READY (``_zids``); other frames are dropped and counted, frames
+that do not decode too (from the group's own session they fail its vehicles), and two different
+replies of a group for one step are an integrity failure (``collector.py``). ``integrity()`` gives
+the counts for summary.json.
 
 An agent runs its step right in its Zenoh worker thread (``step_in_receiver``, the default): one
 thread wake-up per step in an agent process. The price: the agent's link is not served during a
