@@ -188,3 +188,18 @@ def _forger(zenoh, session, prefix: str, count: list[int], kind: str) -> list:
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))
+
+
+def make_nan_agent(config: dict):
+    """A probe agent (tests/test_transport.py) whose command turns NaN at step ``config['nan_at']``."""
+    from tests.test_transport import make_probe_agent
+
+    agent = make_probe_agent({k: v for k, v in config.items() if k != "nan_at"})
+    step, nan_at = agent.step, config.get("nan_at")
+
+    def nan_step(k, t, measurement, inbox):
+        command, outbox = step(k, t, measurement, inbox)
+        return ((float("nan"), *tuple(command)[1:]) if k == nan_at else command), outbox
+
+    agent.step = nan_step
+    return agent

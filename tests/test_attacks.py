@@ -311,3 +311,63 @@ def test_a_passive_subscriber_on_an_unauthenticated_peer_orchestrator_does_not_s
     assert res.completed, res.stopped_reason
     assert same_results(reference, tmp_path / "run")
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["integrity"]["authenticated"] is False
+
+
+@pytest.mark.timeout(120)
+def test_a_non_finite_command_from_the_runs_own_agent_fails_that_agent_named():
+    from orchestrator.hosting.host import AgentFailure
+    from tests.test_transport import probe_configs, probe_requests
+
+    configs = probe_configs(2)
+    configs["F1"] = {**configs["F1"], "nan_at": 3}
+    with ProcessHost(factory="tests.attacker:make_nan_agent", step_timeout_s=10.0) as host:
+        host.start(configs)
+        last: dict = {}
+        for k in range(3):
+            last = host.exchange(probe_requests(list(configs), k, last))
+        with pytest.raises(AgentFailure) as info:
+            host.exchange(probe_requests(list(configs), 3, last))
+    assert (info.value.vehicle, info.value.k) == ("F1", 3)
+    assert "non-finite command (nan," in info.value.reason
+    assert list(info.value.replies) == ["L"]  # the other agent's reply is kept
+    assert agent_children() == []
+
+
+@pytest.mark.timeout(300)
+def test_a_mutual_tls_run_refuses_strangers_without_a_certificate(tmp_path, reference):
+    made = subprocess.run([CLI, "credentials", "new", str(tmp_path / "creds")], capture_output=True, env=ENV)
+    assert made.returncode == 0, made.stderr
+    port = free_tcp_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    host = ExternalHost(endpoint=endpoint, credentials=tmp_path / "creds", startup_timeout_s=120.0)
+    agents: list[subprocess.Popen] = []
+    strangers = with_strangers(
+        host,
+        lambda h: [
+            ("eavesdrop", endpoint, h.keys.prefix, "client"),  # TLS without a certificate
+            ("eavesdrop", f"tcp/127.0.0.1:{port}", h.keys.prefix, "client"),  # plain TCP to the TLS port
+        ],
+    )
+    launch = host._launch
+
+    def launch_agents() -> None:
+        launch()
+        creds = ["--credentials", str(tmp_path / "creds")]
+        agents.append(start_agent(["L", "F1", "F2"], endpoint, tmp_path / "agents.log", *creds))
+
+    host._launch = launch_agents
+    try:
+        res = run_scenario(scenario(), agents="external", out_dir=tmp_path / "run", host=host)
+        code = agents[0].wait(timeout=30)
+    finally:
+        counts = [s.finish() for s in strangers]
+        for p in agents:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert res.completed, res.stopped_reason
+    assert code == 0, (tmp_path / "agents.log").read_text()
+    assert counts == [None, None]  # both refused at the transport
+    assert same_results(reference, tmp_path / "run")
+    integrity = json.loads((tmp_path / "run" / "summary.json").read_text())["integrity"]
+    assert integrity["authenticated"] is True and integrity["authentication"] == "mtls"

@@ -194,3 +194,125 @@ def test_any_reply_round_trips_bit_for_bit(command, diagnostics):
         f"<{3 + len(diagnostics)}d", *command, *diagnostics
     )
     assert all(math.isfinite(x) for x in command) == all(math.isfinite(x) for x in got.command)
+
+
+# -- conflicting replies, non-finite commands, refused options
+
+
+def test_a_second_different_reply_for_the_same_step_is_a_conflict_never_first_wins():
+    import queue
+
+    from orchestrator.hosting.collector import CONFLICT, DUPLICATE, OTHER, TAKEN, ReplyCollector
+
+    collector = ReplyCollector(queue.SimpleQueue())
+    genuine = encode_group(GROUP_REPLY, 4, [(0, encode_step_reply(REP))])
+    forged = encode_group(GROUP_REPLY, 4, [(0, encode_step_reply(StepReply(4, Command(9.0, 9.0, 9.0))))])
+    collector.arm(4, ["L"])
+    assert collector.offer("L", b"") == OTHER and collector.offer("L", b"\x15") == OTHER
+    assert collector.offer("L", genuine) == TAKEN
+    assert collector.offer("L", genuine) == DUPLICATE
+    assert collector.offer("L", forged) == CONFLICT
+    assert collector.take() == {"L": genuine} and collector.conflicts == [("L", 4)]
+    collector.arm(5, ["L"])  # a late different reply of the step before is a conflict too
+    assert collector.offer("L", forged) == CONFLICT and collector.conflicts == [("L", 4), ("L", 4)]
+    # the other way round: the forged one first, the genuine one second: still a conflict
+    collector = ReplyCollector(queue.SimpleQueue())
+    collector.arm(4, ["L"])
+    assert collector.offer("L", forged) == TAKEN and collector.offer("L", genuine) == CONFLICT
+
+
+def test_a_non_finite_command_is_the_agents_failure_in_process_too():
+    from orchestrator.hosting.host import AgentFailure, InProcessHost
+
+    class NanAgent:
+        diagnostic_names = ()
+
+        def step(self, k, t, measurement, inbox):
+            return Command(0.0, float("inf") if k == 2 else 0.0, 0.0), []
+
+        def diagnostics(self):
+            return ()
+
+    host = InProcessHost()
+    host._agents["L"], host._floats["L"] = NanAgent(), lambda values: tuple(values)
+    req = {"L": StepRequest(1, 0.01, Measurement(*range(10)))}
+    assert host.exchange(req)["L"].command == Command(0.0, 0.0, 0.0)
+    with pytest.raises(AgentFailure) as info:
+        host.exchange({"L": StepRequest(2, 0.02, Measurement(*range(10)))})
+    assert info.value.vehicle == "L" and "non-finite command (0.0, inf, 0.0) (step 2)" in info.value.reason
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["--agents", "external"], "an external run authenticates its sessions"),
+        (["--agents", "external", "--endpoint", "tls/127.0.0.1:7447"], "is TLS: give --credentials DIR"),
+        (
+            ["--agents", "external", "--credentials", "CREDS", "--endpoint", "tcp/127.0.0.1:7447"],
+            "tls/HOST:PORT",
+        ),
+        (["--agents", "external", "--credentials", "NOWHERE"], "not a directory"),
+        (["--agents", "processes", "--insecure"], "--insecure: only for --agents external"),
+        (["--agents", "inprocess", "--key-prefix", "lab"], "--key-prefix: only for"),
+        (["--agents", "external", "--insecure", "--key-prefix", "a/*"], "key prefix 'a/*' is not valid"),
+        (["--agents", "external", "--zenoh-config", "NOWHERE.json5"], "no such file"),
+    ],
+)
+def test_refused_security_options_exit_2_and_write_nothing(tmp_path, capsys, argv, expected):
+    from orchestrator.cli import main
+
+    creds = tmp_path / "creds"
+    creds.mkdir()
+    argv = [str(creds) if a == "CREDS" else str(tmp_path / a) if a.startswith("NOWHERE") else a for a in argv]
+    out = tmp_path / "run"
+    quick = "scenarios/examples/quick_formation.toml"
+    assert main(["run", quick, "--no-progress", "--out", str(out), *argv]) == 2
+    assert expected in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_port_in_use_exits_2_naming_it_and_writes_no_run_directory(tmp_path, capsys):
+    import socket
+
+    from orchestrator.cli import main
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out = tmp_path / "run"
+        argv = ["run", "scenarios/examples/quick_formation.toml", "--agents", "external", "--insecure"]
+        assert main([*argv, "--endpoint", f"tcp/127.0.0.1:{port}", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"port {port} on 127.0.0.1 is in use" in err, err
+    assert not out.exists()
+
+
+def test_credentials_new_writes_a_ca_and_keys_only_the_owner_reads(tmp_path, capsys):
+    import stat
+
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    from orchestrator.cli import main
+
+    d = tmp_path / "creds"
+    assert main(["credentials", "new", str(d), "--host", "192.168.7.1", "--host", "orch.lab"]) == 0
+    assert stat.S_IMODE(d.stat().st_mode) == 0o700
+    for key in ("orchestrator-key.pem", "agent-key.pem"):
+        assert stat.S_IMODE((d / key).stat().st_mode) == 0o600
+    ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
+    orch = x509.load_pem_x509_certificate((d / "orchestrator.pem").read_bytes())
+    agent = x509.load_pem_x509_certificate((d / "agent.pem").read_bytes())
+    for cert in (orch, agent):
+        cert.verify_directly_issued_by(ca)
+    sans = orch.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "orch.lab" in sans.get_values_for_type(x509.DNSName)
+    assert "192.168.7.1" in [str(a) for a in sans.get_values_for_type(x509.IPAddress)]
+    eku = agent.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+    assert list(eku) == [ExtendedKeyUsageOID.CLIENT_AUTH]  # an agent's certificate cannot serve
+    assert (
+        json.loads((d / "zenoh-agent.json5").read_text())["transport"]["link"]["tls"]["enable_mtls"] is True
+    )
+    assert main(["credentials", "new", str(d)]) == 2  # never overwritten
+    assert "already holds credentials" in capsys.readouterr().err

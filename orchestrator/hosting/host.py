@@ -19,6 +19,7 @@ import json
 import logging
 import struct
 import time
+from math import isfinite
 from typing import Protocol
 
 from agents.agent import make_agent
@@ -67,6 +68,11 @@ class AgentHost(Protocol):
     def __enter__(self) -> AgentHost: ...
 
     def __exit__(self, *exc) -> None: ...
+
+
+def non_finite_command(command, k: int) -> str:
+    """The failure reason of an agent whose command at step k is not finite (every host says it so)."""
+    return f"its agent sent a non-finite command {tuple(command)} (step {k})"
 
 
 def wire_config(config: dict) -> dict:
@@ -170,6 +176,9 @@ class InProcessHost:
                 raise AgentFailure(name, k, f"{type(exc).__name__}: {exc}", replies) from exc
             if command.__class__ is not Command and not isinstance(command, Command):
                 command = Command(*command)
+            if not isfinite(command[0] + command[1] + command[2]) and not all(map(isfinite, command)):
+                self._killed.add(name)  # as over the wire: the agent's failure, not the plant's
+                raise AgentFailure(name, k, non_finite_command(command, k), replies)
             replies[name] = StepReply(k, command, tuple(outbox), diagnostics)
             add_time(name, clock() - t0)
         return replies

@@ -56,7 +56,7 @@ from agents.messages import StepReply, StepRequest
 from orchestrator.hosting.agent_factories import DEFAULT_FACTORY, check_factory_spec
 from orchestrator.hosting.collector import OTHER, ReplyCollector
 from orchestrator.hosting.credentials import NO_AUTH, Auth
-from orchestrator.hosting.host import AgentFailure, StepTimes
+from orchestrator.hosting.host import AgentFailure, StepTimes, non_finite_command
 from orchestrator.hosting.integrity import FrameLedger, sender_zid, source_info
 from orchestrator.hosting.placement import AgentGroup, group_label
 from orchestrator.hosting.session import (
@@ -496,7 +496,7 @@ class ZenohHost:
                 reply = decode_step_reply(data, start, end)
                 command = reply.command
                 if not isfinite(command[0] + command[1] + command[2]) and not all(map(isfinite, command)):
-                    failures[name] = f"its agent sent a non-finite command {tuple(command)} (step {reply.k})"
+                    failures[name] = non_finite_command(command, reply.k)
                 else:
                     replies[name] = reply
         except FrameError as exc:
