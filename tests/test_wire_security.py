@@ -316,3 +316,29 @@ def test_credentials_new_writes_a_ca_and_keys_only_the_owner_reads(tmp_path, cap
     )
     assert main(["credentials", "new", str(d)]) == 2  # never overwritten
     assert "already holds credentials" in capsys.readouterr().err
+
+
+def test_dropped_frames_are_all_counted_but_warned_about_a_bounded_number_of_times():
+    import logging
+
+    from orchestrator.hosting.integrity import MAX_WARNINGS, FrameLedger
+
+    class Count(logging.Handler):
+        warnings = 0
+
+        def emit(self, record):
+            Count.warnings += record.levelno >= logging.WARNING
+
+    logger = logging.getLogger("tests.ledger")
+    logger.addHandler(Count())
+    logger.propagate = False
+    ledger = FrameLedger(logger, "orchestrator")
+    for i in range(500):  # a stranger on a new key every frame
+        ledger.foreign_frame(f"auv-cosim/group/X{i}/reply", "z")
+        ledger.malformed_frame("auv-cosim/group/L/reply", "z", "short")
+    assert ledger.counts() == {
+        "foreign_frames_dropped": 500,
+        "malformed_frames_dropped": 500,
+        "conflicting_replies": 0,
+    }
+    assert Count.warnings == MAX_WARNINGS + 1  # one per kind up to the cap, and the notice of the cap

@@ -15,6 +15,9 @@ import logging
 import threading
 from typing import Any
 
+MAX_WARNINGS = 50
+"""Warnings a receiver logs for dropped frames (one per reason, sender and key), then debug only."""
+
 
 def source_info(zenoh, publisher) -> Any:
     """The ``zenoh.SourceInfo`` to put with every frame of ``publisher`` (built once per publisher)."""
@@ -44,9 +47,13 @@ class FrameLedger:
         self._said: set[tuple[str, str | None, str]] = set()
 
     def _note(self, reason: str, key: str, sender: str | None, why: str) -> None:
-        first = (reason, sender, key) not in self._said
+        first = (reason, sender, key) not in self._said and len(self._said) < MAX_WARNINGS
         if first:
             self._said.add((reason, sender, key))
+            if len(self._said) == MAX_WARNINGS:
+                self.log.warning(
+                    "%s: %d kinds of dropped frames seen; the rest at debug level", self.label, MAX_WARNINGS
+                )
         level = logging.WARNING if first else logging.DEBUG
         more = " (further ones from it at debug level)" if first else ""
         self.log.log(
