@@ -99,6 +99,8 @@ class RunSecret:
         return {USER_ENV: self.agent[0], PASSWORD_ENV: self.agent[1]}
 
     def cleanup(self) -> None:
+        """Remove the dictionary file and its directory (idempotent): once the orchestrator's session
+        is open, Zenoh has read it."""
         shutil.rmtree(self._dir, ignore_errors=True)
 
 

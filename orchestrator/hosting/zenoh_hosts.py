@@ -73,11 +73,15 @@ class ProcessHost(ZenohHost):
     def _open_session(self, zenoh):
         for attempt in range(5):  # the free port may be taken between the probe and the bind
             try:
-                return super()._open_session(zenoh)
+                session = super()._open_session(zenoh)
             except OSError as exc:
                 if attempt == 4:
                     raise
                 log.debug("%s; trying another port", exc)
+                continue
+            if self._secret is not None:  # Zenoh has read the dictionary: no file outlives even a SIGKILL
+                self._secret.cleanup()
+            return session
         raise AssertionError("unreachable")
 
     def _log_path(self, gid: str) -> Path:
