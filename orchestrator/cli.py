@@ -37,6 +37,10 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
         "orchestrator.hosting.agent_process",
         "run one agent process hosting one or more vehicles (--agents external)",
     ),
+    ("credentials", "new"): (
+        "orchestrator.hosting.certificates",
+        "make a CA and mutual-TLS certificates for agents on other hosts",
+    ),
     ("report",): ("orchestrator.analysis.report", "write figures and an HTML page from run directories"),
     ("export",): (
         "orchestrator.runtime.export",
@@ -64,6 +68,7 @@ GROUPS = {
     "fmu": "FMU tools: inspect, simulate, check",
     "experiment": "studies over many runs",
     "scenario": "scenario files: new, check",
+    "credentials": "authenticated sessions for agents on other hosts",
 }
 
 
