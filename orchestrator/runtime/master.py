@@ -377,6 +377,15 @@ def _check_plant_events(scenario: Scenario, plants: dict[str, Any]) -> None:
                 ) from exc
 
 
+def _disturbance_steps(names: Sequence[str], disturbances: dict[str, np.ndarray]) -> list[dict]:
+    """The disturbances of step k as {vehicle: 5 floats [N, N m]}, built once for every step (the
+    same float objects the per-step lookups gave: tolist() of each vehicle's table)."""
+    return [
+        dict(zip(names, row, strict=True))
+        for row in zip(*(disturbances[n].tolist() for n in names), strict=True)
+    ]
+
+
 def _loop(
     scenario: Scenario,
     plants: dict,
@@ -406,12 +415,7 @@ def _loop(
     pending_events: dict[str, list[AgentEvent]] = {}
     zero = ZERO_COMMAND.as_tuple()
     nan_diag = {n: () for n in names}
-    # the disturbances of step k as {vehicle: 5 floats [N, N m]}, built once for every step (the
-    # same float objects the per-step lookups gave: tolist() of each vehicle's table)
-    dist_steps = [
-        dict(zip(names, row, strict=True))
-        for row in zip(*(disturbances[n].tolist() for n in names), strict=True)
-    ]
+    dist_steps = _disturbance_steps(names, disturbances)
     isfinite = math.isfinite
     send = network.send
     take_log = network.take_log
