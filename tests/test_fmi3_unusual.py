@@ -190,7 +190,7 @@ def test_map_binds_array_elements_and_lists_every_problem(fmi3):
     text = str(e.value)
     assert "3 problems" in text and "[measurement]" not in text  # the elements x[1], y[2], x[3] are fine
     assert "[command] tau_u: variable 'u[1]' does not exist" in text
-    assert "[command] tau_q: variable 'u' has type Float64[2]; valid: a scalar Real/Float64" in text
+    assert "[command] tau_q: variable 'u' has type Float64[2]; valid: a scalar number" in text
     assert "[command] tau_r: variable 'nope' does not exist" in text
     data["measurement"]["x"] = "x"
     with pytest.raises(
@@ -234,8 +234,13 @@ def test_unused_types_are_listed_and_left_alone(fmi3, caplog):
         PlantError, match=r"output variable 'String_parameter' has type String, which auv-cosim does not read"
     ):
         open_fmu(fmu, step=0.1, outputs=["String_parameter"])
-    with pytest.raises(PlantError, match=r"input 'Int8_input': type Int8; valid: Real / Float64 inputs"):
-        open_fmu(fmu, step=0.1, inputs=["Int8_input"])
+    # named, an Int8 input is set (checked against its range)
+    with open_fmu(fmu, step=0.1, inputs=["Int8_input"], outputs=["Int8_output"]) as p:
+        p.advance(0.0, 0.1, [-5])
+        assert p.measure() == (-5.0,)
+        refused = r"input 'Int8_input'.*300.*valid: a whole number in \[-128, 127\]"
+        with pytest.raises(PlantError, match=refused):
+            p.advance(0.1, 0.1, [300])
 
 
 # ------------------------------------------------------------------ inspect: everything it can parse

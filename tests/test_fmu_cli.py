@@ -132,7 +132,9 @@ def test_simulate_modelica_export_with_inputs_matches_fmpy(model_fmus, tmp_path,
     inp = write_inputs(tmp_path / "in.csv", ["u", "w"], rows)
     out = tmp_path / "out.csv"
     args = f"fmu simulate {fmu} --interface {interface} --stop 4 --step 0.01 --input {inp} --output {out}"
-    assert main(args.split()) == 0
+    # FMPy holds a continuous input over a Model Exchange step (an FMU without event indicators):
+    # --input-interpolation hold is its semantics (the default, linear, is checked below)
+    assert main([*args.split(), "--input-interpolation", "hold"]) == 0
     res = read_csv(out)
     assert res.dtype.names == ("time", "x", "y")
     signals = np.array([tuple(r) for r in rows], dtype=[("time", float), ("u", float), ("w", float)])
@@ -145,6 +147,12 @@ def test_simulate_modelica_export_with_inputs_matches_fmpy(model_fmus, tmp_path,
     # y' = (w - y) / T, T = 0.5 s: w = 1 until t = 2 s, then -1
     y2 = 1 - math.exp(-2 / 0.5)
     assert res["y"][-1] == pytest.approx(-1 + (y2 + 1) * math.exp(-2 / 0.5), abs=1e-5)
+    # the default: ME interpolates the ramp linearly over each step, so x is the exact integral
+    # (CVode at the FMU's DefaultExperiment tolerance); CS takes the value at each communication point
+    assert main([*args.split(), "--rtol", "1e-10"]) == 0
+    lin = read_csv(out)
+    exact = 2 * (2 * 2 + 0.5) if interface == "me" else res["x"][-1]
+    assert lin["x"][-1] == pytest.approx(exact, abs=1e-5)
 
 
 def test_simulate_with_map_uses_canonical_names(mworks_fmu, tmp_path):

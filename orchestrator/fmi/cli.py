@@ -9,8 +9,8 @@ header row with variable names), and writes the outputs as CSV (and a PNG plot).
 from __future__ import annotations
 
 import argparse
-import bisect
 import csv
+import itertools
 import logging
 import math
 import sys
@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
+from orchestrator.fmi.in_process import choose_interface
+from orchestrator.fmi.inputs import INTERPOLATIONS, InputTable, is_discrete
 from orchestrator.fmi.inspection import INTERFACE_NAMES, FMUInfo, host_platform, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.fmi.loader import open_fmu, open_plant
@@ -26,52 +28,6 @@ from orchestrator.fmi.plant import Plant, PlantError, PlantTerminated
 from orchestrator.fmi.variables import clocks, element_names, shape, type_label, unused_variables
 
 log = logging.getLogger(__name__)
-
-
-class InputTable:
-    """Inputs from a cross-check CSV: time column first; rows with equal times are a jump.
-
-    ``value(t)`` interpolates linearly between rows and takes the value after a jump at t (the
-    master holds it over the step that starts at t).
-    """
-
-    def __init__(self, path: Path) -> None:
-        path = Path(path)
-        if not path.is_file():
-            raise ValueError(f"{path}: input CSV not found")
-        with path.open(newline="", encoding="utf-8") as f:
-            rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
-        if len(rows) < 2:
-            raise ValueError(f"{path}: expected a header row and at least one data row")
-        header = [h.strip().strip('"') for h in rows[0]]
-        if len(header) < 2:
-            raise ValueError(f"{path}: header {header} has no input columns (first column is time)")
-        self.path = path
-        self.names = header[1:]
-        self.time: list[float] = []
-        self.columns: list[list[float]] = [[] for _ in self.names]
-        for n, row in enumerate(rows[1:], start=2):
-            if len(row) != len(header):
-                raise ValueError(f"{path}: line {n} has {len(row)} fields, the header has {len(header)}")
-            try:
-                values = [float(x) for x in row]
-            except ValueError as e:
-                raise ValueError(f"{path}: line {n}: {e}; valid: numbers") from e
-            if self.time and values[0] < self.time[-1]:
-                raise ValueError(f"{path}: line {n}: time {values[0]} decreases (previous {self.time[-1]})")
-            self.time.append(values[0])
-            for c, v in zip(self.columns, values[1:], strict=True):
-                c.append(v)
-
-    def values(self, t: float) -> list[float]:
-        ts = self.time
-        i = bisect.bisect_right(ts, t + 1e-12 * max(1.0, abs(t))) - 1  # last row at or before t
-        if i < 0:
-            return [c[0] for c in self.columns]
-        if i >= len(ts) - 1 or ts[i + 1] == ts[i]:
-            return [c[i] for c in self.columns]
-        w = (t - ts[i]) / (ts[i + 1] - ts[i])
-        return [c[i] + w * (c[i + 1] - c[i]) for c in self.columns]
 
 
 # --------------------------------------------------------------------------- inspect
@@ -276,7 +232,20 @@ def add_arguments_simulate(parser: argparse.ArgumentParser) -> None:
         default="cvode",
         help="Model Exchange integrator (default: cvode)",
     )
-    parser.add_argument("--rtol", type=float, default=1e-8, help="CVode relative tolerance (default 1e-8)")
+    parser.add_argument(
+        "--rtol",
+        type=float,
+        default=None,
+        help="CVode relative tolerance (default: the FMU's DefaultExperiment tolerance, else 1e-8)",
+    )
+    parser.add_argument(
+        "--input-interpolation",
+        choices=INTERPOLATIONS,
+        default="linear",
+        help="Model Exchange: continuous inputs linear over each step (default) or held at the step's "
+        "start value (what FMPy does for an FMU without event indicators); discrete inputs are always "
+        "held, Co-Simulation takes the inputs at each communication point",
+    )
     parser.add_argument(
         "--param",
         action="append",
@@ -320,16 +289,25 @@ def simulate(
     step: float | None = None,
     input_csv: Path | None = None,
     solver: str = "cvode",
-    rtol: float = 1e-8,
+    rtol: float | None = None,
     parameters: dict[str, float] | None = None,
     strict: bool = False,
     notes: list[str] | None = None,
+    input_interpolation: str = "linear",
 ) -> tuple[list[str], list[tuple[float, ...]]]:
     """Simulate one FMU alone; returns (column names incl. "time", rows). ``strict``: open_fmu's
     ``strict_fmi``. An FMU that ends the simulation itself (PlantTerminated) ends the rows at that
-    instant; the reason is appended to ``notes``."""
+    instant; the reason is appended to ``notes``. ``rtol`` None: the FMU's DefaultExperiment
+    tolerance, else 1e-8. Inputs: docs/plants.md, Inputs (the value at the start time set in
+    initialisation, discrete inputs held, continuous ones interpolated as ``input_interpolation``
+    says, each step split at the input events within it)."""
     info = inspect_fmu(fmu)
     t0, t1, h = _experiment(info, start, stop, step)
+    if rtol is None:
+        de = info.model_description.defaultExperiment
+        rtol = float(de.tolerance) if de is not None and de.tolerance else 1e-8
+    if input_interpolation not in INTERPOLATIONS:
+        raise ValueError(f"input_interpolation {input_interpolation!r}; valid: {list(INTERPOLATIONS)}")
     table = InputTable(input_csv) if input_csv else None
     n_steps = _step_count(t0, t1, h)
     common = dict(
@@ -340,6 +318,7 @@ def simulate(
         solver=solver,
         relative_tolerance=rtol,
         strict_fmi=strict,
+        input_interpolation=input_interpolation,
     )
     if map_path is not None:
         plant, drive = _open_mapped(fmu, map_path, table, input_csv, h, common)
@@ -387,7 +366,22 @@ def _step_count(t0: float, t1: float, h: float) -> int:
     return n_steps
 
 
-Drive = Callable[[float], None]  # drive(t): one step of the plant from t, the inputs at t held
+Drive = Callable[[float], None]  # drive(t): one step of the plant from t to t + h
+
+
+def _segments(table: InputTable | None, t: float, h: float, split: bool) -> list[tuple[float, float]]:
+    """The step [t, t + h] as (start, length) pieces, split at the input events within it (jumps of
+    the file, changes of a discrete input) when ``split``."""
+    cuts = [t, *(table.events(t, t + h) if table is not None and split else []), t + h]
+    return [(a, b - a) for a, b in itertools.pairwise(cuts)]
+
+
+def _splits(info: FMUInfo, interface: str) -> bool:
+    """Whether a step may be split at input events: Model Exchange, or a Co-Simulation FMU that can
+    handle a variable communication step."""
+    if choose_interface(info, interface) == "me":
+        return True
+    return bool(info.flags.get("cs", {}).get("canHandleVariableCommunicationStepSize", False))
 
 
 def _open_mapped(
@@ -400,12 +394,15 @@ def _open_mapped(
 ) -> tuple[Plant, Drive]:
     """The plant through its interface map; input columns are canonical inputs or mapped FMU inputs."""
     imap = load_interface_map(map_path)
-    plant = open_plant(fmu, imap, name=fmu.stem, **common)
     canon = list(COMMAND_NAMES) + list(DISTURBANCE_NAMES)
-    by_var = {b.variable: b.canonical for b in (*imap.command, *imap.disturbance.values())}
-    cols: list[int | None] = []
+    bindings = {b.canonical: b for b in (*imap.command, *imap.disturbance.values())}
+    by_var = {b.variable: b.canonical for b in bindings.values()}
+    cols: list[int] = []
+    info = inspect_fmu(fmu)
+    by_name = {v.name: v for v in info.model_description.modelVariables}
     if table is not None:
-        for n in table.names:
+        table.check_numbers()
+        for j, n in enumerate(table.names):
             c = n if n in canon else by_var.get(n)
             if c is None:
                 raise ValueError(
@@ -413,13 +410,32 @@ def _open_mapped(
                     f"mapped FMU input {sorted(by_var)}"
                 )
             cols.append(canon.index(c))
+            var = by_name.get(bindings[c].variable) if c in bindings else None
+            table.discrete[j] = var is not None and is_discrete(var)
+    # the plant's raw inputs: the commands, then the mapped disturbances (DISTURBANCE_NAMES order)
+    raw_slots = [0, 1, 2] + [3 + k for k, d in enumerate(DISTURBANCE_NAMES) if d in imap.disturbance]
+
+    def raw_at(values: Sequence[Any]) -> list[Any]:
+        u: list[Any] = [0.0] * 8
+        for j, v in zip(cols, values, strict=True):
+            u[j] = v
+        return [u[k] for k in raw_slots]
+
+    initial = raw_at(table.values(common["start_time"])) if table is not None else None
+    plant = open_plant(fmu, imap, name=fmu.stem, initial_inputs=initial, **common)
+    split = _splits(info, common["interface"])
+    # Model Exchange: the inputs at each output row are set there (an event if a discrete one
+    # changes), so a row shows them, as FMPy's do; Co-Simulation sets them before the next doStep
+    me = choose_interface(info, common["interface"]) == "me"
 
     def drive(t: float) -> None:
-        u = [0.0] * 8
-        if table is not None:
-            for j, v in zip(cols, table.values(t), strict=True):
-                u[j] = v
-        plant.step(t, h, Command(*u[:3]), u[3:])
+        if table is None:
+            plant.step(t, h, Command(0.0, 0.0, 0.0), [0.0] * 5)
+            return
+        for a, dt in _segments(table, t, h, split):
+            plant.advance(a, dt, raw_at(table.values(a)), raw_at(table.before(a + dt)))
+        if me:
+            plant.advance(t + h, 0.0, raw_at(table.values(t + h)))  # the inputs at the output row
 
     return plant, drive
 
@@ -432,28 +448,42 @@ def _open_raw(
     h: float,
     common: dict[str, Any],
 ) -> tuple[Plant, Drive]:
-    """The FMU without a map: input columns are FMU input variables; the others keep their starts."""
+    """The FMU without a map: input columns are FMU input variables (an FMI 3.0 array as ``a[i]``
+    columns or one column ``a`` of space-separated values); the others keep their starts."""
     inputs = None
+    initial = None
     if table is not None:
-        md_inputs = {
-            n
-            for v in info.model_description.modelVariables
-            if v.causality == "input"
-            for n in element_names(v)
-        }
-        bad = [n for n in table.names if n not in md_inputs]
+        md = info.model_description
+        md_inputs = {n for v in md.modelVariables if v.causality == "input" for n in element_names(v)}
+        arrays = {v.name for v in md.modelVariables if v.causality == "input" and shape(v)}
+        bad = [n for n in table.names if n not in md_inputs and n not in arrays]
         if bad:
             raise ValueError(
                 f"{input_csv}: column(s) {bad} are not inputs of {fmu.name}; valid: {sorted(md_inputs)}"
+                + (f" (or a whole array in one column: {sorted(arrays)})" if arrays else "")
             )
+        table.bind({v.name: v for v in md.modelVariables}, info.fmi_version)
         inputs = list(table.names)
         unset = sorted(md_inputs - set(inputs))
         if unset:
             log.warning("inputs not in %s keep their start values: %s", input_csv, ", ".join(unset))
-    plant = open_fmu(fmu, name=fmu.stem, inputs=inputs if inputs is not None else [], **common)
+        initial = table.values(common["start_time"])
+    plant = open_fmu(
+        fmu, name=fmu.stem, inputs=inputs if inputs is not None else [], initial_inputs=initial, **common
+    )
+    split = _splits(info, common["interface"])
+    # Model Exchange: the inputs at each output row are set there (an event if a discrete one
+    # changes), so a row shows them, as FMPy's do; Co-Simulation sets them before the next doStep
+    me = choose_interface(info, common["interface"]) == "me"
 
     def drive(t: float) -> None:
-        plant.advance(t, h, table.values(t) if table is not None else [])
+        if table is None:
+            plant.advance(t, h, [])
+            return
+        for a, dt in _segments(table, t, h, split):
+            plant.advance(a, dt, table.values(a), table.before(a + dt))
+        if me:
+            plant.advance(t + h, 0.0, table.values(t + h))  # the inputs at the output row
 
     return plant, drive
 
@@ -502,6 +532,7 @@ def main_simulate(args: argparse.Namespace) -> int:
             input_csv=args.input,
             solver=args.solver,
             rtol=args.rtol,
+            input_interpolation=args.input_interpolation,
             parameters=_parse_params(args.param),
             strict=args.strict,
             notes=notes,

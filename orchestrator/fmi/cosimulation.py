@@ -41,7 +41,7 @@ class CoSimulationPlant(FMUPlant):
         try:
             if self.version == "1":
                 self._set_values(start_values)
-                self._apply_inputs([0.0] * len(self._in_bindings))
+                self._apply_initial_inputs()
                 fmu.initialize(tStart=self.start_time)
                 # FMPy 0.3.32 declares fmi1DoStep's result as fmi1String (char*), not fmi1Status: OK
                 # comes back as None, Error as a bad pointer. A fresh pointer with the FMI 1.0 signature:
@@ -54,7 +54,7 @@ class CoSimulationPlant(FMUPlant):
                 fmu.setupExperiment(startTime=self.start_time)
                 fmu.enterInitializationMode()
                 self._set_values(during)
-                self._apply_inputs([0.0] * len(self._in_bindings))
+                self._apply_initial_inputs()
                 fmu.exitInitializationMode()
                 # (t, h), noSetFMUStatePriorToCurrentPoint = 1
                 self._do_step = _do_step_function(fmu._functions["fmi2DoStep"], fmu.component, 1)
@@ -62,7 +62,7 @@ class CoSimulationPlant(FMUPlant):
                 self._set_values(before)
                 fmu.enterInitializationMode(startTime=self.start_time)
                 self._set_values(during)
-                self._apply_inputs([0.0] * len(self._in_bindings))
+                self._apply_initial_inputs()
                 fmu.exitInitializationMode()
                 self._fmi3_flags = [ctypes.c_bool() for _ in range(3)] + [ctypes.c_double()]
                 ev, term, early, last = (ctypes.byref(x) for x in self._fmi3_flags)
@@ -76,7 +76,9 @@ class CoSimulationPlant(FMUPlant):
         flags = self.info.flags.get("cs", {})
         self._fixed_h = None if flags.get("canHandleVariableCommunicationStepSize", False) else self.h
 
-    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
+    def advance(
+        self, t: float, h: float, inputs: Sequence[Any], inputs_end: Sequence[Any] | None = None
+    ) -> None:
         if (
             self._fixed_h is not None
             and h != self._fixed_h

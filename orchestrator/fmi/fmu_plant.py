@@ -25,6 +25,7 @@ from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES, Command
 from orchestrator.common import close_matches
 from orchestrator.fmi.compile import prepare_fmu
 from orchestrator.fmi.fmi12_log import forget_log_sink, instantiate_fmi12
+from orchestrator.fmi.inputs import INTERPOLATIONS, SETTABLE_TYPES, fmu_value, is_discrete
 from orchestrator.fmi.inspection import REAL_TYPES, FMUInfo
 from orchestrator.fmi.interface_map import Binding, InterfaceMap, initial_settable
 from orchestrator.fmi.plant import FMUStepError, Plant, PlantError, PlantNaNError, PlantTerminated
@@ -74,6 +75,8 @@ class FMUPlant(Plant):
         solver_step: float | None,
         outputs: Sequence[str] = (),
         inputs: Sequence[str] = (),
+        initial_inputs: Sequence[Any] | None = None,
+        input_interpolation: str = "hold",
     ) -> None:
         self.info = info
         self.imap = imap
@@ -99,6 +102,13 @@ class FMUPlant(Plant):
             self._in_bindings = [Binding(n, n) for n in inputs]
         self.output_names = tuple(b.canonical for b in self._out_bindings)
         self.input_names = tuple(b.canonical for b in self._in_bindings)
+        self._initial_inputs = list(initial_inputs) if initial_inputs is not None else None
+        if input_interpolation not in INTERPOLATIONS:
+            raise PlantError(
+                f"plant {name!r}: input_interpolation {input_interpolation!r} is invalid; valid: "
+                f"{', '.join(map(repr, INTERPOLATIONS))}"
+            )
+        self.input_interpolation = input_interpolation
         self._tmp = Path(tempfile.mkdtemp(prefix=f"plant-{_safe(name)}-"))
         try:
             prepare_fmu(info, self._tmp)
@@ -143,16 +153,32 @@ class FMUPlant(Plant):
             for s, o in zip(self._meas_scale, self._meas_offset, strict=True)
         )
         inputs = self._in_bindings
-        in_vars = self._input_variables([b.variable for b in inputs])
-        self._in_vr = (VR * len(in_vars))(*[v.valueReference for v in in_vars])
-        self._in_buf = (Real * len(inputs))()
-        self._in_inv_scale = [1.0 / b.scale for b in inputs]
-        self._in_offset = [b.offset for b in inputs]
+        groups = self._input_variables([b.variable for b in inputs])
+        # continuous Float64 inputs: one set call on a prebuilt buffer (the hot path); the others
+        # (discrete, other types) by type, each variable whole
+        is_fast = [v.type in FLOAT64_TYPES and not is_discrete(v) for v, _ in groups]
+        fast = [g for g, f in zip(groups, is_fast, strict=True) if f]
+        self._in_fast = [i for _, idx in fast for i in idx]
+        self._in_all_fast = self._in_fast == list(range(len(inputs)))
+        self._in_typed = [
+            (v, idx, is_discrete(v)) for (v, idx), f in zip(groups, is_fast, strict=True) if not f
+        ]
+        self._in_discrete = any(d for _, _, d in self._in_typed)
+        # the continuous inputs (a Model Exchange ramp interpolates them), in input order
+        self._in_continuous = sorted(
+            self._in_fast + [i for _, idx, d in self._in_typed if not d for i in idx]
+        )
+        fast_bindings = [inputs[i] for i in self._in_fast]
+        self._in_vr = (VR * len(fast))(*[v.valueReference for v, _ in fast])
+        self._in_buf = (Real * len(fast_bindings))()
+        self._in_inv_scale = [1.0 / b.scale for b in fast_bindings]
+        self._in_offset = [b.offset for b in fast_bindings]
         # inverse scale 1 and offset +0: (v - o) * s == v bit for bit (-0.0 - 0.0 == -0.0)
         self._in_identity = all(
             s == 1.0 and o == 0.0 and math.copysign(1.0, o) > 0.0
             for s, o in zip(self._in_inv_scale, self._in_offset, strict=True)
         )
+        self._last_typed: list[list[Any] | None] = [None] * len(self._in_typed)
         imap = self.imap
         self._dist_index = [i for i, d in enumerate(DISTURBANCE_NAMES) if imap and d in imap.disturbance]
         self._dist_missing = [
@@ -180,19 +206,20 @@ class FMUPlant(Plant):
             )
         return e
 
-    def _input_variables(self, names: list[str]) -> list[Any]:
-        """The variables the inputs set, each once: Float64 scalars, or whole arrays (every element,
-        in order: FMI 3.0 sets an array in one call)."""
-        out: list[Any] = []
+    def _input_variables(self, names: list[str]) -> list[tuple[Any, list[int]]]:
+        """The variables the inputs set, each once, with the positions of their values among the
+        inputs: scalars, or whole arrays (every element, in order: FMI 3.0 sets an array in one call)."""
+        out: list[tuple[Any, list[int]]] = []
         k = 0
         while k < len(names):
             var = self._by_name.get(names[k])
             element = resolve(names[k], self._by_name) if var is None else None
             var = element.variable if element is not None else var
-            if var is None or var.type not in FLOAT64_TYPES:
+            if var is None or var.type not in SETTABLE_TYPES:
                 found = "not a variable" if var is None else f"type {var.type}"
                 raise PlantError(
-                    f"{self._where()}: input {names[k]!r}: {found}; valid: Real / Float64 inputs"
+                    f"{self._where()}: input {names[k]!r}: {found}; valid: inputs of the types "
+                    f"{', '.join(SETTABLE_TYPES)}"
                 )
             whole = element_names(var) if shape(var) else [var.name]
             if names[k : k + len(whole)] != whole:
@@ -200,7 +227,7 @@ class FMUPlant(Plant):
                     f"{self._where()}: input {names[k]!r} is an element of the input array "
                     f"{var.name!r}, which is set whole; valid: all of {whole} in this order"
                 )
-            out.append(var)
+            out.append((var, list(range(k, k + len(whole)))))
             k += len(whole)
         return out
 
@@ -454,26 +481,96 @@ class FMUPlant(Plant):
                 )
         return [command.tau_u, command.tau_q, command.tau_r, *[disturbance[i] for i in self._dist_index]]
 
-    def _apply_inputs(self, raw: Sequence[float]) -> bool:
-        """Set the inputs (binding units -> FMU units); returns True if they changed."""
+    def _apply_inputs(self, raw: Sequence[Any], discrete: bool = True) -> bool:
+        """Set the inputs (binding units -> FMU units); returns True if they changed. ``discrete``
+        False: the discrete inputs are left as they are (Model Exchange outside Event Mode)."""
         if raw == self._last_inputs:
             return False
-        buf = self._in_buf
-        if len(raw) != len(buf):
+        if len(raw) != len(self._in_bindings):
             raise PlantError(
-                f"plant {self.name!r}: {len(raw)} input values; valid: {len(buf)} "
+                f"plant {self.name!r}: {len(raw)} input values; valid: {len(self._in_bindings)} "
                 f"({', '.join(self.input_names)})"
             )
-        self._last_inputs = list(raw)
+        buf = self._in_buf
+        self._last_inputs = list(raw) if discrete or not self._in_discrete else None
         n = len(buf)
         if n:
+            fast = raw if self._in_all_fast else [raw[i] for i in self._in_fast]
             if self._in_identity:
-                buf[:] = raw
+                buf[:] = fast
             else:
                 scale, offset = self._in_inv_scale, self._in_offset
-                buf[:] = [(v - o) * s for v, s, o in zip(raw, scale, offset, strict=True)]
+                buf[:] = [(v - o) * s for v, s, o in zip(fast, scale, offset, strict=True)]
             self._set(self._in_vr, self._in_nvr, buf, self._in_n)
+        if self._in_typed:
+            self._set_typed(raw, discrete)
         return True
+
+    def _typed_values(self, k: int, raw: Sequence[Any]) -> list[Any]:
+        """The FMU values of the k-th typed input variable (binding units -> FMU units, checked)."""
+        var, idx, _ = self._in_typed[k]
+        values = []
+        for i in idx:
+            b, v = self._in_bindings[i], raw[i]
+            if not (b.scale == 1.0 and b.offset == 0.0) and not isinstance(v, str):
+                v = b.to_fmu(float(v))
+            try:
+                values.append(fmu_value(var, v, f"{self._where()}: input {b.canonical!r}", self.version))
+            except ValueError as e:
+                raise PlantError(f"{e} (at t = {self.time:.6g} s)") from None
+        return values
+
+    def _discrete_changed(self, raw: Sequence[Any]) -> bool:
+        """Whether a discrete input would change its value."""
+        return any(
+            d and self._typed_values(k, raw) != self._last_typed[k]
+            for k, (_, _, d) in enumerate(self._in_typed)
+        )
+
+    def _set_typed(self, raw: Sequence[Any], discrete: bool = True) -> None:
+        """Set the inputs that are not continuous Float64 (only those that changed)."""
+        for k, (var, _, is_disc) in enumerate(self._in_typed):
+            if is_disc and not discrete:
+                continue
+            values = self._typed_values(k, raw)
+            if values == self._last_typed[k]:
+                continue
+            try:
+                self._set_variable(var, values)
+            except PlantError:
+                raise
+            except Exception as e:
+                raise self._error(f"setting the input {var.name!r} = {values!r} failed", e) from e
+            self._last_typed[k] = values
+
+    def _set_variable(self, var: Any, values: list[Any]) -> None:
+        """Set a variable (every value of an array) with the setter of its type."""
+        fmu, t, vr = self._fmu, var.type, [var.valueReference]
+        if t == "String":
+            fmu.setString(vr, values)
+        elif self.version == "3":
+            getattr(fmu, f"set{FMI3_TYPES[t]}")(vr, values)
+        elif t in REAL_TYPES:
+            fmu.setReal(vr, [float(v) for v in values])
+        elif t == "Boolean":
+            fmu.setBoolean(vr, [bool(v) for v in values])
+        else:
+            fmu.setInteger(vr, [int(v) for v in values])
+
+    def _apply_initial_inputs(self) -> None:
+        """In initialisation: the inputs' values at the start time when given (``initial_inputs``),
+        else 0 for the continuous Float64 inputs and their start values for the others."""
+        if self._initial_inputs is not None:
+            self._apply_inputs(self._initial_inputs)
+            return
+        if self._in_all_fast:
+            self._apply_inputs([0.0] * len(self._in_bindings))
+            return
+        buf = self._in_buf
+        if len(buf):
+            buf[:] = [0.0] * len(buf)
+            self._set(self._in_vr, self._in_nvr, buf, self._in_n)
+        self._last_inputs = None
 
     def _read_measurement(self) -> None:
         buf = self._meas_buf

@@ -27,7 +27,7 @@ from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
 from orchestrator.common import InputFileError, close_matches, read_text_file, show_key, show_value
-from orchestrator.fmi.variables import FLOAT64_TYPES, element_names, resolve, shape, type_label
+from orchestrator.fmi.variables import NUMERIC_TYPES, element_names, resolve, shape, type_label
 
 log = logging.getLogger(__name__)
 
@@ -290,9 +290,11 @@ def check_against_model(imap: InterfaceMap, model_description: Any, fmu_name: st
 
     Rules: measurements must be readable Real variables with causality output (a ``local`` variable
     is accepted with a warning: some tools do not expose states as outputs), or an element ``a[i]``
-    of such an FMI 3.0 array; commands and disturbances must be scalar Real / Float64 inputs;
+    of such an FMI 3.0 array; commands and disturbances must be scalar numeric inputs;
     [initial] variables must be parameters or have an exact start value (settable before
     initialisation); [parameters] must be parameters (fixed or tunable).
+    Commands and disturbances may be of any numeric type: a value a variable cannot take (a fraction
+    for an integer, outside its range) is refused when it is set.
     Returns the warnings; raises InterfaceMapError listing every violation.
     """
     problems, warnings = map_problems(imap, model_description, fmu_name)
@@ -359,9 +361,10 @@ def _check_input(where: str, b: Binding, by_name: dict, md: Any) -> None:
             f"{where}: variable {b.variable!r} has causality {var.causality!r}; "
             f"valid: 'input' (the FMU's inputs: {inputs})"
         )
-    if var.type not in FLOAT64_TYPES or shape(var):
+    if var.type not in NUMERIC_TYPES or shape(var):
         raise InterfaceMapError(
-            f"{where}: variable {b.variable!r} has type {type_label(var)}; valid: a scalar Real/Float64"
+            f"{where}: variable {b.variable!r} has type {type_label(var)}; valid: a scalar number "
+            f"(Real / Float32 / Float64, an integer type, Boolean or Enumeration)"
         )
 
 

@@ -51,9 +51,12 @@ def serve(conn: Any, fmu: str, imap: InterfaceMap | None, kwargs: dict) -> None:
                 except BaseException as e:
                     conn.send(_error_reply(plant, e))
             elif op == "advance":
-                _, t, h, inputs = msg
+                _, t, h, inputs, inputs_end = msg
                 try:
-                    plant.advance(t, h, inputs)
+                    if inputs_end is None:
+                        plant.advance(t, h, inputs)
+                    else:
+                        plant.advance(t, h, inputs, inputs_end)
                     conn.send(("ok", plant.measure(), plant.time))
                 except BaseException as e:
                     conn.send(_error_reply(plant, e))
@@ -135,10 +138,13 @@ class IsolatedPlant(Plant):
         self._conn.send(("step", t, h, command.as_tuple(), tuple(disturbance)))
         self._measurement, self.time = self._reply(CALL_TIMEOUT, f"stepping at t = {t:g} s")
 
-    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
+    def advance(
+        self, t: float, h: float, inputs: Sequence[Any], inputs_end: Sequence[Any] | None = None
+    ) -> None:
         if self._closed:
             raise PlantError(f"plant {self.name!r}: advance after close")
-        self._conn.send(("advance", t, h, tuple(inputs)))
+        end = tuple(inputs_end) if inputs_end is not None else None
+        self._conn.send(("advance", t, h, tuple(inputs), end))
         self._measurement, self.time = self._reply(CALL_TIMEOUT, f"stepping at t = {t:g} s")
 
     def check_parameter(self, name: str, value: float) -> None:

@@ -27,6 +27,7 @@ from typing import Any, Literal
 
 from orchestrator.common import close_matches
 from orchestrator.fmi.in_process import ADAPTERS, checked_interface
+from orchestrator.fmi.inputs import SETTABLE_TYPES
 from orchestrator.fmi.inspection import FMUInfo, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMap, check_against_model, load_interface_map
 from orchestrator.fmi.isolated import IsolatedPlant
@@ -61,6 +62,8 @@ def open_plant(
     solver_step: float | None = None,
     isolate: bool | None = None,
     strict_fmi: bool = False,
+    initial_inputs: Sequence[Any] | None = None,
+    input_interpolation: str = "hold",
 ) -> Plant:
     """Load a plant FMU through its interface map, instantiate and initialise it at ``start_time``.
 
@@ -76,6 +79,10 @@ def open_plant(
     strict_fmi: refuse, rather than run with a warning, a step that FMI leaves to the importer: one
         that is not a multiple of the FMU's fixedInternalStepSize when it declares
         canHandleVariableCommunicationStepSize=false (docs/plants.md, capability flags).
+    initial_inputs: the raw inputs (``input_names`` order: commands, then the mapped disturbances)
+        at ``start_time``, set in initialisation (default: 0); input_interpolation: "hold" (the
+        default, what the master's plants do: inputs held over each step) or "linear" (Model
+        Exchange: continuous inputs linear between ``advance``'s ``inputs`` and ``inputs_end``).
     """
     fmu = Path(fmu)
     imap = interface_map if isinstance(interface_map, InterfaceMap) else load_interface_map(interface_map)
@@ -95,6 +102,8 @@ def open_plant(
         solver_step=solver_step,
         isolate=isolate,
         strict_fmi=strict_fmi,
+        initial_inputs=None if initial_inputs is None else list(initial_inputs),
+        input_interpolation=input_interpolation,
     )
 
 
@@ -113,14 +122,19 @@ def open_fmu(
     solver_step: float | None = None,
     isolate: bool | None = None,
     strict_fmi: bool = False,
+    initial_inputs: Sequence[Any] | None = None,
+    input_interpolation: str = "hold",
 ) -> Plant:
     """Open any FMU without an interface map (raw FMU variables; `fmu simulate`, cross-checks).
 
     outputs: variables returned by ``measure()`` (default: every numeric output; an FMI 3.0 array is
     one value per element, ``x[1]`` ..); inputs: Float64 variables set by ``advance()`` (default:
-    every Float64 input; arrays whole); parameters: FMU variable -> start value; strict_fmi: as for
-    :func:`open_plant`. Variables of types auv-cosim does not use (String, Binary, Clock) are left
-    alone (:func:`raw_variables`).
+    every Float64 input; arrays whole; inputs of every type may be named: Float32, the integer types,
+    Boolean, Enumeration, String); parameters: FMU variable -> start value; strict_fmi: as for
+    :func:`open_plant`; initial_inputs: the inputs' values at ``start_time``, set in initialisation
+    (default: 0 for the Float64 inputs, the start values for the others); input_interpolation:
+    "hold" or "linear" (docs/plants.md, Inputs). Variables of types auv-cosim does not use (Binary,
+    Clock; String except as an input) are left alone (:func:`raw_variables`).
     """
     info = inspect_fmu(fmu)
     outputs, inputs = raw_variables(info, outputs, inputs)
@@ -140,6 +154,8 @@ def open_fmu(
         strict_fmi=strict_fmi,
         outputs=tuple(outputs),
         inputs=tuple(inputs),
+        initial_inputs=None if initial_inputs is None else list(initial_inputs),
+        input_interpolation=input_interpolation,
     )
 
 
@@ -158,6 +174,9 @@ def raw_variables(
         for n in names:
             var = by_name.get(n)
             if var is not None:
+                if kind == "input" and var.type in SETTABLE_TYPES:
+                    out += element_names(var)
+                    continue
                 if not is_numeric(var):
                     raise PlantError(
                         f"{info.path}: {kind} variable {n!r} has type {var.type}, which auv-cosim does not "

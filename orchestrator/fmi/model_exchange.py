@@ -42,7 +42,7 @@ class ModelExchangePlant(FMUPlant):
             if v == "1":
                 fmu.setTime(self.start_time)
                 self._set_values(start_values)
-                self._apply_inputs([0.0] * len(self._in_bindings))
+                self._apply_initial_inputs()
                 (_, _, _, terminate, self._next_defined, self._next_time) = fmu.initialize()
             else:
                 self._set_values(before)
@@ -52,7 +52,7 @@ class ModelExchangePlant(FMUPlant):
                 else:
                     fmu.enterInitializationMode(startTime=self.start_time)
                 self._set_values(during)
-                self._apply_inputs([0.0] * len(self._in_bindings))
+                self._apply_initial_inputs()
                 fmu.exitInitializationMode()
                 terminate = self._event_iteration()
                 fmu.enterContinuousTimeMode()
@@ -88,7 +88,7 @@ class ModelExchangePlant(FMUPlant):
                 get_dx=self._get_dx,
                 get_z=self._get_z,
                 get_nominals=get_nominals,
-                set_time=fmu.setTime,
+                set_time=self._set_time if self._interpolates() else fmu.setTime,
                 input=_NoInput(),
                 startTime=self.time,
                 relativeTolerance=self._rtol,
@@ -108,7 +108,67 @@ class ModelExchangePlant(FMUPlant):
         solver_step = kwargs.get("solver_step")
         self._dt = float(solver_step) if solver_step else min(h, 1e-3)
         self._cvode = None
+        self._ramp: tuple[float, float, list, list] | None = None  # (t, h, inputs at t, at t + h)
         super().__init__(info, imap, **kwargs)
+
+    # ---- inputs
+
+    def _interpolates(self) -> bool:
+        """Continuous inputs interpolated linearly over a step (input_interpolation "linear")."""
+        return self.input_interpolation == "linear" and bool(self._in_continuous)
+
+    def _set_time(self, t: float) -> None:
+        """fmiSetTime, and with a ramp the continuous inputs at t (linear between the step's ends)."""
+        self._fmu.setTime(t)
+        ramp = self._ramp
+        if ramp is not None:
+            t0, h, a, b = ramp
+            w = (t - t0) / h  # CVode may look past the step end: the line goes on
+            raw = list(a)
+            for i in self._in_continuous:
+                raw[i] = a[i] + w * (b[i] - a[i])
+            self._apply_inputs(raw)
+
+    def _input_step(
+        self, t: float, h: float, inputs: Sequence[Any], inputs_end: Sequence[Any] | None
+    ) -> None:
+        """The inputs at the start of a step: a change of a discrete input is an event (FMI: discrete
+        inputs are set in Event Mode only); a jump of a continuous one is an event if an indicator
+        changed sign, else the integrator restarts. ``inputs_end``: the inputs at t + h, for a ramp."""
+        fmu = self._fmu
+        if self._in_discrete and self._discrete_changed(inputs):
+            if self.version != "1":
+                fmu.enterEventMode()
+            self._apply_inputs(inputs)
+            self.n_events += 1
+            self.event_times.append(self.time)
+            if self._event_iteration():
+                raise self._ended(self.time, "terminateSimulation = true after an input changed")
+            if self.version != "1":
+                fmu.enterContinuousTimeMode()
+            self._read_z()
+            if self._cvode is not None:
+                self._cvode.reset(self.time)
+        elif self._apply_inputs(inputs):
+            # a jump of the held input: its own event if an indicator changed sign
+            prez = self.z[: self.nz].copy()
+            self._read_z()
+            if self.nz and self._crossed(prez, self.z[: self.nz]):
+                self._handle_event(self.time)
+            elif self._cvode is not None:
+                self._cvode.reset(self.time)  # the right-hand side jumped
+        if inputs_end is not None and self._interpolates():
+            if len(inputs_end) != len(inputs):
+                raise PlantError(
+                    f"plant {self.name!r}: {len(inputs_end)} input values at the step's end; valid: "
+                    f"{len(inputs)} ({', '.join(self.input_names)})"
+                )
+            self._ramp = (t, h, list(inputs), list(inputs_end))
+            if self._cvode is not None:
+                # CVode may have stepped past t on the previous ramp: restart on this one
+                self._cvode.reset(self.time)
+        else:
+            self._ramp = None
 
     # ---- events
 
@@ -183,18 +243,13 @@ class ModelExchangePlant(FMUPlant):
 
     # ---- stepping
 
-    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
+    def advance(
+        self, t: float, h: float, inputs: Sequence[Any], inputs_end: Sequence[Any] | None = None
+    ) -> None:
         self._check_not_ended()
         fmu = self._fmu
         try:
-            if self._apply_inputs(inputs):
-                # a jump of the held input: its own event if an indicator changed sign
-                prez = self.z[: self.nz].copy()
-                self._read_z()
-                if self.nz and self._crossed(prez, self.z[: self.nz]):
-                    self._handle_event(self.time)
-                elif self._cvode is not None:
-                    self._cvode.reset(self.time)  # the right-hand side jumped
+            self._input_step(t, h, inputs, inputs_end)
             t_end = t + h
             time = self.time
             if self._next_defined and abs(self._next_time - time) <= 1e-12 * max(1.0, abs(time)):
@@ -207,7 +262,10 @@ class ModelExchangePlant(FMUPlant):
                     state_event, _, t_reached = self._cvode.step(time, t_next)
                     if not state_event:
                         t_reached = t_next  # CVode returns t_next up to rounding: land exactly
-                    fmu.setTime(t_reached)
+                    if self._ramp is not None:
+                        self._set_time(t_reached)
+                    else:
+                        fmu.setTime(t_reached)
                 else:
                     state_event, t_reached = self._fixed_step(time, t_next)
                 self.time = t_reached
@@ -219,6 +277,7 @@ class ModelExchangePlant(FMUPlant):
                 if state_event or time_event or step_event:
                     self._handle_event(time)
             self.time = t_end
+            self._ramp = None
         except PlantError:
             raise
         except Exception as e:
@@ -226,7 +285,10 @@ class ModelExchangePlant(FMUPlant):
         self._read_measurement()
 
     def _rhs(self, t: float, x: Any) -> Any:
-        self._fmu.setTime(t)
+        if self._ramp is not None:
+            self._set_time(t)
+        else:
+            self._fmu.setTime(t)
         xs = np.ascontiguousarray(x, dtype=float)
         self._set_x(xs.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), self.nx)
         dx = np.empty(self.nx)
@@ -250,7 +312,10 @@ class ModelExchangePlant(FMUPlant):
                 else:
                     x = x + dt * self._rhs(t, x)
             t = t0 + (i + 1) * dt
-        self._fmu.setTime(t1)
+        if self._ramp is not None:
+            self._set_time(t1)
+        else:
+            self._fmu.setTime(t1)
         if self.nx:
             self.x[: self.nx] = x
             self._set_x(self._px, self.nx)

@@ -10,6 +10,7 @@ bad value and what would be valid.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 from agents.messages import Command
 
@@ -62,8 +63,13 @@ class Plant:
         """Advance from t to t + h [s], command and disturbances (5, canonical) held over the step."""
         raise NotImplementedError
 
-    def advance(self, t: float, h: float, inputs: Sequence[float]) -> None:
-        """Advance from t to t + h [s] with ``inputs`` (``input_names`` order) held over the step."""
+    def advance(
+        self, t: float, h: float, inputs: Sequence[Any], inputs_end: Sequence[Any] | None = None
+    ) -> None:
+        """Advance from t to t + h [s] with ``inputs`` (``input_names`` order: numbers, or text for a
+        String input) held over the step; with ``inputs_end`` (the inputs at t + h) and a plant opened
+        with ``input_interpolation="linear"``, a Model Exchange FMU's continuous inputs are
+        interpolated linearly over the step instead (Co-Simulation takes the inputs at t)."""
         raise NotImplementedError
 
     def check_parameter(self, name: str, value: float) -> None:

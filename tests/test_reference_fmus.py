@@ -1,0 +1,247 @@
+"""The Modelica Association's Reference-FMUs (FMI 2.0 and 3.0, built from the vendored sources of
+tests/fixtures/reference_fmus) through `fmu simulate`, judged against FMPy's simulate_fmu with the
+same DefaultExperiment and the models' own input files: every run FMPy completes completes here, and
+gives FMPy's numbers at every output row (Co-Simulation to 1e-9, Model Exchange within 1e-4 of each
+output's magnitude)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.fmi.cli import simulate
+from tests.fixtures.reference_fmus.build import INPUT_FILES, MODELS, build_reference_fmu
+
+RUNS = [
+    (model, version, interface, inp)
+    for model, versions in MODELS.items()
+    for version in versions
+    for interface in ("cs", "me")
+    for inp in (None, *INPUT_FILES.get(model, ()))
+]
+
+
+def run_id(run: tuple) -> str:
+    model, version, interface, inp = run
+    return f"{model}-fmi{version}-{interface}" + (f"-{inp.parent.name}_{inp.name}" if inp else "")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict[tuple[str, int], Path]:
+    out = tmp_path_factory.mktemp("reference_fmus")
+    return {(m, v): build_reference_fmu(m, v, out) for m, versions in MODELS.items() for v in versions}
+
+
+def fmpy_column(ref: np.ndarray, name: str) -> np.ndarray | None:
+    """FMPy's result column for one of our output names (an array element ``y[2]`` from ``y``)."""
+    if name in ref.dtype.names:
+        return np.asarray(ref[name], dtype=float)
+    base, _, index = name.partition("[")
+    if index and base in ref.dtype.names:
+        values = np.asarray(ref[base], dtype=float).reshape(len(ref), -1)
+        return values[:, int(index.rstrip("]")) - 1]
+    return None
+
+
+def exact_integer_inputs(inp: Path | None) -> set[str]:
+    """Columns whose values FMPy reads as doubles that cannot hold them (|v| > 2**53): FMPy's numbers
+    there are not the file's (Int64 / UInt64 extremes), so the file itself is the reference."""
+    if inp is None:
+        return set()
+    import csv
+
+    with inp.open(newline="") as f:
+        rows = list(csv.reader(f))
+    out = set()
+    for j, name in enumerate(rows[0][1:], start=1):
+        for r in rows[1:]:
+            try:
+                if abs(int(r[j])) > 2**53:
+                    out.add(name.replace("_input", "_output"))
+            except ValueError:
+                pass
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("run", RUNS, ids=run_id)
+def test_reference_fmu_matches_fmpy(reference, run):
+    from fmpy import read_csv, simulate_fmu
+
+    model, version, interface, inp = run
+    fmu = reference[(model, version)]
+    try:
+        signals = read_csv(str(inp)) if inp is not None else None
+    except ValueError:
+        signals = "unreadable"  # FMPy's read_csv cannot parse it (text cells)
+    names, rows = simulate(fmu, interface=interface, input_csv=inp)
+    ours = np.array(rows, dtype=float)
+    assert len(ours) >= 2 and np.all(np.isfinite(ours[:, 0]))
+    if isinstance(signals, str):
+        return  # FMPy does not run it; ours completed
+    h = ours[1, 0] - ours[0, 0]
+    fmi_type = "CoSimulation" if interface == "cs" else "ModelExchange"
+    try:
+        ref = simulate_fmu(
+            str(fmu),
+            fmi_type=fmi_type,
+            input=signals,
+            output_interval=h,
+            record_events=False,
+            stop_time=ours[-1, 0],
+        )
+    except Exception as e:  # a run FMPy does not complete is not a reference
+        pytest.skip(f"FMPy does not complete this run: {e}")
+    assert len(ref) == len(ours), (len(ref), len(ours))
+    assert np.allclose(ref["time"], ours[:, 0], rtol=0, atol=1e-9 * max(1.0, ours[-1, 0]))
+    compared = 0
+    skip = exact_integer_inputs(inp)
+    for j, name in enumerate(names[1:], start=1):
+        col = fmpy_column(ref, name)
+        if col is None or name in skip:
+            continue
+        compared += 1
+        if interface == "cs":
+            tol = 1e-9 * max(1.0, float(np.max(np.abs(col))))
+        else:
+            tol = 1e-4 * max(1.0, float(np.max(np.abs(col))))
+        err = np.abs(ours[:, j] - col)
+        worst = int(np.argmax(err))
+        assert err[worst] <= tol, f"{name} at t = {ours[worst, 0]}: ours {ours[worst, j]}, FMPy {col[worst]}"
+    assert compared, f"no output compared: ours {names}, FMPy {ref.dtype.names}"
+
+
+def test_feedthrough_every_integer_width_is_exact(reference, tmp_path):
+    """Feedthrough's own input file: every FMI 3.0 integer type at both ends of its range, set and read
+    back exactly (FMPy reads such a file as doubles: Int64 / UInt64 extremes do not survive)."""
+    inp = INPUT_FILES["Feedthrough"][0]
+    for interface in ("cs", "me"):
+        names, rows = simulate(reference[("Feedthrough", 3)], interface=interface, input_csv=inp, stop=2)
+        at = {n: i for i, n in enumerate(names)}
+        first, last = rows[0], rows[-1]
+        for t, lo, hi in (
+            ("Int8", -128, 127),
+            ("UInt8", 0, 255),
+            ("Int16", -32768, 32767),
+            ("UInt16", 0, 65535),
+            ("Int32", -(2**31), 2**31 - 1),
+            ("UInt32", 0, 2**32 - 1),
+        ):
+            assert first[at[f"{t}_output"]] == lo, (interface, t)  # the value at t0, set in initialisation
+            assert last[at[f"{t}_output"]] == hi, (interface, t)
+        # 64-bit: the outputs are read as doubles; the inputs were set exactly (nearest double shown)
+        assert last[at["Int64_output"]] == float(2**63 - 1) and last[at["UInt64_output"]] == float(2**64 - 1)
+        assert first[at["Int64_output"]] == float(-(2**63))
+
+
+def test_feedthrough_discrete_input_is_held_and_an_event_in_me(reference, tmp_path):
+    """Float64_discrete_input is piecewise constant: held between rows (not interpolated), set in
+    Event Mode in Model Exchange (the FMU refuses it in Continuous-Time Mode), the t0 row applied."""
+    csv = tmp_path / "in.csv"
+    csv.write_text(
+        "time,Float64_continuous_input,Float64_discrete_input,Int32_input,Boolean_input,Enumeration_input\n"
+        "0,3,3,1,false,1\n1,3,3,1,false,1\n1,2,2,1,true,2\n2,4,3,5,true,2\n"
+    )
+    fmu = reference[("Feedthrough", 3)]
+    for interface in ("cs", "me"):
+        names, rows = simulate(fmu, interface=interface, input_csv=csv, stop=2, step=0.1)
+        at = {n: i for i, n in enumerate(names)}
+        by_t = {round(r[0], 6): r for r in rows}
+        assert by_t[0.0][at["Float64_discrete_output"]] == 3.0
+        assert by_t[0.0][at["Float64_continuous_output"]] == 3.0
+        # between t = 1 and 2: discrete held at 2, continuous 2 -> 4 linearly, Int32 held at 1. A
+        # Co-Simulation output at t shows the inputs set at t - h (before the step to t); Model
+        # Exchange reads them at t
+        lag = 0.1 if interface == "cs" else 0.0
+        assert by_t[1.5][at["Float64_discrete_output"]] == 2.0
+        assert by_t[1.5][at["Float64_continuous_output"]] == pytest.approx(3.0 - 2 * lag, abs=1e-12)
+        assert by_t[1.5][at["Int32_output"]] == 1.0
+        assert by_t[1.5][at["Boolean_output"]] == 1.0 and by_t[1.5][at["Enumeration_output"]] == 2.0
+        assert by_t[2.0][at["Int32_output"]] == (1.0 if lag else 5.0)
+        assert by_t[2.0][at["Float64_discrete_output"]] == (2.0 if lag else 3.0)
+
+
+@pytest.mark.parametrize(
+    ("column", "cell", "message"),
+    [
+        (
+            "Int8_input",
+            "128",
+            r"line 3, column 'Int8_input': 128 for 'Int8_input'; "
+            r"valid: a whole number in \[-128, 127\]",
+        ),
+        ("UInt16_input", "-1", r"line 3, column 'UInt16_input': -1 .*valid: a whole number in \[0, 65535\]"),
+        ("Int32_input", "1.5", r"line 3, column 'Int32_input': 1.5 .*valid: a whole number"),
+        ("Boolean_input", "2", r"line 3, column 'Boolean_input': 2 .*valid: a Boolean: true / false / 1 / 0"),
+        (
+            "Enumeration_input",
+            "7",
+            r"column 'Enumeration_input': 7 .*valid: the value of an item of Option: 1 ",
+        ),
+        ("Float64_continuous_input", "abc", r"line 3, column 'Float64_continuous_input': 'abc'"),
+    ],
+)
+def test_bad_input_values_are_refused_by_column_and_row(reference, tmp_path, capsys, column, cell, message):
+    csv = tmp_path / "in.csv"
+    csv.write_text(f"time,{column}\n0,1\n1,{cell}\n")
+    argv = ["fmu", "simulate", str(reference[("Feedthrough", 3)]), "--input", str(csv), "--stop", "1"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    import re
+
+    assert re.search(message, err), err
+    assert str(csv) in err
+
+
+def test_array_input_in_one_cell_or_element_columns(reference, tmp_path):
+    """StateSpace's input u[3]: one cell of space-separated values, or u[1]..u[3] columns: the same."""
+    one = tmp_path / "one.csv"
+    one.write_text('time,u\n0,"1 2 3"\n5,"3 2 1"\n')
+    cols = tmp_path / "cols.csv"
+    cols.write_text("time,u[1],u[2],u[3]\n0,1,2,3\n5,3,2,1\n")
+    fmu = reference[("StateSpace", 3)]
+    for interface in ("cs", "me"):
+        a = simulate(fmu, interface=interface, input_csv=one, step=0.5)
+        b = simulate(fmu, interface=interface, input_csv=cols, step=0.5)
+        assert a == b
+        assert a[1][0][1:4] == (1.0, 2.0, 3.0)  # y = x + u at t0 (x0 = 0): the t0 row
+    bad = tmp_path / "bad.csv"
+    bad.write_text('time,u\n0,"1 2"\n')
+    with pytest.raises(ValueError, match=r"line 2, column 'u': '1 2'; valid: 3 space-separated values"):
+        simulate(fmu, input_csv=bad)
+
+
+def test_string_input_is_set(reference, tmp_path):
+    """A String input (upstream tests/resources/Feedthrough_in.csv; FMPy's reader cannot parse it)."""
+    inp = INPUT_FILES["Feedthrough"][1]
+    for version in (2, 3):
+        for interface in ("cs", "me"):
+            fmu = reference[("Feedthrough", version)]
+            names, rows = simulate(fmu, interface=interface, input_csv=inp, stop=4, step=0.5)
+            at = {n: i for i, n in enumerate(names)}
+            by_t = {round(r[0], 6): r for r in rows}
+            assert by_t[0.0][at["Int32_output"]] == 1.0 and by_t[4.0][at["Int32_output"]] == 2.0
+            assert by_t[1.5][at["Float64_discrete_output"]] == 2.0  # after the jump at t = 1
+
+
+def test_default_experiment_tolerance_is_used(reference, monkeypatch):
+    """Roberts declares tolerance 1e-4: the default rtol; --rtol overrides it."""
+    import orchestrator.fmi.cli as fmi_cli
+
+    seen = []
+    real = fmi_cli.open_fmu
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["relative_tolerance"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(fmi_cli, "open_fmu", spy)
+    simulate(reference[("Roberts", 3)], interface="me", stop=1.0, step=0.5)
+    simulate(reference[("Roberts", 3)], interface="me", stop=1.0, step=0.5, rtol=1e-7)
+    simulate(reference[("Dahlquist", 3)], interface="me", stop=1.0, step=0.5)
+    assert seen == [1e-4, 1e-7, 1e-8]
+    assert math.isfinite(seen[0])
