@@ -14,6 +14,7 @@ import pytest
 
 from orchestrator.cli import main
 from orchestrator.fmi.cli import simulate
+from orchestrator.fmi.plant import PlantError
 from tests.fixtures.reference_fmus.build import INPUT_FILES, MODELS, build_reference_fmu
 
 RUNS = [
@@ -22,6 +23,8 @@ RUNS = [
     for version in versions
     for interface in ("cs", "me")
     for inp in (None, *INPUT_FILES.get(model, ()))
+    # Roberts' Co-Simulation steps 1e8 s with its fixed internal step: FMPy does not finish it either
+    if (model, interface) != ("Roberts", "cs")
 ]
 
 
@@ -70,21 +73,35 @@ def exact_integer_inputs(inp: Path | None) -> set[str]:
 @pytest.mark.slow
 @pytest.mark.parametrize("run", RUNS, ids=run_id)
 def test_reference_fmu_matches_fmpy(reference, run):
-    from fmpy import read_csv, simulate_fmu
+    from fmpy import read_csv, read_model_description, simulate_fmu
 
     model, version, interface, inp = run
     fmu = reference[(model, version)]
+    md = read_model_description(str(fmu))
+    if inp is not None:
+        header = inp.read_text().splitlines()[0].split(",")[1:]
+        known = {v.name for v in md.modelVariables}
+        unknown = [n for n in header if n not in known]
+        if unknown:
+            # FMPy drops columns that name no variable (here: an FMI 3.0 file on the FMI 2.0 FMU, so
+            # it runs without those inputs); auv-cosim refuses them by name
+            with pytest.raises(ValueError, match=r"column\(s\) \[.*\] are not inputs of"):
+                simulate(fmu, interface=interface, input_csv=inp)
+            return
     try:
         signals = read_csv(str(inp)) if inp is not None else None
     except ValueError:
-        signals = "unreadable"  # FMPy's read_csv cannot parse it (text cells)
-    names, rows = simulate(fmu, interface=interface, input_csv=inp)
-    ours = np.array(rows, dtype=float)
-    assert len(ours) >= 2 and np.all(np.isfinite(ours[:, 0]))
+        signals = None if inp is None else "unreadable"  # FMPy's read_csv cannot parse text cells
     if isinstance(signals, str):
-        return  # FMPy does not run it; ours completed
-    h = ours[1, 0] - ours[0, 0]
+        names, rows = simulate(fmu, interface=interface, input_csv=inp)
+        assert len(rows) >= 2  # FMPy does not run it; ours completes
+        return
+    de = md.defaultExperiment
+    # the same tolerance: the DefaultExperiment's, else ours (FMPy's own default is 1e-5)
+    tolerance = float(de.tolerance) if de is not None and de.tolerance else 1e-8
     fmi_type = "CoSimulation" if interface == "cs" else "ModelExchange"
+    t0, t1 = float(de.startTime or 0.0), float(de.stopTime)
+    h = float(de.stepSize) if de.stepSize else (t1 - t0) / 500
     try:
         ref = simulate_fmu(
             str(fmu),
@@ -92,10 +109,19 @@ def test_reference_fmu_matches_fmpy(reference, run):
             input=signals,
             output_interval=h,
             record_events=False,
-            stop_time=ours[-1, 0],
+            relative_tolerance=tolerance,
         )
-    except Exception as e:  # a run FMPy does not complete is not a reference
+    except Exception as e:  # a run FMPy does not complete: ours completes or refuses by name
+        try:
+            simulate(fmu, interface=interface, input_csv=inp)
+        except (ValueError, PlantError) as refused:
+            assert inp is not None and str(inp) in str(refused)
         pytest.skip(f"FMPy does not complete this run: {e}")
+    notes: list[str] = []
+    names, rows = simulate(fmu, interface=interface, input_csv=inp, notes=notes)
+    ours = np.array(rows, dtype=float)
+    if notes and len(ours) == len(ref) + 1:
+        ours = ours[:-1]  # the FMU ended the simulation: ours has the row of that instant, FMPy not
     assert len(ref) == len(ours), (len(ref), len(ours))
     assert np.allclose(ref["time"], ours[:, 0], rtol=0, atol=1e-9 * max(1.0, ours[-1, 0]))
     compared = 0
@@ -245,3 +271,69 @@ def test_default_experiment_tolerance_is_used(reference, monkeypatch):
     simulate(reference[("Dahlquist", 3)], interface="me", stop=1.0, step=0.5)
     assert seen == [1e-4, 1e-7, 1e-8]
     assert math.isfinite(seen[0])
+
+
+def test_inspect_says_what_simulate_will_do(reference, tmp_path, capsys):
+    """`fmu inspect` on this machine: binary, compiled from sources, or cannot run, as `fmu simulate`
+    then does (exit 0, 0, 2)."""
+    import zipfile
+
+    src = reference[("Dahlquist", 3)]
+    no_binary = tmp_path / "sources-only.fmu"
+    nothing = tmp_path / "no-binary.fmu"
+    with zipfile.ZipFile(src) as zin:
+        items = [(i, zin.read(i)) for i in zin.infolist()]
+    for dst, keep in (
+        (no_binary, lambda n: not n.startswith("binaries/")),
+        (nothing, lambda n: n == "modelDescription.xml"),
+    ):
+        with zipfile.ZipFile(dst, "w") as zout:
+            for i, data in items:
+                if keep(i.filename):
+                    zout.writestr(i, data)
+    cases = ((src, "(its binary for x86_64-linux)", 0), (no_binary, "compiled from its sources/ with", 0))
+    for fmu, said, code in (*cases, (nothing, "auv-cosim runs    nothing of this FMU", 2)):
+        assert main(["fmu", "inspect", str(fmu)]) == 0
+        out = capsys.readouterr().out
+        assert said in out, out
+        assert main(["fmu", "simulate", str(fmu), "--stop", "0.2"]) == code
+        capsys.readouterr()
+    assert main(["fmu", "inspect", str(nothing)]) == 0
+    out = capsys.readouterr().out
+    assert "auv-cosim cannot  Co-Simulation, Model Exchange on this machine: no binary for" in out
+    assert "and no sources/" in out
+
+
+def test_interface_map_binds_commands_to_integer_boolean_and_discrete_inputs(reference):
+    """Through a map, commands drive an Int32, a discrete Float64 and a Boolean input (Model Exchange:
+    set at events); a command an integer input cannot take is refused, naming it."""
+    from agents.messages import MEASUREMENT_NAMES, Command
+    from orchestrator.fmi.interface_map import parse_interface_map
+    from orchestrator.fmi.loader import open_plant
+    from orchestrator.fmi.plant import PlantError
+
+    data = {
+        "measurement": {n: {"variable": "Float64_continuous_output"} for n in MEASUREMENT_NAMES},
+        "command": {
+            "tau_u": {"variable": "Int32_input"},
+            "tau_q": {"variable": "Float64_discrete_input", "scale": 2.0},
+            "tau_r": {"variable": "Boolean_input"},
+        },
+        "disturbance": {"missing": ["tau_d1", "tau_d2", "tau_d3", "tau_d4", "tau_d5"]},
+    }
+    data["measurement"]["x"] = {"variable": "Float64_discrete_output"}
+    imap = parse_interface_map(data, source="ft.map.toml")
+    for interface in ("cs", "me"):
+        with open_plant(reference[("Feedthrough", 3)], imap, name="ft", step=0.1, interface=interface) as p:
+            p.step(0.0, 0.1, Command(7.0, 5.0, 1.0), (0.0,) * 5)
+            if interface == "cs":
+                p.step(0.1, 0.1, Command(7.0, 5.0, 1.0), (0.0,) * 5)  # CS: outputs show the inputs at t - h
+            assert p.measure()[0] == 2.5  # tau_q = 2 * fmu: the FMU got 2.5
+            with pytest.raises(
+                PlantError, match=r"input 'tau_u'.*7\.5 for 'Int32_input'; valid: a whole number"
+            ):
+                p.step(p.time, 0.1, Command(7.5, 5.0, 1.0), (0.0,) * 5)
+            with pytest.raises(
+                PlantError, match=r"input 'tau_r'.*0\.5 for 'Boolean_input'; valid: a Boolean"
+            ):
+                p.step(p.time, 0.1, Command(7.0, 5.0, 0.5), (0.0,) * 5)

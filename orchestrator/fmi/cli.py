@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
+from orchestrator.fmi.compile import CompilerNotFoundError, find_compiler
 from orchestrator.fmi.in_process import choose_interface
 from orchestrator.fmi.inputs import INTERPOLATIONS, InputTable, is_discrete
 from orchestrator.fmi.inspection import INTERFACE_NAMES, FMUInfo, host_platform, inspect_fmu
@@ -105,11 +106,13 @@ def _support_lines(info: FMUInfo) -> list[str]:
             cannot.append(f"{label} (it has clocks, which auv-cosim does not activate)")
         else:
             runs.append(label + (" (its clocks are the FMU's own business)" if found else ""))
-    lines = [f"auv-cosim runs    {', '.join(runs) or 'nothing of this FMU'}"]
+    how = _how_it_runs(info)
+    if runs and how.startswith("cannot"):
+        cannot.insert(0, f"{', '.join(runs)} on this machine: {how[len('cannot run: ') :]}")
+        runs = []
+    lines = [f"auv-cosim runs    {', '.join(runs) or 'nothing of this FMU'}" + (f" ({how})" if runs else "")]
     if cannot:
         lines.append(f"auv-cosim cannot  {'; '.join(cannot)}")
-    if not info.has_binary and not info.has_sources:
-        lines.append(f"                  (and needs a binary for {info.binary_platform} or sources/)")
     arrays = [v for v in md.modelVariables if shape(v)]
     if arrays:
         listed = ", ".join(f"{v.name} {type_label(v)}" for v in arrays[:8]) + (
@@ -124,6 +127,21 @@ def _support_lines(info: FMUInfo) -> list[str]:
         interval = f", interval {v.intervalDecimal:g} s" if v.intervalDecimal is not None else ""
         lines.append(f"clock             {v.name} ({v.causality}, {v.intervalVariability or '?'}{interval})")
     return lines
+
+
+def _how_it_runs(info: FMUInfo) -> str:
+    """How `fmu simulate` / a plant would load the FMU here: its binary, its sources compiled, or why
+    it cannot (the checks orchestrator/fmi/compile.py's prepare_fmu makes)."""
+    if info.has_binary:
+        return f"its binary for {info.binary_platform}"
+    if not info.has_sources:
+        present = ", ".join(info.platforms) or "none"
+        return f"cannot run: no binary for {info.binary_platform} (present: {present}) and no sources/"
+    try:
+        compiler = find_compiler()
+    except CompilerNotFoundError as e:
+        return f"cannot run: no binary for {info.binary_platform}, and sources/ need a C compiler: {e}"
+    return f"compiled from its sources/ with {compiler} when opened (no binary for {info.binary_platform})"
 
 
 def _flag_lines(info: FMUInfo) -> list[str]:

@@ -59,7 +59,7 @@ def compile_sources(unzipdir: Path, info: FMUInfo) -> Path:
         include_dirs += [src / d for d in fs.includeDirectories]
     else:
         for part in (md.coSimulation, md.modelExchange):
-            if part is not None and part.sourceFiles:
+            if part is not None and getattr(part, "sourceFiles", None):
                 sources = list(part.sourceFiles)
                 break
     if not sources:
