@@ -169,8 +169,9 @@ def test_feedthrough_discrete_input_is_held_and_an_event_in_me(reference, tmp_pa
     Event Mode in Model Exchange (the FMU refuses it in Continuous-Time Mode), the t0 row applied."""
     csv = tmp_path / "in.csv"
     csv.write_text(
-        "time,Float64_continuous_input,Float64_discrete_input,Int32_input,Boolean_input,Enumeration_input\n"
-        "0,3,3,1,false,1\n1,3,3,1,false,1\n1,2,2,1,true,2\n2,4,3,5,true,2\n"
+        "time,Float64_continuous_input,Float64_discrete_input,Int32_input,Boolean_input,Enumeration_input,"
+        "Float32_continuous_input,Float32_discrete_input\n"
+        "0,3,3,1,false,1,3,3\n1,3,3,1,false,1,3,3\n1,2,2,1,true,2,2,2\n2,4,3,5,true,2,4,3\n"
     )
     fmu = reference[("Feedthrough", 3)]
     for interface in ("cs", "me"):
@@ -187,6 +188,8 @@ def test_feedthrough_discrete_input_is_held_and_an_event_in_me(reference, tmp_pa
         assert by_t[1.5][at["Float64_continuous_output"]] == pytest.approx(3.0 - 2 * lag, abs=1e-12)
         assert by_t[1.5][at["Int32_output"]] == 1.0
         assert by_t[1.5][at["Boolean_output"]] == 1.0 and by_t[1.5][at["Enumeration_output"]] == 2.0
+        assert by_t[1.5][at["Float32_discrete_output"]] == 2.0
+        assert by_t[1.5][at["Float32_continuous_output"]] == pytest.approx(3.0 - 2 * lag, abs=1e-6)
         assert by_t[2.0][at["Int32_output"]] == (1.0 if lag else 5.0)
         assert by_t[2.0][at["Float64_discrete_output"]] == (2.0 if lag else 3.0)
 
@@ -337,3 +340,34 @@ def test_interface_map_binds_commands_to_integer_boolean_and_discrete_inputs(ref
                 PlantError, match=r"input 'tau_r'.*0\.5 for 'Boolean_input'; valid: a Boolean"
             ):
                 p.step(p.time, 0.1, Command(7.0, 5.0, 0.5), (0.0,) * 5)
+
+
+def test_simulate_with_map_refuses_a_column_for_a_missing_disturbance(reference, tmp_path, capsys):
+    from agents.messages import MEASUREMENT_NAMES
+
+    lines = ["[measurement]"] + [
+        f'{n} = {{ variable = "Float64_continuous_output" }}' for n in MEASUREMENT_NAMES
+    ]
+    lines += [
+        "[command]",
+        'tau_u = { variable = "Int32_input" }',
+        'tau_q = { variable = "Float64_discrete_input" }',
+        'tau_r = { variable = "Float64_continuous_input" }',
+        "[disturbance]",
+        'missing = ["tau_d1", "tau_d2", "tau_d3", "tau_d4", "tau_d5"]',
+    ]
+    mp = tmp_path / "ft.map.toml"
+    mp.write_text("\n".join(lines) + "\n")
+    fmu = str(reference[("Feedthrough", 3)])
+    good = tmp_path / "good.csv"
+    good.write_text("time,tau_u,tau_r\n0,2,1.5\n1,3,2.5\n")
+    out = tmp_path / "out.csv"
+    assert main(["fmu", "simulate", fmu, "--map", str(mp), "--input", str(good), "--output", str(out)]) == 0
+    rows = out.read_text().splitlines()
+    assert (
+        rows[1].split(",")[1] == "1.5"
+    )  # x = Float64_continuous_output = tau_r at t0, set in initialisation
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,tau_u,tau_d2\n0,1,0.5\n")
+    assert main(["fmu", "simulate", fmu, "--map", str(mp), "--input", str(bad)]) == 2
+    assert "column 'tau_d2': the map" in capsys.readouterr().err

@@ -427,6 +427,11 @@ def _open_mapped(
                     f"{input_csv}: column {n!r} is neither a canonical input {canon} nor a "
                     f"mapped FMU input {sorted(by_var)}"
                 )
+            if c in imap.missing:
+                raise ValueError(
+                    f"{input_csv}: column {n!r}: the map {imap.source} declares the disturbance {c} "
+                    f"missing (the FMU has no such input); valid: the mapped inputs {sorted(bindings)}"
+                )
             cols.append(canon.index(c))
             var = by_name.get(bindings[c].variable) if c in bindings else None
             table.discrete[j] = var is not None and is_discrete(var)
