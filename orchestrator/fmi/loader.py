@@ -192,7 +192,8 @@ def raw_variables(
                 )
         return out
 
-    unused = unused_variables(md)
+    named = set(inputs or ())
+    unused = [v for v in unused_variables(md) if v.name not in named]  # a named String input is set
     if unused and (outputs is None or inputs is None):
         log.info(
             "%s: left alone (types auv-cosim does not use): %s",
