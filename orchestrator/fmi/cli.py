@@ -24,8 +24,10 @@ from orchestrator.fmi.in_process import choose_interface
 from orchestrator.fmi.inputs import INTERPOLATIONS, InputTable, is_discrete
 from orchestrator.fmi.inspection import INTERFACE_NAMES, FMUInfo, host_platform, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
-from orchestrator.fmi.loader import open_fmu, open_plant
+from orchestrator.fmi.loader import is_system, open_fmu, open_plant
 from orchestrator.fmi.plant import Plant, PlantError, PlantTerminated
+from orchestrator.fmi.system_cli import describe_system, open_system_raw, split_variables, system_experiment
+from orchestrator.fmi.system_plant import DEFAULT_MASTER, MASTERS
 from orchestrator.fmi.variables import clocks, element_names, shape, type_label, unused_variables
 
 log = logging.getLogger(__name__)
@@ -35,7 +37,9 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments_inspect(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("fmu", type=Path, metavar="FMU", help="the .fmu file")
+    parser.add_argument(
+        "fmu", type=Path, metavar="FMU", help="the .fmu file, or an .ssp (SSP system of FMUs)"
+    )
 
 
 def _fmt(v: Any) -> str:
@@ -183,7 +187,7 @@ def _variable_lines(md: Any) -> list[str]:
 
 def main_inspect(args: argparse.Namespace) -> int:
     try:
-        print(describe_fmu(args.fmu))
+        print(describe_system(args.fmu) if is_system(args.fmu) else describe_fmu(args.fmu))
     except PlantError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -194,7 +198,9 @@ def main_inspect(args: argparse.Namespace) -> int:
 
 
 def add_arguments_simulate(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("fmu", type=Path, metavar="FMU", help="the .fmu file")
+    parser.add_argument(
+        "fmu", type=Path, metavar="FMU", help="the .fmu file, or an .ssp (SSP system of FMUs)"
+    )
     parser.add_argument(
         "--map",
         type=Path,
@@ -272,6 +278,25 @@ def add_arguments_simulate(parser: argparse.ArgumentParser) -> None:
         help="set a parameter (FMU variable or map alias) before initialisation; repeatable",
     )
     add_strict_argument(parser)
+    parser.add_argument(
+        "--master",
+        choices=MASTERS,
+        default=DEFAULT_MASTER,
+        help=f"an .ssp system: how its components step (default {DEFAULT_MASTER}; docs/plants.md)",
+    )
+    parser.add_argument(
+        "--parameter-set",
+        default=None,
+        metavar="SSV",
+        help="an .ssp system: a parameter set (an .ssv in the archive, or a file) over the SSD's bindings",
+    )
+    parser.add_argument(
+        "--variables",
+        action="append",
+        default=[],
+        metavar="COMP.VAR,...",
+        help="an .ssp system: also write these component outputs as component.variable columns",
+    )
 
 
 def add_strict_argument(parser: argparse.ArgumentParser) -> None:
@@ -312,21 +337,28 @@ def simulate(
     strict: bool = False,
     notes: list[str] | None = None,
     input_interpolation: str = "linear",
+    system: dict[str, Any] | None = None,
 ) -> tuple[list[str], list[tuple[float, ...]]]:
     """Simulate one FMU alone; returns (column names incl. "time", rows). ``strict``: open_fmu's
     ``strict_fmi``. An FMU that ends the simulation itself (PlantTerminated) ends the rows at that
-    instant; the reason is appended to ``notes``. ``rtol`` None: the FMU's DefaultExperiment
-    tolerance, else 1e-8. Inputs: docs/plants.md, Inputs (the value at the start time set in
-    initialisation, discrete inputs held, continuous ones interpolated as ``input_interpolation``
-    says, each step split at the input events within it)."""
-    info = inspect_fmu(fmu)
-    t0, t1, h = _experiment(info, start, stop, step)
+    instant; the reason is appended to ``notes``. ``system``: open_system's keywords (an .ssp).
+    ``rtol`` None: the FMU's DefaultExperiment tolerance, else 1e-8. Inputs: docs/plants.md, Inputs
+    (the value at the start time set in initialisation, discrete inputs held, continuous ones
+    interpolated as ``input_interpolation`` says, each step split at the input events within it)."""
+    info: FMUInfo | None = None
+    if is_system(fmu):
+        t0, t1, h = system_experiment(fmu, start, stop, step)
+    else:
+        info = inspect_fmu(fmu)
+        t0, t1, h = _experiment(info, start, stop, step)
     if rtol is None:
-        de = info.model_description.defaultExperiment
+        de = info.model_description.defaultExperiment if info is not None else None
         rtol = float(de.tolerance) if de is not None and de.tolerance else 1e-8
     if input_interpolation not in INTERPOLATIONS:
         raise ValueError(f"input_interpolation {input_interpolation!r}; valid: {list(INTERPOLATIONS)}")
     table = InputTable(input_csv) if input_csv else None
+    if table is not None and info is None:
+        table.check_numbers()  # a system's inputs: numbers
     n_steps = _step_count(t0, t1, h)
     common = dict(
         step=h,
@@ -339,7 +371,9 @@ def simulate(
         input_interpolation=input_interpolation,
     )
     if map_path is not None:
-        plant, drive = _open_mapped(fmu, map_path, table, input_csv, h, common)
+        plant, drive = _open_mapped(fmu, map_path, table, input_csv, h, {**common, **(system or {})})
+    elif is_system(fmu):
+        plant, drive = open_system_raw(fmu, table, input_csv, h, common, system or {})
     else:
         plant, drive = _open_raw(fmu, info, table, input_csv, h, common)
     names = ["time", *plant.output_names]
@@ -394,9 +428,11 @@ def _segments(table: InputTable | None, t: float, h: float, split: bool) -> list
     return [(a, b - a) for a, b in itertools.pairwise(cuts)]
 
 
-def _splits(info: FMUInfo, interface: str) -> bool:
+def _splits(info: FMUInfo | None, interface: str) -> bool:
     """Whether a step may be split at input events: Model Exchange, or a Co-Simulation FMU that can
-    handle a variable communication step."""
+    handle a variable communication step (an .ssp system, ``info`` None: no)."""
+    if info is None:
+        return False
     if choose_interface(info, interface) == "me":
         return True
     return bool(info.flags.get("cs", {}).get("canHandleVariableCommunicationStepSize", False))
@@ -416,8 +452,8 @@ def _open_mapped(
     bindings = {b.canonical: b for b in (*imap.command, *imap.disturbance.values())}
     by_var = {b.variable: b.canonical for b in bindings.values()}
     cols: list[int] = []
-    info = inspect_fmu(fmu)
-    by_name = {v.name: v for v in info.model_description.modelVariables}
+    info = None if is_system(fmu) else inspect_fmu(fmu)
+    by_name = {v.name: v for v in info.model_description.modelVariables} if info is not None else {}
     if table is not None:
         table.check_numbers()
         for j, n in enumerate(table.names):
@@ -449,7 +485,7 @@ def _open_mapped(
     split = _splits(info, common["interface"])
     # Model Exchange: the inputs at each output row are set there (an event if a discrete one
     # changes), so a row shows them, as FMPy's do; Co-Simulation sets them before the next doStep
-    me = choose_interface(info, common["interface"]) == "me"
+    me = info is not None and choose_interface(info, common["interface"]) == "me"
 
     def drive(t: float) -> None:
         if table is None:
@@ -497,7 +533,7 @@ def _open_raw(
     split = _splits(info, common["interface"])
     # Model Exchange: the inputs at each output row are set there (an event if a discrete one
     # changes), so a row shows them, as FMPy's do; Co-Simulation sets them before the next doStep
-    me = choose_interface(info, common["interface"]) == "me"
+    me = info is not None and choose_interface(info, common["interface"]) == "me"
 
     def drive(t: float) -> None:
         if table is None:
@@ -542,6 +578,20 @@ def plot_outputs(path: Path, names: Sequence[str], rows: Sequence[Sequence[float
     plt.close(fig)
 
 
+def _system_arguments(args: argparse.Namespace) -> dict[str, Any] | None:
+    """open_system's keywords from --master, --parameter-set, --variables (an .ssp only)."""
+    if not is_system(args.fmu):
+        given = [
+            f for f, v in (("--parameter-set", args.parameter_set), ("--variables", args.variables)) if v
+        ]
+        if given:
+            raise ValueError(f"{' and '.join(given)}: for an .ssp system only; {args.fmu.name} is an FMU")
+        return None
+    return dict(
+        master=args.master, parameter_set=args.parameter_set, extra_outputs=split_variables(args.variables)
+    )
+
+
 def main_simulate(args: argparse.Namespace) -> int:
     notes: list[str] = []
     try:
@@ -559,6 +609,7 @@ def main_simulate(args: argparse.Namespace) -> int:
             parameters=_parse_params(args.param),
             strict=args.strict,
             notes=notes,
+            system=_system_arguments(args),
         )
     except (PlantError, InterfaceMapError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

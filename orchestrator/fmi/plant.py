@@ -72,6 +72,11 @@ class Plant:
         interpolated linearly over the step instead (Co-Simulation takes the inputs at t)."""
         raise NotImplementedError
 
+    def set_inputs(self, inputs: Sequence[float]) -> None:
+        """Set ``inputs`` (``input_names`` order) at ``self.time`` without stepping; ``measure()`` then
+        gives the outputs for them (direct feed-through). A system's master uses it at the start."""
+        raise PlantError(f"plant {self.name!r} ({type(self).__name__}): cannot set inputs between steps")
+
     def check_parameter(self, name: str, value: float) -> None:
         """Raise PlantError unless ``set_parameter(name, value)`` can change it during the run."""
         raise PlantError(

@@ -40,7 +40,7 @@ import logging
 import math
 import signal
 import time as _time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +68,12 @@ log = logging.getLogger(__name__)
 REFERENCE_NAMES = ("ref_x", "ref_y", "ref_z")  # a vehicle's own reference in its diagnostics [m]
 PROGRESS_EVERY = 50  # steps between progress callbacks
 
+# called once per step after it is recorded: (k, t_k, y, commands, disturbances, diagnostics, the
+# message records of the step), each a mapping by vehicle (records: a list); it must not block. Its
+# start(scenario, diagnostic names, applied events, failures) is called once the agents are up, its
+# finish(summary) after the run directory is written (orchestrator/runtime/live.py)
+StepObserver = Any
+
 # (steps done, steps, t [s], messages sent so far, step_times={vehicle or agent process: mean wall
 # time per step [s] since the last call}); with realtime pacing also lateness= of the last step [s]
 Progress = Callable[..., None]
@@ -88,6 +94,9 @@ class RunResult:
     wall_time_s: float
     summary: dict = field(default_factory=dict)
     signal: int | None = None  # the signal that stopped the run (SIGINT for Ctrl-C), if one did
+    # the recorded time series by column, as timeseries.csv holds them (bit for bit): what a study
+    # reads of its run without parsing the file back
+    timeseries: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
 
 def _open_plants(scenario: Scenario) -> dict[str, Any]:
@@ -104,6 +113,7 @@ def _open_plants(scenario: Scenario) -> dict[str, Any]:
                 initial_state=dict(v.initial_state),
                 parameters=dict(v.parameters),
                 strict_fmi=scenario.simulation.strict_fmi,
+                **v.system,
             )
     except BaseException:
         for p in plants.values():
@@ -183,6 +193,7 @@ def run_scenario(
     host_options: dict | None = None,
     realtime: float | None = None,
     agents_per_process: int | None = None,
+    observers: Sequence[StepObserver] = (),
 ) -> RunResult:
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
     fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP). Input that is
@@ -194,6 +205,8 @@ def run_scenario(
     realtime: pace the steps at this factor of real time (1 = real time; None: as fast as possible).
     agents_per_process (agents="processes"): pack the vehicles in scenario order, N per agent
     process; without it the scenario's [hosting] groups place them, else one process per vehicle.
+    observers: called once per step (``StepObserver``; a call must neither block nor raise; an error
+    in ``finish`` is logged).
     In the main thread, SIGINT, SIGTERM and SIGHUP stop the run at a step boundary while it runs (a
     second one of the same kind raises SignalStop at once); the previous handlers are restored.
     """
@@ -226,6 +239,8 @@ def run_scenario(
         try:
             res.open(scenario, out_dir, agents, endpoint, host_options)
             signals.immediate = False  # from here on a signal stops the run at a step boundary
+            for o in observers:
+                o.start(scenario, res.host.diagnostic_names(), schedule.applied, state["failures"])
             _loop(
                 scenario,
                 res.plants,
@@ -239,6 +254,7 @@ def run_scenario(
                 res.sources,
                 stop=signals.requested,
                 pace=pacer,
+                observers=observers,
             )
             state["completed"] = True
         except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
@@ -251,6 +267,7 @@ def run_scenario(
                 state["realtime"] = pacer.summary()
             res.close()
             summary = _write_results(scenario, res.recorder, out_dir, network, schedule, state, wall0)
+            _finish_observers(observers, summary)
     if not state["completed"]:
         log.warning("run stopped: %s", state["reason"])
     return RunResult(
@@ -263,7 +280,16 @@ def run_scenario(
         wall_time_s=summary["wall_time_s"],
         summary=summary,
         signal=state.get("signal"),
+        timeseries=state.get("timeseries", {}),
     )
+
+
+def _finish_observers(observers: Sequence[StepObserver], summary: dict) -> None:
+    for o in observers:
+        try:
+            o.finish(summary)
+        except Exception:
+            log.warning("an observer failed at the end of the run", exc_info=True)
 
 
 def _placement(scenario: Scenario, agents: str, per_process: int | None, options: dict | None) -> dict:
@@ -330,6 +356,7 @@ def _write_results(
     wall = _time.perf_counter() - wall0
     summary = build_summary(scenario, recorder, network, schedule, state, wall)
     recorder.write_summary(summary)
+    state["timeseries"] = recorder.timeseries()
     return summary
 
 
@@ -360,12 +387,14 @@ def _loop(
     sources: DisturbanceSources | None = None,
     stop: list[int] | None = None,
     pace: Pacer | None = None,
+    observers: Sequence[StepObserver] = (),
 ) -> None:
     """Steps 1-6 of the module docstring for k = 0..N-1 (``state["k"]``: the steps completed). The
     in-process hot path: what it uses per step is bound to a local first; a fault ends it by raising.
 
     stop: the signals received (StopSignals.requested): tested before each step, a signal in it
-    ends the run there. pace: called with k before each step (realtime pacing)."""
+    ends the run there. pace: called with k before each step (realtime pacing). observers: called
+    with each step once it is recorded."""
     sim = scenario.simulation
     h, N = sim.step, sim.steps
     names = scenario.names
@@ -374,9 +403,17 @@ def _loop(
     pending_events: dict[str, list[AgentEvent]] = {}
     zero = ZERO_COMMAND.as_tuple()
     nan_diag = {n: () for n in names}
-    dist_rows = {n: disturbances[n].tolist() for n in names}  # [k] -> 5 floats [N, N m]
+    # the disturbances of step k as {vehicle: 5 floats [N, N m]}, built once for every step (the
+    # same float objects the per-step lookups gave: tolist() of each vehicle's table)
+    dist_steps = [
+        dict(zip(names, row, strict=True))
+        for row in zip(*(disturbances[n].tolist() for n in names), strict=True)
+    ]
     isfinite = math.isfinite
     send = network.send
+    take_log = network.take_log
+    record_messages = recorder.record_messages
+    event_steps = schedule.steps()  # the steps with events: the schedule is asked only there
     plant_list = [(n, plants[n]) for n in names]
     stop = stop if stop is not None else []
     noise = SensorNoise(scenario.measurement_noise, names, sim.seed) if scenario.measurement_noise else None
@@ -397,18 +434,27 @@ def _loop(
                 )
                 raise StopRun(f"plant of {n} returned {name} = {v} at t = {t:.6g} s (step {k})")
             y[n] = values
-        agent_events = schedule.apply(k, t, network=network, host=host, plants=plants, inactive=failed)
+        agent_events = (
+            schedule.apply(k, t, network=network, host=host, plants=plants, inactive=failed)
+            if k in event_steps
+            else {}
+        )
         if pending_events:
             for n, evs in pending_events.items():
                 agent_events[n] = [*evs, *agent_events.get(n, [])]
             pending_events = {}
         inboxes = network.deliver(k, t, y)  # y: positions for the acoustic model
         seen = noise.apply(y) if noise is not None else y  # what the agents measure
-        requests = {
-            n: StepRequest(k, t, Measurement(*seen[n]), inboxes.get(n, ()), tuple(agent_events.get(n, ())))
-            for n in names
-            if n not in failed
-        }
+        active = [n for n in names if n not in failed] if failed else names
+        if agent_events:
+            requests = {
+                n: StepRequest(
+                    k, t, Measurement(*seen[n]), inboxes.get(n, ()), tuple(agent_events.get(n, ()))
+                )
+                for n in active
+            }
+        else:  # most steps: no events
+            requests = {n: StepRequest(k, t, Measurement(*seen[n]), inboxes.get(n, ()), ()) for n in active}
         replies = _exchange(host, requests, policy, failed, state, h)
         for n in list(failed) if failed else ():
             if n in requests and n not in replies:  # failed at this step: its links down from now on
@@ -428,14 +474,19 @@ def _loop(
                 if msg.source != n:
                     raise StopRun(f"agent {n} sent a message as {msg.source!r} at t = {t:.6g} s (step {k})")
                 send(k, t, msg)
-        dist_k = {n: dist_rows[n][k] for n in names}
+        dist_k = dist_steps[k]
         if sources:  # disturbance FMUs: their outputs at t_k replace their channels
             dist_k = sources.apply(dist_k)
         recorder.record_step(t, y, commands, dist_k, diagnostics)
-        recorder.record_messages(network.take_log())
+        log_k = take_log()
+        if log_k:
+            record_messages(log_k)
+        for observe in observers:
+            observe(k, t, y, commands, dist_k, diagnostics, log_k)
         for n, plant in plant_list:
-            rep = replies.get(n)
-            command = rep.command if rep is not None else ZERO_COMMAND
+            command = commands[n]
+            if command is zero:  # no reply (a failed agent): zero thrust
+                command = ZERO_COMMAND
             plant.step(t, h, lag.apply(n, command) if lag is not None else command, dist_k[n])
         if sources:
             sources.advance(t, h)
