@@ -27,6 +27,7 @@ from typing import Any, Literal
 
 from orchestrator.common import close_matches
 from orchestrator.fmi.in_process import ADAPTERS, checked_interface
+from orchestrator.fmi.inputs import SETTABLE_TYPES
 from orchestrator.fmi.inspection import FMUInfo, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMap, check_against_model, load_interface_map
 from orchestrator.fmi.isolated import IsolatedPlant
@@ -63,6 +64,8 @@ def open_plant(
     solver_step: float | None = None,
     isolate: bool | None = None,
     strict_fmi: bool = False,
+    initial_inputs: Sequence[Any] | None = None,
+    input_interpolation: str = "hold",
     **system: Any,
 ) -> Plant:
     """Load a plant FMU through its interface map, instantiate and initialise it at ``start_time``
@@ -80,6 +83,10 @@ def open_plant(
     strict_fmi: refuse, rather than run with a warning, a step that FMI leaves to the importer: one
         that is not a multiple of the FMU's fixedInternalStepSize when it declares
         canHandleVariableCommunicationStepSize=false (docs/plants.md, capability flags).
+    initial_inputs: the raw inputs (``input_names`` order: commands, then the mapped disturbances)
+        at ``start_time``, set in initialisation (default: 0); input_interpolation: "hold" (the
+        default, what the master's plants do: inputs held over each step) or "linear" (Model
+        Exchange: continuous inputs linear between ``advance``'s ``inputs`` and ``inputs_end``).
     """
     fmu = Path(fmu)
     imap = interface_map if isinstance(interface_map, InterfaceMap) else load_interface_map(interface_map)
@@ -106,6 +113,8 @@ def open_plant(
         solver_step=solver_step,
         isolate=isolate,
         strict_fmi=strict_fmi,
+        initial_inputs=None if initial_inputs is None else list(initial_inputs),
+        input_interpolation=input_interpolation,
     )
 
 
@@ -124,6 +133,8 @@ def open_fmu(
     solver_step: float | None = None,
     isolate: bool | None = None,
     strict_fmi: bool = False,
+    initial_inputs: Sequence[Any] | None = None,
+    input_interpolation: str = "hold",
     **system: Any,
 ) -> Plant:
     """Open any FMU without an interface map (raw FMU variables; `fmu simulate`, cross-checks); an
@@ -131,9 +142,12 @@ def open_fmu(
 
     outputs: variables returned by ``measure()`` (default: every numeric output; an FMI 3.0 array is
     one value per element, ``x[1]`` ..); inputs: Float64 variables set by ``advance()`` (default:
-    every Float64 input; arrays whole); parameters: FMU variable -> start value; strict_fmi: as for
-    :func:`open_plant`. Variables of types auv-cosim does not use (String, Binary, Clock) are left
-    alone (:func:`raw_variables`).
+    every Float64 input; arrays whole; inputs of every type may be named: Float32, the integer types,
+    Boolean, Enumeration, String); parameters: FMU variable -> start value; strict_fmi: as for
+    :func:`open_plant`; initial_inputs: the inputs' values at ``start_time``, set in initialisation
+    (default: 0 for the Float64 inputs, the start values for the others); input_interpolation:
+    "hold" or "linear" (docs/plants.md, Inputs). Variables of types auv-cosim does not use (Binary,
+    Clock; String except as an input) are left alone (:func:`raw_variables`).
     """
     if is_system(fmu):
         return open_system(
@@ -159,6 +173,8 @@ def open_fmu(
         strict_fmi=strict_fmi,
         outputs=tuple(outputs),
         inputs=tuple(inputs),
+        initial_inputs=None if initial_inputs is None else list(initial_inputs),
+        input_interpolation=input_interpolation,
     )
 
 
@@ -215,6 +231,9 @@ def raw_variables(
         for n in names:
             var = by_name.get(n)
             if var is not None:
+                if kind == "input" and var.type in SETTABLE_TYPES:
+                    out += element_names(var)
+                    continue
                 if not is_numeric(var):
                     raise PlantError(
                         f"{info.path}: {kind} variable {n!r} has type {var.type}, which auv-cosim does not "
@@ -230,7 +249,8 @@ def raw_variables(
                 )
         return out
 
-    unused = unused_variables(md)
+    named = set(inputs or ())
+    unused = [v for v in unused_variables(md) if v.name not in named]  # a named String input is set
     if unused and (outputs is None or inputs is None):
         log.info(
             "%s: left alone (types auv-cosim does not use): %s",
