@@ -84,10 +84,10 @@ def test_reference_fmu_matches_fmpy(reference, run):
         unknown = [n for n in header if n not in known]
         if unknown:
             # FMPy drops columns that name no variable (here: an FMI 3.0 file on the FMI 2.0 FMU, so
-            # it runs without those inputs); auv-cosim refuses them by name
+            # it runs without those inputs); auv-cosim ignores them with a warning naming them, and
+            # --strict refuses them by name; the results are compared with FMPy's below
             with pytest.raises(ValueError, match=r"column\(s\) \[.*\] are not inputs of"):
-                simulate(fmu, interface=interface, input_csv=inp)
-            return
+                simulate(fmu, interface=interface, input_csv=inp, strict=True)
     try:
         signals = read_csv(str(inp)) if inp is not None else None
     except ValueError:

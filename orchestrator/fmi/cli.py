@@ -517,10 +517,14 @@ def _open_raw(
         arrays = {v.name for v in md.modelVariables if v.causality == "input" and shape(v)}
         bad = [n for n in table.names if n not in md_inputs and n not in arrays]
         if bad:
-            raise ValueError(
+            text = (
                 f"{input_csv}: column(s) {bad} are not inputs of {fmu.name}; valid: {sorted(md_inputs)}"
                 + (f" (or a whole array in one column: {sorted(arrays)})" if arrays else "")
             )
+            if common["strict_fmi"] or len(bad) == len(table.names):
+                raise ValueError(text)
+            log.warning("%s: ignored, as FMPy ignores them (--strict refuses them)", text)
+            table.drop(bad)
         table.bind({v.name: v for v in md.modelVariables}, info.fmi_version)
         inputs = list(table.names)
         unset = sorted(md_inputs - set(inputs))

@@ -19,6 +19,7 @@ from __future__ import annotations
 import bisect
 import csv
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -205,6 +206,17 @@ class InputTable:
                 self.columns.append(column)
         except ValueError as e:  # text cells: fine once bound to String / Boolean inputs
             self._numeric_error, self.columns = e, []
+
+    def drop(self, columns: Sequence[str]) -> None:
+        """Leave out the named columns (before :meth:`bind`): FMPy ignores columns that are not inputs."""
+        gone = set(columns)
+        keep = [j for j, name in enumerate(self.header) if name not in gone]
+        self.header = [self.header[j] for j in keep]
+        self.cells = [self.cells[j] for j in keep]
+        if self.columns:
+            self.columns = [self.columns[j] for j in keep]
+        self.names = list(self.header)
+        self.discrete = [False] * len(self.names)
 
     def check_numbers(self) -> None:
         """ValueError naming the line and column unless every cell is a finite number (an unbound
