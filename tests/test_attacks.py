@@ -253,7 +253,7 @@ def test_a_fake_orchestrator_cannot_run_code_on_an_agent(tmp_path, factory):
 @pytest.mark.timeout(300)
 def test_a_passive_subscriber_that_never_reads_does_not_stall_the_run(tmp_path, reference):
     """A client subscribed to every group's replies whose queue is never read (the router's link to
-    it is closed after half a lease blocked): the run goes on, bytes unchanged."""
+    it is closed after a tenth of a lease blocked): the run goes on, bytes unchanged."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     host = ExternalHost(endpoint=endpoint, insecure=True, startup_timeout_s=120.0)
     agents: list[subprocess.Popen] = []
@@ -287,7 +287,7 @@ def test_a_passive_subscriber_on_an_unauthenticated_peer_orchestrator_does_not_s
     authentication taken off so that the stranger can join, and a client subscribed to the replies
     that never reads. The orchestrator's Zenoh runtime blocked on the BLOCK frames toward it for
     Zenoh's 5 s, sent no keep-alives meanwhile, and the agents left after one lease (exit code 3);
-    a link blocked for half a lease is now closed instead."""
+    a link blocked for a tenth of a lease is now closed instead."""
     wrapper = tmp_path / "python-insecure"
     wrapper.write_text(f'#!/bin/sh\nexec {sys.executable} "$@" --insecure\n')
     wrapper.chmod(0o700)

@@ -300,7 +300,7 @@ class _AgentLink:
         )
         # BLOCK: a step frame is never dropped. Routed on to a peer that does not read (a stranger's
         # subscriber whose queue is full), it blocked the router's runtime and the run with it; a
-        # link blocked for half a lease is now closed (session_config: wait_before_close).
+        # link blocked for a tenth of a lease is now closed (session_config: wait_before_close).
         pub = session.declare_publisher(
             keys.reply(self.gid),
             congestion_control=zenoh.CongestionControl.BLOCK,

@@ -53,10 +53,13 @@ def session_config(
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
-    # A link whose queue stays full (a peer that does not read) is closed after half a lease instead
-    # of Zenoh's 5 s: blocked that long, a session's runtime sent no keep-alives to its other links.
+    # A link whose queue stays full (a peer that does not read) is closed after a tenth of a lease
+    # instead of Zenoh's 5 s: blocked that long, a session's runtime sent no keep-alives to its other
+    # links. Half a lease leaves too little margin on a loaded machine (the agents' leases expired in
+    # one of several runs of tests/test_attacks.py's passive subscriber). A
+    # lock-step peer of the run never fills its queue: one frame per step is outstanding at most.
     conf.insert_json5(
-        "transport/link/tx/queue/congestion_control/block/wait_before_close", str(int(lease_ms) * 500)
+        "transport/link/tx/queue/congestion_control/block/wait_before_close", str(int(lease_ms) * 100)
     )
     if connect_timeout_ms is not None:
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
