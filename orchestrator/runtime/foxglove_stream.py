@@ -55,7 +55,6 @@ import math
 from collections import Counter, deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from operator import itemgetter
 from typing import Any
 
 from agents.controllers import DEFAULT_LIMITS
@@ -83,7 +82,6 @@ COLOURS = {
     "slot": (0.15, 0.45, 0.95, 0.35),
     "path": (1.0, 0.45, 0.0, 0.8),
 }
-_OUTCOME = itemgetter(5)  # MessageRecord.outcome
 BLOCK_NAMES = (*MEASUREMENT_NAMES, *COMMAND_NAMES, *DISTURBANCE_NAMES)  # before the diagnostics
 
 
@@ -330,8 +328,14 @@ class FoxgloveStream:
         if len(failures) > self.failures_seen:
             self._failures(k, failures, ns)
         if records:
-            self.backlog.append((k, records))
-            self.outcomes.update(map(_OUTCOME, records))
+            # kept as plain tuples of numbers and strings, which the garbage collector stops
+            # tracking: a minute of records held as the NamedTuples (tracked) would make every
+            # collection of the run scan them
+            rows = tuple(map(tuple, records))
+            self.backlog.append((k, rows))
+            outcomes = self.outcomes
+            for r in rows:
+                outcomes[r[5]] += 1  # MessageRecord.outcome
         if k % self.path_stride == 0:
             self._remember_path(blocks[self.leader])
         self.last = (k, t)
