@@ -143,10 +143,9 @@ class LiveView:
         """One step of the loop. While no client subscribes and the worker has nothing queued, the
         step's bookkeeping (a few microseconds: nothing is encoded) is done here, which spares the
         hand-over to the worker thread; otherwise the step is queued as references."""
-        item = (k, t, y, commands, disturbances, diagnostics, records)
         if self.failed is None and not self.subscribed and not self.queue and self.lock.acquire(False):
             try:
-                self._process(item, inline=True)
+                self._idle_step(k, t, y, commands, disturbances, diagnostics, records)
             except Exception as exc:  # the live view ends; the run goes on
                 self._stop_on(exc)
             finally:
@@ -155,7 +154,7 @@ class LiveView:
         if len(self.queue) >= self.max_queue:
             self.dropped += 1
             return
-        self.queue.append(item)
+        self.queue.append((k, t, y, commands, disturbances, diagnostics, records))
 
     def finish(self, summary: Mapping[str, Any] | None) -> None:
         """After the run: let the worker send what is queued and the run's end, then stop it."""
@@ -223,35 +222,56 @@ class LiveView:
                 if not queue:
                     if self.done.is_set():
                         break
-                    self.done.wait(IDLE_WAIT_S)
+                    # no client: the loop does the idle steps itself and the worker only asks the
+                    # SDK every 50 ms (each wake-up takes the GIL from the loop's thread)
+                    self.done.wait(IDLE_WAIT_S if self.subscribed else SUBSCRIPTION_CHECK_S)
                     self._ask()  # the loop may be doing the idle steps itself: keep the answer fresh
                     continue
                 with self.lock:
-                    self._process(queue.popleft(), inline=False)
+                    self._process(queue.popleft())
             with self.lock:
                 self.stream.finish(self.summary)
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)
 
-    def _process(self, item: tuple, inline: bool) -> None:
-        """One step into the stream (under ``lock``): published when a client subscribes and the
-        worker is not too far behind, else kept as state only."""
-        k, t, y, commands, dist, diagnostics, records = item
-        stream = self.stream
+    def _new_events(self, k: int) -> list[dict[str, Any]]:
+        """The schedule's events applied up to step k not yet handed to the stream."""
         events = []
         applied = self.events
         while len(applied) > self.events_seen and applied[self.events_seen].step <= k:
             ev = applied[self.events_seen]
             events.append({"step": ev.step, "time": ev.t, "kind": ev.kind, **ev.data})
             self.events_seen += 1
-        subscribed = self.subscribed if inline else self._subscribed()
+        return events
+
+    def _block(self, n: str, y, commands, dist, diagnostics) -> list[float]:
+        diag = diagnostics.get(n)
+        if diag is None or len(diag) != self.widths[n]:
+            diag = self.nans[n]
+        return list(map(float, chain(y[n], commands[n], dist[n], diag)))
+
+    def _idle_step(self, k: int, t: float, y, commands, dist, diagnostics, records) -> None:
+        """One step in the loop's thread while no client subscribes (what :meth:`_process` does
+        then, with nothing built that the stream does not read)."""
+        stream = self.stream
+        events = self._new_events(k) if len(self.events) > self.events_seen else ()
+        leader = stream.leader
+        blocks = {leader: self._block(leader, y, commands, dist, diagnostics)} if stream.wants_path(k) else {}
+        stream.idle(k, t, blocks, records, events, self.failures)
+        self.idle += 1
+
+    def _process(self, item: tuple) -> None:
+        """One step into the stream (under ``lock``): published when a client subscribes and the
+        worker is not too far behind, else kept as state only."""
+        k, t, y, commands, dist, diagnostics, records = item
+        stream = self.stream
+        events = self._new_events(k)
+        subscribed = self._subscribed()
         publish = subscribed and len(self.queue) <= self.max_behind
-        blocks = {}
-        for n in self.widths if publish else (stream.leader,) if stream.wants_path(k) else ():
-            diag = diagnostics.get(n)
-            if diag is None or len(diag) != self.widths[n]:
-                diag = self.nans[n]
-            blocks[n] = list(map(float, chain(y[n], commands[n], dist[n], diag)))
+        blocks = {
+            n: self._block(n, y, commands, dist, diagnostics)
+            for n in (self.widths if publish else (stream.leader,) if stream.wants_path(k) else ())
+        }
         if subscribed:
             stream.step(k, t, blocks, records, events, self.failures, publish=publish)
         else:
