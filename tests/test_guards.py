@@ -235,4 +235,8 @@ def test_plain_progress_writes_a_line_every_few_seconds(capsys):
     err = capsys.readouterr().err
     assert "\r" not in err
     lines = err.splitlines()
-    assert lines == ["x: t = 10.0/20 s, 500/1000 steps, 5 msgs", "x: t = 20.0/20 s, 1000/1000 steps, 10 msgs"]
+    assert lines == [
+        "x: t = 2.0/20 s, 100/1000 steps, 1 msgs",  # the first update: the run has started
+        "x: t = 12.0/20 s, 600/1000 steps, 6 msgs",  # 5 s of wall time later
+        "x: t = 20.0/20 s, 1000/1000 steps, 10 msgs",  # the end
+    ]

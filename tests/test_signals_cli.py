@@ -28,7 +28,7 @@ pytestmark = pytest.mark.multiprocess
 ROOT = Path(__file__).resolve().parent.parent
 CASE2 = ROOT / "scenarios" / "paper" / "case2_event.toml"  # 200 s: far from done when stopped
 H = 0.01  # its step [s]
-PROGRESS = re.compile(rb"t=(\d+\.\d)/")
+PROGRESS = re.compile(rb"t ?= ?(\d+\.\d)/")  # the bar (a terminal) or the plain line (a pipe)
 
 
 def start_run(agents: str, out: Path) -> subprocess.Popen:

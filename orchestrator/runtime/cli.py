@@ -406,13 +406,15 @@ def _run(args: argparse.Namespace, scenario, out: Path, live: LiveView | None, h
 
 
 def plain_progress(label: str, stop_time: float, every_s: float = 5.0, clock=time.monotonic):
-    """A progress callback for a stderr that is not a terminal: one plain line every ``every_s``
-    seconds of wall time (and at the end), no carriage-return frames."""
-    last = {"wall": clock()}
+    """A progress callback for a stderr that is not a terminal: one plain line at the first update
+    (the run has started), then one every ``every_s`` seconds of wall time and one at the end; no
+    carriage-return frames."""
+    last: dict[str, float | None] = {"wall": None}
 
     def progress(done: int, steps: int, t: float, messages: int, lateness=None, step_times=None) -> None:
         now = clock()
-        if now - last["wall"] < every_s and done < steps:
+        previous = last["wall"]
+        if previous is not None and now - previous < every_s and done < steps:
             return
         last["wall"] = now
         print(f"{label}: t = {t:.1f}/{stop_time:g} s, {done}/{steps} steps, {messages} msgs", file=sys.stderr)
