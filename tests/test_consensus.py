@@ -129,8 +129,7 @@ def test_follower_with_no_path_to_the_leader_does_not_converge(figure8):
     neighbours = {"F1": {"F2": 1.0}, "F2": {"F1": 1.0}, "F3": {}}
     swarm = Swarm(figure8, neighbours=neighbours, leader_links=("F1",))
     devs = swarm.run(0, 3000)
-    # F2 through F1, with eta0_dot relayed: ~0.06 and ~0.12 m (the relayed velocity carries F1's own
-    # consensus correction)
+    # F2 through F1, with F1's estimate of the leader's velocity relayed: about 0.06 and 0.07 m
     assert devs[-1]["F1"] < 0.1 and devs[-1]["F2"] < 0.2
     assert devs[-1]["F3"] > 5.0  # isolated: its reference never reaches the formation
 
