@@ -16,11 +16,11 @@ from orchestrator.hosting.credentials import choose_auth
 from orchestrator.hosting.wire import check_key_prefix
 from orchestrator.runtime.export import write_mat
 from orchestrator.runtime.live import DEFAULT_HOST, DEFAULT_PORT, LiveError, LiveView
-from orchestrator.runtime.load_warnings import scenario_warnings
+from orchestrator.runtime.load_warnings import load_and_warn
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.mcap_export import RECORDING, write_mcap
 from orchestrator.runtime.pacing import check_factor
-from orchestrator.runtime.scenario import ScenarioError, load_scenario
+from orchestrator.runtime.scenario import ScenarioError
 from orchestrator.runtime.shared_acoustic import DROP_REASONS
 from orchestrator.runtime.signals import SignalStop
 
@@ -283,13 +283,9 @@ def _check_port_free(endpoint: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
-        print(exc, file=sys.stderr)
+    scenario = load_and_warn(args.scenario)
+    if scenario is None:
         return 2
-    for line in scenario_warnings(scenario):
-        print(f"warning: {line}", file=sys.stderr)
     out = args.out if args.out is not None else Path("runs") / args.scenario.stem
     if args.endpoint is not None and args.agents != "external":
         print("--endpoint is only for --agents external", file=sys.stderr)

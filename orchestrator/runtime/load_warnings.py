@@ -7,11 +7,13 @@ scenario check`` with the resolved scenario. They never refuse a scenario.
 from __future__ import annotations
 
 import math
+import sys
 from itertools import combinations
+from pathlib import Path
 
 from agents.agent import validate_agent_config
 from agents.trajectory import make_trajectory
-from orchestrator.runtime.scenario import Scenario, follower_topology
+from orchestrator.runtime.scenario import Scenario, ScenarioError, follower_topology, load_scenario
 
 
 def leader_silence_s(scenario: Scenario) -> tuple[float, str]:
@@ -139,3 +141,16 @@ def _slot_warnings(scenario: Scenario, where: str) -> list[str]:
                     f"simulation.safety_distance_m = {safety:g} m"
                 )
     return out
+
+
+def load_and_warn(path: Path) -> Scenario | None:
+    """The scenario of ``path`` with its load warnings printed to stderr (one ``warning:`` line
+    each); None, with every problem printed, when it is refused (the verbs then exit 2)."""
+    try:
+        scenario = load_scenario(path)
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        return None
+    for line in scenario_warnings(scenario):
+        print(f"warning: {line}", file=sys.stderr)
+    return scenario

@@ -23,8 +23,7 @@ import tomli_w
 
 from agents.agent import validate_agent_config
 from agents.trajectory import make_trajectory
-from orchestrator.runtime.load_warnings import scenario_warnings
-from orchestrator.runtime.scenario import ScenarioError, load_scenario
+from orchestrator.runtime.load_warnings import load_and_warn
 
 FORMATIONS: tuple[str, ...] = ("v", "wedge", "column", "line", "grid")
 LEADER_PATHS: dict[str, dict] = {
@@ -210,13 +209,9 @@ def add_arguments_check(parser: argparse.ArgumentParser) -> None:
 
 
 def main_check(args: argparse.Namespace) -> int:
-    try:
-        scenario = load_scenario(args.file)
-    except ScenarioError as exc:
-        print(exc, file=sys.stderr)
+    scenario = load_and_warn(args.file)
+    if scenario is None:
         return 2
-    for line in scenario_warnings(scenario):
-        print(f"warning: {line}", file=sys.stderr)
     print(f"# {scenario.path}: valid; resolved with every default filled in")
     print(tomli_w.dumps(resolved_with_defaults(scenario)), end="")
     return 0
