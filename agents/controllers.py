@@ -214,6 +214,11 @@ class FOTSMC(VelocityController):
             for i in range(3)
         )
 
+    @property
+    def operators(self) -> tuple:
+        """The fractional operators D^n of the channels u, q, r."""
+        return self._ops
+
     def update(self, U, U_d, U_d_dot, H, dhat):
         h = self.h
         inv_h = 1.0 / h

@@ -277,6 +277,15 @@ class FractionalOperator:
             return int(self._z.size)
         return 2
 
+    @property
+    def horizon_steps(self) -> int:
+        """ "soe": the number of steps J over which the far-history weights meet ``tol``."""
+        return self._J
+
+    def soe_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """ "soe": (weight rows, one per ring phase, shape (n0, n0 + terms); nodes x_l), copies."""
+        return np.array(self._rows), self._x.copy()
+
     # -- integer orders -----------------------------------------------------------------------------
     def _update_identity(self, value: float) -> float:
         self.k += 1
@@ -450,6 +459,11 @@ class SoeBank:
         if op.kind == "soe":
             self._members.append(op)
         return op
+
+    @property
+    def members(self) -> tuple[FractionalOperator, ...]:
+        """The operators of the bank, in the order they were built."""
+        return tuple(self._members)
 
     @property
     def size(self) -> int:

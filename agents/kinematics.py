@@ -110,7 +110,7 @@ class KinematicController:
             raise ValueError(f"kinematics: step h = {h!r} must be > 0 [s]")
         self.g = gains
         self.h = float(h)
-        self._o_z = gains.o_z if gains.o_z > 0.0 else gains.o
+        self.o_z = gains.o_z if gains.o_z > 0.0 else gains.o  # the k_z term's constant in use
         self.reset()
 
     def reset(self) -> None:
@@ -150,7 +150,7 @@ class KinematicController:
         ste = sin(theta_e)
         o = g.o
         u_d = -g.k_x * x_e + vp * (cthr * cth * cpe + sthr * sth) - g.k_y * abs(y_e) * x_e / (o + abs(x_e))
-        q_d = thetadot_r - g.k_theta * ste + vp * z_e * cpe - g.k_z * abs(z_e) * ste / (self._o_z + abs(ste))
+        q_d = thetadot_r - g.k_theta * ste + vp * z_e * cpe - g.k_z * abs(z_e) * ste / (self.o_z + abs(ste))
         r_d = cth * (psidot_r - g.k_psi * spe - vp * y_e * cthr)
         # min(max(x, lo), hi) written out: builtin max(x, lo) is lo only if lo > x, min(x, hi) is hi
         # only if hi < x (the same comparisons, the same objects returned, NaN passes through)

@@ -77,6 +77,11 @@ class NominalModel:
     g4: float = 0.0  # pitch restoring moment [N m]
 
     @property
+    def H_constants(self) -> tuple[float, ...]:
+        """The 11 constants of ``H`` in the order it uses them (agents.kernels)."""
+        return self._c
+
+    @property
     def m1(self) -> float:
         return self.M - self.X_udot
 
@@ -278,6 +283,11 @@ class SlidingModeObserver(Observer):
             )
             for i in range(3)
         )
+
+    @property
+    def operators(self) -> tuple:
+        """The fractional operators of the channels u, q, r (FOSMO), () for the SMO."""
+        return self._ops if self.fractional else ()
 
     def update(self, vel, tau, H=None):
         u, v, w, q, r = vel

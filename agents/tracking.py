@@ -19,11 +19,13 @@ command held over [t_k, t_{k+1}].
 from __future__ import annotations
 
 import copy
+import os
 import sys
 import tomllib
 from functools import cache
 from importlib import resources
 
+from agents import kernels
 from agents.controllers import DEFAULT_LIMITS, VelocityController, make_controller
 from agents.fractional import SoeBank
 from agents.kinematics import KinematicController, KinematicGains
@@ -40,6 +42,11 @@ TRACKING_KEYS: tuple[str, ...] = (
     "compensation",
 )
 SECTIONS: tuple[str, ...] = ("kinematics", "observer", "controller")
+KERNELS: tuple[str, ...] = ("compiled", "reference")
+"""How a Tracker steps: "compiled" (agents/kernels.py: one numba kernel, bit-identical, for every
+configuration it covers; the others run on the reference) or "reference" (the plain-float / numpy
+parts). The default is "compiled", or the environment variable AUV_COSIM_AGENT_KERNEL."""
+KERNEL_ENV = "AUV_COSIM_AGENT_KERNEL"
 _NO_DHAT: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
@@ -235,7 +242,13 @@ class Tracker:
         "psi_e",
     )
 
-    def __init__(self, resolved: dict, h: float, where: str = "tracking") -> None:
+    def __init__(self, resolved: dict, h: float, where: str = "tracking", kernel: str | None = None) -> None:
+        if kernel is None:
+            kernel = os.environ.get(KERNEL_ENV, "compiled")
+        if kernel not in KERNELS:
+            raise ValueError(
+                f"{where}: kernel = {kernel!r} is not valid (${KERNEL_ENV}); valid: {', '.join(KERNELS)}"
+            )
         self.config = resolved
         self.h = float(h)
         self.model = make_nominal_model(resolved["nominal_model"], f"{where}.nominal_model")
@@ -246,6 +259,16 @@ class Tracker:
         self.kinematics, self.observer, self.controller = _build(resolved, h, where, bank)
         bank.finalize()
         self._bank = bank if bank.size else None
+        self._kernel = None
+        if kernel == "compiled" and kernels.supported(
+            self.observer, self.controller, resolved["fractional_method"]
+        ):
+            self._kernel = kernels.TrackerKernel(
+                self.kinematics, self.observer, self.controller, self._bank, self.compensation
+            )
+            self.step = self._step_compiled
+            self.diagnostics = self._kernel.diagnostics
+        self.kernel = "compiled" if self._kernel is not None else "reference"
         self.reset()
 
     def reset(self) -> None:
@@ -254,6 +277,8 @@ class Tracker:
         self.controller.reset()
         if self._bank is not None:
             self._bank.reset()
+        if self._kernel is not None:
+            self._kernel.reset()
         self._tau = (0.0, 0.0, 0.0)
         self._dhat = (0.0, 0.0, 0.0)
 
@@ -276,6 +301,10 @@ class Tracker:
         self._dhat = dhat
         return Command(*tau)
 
+    def _step_compiled(self, t: float, ref: Reference, measurement: Measurement) -> Command:
+        """``step`` through the compiled kernel (the same results)."""
+        return Command(*self._kernel.step(measurement, ref))
+
     def diagnostics(self) -> tuple[float, ...]:
         """Values in the order of ``diagnostic_names`` (after ``step``)."""
         k = self.kinematics
@@ -283,6 +312,7 @@ class Tracker:
         return (k.u_d, k.q_d, k.r_d, d[0], d[1], d[2], k.x_e, k.y_e, k.z_e, k.theta_e, k.psi_e)
 
 
-def make_tracker(config: dict, h: float, where: str = "tracking") -> Tracker:
-    """Validate ``config`` (see the module docstring) and build its Tracker for step h [s]."""
-    return Tracker(validate_tracking_config(config, where), h, where)
+def make_tracker(config: dict, h: float, where: str = "tracking", kernel: str | None = None) -> Tracker:
+    """Validate ``config`` (see the module docstring) and build its Tracker for step h [s]
+    (kernel: one of KERNELS, None for the default)."""
+    return Tracker(validate_tracking_config(config, where), h, where, kernel)

@@ -352,7 +352,8 @@ def adaptive_gains(method: str, T: float = 200.0, clipped: bool = True) -> dict:
             overrides["controller"] = {"L3_max": 1e300}
         if "L_max" in method_tables["observer"]:
             overrides["observer"] = {"L_max": 1e300}
-    tracker = make_tracker({"method": method, "overrides": overrides}, 0.01)
+    # the reference kernel: this reads the observer's and the controller's own states every step
+    tracker = make_tracker({"method": method, "overrides": overrides}, 0.01, kernel="reference")
     obs, ctl = tracker.observer, tracker.controller
     traj = make_trajectory(CASE1_TRAJECTORY)
     s = np.array(CASE1_INITIAL, dtype=float)

@@ -1,0 +1,528 @@
+"""The tracker step compiled as one kernel (numba): kinematics (Eq. 18) + observer (FOSMO / SMO / ESO)
++ velocity controller (FOTSMC / SMC / TSMC) + the far-history states of the "soe" fractional operators,
+on plain float arrays.
+
+The numpy / plain-float implementation (agents/kinematics.py, observers.py, controllers.py,
+fractional.py) is the reference; this module is the same arithmetic, operation by operation and in
+the same order (no fast-math, so no fused multiply-add and no reassociation; the same libm calls for
+pow, sin, cos, atan, atan2; the fractional operators' dot products through the same BLAS ddot over
+the same contiguous rows), so its commands and states are bit-identical to the reference's
+(tests/test_kernels.py compares every command and diagnostic over closed-loop runs of the four
+shipped methods). One difference on diverging runs only: where Python raises OverflowError (a float
+power out of range) or ValueError (cos of an infinity), the kernel gives inf / nan, which the
+runtime's divergence guard then stops.
+
+``TrackerKernel(kinematics, observer, controller, bank, compensation)`` takes the parameters of the
+reference parts once (their gains, the operators' weight rows and nodes) and holds the whole state in
+preallocated arrays; ``step`` writes the inputs into one array and makes one compiled call.
+``supported(observer, controller, fractional_method)`` says which configurations it covers (every
+shipped method with the "soe" operators; the Caputo ``initial_value`` readings and the full-memory
+"gl" / "l1" operators stay on the reference).
+
+Compilation: ``@njit(cache=True)``: compiled once per machine and Python / numba version into an
+on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directory when the package
+directory is read-only, or ``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
+location is writable at all the kernel is compiled in memory in every process (a slower start).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import struct
+
+import numpy as np
+
+from agents.controllers import limit_side, may_integrate
+from agents.kinematics import reference_attitude
+from agents.observers import sgn, spow
+
+# ---------------------------------------------------------------------------------------- layout
+# C (int64): configuration and the bank's row lengths
+C_OBS, C_CTL, C_AW, C_FREEZE, C_SIDESLIP, C_COMP, C_NOPS = 0, 1, 2, 3, 4, 5, 6
+C_OBS_OP, C_CTL_OP, C_LEN = 7, 10, 13  # member index per channel (-1: none); row lengths
+C_SIZE = 13 + 6
+OBS_FOSMO, OBS_SMO, OBS_ESO = 0, 1, 2
+CTL_FOTSMC, CTL_SMC, CTL_TSMC = 0, 1, 2
+AW_CODES = {"continuous": 0, "saturated": 1, "none": 2}
+# P (float64): parameters
+P_H, P_KIN, P_MODEL, P_OBS, P_CTL = 0, 1, 13, 24, 51
+P_SIZE = 51 + 27
+# S (float64): state
+S_KFIRST, S_UD, S_UDDOT, S_ERR = 0, 1, 4, 7  # first flag; u_d q_d r_d; their rates; x_e..psi_e
+S_OFIRST, S_VHAT, S_E, S_W, S_LH, S_DH, S_HPREV = 12, 13, 16, 19, 22, 25, 28
+S_L3, S_SIDE, S_CSIDE, S_DNPREV, S_TAU, S_DHAT, S_BANKN = 31, 34, 37, 40, 43, 46, 49
+S_SIZE = 50
+N0 = 8  # agents.fractional: the ring of exact Grunwald-Letnikov weights
+
+log = logging.getLogger(__name__)
+_pack_inputs = struct.Struct("19d").pack_into
+
+
+@functools.cache
+def compiled_step():
+    """The compiled ``_tracker_step``: numba imported and every kernel decorated on the first call
+    (with the on-disk cache, or in memory where numba finds no writable cache location)."""
+    from numba import njit  # heavy (0.3 s of import): only once a compiled tracker is built
+
+    g = globals()
+    try:
+        jitted = {name: njit(cache=True)(g[name]) for name in KERNEL_FUNCTIONS}
+    except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available"
+        log.warning("agents.kernels: no writable numba cache (%s); compiling in memory", exc)
+        jitted = {name: njit(g[name]) for name in KERNEL_FUNCTIONS}
+    g.update(jitted)  # each kernel finds the dispatchers of the ones it calls when it compiles
+    return g["_tracker_step"]
+
+
+# ---------------------------------------------------------------------------------------- kernels
+def _nine(P, b):
+    """The 9 per-channel parameters of an observer or controller channel starting at P[b]."""
+    return P[b], P[b + 1], P[b + 2], P[b + 3], P[b + 4], P[b + 5], P[b + 6], P[b + 7], P[b + 8]
+
+
+def _bank_update(Z, W, C, r, i, value):
+    """Banked "soe" operator r at ring phase i: push the sample, return h^-a (w . history)."""
+    m = C[C_LEN + r]
+    Z[r, i] = value
+    return np.dot(W[r, i, :m], Z[r, :m])
+
+
+def _bank_advance(Z, X, C, n):
+    """SoeBank.advance at step n: V <- x V + f_{n-n0} for every member (the ring untouched)."""
+    i = n % N0
+    for r in range(C[C_NOPS]):
+        f = Z[r, i]
+        for j in range(N0, C[C_LEN + r]):
+            Z[r, j] = Z[r, j] * X[r, j] + f
+
+
+def _kinematics(P, S, C, I):
+    """KinematicController.update: U_d, its rates and the errors into S."""
+    theta_r, psi_r, thetadot_r, psidot_r, vp = reference_attitude(
+        (I[13], I[14], I[15]), (I[16], I[17], I[18])
+    )
+    k = P_KIN
+    th, ps = I[3], I[4]
+    cth, sth = math.cos(th), math.sin(th)
+    cps, sps = math.cos(ps), math.sin(ps)
+    dx, dy, dz = I[0] - I[10], I[1] - I[11], I[2] - I[12]
+    a1 = cps * dx + sps * dy
+    x_e = cth * a1 - sth * dz
+    y_e = -sps * dx + cps * dy
+    z_e = sth * a1 + cth * dz
+    mu = I[5]
+    two_pi = 2.0 * math.pi
+    if C[C_SIDESLIP] != 0 and mu > 0.0:
+        ueff = mu if mu > P[k + 11] else P[k + 11]
+        theta_e = th - math.atan(I[7] / ueff) - theta_r
+        psi_e = (ps + math.atan(I[6] / ueff) - psi_r + math.pi) % two_pi - math.pi
+    else:
+        theta_e = th - theta_r
+        psi_e = (ps - psi_r + math.pi) % two_pi - math.pi
+    cthr, sthr = math.cos(theta_r), math.sin(theta_r)
+    cpe, spe = math.cos(psi_e), math.sin(psi_e)
+    ste = math.sin(theta_e)
+    o = P[k + 5]
+    u_d = -P[k] * x_e + vp * (cthr * cth * cpe + sthr * sth) - P[k + 1] * abs(y_e) * x_e / (o + abs(x_e))
+    q_d = thetadot_r - P[k + 3] * ste + vp * z_e * cpe - P[k + 2] * abs(z_e) * ste / (P[k + 6] + abs(ste))
+    r_d = cth * (psidot_r - P[k + 4] * spe - vp * y_e * cthr)
+    lo = P[k + 7]
+    if lo > u_d:
+        u_d = lo
+    hi = P[k + 8]
+    if hi < u_d:
+        u_d = hi
+    rm = P[k + 9]
+    lo = -rm
+    if lo > q_d:
+        q_d = lo
+    if rm < q_d:
+        q_d = rm
+    if lo > r_d:
+        r_d = lo
+    if rm < r_d:
+        r_d = rm
+    tau_f = P[k + 10]
+    if S[S_KFIRST] != 0.0:
+        S[S_KFIRST] = 0.0
+        S[S_UDDOT] = S[S_UDDOT + 1] = S[S_UDDOT + 2] = 0.0
+    else:
+        h = P[P_H]
+        ud0, qd0, rd0 = S[S_UD], S[S_UD + 1], S[S_UD + 2]
+        if tau_f > 0.0:
+            a = h / (tau_f + h)
+            u_d = ud0 + a * (u_d - ud0)
+            q_d = qd0 + a * (q_d - qd0)
+            r_d = rd0 + a * (r_d - rd0)
+        inv_h = 1.0 / h
+        S[S_UDDOT] = (u_d - ud0) * inv_h
+        S[S_UDDOT + 1] = (q_d - qd0) * inv_h
+        S[S_UDDOT + 2] = (r_d - rd0) * inv_h
+    S[S_UD], S[S_UD + 1], S[S_UD + 2] = u_d, q_d, r_d
+    S[S_ERR], S[S_ERR + 1], S[S_ERR + 2], S[S_ERR + 3], S[S_ERR + 4] = x_e, y_e, z_e, theta_e, psi_e
+
+
+def _sliding_observer(P, S, C, Z, W, meas, H, phase):
+    """SlidingModeObserver.update after its first call (FOSMO with its banked operators, or SMO)."""
+    h = P[P_H]
+    inv_h = 1.0 / h
+    for i in range(3):
+        b = P_OBS + 9 * i
+        kv, k1, k2, k3, hk4, a1, a2, Lmax, inv_m = _nine(P, b)
+        vh = S[S_VHAT + i] + h * (S[S_TAU + i] * inv_m + 0.5 * (S[S_HPREV + i] + H[i]) + S[S_DH + i])
+        e = meas[i] - vh
+        edot = (e - S[S_E + i]) * inv_h
+        r = C[C_OBS_OP + i]
+        frac = _bank_update(Z, W, C, r, phase, edot) if r >= 0 else 0.0
+        s = kv * e + frac + edot
+        Lh = S[S_LH + i]
+        if s > 0.0:
+            sw = Lh + k1 * s**a1 + k2 * s**a2 + k3 * s
+            L = Lh + hk4 * s
+        elif s < 0.0:
+            aS = -s
+            sw = -(Lh + k1 * aS**a1 + k2 * aS**a2) + k3 * s
+            L = Lh + hk4 * aS
+        else:
+            sw = 0.0
+            L = Lh
+        Wi = S[S_W + i] + h * sw
+        S[S_W + i] = Wi
+        S[S_LH + i] = L if L < Lmax else Lmax
+        S[S_VHAT + i] = vh
+        S[S_E + i] = e
+        S[S_DH + i] = kv * e + frac + Wi
+
+
+def _eso(P, S, meas, H):
+    """ExtendedStateObserver.update after its first call: z1 in S_VHAT, z2 in S_W, e in S_E."""
+    h = P[P_H]
+    for i in range(3):
+        b = P_OBS + 9 * i
+        e = S[S_E + i]
+        z2 = S[S_W + i]
+        z1 = S[S_VHAT + i] + h * (0.5 * (S[S_HPREV + i] + H[i]) + z2 + S[S_TAU + i] * P[b + 2] - P[b] * e)
+        z2n = z2 - h * P[b + 1] * e
+        S[S_W + i] = z2n
+        S[S_DH + i] = z2n
+        S[S_VHAT + i] = z1
+        S[S_E + i] = z1 - meas[i]
+
+
+def _observer(P, S, C, Z, W, meas, H, phase):
+    """Observer.update: Delta_hat into S_DH (zeros at the first call)."""
+    kind = C[C_OBS]
+    if S[S_OFIRST] != 0.0:
+        S[S_OFIRST] = 0.0
+        for i in range(3):
+            S[S_VHAT + i] = meas[i]
+            S[S_HPREV + i] = H[i]
+            r = C[C_OBS_OP + i]
+            if kind == OBS_FOSMO and r >= 0:
+                Z[r, phase] = 0.0  # vtilde_dot(0) = 0 enters the operators' history
+            S[S_DH + i] = 0.0  # what the reference's first call returns (its W, L_hat stay 0)
+        return
+    if kind == OBS_ESO:
+        _eso(P, S, meas, H)
+    else:
+        _sliding_observer(P, S, C, Z, W, meas, H, phase)
+    for i in range(3):
+        S[S_HPREV + i] = H[i]
+
+
+def _may_step(C, S, i, effect):
+    """VelocityController.may_step: channel i's integral may take its step."""
+    aw = C[C_AW]
+    if aw == 0:
+        return may_integrate(S[S_CSIDE + i], effect)
+    return aw == 2 or S[S_SIDE + i] == 0.0
+
+
+def _saturate(S, i, tau, lim):
+    if tau > lim:
+        S[S_SIDE + i] = 1.0
+        return lim
+    if tau < -lim:
+        S[S_SIDE + i] = -1.0
+        return -lim
+    S[S_SIDE + i] = 0.0
+    return tau
+
+
+def _fotsmc(P, S, C, Z, W, Ue, H, dh, Uddot, phase, i):
+    """FOTSMC.update on channel i ("rl" initial value): the saturated command."""
+    b = P_CTL + 9 * i
+    kU, om, be, K1, K2, hK3, L3max, mass, lim = _nine(P, b)
+    if Ue > 0.0:
+        g = Ue**om
+    elif Ue < 0.0:
+        g = -((-Ue) ** om)
+    else:
+        g = -0.0  # the reference's -shift with shift = 0.0
+    if C[C_FREEZE] != 0 and not _may_step(C, S, i, -g):
+        g = 0.0
+    Dn = _bank_update(Z, W, C, C[C_CTL_OP + i], phase, g)
+    Dn1 = (Dn - S[S_DNPREV + i]) * (1.0 / P[P_H])
+    S[S_DNPREV + i] = Dn
+    s = Ue + kU * Dn
+    L = S[S_L3 + i]
+    if s > 0.0:
+        reach = L + K1 * s**be + K2 * s
+        switch = L
+    elif s < 0.0:
+        reach = -(L + K1 * (-s) ** be) + K2 * s
+        switch = -L
+    else:
+        reach = switch = 0.0
+    tau = mass * (-kU * Dn1 - reach - H - dh + Uddot)
+    S[S_CSIDE + i] = limit_side(tau + mass * switch, lim)
+    out = _saturate(S, i, tau, lim)
+    if _may_step(C, S, i, -s):
+        L += hK3 * (s if s > 0.0 else -s)
+        S[S_L3 + i] = L if L < L3max else L3max
+    return out
+
+
+def _smc(P, S, C, Ue, H, dh, Uddot, i):
+    """SMC.update on channel i: the saturated command (its integral in S_L3)."""
+    b = P_CTL + 9 * i
+    kU, K1, K2, mass, lim = P[b], P[b + 1], P[b + 2], P[b + 3], P[b + 4]
+    s = Ue + kU * S[S_L3 + i]
+    switch = mass * K1 * sgn(s)
+    tau = mass * (-kU * Ue - K1 * sgn(s) - K2 * s - H - dh + Uddot)
+    out = _saturate(S, i, tau, lim)
+    S[S_CSIDE + i] = limit_side(tau + switch, lim)
+    if _may_step(C, S, i, -Ue):
+        S[S_L3 + i] += P[P_H] * Ue
+    return out
+
+
+def _tsmc(P, S, C, Ue, H, dh, Uddot, i):
+    """TSMC.update on channel i: the saturated command."""
+    b = P_CTL + 9 * i
+    kU, om, be, K1, K2, hK3, L3max, mass, lim = _nine(P, b)
+    aUe = abs(Ue)
+    s = Ue + kU * spow(Ue, om)
+    sg = sgn(s)
+    L = S[S_L3 + i]
+    reach = (L + K1 * abs(s) ** be) * sg + K2 * s
+    a = aUe ** (1.0 - om)
+    factor = a / (a + kU * om)
+    tau = mass * (-reach * factor - H - dh + Uddot)
+    out = _saturate(S, i, tau, lim)
+    S[S_CSIDE + i] = limit_side(tau + mass * L * sg * factor, lim)
+    if _may_step(C, S, i, -sg):
+        L += hK3 * abs(s)
+        S[S_L3 + i] = L if L < L3max else L3max
+    return out
+
+
+def _tracker_step(P, S, C, Z, X, W, I):
+    """Tracker.step: the command (tau_u, tau_q, tau_r) for the inputs I (measurement x..r, reference
+    position, velocity, acceleration); every state in S and Z."""
+    u, v, w, q, r = I[5], I[6], I[7], I[8], I[9]
+    m = P_MODEL
+    H = (
+        P[m] * v * r - P[m + 1] * w * q - (P[m + 2] + P[m + 3] * abs(u)) * u,
+        P[m + 4] * u * w - (P[m + 5] + P[m + 6] * abs(q)) * q - P[m + 7],
+        P[m + 8] * u * v - (P[m + 9] + P[m + 10] * abs(r)) * r,
+    )
+    n = int(S[S_BANKN])
+    if C[C_NOPS] > 0:
+        _bank_advance(Z, X, C, n)
+        S[S_BANKN] = n + 1
+    phase = n % N0
+    meas = (u, q, r)
+    _observer(P, S, C, Z, W, meas, H, phase)
+    _kinematics(P, S, C, I)
+    comp = C[C_COMP] != 0
+    kind = C[C_CTL]
+    for i in range(3):
+        dh = S[S_DH + i] if comp else 0.0
+        Ue = meas[i] - S[S_UD + i]
+        Uddot = S[S_UDDOT + i]
+        if kind == CTL_FOTSMC:
+            tau = _fotsmc(P, S, C, Z, W, Ue, H[i], dh, Uddot, phase, i)
+        elif kind == CTL_SMC:
+            tau = _smc(P, S, C, Ue, H[i], dh, Uddot, i)
+        else:
+            tau = _tsmc(P, S, C, Ue, H[i], dh, Uddot, i)
+        S[S_TAU + i] = tau
+        S[S_DHAT + i] = S[S_DH + i]
+    return (S[S_TAU], S[S_TAU + 1], S[S_TAU + 2])
+
+
+KERNEL_FUNCTIONS: tuple[str, ...] = (
+    "_bank_update",
+    "_bank_advance",
+    "_kinematics",
+    "_sliding_observer",
+    "_eso",
+    "_observer",
+    "_may_step",
+    "_saturate",
+    "_nine",
+    "limit_side",
+    "may_integrate",
+    "sgn",
+    "spow",
+    "reference_attitude",
+    "_fotsmc",
+    "_smc",
+    "_tsmc",
+    "_tracker_step",
+)
+"""The functions compiled (those of agents.controllers, .kinematics, .observers: their plain-float
+reference code itself)."""
+
+
+# ---------------------------------------------------------------------------------------- wrapper
+def supported(observer, controller, fractional_method: str) -> bool:
+    """Whether TrackerKernel covers these reference parts (agents.observers / agents.controllers)."""
+    obs = type(observer).__name__
+    ctl = type(controller).__name__
+    if obs not in ("SlidingModeObserver", "ExtendedStateObserver") or ctl not in ("FOTSMC", "SMC", "TSMC"):
+        return False
+    if ctl == "FOTSMC" and controller.initial_value != "rl":
+        return False
+    fractional = ctl == "FOTSMC" or (obs == "SlidingModeObserver" and observer.fractional)
+    return fractional_method == "soe" or not fractional
+
+
+class TrackerKernel:
+    """The state and parameters of one tracker in arrays, stepped by the compiled kernel.
+
+    kinematics, observer, controller: the reference parts (agents.tracking builds them); bank: their
+    agents.fractional.SoeBank (finalized) or None; compensation: Delta_hat enters the control law.
+    """
+
+    def __init__(self, kinematics, observer, controller, bank, compensation: bool) -> None:
+        members = bank.members if bank is not None else ()
+        if len(members) > 6:
+            raise ValueError(f"agents.kernels: {len(members)} soe operators in one tracker; at most 6")
+        C = np.zeros(C_SIZE, dtype=np.int64)
+        P = np.zeros(P_SIZE)
+        obs_name = type(observer).__name__
+        C[C_OBS] = (
+            OBS_ESO
+            if obs_name == "ExtendedStateObserver"
+            else (OBS_FOSMO if observer.fractional else OBS_SMO)
+        )
+        ctl_name = type(controller).__name__
+        C[C_CTL] = {"FOTSMC": CTL_FOTSMC, "SMC": CTL_SMC, "TSMC": CTL_TSMC}[ctl_name]
+        C[C_AW] = AW_CODES[controller.anti_windup]
+        C[C_FREEZE] = int(getattr(controller, "freeze_memory", False))
+        g = kinematics.g
+        C[C_SIDESLIP] = int(bool(g.sideslip_compensation))
+        C[C_COMP] = int(bool(compensation))
+        C[C_NOPS] = len(members)
+        C[C_OBS_OP : C_OBS_OP + 3] = -1
+        C[C_CTL_OP : C_CTL_OP + 3] = -1
+        index = {id(op): r for r, op in enumerate(members)}
+        for base, part in ((C_OBS_OP, observer), (C_CTL_OP, controller)):
+            for i, op in enumerate(getattr(part, "operators", ())):
+                if id(op) not in index:
+                    raise ValueError("agents.kernels: a fractional operator is not in the tracker's soe bank")
+                C[base + i] = index[id(op)]
+        P[P_H] = kinematics.h
+        P[P_KIN : P_KIN + 12] = (
+            g.k_x, g.k_y, g.k_z, g.k_theta, g.k_psi, g.o, kinematics.o_z,
+            g.u_d_min, g.u_d_max, g.rate_max, g.command_filter, g.sideslip_u_min,
+        )  # fmt: skip
+        P[P_MODEL : P_MODEL + 11] = observer.model.H_constants
+        P[P_OBS : P_OBS + 27] = _observer_parameters(observer)
+        P[P_CTL : P_CTL + 27] = _controller_parameters(controller)
+        width = max((N0 + op.soe_terms for op in members), default=N0)
+        n_ops = max(len(members), 1)
+        self._Z = np.zeros((n_ops, width))
+        self._X = np.zeros((n_ops, width))
+        self._W = np.zeros((n_ops, N0, width))
+        for r, op in enumerate(members):
+            rows, x = op.soe_tables()
+            m = rows.shape[1]
+            C[C_LEN + r] = m
+            self._W[r, :, :m] = rows
+            self._X[r, N0:m] = x
+        self._horizon_steps = min((op.horizon_steps for op in members), default=None)
+        self._P, self._C = P, C
+        self._S = np.zeros(S_SIZE)
+        self._I = np.zeros(19)
+        self._inputs = memoryview(self._I).cast("B")
+        self._warned = False
+        self._step = compiled_step()
+        self.reset()
+
+    def reset(self) -> None:
+        self._S[:] = 0.0
+        self._S[S_KFIRST] = 1.0
+        self._S[S_OFIRST] = 1.0
+        self._Z[:] = 0.0
+        self._warned = False
+
+    def step(self, m, ref) -> tuple[float, float, float]:
+        """(tau_u [N], tau_q, tau_r [N m]) for the Measurement m and the Reference ref."""
+        _pack_inputs(self._inputs, 0, *m, *ref.position, *ref.velocity, *ref.acceleration)
+        tau = self._step(self._P, self._S, self._C, self._Z, self._X, self._W, self._I)
+        J = self._horizon_steps
+        if J is not None and not self._warned and self._S[S_BANKN] > J + 1:
+            self._warned = True
+            log.warning(
+                "fractional operators (soe, compiled tracker) ran past their horizon: far-history "
+                "weights now lose accuracy; raise horizon"
+            )
+        return tau
+
+    def diagnostics(self) -> tuple[float, ...]:
+        """u_d, q_d, r_d, Delta_hat (u, q, r), x_e, y_e, z_e, theta_e, psi_e (Tracker.diagnostic_names)."""
+        s = self._S
+        return (
+            *s[S_UD : S_UD + 3].tolist(),
+            *s[S_DHAT : S_DHAT + 3].tolist(),
+            *s[S_ERR : S_ERR + 5].tolist(),
+        )
+
+
+def _observer_parameters(observer) -> list[float]:
+    out = []
+    for i in range(3):
+        if type(observer).__name__ == "ExtendedStateObserver":
+            row = [observer.lambda1[i], observer.lambda2[i], observer.inv_m[i], 0, 0, 0, 0, 0, 0]
+        else:
+            o = observer
+            row = [
+                o.k_v[i],
+                o.k1[i],
+                o.k2[i],
+                o.k3[i],
+                o.h * o.k4[i],
+                o.alpha1[i],
+                o.alpha2[i],
+                o.L_max[i],
+                o.inv_m[i],
+            ]
+        out.extend(float(x) for x in row)
+    return out
+
+
+def _controller_parameters(controller) -> list[float]:
+    c = controller
+    out = []
+    for i in range(3):
+        if type(c).__name__ == "SMC":
+            row = [c.k_U[i], c.K1[i], c.K2[i], c.mass[i], c.limits[i], 0, 0, 0, 0]
+        else:
+            row = [
+                c.k_U[i],
+                c.omega[i],
+                c.beta[i],
+                c.K1[i],
+                c.K2[i],
+                c.h * c.K3[i],
+                c.L3_max[i],
+                c.mass[i],
+                c.limits[i],
+            ]
+        out.extend(float(x) for x in row)
+    return out
