@@ -50,9 +50,11 @@ AW_CODES = {"continuous": 0, "saturated": 1, "none": 2}
 P_H, P_KIN, P_MODEL, P_OBS, P_CTL = 0, 1, 13, 24, 51
 P_SIZE = 51 + 27
 # S (float64): state
-S_KFIRST, S_UD, S_UDDOT, S_ERR = 0, 1, 4, 7  # first flag; u_d q_d r_d; their rates; x_e..psi_e
+# S[1:12] are the diagnostics in Tracker.diagnostic_names order: u_d q_d r_d, Delta_hat, x_e..psi_e
+S_KFIRST, S_UD, S_DHAT, S_ERR = 0, 1, 4, 7
 S_OFIRST, S_VHAT, S_E, S_W, S_LH, S_DH, S_HPREV = 12, 13, 16, 19, 22, 25, 28
-S_L3, S_SIDE, S_CSIDE, S_DNPREV, S_TAU, S_DHAT, S_BANKN = 31, 34, 37, 40, 43, 46, 49
+S_L3, S_SIDE, S_CSIDE, S_DNPREV, S_TAU, S_UDDOT, S_BANKN = 31, 34, 37, 40, 43, 46, 49
+S_DIAG = slice(1, 12)
 S_SIZE = 50
 N0 = 8  # agents.fractional: the ring of exact Grunwald-Letnikov weights
 
@@ -445,7 +447,8 @@ class TrackerKernel:
             C[C_LEN + r] = m
             self._W[r, :, :m] = rows
             self._X[r, N0:m] = x
-        self._horizon_steps = min((op.horizon_steps for op in members), default=None)
+        # the reference bank warns at the step n > J, its n + 1-th advance
+        self._warn_after = min((op.horizon_steps + 1 for op in members), default=math.inf)
         self._P, self._C = P, C
         self._S = np.zeros(S_SIZE)
         self._I = np.zeros(19)
@@ -459,14 +462,15 @@ class TrackerKernel:
         self._S[S_KFIRST] = 1.0
         self._S[S_OFIRST] = 1.0
         self._Z[:] = 0.0
+        self._n = 0
         self._warned = False
 
     def step(self, m, ref) -> tuple[float, float, float]:
         """(tau_u [N], tau_q, tau_r [N m]) for the Measurement m and the Reference ref."""
         _pack_inputs(self._inputs, 0, *m, *ref.position, *ref.velocity, *ref.acceleration)
         tau = self._step(self._P, self._S, self._C, self._Z, self._X, self._W, self._I)
-        J = self._horizon_steps
-        if J is not None and not self._warned and self._S[S_BANKN] > J + 1:
+        self._n += 1
+        if self._n > self._warn_after and not self._warned:
             self._warned = True
             log.warning(
                 "fractional operators (soe, compiled tracker) ran past their horizon: far-history "
@@ -476,12 +480,7 @@ class TrackerKernel:
 
     def diagnostics(self) -> tuple[float, ...]:
         """u_d, q_d, r_d, Delta_hat (u, q, r), x_e, y_e, z_e, theta_e, psi_e (Tracker.diagnostic_names)."""
-        s = self._S
-        return (
-            *s[S_UD : S_UD + 3].tolist(),
-            *s[S_DHAT : S_DHAT + 3].tolist(),
-            *s[S_ERR : S_ERR + 5].tolist(),
-        )
+        return tuple(self._S[S_DIAG].tolist())
 
 
 def _observer_parameters(observer) -> list[float]:

@@ -5,6 +5,7 @@ Run from the project root:
     .venv/bin/python benchmarks/bench_agent_step.py                    # soe operators (the default)
     .venv/bin/python benchmarks/bench_agent_step.py --fractional gl    # full-memory Grunwald-Letnikov
     .venv/bin/python benchmarks/bench_agent_step.py --json             # machine-readable
+    .venv/bin/python benchmarks/bench_agent_step.py --kernel compiled  # one kernel (default: both)
 
 What it does: follower F2 of the case-2 chain (neighbours F1, F3, linked to the leader, dynamic
 trigger, method fosmo-fotsmc) runs in closed loop on the numpy reference plant (tests/auv_reference.py)
@@ -14,7 +15,8 @@ holds 20,000 samples), ``--steps`` further steps are timed one by one with perf_
 step alone (not the plant), and reported as median / p90 / mean in microseconds, with the split into
 the consensus + trigger part and the tracking part. The whole run is repeated ``--repeat`` times
 (3 by default) and the repeat with the lowest median is reported (the machine is shared: the other
-repeats measure the neighbours' load; the load average at the start is printed). Target:
+repeats measure the neighbours' load; the load average at the start is printed), for each tracker
+kernel (agents/tracking.py KERNELS: the compiled kernel and the reference, interleaved). Target:
 median under 50 us on the 2-core development machine.
 
 It also measures, on the same machine, the implementation choices behind that number:
@@ -42,6 +44,7 @@ import numpy as np
 from agents.agent import make_agent
 from agents.fractional import FractionalOperator, SoeBank
 from agents.messages import Measurement, ReferenceMessage
+from agents.tracking import KERNEL_ENV
 from agents.trajectory import make_trajectory
 from tests.auv_reference import rk4_step
 
@@ -66,7 +69,8 @@ def formation_point(traj, t: float, d) -> tuple[float, float, float]:
     return (p[0] + c * d[0] - s * d[1], p[1] + s * d[0] + c * d[1], p[2] + d[2])
 
 
-def bench_agent(fractional: str, history: int, steps: int) -> dict:
+def bench_agent(fractional: str, history: int, steps: int, kernel: str = "compiled") -> dict:
+    os.environ[KERNEL_ENV] = kernel  # agents.tracking: the tracker's kernel (make_agent has no argument)
     config = {
         "name": "F2",
         "role": "follower",
@@ -120,11 +124,12 @@ def bench_agent(fractional: str, history: int, steps: int) -> dict:
         state = rk4_step(state, command.as_tuple(), (0.0,) * 5, H)
     ops = [op for part in (tracker.observer, tracker.controller) for op in _operators(part)]
     return {
+        "kernel": tracker.kernel,
         "fractional": fractional,
         "history": history,
         "timed_steps": steps,
         "fractional_operators": len(ops),
-        "operator_history": max((op.k for op in ops), default=0),
+        "operator_history": history + steps if ops else 0,  # one sample per step (either kernel)
         "step": _percentiles(total),
         "consensus_trigger": _percentiles(upper),
         "tracking": _percentiles(lower),
@@ -218,29 +223,43 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--history", type=int, default=20000, help="steps run before timing")
     parser.add_argument("--steps", type=int, default=5000, help="steps timed")
     parser.add_argument("--repeat", type=int, default=3, help="runs; the one with the lowest median is kept")
+    parser.add_argument(
+        "--kernel",
+        choices=("both", "compiled", "reference"),
+        default="both",
+        help="the tracker's kernel (agents.tracking.KERNELS); both: interleaved, one report each",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     load = os.getloadavg()[0]
-    runs = [bench_agent(args.fractional, args.history, args.steps) for _ in range(max(1, args.repeat))]
-    best = min(runs, key=lambda r: r["step"]["median_us"])
-    best["medians_of_all_repeats_us"] = [round(r["step"]["median_us"], 1) for r in runs]
-    best["load_average_1min"] = load
-    result = {"agent": best, "channels": bench_scalar_channels()}
+    kernels = ("reference", "compiled") if args.kernel == "both" else (args.kernel,)
+    runs: dict[str, list[dict]] = {k: [] for k in kernels}
+    for _ in range(max(1, args.repeat)):  # the kernels interleaved, repeat by repeat
+        for kernel in kernels:
+            runs[kernel].append(bench_agent(args.fractional, args.history, args.steps, kernel))
+    agents = []
+    for kernel in kernels:
+        best = min(runs[kernel], key=lambda r: r["step"]["median_us"])
+        best["medians_of_all_repeats_us"] = [round(r["step"]["median_us"], 1) for r in runs[kernel]]
+        best["load_average_1min"] = load
+        agents.append(best)
+    result = {"agent": agents, "channels": bench_scalar_channels()}
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    r = result["agent"]
-    print(
-        f"follower agent step, fractional={r['fractional']}, {r['fractional_operators']} operators holding "
-        f"{r['operator_history']} samples, {r['timed_steps']} steps timed; best of {args.repeat} "
-        f"(medians {r['medians_of_all_repeats_us']} us), load average {r['load_average_1min']:.1f}"
-    )
-    for part in ("step", "consensus_trigger", "tracking"):
-        s = r[part]
+    for r in result["agent"]:
         print(
-            f"  {part:18s} median {s['median_us']:6.1f} us  p90 {s['p90_us']:6.1f} us  "
-            f"mean {s['mean_us']:6.1f} us"
+            f"follower agent step, kernel={r['kernel']}, fractional={r['fractional']}, "
+            f"{r['fractional_operators']} operators holding {r['operator_history']} samples, "
+            f"{r['timed_steps']} steps timed; best of {args.repeat} "
+            f"(medians {r['medians_of_all_repeats_us']} us), load average {r['load_average_1min']:.1f}"
         )
+        for part in ("step", "consensus_trigger", "tracking"):
+            s = r[part]
+            print(
+                f"  {part:18s} median {s['median_us']:6.1f} us  p90 {s['p90_us']:6.1f} us  "
+                f"mean {s['mean_us']:6.1f} us"
+            )
     c = result["channels"]
     print(
         f"3-channel law: floats {c['law_3ch_floats_us']:.2f} us, numpy arrays {c['law_3ch_numpy_us']:.2f} us"
