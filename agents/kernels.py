@@ -455,6 +455,10 @@ class TrackerKernel:
         self._inputs = memoryview(self._I).cast("B")
         self._warned = False
         self._step = compiled_step()
+        # compile (or load from the cache) here, in the thread that builds the tracker: an agent
+        # process serves its steps in a Zenoh callback thread, whose small native stack numba's
+        # compiler overflows; scratch copies, so the state stays that of reset()
+        self._step(P.copy(), np.zeros(S_SIZE), C, self._Z.copy(), self._X, self._W, np.zeros(19))
         self.reset()
 
     def reset(self) -> None:
