@@ -23,6 +23,9 @@ Compilation: ``@njit(cache=True)``: compiled once per machine and Python / numba
 on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directory when the package
 directory is read-only, or ``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
 location is writable at all the kernel is compiled in memory in every process (a slower start).
+The first call (compilation or the cache load) is made when a TrackerKernel is built, in the thread
+that builds it: an agent process serves its steps in a Zenoh callback thread, whose native stack
+numba's compiler overflows.
 """
 
 from __future__ import annotations
@@ -443,6 +446,8 @@ class TrackerKernel:
         self._W = np.zeros((n_ops, N0, width))
         for r, op in enumerate(members):
             rows, x = op.soe_tables()
+            if rows.shape[0] != N0:
+                raise ValueError(f"agents.kernels: a soe operator with a ring of {rows.shape[0]}, not {N0}")
             m = rows.shape[1]
             C[C_LEN + r] = m
             self._W[r, :, :m] = rows
