@@ -226,7 +226,12 @@ def _build(
 
 
 class Tracker:
-    """Kinematics + observer + controller of one vehicle (stepwise, state reset by ``reset``)."""
+    """Kinematics + observer + controller of one vehicle (stepwise, state reset by ``reset``).
+
+    kernel: one of KERNELS (None: $AUV_COSIM_AGENT_KERNEL, else "compiled"); ``self.kernel`` says
+    which one steps it. With the compiled kernel the parts ``kinematics``, ``observer`` and
+    ``controller`` hold the configuration only: their state attributes are not advanced (build with
+    kernel="reference" to read them step by step; ``diagnostics`` is the same with either)."""
 
     diagnostic_names: tuple[str, ...] = (
         "ud",
