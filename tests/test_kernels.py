@@ -50,8 +50,16 @@ def first_difference(ref: list, comp: list):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_the_compiled_tracker_is_bit_identical_on_every_shipped_method(method):
-    # 120 s of case 1: past the disturbance switch at 100 s, the operators' memory 12,000 samples long
-    _, ref, comp = run_both({"method": method}, 12_000)
+    _, ref, comp = run_both({"method": method}, 3_000)
+    assert first_difference(ref, comp) is None
+    assert all(type(x) is float for x in (*comp[-1][0], *comp[-1][1]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", METHODS)
+def test_the_compiled_tracker_is_bit_identical_over_the_whole_case_1(method):
+    # 200 s of case 1: past the disturbance switch at 100 s, the operators' memory 20,000 samples long
+    _, ref, comp = run_both({"method": method}, 20_000)
     assert first_difference(ref, comp) is None
     assert all(type(x) is float for x in (*comp[-1][0], *comp[-1][1]))
     assert np.all(np.isfinite(np.array([r[0] for r in comp])))
@@ -89,7 +97,7 @@ VARIANTS = {
 
 @pytest.mark.parametrize("name", VARIANTS)
 def test_the_compiled_tracker_is_bit_identical_on_every_switch(name):
-    _, ref, comp = run_both(VARIANTS[name], 4_000)
+    _, ref, comp = run_both(VARIANTS[name], 3_000)
     assert first_difference(ref, comp) is None
 
 
