@@ -24,8 +24,9 @@ on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directo
 directory is read-only, or ``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
 location is writable at all the kernel is compiled in memory in every process (a slower start).
 The first call (compilation or the cache load) is made when a TrackerKernel is built, in the thread
-that builds it: an agent process serves its steps in a Zenoh callback thread, whose native stack
-numba's compiler overflows.
+that builds it: an agent process serves its steps in a Zenoh callback thread, and with that first
+call made there every agent process died at step 0 without a traceback (the same compilation in a
+Python thread with a 2 MiB stack works; the cause inside Zenoh's thread was not isolated).
 """
 
 from __future__ import annotations
@@ -460,9 +461,9 @@ class TrackerKernel:
         self._inputs = memoryview(self._I).cast("B")
         self._warned = False
         self._step = compiled_step()
-        # compile (or load from the cache) here, in the thread that builds the tracker: an agent
-        # process serves its steps in a Zenoh callback thread, whose small native stack numba's
-        # compiler overflows; scratch copies, so the state stays that of reset()
+        # compile (or load from the cache) here, in the thread that builds the tracker, not in the
+        # Zenoh callback thread an agent process steps in (module docstring); on scratch copies, so
+        # the state stays that of reset()
         self._step(P.copy(), np.zeros(S_SIZE), C, self._Z.copy(), self._X, self._W, np.zeros(19))
         self.reset()
 
