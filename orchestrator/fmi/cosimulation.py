@@ -12,6 +12,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from agents.messages import DISTURBANCE_NAMES, Command
 from orchestrator.fmi.fmu_plant import FMUPlant, bare_function
 from orchestrator.fmi.plant import PlantError
 
@@ -19,7 +20,8 @@ from orchestrator.fmi.plant import PlantError
 def _do_step_function(fn: Any, component: Any, flag: Any) -> Any:
     """``do_step(t, h) -> status``: ``fn(component, t, h, flag)`` (fmiDoStep / fmi2DoStep) with the
     arguments prebuilt in their declared types and the pointer without argtypes (``bare_function``):
-    the same C call at about 60 % of the cost of a call converting its arguments."""
+    the same C call at about 60 % of the cost of a call converting its arguments. Its ``parts``:
+    (the bare function, component, t, h, flag), for the fused step to make the call itself."""
     types = fn.argtypes
     bare = bare_function(fn)
     comp, t_arg, h_arg, flag_arg = types[0](component), types[1](), types[2](), types[3](flag)
@@ -29,6 +31,7 @@ def _do_step_function(fn: Any, component: Any, flag: Any) -> Any:
         h_arg.value = h
         return bare(comp, t_arg, h_arg, flag_arg)
 
+    do_step.parts = (bare, comp, t_arg, h_arg, flag_arg)
     return do_step
 
 
@@ -75,6 +78,60 @@ class CoSimulationPlant(FMUPlant):
             raise self._error("initialisation failed", e) from e
         flags = self.info.flags.get("cs", {})
         self._fixed_h = None if flags.get("canHandleVariableCommunicationStepSize", False) else self.h
+        self._fused = self._fused_parts()
+
+    def _fused_parts(self) -> tuple | None:
+        """What the fused step needs, when the plain case holds: FMI 1.0 / 2.0, every input a
+        continuous Float64 in identity units, every disturbance mapped (in order), every output a
+        Float64 scalar read once, in order, in identity units. Otherwise None (the general path)."""
+        parts = getattr(self._do_step, "parts", None)
+        plain = (
+            self._bare_io is not None
+            and parts is not None
+            and self.imap is not None
+            and self._in_all_fast
+            and self._in_identity
+            and not self._in_typed
+            and self._dist_index == list(range(len(DISTURBANCE_NAMES)))
+            and self._all_real_out
+            and self._meas_pick is None
+            and self._meas_identity
+        )
+        return (*self._bare_io, *parts) if plain else None
+
+    def step(self, t: float, h: float, command: Command, disturbance: Sequence[float]) -> None:
+        """``FMUPlant.step`` fused for the plain case (``_fused_parts``): the same C calls in the same
+        order (inputs set only when they changed, doStep, outputs read), without the Python calls
+        between them; anything else (another step size, a bad disturbance) takes the general path."""
+        fused = self._fused
+        if fused is None or h != self.h or len(disturbance) != 5:
+            FMUPlant.step(self, t, h, command, disturbance)
+            return
+        get, put, comp_io, do_step, comp, t_arg, h_arg, flag_arg = fused
+        raw = [command[0], command[1], command[2], *disturbance]
+        if raw != self._last_inputs:
+            buf = self._in_buf
+            buf[:] = raw
+            self._last_inputs = raw
+            status = put(comp_io, self._in_vr, self._in_nvr, buf)
+            if status > 1:
+                self._io_fail(self._io_names[1], status)
+        t_arg.value = t
+        h_arg.value = h
+        status = do_step(comp, t_arg, h_arg, flag_arg)
+        if status > 1:
+            self._step_failed(t, h, status)
+        self.time = t + h
+        buf = self._meas_buf
+        status = get(comp_io, self._meas_vr, self._meas_nvr, buf)
+        if status > 1:
+            self._io_fail(self._io_names[0], status)
+        m = [v + 0.0 for v in self._unpack_meas(buf)]  # s * v + o with s = 1, o = +0 (-0.0 -> 0.0)
+        total = sum(m)
+        if total - total == 0.0:
+            self._measurement = tuple(m)
+        else:  # a non-finite output: the general read names it
+            self._read_measurement()
 
     def advance(
         self, t: float, h: float, inputs: Sequence[Any], inputs_end: Sequence[Any] | None = None

@@ -386,6 +386,8 @@ class FMUPlant(Plant):
         self._in_nvr = size_type(len(self._in_vr))
         self._in_n = size_type(len(self._in_buf))
         get, put = bare_function(get), bare_function(put)
+        # FMI 1.0 / 2.0: what a fused hot path (CoSimulationPlant.step) calls itself, status checked
+        self._bare_io = (get, put, comp_arg) if v != "3" else None
 
         def fail(function: str, status: int) -> None:
             from fmpy.fmi1 import FMICallException  # fmpy: loaded with the first FMU
@@ -418,6 +420,8 @@ class FMUPlant(Plant):
 
         self._get = get_values
         self._set = set_values
+        self._io_fail = fail  # fail(function name, status): raises the plant's error
+        self._io_names = (get_name, set_name)
 
     def _tool_hint(self) -> str:
         """For a failed instantiation: the tool an FMU declaring needsExecutionTool=true needs."""

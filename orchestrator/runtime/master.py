@@ -57,8 +57,9 @@ from orchestrator.runtime import metrics
 from orchestrator.runtime.disturbance_fmus import DisturbanceSources, open_disturbance_fmus
 from orchestrator.runtime.events import EventSchedule
 from orchestrator.runtime.guards import DivergenceGuard, min_separation
-from orchestrator.runtime.network import ChannelParams, Network
+from orchestrator.runtime.network import Network
 from orchestrator.runtime.pacing import Pacer
+from orchestrator.runtime.plan import RunPlan, make_plan
 from orchestrator.runtime.recorder import SCENARIO, Recorder
 from orchestrator.runtime.scenario import Scenario, ScenarioError
 from orchestrator.runtime.signals import SignalStop, StopSignals, signal_name
@@ -100,20 +101,20 @@ class RunResult:
     timeseries: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
 
-def _open_plants(scenario: Scenario) -> dict[str, Any]:
+def _open_plants(plan: RunPlan) -> dict[str, Any]:
     plants: dict[str, Any] = {}
     try:
-        for v in scenario.vehicles:
+        for v in plan.plants:
             fmu, imap = v.plant_files()
             plants[v.name] = open_plant(
                 fmu,
                 imap,
                 name=v.name,
-                step=scenario.simulation.step,
+                step=plan.h,
                 interface=v.interface,
                 initial_state=dict(v.initial_state),
                 parameters=dict(v.parameters),
-                strict_fmi=scenario.simulation.strict_fmi,
+                strict_fmi=plan.strict_fmi,
                 **v.system,
             )
     except BaseException:
@@ -121,24 +122,6 @@ def _open_plants(scenario: Scenario) -> dict[str, Any]:
             p.close()
         raise
     return plants
-
-
-def _make_network(scenario: Scenario) -> Network:
-    """The scenario's network model; its random generator is seeded with the scenario's seed."""
-    sim = scenario.simulation
-    return Network(
-        vehicles=scenario.names,
-        links=[(lk.a, lk.b) for lk in scenario.links],
-        rng=np.random.default_rng(sim.seed),
-        leader=scenario.leader,
-        default=ChannelParams(scenario.delay_steps, scenario.loss),
-        overrides={
-            frozenset((c.a, c.b)): ChannelParams(c.delay_steps, c.loss) for c in scenario.channel_overrides
-        },
-        step_s=sim.step,
-        acoustic=scenario.acoustic,
-        shared=scenario.shared_acoustic,
-    )
 
 
 @dataclass
@@ -151,22 +134,18 @@ class _Resources:
     sources: DisturbanceSources | None = None
     recorder: Recorder | None = None
 
-    def open(
-        self, scenario: Scenario, out_dir: Path, agents: str, endpoint: str | None, host_options
-    ) -> None:
+    def open(self, plan: RunPlan, out_dir: Path, agents: str, endpoint: str | None, host_options) -> None:
         """The host (unless given), the plants and disturbance FMUs; then, the plant events checked,
         the agents started and the recorder opened with their diagnostics."""
         if self.host is None:
             self.host = make_host(agents, endpoint=endpoint, out_dir=out_dir, **(host_options or {}))
-        self.plants = _open_plants(scenario)
-        if scenario.disturbance_fmus:
-            self.sources = open_disturbance_fmus(scenario)
-        _check_plant_events(scenario, self.plants)
-        self.host.start(scenario.agent_configs())
+        self.plants = _open_plants(plan)
+        if plan.scenario.disturbance_fmus:
+            self.sources = open_disturbance_fmus(plan.scenario)
+        _check_plant_events(plan, self.plants)
+        self.host.start(plan.agent_configs)
         diag_names = self.host.diagnostic_names()
-        self.recorder = Recorder(
-            out_dir, vehicles=scenario.names, diagnostics=diag_names, steps=scenario.simulation.steps
-        )
+        self.recorder = Recorder(out_dir, vehicles=plan.names, diagnostics=diag_names, steps=plan.steps)
 
     def close(self) -> None:
         """Close the host, the plants and the disturbance FMUs (an error is logged, not raised)."""
@@ -222,11 +201,9 @@ def run_scenario(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     wall0 = _time.perf_counter()
-    network = _make_network(scenario)
-    schedule = EventSchedule(
-        scenario.events, scenario.links, scenario.leader, scenario.followers, scenario.offsets
-    )
-    disturbances = {n: scenario.disturbance_table(n) for n in scenario.names}
+    plan = make_plan(scenario)  # everything the run reads of the scenario, resolved once
+    network = plan.make_network()
+    schedule = EventSchedule(plan.events, plan.links, plan.leader, plan.followers, plan.offsets)
     (out_dir / SCENARIO).write_text(scenario.resolved_toml(), encoding="utf-8")  # first, whatever follows
     state: dict[str, Any] = {
         "k": 0,
@@ -238,17 +215,16 @@ def run_scenario(
     res = _Resources(host=host)
     with StopSignals() as signals:
         try:
-            res.open(scenario, out_dir, agents, endpoint, host_options)
+            res.open(plan, out_dir, agents, endpoint, host_options)
             signals.immediate = False  # from here on a signal stops the run at a step boundary
             for o in observers:
                 o.start(scenario, res.host.diagnostic_names(), schedule.applied, state["failures"])
             _loop(
-                scenario,
+                plan,
                 res.plants,
                 res.host,
                 network,
                 schedule,
-                disturbances,
                 res.recorder,
                 state,
                 progress,
@@ -259,17 +235,17 @@ def run_scenario(
             )
             state["completed"] = True
         except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
-            _record_stop(state, exc, scenario.simulation.step)
+            _record_stop(state, exc, plan.h)
             raise
         except (StopRun, AgentFailure, KeyboardInterrupt, Exception) as exc:
-            _record_stop(state, exc, scenario.simulation.step)
+            _record_stop(state, exc, plan.h)
         finally:
             if pacer is not None:
                 state["realtime"] = pacer.summary()
             res.close()
             if hasattr(res.host, "integrity"):  # the Zenoh hosts: who was heard, what was dropped
                 state["integrity"] = res.host.integrity()
-            summary = _write_results(scenario, res.recorder, out_dir, network, schedule, state, wall0)
+            summary = _write_results(plan, res.recorder, out_dir, network, schedule, state, wall0)
             _finish_observers(observers, summary)
     if not state["completed"]:
         log.warning("run stopped: %s", state["reason"])
@@ -279,7 +255,7 @@ def run_scenario(
         stopped_reason=summary["stopped_reason"],
         stop_time=summary["stop_time"],
         step=summary["step"],
-        steps=scenario.simulation.steps,
+        steps=plan.steps,
         wall_time_s=summary["wall_time_s"],
         summary=summary,
         signal=state.get("signal"),
@@ -342,7 +318,7 @@ def _record_stop(state: dict, exc: BaseException, h: float) -> None:
 
 
 def _write_results(
-    scenario: Scenario,
+    plan: RunPlan,
     recorder: Recorder | None,
     out_dir: Path,
     network: Network,
@@ -353,46 +329,36 @@ def _write_results(
     """The rest of the run directory, whatever happened: messages.csv and timeseries.csv completed,
     summary.json written (its wall time counted from ``wall0``); returns the summary."""
     if recorder is None:  # stopped before the agents were up: still write the four files
-        recorder = Recorder(out_dir, vehicles=scenario.names, diagnostics={}, steps=0)
+        recorder = Recorder(out_dir, vehicles=plan.names, diagnostics={}, steps=0)
     recorder.record_messages(network.take_log())
     recorder.close()
     wall = _time.perf_counter() - wall0
-    summary = build_summary(scenario, recorder, network, schedule, state, wall)
+    summary = build_summary(plan, recorder, network, schedule, state, wall)
     recorder.write_summary(summary)
     state["timeseries"] = recorder.timeseries()
     return summary
 
 
-def _check_plant_events(scenario: Scenario, plants: dict[str, Any]) -> None:
+def _check_plant_events(plan: RunPlan, plants: dict[str, Any]) -> None:
     """Refuse, before any step, a plant set_parameter event its plant cannot apply (not tunable)."""
-    for ev in scenario.events:
+    for ev in plan.events:
         if ev.kind == "set_parameter" and ev.data["target"] == "plant":
             vehicle = ev.data["vehicle"]
             try:
                 plants[vehicle].check_parameter(ev.data["name"], ev.data["value"])
             except PlantError as exc:
                 raise StopRun(
-                    f"{scenario.path}: events[{ev.index}] set_parameter on the plant of {vehicle} "
+                    f"{plan.path}: events[{ev.index}] set_parameter on the plant of {vehicle} "
                     f"(t = {ev.time:g} s): {exc}"
                 ) from exc
 
 
-def _disturbance_steps(names: Sequence[str], disturbances: dict[str, np.ndarray]) -> list[dict]:
-    """The disturbances of step k as {vehicle: 5 floats [N, N m]}, built once for every step (the
-    same float objects the per-step lookups gave: tolist() of each vehicle's table)."""
-    return [
-        dict(zip(names, row, strict=True))
-        for row in zip(*(disturbances[n].tolist() for n in names), strict=True)
-    ]
-
-
 def _loop(
-    scenario: Scenario,
+    plan: RunPlan,
     plants: dict,
     host,
     network: Network,
     schedule: EventSchedule,
-    disturbances: dict[str, np.ndarray],
     recorder: Recorder,
     state: dict,
     progress: Progress | None,
@@ -407,25 +373,26 @@ def _loop(
     stop: the signals received (StopSignals.requested): tested before each step, a signal in it
     ends the run there. pace: called with k before each step (realtime pacing). observers: called
     with each step once it is recorded."""
-    sim = scenario.simulation
-    h, N = sim.step, sim.steps
-    names = scenario.names
-    policy = scenario.failure_policy
+    h, N = plan.h, plan.steps
+    names = plan.names
+    policy = plan.failure_policy
     failed: set[str] = set()
     pending_events: dict[str, list[AgentEvent]] = {}
     zero = ZERO_COMMAND.as_tuple()
     nan_diag = {n: () for n in names}
-    dist_steps = _disturbance_steps(names, disturbances)
+    dist_steps = plan.disturbances
     isfinite = math.isfinite
+    new = tuple.__new__  # a NamedTuple from a tuple of its fields, without its Python __new__
     send = network.send
     take_log = network.take_log
     record_messages = recorder.record_messages
     event_steps = schedule.steps()  # the steps with events: the schedule is asked only there
     plant_list = [(n, plants[n]) for n in names]
     stop = stop if stop is not None else []
-    noise = SensorNoise(scenario.measurement_noise, names, sim.seed) if scenario.measurement_noise else None
-    lag = ActuatorLag(scenario.actuator_lag, names, h) if scenario.actuator_lag else None
-    guard = DivergenceGuard(sim.guards, recorder.diagnostic_names)
+    noise = SensorNoise(plan.measurement_noise, names, plan.seed) if plan.measurement_noise else None
+    lag = ActuatorLag(plan.actuator_lag, names, h) if plan.actuator_lag else None
+    guard = DivergenceGuard(plan.guards, recorder.diagnostic_names)
+    _check_measurement_size(plant_list)  # so that a Measurement can be made from it as is
     for k in range(N):
         if pace is not None:
             pace(k)
@@ -437,10 +404,7 @@ def _loop(
         for n, plant in plant_list:
             values = plant.measure()
             if not isfinite(sum(values)) and not all(map(isfinite, values)):  # sum: one test
-                name, v = next(
-                    (c, v) for c, v in zip(MEASUREMENT_NAMES, values, strict=True) if not isfinite(v)
-                )
-                raise StopRun(f"plant of {n} returned {name} = {v} at t = {t:.6g} s (step {k})")
+                raise _non_finite(n, values, k, t)
             y[n] = values
         agent_events = (
             schedule.apply(k, t, network=network, host=host, plants=plants, inactive=failed)
@@ -454,15 +418,11 @@ def _loop(
         inboxes = network.deliver(k, t, y)  # y: positions for the acoustic model
         seen = noise.apply(y) if noise is not None else y  # what the agents measure
         active = [n for n in names if n not in failed] if failed else names
-        if agent_events:
-            requests = {
-                n: StepRequest(
-                    k, t, Measurement(*seen[n]), inboxes.get(n, ()), tuple(agent_events.get(n, ()))
-                )
-                for n in active
-            }
-        else:  # most steps: no events
-            requests = {n: StepRequest(k, t, Measurement(*seen[n]), inboxes.get(n, ()), ()) for n in active}
+        evs = {n: tuple(e) for n, e in agent_events.items()} if agent_events else {}  # most steps: none
+        requests = {
+            n: new(StepRequest, (k, t, new(Measurement, seen[n]), inboxes.get(n, ()), evs.get(n, ())))
+            for n in active
+        }
         replies = _exchange(host, requests, policy, failed, state, h)
         for n in list(failed) if failed else ():
             if n in requests and n not in replies:  # failed at this step: its links down from now on
@@ -506,6 +466,22 @@ def _loop(
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == N):
             state["messages_sent"] = network.totals()["sent"]
             progress(k + 1, N, (k + 1) * h, state["messages_sent"], step_times=host.step_times())
+
+
+def _non_finite(n: str, values: Sequence[float], k: int, t: float) -> StopRun:
+    name, v = next((c, v) for c, v in zip(MEASUREMENT_NAMES, values, strict=True) if not math.isfinite(v))
+    return StopRun(f"plant of {n} returned {name} = {v} at t = {t:.6g} s (step {k})")
+
+
+def _check_measurement_size(plant_list: list[tuple[str, Any]]) -> None:
+    """Every plant measures the canonical measurement: as many values as MEASUREMENT_NAMES."""
+    for n, plant in plant_list:
+        size = len(plant.measure())
+        if size != len(MEASUREMENT_NAMES):
+            raise StopRun(
+                f"plant of {n} measures {size} values; valid: {len(MEASUREMENT_NAMES)} "
+                f"({' '.join(MEASUREMENT_NAMES)})"
+            )
 
 
 def _exchange(
@@ -564,7 +540,7 @@ def _leader_path(recorder: Recorder, leader: str) -> tuple[np.ndarray, np.ndarra
 
 
 def build_summary(
-    scenario: Scenario,
+    plan: RunPlan,
     recorder: Recorder,
     network: Network,
     schedule: EventSchedule,
@@ -573,32 +549,30 @@ def build_summary(
 ) -> dict:
     """summary.json: how the run ended, and per-vehicle tracking, formation and load metrics (and,
     for a paced run, ``realtime``: its factor, overruns and lateness)."""
-    h = scenario.simulation.step
+    h = plan.h
     rows = min(recorder.rows, recorder.data.shape[0])
-    step = state["k"] if not state["completed"] else scenario.simulation.steps
+    step = state["k"] if not state["completed"] else plan.steps
     total_time = step * h
-    leader = scenario.leader
+    leader = plan.leader
     leader_ref, leader_heading = _leader_path(recorder, leader) if rows else (None, None)
     vehicles: dict[str, dict] = {}
-    windows = metrics.transient_windows([(e.kind, e.time) for e in scenario.events])
+    windows = plan.steady_windows
     time = recorder.column("time") if rows else np.zeros(0)
     positions = {
-        v.name: np.column_stack([recorder.column(f"{v.name}.{c}") for c in ("x", "y", "z")])
-        for v in scenario.vehicles
-        if rows
+        n: np.column_stack([recorder.column(f"{n}.{c}") for c in ("x", "y", "z")]) for n in plan.names if rows
     }
     closest = min_separation(time, positions) if rows else {}
-    for v in scenario.vehicles:
-        n = v.name
-        entry: dict[str, Any] = {"role": v.role}
+    for n in plan.names:
+        role = plan.roles[n]
+        entry: dict[str, Any] = {"role": role}
         steady: tuple[float | None, float | None] = (None, None)
         if rows:
             pos = positions[n]
-            ref = leader_ref if v.role == "leader" else _reference(recorder, n)
+            ref = leader_ref if role == "leader" else _reference(recorder, n)
             err = metrics.position_errors(pos, ref) if ref is not None else np.full(rows, math.nan)
             entry["position_rmse_m"] = metrics.rmse(err)
             entry["position_mae_m"] = metrics.mae(err)
-            if v.role == "follower":
+            if role == "follower":
                 d = metrics.offset_series(rows, schedule.offset_history[n])
                 ferr = metrics.formation_errors(pos, leader_ref, leader_heading, d)
                 entry["formation_error_rmse_m"] = metrics.rmse(ferr)
@@ -638,17 +612,17 @@ def build_summary(
     net = network.totals()
     net["links"] = {f"{a}->{b}": c.as_dict() for (a, b), c in network.per_channel.items()}
     return {
-        "scenario": str(scenario.path),
+        "scenario": str(plan.path),
         "completed": bool(state["completed"]),
         "stopped_reason": "completed" if state["completed"] else state["reason"],
         "stop_time": total_time,
         "step": step,
-        "steps": scenario.simulation.steps,
+        "steps": plan.steps,
         "step_size_s": h,
-        "seed": scenario.simulation.seed,
-        "failure_policy": scenario.failure_policy,
+        "seed": plan.seed,
+        "failure_policy": plan.failure_policy,
         "steady_windows_s": [list(w) for w in windows],
-        "safety_distance_m": scenario.simulation.guards.safety_distance_m,
+        "safety_distance_m": plan.guards.safety_distance_m,
         "wall_time_s": wall_time_s,
         "realtime_factor": (total_time / wall_time_s) if wall_time_s > 0 else None,
         **({"realtime": state["realtime"]} if "realtime" in state else {}),
