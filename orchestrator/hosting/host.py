@@ -102,20 +102,27 @@ class StepTimes:
     slow-vehicle display); timing only: nothing of it reaches the agents or the results."""
 
     def __init__(self) -> None:
-        self._sums: dict[str, list[float]] = {}
+        self._sums: dict[str, list[float]] = {}  # label -> [seconds, steps] since the last take
 
-    def add(self, label: str, seconds: float) -> None:
+    def entry(self, label: str) -> list[float]:
+        """The label's [seconds, steps] since the last ``take``, to add to in place (a hot loop's
+        way to ``add`` without a call); the same list for the label's whole life."""
         entry = self._sums.get(label)
         if entry is None:
-            self._sums[label] = [seconds, 1.0]
-        else:
-            entry[0] += seconds
-            entry[1] += 1.0
+            entry = self._sums[label] = [0.0, 0.0]
+        return entry
+
+    def add(self, label: str, seconds: float) -> None:
+        entry = self.entry(label)
+        entry[0] += seconds
+        entry[1] += 1.0
 
     def take(self) -> dict[str, float]:
         """Mean seconds per step of each label since the last call (then forgotten)."""
-        sums, self._sums = self._sums, {}
-        return {label: total / count for label, (total, count) in sums.items()}
+        means = {label: total / count for label, (total, count) in self._sums.items() if count}
+        for entry in self._sums.values():
+            entry[0] = entry[1] = 0.0
+        return means
 
 
 class InProcessHost:
@@ -124,6 +131,7 @@ class InProcessHost:
     def __init__(self) -> None:
         self._agents: dict[str, object] = {}
         self._floats: dict[str, object] = {}  # per agent: diagnostics -> tuple of floats
+        self._slots: dict[str, tuple] = {}  # per agent: (agent, its float converter, its step time)
         self._killed: set[str] = set()
         self._times = StepTimes()
 
@@ -138,6 +146,7 @@ class InProcessHost:
             agent = make_agent(wire_config(config))
             self._agents[name] = agent
             self._floats[name] = _float_converter(len(agent.diagnostic_names))
+            self._slots[name] = (agent, self._floats[name], self._times.entry(name))
         log.debug("in-process host started %d agents", len(self._agents))
 
     def diagnostic_names(self) -> dict[str, tuple[str, ...]]:
@@ -152,24 +161,20 @@ class InProcessHost:
         self._killed.add(name)
 
     def exchange(self, requests: dict[str, StepRequest]) -> dict[str, StepReply]:
-        for name, req in requests.items():
-            if name in self._killed:
-                raise AgentFailure(name, req.k, "killed (kill_agent event)")
-            if name not in self._agents:
-                raise AgentFailure(name, req.k, f"no such agent; agents: {list(self._agents)}")
+        if self._killed or not requests.keys() <= self._slots.keys():  # one C-level test when all is well
+            self._refuse(requests)
         replies: dict[str, StepReply] = {}
-        agents, floats = self._agents, self._floats
-        add_time, clock = self._times.add, time.perf_counter
+        slots, clock, new = self._slots, time.perf_counter, tuple.__new__
+        t0 = clock()
         for name, req in requests.items():
-            agent = agents[name]
+            agent, to_floats, spent = slots[name]
             k = req.k
-            t0 = clock()
             try:
                 if req.events:
                     for event in req.events:
                         agent.apply_event(event)
                 command, outbox = agent.step(k, req.t, req.measurement, req.inbox)
-                diagnostics = floats[name](agent.diagnostics())
+                diagnostics = to_floats(agent.diagnostics())
             except Exception as exc:  # an agent process would crash here: the same failure
                 log.debug("agent %s raised at step %d", name, k, exc_info=True)
                 self._killed.add(name)
@@ -179,9 +184,21 @@ class InProcessHost:
             if not isfinite(command[0] + command[1] + command[2]) and not all(map(isfinite, command)):
                 self._killed.add(name)  # as over the wire: the agent's failure, not the plant's
                 raise AgentFailure(name, k, non_finite_command(command, k), replies)
-            replies[name] = StepReply(k, command, tuple(outbox), diagnostics)
-            add_time(name, clock() - t0)
+            replies[name] = new(StepReply, (k, command, tuple(outbox), diagnostics))
+            t1 = clock()
+            spent[0] += t1 - t0
+            spent[1] += 1.0
+            t0 = t1
         return replies
+
+    def _refuse(self, requests: dict[str, StepRequest]) -> None:
+        """AgentFailure for the first request to a killed or unknown agent."""
+        for name, req in requests.items():
+            if name in self._killed:
+                raise AgentFailure(name, req.k, "killed (kill_agent event)")
+            if name not in self._agents:
+                raise AgentFailure(name, req.k, f"no such agent; agents: {list(self._agents)}")
 
     def close(self) -> None:
         self._agents.clear()
+        self._slots.clear()

@@ -140,9 +140,11 @@ class AcousticCounts(Counts):
         return d
 
 
-# A copy in flight: (source rank, send step, message, destination, size [bytes]), a plain tuple (the
-# hot path builds one per delivered copy); inboxes are sorted on its first two items.
+# A copy in flight: (source rank, send step, message, destination, size [bytes], the channel's
+# counts), a plain tuple (the hot path builds one per delivered copy); inboxes are sorted on its
+# first two items.
 _FLIGHT_ORDER = itemgetter(0, 1)
+_NEW = tuple.__new__  # _NEW(MessageRecord, fields): the record without its Python-level __new__
 
 
 @dataclass
@@ -263,12 +265,13 @@ class Network:
         up = self._up
         append = self.log.append
         rank = self._rank[src]
-        for dst, ch, key, delay, loss in self._routes[src]:
+        routes = self._routes[src]
+        per_src.sent += len(routes)
+        per_src.bytes += size * len(routes)
+        for dst, ch, key, delay, loss in routes:
             ch.sent += 1
             ch.bytes += size
-            per_src.sent += 1
-            per_src.bytes += size
-            append(MessageRecord(k, t, src, dst, size, "sent", k))
+            append(_NEW(MessageRecord, (k, t, src, dst, size, "sent", k)))
             if not up[key]:
                 outcome = "dropped_link_down"
                 ch.dropped_link_down += 1
@@ -281,11 +284,11 @@ class Network:
                 when = k + delay
                 flights = self._in_flight.get(when)
                 if flights is None:
-                    self._in_flight[when] = [(rank, message.step, message, dst, size)]
+                    self._in_flight[when] = [(rank, message.step, message, dst, size, ch)]
                 else:
-                    flights.append((rank, message.step, message, dst, size))
+                    flights.append((rank, message.step, message, dst, size, ch))
                 continue
-            append(MessageRecord(k, t, src, dst, size, outcome, k))
+            append(_NEW(MessageRecord, (k, t, src, dst, size, outcome, k)))
 
     # acoustic ---------------------------------------------------------------------------------
     def set_positions(self, positions: dict[str, Sequence[float]]) -> None:
@@ -375,7 +378,7 @@ class Network:
                 append(MessageRecord(k, t, src, dst, size, "lost", send_step))
                 continue
             when = k + ac.delay_steps(r, size, h)
-            self._in_flight.setdefault(when, []).append((rank, message.step, message, dst, size))
+            self._in_flight.setdefault(when, []).append((rank, message.step, message, dst, size, ch))
 
     def _wire_size(self, message: ReferenceMessage) -> int:
         """len(message.to_wire()) [bytes]: a fixed head plus role and source, cached per (role, source)."""
@@ -405,18 +408,18 @@ class Network:
             return {}
         arriving.sort(key=_FLIGHT_ORDER)
         inboxes: dict[str, list[ReferenceMessage]] = {}
-        per_channel, per_source = self.per_channel, self.per_source
+        per_source = self.per_source
         append = self.log.append
-        for _rank, send_step, msg, dst, size in arriving:
+        for _rank, send_step, msg, dst, size, ch in arriving:
             src = msg.source
-            per_channel[(src, dst)].delivered += 1
+            ch.delivered += 1
             per_source[src].delivered += 1
             box = inboxes.get(dst)
             if box is None:
                 inboxes[dst] = [msg]
             else:
                 box.append(msg)
-            append(MessageRecord(k, t, src, dst, size, "delivered", send_step))
+            append(_NEW(MessageRecord, (k, t, src, dst, size, "delivered", send_step)))
         return {d: tuple(m) for d, m in inboxes.items()}
 
     def take_log(self) -> list[MessageRecord]:

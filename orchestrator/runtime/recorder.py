@@ -70,9 +70,33 @@ _BINARY = getattr(os, "O_BINARY", 0)  # no newline translation where the OS has 
 # The writer child: ignores SIGINT, SIGTERM and SIGHUP; reads chunks (header: rows, columns as two
 # little-endian uint32; then rows * columns little-endian doubles) from stdin and appends each as
 # CSV rows (repr of each float) to the file argv[1] with one os.write (repeated on a short write);
-# a chunk cut short gives its whole rows; exits at end of input. No imports beyond the stdlib.
+# a chunk cut short gives its whole rows; exits at end of input. The text: orjson's numpy
+# serialisation of the chunk (one C call: the shortest round-trip digits, as repr writes them), with
+# the values it writes in another notation than repr (non-finite; 0 < |x| < 1e-4 and |x| >= 1e16,
+# which repr writes with an exponent such as 1e-05 or 1e+16) put in as their repr; without orjson
+# or numpy, repr of each float.
 _WRITER_SOURCE = """
 import array, os, signal, struct, sys
+try:
+    import numpy, orjson
+except ImportError:
+    numpy = orjson = None
+
+def fast_lines(data, rows, cols):
+    a = numpy.frombuffer(data, dtype="<f8", count=rows * cols).astype(float).reshape(rows, cols)
+    size = numpy.abs(a)
+    with numpy.errstate(invalid="ignore"):
+        other = ~numpy.isfinite(a) | ((size < 1e-4) & (a != 0.0)) | (size >= 1e16)
+    if other.any():  # those values as null in orjson's text, then each null replaced by the repr
+        reprs = [repr(v).encode() for v in a[other].tolist()]
+        a = a.copy()
+        a[other] = numpy.nan
+        parts = orjson.dumps(a, option=orjson.OPT_SERIALIZE_NUMPY).split(b"null")
+        text = b"".join([x for pair in zip(parts, reprs) for x in pair] + [parts[-1]])
+    else:
+        text = orjson.dumps(a, option=orjson.OPT_SERIALIZE_NUMPY)
+    return text[2:-2].replace(b"],[", b"\\n") + b"\\n"
+
 for name in ("SIGINT", "SIGTERM", "SIGHUP"):
     if hasattr(signal, name):
         signal.signal(getattr(signal, name), signal.SIG_IGN)
@@ -84,6 +108,12 @@ while True:
         break
     rows, cols = struct.unpack("<II", head)
     data = src.read(8 * rows * cols)
+    whole = len(data) // (8 * cols) if cols else 0
+    if orjson is not None and whole:
+        out = memoryview(fast_lines(data, whole, cols))
+        while out:
+            out = out[os.write(fd, out):]
+        continue
     values = array.array("d")
     values.frombytes(data[: 8 * cols * (len(data) // (8 * cols))] if cols else b"")
     if sys.byteorder != "little":
