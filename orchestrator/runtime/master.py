@@ -380,7 +380,7 @@ def _loop(
     pending_events: dict[str, list[AgentEvent]] = {}
     zero = ZERO_COMMAND.as_tuple()
     nan_diag = {n: () for n in names}
-    dist_steps = plan.disturbances
+    dist_table = plan.disturbances  # step k's row: {vehicle: 5 floats} built when the step needs it
     isfinite = math.isfinite
     new = tuple.__new__  # a NamedTuple from a tuple of its fields, without its Python __new__
     send = network.send
@@ -442,7 +442,7 @@ def _loop(
                 if msg.source != n:
                     raise StopRun(f"agent {n} sent a message as {msg.source!r} at t = {t:.6g} s (step {k})")
                 send(k, t, msg)
-        dist_k = dist_steps[k]
+        dist_k = dict(zip(names, dist_table[k].tolist(), strict=True))
         if sources:  # disturbance FMUs: their outputs at t_k replace their channels
             dist_k = sources.apply(dist_k)
         recorder.record_step(t, y, commands, dist_k, diagnostics)

@@ -12,7 +12,6 @@ observers' start).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,7 +46,7 @@ class RunPlan:
     events: tuple[Event, ...]
     event_kinds_times: tuple[tuple[str, float], ...]  # (kind, time [s]) of each event, for the summary
     steady_windows: list[tuple[float, float]]  # the transient windows the steady errors leave out
-    disturbances: list[dict[str, list[float]]]  # per step k: vehicle -> 5 floats [N, N m]
+    disturbances: np.ndarray  # (steps, vehicles, 5) [N, N m]: step k, vehicle in ``names`` order
     measurement_noise: dict[str, float]
     actuator_lag: dict[str, float]
 
@@ -67,14 +66,6 @@ class RunPlan:
             acoustic=sc.acoustic,
             shared=sc.shared_acoustic,
         )
-
-
-def disturbance_steps(names: Sequence[str], tables: dict[str, np.ndarray]) -> list[dict]:
-    """The disturbances of step k as {vehicle: 5 floats [N, N m]}, for every step (the same float
-    objects a per-step lookup would give: tolist() of each vehicle's table)."""
-    return [
-        dict(zip(names, row, strict=True)) for row in zip(*(tables[n].tolist() for n in names), strict=True)
-    ]
 
 
 def make_plan(scenario: Scenario) -> RunPlan:
@@ -102,7 +93,7 @@ def make_plan(scenario: Scenario) -> RunPlan:
         events=scenario.events,
         event_kinds_times=kinds_times,
         steady_windows=metrics.transient_windows(list(kinds_times)),
-        disturbances=disturbance_steps(names, {n: scenario.disturbance_table(n) for n in names}),
+        disturbances=np.stack([scenario.disturbance_table(n) for n in names], axis=1),
         measurement_noise=dict(scenario.measurement_noise),
         actuator_lag=dict(scenario.actuator_lag),
     )
