@@ -8,8 +8,10 @@ Per run directory:
   diagnostics (its own names, e.g. ref_x ref_y ref_z of the virtual reference). One row per step k
   whose agents answered (a step that then fails in a plant keeps its row: y_k and the command).
   The rows are formatted in a small writer process (a ``python -c`` child fed raw doubles through a
-  pipe, chunk by chunk), so the float formatting runs on the other core. Floats are written with
-  ``repr`` (shortest exact form), so two runs compare bit for bit.
+  pipe, chunk by chunk), so the float formatting runs on the other core. Floats are written as
+  ``repr`` writes them (shortest exact form), so two runs compare bit for bit: each chunk in one
+  orjson call, the values orjson writes in another notation put in as their repr (``repr`` of
+  each float where orjson or numpy is missing).
 - ``messages.csv``: ``step,time,source,destination,bytes,outcome,send_step`` - every copy offered to a
   channel (sent) and its fate (delivered at its delivery step, dropped_link_down or lost at its send
   step).
