@@ -162,7 +162,7 @@ class InProcessHost:
 
     def exchange(self, requests: dict[str, StepRequest]) -> dict[str, StepReply]:
         if self._killed or not requests.keys() <= self._slots.keys():  # one C-level test when all is well
-            self._refuse(requests)
+            self._check_requests(requests)
         replies: dict[str, StepReply] = {}
         slots, clock, new = self._slots, time.perf_counter, tuple.__new__
         t0 = clock()
@@ -191,13 +191,16 @@ class InProcessHost:
             t0 = t1
         return replies
 
-    def _refuse(self, requests: dict[str, StepRequest]) -> None:
-        """AgentFailure for the first request to a killed or unknown agent."""
+    def _check_requests(self, requests: dict[str, StepRequest]) -> None:
+        """AgentFailure for the first request to a killed or unknown agent; an agent placed in
+        ``_agents`` / ``_floats`` other than by ``start`` gets its slot here."""
         for name, req in requests.items():
             if name in self._killed:
                 raise AgentFailure(name, req.k, "killed (kill_agent event)")
             if name not in self._agents:
                 raise AgentFailure(name, req.k, f"no such agent; agents: {list(self._agents)}")
+            if name not in self._slots:
+                self._slots[name] = (self._agents[name], self._floats[name], self._times.entry(name))
 
     def close(self) -> None:
         self._agents.clear()
