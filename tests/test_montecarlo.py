@@ -172,11 +172,17 @@ def test_montecarlo_writes_rerunnable_runs_percentiles_and_the_share_within_boun
         assert (out / png).stat().st_size > 5000
     info = json.loads((out / "experiment.json").read_text())
     assert info["seeds"] == "numpy.random.SeedSequence(11).spawn(3)" and info["within_bound"]["of"] == 3
-    # any run re-runs alone from its file, to the same bytes
+    # by default a run directory keeps its summary and rows, not the time series (--run-files all:
+    # tests/test_study_reuse.py); any run re-runs alone from its file, to the same summary
+    kept = sorted(p.name for p in (out / "runs" / "run-0001").iterdir())
+    assert kept == ["scenario.toml", "study_rows.json", "summary.json"]
     run_scenario(load_scenario(out / "runs" / "run-0001.toml"), out_dir=tmp_path / "alone")
-    for name in ("timeseries.csv", "messages.csv"):
-        assert (tmp_path / "alone" / name).read_bytes() == (out / "runs" / "run-0001" / name).read_bytes()
-    # resumed: nothing runs again, the same results
+    timed = {"wall_time_s": 0, "realtime_factor": 0}
+    alone, study = (
+        json.loads((d / "summary.json").read_text()) for d in (tmp_path / "alone", out / "runs" / "run-0001")
+    )
+    assert {**alone, **timed} == {**study, **timed}
+    # resumed: nothing runs again (the rows read back from study_rows.json), the same results
     csv_bytes = (out / "results.csv").read_bytes()
     assert cli.main(args) == 0
     assert "resuming: 3 of 3 runs skipped" in capsys.readouterr().err

@@ -71,9 +71,9 @@ def test_a_sweep_writes_the_same_results_from_memory_as_from_the_files(tmp_path,
     assert first.failures == {} and first.skipped == 0
 
     # the same sweep with every run parsed back from its directory (the way before run_or_load)
-    def from_disk(scenario, out_dir, reuse=False):
+    def from_disk(scenario, out_dir, reuse=False, series=True):
         if not reuse:
-            study.run_timed(scenario, out_dir)
+            study.run_timed(scenario, out_dir, series=series)
         return load_run(out_dir)
 
     monkeypatch.setattr(sweep, "run_or_load", from_disk)

@@ -181,10 +181,10 @@ def test_a_failing_variant_is_reported_and_the_others_still_run(tmp_path, capsys
     source = _short_quick(tmp_path)
     real = study.run_timed
 
-    def failing(scenario, out_dir):
+    def failing(scenario, out_dir, series=True):
         if "chi_min=0.3" in str(out_dir):
             raise RuntimeError("the plant diverged")
-        return real(scenario, out_dir)
+        return real(scenario, out_dir, series=series)
 
     monkeypatch.setattr(study, "run_timed", failing)  # where a study's variant runs (run_or_load)
     out = tmp_path / "out"

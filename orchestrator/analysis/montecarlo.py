@@ -47,17 +47,27 @@ from orchestrator.analysis.study import (
     RESULTS_CSV,
     RESULTS_MD,
     StudyResult,
-    completed_run,
+    add_run_files_argument,
+    check_run_files,
     failures_markdown,
     open_executor,
     plant_nominal,
     prebuild,
     print_failures,
+    resumable,
     run_tasks,
     write_results,
     write_variant,
 )
-from orchestrator.analysis.sweep import BOUND_M, WINDOW_S, Axis, apply_setting, parse_set, run_variant
+from orchestrator.analysis.sweep import (
+    BOUND_M,
+    WINDOW_S,
+    Axis,
+    apply_setting,
+    parse_set,
+    rows_key,
+    run_variant,
+)
 from orchestrator.common import format_number
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.randomize import Randomize, RunDraws, apply, check_randomize, draw
@@ -171,10 +181,12 @@ def run_montecarlo(
     window_s: float = WINDOW_S,
     bound_m: float = BOUND_M,
     progress: bool = False,
+    run_files: str = "summary",
 ) -> StudyResult:
     """Draw, write and run the N runs; write results.csv, results.md, the two PNGs and
     experiment.json into out_dir. Returns the rows (run then vehicle order), the failed runs and
-    how many were resumed."""
+    how many were resumed. run_files: what each run directory keeps (study.RUN_FILES; "summary":
+    no timeseries.csv and messages.csv)."""
     path, out = Path(scenario), Path(out_dir)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such scenario file")
@@ -185,6 +197,7 @@ def run_montecarlo(
     if not window_s >= 0.0 or not bound_m > 0.0:
         raise ValueError(f"--window = {window_s!r} must be >= 0 and --bound = {bound_m!r} > 0")
     check_options(jobs, scheduler)
+    check_run_files(run_files)
     keys = [a.key for a in settings]
     if len(set(keys)) != len(keys):
         raise ValueError(f"--set: a key is given twice: {keys}")
@@ -199,9 +212,10 @@ def run_montecarlo(
         tasks, skipped = [], 0
         for name, source, loaded, _ in written:
             run_dir = source.with_suffix("")
-            reuse = completed_run(run_dir, loaded)
+            series = run_files == "all"
+            reuse = resumable(run_dir, loaded, rows_key(window_s, bound_m), series)
             skipped += reuse
-            args = (str(source.resolve()), str(run_dir.resolve()), window_s, bound_m, reuse)
+            args = (str(source.resolve()), str(run_dir.resolve()), window_s, bound_m, reuse, series)
             tasks.append(Task(name, run_variant, args))
         outcomes = run_tasks(ex, tasks, progress="montecarlo" if progress else None, skipped=skipped)
     rows = []
@@ -411,6 +425,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"transient window after t = 0 and each formation/link event [s] (default {WINDOW_S:g})",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_run_files_argument(parser, "summary")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -429,6 +444,7 @@ def main(args: argparse.Namespace) -> int:
             window_s=args.window,
             bound_m=args.bound,
             progress=not args.no_progress and sys.stderr.isatty(),
+            run_files=args.run_files,
         )
     except (FileNotFoundError, ValueError, ScenarioError, ExecutorError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -2,10 +2,17 @@
 `experiment montecarlo`, `reproduce`): writing a scenario variant and validating it, running a
 scenario in this process with its wall time, telling a run directory that already holds the
 variant's completed run (resuming a study), the plant's nominal coefficients, and the results files
-(``results.csv``, ``results.md``, ``experiment.json``)."""
+(``results.csv``, ``results.md``, ``experiment.json``).
+
+What a study writes per run (``--run-files``, :data:`RUN_FILES`): ``all`` is the run directory of
+`auv-cosim run` (timeseries.csv, messages.csv, scenario.toml, summary.json); ``summary`` leaves out
+the two CSV files (no writer process, no message log formatted: the time series stay in memory, where
+the study reads them), so each run costs less CPU. Either way the run also writes its rows
+(``study_rows.json``), from which a resumed study reads them back."""
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import csv
 import hashlib
@@ -23,12 +30,14 @@ from fmpy import read_model_description
 from orchestrator.analysis.executor import Executor, Outcome, Task
 from orchestrator.analysis.rundir import Run, load_run
 from orchestrator.runtime.master import RunResult, run_scenario
-from orchestrator.runtime.recorder import SCENARIO, SUMMARY
+from orchestrator.runtime.recorder import SCENARIO, SUMMARY, TIMESERIES
 from orchestrator.runtime.scenario import Scenario, load_scenario
 
 RESULTS_CSV = "results.csv"
 RESULTS_MD = "results.md"
 EXPERIMENT_JSON = "experiment.json"
+ROWS_JSON = "study_rows.json"  # a run's rows, as the study computed them
+RUN_FILES: tuple[str, ...] = ("summary", "all")  # --run-files: what each run directory keeps
 INTERRUPTED = "interrupted (Ctrl-C)"  # the start of a run's stopped_reason after Ctrl-C (master.py)
 
 
@@ -41,25 +50,29 @@ def write_variant(path: Path, doc: dict, header: str) -> Scenario:
     return load_scenario(path)
 
 
-def run_timed(scenario: Scenario, out_dir: str | Path, agents: str = "inprocess") -> tuple[RunResult, float]:
-    """Run the scenario into out_dir (``agents="inprocess"``: in this process); return its result
-    and the wall time [s] of the run. A run stopped by Ctrl-C raises KeyboardInterrupt here (the
-    master records it and returns), so that an inline study stops too."""
+def run_timed(
+    scenario: Scenario, out_dir: str | Path, agents: str = "inprocess", *, series: bool = True
+) -> tuple[RunResult, float]:
+    """Run the scenario into out_dir (``agents="inprocess"``: in this process; ``series=False``: no
+    timeseries.csv and messages.csv); return its result and the wall time [s] of the run. A run
+    stopped by Ctrl-C raises KeyboardInterrupt here (the master records it and returns), so that an
+    inline study stops too."""
     t0 = time.perf_counter()
-    result = run_scenario(scenario, agents=agents, out_dir=out_dir)
+    result = run_scenario(scenario, agents=agents, out_dir=out_dir, series_files=series)
     if not result.completed and result.stopped_reason.startswith(INTERRUPTED):
         raise KeyboardInterrupt(result.stopped_reason)
     return result, time.perf_counter() - t0
 
 
-def run_or_load(scenario: Scenario, out_dir: str | Path, reuse: bool = False) -> Run:
+def run_or_load(scenario: Scenario, out_dir: str | Path, reuse: bool = False, *, series: bool = True) -> Run:
     """The Run of ``scenario`` in ``out_dir``: run here in this process (``reuse``: the directory
-    already holds the completed run: read it back with load_run). A fresh run's time series come
-    from the recorder's memory, not from parsing timeseries.csv back (about as long as the run
-    itself): the same values bit for bit (the file holds their repr), the same Run as load_run's."""
+    already holds the completed run: read it back with load_run; ``series=False``: the fresh run
+    writes no timeseries.csv and messages.csv). A fresh run's time series come from the recorder's
+    memory, not from parsing timeseries.csv back (about as long as the run itself): the same values
+    bit for bit (the file holds their repr), the same Run as load_run's."""
     if reuse:
         return load_run(out_dir)
-    result, _ = run_timed(scenario, out_dir)
+    result, _ = run_timed(scenario, out_dir, series=series)
     path = Path(out_dir)
     return Run(
         path=path,
@@ -86,6 +99,37 @@ def completed_run(run_dir: str | Path, scenario: Scenario) -> bool:
     except (OSError, ValueError):
         return False
     return summary.get("completed") is True and digest(written) == digest(scenario.resolved_toml())
+
+
+def write_rows(run_dir: str | Path, key: dict, rows: Sequence[dict]) -> None:
+    """The run's study rows into ``run_dir/study_rows.json`` under ``key`` (what they depend on
+    beyond the run, e.g. the window and bound); floats in repr, so they read back bit for bit."""
+    path = Path(run_dir) / ROWS_JSON
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"key": key, "rows": list(rows)}, indent=1) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+def read_rows(run_dir: str | Path, key: dict) -> list[dict] | None:
+    """The rows :func:`write_rows` wrote under the same ``key``; None when there are none (no file,
+    another key, an unreadable file)."""
+    try:
+        doc = json.loads((Path(run_dir) / ROWS_JSON).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("key") != key or not isinstance(doc.get("rows"), list):
+        return None
+    return doc["rows"]
+
+
+def resumable(run_dir: str | Path, scenario: Scenario, key: dict, series: bool) -> bool:
+    """Whether a study can take ``run_dir``'s run instead of running ``scenario`` again: a completed
+    run of it (:func:`completed_run`) with its rows under ``key`` or its timeseries.csv to compute
+    them from, and the timeseries.csv when the study keeps every file (``series``)."""
+    if not completed_run(run_dir, scenario):
+        return False
+    has_series = (Path(run_dir) / TIMESERIES).is_file()
+    return (has_series or not series) and (has_series or read_rows(run_dir, key) is not None)
 
 
 def read_summary(run_dir: str | Path) -> dict:
@@ -208,3 +252,22 @@ def write_results(
     write_csv(out / RESULTS_CSV, columns, rows, line_end=line_end)
     (out / RESULTS_MD).write_text(markdown, encoding="utf-8")
     (out / EXPERIMENT_JSON).write_text(json.dumps(info, indent=2), encoding="utf-8")
+
+
+def check_run_files(run_files: str) -> None:
+    """ValueError naming the bad --run-files value and the valid ones."""
+    if run_files not in RUN_FILES:
+        raise ValueError(f"--run-files {run_files!r} is invalid; valid: {', '.join(RUN_FILES)}")
+
+
+def add_run_files_argument(parser: argparse.ArgumentParser, default: str) -> None:
+    """``--run-files summary|all``: what each run directory of the study keeps."""
+    parser.add_argument(
+        "--run-files",
+        choices=RUN_FILES,
+        default=default,
+        help="what each run directory keeps: 'summary' = scenario.toml, summary.json and the run's "
+        "rows (study_rows.json), the time series only in memory (less CPU per run; re-run a run "
+        "file alone with `auv-cosim run` for its time series); 'all' = also timeseries.csv and "
+        f"messages.csv (default: {default})",
+    )

@@ -51,18 +51,23 @@ from orchestrator.analysis.executor import (
     check_options,
 )
 from orchestrator.analysis.measures import formation_error, run_windows, steady_mask
+from orchestrator.analysis.rundir import Run
 from orchestrator.analysis.study import (
     RESULTS_CSV,
     RESULTS_MD,
     StudyResult,
-    completed_run,
+    add_run_files_argument,
+    check_run_files,
     failures_markdown,
     open_executor,
     prebuild,
     print_failures,
+    read_rows,
+    resumable,
     run_or_load,
     run_tasks,
     write_results,
+    write_rows,
     write_variant,
 )
 from orchestrator.common import format_number
@@ -156,14 +161,30 @@ def transient_starts(scenario) -> list[float]:
     return [t0 for t0, _t1 in metrics.transient_windows([(e.kind, e.time) for e in scenario.events])]
 
 
+def rows_key(window_s: float, bound_m: float) -> dict:
+    """What a run's rows depend on beyond the run (study.write_rows)."""
+    return {"window_s": window_s, "bound_m": bound_m}
+
+
 def run_variant(
-    source: str, out_dir: str, window_s: float, bound_m: float, reuse: bool = False
+    source: str, out_dir: str, window_s: float, bound_m: float, reuse: bool = False, series: bool = True
 ) -> list[dict]:
     """Run one written variant in this process (``reuse``: its run directory already holds the
-    completed run; read it back); one row per vehicle (a fresh run's series come from memory,
-    study.run_or_load)."""
+    completed run (study.resumable); take its rows, or read it back); one row per vehicle (a fresh
+    run's series come from memory, study.run_or_load; ``series=False``: it writes no
+    timeseries.csv and messages.csv). The rows are written to the run directory (study.write_rows)."""
+    key = rows_key(window_s, bound_m)
+    if reuse and (kept := read_rows(out_dir, key)) is not None:
+        return [{**row, "run_dir": out_dir} for row in kept]
     scenario = load_scenario(source)
-    run = run_or_load(scenario, out_dir, reuse)
+    rows = variant_rows(run_or_load(scenario, out_dir, reuse, series=series), window_s, bound_m)
+    write_rows(out_dir, key, [{k: v for k, v in row.items() if k != "run_dir"} for row in rows])
+    return [{**row, "run_dir": out_dir} for row in rows]
+
+
+def variant_rows(run: Run, window_s: float, bound_m: float) -> list[dict]:
+    """One row per vehicle of a run: its summary's numbers and the steady formation error."""
+    out_dir = str(run.path)
     summary = run.summary
     windows = run_windows(run, window_s)  # the run's own scenario.toml: the rule of summary.json
     mask = steady_mask(run.time, windows)
@@ -243,15 +264,17 @@ def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -
     return written
 
 
-def variant_tasks(variants: Sequence[Variant], window_s: float, bound_m: float) -> tuple[list[Task], int]:
+def variant_tasks(
+    variants: Sequence[Variant], window_s: float, bound_m: float, series: bool = True
+) -> tuple[list[Task], int]:
     """One task per variant (run_variant; reuse when its run directory holds the completed run of
-    the same resolved scenario), and how many reuse. Paths are absolute: a worker's working
-    directory is its own."""
+    the same resolved scenario, study.resumable), and how many reuse. Paths are absolute: a worker's
+    working directory is its own. series: the runs write timeseries.csv and messages.csv."""
     tasks, skipped = [], 0
     for v in variants:
-        reuse = completed_run(v.run_dir, v.loaded)
+        reuse = resumable(v.run_dir, v.loaded, rows_key(window_s, bound_m), series)
         skipped += reuse
-        args = (str(v.source.resolve()), str(v.run_dir.resolve()), window_s, bound_m, reuse)
+        args = (str(v.source.resolve()), str(v.run_dir.resolve()), window_s, bound_m, reuse, series)
         tasks.append(Task(f"{v.scenario}/{v.name}", run_variant, args))
     return tasks, skipped
 
@@ -267,10 +290,12 @@ def run_sweep(
     window_s: float = WINDOW_S,
     bound_m: float = BOUND_M,
     progress: bool = False,
+    run_files: str = "all",
 ) -> StudyResult:
     """Run the grid; write results.csv, results.md, experiment.json into out_dir; return the rows
     (scenario then grid order), the failed variants and how many were resumed. The runs go to
-    ``executor``, else to Executor(jobs, scheduler). progress: a progress bar on stderr."""
+    ``executor``, else to Executor(jobs, scheduler). progress: a progress bar on stderr. run_files:
+    what each run directory keeps (study.RUN_FILES)."""
     out = Path(out_dir)
     paths = [Path(s) for s in scenarios]
     for p in paths:
@@ -284,11 +309,12 @@ def run_sweep(
     if not window_s >= 0.0 or not bound_m > 0.0:
         raise ValueError(f"--window = {window_s!r} must be >= 0 and --bound = {bound_m!r} > 0")
     check_options(jobs, scheduler)
+    check_run_files(run_files)
     out.mkdir(parents=True, exist_ok=True)
     with open_executor(executor, jobs, scheduler, len(paths) * math.prod(len(a.values) for a in axes)) as ex:
         variants = write_variants(paths, axes, out)
         prebuild([v.loaded for v in variants])
-        tasks, skipped = variant_tasks(variants, window_s, bound_m)
+        tasks, skipped = variant_tasks(variants, window_s, bound_m, series=run_files == "all")
         progress_label = "sweep" if progress else None
         outcomes = run_tasks(ex, tasks, progress=progress_label, skipped=skipped, what="variants")
     rows = []
@@ -386,6 +412,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="M",
         help=f"steady formation error bound [m] reported against (default {BOUND_M:g})",
     )
+    add_run_files_argument(parser, "all")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -400,6 +427,7 @@ def main(args: argparse.Namespace) -> int:
             window_s=args.window,
             bound_m=args.bound,
             progress=not args.no_progress and sys.stderr.isatty(),
+            run_files=args.run_files,
         )
     except (FileNotFoundError, ValueError, ScenarioError, ExecutorError) as exc:
         print(f"error: {exc}", file=sys.stderr)

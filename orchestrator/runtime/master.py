@@ -150,6 +150,7 @@ class _Resources:
     plants: dict[str, Any] = field(default_factory=dict)
     sources: DisturbanceSources | None = None
     recorder: Recorder | None = None
+    series: bool = True  # the recorder writes timeseries.csv and messages.csv
 
     def open(
         self, scenario: Scenario, out_dir: Path, agents: str, endpoint: str | None, host_options
@@ -165,7 +166,11 @@ class _Resources:
         self.host.start(scenario.agent_configs())
         diag_names = self.host.diagnostic_names()
         self.recorder = Recorder(
-            out_dir, vehicles=scenario.names, diagnostics=diag_names, steps=scenario.simulation.steps
+            out_dir,
+            vehicles=scenario.names,
+            diagnostics=diag_names,
+            steps=scenario.simulation.steps,
+            series=self.series,
         )
 
     def close(self) -> None:
@@ -195,6 +200,7 @@ def run_scenario(
     realtime: float | None = None,
     agents_per_process: int | None = None,
     observers: Sequence[StepObserver] = (),
+    series_files: bool = True,
 ) -> RunResult:
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
     fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP). Input that is
@@ -207,7 +213,8 @@ def run_scenario(
     agents_per_process (agents="processes"): pack the vehicles in scenario order, N per agent
     process; without it the scenario's [hosting] groups place them, else one process per vehicle.
     observers: called once per step (``StepObserver``; a call must neither block nor raise; an error
-    in ``finish`` is logged).
+    in ``finish`` is logged). series_files=False: no timeseries.csv and messages.csv (a study's run
+    that needs only its summary and the series in memory, ``RunResult.timeseries``).
     In the main thread, SIGINT, SIGTERM and SIGHUP stop the run at a step boundary while it runs (a
     second one of the same kind raises SignalStop at once); the previous handlers are restored.
     """
@@ -235,7 +242,7 @@ def run_scenario(
         "failures": [],
         "messages_sent": 0,
     }
-    res = _Resources(host=host)
+    res = _Resources(host=host, series=series_files)
     with StopSignals() as signals:
         try:
             res.open(scenario, out_dir, agents, endpoint, host_options)

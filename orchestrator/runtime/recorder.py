@@ -17,6 +17,9 @@ Per run directory:
 - ``summary.json``: written by :meth:`Recorder.write_summary` on every exit path.
 
 The rows are also kept in memory (a float array) for the metrics at the end of the run.
+``Recorder(..., series=False)`` (a study's run that keeps only its summary) writes neither CSV file
+and starts no writer process: the rows are kept in memory only, scenario.toml and summary.json are
+written as always.
 
 Whole lines on every exit path. Both CSV files are written in chunks of complete lines, each chunk
 with one ``os.write`` (repeated on a short write for the rest of the chunk), never through a
@@ -145,8 +148,10 @@ class Recorder:
         diagnostics: Mapping[str, Sequence[str]],
         steps: int,
         chunk_rows: int = 250,
+        series: bool = True,
     ):
         self.out_dir = Path(out_dir)
+        self.series = series  # False: no timeseries.csv, no messages.csv, no writer process
         self.vehicles = tuple(vehicles)
         self.diagnostic_names = {n: tuple(diagnostics.get(n, ())) for n in self.vehicles}
         self.columns: list[str] = ["time"]
@@ -175,9 +180,14 @@ class Recorder:
         self._extra: list[list[float]] = []  # rows beyond the planned steps (never in a normal run)
         self._msg_buffer: list[str] = []
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._writer_lost = False  # the writer process died: close writes the missing rows
+        self._closed = False
+        self._msg_fd: int | None = None
+        if not series:
+            return
         (self.out_dir / TIMESERIES).write_text(",".join(self.columns) + "\n", encoding="utf-8")
         flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | _BINARY
-        self._msg_fd: int | None = os.open(self.out_dir / MESSAGES, flags, 0o666)
+        self._msg_fd = os.open(self.out_dir / MESSAGES, flags, 0o666)
         _write_all(self._msg_fd, (",".join(MESSAGE_COLUMNS) + "\n").encode())
         self._writer = subprocess.Popen(
             [sys.executable, "-c", _WRITER_SOURCE, str(self.out_dir / TIMESERIES)],
@@ -186,8 +196,6 @@ class Recorder:
             start_new_session=True,  # no terminal or process-group signal reaches it
         )
         _widen_pipe(self._writer.stdin)
-        self._writer_lost = False  # the writer process died: close writes the missing rows
-        self._closed = False
 
     def __enter__(self) -> Recorder:
         return self
@@ -220,6 +228,8 @@ class Recorder:
             self._flush()
 
     def record_messages(self, records: Sequence[MessageRecord]) -> None:
+        if not self.series:
+            return
         append = self._msg_buffer.append
         # the records of one step share its time object: repr (the shortest exact form, a few
         # thousand instructions) once per distinct object; the same object gives the same text
@@ -242,6 +252,8 @@ class Recorder:
         return rows
 
     def _flush(self) -> None:
+        if not self.series:
+            return
         if self.rows > self._sent:
             if not self._writer_lost:
                 chunk = np.ascontiguousarray(self._rows(self._sent, self.rows), dtype="<f8")
@@ -281,6 +293,8 @@ class Recorder:
         if self._closed:
             return
         self._closed = True
+        if not self.series:
+            return
         try:
             self._flush()
         finally:
