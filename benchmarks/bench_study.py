@@ -27,6 +27,14 @@ and a neighbour's job takes a core from the cluster and not from the inline run.
 
 Targets: the cluster command >= 1.7x faster than inline on 2 cores; executor overhead < 50 ms per task.
 
+``--montecarlo N`` measures instead the whole `auv-cosim experiment montecarlo
+scenarios/studies/case2_lossy_montecarlo.toml --runs N` command (a LocalCluster of one worker per
+core) with ``--run-files all`` (every run directory as `auv-cosim run` writes it) and with
+``--run-files summary`` (the default: scenario.toml, summary.json and the rows; no timeseries.csv,
+messages.csv or writer process), back to back into fresh output directories, ``--repeat`` times:
+wall and CPU time (user + sys of the command, its workers and their children), the load average
+before and after, and results.csv checked byte-identical.
+
 ``--read-back [SCENARIO]`` (default scenarios/paper/case2_event.toml) measures instead what a study's
 worker saves per run by taking a fresh run's time series from the recorder's memory
 (``orchestrator.analysis.study.run_or_load``) instead of parsing its timeseries.csv back
@@ -53,6 +61,7 @@ sys.path.insert(0, str(ROOT))
 from orchestrator.analysis.executor import Executor, Task  # noqa: E402 (after the path set-up)
 
 QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
+MONTECARLO = ROOT / "scenarios" / "studies" / "case2_lossy_montecarlo.toml"
 AXES = ("agent.follower.trigger.chi_min=0.15,0.2,0.25,0.3", "agent.follower.trigger.chi_max=0.5,0.6,0.7,0.8")
 VARIANTS = 16
 
@@ -67,7 +76,40 @@ def sweep_wall(out: Path, jobs: int) -> tuple[float, float]:
     cmd = [sys.executable, "-m", "orchestrator.cli", "experiment", "sweep", str(QUICK), "--no-progress"]
     for axis in AXES:
         cmd += ["--set", axis]
-    cmd += ["--jobs", str(jobs), "--out", str(out)]
+    return command_time([*cmd, "--jobs", str(jobs), "--out", str(out)])
+
+
+def montecarlo_pairs(runs: int, repeat: int) -> list[dict]:
+    """The Monte-Carlo command with --run-files all, then summary, back to back, ``repeat`` times."""
+    cmd = [sys.executable, "-m", "orchestrator.cli", "experiment", "montecarlo", str(MONTECARLO)]
+    cmd += ["--runs", str(runs), "--no-progress"]
+    pairs, reference = [], None
+    with tempfile.TemporaryDirectory(prefix="bench-montecarlo-") as tmp:
+        for i in range(repeat):
+            pair: dict = {"runs": runs, "load_before": os.getloadavg()[0]}
+            for files in ("all", "summary"):
+                out = Path(tmp) / f"{files}{i}"
+                pair[f"{files}_wall_s"], pair[f"{files}_cpu_s"] = command_time(
+                    [*cmd, "--run-files", files, "--out", str(out)]
+                )
+                data = (out / "results.csv").read_bytes()
+                reference = reference or data
+                assert data == reference, f"{out}: results.csv differs"
+            pair["load_after"] = os.getloadavg()[0]
+            pairs.append(pair)
+            print(
+                f"pair {i + 1}, {runs} runs: --run-files all {pair['all_wall_s']:.1f} s wall, "
+                f"{pair['all_cpu_s']:.1f} s CPU; summary {pair['summary_wall_s']:.1f} s wall, "
+                f"{pair['summary_cpu_s']:.1f} s CPU ({pair['all_cpu_s'] / pair['summary_cpu_s']:.2f}x less "
+                f"CPU); per run {pair['summary_cpu_s'] / runs:.2f} s CPU; load {pair['load_before']:.1f} -> "
+                f"{pair['load_after']:.1f}; results.csv byte-identical",
+                flush=True,
+            )
+    return pairs
+
+
+def command_time(cmd: list[str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + sys of the command and every child it waited for) [s]."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
@@ -150,7 +192,19 @@ def main() -> int:
         metavar="SCENARIO",
         help="the CPU a study saves per run by not parsing timeseries.csv back (see above)",
     )
+    parser.add_argument(
+        "--montecarlo",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the case-2 Monte-Carlo command over N runs, --run-files all against summary (see above)",
+    )
     args = parser.parse_args()
+    if args.montecarlo is not None:
+        pairs = montecarlo_pairs(args.montecarlo, args.repeat)
+        if args.json:
+            args.json.write_text(json.dumps(pairs, indent=2))
+        return 0
     if args.read_back is not None:
         rows = read_back(args.read_back, args.repeat)
         if args.json:

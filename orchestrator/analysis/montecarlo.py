@@ -7,9 +7,11 @@ Seeds: the children ``numpy.random.SeedSequence(S).spawn(N)`` (S: ``--seed``, de
 scenario seed (an integer in [0, 2**32), which seeds the network's own draws), then what the
 scenario's [randomize] table varies (orchestrator/runtime/randomize.py gives the order). Each run
 is written as ``OUT/runs/run-<i>.toml`` (an ordinary scenario file, the draws in its header: any
-run can be re-run alone with `auv-cosim run`) and runs in-process into ``OUT/runs/run-<i>/`` on
-the study executor (orchestrator/analysis/executor.py); a run directory that holds the completed
-run of the same resolved scenario is read back, not run again.
+run can be re-run alone with `auv-cosim run`, to the same bytes) and runs in-process into
+``OUT/runs/run-<i>/`` on the study executor (orchestrator/analysis/executor.py), which keeps by
+default only scenario.toml, summary.json and the run's rows (``--run-files all``: also
+timeseries.csv and messages.csv; study.py); a run directory that holds the completed run of the
+same resolved scenario is read back, not run again.
 
 Written to OUT: ``results.csv`` (one row per run and vehicle: the draws that apply to it and the
 sweep's numbers, among them the *steady* formation error: its maximum outside ``--window`` seconds
