@@ -69,7 +69,6 @@ NETWORK_MESSAGES = "/network/messages"
 NETWORK_LOAD = "/network/load"
 ROOT_FRAME = "world"
 NED_FRAME = "ned"
-IDLE_BACKLOG_S = 60.0  # [s] of simulated time: longer than any copy stays in flight
 PATH_POINTS = 2000  # the leader's path keeps at most about this many points (every m-th step)
 LINK_STATES = ("up", "in_flight", "down")
 COLOURS = {
@@ -180,7 +179,8 @@ class FoxgloveStream:
     Per step, in order: :meth:`step` (k, t, each vehicle's block of values, the message records of
     the step, the events applied at it, the agent failures so far); at the end :meth:`finish`.
     ``publish=False`` to a step keeps the state (links in flight, the path, broadcast counts) but
-    logs nothing: the live view's way to skip a frame.
+    logs nothing but the events and failures: the live view's way to skip a frame, and to keep
+    the state while no client subscribes.
     """
 
     def __init__(self, context, layout: StreamLayout):
@@ -229,9 +229,6 @@ class FoxgloveStream:
         self.failed: set[str] = set()
         self.failures_seen = 0
         self.outcomes: Counter[str] = Counter({"sent": 0, "delivered": 0})
-        # the message records of the last steps nobody watched (idle): replayed into the links in
-        # flight and the broadcast counts when a step is published again
-        self.backlog: deque = deque(maxlen=max(1, round(IDLE_BACKLOG_S / layout.step)))
         self.window = max(1, round(1.0 / layout.step))
         self.recent = {n: deque() for n in layout.vehicles}  # broadcast steps in the last window
         self.path: list[tuple[float, float, float]] = []
@@ -287,8 +284,6 @@ class FoxgloveStream:
         ns = nanoseconds(t)
         self._events(events, ns)  # before the failures: a kill_agent event comes before its failure
         self._failures(k, failures, ns)
-        if self.backlog:
-            self._catch_up()
         casts = self._records(k, records, ns, publish)
         for n in self.layout.vehicles:
             q = self.recent[n]
@@ -307,47 +302,6 @@ class FoxgloveStream:
         )
         if k % self.layout.path_every() == 0:
             self._log_path(t, ns)
-
-    def idle(
-        self,
-        k: int,
-        t: float,
-        blocks: Mapping[str, Sequence[float]],
-        records: Sequence[MessageRecord],
-        events: Sequence[Mapping[str, Any]] = (),
-        failures: Sequence[Mapping[str, Any]] = (),
-    ) -> None:
-        """A step nobody watches (the live view with no client): the events, failures, totals by
-        outcome and the leader's path kept (``blocks`` needs only the leader's, where
-        :meth:`wants_path`), the records only remembered for the last ``IDLE_BACKLOG_S`` of
-        simulated time; the next :meth:`step` replays them into the links in flight and the
-        broadcast counts. Nothing is logged but the events."""
-        ns = nanoseconds(t)
-        if events:
-            self._events(events, ns)
-        if len(failures) > self.failures_seen:
-            self._failures(k, failures, ns)
-        if records:
-            # kept as plain tuples of numbers and strings, which the garbage collector stops
-            # tracking: a minute of records held as the NamedTuples (tracked) would make every
-            # collection of the run scan them
-            rows = tuple(map(tuple, records))
-            self.backlog.append((k, rows))
-            outcomes = self.outcomes
-            for r in rows:
-                outcomes[r[5]] += 1  # MessageRecord.outcome
-        if k % self.path_stride == 0:
-            self._remember_path(blocks[self.leader])
-        self.last = (k, t)
-
-    def _catch_up(self) -> None:
-        """Replay the idle steps' records (counted already) into the links in flight and the
-        broadcast windows."""
-        counted = self.outcomes.copy()
-        while self.backlog:
-            k, records = self.backlog.popleft()
-            self._records(k, records, 0, False)
-        self.outcomes = counted
 
     def records(self, records: Sequence[MessageRecord]) -> None:
         """Message records logged after the last step (a run that stopped inside a step)."""

@@ -110,7 +110,8 @@ class LiveView:
         self.subscribed = False
         self.next_check = 0.0
         self.events_seen = 0
-        self.lock = threading.Lock()  # held while a step goes into the stream (the loop or the worker)
+        self.leader = ""
+        self.path_stride = 1
         self.calls = CHECK_EVERY  # the first call asks the SDK
         self.closed = False
 
@@ -132,6 +133,8 @@ class LiveView:
             self.events = events
             self.failures = failures
             self.stream = FoxgloveStream(self.context, layout)
+            self.leader = self.stream.leader
+            self.path_stride = self.stream.path_stride
             if self.wait_s > 0:
                 self._wait_for_client()
             self.worker = threading.Thread(target=self._work, name="auv-cosim-live", daemon=True)
@@ -140,21 +143,25 @@ class LiveView:
             self._stop_on(exc)
 
     def __call__(self, k: int, t: float, y, commands, disturbances, diagnostics, records) -> None:
-        """One step of the loop. While no client subscribes and the worker has nothing queued, the
-        step's bookkeeping (a few microseconds: nothing is encoded) is done here, which spares the
-        hand-over to the worker thread; otherwise the step is queued as references."""
-        if self.failed is None and not self.subscribed and not self.queue and self.lock.acquire(False):
-            try:
-                self._idle_step(k, t, y, commands, disturbances, diagnostics, records)
-            except Exception as exc:  # the live view ends; the run goes on
-                self._stop_on(exc)
-            finally:
-                self.lock.release()
-            return
+        """One step of the loop, queued for the worker (or dropped, counted, when the queue is full).
+
+        While a client subscribes: the step's references. While none does: only what a later
+        client needs, in objects the garbage collector stops tracking (tuples of numbers and
+        strings), so that holding them until the worker's next batch adds no collections: the
+        message records as plain tuples and, every ``path_stride`` steps, the leader's block (for
+        the path). The events and failures the worker reads from the run's own lists."""
         if len(self.queue) >= self.max_queue:
             self.dropped += 1
-            return
-        self.queue.append((k, t, y, commands, disturbances, diagnostics, records))
+        elif self.subscribed:
+            self.queue.append((k, t, y, commands, disturbances, diagnostics, records))
+        else:
+            leader = self.leader
+            block = (
+                self._block(leader, y, commands, disturbances, diagnostics)
+                if k % self.path_stride == 0
+                else None
+            )
+            self.queue.append((k, t, tuple(map(tuple, records)), block))
 
     def finish(self, summary: Mapping[str, Any] | None) -> None:
         """After the run: let the worker send what is queued and the run's end, then stop it."""
@@ -216,21 +223,20 @@ class LiveView:
         return self.subscribed
 
     def _work(self) -> None:
+        """Take the queued steps off in order. While no client subscribes the worker wakes every
+        50 ms and takes the batch the loop queued meanwhile (each wake-up takes the GIL from the
+        loop's thread); while one does, every 20 ms when the queue is empty."""
         try:
             queue = self.queue
             while True:
                 if not queue:
                     if self.done.is_set():
                         break
-                    # no client: the loop does the idle steps itself and the worker only asks the
-                    # SDK every 50 ms (each wake-up takes the GIL from the loop's thread)
                     self.done.wait(IDLE_WAIT_S if self.subscribed else SUBSCRIPTION_CHECK_S)
-                    self._ask()  # the loop may be doing the idle steps itself: keep the answer fresh
+                    self._ask()
                     continue
-                with self.lock:
-                    self._process(queue.popleft())
-            with self.lock:
-                self.stream.finish(self.summary)
+                self._process(queue.popleft())
+            self.stream.finish(self.summary)
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)
 
@@ -244,38 +250,32 @@ class LiveView:
             self.events_seen += 1
         return events
 
-    def _block(self, n: str, y, commands, dist, diagnostics) -> list[float]:
+    def _block(self, n: str, y, commands, dist, diagnostics) -> tuple[float, ...]:
         diag = diagnostics.get(n)
         if diag is None or len(diag) != self.widths[n]:
             diag = self.nans[n]
-        return list(map(float, chain(y[n], commands[n], dist[n], diag)))
-
-    def _idle_step(self, k: int, t: float, y, commands, dist, diagnostics, records) -> None:
-        """One step in the loop's thread while no client subscribes (what :meth:`_process` does
-        then, with nothing built that the stream does not read)."""
-        stream = self.stream
-        events = self._new_events(k) if len(self.events) > self.events_seen else ()
-        leader = stream.leader
-        blocks = {leader: self._block(leader, y, commands, dist, diagnostics)} if stream.wants_path(k) else {}
-        stream.idle(k, t, blocks, records, events, self.failures)
-        self.idle += 1
+        return tuple(map(float, chain(y[n], commands[n], dist[n], diag)))
 
     def _process(self, item: tuple) -> None:
-        """One step into the stream (under ``lock``): published when a client subscribes and the
-        worker is not too far behind, else kept as state only."""
-        k, t, y, commands, dist, diagnostics, records = item
+        """One step into the stream: published when a client subscribes and the worker is not too
+        far behind, else kept as state only; a step queued while no client subscribed (four
+        values: k, t, its records, the leader's block or None) only into the state."""
         stream = self.stream
-        events = self._new_events(k)
         subscribed = self._subscribed()
+        if len(item) == 4:
+            k, t, records, block = item
+            blocks = {self.leader: block} if block is not None else {}
+            stream.step(k, t, blocks, records, self._new_events(k), self.failures, publish=False)
+            self.idle += 1
+            return
+        k, t, y, commands, dist, diagnostics, records = item
+        events = self._new_events(k)
         publish = subscribed and len(self.queue) <= self.max_behind
         blocks = {
             n: self._block(n, y, commands, dist, diagnostics)
-            for n in (self.widths if publish else (stream.leader,) if stream.wants_path(k) else ())
+            for n in (self.widths if publish else (self.leader,) if stream.wants_path(k) else ())
         }
-        if subscribed:
-            stream.step(k, t, blocks, records, events, self.failures, publish=publish)
-        else:
-            stream.idle(k, t, blocks, records, events, self.failures)
+        stream.step(k, t, blocks, records, events, self.failures, publish=publish)
         if publish:
             self.server.broadcast_time(nanoseconds(t))
             self.published += 1
