@@ -54,7 +54,14 @@ def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
     finally:
         live.close()
     same_files(baseline, tmp_path / "run")
-    assert live.stats() == {"published": 0, "idle": 2000, "skipped": 0, "dropped": 0}
+    assert live.stats() == {
+        "published": 0,
+        "idle": 2000,
+        "skipped": 0,
+        "dropped": 0,
+        "outbox_full": 0,
+        "clients_behind": [],
+    }
 
 
 def test_a_taken_port_is_refused_before_the_run(tmp_path, capsys):
@@ -203,31 +210,34 @@ def test_a_client_gets_poses_and_scenes_in_order_from_agent_processes(baseline, 
     assert texts == ['link_down {"between": ["F1", "F2"]}', 'link_up {"between": ["F1", "F2"]}', "completed"]
 
 
-async def stall_and_vanish(url: str, proc: subprocess.Popen) -> int:
+async def stall_and_vanish(url: str, proc: subprocess.Popen) -> tuple[int, str]:
     """One client subscribes to every channel and never reads; another reads a little and drops its
     connection without a close handshake. The first stays connected until the run has ended; the
-    run's exit code."""
+    run's exit code and the address of the client that never read."""
     topics = ["/tf", "/scene", "/scene/leader_path", "/events", "/network/messages", "/network/load"]
     topics += [f"/vehicles/{v}/{k}" for v in ("L", "F1", "F2") for k in ("state", "plots", "broadcasts")]
     stalled, _ = await subscribe(url, topics)
+    host, port = stalled.transport.get_extra_info("sockname")[:2]
     vanishing, _ = await subscribe(url, ["/tf", "/scene"])
     for _ in range(20):
         await asyncio.wait_for(vanishing.recv(), TIMEOUT_S)
     vanishing.transport.abort()
     code = await asyncio.to_thread(proc.wait, TIMEOUT_S)
     stalled.transport.abort()
-    return code
+    return code, f"{host}:{port}"
 
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("paced", [False, True], ids=["unpaced", "paced"])
 def test_a_client_that_stops_reading_or_vanishes_changes_nothing(baseline, tmp_path, paced):
+    """The run completes with the same bytes; the SDK's drops for the client that never reads are
+    reported (its outbox-full notice names the client)."""
     out = tmp_path / "live"
     extra = ["--agents", "processes", *(["--realtime", "8"] if paced else [])]
     proc, url, err = start_run(out, *extra)
     try:
-        code = asyncio.run(asyncio.wait_for(stall_and_vanish(url, proc), TIMEOUT_S * 2))
+        code, stalled = asyncio.run(asyncio.wait_for(stall_and_vanish(url, proc), TIMEOUT_S * 2))
         assert code == 0, err.read_text()
     finally:
         if proc.poll() is None:
@@ -236,4 +246,7 @@ def test_a_client_that_stops_reading_or_vanishes_changes_nothing(baseline, tmp_p
     same_files(baseline, out)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] and ("realtime" in summary) == paced
-    assert re.search(r"live: steps \d+ published", err.read_text())
+    text = err.read_text()
+    assert re.search(r"live: steps \d+ published", text)
+    # the SDK's server dropped the oldest messages of the client that never read: its notice, counted
+    assert re.search(rf"dropped queued messages of \d client\(s\) that did not read \([^)]*{stalled}", text)

@@ -397,3 +397,50 @@ def test_the_figure_command_draws_from_the_recording(quick, tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
     assert figure_main([str(run / "run.mcap"), "--at", "-1", "--out", str(out)]) == 2
     assert "no message at or before" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def case2_recording(tmp_path_factory):
+    """The paper's case 2 (the fleet of the shipped layout) cut to its first second (its events,
+    all later, left out), exported."""
+    from dataclasses import replace
+
+    scenario = load_scenario(ROOT / "scenarios" / "paper" / "case2_event.toml")
+    scenario = replace(scenario, simulation=replace(scenario.simulation, stop_time=1.0), events=())
+    out = tmp_path_factory.mktemp("case2") / "run"
+    run_scenario(scenario, agents="inprocess", out_dir=out)
+    return read_recording(write_mcap(out, out / "run.mcap")), scenario
+
+
+def test_the_shipped_layout_and_the_case2_channels_match_both_ways(case2_recording):
+    """Every topic and field the shipped layout names is a channel (field) of a case 2 recording,
+    and the main panels show every vehicle's channel they are for: a renamed channel or field
+    breaks this test, not the layout silently."""
+    rec, scenario = case2_recording
+    doc = json.loads((ROOT / "docs" / "foxglove" / "auv-cosim-layout.json").read_text())
+    for topic, field in layout_topics(doc):
+        assert topic in rec.messages, topic
+        if field is not None:
+            assert field in rec.messages[topic][-1][1], (topic, field)
+    cfg = doc["configById"]
+    shown = {key: {s["value"] for s in c["paths"]} for key, c in cfg.items() if key.startswith("Plot!")}
+    plots = sorted(t for t in rec.messages if t.startswith("/vehicles/") and t.endswith("/plots"))
+    assert len(plots) == 4  # L, F1, F2, F3
+    for topic in plots:
+        last = rec.messages[topic][-1][1]
+        assert {"position_error_m", "tau_u", "broadcasts_per_s"} <= set(last), topic
+        assert f"{topic}.position_error_m" in shown["Plot!errors"], topic
+        assert f"{topic}.tau_u" in shown["Plot!commands"], topic
+        assert f"{topic}.broadcasts_per_s" in shown["Plot!broadcasts"], topic
+        if topic.split("/")[2] in scenario.followers:  # the event trigger (the leader's is periodic)
+            assert "trigger_threshold" in last
+            assert {f"{topic}.trigger_error", f"{topic}.trigger_threshold"} <= shown["Plot!trigger"], topic
+    scene_topics = {t for t, s in rec.schemas.items() if s == "foxglove.SceneUpdate"}
+    assert set(cfg["3D!scene"]["topics"]) == scene_topics
+    frames = {tf.child_frame_id for tf in rec.messages["/tf"][-1][1].transforms}
+    assert cfg["3D!scene"]["followTf"] in frames
+    assert cfg["3D!scene"]["layers"]["grid"]["frameId"] in {
+        tf.parent_frame_id for tf in rec.messages["/tf"][-1][1].transforms
+    }
+    log_topics = {t for t, s in rec.schemas.items() if s == "foxglove.Log"}
+    assert {c["topicToRender"] for k, c in cfg.items() if k.startswith("RosOut!")} == log_topics

@@ -389,9 +389,7 @@ def _run(args: argparse.Namespace, scenario, out: Path, live: LiveView | None, h
             _quietly(bar.close)
     _quietly(lambda: print(format_summary(result.summary) + f"\nresults: {result.out_dir}"))
     if live is not None:
-        stats = live.stats()
-        text = ", ".join(f"{v} {k}" for k, v in stats.items())
-        _quietly(lambda: print(f"live: steps {text} (idle: no client subscribed)", file=sys.stderr))
+        _quietly(lambda: print(live.report(), file=sys.stderr))
     if args.results == "mat":  # on every exit path that wrote the run directory, like the CSV
         _quietly(lambda: print(f"results: {write_mat(result.out_dir, result.out_dir / 'timeseries.mat')}"))
     elif args.results == "mcap":

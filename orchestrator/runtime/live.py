@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 import time
 from collections import deque
@@ -47,10 +48,29 @@ DEFAULT_HOST = "127.0.0.1"
 IDLE_WAIT_S = 0.02  # the worker's poll interval when the queue is empty
 SUBSCRIPTION_CHECK_S = 0.05  # how often the worker asks the SDK whether a client subscribes
 CHECK_EVERY = 16  # steps between two looks at the clock for that
+# the Foxglove SDK's notice (INFO, at most once per 30 s in a process) that it dropped the oldest
+# queued messages of a client that does not read; how many it dropped it does not tell
+SDK_OUTBOX_LOGGER = "foxglove.websocket.connected_client.send_lossy"
+SDK_OUTBOX_FULL = re.compile(r"outbox for client (\S+) full")
 
 
 class LiveError(ValueError):
     """The live view could not start (the address is taken, a bad port); the message says why."""
+
+
+class _OutboxNotices(logging.Handler):
+    """Counts the SDK's outbox-full notices, and the clients they name."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.notices = 0
+        self.clients: set[str] = set()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        found = SDK_OUTBOX_FULL.search(record.getMessage())
+        if found:
+            self.notices += 1
+            self.clients.add(found.group(1))
 
 
 class LiveView:
@@ -77,6 +97,11 @@ class LiveView:
         if not 0 <= port <= 65535:
             raise LiveError(f"--live {port}: valid: a TCP port 0-65535 (0: any free port)")
         self.context = foxglove.Context()
+        self.outbox = _OutboxNotices()
+        sdk_log = logging.getLogger(SDK_OUTBOX_LOGGER)
+        sdk_log.addHandler(self.outbox)
+        if not sdk_log.isEnabledFor(logging.INFO):  # the SDK asks before it logs
+            sdk_log.setLevel(logging.INFO)
         try:
             self.server = foxglove.start_server(
                 name="auv-cosim",
@@ -87,6 +112,7 @@ class LiveView:
                 message_backlog_size=backlog,
             )
         except Exception as exc:  # the SDK raises its own error for a taken or bad address
+            sdk_log.removeHandler(self.outbox)
             raise LiveError(f"--live {port} (host {host}): the Foxglove server did not start: {exc}") from exc
         self.host = host
         self.port = int(self.server.port)
@@ -181,19 +207,38 @@ class LiveView:
             self.server.stop()
         except Exception:
             log.warning("live view: error while stopping the server", exc_info=True)
+        logging.getLogger(SDK_OUTBOX_LOGGER).removeHandler(self.outbox)
 
     def stats(self) -> dict[str, Any]:
-        """Steps sent, idle (no client), skipped (behind) and dropped (queue full), and why the view
-        stopped early (if it did)."""
+        """Steps sent, idle (no client), skipped (behind) and dropped (queue full); the clients the
+        SDK's server dropped messages of (its outbox-full notices: ``outbox_full``, the notices;
+        ``clients_behind``, the client addresses they named), and why the view stopped early (if
+        it did)."""
         out: dict[str, Any] = {
             "published": self.published,
             "idle": self.idle,
             "skipped": self.skipped,
             "dropped": self.dropped,
+            "outbox_full": self.outbox.notices,
+            "clients_behind": sorted(self.outbox.clients),
         }
         if self.failed:
             out["failed"] = self.failed
         return out
+
+    def report(self) -> str:
+        """The line the run prints at its end."""
+        s = self.stats()
+        text = f"live: steps {s['published']} published, {s['idle']} idle, {s['skipped']} skipped, "
+        text += f"{s['dropped']} dropped (idle: no client subscribed)"
+        if s["clients_behind"]:
+            text += (
+                f"; the server dropped queued messages of {len(s['clients_behind'])} client(s) that did not "
+                f"read ({', '.join(s['clients_behind'])}; the SDK does not count them)"
+            )
+        if self.failed:
+            text += f"; the live view stopped: {self.failed}"
+        return text
 
     def _wait_for_client(self) -> None:
         end = time.monotonic() + self.wait_s
