@@ -210,6 +210,53 @@ def test_a_client_gets_poses_and_scenes_in_order_from_agent_processes(baseline, 
     assert texts == ['link_down {"between": ["F1", "F2"]}', 'link_up {"between": ["F1", "F2"]}', "completed"]
 
 
+@pytest.mark.multiprocess
+@pytest.mark.timeout(300)
+def test_a_client_gets_the_run_of_agents_started_by_hand(baseline, tmp_path):
+    """--agents external: the fleet in one `auv-cosim agent` process started as a user starts it
+    (before the router, waiting for it); the client reads the run as with agent processes."""
+    from orchestrator.hosting.session import free_tcp_port
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    exe = Path(sys.executable).parent / "auv-cosim"
+    agent_log = tmp_path / "agent.log"
+    argv = [str(exe), "agent", "--vehicle", "L", "--vehicle", "F1", "--vehicle", "F2"]
+    with agent_log.open("wb") as f:
+        agent = subprocess.Popen(
+            [*argv, "--connect", endpoint, "--wait", "120", "--insecure"],
+            stdin=subprocess.DEVNULL,
+            stdout=f,
+            stderr=f,
+            cwd=ROOT,
+        )
+    out = tmp_path / "live"
+    proc = None
+    try:
+        proc, url, err = start_run(out, "--agents", "external", "--endpoint", endpoint, "--insecure")
+        got, channels = asyncio.run(asyncio.wait_for(read_all(url, ["/tf", "/events"]), TIMEOUT_S * 2))
+        assert proc.wait(timeout=TIMEOUT_S) == 0, err.read_text()
+        assert agent.wait(timeout=60) == 0, agent_log.read_text()  # STOP at the run's end
+    finally:
+        for p in (proc, agent):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    same_files(baseline, out)
+    recorded = rows(baseline)
+    tf_class, log_class = (protobuf_class(channels[t]) for t in ("/tf", "/events"))
+    times = [t for t, _ in got["/tf"]]
+    assert times and times[0] == 0 and times == sorted(set(times)) and set(times) <= set(recorded)
+    for log_time, payload in got["/tf"][::50]:
+        frames = {tf.child_frame_id: tf.translation for tf in tf_class.FromString(payload).transforms}
+        row = recorded[log_time]
+        assert all(
+            (frames[v].x, frames[v].y, frames[v].z) == (row[f"{v}.x"], row[f"{v}.y"], row[f"{v}.z"])
+            for v in ("L", "F1", "F2")
+        )
+    texts = [log_class.FromString(p).message for _, p in got["/events"]]
+    assert texts == ['link_down {"between": ["F1", "F2"]}', 'link_up {"between": ["F1", "F2"]}', "completed"]
+
+
 async def stall_and_vanish(url: str, proc: subprocess.Popen) -> tuple[int, str]:
     """One client subscribes to every channel and never reads; another reads a little and drops its
     connection without a close handshake. The first stays connected until the run has ended; the
