@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.cli import main
+from orchestrator.runtime.foxglove_stream import FoxgloveStream
 from orchestrator.runtime.live import LiveError, LiveView
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.scenario import load_scenario
@@ -47,13 +48,44 @@ def same_files(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
+def exported_stream(run: Path):
+    """The stream an MCAP export of the run directory feeds, step by step (on a context with no
+    sink: nothing is written)."""
+    import foxglove
+
+    from orchestrator.runtime.mcap_export import _feed, _layout, _summary
+    from orchestrator.runtime.runfiles import MESSAGES, TIMESERIES, read_messages, read_timeseries
+
+    columns, values = read_timeseries(run / TIMESERIES)
+    layout, _ = _layout(run, columns)
+    stream = FoxgloveStream(foxglove.Context(), layout)
+    _feed(stream, layout, values, read_messages(run / MESSAGES), _summary(run))
+    return stream
+
+
+def state_of(stream) -> dict:
+    """What a client that subscribes later is shown from: totals, links, broadcasts, the path."""
+    return {
+        "outcomes": dict(stream.outcomes),
+        "in_flight": dict(stream.in_flight),
+        "up": dict(stream.up),
+        "failed": set(stream.failed),
+        "recent": {n: list(q) for n, q in stream.recent.items()},
+        "path": list(stream.path),
+        "last": stream.last,
+    }
+
+
 def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
+    """No client: the same files, nothing sent, and the state a later client is shown from (kept
+    in batches while nobody subscribes) equal to an export's, fed step by step."""
     live = LiveView(port=0)
     try:
         run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=tmp_path / "run", observers=[live])
     finally:
         live.close()
     same_files(baseline, tmp_path / "run")
+    assert state_of(live.stream) == state_of(exported_stream(tmp_path / "run"))
     assert live.stats() == {
         "published": 0,
         "idle": 2000,

@@ -444,3 +444,50 @@ def test_the_shipped_layout_and_the_case2_channels_match_both_ways(case2_recordi
     }
     log_topics = {t for t, s in rec.schemas.items() if s == "foxglove.Log"}
     assert {c["topicToRender"] for k, c in cfg.items() if k.startswith("RosOut!")} == log_topics
+
+
+def doc_figure_commands() -> dict[str, list[list[str]]]:
+    """Each figure docs/visualisation.md shows -> the commands of the doc's code block that writes it
+    (continued lines joined, split as a shell does)."""
+    import re
+    import shlex
+
+    text = (ROOT / "docs" / "visualisation.md").read_text(encoding="utf-8")
+    blocks = [b.replace("\\\n", " ") for b in re.findall(r"```bash\n(.*?)```", text, flags=re.S)]
+    out = {}
+    for figure in re.findall(r"!\[[^\]]*\]\((figures/[^)]+)\)", text):
+        block = next((b for b in blocks if f"--out docs/{figure}" in b), None)
+        assert block is not None, f"docs/visualisation.md shows {figure} but no command of it writes it"
+        out[figure] = [shlex.split(line) for line in block.splitlines() if line.strip()]
+    return out
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", path
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_every_figure_of_the_doc_is_made_by_a_command_in_it():
+    figures = doc_figure_commands()
+    assert figures
+    for figure, commands in figures.items():
+        assert (ROOT / "docs" / figure).is_file(), figure
+        assert all(c[0] in ("auv-cosim", "python") for c in commands), commands
+        assert any(c[:3] == ["python", "-m", "orchestrator.analysis.mcap_figure"] for c in commands)
+
+
+@pytest.mark.slow
+def test_the_doc_figure_commands_still_make_the_figures(tmp_path):
+    """The doc's commands as written (the run directory and the figure in a temporary directory, no
+    progress bar): they succeed and draw a picture of the shipped one's size."""
+    for figure, commands in doc_figure_commands().items():
+        out = tmp_path / Path(figure).name
+        for argv in commands:
+            argv = [str(tmp_path / a) if a.startswith("runs/") else a for a in argv]
+            argv = [str(out) if a == f"docs/{figure}" else a for a in argv]
+            if argv[0] == "auv-cosim":
+                assert main([*argv[1:], "--no-progress"]) == 0, argv
+            else:
+                assert figure_main(argv[3:]) == 0, argv
+        assert png_size(out) == png_size(ROOT / "docs" / figure)

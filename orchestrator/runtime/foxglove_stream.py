@@ -303,6 +303,38 @@ class FoxgloveStream:
         if k % self.layout.path_every() == 0:
             self._log_path(t, ns)
 
+    def keep(self, steps: Sequence[tuple[int, float, Sequence[tuple], Sequence[float] | None]]) -> None:
+        """Steps nobody watches, with no event or failure among them, taken at once into the state
+        exactly as :meth:`step` with ``publish=False`` takes them one by one: each step (k, t, its
+        message records, the leader's block where :meth:`wants_path`, else None). One loop over
+        the records, the broadcast windows cut once at the end."""
+        if not steps:
+            return
+        in_flight, outcomes, pairs, recent = self.in_flight, self.outcomes, self.pairs, self.recent
+        remember = self._remember_path
+        for k, _t, records, block in steps:
+            last_source = None
+            for _step, _rt, source, destination, _size, outcome, send_step in records:
+                key = pairs.get((source, destination))
+                outcomes[outcome] += 1
+                if outcome == "sent":
+                    if key in in_flight:
+                        in_flight[key] += 1
+                    if send_step == k and source != last_source:
+                        q = recent.get(source)
+                        if q is not None and (not q or q[-1] != k):
+                            q.append(k)
+                        last_source = source
+                elif key in in_flight and in_flight[key] > 0:
+                    in_flight[key] -= 1
+            if block is not None:
+                remember(block)
+        k, t = steps[-1][0], steps[-1][1]
+        for q in recent.values():
+            while q and q[0] <= k - self.window:
+                q.popleft()
+        self.last = (k, t)
+
     def records(self, records: Sequence[MessageRecord]) -> None:
         """Message records logged after the last step (a run that stopped inside a step)."""
         if records:

@@ -2,26 +2,30 @@
 
 A :class:`LiveView` is an observer of the master loop (``run_scenario(observers=[...])``): the loop
 calls it once per step with what it already has (y_k, the commands, the disturbances, the
-diagnostics, the message records of the step). That call only appends a reference to a bounded
-queue; a worker thread takes the steps off the queue and logs them through
+diagnostics, the message records of the step). That call only appends to a bounded queue; a worker
+thread takes the steps off the queue and logs them through
 :class:`~orchestrator.runtime.foxglove_stream.FoxgloveStream` (the channels of an MCAP export) on a
 ``foxglove.Context`` served by the Foxglove SDK's WebSocket server, which also sends clients the
 simulated time (the server's ``time`` capability).
 
 Never stalling the run:
 
-- nothing is encoded while no client subscribes to a channel (the SDK tells whether a channel has a
-  subscriber; asked every 50 ms); the worker then keeps only what a later client needs at little
-  cost (:meth:`FoxgloveStream.idle`: the events, the totals by outcome, the leader's path, the
-  records of the last minute of simulated time, replayed into the links in flight and the
-  broadcast counts when a client subscribes);
+- while no client subscribes to a channel (the SDK tells whether a channel has a subscriber; the
+  worker asks every 50 ms) the loop's call queues only the step's message records as plain tuples
+  and, every ``path_stride`` steps, the leader's block: objects the garbage collector stops
+  tracking, so holding them adds no collections. The worker wakes every 50 ms and takes that batch
+  into the stream's state without encoding anything (the totals by outcome, the links in flight,
+  the broadcast counts, the leader's path; the events and failures it reads from the run's own
+  lists), so that a client that subscribes later gets all of it;
 - the worker skips the messages of a step (a dropped frame, counted) when it is more than
   ``max_behind`` steps behind the loop, and the queue holds at most ``max_queue`` steps: a step that
   finds it full is dropped (counted, and its message records are then missing from the live link
-  colours);
+  colours and totals);
 - the SDK's server keeps a bounded backlog per client (``message_backlog_size``) and drops that
   client's oldest messages when it does not read, so a slow or vanished client costs a bounded
-  amount of memory and never blocks the worker;
+  amount of memory and never blocks the worker. The SDK does not say how many it dropped; it logs
+  ``outbox for client ADDRESS full`` (at most once per 30 s in a process), which the live view
+  counts (``outbox_full``) with the clients it names (``clients_behind``);
 - every error in the worker is logged and ends the live view, never the run.
 
 The run's files do not depend on the live view (it reads, never writes, what the loop hands it).
@@ -280,10 +284,32 @@ class LiveView:
                     self.done.wait(IDLE_WAIT_S if self.subscribed else SUBSCRIPTION_CHECK_S)
                     self._ask()
                     continue
-                self._process(queue.popleft())
+                if len(queue[0]) == 4:  # queued while no client subscribed
+                    self._keep(queue)
+                else:
+                    self._process(queue.popleft())
             self.stream.finish(self.summary)
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)
+
+    def _keep(self, queue: deque) -> None:
+        """The run of steps at the head of the queue that were queued while no client subscribed:
+        at once into the stream's state (:meth:`FoxgloveStream.keep`) when no event or failure
+        falls among them, else one by one."""
+        batch = []
+        while queue and len(queue[0]) == 4:
+            batch.append(queue.popleft())
+        k = batch[-1][0]
+        events, failures, seen = self.events, self.failures, self.stream.failures_seen
+        quiet = (len(events) == self.events_seen or events[self.events_seen].step > k) and (
+            len(failures) == seen or (failures[seen].get("step") or 0) > k
+        )
+        if quiet:
+            self.stream.keep(batch)
+            self.idle += len(batch)
+        else:
+            for item in batch:
+                self._process(item)
 
     def _new_events(self, k: int) -> list[dict[str, Any]]:
         """The schedule's events applied up to step k not yet handed to the stream."""
