@@ -272,44 +272,57 @@ class LiveView:
         return self.subscribed
 
     def _work(self) -> None:
-        """Take the queued steps off in order. While no client subscribes the worker wakes every
-        50 ms and takes the batch the loop queued meanwhile (each wake-up takes the GIL from the
-        loop's thread); while one does, every 20 ms when the queue is empty."""
+        """Take the queued steps off in order. While a client subscribes, step by step as they come
+        (every 20 ms when the queue is empty); while none does, every 50 ms the batch the loop
+        queued meanwhile, then sleep (each wake-up takes the GIL from the loop's thread)."""
         try:
             queue = self.queue
             while True:
-                if not queue:
-                    if self.done.is_set():
-                        break
-                    self.done.wait(IDLE_WAIT_S if self.subscribed else SUBSCRIPTION_CHECK_S)
-                    self._ask()
-                    continue
-                if len(queue[0]) == 4:  # queued while no client subscribed
-                    self._keep(queue)
-                else:
+                if queue and self.subscribed:
                     self._process(queue.popleft())
+                    continue
+                n = len(queue)  # no client: what is queued now, not what the loop adds meanwhile
+                while n > 0:
+                    if len(queue[0]) == 4:  # queued while no client subscribed
+                        n -= self._take(queue, n)
+                    else:
+                        self._process(queue.popleft())
+                        n -= 1
+                if self.done.is_set() and not queue:
+                    break
+                self.done.wait(IDLE_WAIT_S if self.subscribed else SUBSCRIPTION_CHECK_S)
+                self._ask()
             self.stream.finish(self.summary)
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)
 
-    def _keep(self, queue: deque) -> None:
-        """The run of steps at the head of the queue that were queued while no client subscribed:
-        at once into the stream's state (:meth:`FoxgloveStream.keep`) when no event or failure
-        falls among them, else one by one."""
+    def _take(self, queue: deque, n: int) -> int:
+        """The run of steps (at most n) at the head of the queue that were queued while no client
+        subscribed, kept at once; returns how many."""
         batch = []
-        while queue and len(queue[0]) == 4:
+        while queue and len(batch) < n and len(queue[0]) == 4:
             batch.append(queue.popleft())
+        self._keep(batch)
+        return len(batch)
+
+    def _keep(self, batch: list[tuple]) -> None:
+        """Steps queued while no client subscribed into the stream's state: their records and the
+        leader's path at once (:meth:`FoxgloveStream.keep`), the events and failures up to the last
+        of them at their own steps (they change only which links are up)."""
+        stream = self.stream
         k = batch[-1][0]
-        events, failures, seen = self.events, self.failures, self.stream.failures_seen
-        quiet = (len(events) == self.events_seen or events[self.events_seen].step > k) and (
-            len(failures) == seen or (failures[seen].get("step") or 0) > k
-        )
-        if quiet:
-            self.stream.keep(batch)
-            self.idle += len(batch)
-        else:
-            for item in batch:
-                self._process(item)
+        stream.keep(batch)
+        self.idle += len(batch)
+        failures = self.failures
+        if len(self.events) == self.events_seen and len(failures) == stream.failures_seen:
+            return
+        events = self._new_events(k)
+        marks = {e["step"] for e in events}
+        marks |= {f["step"] for f in failures[stream.failures_seen :] if 0 <= (f.get("step") or 0) <= k}
+        for s in sorted(marks):
+            stream.note(s, [e for e in events if e["step"] == s], failures)
+        if len(failures) > stream.failures_seen:  # those of the startup (no step)
+            stream.note(k, (), failures)
 
     def _new_events(self, k: int) -> list[dict[str, Any]]:
         """The schedule's events applied up to step k not yet handed to the stream."""
@@ -330,15 +343,12 @@ class LiveView:
     def _process(self, item: tuple) -> None:
         """One step into the stream: published when a client subscribes and the worker is not too
         far behind, else kept as state only; a step queued while no client subscribed (four
-        values: k, t, its records, the leader's block or None) only into the state."""
+        values: k, t, its records, the leader's block or None) as :meth:`_keep` takes it."""
+        if len(item) == 4:  # queued while no client subscribed
+            self._keep([item])
+            return
         stream = self.stream
         subscribed = self._subscribed()
-        if len(item) == 4:
-            k, t, records, block = item
-            blocks = {self.leader: block} if block is not None else {}
-            stream.step(k, t, blocks, records, self._new_events(k), self.failures, publish=False)
-            self.idle += 1
-            return
         k, t, y, commands, dist, diagnostics, records = item
         events = self._new_events(k)
         publish = subscribed and len(self.queue) <= self.max_behind
