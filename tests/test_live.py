@@ -64,9 +64,7 @@ def exported_stream(run: Path):
 
 
 def state_of(stream) -> dict:
-    """What a client that subscribes later is shown from (the kept records replayed first, as its
-    first step does): totals, links, broadcasts, the path."""
-    stream.catch_up()
+    """What a client that subscribes later is shown from: totals, links, broadcasts, the path."""
     return {
         "outcomes": dict(stream.outcomes),
         "in_flight": dict(stream.in_flight),
@@ -80,8 +78,7 @@ def state_of(stream) -> dict:
 
 def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
     """No client: the same files, nothing sent, and the state a later client is shown from (kept
-    in batches while nobody subscribes) equal to an export's, fed step by step (the run is shorter
-    than the minute of records kept)."""
+    in batches while nobody subscribes) equal to an export's, fed step by step."""
     live = LiveView(port=0)
     try:
         run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=tmp_path / "run", observers=[live])

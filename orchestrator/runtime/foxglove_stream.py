@@ -55,8 +55,6 @@ import math
 from collections import Counter, deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from itertools import chain
-from operator import itemgetter
 from typing import Any
 
 from agents.controllers import DEFAULT_LIMITS
@@ -71,7 +69,6 @@ NETWORK_MESSAGES = "/network/messages"
 NETWORK_LOAD = "/network/load"
 ROOT_FRAME = "world"
 NED_FRAME = "ned"
-IDLE_BACKLOG_S = 60.0  # [s] of simulated time: longer than any copy stays in flight
 PATH_POINTS = 2000  # the leader's path keeps at most about this many points (every m-th step)
 LINK_STATES = ("up", "in_flight", "down")
 COLOURS = {
@@ -84,7 +81,6 @@ COLOURS = {
     "slot": (0.15, 0.45, 0.95, 0.35),
     "path": (1.0, 0.45, 0.0, 0.8),
 }
-_outcome = itemgetter(5)  # MessageRecord.outcome
 BLOCK_NAMES = (*MEASUREMENT_NAMES, *COMMAND_NAMES, *DISTURBANCE_NAMES)  # before the diagnostics
 
 
@@ -234,9 +230,6 @@ class FoxgloveStream:
         self.failures_seen = 0
         self.outcomes: Counter[str] = Counter({"sent": 0, "delivered": 0})
         self.window = max(1, round(1.0 / layout.step))
-        # the message records of the last steps nobody watched (:meth:`keep`): replayed into the
-        # links in flight and the broadcast windows by the next :meth:`step`
-        self.backlog: deque = deque(maxlen=max(1, round(IDLE_BACKLOG_S / layout.step)))
         self.recent = {n: deque() for n in layout.vehicles}  # broadcast steps in the last window
         self.path: list[tuple[float, float, float]] = []
         self.path_stride = max(1, layout.steps // PATH_POINTS)
@@ -291,8 +284,6 @@ class FoxgloveStream:
         ns = nanoseconds(t)
         self._events(events, ns)  # before the failures: a kill_agent event comes before its failure
         self._failures(k, failures, ns)
-        if self.backlog:
-            self.catch_up()
         casts = self._records(k, records, ns, publish)
         for n in self.layout.vehicles:
             q = self.recent[n]
@@ -313,19 +304,36 @@ class FoxgloveStream:
             self._log_path(t, ns)
 
     def keep(self, steps: Sequence[tuple[int, float, Sequence[tuple], Sequence[float] | None]]) -> None:
-        """Steps nobody watches, with no event or failure among them, taken at once: each step
-        (k, t, its message records as plain tuples, the leader's block where :meth:`wants_path`,
-        else None). The totals by outcome and the leader's path are kept; the records only
-        remembered for the last ``IDLE_BACKLOG_S`` of simulated time, replayed into the links in
-        flight and the broadcast windows by the next :meth:`step` (or :meth:`catch_up`)."""
+        """Steps nobody watches taken at once into the state (their events and failures by
+        :meth:`note`) exactly as :meth:`step` with ``publish=False`` takes them one by one: each
+        step (k, t, its message records, the leader's block where :meth:`wants_path`, else None).
+        One loop over the records, the broadcast windows cut once at the end."""
         if not steps:
             return
-        kept = [(s[0], s[2]) for s in steps if s[2]]
-        self.backlog.extend(kept)
-        self.outcomes.update(map(_outcome, chain.from_iterable(r for _, r in kept)))
-        for block in [s[3] for s in steps if s[3] is not None]:
-            self._remember_path(block)
-        self.last = (steps[-1][0], steps[-1][1])
+        in_flight, outcomes, pairs, recent = self.in_flight, self.outcomes, self.pairs, self.recent
+        remember = self._remember_path
+        for k, _t, records, block in steps:
+            last_source = None
+            for _step, _rt, source, destination, _size, outcome, send_step in records:
+                key = pairs.get((source, destination))
+                outcomes[outcome] += 1
+                if outcome == "sent":
+                    if key in in_flight:
+                        in_flight[key] += 1
+                    if send_step == k and source != last_source:
+                        q = recent.get(source)
+                        if q is not None and (not q or q[-1] != k):
+                            q.append(k)
+                        last_source = source
+                elif key in in_flight and in_flight[key] > 0:
+                    in_flight[key] -= 1
+            if block is not None:
+                remember(block)
+        k, t = steps[-1][0], steps[-1][1]
+        for q in recent.values():
+            while q and q[0] <= k - self.window:
+                q.popleft()
+        self.last = (k, t)
 
     def note(
         self, k: int, events: Sequence[Mapping[str, Any]], failures: Sequence[Mapping[str, Any]]
@@ -335,20 +343,6 @@ class FoxgloveStream:
         ns = nanoseconds(k * self.layout.step)
         self._events(events, ns)
         self._failures(k, failures, ns)
-
-    def catch_up(self) -> None:
-        """Replay the kept steps' records (counted already) into the links in flight and the
-        broadcast windows."""
-        counted = self.outcomes.copy()
-        while self.backlog:
-            k, records = self.backlog.popleft()
-            self._records(k, records, 0, False)
-        self.outcomes = counted
-        if self.last is not None:
-            k = self.last[0]
-            for q in self.recent.values():
-                while q and q[0] <= k - self.window:
-                    q.popleft()
 
     def records(self, records: Sequence[MessageRecord]) -> None:
         """Message records logged after the last step (a run that stopped inside a step)."""
