@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.cli import main
+from orchestrator.runtime.foxglove_stream import FoxgloveStream
 from orchestrator.runtime.live import LiveError, LiveView
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.scenario import load_scenario
@@ -47,14 +48,52 @@ def same_files(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
+def exported_stream(run: Path):
+    """The stream an MCAP export of the run directory feeds, step by step (on a context with no
+    sink: nothing is written)."""
+    import foxglove
+
+    from orchestrator.runtime.mcap_export import _feed, _layout, _summary
+    from orchestrator.runtime.runfiles import MESSAGES, TIMESERIES, read_messages, read_timeseries
+
+    columns, values = read_timeseries(run / TIMESERIES)
+    layout, _ = _layout(run, columns)
+    stream = FoxgloveStream(foxglove.Context(), layout)
+    _feed(stream, layout, values, read_messages(run / MESSAGES), _summary(run))
+    return stream
+
+
+def state_of(stream) -> dict:
+    """What a client that subscribes later is shown from: totals, links, broadcasts, the path."""
+    return {
+        "outcomes": dict(stream.outcomes),
+        "in_flight": dict(stream.in_flight),
+        "up": dict(stream.up),
+        "failed": set(stream.failed),
+        "recent": {n: list(q) for n, q in stream.recent.items()},
+        "path": list(stream.path),
+        "last": stream.last,
+    }
+
+
 def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
+    """No client: the same files, nothing sent, and the state a later client is shown from (kept
+    in batches while nobody subscribes) equal to an export's, fed step by step."""
     live = LiveView(port=0)
     try:
         run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=tmp_path / "run", observers=[live])
     finally:
         live.close()
     same_files(baseline, tmp_path / "run")
-    assert live.stats() == {"published": 0, "idle": 2000, "skipped": 0, "dropped": 0}
+    assert state_of(live.stream) == state_of(exported_stream(tmp_path / "run"))
+    assert live.stats() == {
+        "published": 0,
+        "idle": 2000,
+        "skipped": 0,
+        "dropped": 0,
+        "outbox_full": 0,
+        "clients_behind": [],
+    }
 
 
 def test_a_taken_port_is_refused_before_the_run(tmp_path, capsys):
@@ -203,31 +242,81 @@ def test_a_client_gets_poses_and_scenes_in_order_from_agent_processes(baseline, 
     assert texts == ['link_down {"between": ["F1", "F2"]}', 'link_up {"between": ["F1", "F2"]}', "completed"]
 
 
-async def stall_and_vanish(url: str, proc: subprocess.Popen) -> int:
+@pytest.mark.multiprocess
+@pytest.mark.timeout(300)
+def test_a_client_gets_the_run_of_agents_started_by_hand(baseline, tmp_path):
+    """--agents external: the fleet in one `auv-cosim agent` process started as a user starts it
+    (before the router, waiting for it); the client reads the run as with agent processes."""
+    from orchestrator.hosting.session import free_tcp_port
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    exe = Path(sys.executable).parent / "auv-cosim"
+    agent_log = tmp_path / "agent.log"
+    argv = [str(exe), "agent", "--vehicle", "L", "--vehicle", "F1", "--vehicle", "F2"]
+    with agent_log.open("wb") as f:
+        agent = subprocess.Popen(
+            [*argv, "--connect", endpoint, "--wait", "120", "--insecure"],
+            stdin=subprocess.DEVNULL,
+            stdout=f,
+            stderr=f,
+            cwd=ROOT,
+        )
+    out = tmp_path / "live"
+    proc = None
+    try:
+        proc, url, err = start_run(out, "--agents", "external", "--endpoint", endpoint, "--insecure")
+        got, channels = asyncio.run(asyncio.wait_for(read_all(url, ["/tf", "/events"]), TIMEOUT_S * 2))
+        assert proc.wait(timeout=TIMEOUT_S) == 0, err.read_text()
+        assert agent.wait(timeout=60) == 0, agent_log.read_text()  # STOP at the run's end
+    finally:
+        for p in (proc, agent):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    same_files(baseline, out)
+    recorded = rows(baseline)
+    tf_class, log_class = (protobuf_class(channels[t]) for t in ("/tf", "/events"))
+    times = [t for t, _ in got["/tf"]]
+    assert times and times[0] == 0 and times == sorted(set(times)) and set(times) <= set(recorded)
+    for log_time, payload in got["/tf"][::50]:
+        frames = {tf.child_frame_id: tf.translation for tf in tf_class.FromString(payload).transforms}
+        row = recorded[log_time]
+        assert all(
+            (frames[v].x, frames[v].y, frames[v].z) == (row[f"{v}.x"], row[f"{v}.y"], row[f"{v}.z"])
+            for v in ("L", "F1", "F2")
+        )
+    texts = [log_class.FromString(p).message for _, p in got["/events"]]
+    assert texts == ['link_down {"between": ["F1", "F2"]}', 'link_up {"between": ["F1", "F2"]}', "completed"]
+
+
+async def stall_and_vanish(url: str, proc: subprocess.Popen) -> tuple[int, str]:
     """One client subscribes to every channel and never reads; another reads a little and drops its
     connection without a close handshake. The first stays connected until the run has ended; the
-    run's exit code."""
+    run's exit code and the address of the client that never read."""
     topics = ["/tf", "/scene", "/scene/leader_path", "/events", "/network/messages", "/network/load"]
     topics += [f"/vehicles/{v}/{k}" for v in ("L", "F1", "F2") for k in ("state", "plots", "broadcasts")]
     stalled, _ = await subscribe(url, topics)
+    host, port = stalled.transport.get_extra_info("sockname")[:2]
     vanishing, _ = await subscribe(url, ["/tf", "/scene"])
     for _ in range(20):
         await asyncio.wait_for(vanishing.recv(), TIMEOUT_S)
     vanishing.transport.abort()
     code = await asyncio.to_thread(proc.wait, TIMEOUT_S)
     stalled.transport.abort()
-    return code
+    return code, f"{host}:{port}"
 
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("paced", [False, True], ids=["unpaced", "paced"])
 def test_a_client_that_stops_reading_or_vanishes_changes_nothing(baseline, tmp_path, paced):
+    """The run completes with the same bytes; the SDK's drops for the client that never reads are
+    reported (its outbox-full notice names the client)."""
     out = tmp_path / "live"
     extra = ["--agents", "processes", *(["--realtime", "8"] if paced else [])]
     proc, url, err = start_run(out, *extra)
     try:
-        code = asyncio.run(asyncio.wait_for(stall_and_vanish(url, proc), TIMEOUT_S * 2))
+        code, stalled = asyncio.run(asyncio.wait_for(stall_and_vanish(url, proc), TIMEOUT_S * 2))
         assert code == 0, err.read_text()
     finally:
         if proc.poll() is None:
@@ -236,4 +325,7 @@ def test_a_client_that_stops_reading_or_vanishes_changes_nothing(baseline, tmp_p
     same_files(baseline, out)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] and ("realtime" in summary) == paced
-    assert re.search(r"live: steps \d+ published", err.read_text())
+    text = err.read_text()
+    assert re.search(r"live: steps \d+ published", text)
+    # the SDK's server dropped the oldest messages of the client that never read: its notice, counted
+    assert re.search(rf"dropped queued messages of \d client\(s\) that did not read \([^)]*{stalled}", text)

@@ -397,3 +397,97 @@ def test_the_figure_command_draws_from_the_recording(quick, tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
     assert figure_main([str(run / "run.mcap"), "--at", "-1", "--out", str(out)]) == 2
     assert "no message at or before" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def case2_recording(tmp_path_factory):
+    """The paper's case 2 (the fleet of the shipped layout) cut to its first second (its events,
+    all later, left out), exported."""
+    from dataclasses import replace
+
+    scenario = load_scenario(ROOT / "scenarios" / "paper" / "case2_event.toml")
+    scenario = replace(scenario, simulation=replace(scenario.simulation, stop_time=1.0), events=())
+    out = tmp_path_factory.mktemp("case2") / "run"
+    run_scenario(scenario, agents="inprocess", out_dir=out)
+    return read_recording(write_mcap(out, out / "run.mcap")), scenario
+
+
+def test_the_shipped_layout_and_the_case2_channels_match_both_ways(case2_recording):
+    """Every topic and field the shipped layout names is a channel (field) of a case 2 recording,
+    and the main panels show every vehicle's channel they are for: a renamed channel or field
+    breaks this test, not the layout silently."""
+    rec, scenario = case2_recording
+    doc = json.loads((ROOT / "docs" / "foxglove" / "auv-cosim-layout.json").read_text())
+    for topic, field in layout_topics(doc):
+        assert topic in rec.messages, topic
+        if field is not None:
+            assert field in rec.messages[topic][-1][1], (topic, field)
+    cfg = doc["configById"]
+    shown = {key: {s["value"] for s in c["paths"]} for key, c in cfg.items() if key.startswith("Plot!")}
+    plots = sorted(t for t in rec.messages if t.startswith("/vehicles/") and t.endswith("/plots"))
+    assert len(plots) == 4  # L, F1, F2, F3
+    for topic in plots:
+        last = rec.messages[topic][-1][1]
+        assert {"position_error_m", "tau_u", "broadcasts_per_s"} <= set(last), topic
+        assert f"{topic}.position_error_m" in shown["Plot!errors"], topic
+        assert f"{topic}.tau_u" in shown["Plot!commands"], topic
+        assert f"{topic}.broadcasts_per_s" in shown["Plot!broadcasts"], topic
+        if topic.split("/")[2] in scenario.followers:  # the event trigger (the leader's is periodic)
+            assert "trigger_threshold" in last
+            assert {f"{topic}.trigger_error", f"{topic}.trigger_threshold"} <= shown["Plot!trigger"], topic
+    scene_topics = {t for t, s in rec.schemas.items() if s == "foxglove.SceneUpdate"}
+    assert set(cfg["3D!scene"]["topics"]) == scene_topics
+    frames = {tf.child_frame_id for tf in rec.messages["/tf"][-1][1].transforms}
+    assert cfg["3D!scene"]["followTf"] in frames
+    assert cfg["3D!scene"]["layers"]["grid"]["frameId"] in {
+        tf.parent_frame_id for tf in rec.messages["/tf"][-1][1].transforms
+    }
+    log_topics = {t for t, s in rec.schemas.items() if s == "foxglove.Log"}
+    assert {c["topicToRender"] for k, c in cfg.items() if k.startswith("RosOut!")} == log_topics
+
+
+def doc_figure_commands() -> dict[str, list[list[str]]]:
+    """Each figure docs/visualisation.md shows -> the commands of the doc's code block that writes it
+    (continued lines joined, split as a shell does)."""
+    import re
+    import shlex
+
+    text = (ROOT / "docs" / "visualisation.md").read_text(encoding="utf-8")
+    blocks = [b.replace("\\\n", " ") for b in re.findall(r"```bash\n(.*?)```", text, flags=re.S)]
+    out = {}
+    for figure in re.findall(r"!\[[^\]]*\]\((figures/[^)]+)\)", text):
+        block = next((b for b in blocks if f"--out docs/{figure}" in b), None)
+        assert block is not None, f"docs/visualisation.md shows {figure} but no command of it writes it"
+        out[figure] = [shlex.split(line) for line in block.splitlines() if line.strip()]
+    return out
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", path
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_every_figure_of_the_doc_is_made_by_a_command_in_it():
+    figures = doc_figure_commands()
+    assert figures
+    for figure, commands in figures.items():
+        assert (ROOT / "docs" / figure).is_file(), figure
+        assert all(c[0] in ("auv-cosim", "python") for c in commands), commands
+        assert any(c[:3] == ["python", "-m", "orchestrator.analysis.mcap_figure"] for c in commands)
+
+
+@pytest.mark.slow
+def test_the_doc_figure_commands_still_make_the_figures(tmp_path):
+    """The doc's commands as written (the run directory and the figure in a temporary directory, no
+    progress bar): they succeed and draw a picture of the shipped one's size."""
+    for figure, commands in doc_figure_commands().items():
+        out = tmp_path / Path(figure).name
+        for argv in commands:
+            argv = [str(tmp_path / a) if a.startswith("runs/") else a for a in argv]
+            argv = [str(out) if a == f"docs/{figure}" else a for a in argv]
+            if argv[0] == "auv-cosim":
+                assert main([*argv[1:], "--no-progress"]) == 0, argv
+            else:
+                assert figure_main(argv[3:]) == 0, argv
+        assert png_size(out) == png_size(ROOT / "docs" / figure)

@@ -2,26 +2,30 @@
 
 A :class:`LiveView` is an observer of the master loop (``run_scenario(observers=[...])``): the loop
 calls it once per step with what it already has (y_k, the commands, the disturbances, the
-diagnostics, the message records of the step). That call only appends a reference to a bounded
-queue; a worker thread takes the steps off the queue and logs them through
+diagnostics, the message records of the step). That call only appends to a bounded queue; a worker
+thread takes the steps off the queue and logs them through
 :class:`~orchestrator.runtime.foxglove_stream.FoxgloveStream` (the channels of an MCAP export) on a
 ``foxglove.Context`` served by the Foxglove SDK's WebSocket server, which also sends clients the
 simulated time (the server's ``time`` capability).
 
 Never stalling the run:
 
-- nothing is encoded while no client subscribes to a channel (the SDK tells whether a channel has a
-  subscriber; asked every 50 ms); the worker then keeps only what a later client needs at little
-  cost (:meth:`FoxgloveStream.idle`: the events, the totals by outcome, the leader's path, the
-  records of the last minute of simulated time, replayed into the links in flight and the
-  broadcast counts when a client subscribes);
+- while no client subscribes to a channel (the SDK tells whether a channel has a subscriber; the
+  worker asks every 50 ms) the loop's call queues only the step's message records as plain tuples
+  and, every ``path_stride`` steps, the leader's block: objects the garbage collector stops
+  tracking, so holding them adds no collections. The worker wakes every 50 ms and takes that batch
+  into the stream's state without encoding anything (the totals by outcome, the links in flight,
+  the broadcast counts, the leader's path; the events and failures it reads from the run's own
+  lists), so that a client that subscribes later gets all of it;
 - the worker skips the messages of a step (a dropped frame, counted) when it is more than
   ``max_behind`` steps behind the loop, and the queue holds at most ``max_queue`` steps: a step that
   finds it full is dropped (counted, and its message records are then missing from the live link
-  colours);
+  colours and totals);
 - the SDK's server keeps a bounded backlog per client (``message_backlog_size``) and drops that
   client's oldest messages when it does not read, so a slow or vanished client costs a bounded
-  amount of memory and never blocks the worker;
+  amount of memory and never blocks the worker. The SDK does not say how many it dropped; it logs
+  ``outbox for client ADDRESS full`` (at most once per 30 s in a process), which the live view
+  counts (``outbox_full``) with the clients it names (``clients_behind``);
 - every error in the worker is logged and ends the live view, never the run.
 
 The run's files do not depend on the live view (it reads, never writes, what the loop hands it).
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 import time
 from collections import deque
@@ -47,10 +52,29 @@ DEFAULT_HOST = "127.0.0.1"
 IDLE_WAIT_S = 0.02  # the worker's poll interval when the queue is empty
 SUBSCRIPTION_CHECK_S = 0.05  # how often the worker asks the SDK whether a client subscribes
 CHECK_EVERY = 16  # steps between two looks at the clock for that
+# the Foxglove SDK's notice (INFO, at most once per 30 s in a process) that it dropped the oldest
+# queued messages of a client that does not read; how many it dropped it does not tell
+SDK_OUTBOX_LOGGER = "foxglove.websocket.connected_client.send_lossy"
+SDK_OUTBOX_FULL = re.compile(r"outbox for client (\S+) full")
 
 
 class LiveError(ValueError):
     """The live view could not start (the address is taken, a bad port); the message says why."""
+
+
+class _OutboxNotices(logging.Handler):
+    """Counts the SDK's outbox-full notices, and the clients they name."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.notices = 0
+        self.clients: set[str] = set()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        found = SDK_OUTBOX_FULL.search(record.getMessage())
+        if found:
+            self.notices += 1
+            self.clients.add(found.group(1))
 
 
 class LiveView:
@@ -77,6 +101,11 @@ class LiveView:
         if not 0 <= port <= 65535:
             raise LiveError(f"--live {port}: valid: a TCP port 0-65535 (0: any free port)")
         self.context = foxglove.Context()
+        self.outbox = _OutboxNotices()
+        sdk_log = logging.getLogger(SDK_OUTBOX_LOGGER)
+        sdk_log.addHandler(self.outbox)
+        if not sdk_log.isEnabledFor(logging.INFO):  # the SDK asks before it logs
+            sdk_log.setLevel(logging.INFO)
         try:
             self.server = foxglove.start_server(
                 name="auv-cosim",
@@ -87,6 +116,7 @@ class LiveView:
                 message_backlog_size=backlog,
             )
         except Exception as exc:  # the SDK raises its own error for a taken or bad address
+            sdk_log.removeHandler(self.outbox)
             raise LiveError(f"--live {port} (host {host}): the Foxglove server did not start: {exc}") from exc
         self.host = host
         self.port = int(self.server.port)
@@ -110,7 +140,8 @@ class LiveView:
         self.subscribed = False
         self.next_check = 0.0
         self.events_seen = 0
-        self.lock = threading.Lock()  # held while a step goes into the stream (the loop or the worker)
+        self.leader = ""
+        self.path_stride = 1
         self.calls = CHECK_EVERY  # the first call asks the SDK
         self.closed = False
 
@@ -132,6 +163,8 @@ class LiveView:
             self.events = events
             self.failures = failures
             self.stream = FoxgloveStream(self.context, layout)
+            self.leader = self.stream.leader
+            self.path_stride = self.stream.path_stride
             if self.wait_s > 0:
                 self._wait_for_client()
             self.worker = threading.Thread(target=self._work, name="auv-cosim-live", daemon=True)
@@ -140,21 +173,25 @@ class LiveView:
             self._stop_on(exc)
 
     def __call__(self, k: int, t: float, y, commands, disturbances, diagnostics, records) -> None:
-        """One step of the loop. While no client subscribes and the worker has nothing queued, the
-        step's bookkeeping (a few microseconds: nothing is encoded) is done here, which spares the
-        hand-over to the worker thread; otherwise the step is queued as references."""
-        if self.failed is None and not self.subscribed and not self.queue and self.lock.acquire(False):
-            try:
-                self._idle_step(k, t, y, commands, disturbances, diagnostics, records)
-            except Exception as exc:  # the live view ends; the run goes on
-                self._stop_on(exc)
-            finally:
-                self.lock.release()
-            return
+        """One step of the loop, queued for the worker (or dropped, counted, when the queue is full).
+
+        While a client subscribes: the step's references. While none does: only what a later
+        client needs, in objects the garbage collector stops tracking (tuples of numbers and
+        strings), so that holding them until the worker's next batch adds no collections: the
+        message records as plain tuples and, every ``path_stride`` steps, the leader's block (for
+        the path). The events and failures the worker reads from the run's own lists."""
         if len(self.queue) >= self.max_queue:
             self.dropped += 1
-            return
-        self.queue.append((k, t, y, commands, disturbances, diagnostics, records))
+        elif self.subscribed:
+            self.queue.append((k, t, y, commands, disturbances, diagnostics, records))
+        else:
+            leader = self.leader
+            block = (
+                self._block(leader, y, commands, disturbances, diagnostics)
+                if k % self.path_stride == 0
+                else None
+            )
+            self.queue.append((k, t, tuple(map(tuple, records)), block))
 
     def finish(self, summary: Mapping[str, Any] | None) -> None:
         """After the run: let the worker send what is queued and the run's end, then stop it."""
@@ -174,19 +211,38 @@ class LiveView:
             self.server.stop()
         except Exception:
             log.warning("live view: error while stopping the server", exc_info=True)
+        logging.getLogger(SDK_OUTBOX_LOGGER).removeHandler(self.outbox)
 
     def stats(self) -> dict[str, Any]:
-        """Steps sent, idle (no client), skipped (behind) and dropped (queue full), and why the view
-        stopped early (if it did)."""
+        """Steps sent, idle (no client), skipped (behind) and dropped (queue full); the clients the
+        SDK's server dropped messages of (its outbox-full notices: ``outbox_full``, the notices;
+        ``clients_behind``, the client addresses they named), and why the view stopped early (if
+        it did)."""
         out: dict[str, Any] = {
             "published": self.published,
             "idle": self.idle,
             "skipped": self.skipped,
             "dropped": self.dropped,
+            "outbox_full": self.outbox.notices,
+            "clients_behind": sorted(self.outbox.clients),
         }
         if self.failed:
             out["failed"] = self.failed
         return out
+
+    def report(self) -> str:
+        """The line the run prints at its end."""
+        s = self.stats()
+        text = f"live: steps {s['published']} published, {s['idle']} idle, {s['skipped']} skipped, "
+        text += f"{s['dropped']} dropped (idle: no client subscribed)"
+        if s["clients_behind"]:
+            text += (
+                f"; the server dropped queued messages of {len(s['clients_behind'])} client(s) that did not "
+                f"read ({', '.join(s['clients_behind'])}; the SDK does not count them)"
+            )
+        if self.failed:
+            text += f"; the live view stopped: {self.failed}"
+        return text
 
     def _wait_for_client(self) -> None:
         end = time.monotonic() + self.wait_s
@@ -216,23 +272,57 @@ class LiveView:
         return self.subscribed
 
     def _work(self) -> None:
+        """Take the queued steps off in order. While a client subscribes, step by step as they come
+        (every 20 ms when the queue is empty); while none does, every 50 ms the batch the loop
+        queued meanwhile, then sleep (each wake-up takes the GIL from the loop's thread)."""
         try:
             queue = self.queue
             while True:
-                if not queue:
-                    if self.done.is_set():
-                        break
-                    # no client: the loop does the idle steps itself and the worker only asks the
-                    # SDK every 50 ms (each wake-up takes the GIL from the loop's thread)
-                    self.done.wait(IDLE_WAIT_S if self.subscribed else SUBSCRIPTION_CHECK_S)
-                    self._ask()  # the loop may be doing the idle steps itself: keep the answer fresh
-                    continue
-                with self.lock:
+                if queue and self.subscribed:
                     self._process(queue.popleft())
-            with self.lock:
-                self.stream.finish(self.summary)
+                    continue
+                n = len(queue)  # no client: what is queued now, not what the loop adds meanwhile
+                while n > 0:
+                    if len(queue[0]) == 4:  # queued while no client subscribed
+                        n -= self._take(queue, n)
+                    else:
+                        self._process(queue.popleft())
+                        n -= 1
+                if self.done.is_set() and not queue:
+                    break
+                self.done.wait(IDLE_WAIT_S if self.subscribed else SUBSCRIPTION_CHECK_S)
+                self._ask()
+            self.stream.finish(self.summary)
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)
+
+    def _take(self, queue: deque, n: int) -> int:
+        """The run of steps (at most n) at the head of the queue that were queued while no client
+        subscribed, kept at once; returns how many."""
+        batch = []
+        while queue and len(batch) < n and len(queue[0]) == 4:
+            batch.append(queue.popleft())
+        self._keep(batch)
+        return len(batch)
+
+    def _keep(self, batch: list[tuple]) -> None:
+        """Steps queued while no client subscribed into the stream's state: their records and the
+        leader's path at once (:meth:`FoxgloveStream.keep`), the events and failures up to the last
+        of them at their own steps (they change only which links are up)."""
+        stream = self.stream
+        k = batch[-1][0]
+        stream.keep(batch)
+        self.idle += len(batch)
+        failures = self.failures
+        if len(self.events) == self.events_seen and len(failures) == stream.failures_seen:
+            return
+        events = self._new_events(k)
+        marks = {e["step"] for e in events}
+        marks |= {f["step"] for f in failures[stream.failures_seen :] if 0 <= (f.get("step") or 0) <= k}
+        for s in sorted(marks):
+            stream.note(s, [e for e in events if e["step"] == s], failures)
+        if len(failures) > stream.failures_seen:  # those of the startup (no step)
+            stream.note(k, (), failures)
 
     def _new_events(self, k: int) -> list[dict[str, Any]]:
         """The schedule's events applied up to step k not yet handed to the stream."""
@@ -244,38 +334,29 @@ class LiveView:
             self.events_seen += 1
         return events
 
-    def _block(self, n: str, y, commands, dist, diagnostics) -> list[float]:
+    def _block(self, n: str, y, commands, dist, diagnostics) -> tuple[float, ...]:
         diag = diagnostics.get(n)
         if diag is None or len(diag) != self.widths[n]:
             diag = self.nans[n]
-        return list(map(float, chain(y[n], commands[n], dist[n], diag)))
-
-    def _idle_step(self, k: int, t: float, y, commands, dist, diagnostics, records) -> None:
-        """One step in the loop's thread while no client subscribes (what :meth:`_process` does
-        then, with nothing built that the stream does not read)."""
-        stream = self.stream
-        events = self._new_events(k) if len(self.events) > self.events_seen else ()
-        leader = stream.leader
-        blocks = {leader: self._block(leader, y, commands, dist, diagnostics)} if stream.wants_path(k) else {}
-        stream.idle(k, t, blocks, records, events, self.failures)
-        self.idle += 1
+        return tuple(map(float, chain(y[n], commands[n], dist[n], diag)))
 
     def _process(self, item: tuple) -> None:
-        """One step into the stream (under ``lock``): published when a client subscribes and the
-        worker is not too far behind, else kept as state only."""
-        k, t, y, commands, dist, diagnostics, records = item
+        """One step into the stream: published when a client subscribes and the worker is not too
+        far behind, else kept as state only; a step queued while no client subscribed (four
+        values: k, t, its records, the leader's block or None) as :meth:`_keep` takes it."""
+        if len(item) == 4:  # queued while no client subscribed
+            self._keep([item])
+            return
         stream = self.stream
-        events = self._new_events(k)
         subscribed = self._subscribed()
+        k, t, y, commands, dist, diagnostics, records = item
+        events = self._new_events(k)
         publish = subscribed and len(self.queue) <= self.max_behind
         blocks = {
             n: self._block(n, y, commands, dist, diagnostics)
-            for n in (self.widths if publish else (stream.leader,) if stream.wants_path(k) else ())
+            for n in (self.widths if publish else (self.leader,) if stream.wants_path(k) else ())
         }
-        if subscribed:
-            stream.step(k, t, blocks, records, events, self.failures, publish=publish)
-        else:
-            stream.idle(k, t, blocks, records, events, self.failures)
+        stream.step(k, t, blocks, records, events, self.failures, publish=publish)
         if publish:
             self.server.broadcast_time(nanoseconds(t))
             self.published += 1
