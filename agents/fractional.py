@@ -40,9 +40,12 @@ f_0 h^-a / Gamma(1-a). The memory of an integral is never truncated (its kernel 
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
+import os
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -142,12 +145,63 @@ def _soe_candidate(order: float, n0: int, J: int, m_gj: int, panel: float, m_gl:
     return np.exp(-y), c
 
 
+SOE_CACHE_ENV = "AUV_COSIM_CACHE_DIR"
+"""Environment variable: the directory of the on-disk cache of sum-of-exponentials tables (default
+``$XDG_CACHE_HOME/auv-cosim`` or ``~/.cache/auv-cosim``; an empty value turns the cache off)."""
+
+
+def _soe_cache_file(order: float, n0: int, J: int, tol: float) -> Path | None:
+    """Where the table of (order, n0, J, tol) is kept on disk, or None when the cache is off.
+
+    The name hashes the arguments with the bytes of this module, so a table built by other code is
+    never read back."""
+    root = os.environ.get(SOE_CACHE_ENV)
+    if root is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        root = os.path.join(base, "auv-cosim")
+    if not root:
+        return None
+    key = hashlib.sha256(_module_bytes() + repr((float(order), int(n0), int(J), float(tol))).encode())
+    return Path(root) / "soe" / f"{key.hexdigest()[:32]}.npy"
+
+
+@lru_cache(maxsize=1)
+def _module_bytes() -> bytes:
+    return Path(__file__).read_bytes()
+
+
 @lru_cache(maxsize=64)
 def soe_approximation(order: float, n0: int, J: int, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Nodes x_l, weights c_l with |sum_l c_l x_l^j - w_j| <= tol |w_j| for n0 <= j <= J.
 
-    Returns (x, c, worst relative error seen). Deterministic; cached per (order, n0, J, tol).
+    Returns (x, c, worst relative error seen). Deterministic; cached per (order, n0, J, tol) in
+    memory and on disk (:data:`SOE_CACHE_ENV`): the table is the same float64 values either way, and
+    a run that reads it back skips scipy's import and the quadrature search (about half a second of
+    every process that builds an observer). A cache that cannot be read or written is ignored.
     """
+    path = _soe_cache_file(order, n0, J, tol)
+    if path is not None:
+        try:
+            table = np.load(path, allow_pickle=False)
+            m = (table.size - 1) // 2
+            if table.ndim == 1 and table.size == 2 * m + 1 and m > 0:
+                return table[:m].copy(), table[m : 2 * m].copy(), float(table[-1])
+        except (OSError, ValueError, EOFError):  # absent, unreadable, or not a table: build it
+            pass
+    x, c, err = _soe_search(order, n0, J, tol)
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npy")
+            np.save(tmp, np.concatenate([x, c, [err]]), allow_pickle=False)
+            os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the whole new one
+        except OSError as exc:
+            log.debug("sum-of-exponentials cache not written (%s)", exc)
+    return x, c, err
+
+
+def _soe_search(order: float, n0: int, J: int, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The quadrature search of :func:`soe_approximation` (no cache)."""
     from scipy.special import gamma, poch  # heavy; only to build an SOE operator
 
     js = np.unique(
