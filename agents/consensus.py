@@ -83,6 +83,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from agents.kernels import ConsensusKernel, resolve_kernel
 from agents.messages import Reference, ReferenceMessage, compact_sample
 from agents.trajectory import Trajectory, plan_trajectory, planned_estimate
 from agents.triggers import PREDICTORS, Trigger, TriggerRecord, predict_position
@@ -142,7 +143,8 @@ class ConsensusGenerator:
     """Virtual reference eta_ri of follower ``name`` (module docstring); stepwise, ``reset`` to restart.
 
     neighbours: {follower: a_ij}; leader_weight: a_i0; offsets: {follower: d_i0 [m], leader frame}
-    (the follower's own and its neighbours'); k_ij, k_i0: consensus gains [1/s].
+    (the follower's own and its neighbours'); k_ij, k_i0: consensus gains [1/s]; kernel: one of
+    agents.kernels.KERNELS (None: $AUV_COSIM_AGENT_KERNEL, else "compiled"), the same results.
     """
 
     def __init__(
@@ -163,6 +165,7 @@ class ConsensusGenerator:
         max_correction_speed: float | None = None,
         predictor: str | None = None,
         max_heading_rate: float = 0.3,
+        kernel: str | None = None,
     ) -> None:
         if predictor is not None and predictor not in PREDICTORS:
             raise ValueError(
@@ -194,6 +197,12 @@ class ConsensusGenerator:
         )
         self._initial_topology = (dict(neighbours), float(leader_weight))
         self._initial_offsets = {n: tuple(float(v) for v in d) for n, d in offsets.items()}
+        # the Heun step compiled (agents/kernels.py) where there is no predictor; the predictors'
+        # held values and messages stay on the reference. ``self.kernel`` says which one steps it.
+        kernel = resolve_kernel(kernel, f"consensus ({name})")
+        compiled = kernel == "compiled" and predictor is None
+        self._kernel = ConsensusKernel(len(self._initial_offsets)) if compiled else None
+        self.kernel = "compiled" if self._kernel is not None else "reference"
         self.reset()
 
     # -- configuration at run time ---------------------------------------------------------------
@@ -419,11 +428,25 @@ class ConsensusGenerator:
             if a <= 0.0 or held is None:
                 continue
             held_nbrs.append((a, held, offsets[n]))
-        f0 = self._rhs(eta, t, 0.0, p0, v0, a0, psi0, omega, w0, d_own, held_nbrs)
-        pred = (eta[0] + h * f0[0], eta[1] + h * f0[1], eta[2] + h * f0[2])
-        if record.fired and predictive:
-            self._own.velocity = f0
-        f1 = self._rhs(pred, t, h, p0, v0, a0, psi0, omega, w0, d_own, held_nbrs)
+        kernel = self._kernel if self._own is not None else None
+        if kernel is not None:  # no predictor: the Heun step compiled (agents/kernels.py)
+            o = self._own
+            vmax = self.max_correction_speed
+            q = kernel.step(
+                (
+                    *eta, *o.position, *o.velocity, o.t, t, *p0, *v0, *a0, psi0, omega, w0, *d_own,
+                    h, self.k_ij, self.first_order, self.own == "current",
+                    math.nan if vmax is None else vmax, self.offset_feedforward, len(held_nbrs),
+                ),
+                [(a, *held.position, *held.velocity, held.t, *d) for a, held, d in held_nbrs],
+            )  # fmt: skip
+            f0, f1 = (q[0], q[1], q[2]), (q[3], q[4], q[5])
+        else:
+            f0 = self._rhs(eta, t, 0.0, p0, v0, a0, psi0, omega, w0, d_own, held_nbrs)
+            pred = (eta[0] + h * f0[0], eta[1] + h * f0[1], eta[2] + h * f0[2])
+            if record.fired and predictive:
+                self._own.velocity = f0
+            f1 = self._rhs(pred, t, h, p0, v0, a0, psi0, omega, w0, d_own, held_nbrs)
         message = None
         if record.fired and predictive:
             inv = 1.0 / h
@@ -454,13 +477,17 @@ class ConsensusGenerator:
                 + (eta[1] - p0[1] - (s * dx + c * dy)) ** 2
                 + (eta[2] - p0[2] - dz) ** 2
             )
+        self.velocity = f0
+        if kernel is not None:
+            reference = Reference((eta[0], eta[1], eta[2]), f0, (q[6], q[7], q[8]))
+            self.eta = q[9:12]
+            return ConsensusStep(reference, message, record, deviation)
         inv_h = 1.0 / h
         reference = Reference(
             (eta[0], eta[1], eta[2]),
             f0,
             ((f1[0] - f0[0]) * inv_h, (f1[1] - f0[1]) * inv_h, (f1[2] - f0[2]) * inv_h),
         )
-        self.velocity = f0
         hh = 0.5 * h
         self.eta = [
             eta[0] + hh * (f0[0] + f1[0]),

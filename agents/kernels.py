@@ -34,6 +34,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import os
 import struct
 
 import numpy as np
@@ -66,11 +67,29 @@ log = logging.getLogger(__name__)
 _pack_inputs = struct.Struct("19d").pack_into
 
 
+KERNELS: tuple[str, ...] = ("compiled", "reference")
+"""How a tracker (agents/tracking.py) or a consensus generator (agents/consensus.py) steps:
+"compiled" (this module: numba kernels, bit-identical, for every configuration they cover; the others
+run on the reference) or "reference" (the plain-float / numpy code). The default is "compiled", or
+the environment variable AUV_COSIM_AGENT_KERNEL."""
+KERNEL_ENV = "AUV_COSIM_AGENT_KERNEL"
+
+
+def resolve_kernel(kernel: str | None, where: str) -> str:
+    """The kernel asked for (None: $AUV_COSIM_AGENT_KERNEL, else "compiled"), checked against KERNELS."""
+    if kernel is None:
+        kernel = os.environ.get(KERNEL_ENV, "compiled")
+    if kernel not in KERNELS:
+        valid = ", ".join(KERNELS)
+        raise ValueError(f"{where}: kernel = {kernel!r} is not valid (${KERNEL_ENV}); valid: {valid}")
+    return kernel
+
+
 @functools.cache
-def compiled_step():
-    """The compiled ``_tracker_step``: numba imported and every kernel decorated on the first call
-    (with the on-disk cache, or in memory where numba finds no writable cache location)."""
-    from numba import njit  # heavy (0.3 s of import): only once a compiled tracker is built
+def _compiled() -> dict:
+    """numba imported and every kernel decorated on the first call (with the on-disk cache, or in
+    memory where numba finds no writable cache location): the module's globals, dispatchers in."""
+    from numba import njit  # heavy (0.3 s of import): only once a compiled kernel is built
 
     g = globals()
     try:
@@ -79,7 +98,12 @@ def compiled_step():
         log.warning("agents.kernels: no writable numba cache (%s); compiling in memory", exc)
         jitted = {name: njit(g[name]) for name in KERNEL_FUNCTIONS}
     g.update(jitted)  # each kernel finds the dispatchers of the ones it calls when it compiles
-    return g["_tracker_step"]
+    return g
+
+
+def compiled_step():
+    """The compiled ``_tracker_step``."""
+    return _compiled()["_tracker_step"]
 
 
 # ---------------------------------------------------------------------------------------- kernels
@@ -360,6 +384,86 @@ def _tracker_step(P, S, C, Z, X, W, I):
     return (S[S_TAU], S[S_TAU + 1], S[S_TAU + 2])
 
 
+# ---------------------------------------------------------------------------------------- consensus
+# the consensus step's inputs (float64, one array): agents.consensus.ConsensusGenerator.step
+Q_ETA, Q_OWN_P, Q_OWN_V, Q_OWN_T, Q_T = 0, 3, 6, 9, 10
+Q_P0, Q_V0, Q_A0, Q_PSI0, Q_OMEGA, Q_W0, Q_D = 11, 14, 17, 20, 21, 22, 23
+Q_H, Q_KIJ, Q_FIRST, Q_CURRENT, Q_VMAX, Q_FF, Q_N = 26, 27, 28, 29, 30, 31, 32
+Q_NBR, Q_ROW = 33, 11  # per neighbour: a_ij, position, velocity, t, d_j0
+O_SIZE = 12  # f0, f1, acceleration, eta(t_k + h)
+
+
+def _consensus_rhs(Q, e0, e1, e2, tau):
+    """ConsensusGenerator._rhs without a predictor: f(eta, t + tau), eta = (e0, e1, e2)."""
+    psi = Q[Q_PSI0] + Q[Q_OMEGA] * tau
+    c, s = math.cos(psi), math.sin(psi)
+    dx, dy, dz = Q[Q_D], Q[Q_D + 1], Q[Q_D + 2]
+    Dx, Dy, Dz = c * dx - s * dy, s * dx + c * dy, dz
+    tt = Q[Q_T] + tau
+    first_order = Q[Q_FIRST] != 0.0
+    if Q[Q_CURRENT] != 0.0:
+        Hx, Hy, Hz = e0, e1, e2
+    else:
+        dt = tt - Q[Q_OWN_T] if first_order else 0.0
+        Hx = Q[Q_OWN_P] + Q[Q_OWN_V] * dt
+        Hy = Q[Q_OWN_P + 1] + Q[Q_OWN_V + 1] * dt
+        Hz = Q[Q_OWN_P + 2] + Q[Q_OWN_V + 2] * dt
+    fx = fy = fz = 0.0
+    w0 = Q[Q_W0]
+    p, v, a = Q_P0, Q_V0, Q_A0
+    if w0 > 0.0:
+        hh = 0.5 * tau * tau
+        fx -= w0 * (Hx - (Q[p] + Q[v] * tau + Q[a] * hh) - Dx)
+        fy -= w0 * (Hy - (Q[p + 1] + Q[v + 1] * tau + Q[a + 1] * hh) - Dy)
+        fz -= w0 * (Hz - (Q[p + 2] + Q[v + 2] * tau + Q[a + 2] * hh) - Dz)
+    kij = Q[Q_KIJ]
+    for j in range(int(Q[Q_N])):
+        b = Q_NBR + Q_ROW * j
+        ex, ey, ez = Q[b + 8], Q[b + 9], Q[b + 10]
+        Ejx, Ejy = c * ex - s * ey, s * ex + c * ey
+        w = kij * Q[b]
+        px, py, pz = Q[b + 1], Q[b + 2], Q[b + 3]
+        vx, vy, vz = Q[b + 4], Q[b + 5], Q[b + 6]
+        if first_order:
+            dt = tt - Q[b + 7]
+            fx -= w * (Hx - px - vx * dt - (Dx - Ejx))
+            fy -= w * (Hy - py - vy * dt - (Dy - Ejy))
+            fz -= w * (Hz - pz - vz * dt - (Dz - ez))
+        else:
+            fx -= w * (Hx - px - vx * 0.0 - (Dx - Ejx))
+            fy -= w * (Hy - py - vy * 0.0 - (Dy - Ejy))
+            fz -= w * (Hz - pz - vz * 0.0 - (Dz - ez))
+    vmax = Q[Q_VMAX]  # nan: no saturation (norm > nan is false)
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if norm > vmax:
+        scale = vmax / norm
+        fx, fy, fz = fx * scale, fy * scale, fz * scale
+    fx += Q[v] + Q[a] * tau
+    fy += Q[v + 1] + Q[a + 1] * tau
+    fz += Q[v + 2] + Q[a + 2] * tau
+    omega = Q[Q_OMEGA]
+    if Q[Q_FF] != 0.0 and omega != 0.0:
+        fx -= omega * Dy
+        fy += omega * Dx
+    return fx, fy, fz
+
+
+def _consensus_step(Q, O):
+    """The Heun step of ConsensusGenerator.step without a predictor: f0, f1, the reference's
+    acceleration (f1 - f0) / h and eta(t_k + h) into O."""
+    h = Q[Q_H]
+    e0, e1, e2 = Q[Q_ETA], Q[Q_ETA + 1], Q[Q_ETA + 2]
+    f0 = _consensus_rhs(Q, e0, e1, e2, 0.0)
+    f1 = _consensus_rhs(Q, e0 + h * f0[0], e1 + h * f0[1], e2 + h * f0[2], h)
+    inv_h = 1.0 / h
+    hh = 0.5 * h
+    for i in range(3):
+        O[i] = f0[i]
+        O[3 + i] = f1[i]
+        O[6 + i] = (f1[i] - f0[i]) * inv_h
+        O[9 + i] = Q[Q_ETA + i] + hh * (f0[i] + f1[i])
+
+
 KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_bank_update",
     "_bank_advance",
@@ -379,9 +483,14 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_smc",
     "_tsmc",
     "_tracker_step",
+    "_consensus_rhs",
+    "_consensus_step",
 )
 """The functions compiled (those of agents.controllers, .kinematics, .observers: their plain-float
 reference code itself)."""
+
+_pack_header = struct.Struct(f"{Q_NBR}d").pack_into
+_pack_neighbour = struct.Struct(f"{Q_ROW}d").pack_into
 
 
 # ---------------------------------------------------------------------------------------- wrapper
@@ -535,3 +644,35 @@ def _controller_parameters(controller) -> list[float]:
             ]
         out.extend(float(x) for x in row)
     return out
+
+
+class ConsensusKernel:
+    """The Heun step of a consensus generator without a predictor (agents/consensus.py), compiled:
+    ``step`` packs the step's numbers into one preallocated array and makes one compiled call."""
+
+    def __init__(self, neighbours: int) -> None:
+        self._allocate(neighbours)
+        self._O = np.zeros(O_SIZE)
+        self._step = _compiled()["_consensus_step"]
+        scratch = np.zeros(Q_NBR)
+        scratch[Q_H] = 1.0
+        self._step(scratch, np.zeros(O_SIZE))  # compiled (or loaded) here: see TrackerKernel
+
+    def _allocate(self, neighbours: int) -> None:
+        self._Q = np.zeros(Q_NBR + Q_ROW * max(neighbours, 1))
+        self._buf = memoryview(self._Q).cast("B")
+        self._capacity = max(neighbours, 1)
+
+    def step(self, header: tuple, rows: list) -> list[float]:
+        """f0, f1, acceleration, eta(t_k + h) (12 floats) for the Q_NBR header values (Q_N included)
+        and the neighbours' rows (a_ij, position, velocity, t, d_j0)."""
+        if len(rows) > self._capacity:
+            self._allocate(len(rows))
+        buf = self._buf
+        _pack_header(buf, 0, *header)
+        off = 8 * Q_NBR
+        for row in rows:
+            _pack_neighbour(buf, off, *row)
+            off += 8 * Q_ROW
+        self._step(self._Q, self._O)
+        return self._O.tolist()

@@ -19,7 +19,6 @@ command held over [t_k, t_{k+1}].
 from __future__ import annotations
 
 import copy
-import os
 import sys
 import tomllib
 from functools import cache
@@ -28,6 +27,7 @@ from importlib import resources
 from agents import kernels
 from agents.controllers import DEFAULT_LIMITS, VelocityController, make_controller
 from agents.fractional import SoeBank
+from agents.kernels import KERNEL_ENV, KERNELS  # noqa: F401  (re-exported: the switch of both)
 from agents.kinematics import KinematicController, KinematicGains
 from agents.messages import COMMAND_NAMES, Command, Measurement, Reference
 from agents.observers import Observer, default_operator_factory, make_nominal_model, make_observer
@@ -42,11 +42,6 @@ TRACKING_KEYS: tuple[str, ...] = (
     "compensation",
 )
 SECTIONS: tuple[str, ...] = ("kinematics", "observer", "controller")
-KERNELS: tuple[str, ...] = ("compiled", "reference")
-"""How a Tracker steps: "compiled" (agents/kernels.py: one numba kernel, bit-identical, for every
-configuration it covers; the others run on the reference) or "reference" (the plain-float / numpy
-parts). The default is "compiled", or the environment variable AUV_COSIM_AGENT_KERNEL."""
-KERNEL_ENV = "AUV_COSIM_AGENT_KERNEL"
 _NO_DHAT: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
@@ -248,12 +243,7 @@ class Tracker:
     )
 
     def __init__(self, resolved: dict, h: float, where: str = "tracking", kernel: str | None = None) -> None:
-        if kernel is None:
-            kernel = os.environ.get(KERNEL_ENV, "compiled")
-        if kernel not in KERNELS:
-            raise ValueError(
-                f"{where}: kernel = {kernel!r} is not valid (${KERNEL_ENV}); valid: {', '.join(KERNELS)}"
-            )
+        kernel = kernels.resolve_kernel(kernel, where)
         self.config = resolved
         self.h = float(h)
         self.model = make_nominal_model(resolved["nominal_model"], f"{where}.nominal_model")

@@ -5,6 +5,7 @@ covers; the configurations it does not cover run on the reference."""
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import subprocess
@@ -14,7 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.messages import Measurement
+from agents.agent import make_agent
+from agents.consensus import ConsensusGenerator
+from agents.messages import AgentEvent, Measurement, ReferenceMessage
 from agents.tracking import KERNEL_ENV, make_tracker
 from agents.trajectory import make_trajectory
 from tests.auv_reference import AUVParams, rk4_step
@@ -170,3 +173,91 @@ def test_no_writable_cache_location_only_slows_the_start(tmp_path):
     assert res.stdout.strip() == "True"
     assert res.stderr.count("no writable numba cache") == 1, res.stderr
     assert "compiling in memory" in res.stderr
+
+
+# ---------------------------------------------------------------------------------------- consensus
+CHAIN_OFFSETS = {"F1": [-3.0, 6.0, 0.0], "F2": [-3.0, 0.0, 0.0], "F3": [-3.0, -6.0, 0.0]}
+CONSENSUS_VARIANTS = {
+    "case 2 (dynamic trigger, zero-order hold)": ({}, {"type": "dynamic"}),
+    "first-order hold, saturated corrections": (
+        {"hold": "first_order", "max_correction_speed": 1.0, "leader_timeout": 5.0},
+        {"type": "dynamic", "chi_min": 0.5, "chi_max": 1.5, "max_silence": 10.0},
+    ),
+    "own current, no feedforward, static trigger": (
+        {"own": "current", "offset_feedforward": False, "k_ij": 0.1},
+        {"type": "static", "chi": 0.3},
+    ),
+    "periodic, an explicit initial reference": (
+        {"initial_reference": [1.0, -2.0, 0.5], "max_correction_speed": 1.5},
+        {"type": "periodic", "every": 1},
+    ),
+}
+EVENTS = {  # step: the events applied before it (a link cut, a formation change, new gains)
+    800: [AgentEvent("topology", {"neighbours": {"F1": 1.0}, "leader_weight": 0.0})],
+    1400: [
+        AgentEvent("formation", {"offsets": {"F2": [-6.0, 0.0, 1.0], "F3": [-6.0, -6.0, 0.0]}}),
+        AgentEvent("topology", {"neighbours": {"F1": 1.0, "F3": 0.5}, "leader_weight": 1.0}),
+    ],
+    2000: [AgentEvent("set_parameter", {"key": "consensus.k_ij", "value": 2.0})],
+}
+
+
+def follower_steps(consensus: dict, trigger: dict, kernel: str, steps: int, monkeypatch) -> list[str]:
+    """Follower F2 of the case-2 chain with both layers on ``kernel``, in closed loop on the reference
+    plant behind the case-1 figure-eight leader (its messages lost for 3 s from step 500: the relay),
+    F1 and F3 broadcasting their formation points every 7 and 11 steps, the EVENTS applied; per step
+    the repr of (command, outbox, diagnostics, eta): every bit of every output."""
+    monkeypatch.setenv(KERNEL_ENV, kernel)
+    agent = make_agent(
+        {
+            "name": "F2",
+            "role": "follower",
+            "step": 0.01,
+            "neighbours": {"F1": 1.0, "F3": 1.0},
+            "leader_weight": 1.0,
+            "offsets": CHAIN_OFFSETS,
+            "consensus": consensus,
+            "trigger": trigger,
+            "tracking": {"method": "fosmo-fotsmc"},
+        }
+    )
+    assert (agent.consensus.kernel, agent.tracker.kernel) == (kernel, kernel)
+    traj = make_trajectory(CASE1_TRAJECTORY)
+    s = np.array([-4.0, 1.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0])
+    rows = []
+    for k in range(steps):
+        t, tp = k * 0.01, (k - 1) * 0.01
+        p, v, _ = traj.derivatives(tp)
+        psi = math.atan2(v[1], v[0])
+        inbox = [ReferenceMessage("L", k - 1, tp, p, v, psi, "leader")] if k and not 500 <= k < 800 else []
+        for name, every in (("F1", 7), ("F3", 11)):
+            if k and (k - 1) % every == 0:
+                d = CHAIN_OFFSETS[name]
+                c, sn = math.cos(psi), math.sin(psi)
+                q = (p[0] + c * d[0] - sn * d[1], p[1] + sn * d[0] + c * d[1], p[2] + d[2])
+                inbox.append(ReferenceMessage(name, k - 1, tp, q, v, psi, "follower"))
+        inbox.sort(key=lambda m: (m.source, m.step))
+        for event in EVENTS.get(k, ()):
+            agent.apply_event(event)
+        command, outbox = agent.step(k, t, Measurement.from_sequence(s), inbox)
+        rows.append(repr((command, outbox, agent.diagnostics(), agent.consensus.eta)))
+        s = rk4_step(s, command.as_tuple(), case1_disturbance(t), 0.01, AUVParams())
+    return rows
+
+
+@pytest.mark.parametrize("name", CONSENSUS_VARIANTS)
+def test_the_compiled_consensus_step_is_bit_identical(name, monkeypatch):
+    consensus, trigger = CONSENSUS_VARIANTS[name]
+    ref, comp = (follower_steps(consensus, trigger, k, 2_500, monkeypatch) for k in ("reference", "compiled"))
+    assert first_difference(ref, comp) is None
+    assert "nan" not in comp[-1] and "ReferenceMessage" in "".join(comp)
+
+
+def test_a_predictor_keeps_the_consensus_on_the_reference():
+    gen = ConsensusGenerator(
+        "F2", 0.01, neighbours={"F1": 1.0}, leader_weight=1.0, offsets=CHAIN_OFFSETS,
+        predictor="constant_acceleration", kernel="compiled",
+    )  # fmt: skip
+    assert gen.kernel == "reference"
+    with pytest.raises(ValueError, match=r"consensus \(F2\): kernel = 'fast' is not valid"):
+        ConsensusGenerator("F2", 0.01, neighbours={}, leader_weight=1.0, offsets=CHAIN_OFFSETS, kernel="fast")
