@@ -217,16 +217,19 @@ class ConsensusGenerator:
         self._plan: tuple[ReferenceMessage, Trajectory] | None = None  # the leader's plan, its path
         self._leader_rates = ((0.0, 0.0, 0.0), 0.0)  # (acceleration [m/s^2], heading rate [rad/s])
         self.psi0 = 0.0  # the leader heading in use [rad]
+        self._rows_changed = True  # the compiled step's neighbour rows are to be written again
 
     def set_topology(self, neighbours: Mapping[str, float], leader_weight: float) -> None:
         """a_ij(t) and a_i0(t) from a "topology" event."""
         self.neighbours = {str(n): float(a) for n, a in neighbours.items() if n != self.name}
         self.leader_weight = float(leader_weight)
+        self._rows_changed = True
 
     def set_offsets(self, offsets: Mapping[str, Iterable[float]]) -> None:
         """Formation offsets d_i0 [m] (leader frame) from a "formation" event; others are kept."""
         for n, d in offsets.items():
             self.offsets[n] = tuple(float(v) for v in d)
+        self._rows_changed = True
         if self.predictor == "formation":
             self._refresh_deviations()
 
@@ -266,6 +269,7 @@ class ConsensusGenerator:
                         # estimate (relayed -> a fresh leader sample), not a turn: keep the rate
                         held.rate = rate if abs(rate) <= self.max_heading_rate else old.rate
                     nbr[msg.source] = held
+                    self._rows_changed = True
         if refresh and self.predictor == "formation":
             self._refresh_deviations()
 
@@ -421,27 +425,24 @@ class ConsensusGenerator:
         h = self.h
         offsets = self.offsets
         d_own = offsets[self.name]
-        nbr = self._nbr
-        held_nbrs = []  # (a_ij, held value, d_j0) of the neighbours with a_ij > 0 heard from, in order
-        for n, a in self.neighbours.items():
-            held = nbr.get(n)
-            if a <= 0.0 or held is None:
-                continue
-            held_nbrs.append((a, held, offsets[n]))
         kernel = self._kernel if self._own is not None else None
         if kernel is not None:  # no predictor: the Heun step compiled (agents/kernels.py)
+            if self._rows_changed:  # the neighbours' rows stay in the kernel's array until then
+                rows = self._held_neighbours()
+                kernel.set_neighbours([(a, *n.position, *n.velocity, n.t, *d) for a, n, d in rows])
+                self._rows_changed = False
             o = self._own
             vmax = self.max_correction_speed
             q = kernel.step(
                 (
                     *eta, *o.position, *o.velocity, o.t, t, *p0, *v0, *a0, psi0, omega, w0, *d_own,
                     h, self.k_ij, self.first_order, self.own == "current",
-                    math.nan if vmax is None else vmax, self.offset_feedforward, len(held_nbrs),
-                ),
-                [(a, *held.position, *held.velocity, held.t, *d) for a, held, d in held_nbrs],
+                    math.nan if vmax is None else vmax, self.offset_feedforward,
+                )
             )  # fmt: skip
             f0, f1 = (q[0], q[1], q[2]), (q[3], q[4], q[5])
         else:
+            held_nbrs = self._held_neighbours()
             f0 = self._rhs(eta, t, 0.0, p0, v0, a0, psi0, omega, w0, d_own, held_nbrs)
             pred = (eta[0] + h * f0[0], eta[1] + h * f0[1], eta[2] + h * f0[2])
             if record.fired and predictive:
@@ -495,6 +496,19 @@ class ConsensusGenerator:
             eta[2] + hh * (f0[2] + f1[2]),
         ]
         return ConsensusStep(reference, message, record, deviation)
+
+    def _held_neighbours(self) -> list:
+        """(a_ij, held value, d_j0) of the neighbours with a_ij > 0 heard from, in order (the rows
+        of the coupling sum; they change with a neighbour's message, a topology or formation event:
+        change ``neighbours`` and ``offsets`` through set_topology and set_offsets)."""
+        nbr, offsets = self._nbr, self.offsets
+        out = []
+        for n, a in self.neighbours.items():
+            held = nbr.get(n)
+            if a <= 0.0 or held is None:
+                continue
+            out.append((a, held, offsets[n]))
+        return out
 
     def _rhs(
         self,

@@ -388,7 +388,7 @@ def _tracker_step(P, S, C, Z, X, W, I):
 # the consensus step's inputs (float64, one array): agents.consensus.ConsensusGenerator.step
 Q_ETA, Q_OWN_P, Q_OWN_V, Q_OWN_T, Q_T = 0, 3, 6, 9, 10
 Q_P0, Q_V0, Q_A0, Q_PSI0, Q_OMEGA, Q_W0, Q_D = 11, 14, 17, 20, 21, 22, 23
-Q_H, Q_KIJ, Q_FIRST, Q_CURRENT, Q_VMAX, Q_FF, Q_N = 26, 27, 28, 29, 30, 31, 32
+Q_H, Q_KIJ, Q_FIRST, Q_CURRENT, Q_VMAX, Q_FF, Q_N = 26, 27, 28, 29, 30, 31, 32  # Q_N: rows
 Q_NBR, Q_ROW = 33, 11  # per neighbour: a_ij, position, velocity, t, d_j0
 O_SIZE = 12  # f0, f1, acceleration, eta(t_k + h)
 
@@ -489,7 +489,7 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
 """The functions compiled (those of agents.controllers, .kinematics, .observers: their plain-float
 reference code itself)."""
 
-_pack_header = struct.Struct(f"{Q_NBR}d").pack_into
+_pack_header = struct.Struct(f"{Q_N}d").pack_into
 _pack_neighbour = struct.Struct(f"{Q_ROW}d").pack_into
 
 
@@ -648,7 +648,8 @@ def _controller_parameters(controller) -> list[float]:
 
 class ConsensusKernel:
     """The Heun step of a consensus generator without a predictor (agents/consensus.py), compiled:
-    ``step`` packs the step's numbers into one preallocated array and makes one compiled call."""
+    the neighbours' rows stay in one preallocated array (``set_neighbours`` when they change);
+    ``step`` packs the step's other numbers into it and makes one compiled call."""
 
     def __init__(self, neighbours: int) -> None:
         self._allocate(neighbours)
@@ -659,20 +660,23 @@ class ConsensusKernel:
         self._step(scratch, np.zeros(O_SIZE))  # compiled (or loaded) here: see TrackerKernel
 
     def _allocate(self, neighbours: int) -> None:
-        self._Q = np.zeros(Q_NBR + Q_ROW * max(neighbours, 1))
-        self._buf = memoryview(self._Q).cast("B")
         self._capacity = max(neighbours, 1)
+        self._Q = np.zeros(Q_NBR + Q_ROW * self._capacity)
+        self._buf = memoryview(self._Q).cast("B")
 
-    def step(self, header: tuple, rows: list) -> list[float]:
-        """f0, f1, acceleration, eta(t_k + h) (12 floats) for the Q_NBR header values (Q_N included)
-        and the neighbours' rows (a_ij, position, velocity, t, d_j0)."""
+    def set_neighbours(self, rows: list) -> None:
+        """The neighbours' rows (a_ij, position, velocity, t, d_j0), in the order of the sum."""
         if len(rows) > self._capacity:
             self._allocate(len(rows))
         buf = self._buf
-        _pack_header(buf, 0, *header)
         off = 8 * Q_NBR
         for row in rows:
             _pack_neighbour(buf, off, *row)
             off += 8 * Q_ROW
+        self._Q[Q_N] = len(rows)
+
+    def step(self, header: tuple) -> list[float]:
+        """f0, f1, acceleration, eta(t_k + h) (12 floats) for the Q_N header values."""
+        _pack_header(self._buf, 0, *header)
         self._step(self._Q, self._O)
         return self._O.tolist()

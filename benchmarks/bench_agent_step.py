@@ -15,8 +15,9 @@ holds 20,000 samples), ``--steps`` further steps are timed one by one with perf_
 step alone (not the plant), and reported as median / p90 / mean in microseconds, with the split into
 the consensus + trigger part and the tracking part. The whole run is repeated ``--repeat`` times
 (3 by default) and the repeat with the lowest median is reported (the machine is shared: the other
-repeats measure the neighbours' load; the load average at the start is printed), for each tracker
-kernel (agents/tracking.py KERNELS: the compiled kernel and the reference, interleaved). Target:
+repeats measure the neighbours' load; the load average at the start is printed), for each
+kernel (agents/kernels.py KERNELS, the tracker's and the consensus step's: the compiled kernels and
+the reference, interleaved). Target:
 median under 50 us on the 2-core development machine.
 
 It also measures, on the same machine, the implementation choices behind that number:
@@ -70,7 +71,7 @@ def formation_point(traj, t: float, d) -> tuple[float, float, float]:
 
 
 def bench_agent(fractional: str, history: int, steps: int, kernel: str = "compiled") -> dict:
-    os.environ[KERNEL_ENV] = kernel  # agents.tracking: the tracker's kernel (make_agent has no argument)
+    os.environ[KERNEL_ENV] = kernel  # the tracker's and the consensus' kernel (make_agent has no argument)
     config = {
         "name": "F2",
         "role": "follower",
@@ -125,6 +126,7 @@ def bench_agent(fractional: str, history: int, steps: int, kernel: str = "compil
     ops = [op for part in (tracker.observer, tracker.controller) for op in _operators(part)]
     return {
         "kernel": tracker.kernel,
+        "consensus_kernel": consensus.kernel,
         "fractional": fractional,
         "history": history,
         "timed_steps": steps,
@@ -227,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         "--kernel",
         choices=("both", "compiled", "reference"),
         default="both",
-        help="the tracker's kernel (agents.tracking.KERNELS); both: interleaved, one report each",
+        help="the tracker's and the consensus' kernel (agents.kernels.KERNELS); both: interleaved",
     )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
@@ -249,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for r in result["agent"]:
         print(
-            f"follower agent step, kernel={r['kernel']}, fractional={r['fractional']}, "
+            f"follower agent step, kernel={r['kernel']} (consensus {r['consensus_kernel']}), "
+            f"fractional={r['fractional']}, "
             f"{r['fractional_operators']} operators holding {r['operator_history']} samples, "
             f"{r['timed_steps']} steps timed; best of {args.repeat} "
             f"(medians {r['medians_of_all_repeats_us']} us), load average {r['load_average_1min']:.1f}"
