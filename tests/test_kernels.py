@@ -20,6 +20,7 @@ from agents.consensus import ConsensusGenerator
 from agents.messages import AgentEvent, Measurement, ReferenceMessage
 from agents.tracking import KERNEL_ENV, make_tracker
 from agents.trajectory import make_trajectory
+from agents.triggers import make_trigger
 from tests.auv_reference import AUVParams, rk4_step
 from tests.test_tracking import CASE1_INITIAL, CASE1_TRAJECTORY, METHODS, case1_disturbance
 
@@ -261,3 +262,39 @@ def test_a_predictor_keeps_the_consensus_on_the_reference():
     assert gen.kernel == "reference"
     with pytest.raises(ValueError, match=r"consensus \(F2\): kernel = 'fast' is not valid"):
         ConsensusGenerator("F2", 0.01, neighbours={}, leader_weight=1.0, offsets=CHAIN_OFFSETS, kernel="fast")
+
+
+def generator_steps(kernel: str) -> list[str]:
+    """A generator with one neighbour to start with, then (events between steps) three more vehicles
+    in the formation and the topology, past its rows' first allocation, then reset and run again:
+    the repr of every ConsensusStep and eta."""
+    gen = ConsensusGenerator(
+        "F2", 0.01, neighbours={"F1": 1.0}, leader_weight=1.0, offsets={"F1": (0, 6, 0), "F2": (0, 0, 0)},
+        hold="first_order", kernel=kernel,
+    )  # fmt: skip
+    trigger = make_trigger({"type": "static", "chi": 0.1})
+    traj = make_trajectory(CASE1_TRAJECTORY)
+    rows = []
+    for run in range(2):
+        gen.reset()
+        trigger.reset()
+        for k in range(600):
+            if k == 200:
+                gen.set_offsets({"F3": (0, -6, 0), "F4": (-3, 3, 0), "F5": (-3, -3, 0)})
+                gen.set_topology({"F1": 1.0, "F3": 0.5, "F4": 0.5, "F5": 2.0}, 1.0)
+            t, tp = k * 0.01, (k - 1) * 0.01
+            p, v, _ = traj.derivatives(tp)
+            inbox = [ReferenceMessage("L", k - 1, tp, p, v, 0.1 * tp, "leader")] if k else []
+            for j, name in enumerate(("F1", "F3", "F4", "F5")):
+                if k and (k + j) % (3 + j) == 0:
+                    q = (p[0] + j, p[1] - 2.0 * j, p[2] + 0.1 * j)
+                    inbox.append(ReferenceMessage(name, k - 1, tp, q, v, 0.1 * tp + 0.01 * j, "follower"))
+            inbox.sort(key=lambda m: (m.source, m.step))
+            rows.append(repr((gen.step(k, t, inbox, trigger, (1.0, 2.0, 0.5)), gen.eta, run)))
+    return rows
+
+
+def test_the_compiled_consensus_step_follows_new_neighbours_and_reset():
+    ref, comp = generator_steps("reference"), generator_steps("compiled")
+    assert first_difference(ref, comp) is None
+    assert comp[:600] == [r.replace(", 1)", ", 0)") for r in comp[600:]]  # reset: the same run again
