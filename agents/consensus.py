@@ -427,19 +427,7 @@ class ConsensusGenerator:
         d_own = offsets[self.name]
         kernel = self._kernel if self._own is not None else None
         if kernel is not None:  # no predictor: the Heun step compiled (agents/kernels.py)
-            if self._rows_changed:  # the neighbours' rows stay in the kernel's array until then
-                rows = self._held_neighbours()
-                kernel.set_neighbours([(a, *n.position, *n.velocity, n.t, *d) for a, n, d in rows])
-                self._rows_changed = False
-            o = self._own
-            vmax = self.max_correction_speed
-            q = kernel.step(
-                (
-                    *eta, *o.position, *o.velocity, o.t, t, *p0, *v0, *a0, psi0, omega, w0, *d_own,
-                    h, self.k_ij, self.first_order, self.own == "current",
-                    math.nan if vmax is None else vmax, self.offset_feedforward,
-                )
-            )  # fmt: skip
+            q = self._compiled_heun(kernel, eta, t, p0, v0, a0, psi0, omega, w0, d_own)
             f0, f1 = (q[0], q[1], q[2]), (q[3], q[4], q[5])
         else:
             held_nbrs = self._held_neighbours()
@@ -496,6 +484,22 @@ class ConsensusGenerator:
             eta[2] + hh * (f0[2] + f1[2]),
         ]
         return ConsensusStep(reference, message, record, deviation)
+
+    def _compiled_heun(self, kernel, eta, t, p0, v0, a0, psi0, omega, w0, d_own) -> list[float]:
+        """f0, f1, the reference's acceleration and eta(t_k + h) from the compiled kernel (12 floats)."""
+        if self._rows_changed:  # the neighbours' rows stay in the kernel's array until then
+            rows = self._held_neighbours()
+            kernel.set_neighbours([(a, *n.position, *n.velocity, n.t, *d) for a, n, d in rows])
+            self._rows_changed = False
+        o = self._own
+        vmax = self.max_correction_speed
+        return kernel.step(
+            (
+                *eta, *o.position, *o.velocity, o.t, t, *p0, *v0, *a0, psi0, omega, w0, *d_own,
+                self.h, self.k_ij, self.first_order, self.own == "current",
+                math.nan if vmax is None else vmax, self.offset_feedforward,
+            )
+        )  # fmt: skip
 
     def _held_neighbours(self) -> list:
         """(a_ij, held value, d_j0) of the neighbours with a_ij > 0 heard from, in order (the rows
