@@ -27,7 +27,6 @@ from importlib import resources
 from agents import kernels
 from agents.controllers import DEFAULT_LIMITS, VelocityController, make_controller
 from agents.fractional import SoeBank
-from agents.kernels import KERNEL_ENV, KERNELS  # noqa: F401  (re-exported: the switch of both)
 from agents.kinematics import KinematicController, KinematicGains
 from agents.messages import COMMAND_NAMES, Command, Measurement, Reference
 from agents.observers import Observer, default_operator_factory, make_nominal_model, make_observer
@@ -223,10 +222,11 @@ def _build(
 class Tracker:
     """Kinematics + observer + controller of one vehicle (stepwise, state reset by ``reset``).
 
-    kernel: one of KERNELS (None: $AUV_COSIM_AGENT_KERNEL, else "compiled"); ``self.kernel`` says
-    which one steps it. With the compiled kernel the parts ``kinematics``, ``observer`` and
-    ``controller`` hold the configuration only: their state attributes are not advanced (build with
-    kernel="reference" to read them step by step; ``diagnostics`` is the same with either)."""
+    kernel: one of agents.kernels.KERNELS (None: $AUV_COSIM_AGENT_KERNEL, else "compiled");
+    ``self.kernel`` says which one steps it. With the compiled kernel the parts ``kinematics``,
+    ``observer`` and ``controller`` hold the configuration only: their state attributes are not
+    advanced (build with kernel="reference" to read them step by step; ``diagnostics`` is the same
+    with either)."""
 
     diagnostic_names: tuple[str, ...] = (
         "ud",
@@ -309,5 +309,5 @@ class Tracker:
 
 def make_tracker(config: dict, h: float, where: str = "tracking", kernel: str | None = None) -> Tracker:
     """Validate ``config`` (see the module docstring) and build its Tracker for step h [s]
-    (kernel: one of KERNELS, None for the default)."""
+    (kernel: one of agents.kernels.KERNELS, None for the default)."""
     return Tracker(validate_tracking_config(config, where), h, where, kernel)

@@ -44,8 +44,8 @@ import numpy as np
 
 from agents.agent import make_agent
 from agents.fractional import FractionalOperator, SoeBank
+from agents.kernels import KERNEL_ENV
 from agents.messages import Measurement, ReferenceMessage
-from agents.tracking import KERNEL_ENV
 from agents.trajectory import make_trajectory
 from tests.auv_reference import rk4_step
 

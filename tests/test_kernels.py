@@ -17,8 +17,9 @@ import pytest
 
 from agents.agent import make_agent
 from agents.consensus import ConsensusGenerator
+from agents.kernels import KERNEL_ENV
 from agents.messages import AgentEvent, Measurement, ReferenceMessage
-from agents.tracking import KERNEL_ENV, make_tracker
+from agents.tracking import make_tracker
 from agents.trajectory import make_trajectory
 from agents.triggers import make_trigger
 from tests.auv_reference import AUVParams, rk4_step

@@ -234,7 +234,7 @@ def test_a_non_finite_command_is_the_agents_failure_in_process_too():
             return ()
 
     host = InProcessHost()
-    host._agents["L"], host._floats["L"] = NanAgent(), lambda values: tuple(values)
+    host.add_agent("L", NanAgent())
     req = {"L": StepRequest(1, 0.01, Measurement(*range(10)))}
     assert host.exchange(req)["L"].command == Command(0.0, 0.0, 0.0)
     with pytest.raises(AgentFailure) as info:

@@ -20,7 +20,7 @@ import logging
 import struct
 import time
 from math import isfinite
-from typing import Protocol
+from typing import Any, Protocol
 
 from agents.agent import make_agent
 from agents.messages import Command, StepReply, StepRequest
@@ -143,11 +143,14 @@ class InProcessHost:
 
     def start(self, configs: dict[str, dict]) -> None:
         for name, config in configs.items():
-            agent = make_agent(wire_config(config))
-            self._agents[name] = agent
-            self._floats[name] = _float_converter(len(agent.diagnostic_names))
-            self._slots[name] = (agent, self._floats[name], self._times.entry(name))
+            self.add_agent(name, make_agent(wire_config(config)))
         log.debug("in-process host started %d agents", len(self._agents))
+
+    def add_agent(self, name: str, agent: Any) -> None:
+        """Host an agent built elsewhere (``start`` builds them from their configs)."""
+        self._agents[name] = agent
+        self._floats[name] = _float_converter(len(agent.diagnostic_names))
+        self._slots[name] = (agent, self._floats[name], self._times.entry(name))
 
     def diagnostic_names(self) -> dict[str, tuple[str, ...]]:
         return {name: tuple(agent.diagnostic_names) for name, agent in self._agents.items()}
@@ -192,15 +195,12 @@ class InProcessHost:
         return replies
 
     def _check_requests(self, requests: dict[str, StepRequest]) -> None:
-        """AgentFailure for the first request to a killed or unknown agent; an agent placed in
-        ``_agents`` / ``_floats`` other than by ``start`` gets its slot here."""
+        """AgentFailure for the first request to a killed or unknown agent."""
         for name, req in requests.items():
             if name in self._killed:
                 raise AgentFailure(name, req.k, "killed (kill_agent event)")
-            if name not in self._agents:
-                raise AgentFailure(name, req.k, f"no such agent; agents: {list(self._agents)}")
             if name not in self._slots:
-                self._slots[name] = (self._agents[name], self._floats[name], self._times.entry(name))
+                raise AgentFailure(name, req.k, f"no such agent; agents: {list(self._agents)}")
 
     def close(self) -> None:
         self._agents.clear()
