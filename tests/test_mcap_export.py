@@ -25,6 +25,7 @@ from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.mcap_export import METADATA, read_recording, run_files, write_mcap
 from orchestrator.runtime.runfiles import ExportError
 from orchestrator.runtime.scenario import load_scenario
+from tests.test_foxglove_layout import json_schema_problems
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
@@ -366,6 +367,36 @@ def layout_topics(doc: dict) -> set[tuple[str, str | None]]:
     return out
 
 
+def json_schemas(path: Path) -> dict[str, dict]:
+    """topic -> its JSON schema, of every channel of a recording with one."""
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    out = {}
+    for ch in summary.channels.values():
+        schema = summary.schemas.get(ch.schema_id)
+        if schema is not None and schema.encoding == "jsonschema":
+            out[ch.topic] = json.loads(schema.data)
+    return out
+
+
+def test_the_json_schemas_are_ones_the_apps_read(quick):
+    """Every JSON channel's schema passes the rule of the apps' JSON-schema reader (a channel it
+    refuses is missing in the app), and each plots message holds exactly its schema's fields."""
+    run, rec = quick
+    schemas = json_schemas(run / "run.mcap")
+    assert len(schemas) == 2 + 3 * 3  # the network's two channels, three per vehicle
+    for topic, schema in schemas.items():
+        assert json_schema_problems(topic, schema) == [], topic
+        assert rec.encodings[topic] == "json"
+    for v in ("L", "F1", "F2"):
+        topic = f"/vehicles/{v}/plots"
+        fields = set(schemas[topic]["properties"])
+        assert {"position_error_m", "tau_u", "trigger_error", "broadcasts_per_s"} <= fields, topic
+        assert all(set(m) == fields for _, m in rec.messages[topic]), topic
+
+
 def test_the_layout_names_only_channels_and_fields_of_a_recording(quick):
     _, rec = quick
     refs = layout_topics(layout(["L", "F1", "F2"]))
@@ -382,7 +413,7 @@ def test_the_shipped_layout_is_the_paper_fleets(capsys, tmp_path):
     shipped = ROOT / "docs" / "foxglove" / "auv-cosim-layout.json"
     assert shipped.read_text() == layout_text(["L", "F1", "F2", "F3"])
     assert layout_main(["--vehicles", "L", "F1", "--out", str(tmp_path / "x.json")]) == 0
-    assert json.loads((tmp_path / "x.json").read_text())["configById"]["3D!scene"]["followTf"] == "L"
+    assert json.loads((tmp_path / "x.json").read_text())["configById"]["3D!scene"]["followTf"] == "L/level"
     assert layout_main(["--vehicles", "L", "L"]) == 2
     assert "distinct" in capsys.readouterr().err
     assert layout_main(["--vehicles", "L", "F1", "--leader", "X"]) == 2
@@ -409,19 +440,23 @@ def case2_recording(tmp_path_factory):
     scenario = replace(scenario, simulation=replace(scenario.simulation, stop_time=1.0), events=())
     out = tmp_path_factory.mktemp("case2") / "run"
     run_scenario(scenario, agents="inprocess", out_dir=out)
-    return read_recording(write_mcap(out, out / "run.mcap")), scenario
+    path = write_mcap(out, out / "run.mcap")
+    return read_recording(path), scenario, path
 
 
 def test_the_shipped_layout_and_the_case2_channels_match_both_ways(case2_recording):
     """Every topic and field the shipped layout names is a channel (field) of a case 2 recording,
     and the main panels show every vehicle's channel they are for: a renamed channel or field
     breaks this test, not the layout silently."""
-    rec, scenario = case2_recording
+    rec, scenario, path = case2_recording
     doc = json.loads((ROOT / "docs" / "foxglove" / "auv-cosim-layout.json").read_text())
+    schemas = json_schemas(path)
     for topic, field in layout_topics(doc):
         assert topic in rec.messages, topic
         if field is not None:
             assert field in rec.messages[topic][-1][1], (topic, field)
+            # the apps' path editor reads the fields off the schema (else it marks the path invalid)
+            assert schemas[topic]["properties"][field] == {"type": "number"}, (topic, field)
     cfg = doc["configById"]
     shown = {key: {s["value"] for s in c["paths"]} for key, c in cfg.items() if key.startswith("Plot!")}
     plots = sorted(t for t in rec.messages if t.startswith("/vehicles/") and t.endswith("/plots"))
@@ -437,8 +472,16 @@ def test_the_shipped_layout_and_the_case2_channels_match_both_ways(case2_recordi
             assert {f"{topic}.trigger_error", f"{topic}.trigger_threshold"} <= shown["Plot!trigger"], topic
     scene_topics = {t for t, s in rec.schemas.items() if s == "foxglove.SceneUpdate"}
     assert set(cfg["3D!scene"]["topics"]) == scene_topics
-    frames = {tf.child_frame_id for tf in rec.messages["/tf"][-1][1].transforms}
-    assert cfg["3D!scene"]["followTf"] in frames
+    frames = {tf.child_frame_id: tf for tf in rec.messages["/tf"][-1][1].transforms}
+    follow = frames[cfg["3D!scene"]["followTf"]]  # at the leader, with the root's axes (z up)
+    leader = rec.messages[f"/vehicles/{scenario.names[0]}/state"][-1][1]
+    assert follow.parent_frame_id == "world" and follow.child_frame_id == f"{scenario.names[0]}/level"
+    assert (follow.rotation.x, follow.rotation.y, follow.rotation.z, follow.rotation.w) == (0, 0, 0, 1)
+    assert (follow.translation.x, follow.translation.y, follow.translation.z) == (
+        leader["x"],
+        -leader["y"],
+        -leader["z"],
+    )
     assert cfg["3D!scene"]["layers"]["grid"]["frameId"] in {
         tf.parent_frame_id for tf in rec.messages["/tf"][-1][1].transforms
     }

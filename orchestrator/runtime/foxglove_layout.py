@@ -1,11 +1,12 @@
 """A Foxglove / Lichtblick layout for the channels of orchestrator/runtime/foxglove_stream.py.
 
 The layout is the JSON that Foxglove's "Import layout" and Lichtblick's layout import read (the
-``configById`` / ``layout`` form both apps export): a 3-D panel (the scene and the leader's path in
-the ``world`` frame, following the leader), plots (each vehicle's position error to its reference,
-the surge commands against their limit, each follower's trigger error against its threshold,
-broadcasts per second) and the log of the scenario's events. The topics name the vehicles, so a
-layout is made for a fleet:
+``configById`` / ``layout`` form both apps export): a 3-D panel (the scene and the leader's path,
+following the frame ``<leader>/level``: the leader's position with z up), plots (each vehicle's
+position error to its reference, the surge commands against their limit, each follower's trigger
+error against its threshold, broadcasts per second) and the log of the scenario's events. Panel
+ids are ``<panel type>!<name>`` (the apps read the type off the id: "3D", "Plot", and "RosOut",
+the log panel's type). The topics name the vehicles, so a layout is made for a fleet:
 
     python -m orchestrator.runtime.foxglove_layout --vehicles L F1 F2 F3 --out FILE
 
@@ -21,35 +22,50 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from orchestrator.runtime.foxglove_stream import EVENTS, LEADER_PATH, ROOT_FRAME, SCENE, vehicle_topic
+from orchestrator.runtime.foxglove_stream import (
+    EVENTS,
+    LEADER_PATH,
+    ROOT_FRAME,
+    SCENE,
+    follow_frame,
+    vehicle_topic,
+)
 
 COLOURS = ("#f58231", "#4363d8", "#3cb44b", "#e6194b", "#911eb4", "#42d4f4", "#f032e6", "#bfef45")
 
 
-def _series(topic: str, field: str, label: str, colour: str, dashed: bool = False) -> dict:
+# A panel's own title: Foxglove's config key and Lichtblick's (each app reads its own).
+TITLE_KEYS = ("foxglovePanelTitle", "lichtblickPanelTitle")
+REFERENCE_LINE = 0.5  # line width of a limit or threshold series (the apps' default is 1)
+
+
+def _series(topic: str, field: str, label: str, colour: str, reference: bool = False) -> dict:
     out = {
         "value": f"{topic}.{field}",
         "enabled": True,
-        "timestampMethod": "receiveTime",
+        "timestampMethod": "receiveTime",  # the log time: simulated time (the messages have no header)
         "label": label,
         "color": colour,
     }
-    if dashed:
-        out["lineSize"] = 1
+    if reference:
+        out["lineSize"] = REFERENCE_LINE
     return out
 
 
 def _plot(title: str, paths: list[dict], y_label: str) -> dict:
     return {
-        "title": title,
+        **dict.fromkeys(TITLE_KEYS, title),
         "paths": paths,
         "showLegend": True,
         "legendDisplay": "floating",
+        "showPlotValuesInLegend": False,
         "showXAxisLabels": True,
         "showYAxisLabels": True,
         "isSynced": True,
         "xAxisVal": "timestamp",
+        "xAxisLabel": "simulated time [s]",
         "yAxisLabel": y_label,
+        "sidebarDimension": 240,
     }
 
 
@@ -62,15 +78,19 @@ def layout(vehicles: Sequence[str], leader: str | None = None) -> dict:
         raise ValueError(f"leader {leader!r} is not one of the vehicles {list(vehicles)}")
     followers = [v for v in vehicles if v != leader]
     colour = {v: COLOURS[i % len(COLOURS)] for i, v in enumerate(vehicles)}
+    follow = follow_frame(leader)
     three_d = {
-        "followTf": leader,
+        "followTf": follow,
         "followMode": "follow-position",
         "scene": {"transforms": {"showLabel": True, "axisScale": 1.5}},
+        "transforms": {f"frame:{follow}": {"visible": False}},  # its axes would sit on the leader's
         "cameraState": {"distance": 60.0, "perspective": True, "phi": 50.0, "thetaOffset": 45.0},
         "topics": {SCENE: {"visible": True}, LEADER_PATH: {"visible": True}},
         "layers": {
             "grid": {
+                "instanceId": "grid",
                 "layerId": "foxglove.Grid",
+                "label": "Grid",
                 "visible": True,
                 "frameId": ROOT_FRAME,
                 "size": 200,
@@ -89,14 +109,14 @@ def layout(vehicles: Sequence[str], leader: str | None = None) -> dict:
         "Plot!commands": _plot(
             "surge thrust tau_u and its limit [N]",
             [_series(plots(v, "plots"), "tau_u", v, colour[v]) for v in vehicles]
-            + [_series(plots(leader, "plots"), "tau_u_limit", "limit", "#888888", dashed=True)],
+            + [_series(plots(leader, "plots"), "tau_u_limit", "limit", "#888888", reference=True)],
             "N",
         ),
         "Plot!trigger": _plot(
             "trigger error and threshold [m]",
             [_series(plots(v, "plots"), "trigger_error", f"{v} error", colour[v]) for v in followers]
             + [
-                _series(plots(v, "plots"), "trigger_threshold", f"{v} threshold", colour[v], dashed=True)
+                _series(plots(v, "plots"), "trigger_threshold", f"{v} threshold", colour[v], reference=True)
                 for v in followers
             ],
             "m",

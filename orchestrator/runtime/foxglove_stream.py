@@ -10,7 +10,8 @@ WebSocket server) gets them. Every log time is simulated time from the run's sta
 Frames: ``world`` (z up, as Foxglove's 3-D panel draws it) is the root; ``ned`` is the scenario's
 earth-fixed frame (x, y, z as timeseries.csv has them, z down), ``world -> ned`` a half turn about x;
 each vehicle's body frame ``<vehicle>`` sits in ``ned`` at (x, y, z) with the rotation of yaw psi then
-pitch theta (roll 0: the 5-DOF plant has none).
+pitch theta (roll 0: the 5-DOF plant has none); ``<leader>/level`` sits in ``world`` at the leader's
+position with world's axes, for a 3-D view that follows the leader with z up.
 
 Topics (the well-known Foxglove schemas are protobuf-encoded by the SDK; the project's own are JSON
 with a JSON schema named ``auv_cosim.*``):
@@ -82,6 +83,13 @@ COLOURS = {
     "path": (1.0, 0.45, 0.0, 0.8),
 }
 BLOCK_NAMES = (*MEASUREMENT_NAMES, *COMMAND_NAMES, *DISTURBANCE_NAMES)  # before the diagnostics
+TRIGGER_FIELDS = ("trigger_error", "trigger_threshold", "triggered")  # of the diagnostics, on plots
+
+
+def follow_frame(leader: str) -> str:
+    """``<leader>/level``: the frame at the leader's position with the axes of ``world`` (z up),
+    the frame the 3-D panel follows (a vehicle's own frame has z down; a vehicle name has no "/")."""
+    return f"{leader}/level"
 
 
 def vehicle_topic(vehicle: str, kind: str) -> str:
@@ -121,9 +129,14 @@ def event_text(kind: str, data: Mapping[str, Any]) -> str:
 
 
 def _number_schema(title: str, names: Iterable[str], extra: Mapping[str, Any] | None = None) -> dict:
-    props: dict[str, Any] = {n: {"type": ["number", "string", "null"]} for n in names}
+    """A JSON schema of number fields (and ``extra``). Each field's ``type`` is the one string
+    "number": Foxglove's and Lichtblick's JSON-schema reader takes one type name per field and
+    refuses a channel whose schema gives a list. A value that is not finite still arrives as null
+    or "inf" / "-inf" (:func:`json_number`), as the description says."""
+    props: dict[str, Any] = {n: {"type": "number"} for n in names}
     props.update(extra or {})
-    return {"title": title, "type": "object", "properties": props}
+    note = 'a number that is not finite is null (NaN) or the string "inf" / "-inf"'
+    return {"title": title, "type": "object", "description": note, "properties": props}
 
 
 @dataclass
@@ -194,6 +207,7 @@ class FoxgloveStream:
         self.layout = layout
         self.names = {n: layout.names(n) for n in layout.vehicles}
         self.leader = layout.leader
+        self.follow = follow_frame(self.leader)
         self.tf = fc.FrameTransformsChannel(TF, context=context)
         self.scene = fc.SceneUpdateChannel(SCENE, context=context)
         self.path_channel = fc.SceneUpdateChannel(LEADER_PATH, context=context)
@@ -201,13 +215,18 @@ class FoxgloveStream:
         self.state: dict[str, Any] = {}
         self.plots: dict[str, Any] = {}
         self.casts: dict[str, Any] = {}
+        self.ref_index = {}
+        for n in layout.vehicles:
+            idx = {c: i for i, c in enumerate(self.names[n])}
+            refs = tuple(idx.get(c) for c in ("ref_x", "ref_y", "ref_z"))
+            self.ref_index[n] = refs if None not in refs else None
         for n in layout.vehicles:
             self.state[n] = self._json(
                 vehicle_topic(n, "state"),
                 _number_schema("auv_cosim.VehicleState", ("t", "k", *self.names[n])),
             )
             self.plots[n] = self._json(
-                vehicle_topic(n, "plots"), _number_schema("auv_cosim.VehiclePlots", ())
+                vehicle_topic(n, "plots"), _number_schema("auv_cosim.VehiclePlots", self.plot_fields(n))
             )
             self.casts[n] = self._json(
                 vehicle_topic(n, "broadcasts"), _number_schema("auv_cosim.Broadcast", ("t", "k", "copies"))
@@ -234,12 +253,17 @@ class FoxgloveStream:
         self.path: list[tuple[float, float, float]] = []
         self.path_stride = max(1, layout.steps // PATH_POINTS)
         self.last: tuple[int, float] | None = None
-        self.ref_index = {}
-        for n in layout.vehicles:
-            idx = {c: i for i, c in enumerate(self.names[n])}
-            refs = tuple(idx.get(c) for c in ("ref_x", "ref_y", "ref_z"))
-            self.ref_index[n] = refs if None not in refs else None
         self._prims()
+
+    def plot_fields(self, vehicle: str) -> tuple[str, ...]:
+        """The fields of a vehicle's ``/vehicles/<v>/plots`` messages, in the order written."""
+        out = ["t"]
+        if self.ref_index[vehicle] is not None:
+            out.append("position_error_m")
+        for c in COMMAND_NAMES:
+            out += [c, f"{c}_limit", f"{c}_at_limit"]
+        out += [c for c in TRIGGER_FIELDS if c in self.names[vehicle]]
+        return (*out, "broadcast", "broadcasts_per_s")
 
     def channels(self) -> list:
         """Every channel of the stream."""
@@ -471,6 +495,16 @@ class FoxgloveStream:
                 rotation=m.Quaternion(x=1.0, y=0.0, z=0.0, w=0.0),
             )
         ]
+        x, y, z = blocks[self.leader][:3]
+        transforms.append(  # the leader's position with the world's axes: the 3-D view follows it
+            m.FrameTransform(
+                timestamp=ts,
+                parent_frame_id=ROOT_FRAME,
+                child_frame_id=self.follow,
+                translation=m.Vector3(x=x, y=-y, z=-z),
+                rotation=self.identity,
+            )
+        )
         for n in self.layout.vehicles:
             b = blocks[n]
             qx, qy, qz, qw = yaw_pitch_quaternion(b[3], b[4])
@@ -596,7 +630,7 @@ class FoxgloveStream:
                 plots[c] = json_number(v)
                 plots[f"{c}_limit"] = lim
                 plots[f"{c}_at_limit"] = int(abs(v) >= lim) if math.isfinite(v) else None
-            for c in ("trigger_error", "trigger_threshold", "triggered"):
+            for c in TRIGGER_FIELDS:
                 if c in state:
                     plots[c] = state[c]
             cast = casts.get(n)
