@@ -6,17 +6,22 @@ Each rule names the type or function of the applications' source it mirrors. Lic
 repository lichtblick-suite/lichtblick, under packages/suite-base/src/ unless a path says otherwise.
 Foxglove Studio's last open-source tree (repository foxglove/studio, under
 packages/studio-base/src/) has the same types for every rule here; where the two differ, the rule
-says so. The checks are our own reading of those types (the apps themselves cannot run here)."""
+says so. The current Foxglove app is closed source; its panel config types come from Foxglove's own
+package, foxglove-sdk's ``foxglove.layouts`` (generated from the app's layout schema): a key either
+app knows is allowed (each app ignores keys it does not know), an enum value must be valid in both.
+The checks are our own reading of those types (the apps themselves cannot run here)."""
 
 from __future__ import annotations
 
 import copy
 import json
 import re
+import typing
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import foxglove.layouts as fl
 import pytest
 
 from orchestrator.runtime.foxglove_layout import layout
@@ -24,6 +29,18 @@ from orchestrator.runtime.foxglove_stream import follow_frame
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "docs" / "foxglove" / "auv-cosim-layout.json"
+
+
+def sdk_keys(cls, **required) -> set[str]:
+    """The config keys the current Foxglove app reads for a foxglove.layouts config type."""
+    return set(cls(**required)._to_dict())
+
+
+def sdk_values(cls, name: str) -> set:
+    """The values a foxglove.layouts config type allows for its field ``name`` (a Literal)."""
+    hint = typing.get_type_hints(cls)[name]
+    return {v for arg in typing.get_args(hint) for v in typing.get_args(arg)}
+
 
 # context/CurrentLayoutContext/actions.ts, LayoutData (savedProps: deprecated, not written).
 LAYOUT_KEYS = {"configById", "layout", "globalVariables", "playbackConfig", "userNodes", "version"}
@@ -62,11 +79,15 @@ PLOT_OPTIONAL = {
     "followingViewWidth": (int, float),
     **dict.fromkeys(TITLE_KEYS, str),
 }
-LEGEND_DISPLAYS = {"floating", "top", "left", "none"}  # PlotLegendDisplay
-X_AXIS_VALS = {"timestamp", "index", "custom", "currentCustom"}  # PlotXAxisVal
+PLOT_FOXGLOVE = sdk_keys(fl.PlotConfig)
+# PlotLegendDisplay and PlotXAxisVal, each also in foxglove.layouts.PlotConfig.
+LEGEND_DISPLAYS = {"floating", "top", "left", "none"} & sdk_values(fl.PlotConfig, "legend_display")
+X_AXIS_VALS = {"timestamp", "index", "custom", "currentCustom"} & sdk_values(fl.PlotConfig, "x_axis_val")
 # PlotPath: value, enabled, timestampMethod required; color, label, showLine, lineSize optional.
 SERIES_REQUIRED = {"value": str, "enabled": bool, "timestampMethod": str}
 SERIES_OPTIONAL = {"color": str, "label": str, "showLine": bool, "lineSize": (int, float)}
+SERIES_FOXGLOVE = sdk_keys(fl.PlotSeries, value="/t.f")  # lineStyle: Foxglove only
+LINE_STYLES = sdk_values(fl.PlotSeries, "line_style")
 # util/time.ts TimestampMethod. headerStamp reads message.header.stamp (getTimestampForMessage):
 # the project's JSON messages have no header, so their series must use receiveTime, which in a
 # recording is the log time (players/IterablePlayer/Mcap/McapIndexedIterableSource.ts:
@@ -89,7 +110,11 @@ THREE_D_KEYS = {
     "layers",
     "imageMode",
 }
-FOLLOW_MODES = {"follow-pose", "follow-position", "follow-none"}  # FollowMode
+THREE_D_FOXGLOVE = sdk_keys(fl.ThreeDeeConfig)
+# FollowMode, also in foxglove.layouts.ThreeDeeConfig (which adds follow-heading).
+FOLLOW_MODES = {"follow-pose", "follow-position", "follow-none"} & sdk_values(
+    fl.ThreeDeeConfig, "follow_mode"
+)
 # panels/ThreeDeeRender/camera.ts CameraState (phi and thetaOffset in degrees).
 CAMERA_STATE = {
     "distance": (int, float),
@@ -103,6 +128,7 @@ CAMERA_STATE = {
     "near": (int, float),
     "far": (int, float),
 }
+CAMERA_FOXGLOVE = sdk_keys(fl.ThreeDeeCameraState)
 SCENE_KEYS = {
     "enableStats",
     "backgroundColor",
@@ -115,7 +141,7 @@ SCENE_KEYS = {
     "transforms",
     "syncCamera",
     "topicsVisible",
-}
+} | sdk_keys(fl.BaseRendererSceneSettings)
 SCENE_TRANSFORM_KEYS = {
     "editable",
     "showLabel",
@@ -149,13 +175,14 @@ GRID_KEYS = {
     "color",
     "position",
     "rotation",
-}
+} | sdk_keys(fl.BaseRendererGridLayerSettings)
 MAX_GRID_DIVISIONS = 4096
 
 # panels/Log/types.ts Config; LogLevel DEBUG 1 .. FATAL 5 (foxglove.Log's levels are the same numbers;
 # panels/Log/filterMessages.ts drops a message below minLogLevel).
 LOG_REQUIRED = {"searchTerms": list, "minLogLevel": int}
 LOG_OPTIONAL = {"topicToRender": str, "nameFilter": dict}
+LOG_FOXGLOVE = sdk_keys(fl.LogConfig)
 LOG_LEVELS = range(1, 6)
 
 # packages/mcap-support/src/parseJsonSchema.ts (Foxglove: the same file): each property's "type"
@@ -175,15 +202,18 @@ def _is(value: Any, types) -> bool:
     return isinstance(value, types) and (bool in types or not isinstance(value, bool))
 
 
-def _keys(where: str, cfg: Any, required: dict, optional: dict) -> list[str]:
-    """Problems of a config object against its required and optional keys with their types."""
+def _keys(where: str, cfg: Any, required: dict, optional: dict, other: set[str] = frozenset()) -> list[str]:
+    """Problems of a config object against its required and optional keys with their types
+    (``other``: keys only the other app reads, their types unchecked)."""
     if not isinstance(cfg, dict):
         return [f"{where}: {cfg!r} is not an object"]
     out = [f"{where}: missing key {k!r}" for k in required if k not in cfg]
     types = {**required, **optional}
     for k, v in cfg.items():
+        if k in other and k not in types:
+            continue
         if k not in types:
-            out.append(f"{where}: unknown key {k!r} (valid: {sorted(types)})")
+            out.append(f"{where}: unknown key {k!r} (valid: {sorted(types.keys() | other)})")
         elif not _is(v, types[k]):
             out.append(f"{where}.{k}: {v!r} is not a {_type_name(types[k])}")
     return out
@@ -200,7 +230,7 @@ def _choice(where: str, value: Any, valid) -> list[str]:
 
 
 def _plot(pid: str, cfg: dict) -> list[str]:
-    out = _keys(pid, cfg, PLOT_REQUIRED, PLOT_OPTIONAL)
+    out = _keys(pid, cfg, PLOT_REQUIRED, PLOT_OPTIONAL, PLOT_FOXGLOVE)
     out += _choice(f"{pid}.legendDisplay", cfg.get("legendDisplay"), LEGEND_DISPLAYS)
     out += _choice(f"{pid}.xAxisVal", cfg.get("xAxisVal"), X_AXIS_VALS)
     titles = {cfg.get(k) for k in TITLE_KEYS}
@@ -208,9 +238,11 @@ def _plot(pid: str, cfg: dict) -> list[str]:
         out.append(f"{pid}: the title under each of {sorted(TITLE_KEYS)}, the same")
     for i, s in enumerate(cfg.get("paths") or []):
         where = f"{pid}.paths[{i}]"
-        out += _keys(where, s, SERIES_REQUIRED, SERIES_OPTIONAL)
+        out += _keys(where, s, SERIES_REQUIRED, SERIES_OPTIONAL, SERIES_FOXGLOVE)
         if not isinstance(s, dict):
             continue
+        if "lineStyle" in s:
+            out += _choice(f"{where}.lineStyle", s["lineStyle"], LINE_STYLES)
         out += _choice(f"{where}.timestampMethod", s.get("timestampMethod"), {"receiveTime"})
         if not PLOT_PATH.fullmatch(str(s.get("value"))):
             out.append(f"{where}.value: {s.get('value')!r} is not a message path /topic.field")
@@ -222,11 +254,11 @@ def _plot(pid: str, cfg: dict) -> list[str]:
 
 
 def _three_d(pid: str, cfg: dict) -> list[str]:
-    out = _only(pid, cfg, THREE_D_KEYS)
+    out = _only(pid, cfg, THREE_D_KEYS | THREE_D_FOXGLOVE)
     out += _choice(f"{pid}.followMode", cfg.get("followMode"), FOLLOW_MODES)
     if not isinstance(cfg.get("followTf"), str):
         out.append(f"{pid}.followTf: {cfg.get('followTf')!r} is not a frame id")
-    out += _keys(f"{pid}.cameraState", cfg.get("cameraState", {}), {}, CAMERA_STATE)
+    out += _keys(f"{pid}.cameraState", cfg.get("cameraState", {}), {}, CAMERA_STATE, CAMERA_FOXGLOVE)
     if not 0 <= cfg.get("cameraState", {}).get("phi", 0) <= 180:
         out.append(f"{pid}.cameraState.phi: {cfg['cameraState']['phi']!r} (valid: 0 .. 180 degrees)")
     scene = cfg.get("scene", {})
@@ -251,7 +283,7 @@ def _three_d(pid: str, cfg: dict) -> list[str]:
 
 
 def _log(pid: str, cfg: dict) -> list[str]:
-    out = _keys(pid, cfg, LOG_REQUIRED, LOG_OPTIONAL)
+    out = _keys(pid, cfg, LOG_REQUIRED, LOG_OPTIONAL, LOG_FOXGLOVE)
     out += _choice(f"{pid}.minLogLevel", cfg.get("minLogLevel"), LOG_LEVELS)
     if not all(isinstance(t, str) for t in cfg.get("searchTerms") or []):
         out.append(f"{pid}.searchTerms: {cfg.get('searchTerms')!r} is not a list of strings")
@@ -388,6 +420,9 @@ BROKEN = [
     ("one title only", _set("configById/Plot!errors/foxglovePanelTitle", KeyError), "the title under"),
     ("legend place", _set("configById/Plot!errors/legendDisplay", "bottom"), "legendDisplay"),
     ("x axis", _set("configById/Plot!errors/xAxisVal", "time"), "xAxisVal"),
+    ("line style", _set("configById/Plot!commands/paths/4/lineStyle", "dash"), "lineStyle"),
+    ("follow heading", _set("configById/3D!scene/followMode", "follow-heading"), "followMode"),
+    ("legend none", _set("configById/Plot!errors/legendDisplay", "none"), "legendDisplay"),
     (
         "header stamp",
         _set("configById/Plot!errors/paths/0/timestampMethod", "headerStamp"),

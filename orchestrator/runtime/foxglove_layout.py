@@ -37,6 +37,7 @@ COLOURS = ("#f58231", "#4363d8", "#3cb44b", "#e6194b", "#911eb4", "#42d4f4", "#f
 # A panel's own title: Foxglove's config key and Lichtblick's (each app reads its own).
 TITLE_KEYS = ("foxglovePanelTitle", "lichtblickPanelTitle")
 REFERENCE_LINE = 0.5  # line width of a limit or threshold series (the apps' default is 1)
+REFERENCE_STYLE = "dashed"  # and its style (Foxglove's; Lichtblick has none and draws it thinner)
 
 
 def _series(topic: str, field: str, label: str, colour: str, reference: bool = False) -> dict:
@@ -49,6 +50,7 @@ def _series(topic: str, field: str, label: str, colour: str, reference: bool = F
     }
     if reference:
         out["lineSize"] = REFERENCE_LINE
+        out["lineStyle"] = REFERENCE_STYLE
     return out
 
 
