@@ -29,13 +29,19 @@ import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 from fmus.builder import COMMON_DIR, BuildError, BuiltinPlant, build_fmu, default_out_dir, ensure_plant
 
 log = logging.getLogger(__name__)
 
 N_SUBSTEPS = 10  # Co-Simulation: classical RK4 substeps per communication step (fmus/common)
+
+
+def _quoteattr(text: str) -> str:
+    """``text`` as a quoted XML attribute value (xml.sax.saxutils.quoteattr)."""
+    from xml.sax.saxutils import quoteattr  # imports urllib.request (30 ms): only when an FMU is written
+
+    return quoteattr(text)
 
 
 class ModelicaExportError(BuildError):
@@ -356,17 +362,17 @@ Status setInt32(ModelInstance *comp, ValueReference vr, int value) {{
 def _attrs(v: ExportVariable) -> str:
     out = ""
     if v.unit:
-        out += f" unit={quoteattr(v.unit)}"
+        out += f" unit={_quoteattr(v.unit)}"
     return out
 
 
 def _description(v: ExportVariable | None, fallback: str) -> str:
-    return quoteattr(v.description if v and v.description else fallback)
+    return _quoteattr(v.description if v and v.description else fallback)
 
 
 def _units(m: RumocaModel) -> str:
     units = sorted({v.unit for v in (*m.states, *m.parameters, *m.inputs) if v.unit} | {"s"})
-    tag = "\n".join(f"    <Unit name={quoteattr(u)}/>" for u in units)
+    tag = "\n".join(f"    <Unit name={_quoteattr(u)}/>" for u in units)
     return f"  <UnitDefinitions>\n{tag}\n  </UnitDefinitions>\n"
 
 
@@ -375,10 +381,10 @@ def _header(m: RumocaModel, fmi_version: int, version: str) -> str:
     events = ' numberOfEventIndicators="0"' if fmi_version == 2 else ""
     return (
         f'<?xml version="1.0" encoding="UTF-8"?>\n'
-        f'<fmiModelDescription fmiVersion="{fmi_version}.0" modelName={quoteattr(m.name)}\n'
+        f'<fmiModelDescription fmiVersion="{fmi_version}.0" modelName={_quoteattr(m.name)}\n'
         f'  {token}="@INSTANTIATION_TOKEN@"\n'
-        f"  description={quoteattr(f'{m.name}, exported from Modelica with rumoca {version}')}\n"
-        f"  generationTool={quoteattr(f'rumoca {version} + auv-cosim fmus/modelica_export.py')}\n"
+        f"  description={_quoteattr(f'{m.name}, exported from Modelica with rumoca {version}')}\n"
+        f"  generationTool={_quoteattr(f'rumoca {version} + auv-cosim fmus/modelica_export.py')}\n"
         f'  variableNamingConvention="structured"{events}>\n'
     )
 
@@ -403,7 +409,7 @@ def _fmi2_xml(m: RumocaModel, version: str) -> str:
     def add(name: str, body: str, real: str) -> None:
         index[name] = len(index) + 1
         rows.append(
-            f'    <ScalarVariable name={quoteattr(name)} valueReference="{vr.get(name)}" {body}>\n'
+            f'    <ScalarVariable name={_quoteattr(name)} valueReference="{vr.get(name)}" {body}>\n'
             f"      {real}\n    </ScalarVariable>"
         )
 
@@ -419,7 +425,7 @@ def _fmi2_xml(m: RumocaModel, version: str) -> str:
         add(
             f"der({s.name})",
             f'causality="local" variability="continuous" initial="calculated" '
-            f"description={quoteattr(f'derivative of {s.name}')}",
+            f"description={_quoteattr(f'derivative of {s.name}')}",
             f'<Real derivative="{index[s.name]}"/>',
         )
     for p in m.parameters:
@@ -470,7 +476,7 @@ def _fmi3_xml(m: RumocaModel, version: str) -> str:
     for s in m.states:
         causality = "output" if s.output else "local"
         rows.append(
-            f'    <Float64 name={quoteattr(s.name)} valueReference="{vr[s.name]}"'
+            f'    <Float64 name={_quoteattr(s.name)} valueReference="{vr[s.name]}"'
             f' causality="{causality}" variability="continuous" initial="exact"'
             f' start="{s.start!r}"{_attrs(s)}'
             f" description={_description(s, 'state')}/>"
@@ -478,20 +484,20 @@ def _fmi3_xml(m: RumocaModel, version: str) -> str:
     for s in m.states:
         name = f"der({s.name})"
         rows.append(
-            f'    <Float64 name={quoteattr(name)} valueReference="{vr[name]}" causality="local"'
+            f'    <Float64 name={_quoteattr(name)} valueReference="{vr[name]}" causality="local"'
             f' variability="continuous" initial="calculated" derivative="{vr[s.name]}"'
-            f" description={quoteattr(f'derivative of {s.name}')}/>"
+            f" description={_quoteattr(f'derivative of {s.name}')}/>"
         )
     for p in m.parameters:
         rows.append(
-            f'    <Float64 name={quoteattr(p.name)} valueReference="{vr[p.name]}"'
+            f'    <Float64 name={_quoteattr(p.name)} valueReference="{vr[p.name]}"'
             f' causality="parameter" variability="fixed" initial="exact"'
             f' start="{p.start!r}"{_attrs(p)}'
             f" description={_description(p, 'parameter')}/>"
         )
     for u in m.inputs:
         rows.append(
-            f'    <Float64 name={quoteattr(u.name)} valueReference="{vr[u.name]}" causality="input"'
+            f'    <Float64 name={_quoteattr(u.name)} valueReference="{vr[u.name]}" causality="input"'
             f' variability="continuous" start="{u.start!r}"{_attrs(u)}'
             f" description={_description(u, 'input')}/>"
         )

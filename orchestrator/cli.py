@@ -9,6 +9,7 @@ of the verb being run is imported, so ``auv-cosim --help`` loads none of them.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import logging
 import os
@@ -120,7 +121,15 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    """Run the verb argv names (None: the program's own command line, sys.argv[1:])."""
+    if argv is None:  # the program itself (console script, python -m): the process ends after this
+        try:
+            return main(sys.argv[1:])
+        finally:
+            # every live object to the collector's permanent generation: the interpreter's exit frees
+            # by reference count alone, without its last collections over numba's registries (about
+            # 0.3 s of CPU); the run's files and sessions are closed already, atexit handlers still run
+            gc.freeze()
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(

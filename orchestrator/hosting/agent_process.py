@@ -14,6 +14,7 @@ It logs to stderr.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import queue
@@ -643,3 +644,5 @@ if __name__ == "__main__":
         sys.exit(main(_parser.parse_args()))
     except KeyboardInterrupt:
         sys.exit(130)
+    finally:
+        gc.freeze()  # no last collections at exit (as orchestrator.cli.main: about 0.3 s of CPU)

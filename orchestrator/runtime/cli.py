@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import logging
 import math
@@ -362,10 +363,13 @@ def _run(args: argparse.Namespace, scenario, out: Path, live: LiveView | None, h
             bar.set_postfix_str(text, refresh=False)
     else:
         progress = None
-    from tqdm.contrib.logging import logging_redirect_tqdm  # heavy: loaded when a run starts
+    redirect = contextlib.nullcontext()
+    if bar is not None:  # log lines above the bar, not through it
+        from tqdm.contrib.logging import logging_redirect_tqdm  # heavy (asyncio): only under a bar
 
+        redirect = logging_redirect_tqdm()
     try:
-        with logging_redirect_tqdm():
+        with redirect:
             result = run_scenario(
                 scenario,
                 agents=args.agents,
