@@ -4,23 +4,26 @@ Run from the project root:
 
     .venv/bin/python benchmarks/bench_startup.py                 # every placement, 3 rounds
     .venv/bin/python benchmarks/bench_startup.py --repeat 5 --only inprocess
+    .venv/bin/python benchmarks/bench_startup.py --only inprocess --stop 0   # the whole case 2
     .venv/bin/python benchmarks/bench_startup.py --json startup.json
 
 The scenario is a copy of scenarios/paper/case2_event.toml (``--scenario`` for another) cut to two
-steps (its events dropped), so what a command costs is its start-up and its shutdown. Each round
-runs, as a subprocess each and interleaved:
+steps (its events dropped; ``--stop T`` for another stop time, ``--stop 0`` for the whole run), so
+what a command costs is its start-up and its shutdown. Each round runs, as a subprocess each and
+interleaved:
 
 - ``command``: ``auv-cosim run SHORT --agents inprocess|processes [--agents-per-process 4]
   --no-progress`` (bench_bars.timed: wall time, and CPU time of the command and of every process it
   waited for: the recorder's writer, the agent processes);
-- ``phases``: the same run through the Python API in a fresh interpreter (the modules of the
-  ``run`` verb imported, ``load_and_warn``, ``run_scenario`` with a step observer), timed on the
-  system-wide monotonic clock: from the spawn of the interpreter to the end of its imports
-  (``imports``), to the agents up (``to_agents_up``: the FMUs opened, the agents built, for a
+- ``phases``: the same command in a fresh interpreter (``orchestrator.cli.main`` on the same
+  arguments, a step observer added to its ``run_scenario`` call), timed on the system-wide monotonic
+  clock: from the spawn of the interpreter to the end of the ``run`` verb's imports (``imports``),
+  to the agents up (``to_agents_up``: the scenario loaded, the FMUs opened, the agents built; for a
   process placement every agent process started and past its barrier: that is the start-up of
   ``auv-cosim agent``, which these processes run), to the first step's observation
-  (``to_first_step``), from the last step's observation to the run directory written
-  (``results``) and to the interpreter's exit (``exit``).
+  (``to_first_step``); from the last step's observation to the run directory written (``results``:
+  the recorder's writer process finishing, summary.json) and to the interpreter's exit (``exit``:
+  the summary printed, the agent processes stopped, the interpreter's finalization).
 
 The 1-minute load average is printed beside every round; on a shared machine compare commands of the
 same round. CPU time is what the neighbours' load changes least.
@@ -50,14 +53,15 @@ PLACEMENTS = {
     "per-agent": ["--agents", "processes"],
 }
 
-# The phases child: argv = scenario, out dir, agents, agents per process (0: none); prints one JSON
-# line of time.monotonic() marks (CLOCK_MONOTONIC: the same clock in the parent on Linux).
+# The phases child: argv = the `auv-cosim run` arguments; runs the command's own main (the program's
+# command line) with a step observer added to its run_scenario call; prints one JSON line of
+# time.monotonic() marks at exit (CLOCK_MONOTONIC: the same clock in the parent on Linux).
 _PHASES_SOURCE = """
-import json, sys, time
+import atexit, json, os, sys, time
 marks = {}
-import orchestrator.runtime.cli  # the modules of the run verb, as `auv-cosim run` imports them
-from orchestrator.runtime.load_warnings import load_and_warn
-from orchestrator.runtime.master import run_scenario
+atexit.register(lambda: os.write(1, (json.dumps(marks) + "\\n").encode()))
+import orchestrator.cli
+import orchestrator.runtime.cli as run_cli  # the modules of the run verb, as `auv-cosim run` imports them
 marks["imports"] = time.monotonic()
 
 class Marks:
@@ -69,21 +73,18 @@ class Marks:
     def finish(self, summary):
         marks["results"] = time.monotonic()
 
-scenario = load_and_warn(sys.argv[1])
-per = int(sys.argv[4]) or None
-run_scenario(scenario, agents=sys.argv[3], out_dir=sys.argv[2], agents_per_process=per, observers=[Marks()])
-print(json.dumps(marks), flush=True)
+run_scenario = run_cli.run_scenario
+run_cli.run_scenario = lambda *a, observers=(), **k: run_scenario(*a, observers=[*observers, Marks()], **k)
+sys.argv = ["auv-cosim", *sys.argv[1:]]
+sys.exit(orchestrator.cli.main())
 """
 
 
 def phases(scenario: Path, out: Path, placement: str) -> dict[str, float]:
     """One run in a fresh interpreter: the phases' durations [s] (module docstring)."""
-    args = PLACEMENTS[placement]
-    agents = args[1]
-    per = args[3] if len(args) > 2 else "0"
     t0 = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-c", _PHASES_SOURCE, str(scenario), str(out), agents, per],
+        [sys.executable, "-c", _PHASES_SOURCE, *run_cmd(scenario, out, *PLACEMENTS[placement])[1:]],
         capture_output=True,
         text=True,
     )
@@ -103,6 +104,9 @@ def phases(scenario: Path, out: Path, placement: str) -> dict[str, float]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", type=Path, default=CASE2)
+    parser.add_argument(
+        "--stop", type=float, default=None, help="stop time [s] (default: two steps; the scenario's own: 0)"
+    )
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--only", choices=tuple(PLACEMENTS), action="append", default=None)
     parser.add_argument("--json", type=Path, default=None)
@@ -113,7 +117,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         step = float(tomllib.loads(args.scenario.read_text())["simulation"]["step"])
-        short, _, steps = scenario_copy(args.scenario, 2 * step, tmp)
+        stop = 2 * step if args.stop is None else (args.stop or None)
+        short, _, steps = scenario_copy(args.scenario, stop, tmp)
         for rnd in range(args.repeat):
             for placement in only:
                 out = tmp / f"{placement}-{rnd}"
