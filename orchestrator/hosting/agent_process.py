@@ -26,7 +26,6 @@ import traceback
 from collections.abc import Sequence
 from typing import Any
 
-from agents.messages import Command, StepReply
 from orchestrator.hosting.agent_factories import FactoryRegistry, check_factory_spec, parse_config_answer
 from orchestrator.hosting.credentials import Auth, agent_auth
 from orchestrator.hosting.integrity import FrameLedger, sender_zid, source_info
@@ -60,7 +59,7 @@ from orchestrator.hosting.wire import (
     decode_step_request,
     encode_control,
     encode_group,
-    encode_step_reply,
+    encode_reply,
 )
 
 log = logging.getLogger("orchestrator.hosting.agent_process")
@@ -496,8 +495,9 @@ class _GroupServer:
         self.failure = ""  # the group's own (a step out of sequence): every entry is answered with it
         self.served = 0
         self.busy_s = 0.0  # wall time spent serving steps [s]
-        self.busy_cpu_s = 0.0  # CPU time of the serving thread spent serving steps [s]
-        self.step_cpu_s = 0.0  # of which in the agents (apply_event, step, diagnostics) [s]
+        self.decode_cpu_s = 0.0  # CPU time of the serving thread: decoding the group frames [s]
+        self.step_cpu_s = 0.0  # in the agents (apply_event, step, diagnostics) [s]
+        self.encode_cpu_s = 0.0  # encoding and publishing the reply frames [s]
         self.cpu0 = time.process_time()  # the process's CPU (Zenoh's threads too) from here [s]
 
     def failed(self) -> bool:
@@ -528,6 +528,9 @@ class _GroupServer:
             raise FrameError(f"unknown frame kind {kind!r}")
 
     def _step(self, data: bytes) -> None:
+        """One GROUP_STEP frame, in three passes (each timed on the serving thread's CPU clock): decode
+        every entry (a message delivered to several hosted vehicles decoded once), step the agents in
+        the group's order (apply events, step, diagnostics), encode and publish the reply frame."""
         t0 = _perf_counter()
         c0 = _thread_time()
         k, entries = decode_group(data, GROUP_STEP, len(self.members))
@@ -541,62 +544,97 @@ class _GroupServer:
             )
             return
         self.last_k = k
-        members, serve = self.members, self._serve
-        parts = [_GROUP_HEAD_PACK(GROUP_REPLY, WIRE_VERSION, k, len(entries))]  # encode_group, inlined
-        for i, start, end in entries:
-            sub = serve(members[i], data, start, end)
+        members, messages = self.members, {}
+        work = [
+            (i, members[i], _request_of(members[i], data, start, end, messages)) for i, start, end in entries
+        ]
+        c1 = _thread_time()
+        done = [(i, member, _run(member, req)) for i, member, req in work]
+        c2 = _thread_time()
+        parts = [_GROUP_HEAD_PACK(GROUP_REPLY, WIRE_VERSION, k, len(done))]  # encode_group, inlined
+        for i, member, result in done:
+            sub = _reply_of(member, result)
             parts.append(_GROUP_ENTRY_PACK(i, len(sub)))
             parts.append(sub)
         self.pub.put(b"".join(parts), source_info=self.source)
+        c3 = _thread_time()
         self.busy_s += _perf_counter() - t0
-        self.busy_cpu_s += _thread_time() - c0
+        self.decode_cpu_s += c1 - c0
+        self.step_cpu_s += c2 - c1
+        self.encode_cpu_s += c3 - c2
         self.served += 1
-
-    def _serve(self, member: _Member, data: bytes, start: int, end: int) -> bytes:
-        """One vehicle's sub-frame of the reply: its REPLY, or an ERROR if its agent raised."""
-        if member.failure or member.killed:
-            return encode_control(ERROR, member.failure or "killed (kill_agent event)")
-        try:
-            req = decode_step_request(data, start, end)
-        except FrameError as exc:
-            member.failure = f"malformed request from the orchestrator: {exc}"
-            log.error("agent %s: %s", member.name, member.failure)
-            return encode_control(ERROR, member.failure)
-        agent = member.agent
-        try:
-            c1 = _thread_time()
-            if req.events:
-                for event in req.events:
-                    agent.apply_event(event)
-            command, outbox = agent.step(req.k, req.t, req.measurement, req.inbox)
-            diag = tuple(map(float, agent.diagnostics()))
-            self.step_cpu_s += _thread_time() - c1
-            if command.__class__ is not Command:
-                command = Command(*command)
-            return encode_step_reply(StepReply(req.k, command, tuple(outbox), diag))
-        except Exception as exc:
-            log.error("agent %s failed at step %d:\n%s", member.name, req.k, traceback.format_exc())
-            member.failure = f"{type(exc).__name__}: {exc} (step {req.k})"
-            return encode_control(ERROR, member.failure)
 
     def _stop(self) -> None:
         n = max(self.served, 1)
+        cpu_s = self.decode_cpu_s + self.step_cpu_s + self.encode_cpu_s
         log.info(
             "%s: stop received after step %s; %d steps served, %.1f us each (decode, step, encode, "
-            "publish; wall time), %.1f us of the thread's CPU, of which %.1f us in the agents' steps; "
-            "the process's CPU %.1f us per step; peak resident memory %d kB",
+            "publish; wall time), %.1f us of the thread's CPU, of which %.1f us in the agents' steps "
+            "(decode %.1f us, encode and publish %.1f us); the process's CPU %.1f us per step; "
+            "peak resident memory %d kB",
             self.label,
             self.last_k,
             self.served,
             1e6 * self.busy_s / n,
-            1e6 * self.busy_cpu_s / n,
+            1e6 * cpu_s / n,
             1e6 * self.step_cpu_s / n,
+            1e6 * self.decode_cpu_s / n,
+            1e6 * self.encode_cpu_s / n,
             1e6 * (time.process_time() - self.cpu0) / n,
             resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,  # kB on Linux
         )
         self.stop_code = EXIT_ERROR if self.failed() else EXIT_OK  # before BYE: the orchestrator
         self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
         self.pub.put(encode_control(BYE), source_info=self.source)
+
+
+def _request_of(member: _Member, data: bytes, start: int, end: int, messages: dict):
+    """A vehicle's StepRequest from its entry of the group frame, or the bytes of the ERROR entry
+    that answers it (a failed or killed agent, or a malformed entry: it fails that agent)."""
+    if member.failure or member.killed:
+        return encode_control(ERROR, member.failure or "killed (kill_agent event)")
+    try:
+        return decode_step_request(data, start, end, messages)
+    except FrameError as exc:
+        member.failure = f"malformed request from the orchestrator: {exc}"
+        log.error("agent %s: %s", member.name, member.failure)
+        return encode_control(ERROR, member.failure)
+
+
+def _run(member: _Member, req):
+    """Step one agent (its events, step, diagnostics): (k, command, diagnostics, outbox), or the
+    ERROR entry's bytes if it raised (the agent is failed from then on)."""
+    if req.__class__ is bytes:
+        return req
+    agent = member.agent
+    try:
+        if req.events:
+            for event in req.events:
+                agent.apply_event(event)
+        command, outbox = agent.step(req.k, req.t, req.measurement, req.inbox)
+        diag = agent.diagnostics()
+        if diag.__class__ is not tuple:  # a copy: the encoding comes after the group's other steps
+            diag = tuple(diag)
+        return req.k, command, diag, outbox
+    except Exception as exc:
+        return _agent_failed(member, req.k, exc)
+
+
+def _reply_of(member: _Member, result) -> bytes:
+    """A vehicle's entry of the reply frame: its REPLY, or its ERROR (also if the reply does not
+    encode: a command or diagnostic that is not a float)."""
+    if result.__class__ is bytes:
+        return result
+    try:
+        return encode_reply(*result)
+    except Exception as exc:
+        return _agent_failed(member, result[0], exc)
+
+
+def _agent_failed(member: _Member, k: int, exc: Exception) -> bytes:
+    log.error("agent %s failed at step %d:\n%s", member.name, k, traceback.format_exc())
+    member.failure = f"{type(exc).__name__}: {exc} (step {k})"
+    return encode_control(ERROR, member.failure)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -62,6 +62,10 @@ REPLY, READY, ERROR, BYE, GROUP_REPLY, START_ERROR = 0x11, 0x12, 0x13, 0x14, 0x1
 _REQ_HEAD = struct.Struct("<BBqd10dHI")  # kind, version, k, t [s], measurement, n_inbox, events bytes
 _REP_HEAD = struct.Struct("<BBq3dHH")  # kind, version, k, command, n_diagnostics, n_outbox
 _LEN = struct.Struct("<H")
+_REQ_HEAD_FROM, _REQ_HEAD_SIZE = _REQ_HEAD.unpack_from, _REQ_HEAD.size
+_REP_HEAD_FROM, _REP_HEAD_SIZE = _REP_HEAD.unpack_from, _REP_HEAD.size
+_LEN_FROM, _LEN_PACK = _LEN.unpack_from, _LEN.pack
+_tuple_new = tuple.__new__  # a NamedTuple built from a slice of an unpacked head, without *args
 FRAME_K = struct.Struct("<q")
 """The step k of a (GROUP_)STEP or (GROUP_)REPLY frame, at byte offset 2:
 ``FRAME_K.unpack_from(frame, 2)[0]``."""
@@ -189,50 +193,60 @@ def encode_step_request(req: StepRequest, wire_cache: dict[int, bytes] | None = 
         events = json.dumps(
             [{"kind": e.kind, "data": e.data} for e in req.events], separators=(",", ":")
         ).encode()
-    parts = [
-        _REQ_HEAD.pack(
-            STEP, WIRE_VERSION, req.k, req.t, *req.measurement.as_tuple(), len(req.inbox), len(events)
-        )
-    ]
+    parts = [_REQ_HEAD.pack(STEP, WIRE_VERSION, req.k, req.t, *req.measurement, len(req.inbox), len(events))]
     for msg in req.inbox:
         wire = _message_wire(msg, wire_cache)
-        parts.append(_LEN.pack(len(wire)))
+        parts.append(_LEN_PACK(len(wire)))
         parts.append(wire)
     parts.append(events)
     return b"".join(parts)
 
 
-def decode_step_request(data: bytes, start: int = 0, end: int | None = None) -> StepRequest:
+def decode_step_request(
+    data: bytes, start: int = 0, end: int | None = None, messages: dict[bytes, ReferenceMessage] | None = None
+) -> StepRequest:
     """The inverse of :func:`encode_step_request` (bit for bit), of the frame ``data[start:end]``;
-    FrameError if it does not decode."""
+    FrameError if it does not decode.
+
+    messages: {wire bytes: decoded message}, shared by the sub-frames of one group frame, so that a
+    message delivered to several vehicles of the group (the leader's, every step) is decoded once
+    and its vehicles get the same immutable object, as in-process."""
     try:
-        return _decode_step_request(data, start, len(data) if end is None else end)
+        return _decode_step_request(data, start, len(data) if end is None else end, messages)
     except FrameError:
         raise
     except (struct.error, IndexError, ValueError, TypeError, KeyError, AttributeError) as exc:
         raise FrameError(f"StepRequest frame does not decode: {type(exc).__name__}: {exc}") from None
 
 
-def _decode_step_request(data: bytes, start: int, end: int) -> StepRequest:
-    if end - start < _REQ_HEAD.size:
+def _decode_step_request(
+    data: bytes, start: int, end: int, messages: dict[bytes, ReferenceMessage] | None
+) -> StepRequest:
+    if end - start < _REQ_HEAD_SIZE:
         raise FrameError(
-            f"StepRequest frame of {end - start} bytes is shorter than its head ({_REQ_HEAD.size})"
+            f"StepRequest frame of {end - start} bytes is shorter than its head ({_REQ_HEAD_SIZE})"
         )
-    head = _REQ_HEAD.unpack_from(data, start)
-    kind, version, k, t = head[:4]
-    if kind != STEP:
-        raise ValueError(f"frame kind {kind:#x} is not a STEP request ({STEP:#x})")
-    _check_version(version, "StepRequest")
-    measurement = Measurement(*head[4:14])
+    head = _REQ_HEAD_FROM(data, start)
+    if head[0] != STEP:
+        raise ValueError(f"frame kind {head[0]:#x} is not a STEP request ({STEP:#x})")
+    if head[1] != WIRE_VERSION:
+        _check_version(head[1], "StepRequest")
     n_inbox, n_events = head[14], head[15]
-    pos = start + _REQ_HEAD.size
+    pos = start + _REQ_HEAD_SIZE
     inbox = []
     for _ in range(n_inbox):
-        (n,) = _LEN.unpack_from(data, pos)
+        (n,) = _LEN_FROM(data, pos)
         pos += 2
         if pos + n > end:
             raise FrameError("StepRequest frame: an inbox message runs past the end of the frame")
-        inbox.append(_message_from(data, pos, n))
+        if messages is None:
+            inbox.append(_message_from(data, pos, n))
+        else:
+            wire = data[pos : pos + n]
+            msg = messages.get(wire)
+            if msg is None:
+                msg = messages[wire] = _message_from(data, pos, n)
+            inbox.append(msg)
         pos += n
     events: tuple[AgentEvent, ...] = ()
     if n_events:
@@ -245,21 +259,40 @@ def _decode_step_request(data: bytes, start: int, end: int) -> StepRequest:
         pos += n_events
     if pos != end:
         raise ValueError(f"StepRequest frame has {end - pos} trailing bytes (corrupt frame)")
-    return StepRequest(k=k, t=t, measurement=measurement, inbox=tuple(inbox), events=events)
+    return _tuple_new(
+        StepRequest, (head[2], head[3], _tuple_new(Measurement, head[4:14]), tuple(inbox), events)
+    )
 
 
 def encode_step_reply(rep: StepReply) -> bytes:
     """One REPLY frame: k, the command, the diagnostics (doubles), the outbox messages."""
-    parts = [
-        _REP_HEAD.pack(
-            REPLY, WIRE_VERSION, rep.k, *rep.command.as_tuple(), len(rep.diagnostics), len(rep.outbox)
-        )
-    ]
-    if rep.diagnostics:
-        parts.append(_doubles(len(rep.diagnostics)).pack(*rep.diagnostics))
-    for msg in rep.outbox:
+    return encode_reply(rep.k, rep.command, rep.diagnostics, rep.outbox)
+
+
+_REPLY_CODECS: dict[int, Any] = {}
+
+
+def _reply_pack(n: int):
+    """The pack of a REPLY head and its n diagnostics in one Struct (the same bytes as the head's
+    pack followed by the doubles': little-endian, no padding), built once per n."""
+    pack = _REPLY_CODECS.get(n)
+    if pack is None:
+        pack = _REPLY_CODECS[n] = struct.Struct(_REP_HEAD.format + f"{n}d").pack
+    return pack
+
+
+def encode_reply(k: int, command: Sequence[float], diagnostics: Sequence[float], outbox=()) -> bytes:
+    """:func:`encode_step_reply` of the parts of a StepReply (an agent's own return values: the
+    command as any 3 floats, the diagnostics as any sequence of floats), without building one."""
+    n = len(diagnostics)
+    tau_u, tau_q, tau_r = command
+    head = _reply_pack(n)(REPLY, WIRE_VERSION, k, tau_u, tau_q, tau_r, n, len(outbox), *diagnostics)
+    if not outbox:
+        return head
+    parts = [head]
+    for msg in outbox:
         wire = msg.to_wire()
-        parts.append(_LEN.pack(len(wire)))
+        parts.append(_LEN_PACK(len(wire)))
         parts.append(wire)
     return b"".join(parts)
 
@@ -276,15 +309,16 @@ def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> St
 
 
 def _decode_step_reply(data: bytes, start: int, end: int) -> StepReply:
-    if end - start < _REP_HEAD.size:
+    if end - start < _REP_HEAD_SIZE:
         raise FrameError(
-            f"StepReply frame of {end - start} bytes is shorter than its head ({_REP_HEAD.size})"
+            f"StepReply frame of {end - start} bytes is shorter than its head ({_REP_HEAD_SIZE})"
         )
-    kind, version, k, tau_u, tau_q, tau_r, n_diag, n_out = _REP_HEAD.unpack_from(data, start)
+    kind, version, k, tau_u, tau_q, tau_r, n_diag, n_out = _REP_HEAD_FROM(data, start)
     if kind != REPLY:
         raise ValueError(f"frame kind {kind:#x} is not a STEP reply ({REPLY:#x})")
-    _check_version(version, "StepReply")
-    pos = start + _REP_HEAD.size
+    if version != WIRE_VERSION:
+        _check_version(version, "StepReply")
+    pos = start + _REP_HEAD_SIZE
     diagnostics: tuple[float, ...] = ()
     if n_diag:
         if pos + 8 * n_diag > end:
@@ -293,7 +327,7 @@ def _decode_step_reply(data: bytes, start: int, end: int) -> StepReply:
         pos += 8 * n_diag
     outbox = []
     for _ in range(n_out):
-        (n,) = _LEN.unpack_from(data, pos)
+        (n,) = _LEN_FROM(data, pos)
         pos += 2
         if pos + n > end:
             raise FrameError("StepReply frame: an outbox message runs past the end of the frame")
@@ -301,9 +335,7 @@ def _decode_step_reply(data: bytes, start: int, end: int) -> StepReply:
         pos += n
     if pos != end:
         raise ValueError(f"StepReply frame has {end - pos} trailing bytes (corrupt frame)")
-    return StepReply(
-        k=k, command=Command(tau_u, tau_q, tau_r), outbox=tuple(outbox), diagnostics=tuple(diagnostics)
-    )
+    return _tuple_new(StepReply, (k, _tuple_new(Command, (tau_u, tau_q, tau_r)), tuple(outbox), diagnostics))
 
 
 def encode_group(kind: int, k: int, subs: Sequence[tuple[int, bytes]]) -> bytes:
