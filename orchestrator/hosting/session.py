@@ -77,9 +77,8 @@ tx, rx, net) handed over to one runtime of two worker threads.
 Zenoh's defaults give a session 6 worker threads (app, acc, tx, 2 rx, net), and on loopback one
 step woke several of them in every process. One worker in the orchestrator had the fewest context
 switches but long tails (it serves 4 links and the main thread's sends; p90 of the step round trip
-3 ms against 1 ms), two have neither (docs/multi-host.md, "Where the time goes"). The only Python
-the orchestrator runs on them is its reply callback (it files a reply and wakes the main thread once
-per step); its other callbacks are zenoh-python's ``indirect`` ones, in Python threads."""
+3 ms against 1 ms), two have neither (docs/multi-host.md, "Where the time goes"). The orchestrator
+runs no Python on them: its callbacks are zenoh-python's ``indirect`` ones, in Python threads."""
 AGENT_RUNTIME = f"(app: (worker_threads: 1), {_ONE_RUNTIME})"
 """The same for an agent process, on one worker thread: it serves one link, and with the step run
 right on it (``step_in_receiver``) an agent process wakes once per step (4 times with the defaults)."""

@@ -250,14 +250,9 @@ class ZenohHost:
             except Exception as exc:  # never a traceback out of Zenoh's callback
                 log.error("a reply frame could not be handled: %s: %s", type(exc).__name__, exc)
 
-        # One subscriber for every group's replies, its callback run right in Zenoh's receiving
-        # worker (indirect=False): the last reply of a step wakes the main thread from there, one
-        # thread hand-off per step (zenoh-python's default runs a subscriber's callback in a Python
-        # thread of its own: two hand-offs). The other callbacks (liveliness, links, the config
-        # queryable) stay in zenoh-python's threads: they are not on the step path.
-        self._entities.append(
-            s.declare_subscriber(keys.replies, zenoh.handlers.Callback(on_reply, indirect=False))
-        )
+        # One subscriber for every group's replies: zenoh-python runs each subscriber's Python
+        # callback in a thread of its own, so one thread wakes per step instead of one per group.
+        self._entities.append(s.declare_subscriber(keys.replies, on_reply))
         self._entities.append(
             s.liveliness().declare_subscriber(keys.agents_alive, on_liveliness, history=True)
         )
