@@ -47,7 +47,14 @@ from orchestrator.hosting.session import (
     session_config,
     use_zenoh_runtime,
 )
-from orchestrator.hosting.wire import decode_step_request, encode_step_request
+from orchestrator.hosting.wire import (
+    GROUP_STEP,
+    decode_group,
+    decode_step_request,
+    encode_group,
+    encode_reply,
+    encode_step_request,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 REQUEST_BYTES = struct.calcsize("<BBqd10dHI") + 2 * (2 + 90)  # header + two inbox messages
@@ -349,20 +356,59 @@ def bench_wake(repeats: int = 2000) -> dict:
     return out
 
 
+def bench_group_codec(repeats: int = 20000) -> dict:
+    """CPU time, hot (back to back), of an agent process's codec for one group of four (case 2's
+    shape: the leader's message in three inboxes, a neighbour's in one; 16 diagnostics per reply):
+    decoding the GROUP_STEP frame into the four StepRequests, and encoding the four REPLY entries."""
+    m = Measurement(*(0.1 * i for i in range(10)))
+    lead = ReferenceMessage("L", 5, 0.05, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), 0.4, "leader")
+    nb = ReferenceMessage("F2", 4, 0.04, (1.0, 2.5, 3.0), (0.1, 0.2, 0.3))
+    inboxes = ((), (lead,), (lead, nb), (lead,))
+    wires: dict[int, bytes] = {}
+    subs = [(i, encode_step_request(StepRequest(6, 0.06, m, box), wires)) for i, box in enumerate(inboxes)]
+    frame, diag = encode_group(GROUP_STEP, 6, subs), tuple(0.5 * i for i in range(16))
+
+    def decode() -> None:
+        messages: dict = {}
+        for _i, start, end in decode_group(frame, GROUP_STEP, 4)[1]:
+            decode_step_request(frame, start, end, messages)
+
+    def encode() -> None:
+        for i in range(4):
+            encode_reply(6, (1.0, 2.0, 3.0), diag, (lead,) if i == 0 else ())
+
+    out = {}
+    for label, fn in (("decode_group_us", decode), ("encode_replies_us", encode)):
+        c0 = time.thread_time()
+        for _ in range(repeats):
+            fn()
+        out[label] = 1e6 * (time.thread_time() - c0) / repeats
+    return out
+
+
 _AGENT_LINE = re.compile(
     r"([\d.]+) us each .*?, ([\d.]+) us of the thread's CPU, of which ([\d.]+) us in "
-    r"the agents' steps; the process's CPU ([\d.]+) us per step"
+    r"the agents' steps \(decode ([\d.]+) us, encode and publish ([\d.]+) us\); the process's CPU "
+    r"([\d.]+) us per step"
 )
 
 
 def agent_costs(log_dir: Path) -> dict:
     """Per-step costs each agent logged when it stopped [us]: wall, serving thread's CPU, agent's CPU,
-    whole process's CPU (Zenoh's threads included)."""
+    decoding the group frame and encoding + publishing the reply (thread CPU), whole process's CPU
+    (Zenoh's threads included)."""
     costs = {}
     for path in sorted(log_dir.glob("agent-*.log")):
         m = _AGENT_LINE.search(path.read_text(errors="replace"))
         if m:
-            fields = ("wall_us", "thread_cpu_us", "agent_step_cpu_us", "process_cpu_us")
+            fields = (
+                "wall_us",
+                "thread_cpu_us",
+                "agent_step_cpu_us",
+                "decode_cpu_us",
+                "encode_publish_cpu_us",
+                "process_cpu_us",
+            )
             costs[path.stem[len("agent-") :]] = dict(zip(fields, map(float, m.groups()), strict=True))
     return costs
 
@@ -488,6 +534,11 @@ def main() -> int:
     }
     wake = results["decode_cpu_us"] = bench_wake()
     print("StepRequest decode, CPU us: " + ", ".join(f"{k} {v:.1f}" for k, v in wake.items()))
+    codec = results["group_codec_cpu_us"] = bench_group_codec()
+    print(
+        f"group of 4, hot: decode the request frame {codec['decode_group_us']:.1f} us, "
+        f"encode the four replies {codec['encode_replies_us']:.1f} us (CPU)"
+    )
     one = results["round_trip_1_agent"] = bench_floor(1, args.steps, indirect=args.zenoh_defaults)
     print(
         f"round trip, 1 orchestrator + 1 process: median {one['median_step_rtt_us']:.0f} us "
