@@ -16,9 +16,10 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from agents.messages import StepReply
+from agents.messages import Command, Measurement, ReferenceMessage, StepReply, StepRequest
 from orchestrator.hosting.factory import make_host
 from orchestrator.hosting.host import AgentFailure
 from orchestrator.hosting.placement import check_groups, pack_groups
@@ -34,6 +35,7 @@ from orchestrator.hosting.wire import (
     decode_step_request,
     encode_control,
     encode_group,
+    encode_reply,
     encode_step_reply,
     encode_step_request,
 )
@@ -432,3 +434,33 @@ def test_no_group_process_outlives_a_killed_orchestrator():
             child.wait()
         for pid in live_pids(pids):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_a_message_delivered_to_several_vehicles_of_a_group_is_decoded_once_bit_for_bit():
+    lead = ReferenceMessage("L", 6, 0.06, (1.0, 2.0, -0.1), (0.3, 0.0, 1e-300), 0.7, "leader")
+    other = ReferenceMessage("F2", 5, 0.05, (4.0, 5.0, 6.0), (0.1, 0.2, 0.3))
+    m = Measurement(*(0.1 * i for i in range(10)))
+    inboxes = [(), (lead,), (lead, other), (lead,)]
+    wires: dict[int, bytes] = {}
+    frame = encode_group(
+        GROUP_STEP,
+        7,
+        [(i, encode_step_request(StepRequest(7, 0.07, m, box), wires)) for i, box in enumerate(inboxes)],
+    )
+    messages: dict = {}
+    got = [decode_step_request(frame, s, e, messages) for _, s, e in decode_group(frame, GROUP_STEP, 4)[1]]
+    for req, box in zip(got, inboxes, strict=True):
+        assert same_bits(req, StepRequest(7, 0.07, m, box))
+    assert got[1].inbox[0] is got[2].inbox[0] is got[3].inbox[0]  # one object for the whole group
+    assert len(messages) == 2
+
+
+def test_encode_reply_is_the_step_reply_frame_for_any_sequence_of_floats():
+    out = (ReferenceMessage("F1", 3, 0.03, (1.0, 2.0, 3.0), (0.0, -0.0, 5e-324)),)
+    diag = (0.1, -0.0, float("inf"), 1e300)
+    rep = StepReply(3, Command(1.5, -2.5, 3.5), out, diag)
+    assert encode_reply(3, (1.5, -2.5, 3.5), np.array(diag), out) == encode_step_reply(rep)
+    assert encode_reply(3, Command(1.5, -2.5, 3.5), diag, ()) == encode_step_reply(rep._replace(outbox=()))
+    assert same_bits(decode_step_reply(encode_reply(3, Command(1.5, -2.5, 3.5), diag, out)), rep)
+    with pytest.raises(ValueError):
+        encode_reply(3, (1.0, 2.0), diag)  # not 3 command values
