@@ -62,7 +62,7 @@ import math
 import sys
 from collections.abc import Sequence
 
-from agents.consensus import HOLD_MODES, OWN_MODES, ConsensusGenerator
+from agents.consensus import HOLD_MODES, OWN_MODES, ConsensusGenerator, FusedFollower
 from agents.messages import AgentEvent, Command, Measurement, ReferenceMessage, compact_sample
 from agents.tracking import make_tracker, validate_tracking_config
 from agents.trajectory import (
@@ -477,12 +477,30 @@ class FollowerAgent(Agent):
             if config["trigger"]["type"] == "predictive"
             else None,
         )
+        # the whole step in one compiled call where the kernels cover it (agents/consensus.py)
+        self._fused = FusedFollower.make(self.consensus, self.trigger, self.tracker.compiled)
         self.reset()
 
     def reset(self) -> None:
         super().reset()
         self.consensus.reset()
         self._restart_pending = False
+        if self._fused is not None:
+            self._fused.reset()
+
+    def apply_event(self, event: AgentEvent) -> None:
+        super().apply_event(event)
+        if self._fused is not None:
+            self._fused.load()
+
+    def diagnostics(self) -> tuple[float, ...]:
+        if self._fused is not None:
+            return tuple(self._fused.D.tolist())
+        return super().diagnostics()
+
+    def virtual_reference(self) -> list[float] | None:
+        """eta_ri(t_k + h) [m] after a step (None before the first)."""
+        return self._fused.eta() if self._fused is not None else self.consensus.eta
 
     def _apply_network_event(self, event: AgentEvent) -> None:
         data = event.data
@@ -528,9 +546,22 @@ class FollowerAgent(Agent):
     def step(
         self, k: int, t: float, measurement: Measurement, inbox: Sequence[ReferenceMessage]
     ) -> tuple[Command, list[ReferenceMessage]]:
+        fused = self._fused
         if self._restart_pending:
             self.trigger.restart(t)
             self._restart_pending = False
+            if fused is not None:
+                fused.load()
+        if fused is not None:
+            if not inbox or fused.receive(inbox):
+                u, q, r, reason = fused.step(k, t, measurement)
+                if not reason:
+                    return Command(u, q, r), []
+                message, record = fused.broadcast(k, t, reason)
+                self.records.append(record)
+                return Command(u, q, r), [message]
+            fused.hand_back()  # a plan: the generator's own step from here on
+            self._fused, inbox = None, ()
         m = measurement
         out = self.consensus.step(k, t, inbox, self.trigger, (m.x, m.y, m.z))
         self._record(out.record, out.reference, out.deviation)

@@ -79,10 +79,14 @@ Reconstructions and choices (docs/paper-notes.md, "Consensus trajectory generati
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
+
+from agents import kernels as kn
 from agents.kernels import ConsensusKernel, resolve_kernel
 from agents.messages import Reference, ReferenceMessage, compact_sample
 from agents.trajectory import Trajectory, plan_trajectory, planned_estimate
@@ -488,9 +492,7 @@ class ConsensusGenerator:
     def _compiled_heun(self, kernel, eta, t, p0, v0, a0, psi0, omega, w0, d_own) -> list[float]:
         """f0, f1, the reference's acceleration and eta(t_k + h) from the compiled kernel (12 floats)."""
         if self._rows_changed:  # the neighbours' rows stay in the kernel's array until then
-            rows = self._held_neighbours()
-            kernel.set_neighbours([(a, *n.position, *n.velocity, n.t, *d) for a, n, d in rows])
-            self._rows_changed = False
+            self.write_rows()
         o = self._own
         vmax = self.max_correction_speed
         return kernel.step(
@@ -500,6 +502,14 @@ class ConsensusGenerator:
                 math.nan if vmax is None else vmax, self.offset_feedforward,
             )
         )  # fmt: skip
+
+    def write_rows(self) -> None:
+        """The compiled kernel's neighbour rows (agents.kernels ``Q_ROW``) from the held values."""
+        rows = self._held_neighbours()
+        self._kernel.set_neighbours(
+            [(a, *n.position, *n.velocity, n.t, *d, n.heading, n.rate) for a, n, d in rows]
+        )
+        self._rows_changed = False
 
     def _held_neighbours(self) -> list:
         """(a_ij, held value, d_j0) of the neighbours with a_ij > 0 heard from, in order (the rows
@@ -593,3 +603,155 @@ class ConsensusGenerator:
             fx -= omega * Dy  # psi0_dot S R d: S = [[0, -1, 0], [1, 0, 0], [0, 0, 0]]
             fy += omega * Dx
         return (fx, fy, fz)
+
+
+_pack_measurement = struct.Struct("10d").pack_into
+
+
+class FusedFollower:
+    """A follower's step after its inbox is taken (leader estimate, trigger, Heun step, tracker,
+    diagnostics) as one compiled call (agents.kernels ``_follower_step``), the same operations as
+    ``ConsensusGenerator.step`` + ``Tracker.step``: for a generator on the compiled kernel (no
+    predictor), a periodic, static or dynamic trigger and a compiled tracker (``make`` says None
+    otherwise). The inbox is taken by ``ConsensusGenerator.receive`` (the held messages stay
+    objects); what changed of them is written into the kernel's arrays, as the parameters after an
+    event (``load``). The generator's eta, velocity, psi0 and own held value and the trigger's
+    last_k, last_t, count and chi live in the arrays (the trigger's are written back at each
+    broadcast); ``hand_back`` writes all of them back, for the generator's own step (a plan
+    received: a planned leader's estimate stays on the reference)."""
+
+    def __init__(self, gen: ConsensusGenerator, trigger: Trigger, tracker) -> None:
+        self.gen, self.trigger, self._tracker = gen, trigger, tracker
+        self._P, self._S, self._C, self._Z, self._X, self._W, self._I = tracker.arrays()
+        self._inputs = memoryview(self._I).cast("B")
+        self._F = np.zeros(kn.F_SIZE)
+        self.D = np.zeros(kn.D_AGENT + 11)  # agents.agent diagnostics, then the tracker's
+        self._step = kn.compiled_follower_step()
+        self._rows()
+        # compiled (or loaded from the cache) here, on scratch copies: see agents.kernels.TrackerKernel
+        Q, O = gen._kernel.arrays()
+        scratch = Q.copy()
+        scratch[kn.Q_H] = 1.0
+        self._step(
+            scratch, O.copy(), self._F.copy(), self.D.copy(), self._P, self._S.copy(), self._C,
+            self._Z.copy(), self._X, self._W, self._I.copy(), 0, 0.0,
+        )  # fmt: skip
+        self.reset()
+
+    @classmethod
+    def make(cls, gen: ConsensusGenerator, trigger: Trigger, tracker) -> FusedFollower | None:
+        """The fused step of these parts (tracker: its agents.kernels.TrackerKernel or None), or
+        None where it does not cover them (class docstring)."""
+        if gen._kernel is None or tracker is None or trigger.type not in kn.TRIGGER_CODES:
+            return None
+        return cls(gen, trigger, tracker)
+
+    def reset(self) -> None:
+        """After the generator's, the trigger's and the tracker's reset."""
+        F = self._F
+        F[:] = 0.0
+        F[kn.F_TWO] = 2.0
+        self._leader = self._rates = None
+        self.started = False
+        self.load()
+
+    def load(self) -> None:
+        """The parameters of the generator and of the trigger into the arrays (after an event)."""
+        gen, trig, F = self.gen, self.trigger, self._F
+        self._rows()
+        Q = self._Q
+        Q[kn.Q_D : kn.Q_D + 3] = gen.offsets[gen.name]
+        vmax = gen.max_correction_speed
+        Q[kn.Q_H : kn.Q_FF + 1] = (
+            gen.h, gen.k_ij, gen.first_order, gen.own == "current",
+            math.nan if vmax is None else vmax, gen.offset_feedforward,
+        )  # fmt: skip
+        F[kn.F_TIMEOUT], F[kn.F_KI0], F[kn.F_AI0] = gen.leader_timeout, gen.k_i0, gen.leader_weight
+        F[kn.F_RELAY] = gen.relays_reference
+        F[kn.F_TKIND] = kn.TRIGGER_CODES[trig.type]
+        F[kn.F_EVERY] = getattr(trig, "every", 0)
+        F[kn.F_CHI] = getattr(trig, "chi", 0.0) if trig.type == "static" else 0.0
+        if trig.type == "dynamic":
+            F[kn.F_KCHI : kn.F_KCHI + 4] = (trig.k_chi0, trig.k_chi1, trig.k_chi2, trig.k_chi3)
+            F[kn.F_CHIMIN], F[kn.F_CHIMAX], F[kn.F_ALPHA] = trig.chi_min, trig.chi_max, trig.alpha
+            F[kn.F_FORM] = trig.form != "product"
+        F[kn.F_SILENCE] = math.nan if trig.max_silence is None else trig.max_silence
+        F[kn.F_ORIGIN] = trig.t_origin
+
+    def _rows(self) -> None:
+        gen = self.gen
+        if gen._rows_changed:
+            gen.write_rows()
+        self._Q, self._O = gen._kernel.arrays()
+
+    def receive(self, inbox) -> bool:
+        """Take the inbox (``ConsensusGenerator.receive``); False when it brought a plan (then
+        ``hand_back``: the generator's own step takes over)."""
+        gen = self.gen
+        gen.receive(inbox)
+        if gen._plan is not None:
+            return False
+        if gen._rows_changed:
+            self._rows()
+        L = gen._leader
+        if L is not None and (L is not self._leader or gen._leader_rates is not self._rates):
+            self._leader, self._rates = L, gen._leader_rates
+            (acc, omega), F = gen._leader_rates, self._F
+            F[kn.F_LHAS] = 1.0
+            F[kn.F_LP : kn.F_LT + 2] = (*L.position, *L.velocity, L.t, L.heading)
+            F[kn.F_LACC : kn.F_LOMEGA + 1] = (*acc, omega)
+        return True
+
+    def step(self, k: int, t: float, measurement) -> tuple[float, float, float, int]:
+        """(tau_u, tau_q, tau_r, the trigger's reason code: agents.kernels.REASONS) at step k;
+        the diagnostics in ``D``."""
+        if not self.started:
+            gen = self.gen
+            if isinstance(gen.initial_reference, str):
+                self._Q[kn.Q_ETA : kn.Q_ETA + 3] = measurement[:3]
+            else:
+                self._Q[kn.Q_ETA : kn.Q_ETA + 3] = gen.initial_reference
+            self.started = True
+        _pack_measurement(self._inputs, 0, *measurement)
+        out = self._step(
+            self._Q, self._O, self._F, self.D, self._P, self._S, self._C, self._Z, self._X, self._W,
+            self._I, k, t,
+        )  # fmt: skip
+        self._tracker.count_step()
+        return out
+
+    def broadcast(self, k: int, t: float, reason: int) -> tuple[ReferenceMessage, TriggerRecord]:
+        """The message and the trigger record of a step that fired; the trigger's state written back."""
+        gen, F, d = self.gen, self._F, self.D.tolist()
+        psi0 = float(F[kn.F_PSI0])
+        velocity = (d[3], d[4], d[5]) if gen.relays_reference else tuple(F[kn.F_V0 : kn.F_V0 + 3].tolist())
+        message = ReferenceMessage(gen.name, k, t, (d[0], d[1], d[2]), velocity, psi0, "follower")
+        self._trigger_back()
+        return message, TriggerRecord(k, t, True, kn.REASONS[reason], d[7], d[8])
+
+    def _trigger_back(self) -> None:
+        trig, F = self.trigger, self._F
+        if F[kn.F_HASLAST]:
+            trig.last_k, trig.last_t = int(F[kn.F_LASTK]), float(F[kn.F_LASTT])
+        trig.count = int(F[kn.F_COUNT])
+        if trig.type == "dynamic" and F[kn.F_HASCHI]:
+            trig.chi = float(F[kn.F_CHIPREV])
+
+    def eta(self) -> list[float] | None:
+        """eta_ri(t_k + h) after the last step (None before the first)."""
+        return self._Q[kn.Q_ETA : kn.Q_ETA + 3].tolist() if self.started else None
+
+    def hand_back(self) -> None:
+        """Every state the arrays hold written back into the generator and the trigger."""
+        gen, F, Q = self.gen, self._F, self._Q
+        self._trigger_back()
+        if not self.started:
+            return
+        gen.eta = self.eta()
+        gen.velocity = tuple(self.D[3:6].tolist())
+        gen.psi0 = float(F[kn.F_PSI0])
+        if F[kn.F_HASOWN]:
+            own = Q[kn.Q_OWN_P : kn.Q_OWN_T + 1].tolist()
+            gen._own = _Held(
+                tuple(own[:3]), tuple(own[3:6]), own[6], float(F[kn.F_OWNHEAD]), int(F[kn.F_OWNK])
+            )

@@ -106,6 +106,11 @@ def compiled_step():
     return _compiled()["_tracker_step"]
 
 
+def compiled_follower_step():
+    """The compiled ``_follower_step`` (agents.consensus.FusedFollower)."""
+    return _compiled()["_follower_step"]
+
+
 # ---------------------------------------------------------------------------------------- kernels
 def _nine(P, b):
     """The 9 per-channel parameters of an observer or controller channel starting at P[b]."""
@@ -389,7 +394,7 @@ def _tracker_step(P, S, C, Z, X, W, I):
 Q_ETA, Q_OWN_P, Q_OWN_V, Q_OWN_T, Q_T = 0, 3, 6, 9, 10
 Q_P0, Q_V0, Q_A0, Q_PSI0, Q_OMEGA, Q_W0, Q_D = 11, 14, 17, 20, 21, 22, 23
 Q_H, Q_KIJ, Q_FIRST, Q_CURRENT, Q_VMAX, Q_FF, Q_N = 26, 27, 28, 29, 30, 31, 32  # Q_N: rows
-Q_NBR, Q_ROW = 33, 11  # per neighbour: a_ij, position, velocity, t, d_j0
+Q_NBR, Q_ROW = 33, 13  # per neighbour: a_ij, position, velocity, t, d_j0, heading, heading rate
 O_SIZE = 12  # f0, f1, acceleration, eta(t_k + h)
 
 
@@ -464,6 +469,167 @@ def _consensus_step(Q, O):
         O[9 + i] = Q[Q_ETA + i] + hh * (f0[i] + f1[i])
 
 
+# ---------------------------------------------------------------------------------------- follower
+# the fused follower step's leader, trigger and own-broadcast values (float64, one array F):
+# agents.consensus.FusedFollower; its outputs (the agent's first diagnostics) in D
+F_LHAS, F_LP, F_LV, F_LT, F_LHEAD, F_LACC, F_LOMEGA = 0, 1, 4, 7, 8, 9, 12
+F_TIMEOUT, F_KI0, F_AI0, F_RELAY, F_PSI0, F_V0 = 13, 14, 15, 16, 17, 18
+F_TKIND, F_EVERY, F_CHI, F_KCHI, F_CHIMIN, F_CHIMAX = 21, 22, 23, 24, 28, 29
+F_ALPHA, F_FORM, F_SILENCE = 30, 31, 32
+F_HASLAST, F_LASTK, F_LASTT, F_COUNT, F_ORIGIN, F_HASCHI, F_CHIPREV = 33, 34, 35, 36, 37, 38, 39
+F_HASOWN, F_OWNHEAD, F_OWNK, F_TWO = 40, 41, 42, 43
+F_SIZE = 44
+D_AGENT = 10  # D[:10]: agents.agent.AGENT_DIAGNOSTICS; D[10:]: the tracker's
+TRIGGER_CODES = {"periodic": 0, "static": 1, "dynamic": 2}
+REASONS = ("", "initial", "periodic", "threshold", "max_silence")
+
+
+def _leader_estimate(Q, F, t):
+    """ConsensusGenerator.leader_estimate without a plan into Q (p0, v0, a0, psi0, omega) and F_V0;
+    whether it is fresh."""
+    p, v, a = Q_P0, Q_V0, Q_A0
+    if F[F_LHAS] != 0.0 and t - F[F_LT] <= F[F_TIMEOUT] + 1e-12:
+        dt = t - F[F_LT]
+        hh = 0.5 * dt * dt
+        for i in range(3):
+            acc = F[F_LACC + i]
+            Q[p + i] = F[F_LP + i] + F[F_LV + i] * dt + acc * hh
+            Q[v + i] = F[F_LV + i] + acc * dt
+            Q[a + i] = acc
+        omega = F[F_LOMEGA]
+        Q[Q_PSI0] = F[F_LHEAD] + omega * dt
+        Q[Q_OMEGA] = omega
+        return True
+    wsum = 0.0
+    vx = vy = vz = cs = ss = om = 0.0
+    relay = F[F_RELAY] != 0.0 and Q[Q_FF] != 0.0
+    for j in range(int(Q[Q_N])):
+        b = Q_NBR + Q_ROW * j
+        w, psi, rate = Q[b], Q[b + 11], Q[b + 12]
+        wsum += w
+        vx += w * Q[b + 4]
+        vy += w * Q[b + 5]
+        vz += w * Q[b + 6]
+        if relay and rate != 0.0:
+            c, s = math.cos(psi), math.sin(psi)
+            dx, dy = Q[b + 8], Q[b + 9]
+            vx += w * rate * (s * dx + c * dy)
+            vy -= w * rate * (c * dx - s * dy)
+        cs += w * math.cos(psi)
+        ss += w * math.sin(psi)
+        om += w * rate
+    for i in range(3):
+        Q[p + i] = 0.0
+        Q[a + i] = 0.0
+    if wsum > 0.0:
+        Q[v], Q[v + 1], Q[v + 2] = vx / wsum, vy / wsum, vz / wsum
+        Q[Q_PSI0] = math.atan2(ss, cs)
+        Q[Q_OMEGA] = om / wsum
+    elif F[F_LHAS] != 0.0:
+        Q[v], Q[v + 1], Q[v + 2] = F[F_LV], F[F_LV + 1], F[F_LV + 2]
+        Q[Q_PSI0] = F[F_LHEAD]
+        Q[Q_OMEGA] = 0.0
+    else:
+        Q[v] = Q[v + 1] = Q[v + 2] = 0.0
+        Q[Q_PSI0] = F[F_PSI0]
+        Q[Q_OMEGA] = 0.0
+    return False
+
+
+def _trigger_check(F, k, t, err):
+    """Trigger.check of a periodic, static or dynamic trigger: the reason code (REASONS, 0: did not
+    fire) and the threshold; the trigger's state in F."""
+    kind = F[F_TKIND]
+    if kind == 0.0:
+        fired = F[F_HASLAST] != 0.0 and k - F[F_LASTK] >= F[F_EVERY]
+        threshold = 0.0
+    elif kind == 1.0:
+        threshold = F[F_CHI]
+        fired = err >= threshold
+    else:
+        decay = math.exp(-F[F_KCHI + 2] * (t - F[F_ORIGIN]))
+        if F[F_FORM] == 0.0:
+            raw = F[F_KCHI] * (1.0 + F[F_KCHI + 1] * err) * decay + F[F_KCHI + 3]
+        else:
+            raw = F[F_KCHI] / (1.0 + F[F_KCHI + 1] * err) * decay + F[F_KCHI + 3]
+        lo = F[F_CHIMIN]
+        sat = raw if raw > lo else lo  # min(chi_max, max(chi_min, raw)) as Python evaluates it
+        hi = F[F_CHIMAX]
+        if not sat < hi:
+            sat = hi
+        alpha = F[F_ALPHA]
+        threshold = sat if F[F_HASCHI] == 0.0 else alpha * F[F_CHIPREV] + (1.0 - alpha) * sat
+        F[F_HASCHI] = 1.0
+        F[F_CHIPREV] = threshold
+        fired = err >= threshold
+    reason = 3 if fired else 0
+    if F[F_HASLAST] == 0.0:
+        reason = 1
+    elif fired and kind == 0.0:
+        reason = 2
+    elif not fired and t - F[F_LASTT] >= F[F_SILENCE] - 1e-12:  # nan (no max_silence): false
+        reason = 4
+    if reason != 0:
+        F[F_HASLAST] = 1.0
+        F[F_LASTK] = k
+        F[F_LASTT] = t
+        F[F_COUNT] += 1.0
+    return reason, threshold
+
+
+def _follower_step(Q, O, F, D, P, S, C, Z, X, W, I, k, t):
+    """FollowerAgent.step without a predictor or a plan, after the inbox is taken: the leader
+    estimate, the trigger, the Heun step, the tracker (measurement in I[:10]); the command and the
+    trigger's reason code (REASONS); the diagnostics in D."""
+    fresh = _leader_estimate(Q, F, t)
+    psi0 = Q[Q_PSI0]
+    F[F_PSI0] = psi0
+    for i in range(3):
+        F[F_V0 + i] = Q[Q_V0 + i]
+    e0, e1, e2 = Q[Q_ETA], Q[Q_ETA + 1], Q[Q_ETA + 2]
+    err = 0.0
+    if F[F_HASOWN] != 0.0:
+        dt = t - Q[Q_OWN_T] if Q[Q_FIRST] != 0.0 else 0.0
+        ex = Q[Q_OWN_P] + Q[Q_OWN_V] * dt - e0
+        ey = Q[Q_OWN_P + 1] + Q[Q_OWN_V + 1] * dt - e1
+        ez = Q[Q_OWN_P + 2] + Q[Q_OWN_V + 2] * dt - e2
+        err = math.sqrt(ex * ex + ey * ey + ez * ez)
+    reason, threshold = _trigger_check(F, k, t, err)
+    if reason != 0:
+        F[F_HASOWN], F[F_OWNHEAD], F[F_OWNK] = 1.0, psi0, k
+        Q[Q_OWN_P], Q[Q_OWN_P + 1], Q[Q_OWN_P + 2] = e0, e1, e2
+        Q[Q_OWN_V] = Q[Q_OWN_V + 1] = Q[Q_OWN_V + 2] = 0.0
+        Q[Q_OWN_T] = t
+    Q[Q_T] = t
+    Q[Q_W0] = F[F_KI0] * F[F_AI0] if fresh else 0.0
+    _consensus_step(Q, O)
+    if reason != 0:
+        Q[Q_OWN_V], Q[Q_OWN_V + 1], Q[Q_OWN_V + 2] = O[0], O[1], O[2]
+    deviation = math.nan
+    if fresh:
+        c, s = math.cos(psi0), math.sin(psi0)
+        dx, dy, dz = Q[Q_D], Q[Q_D + 1], Q[Q_D + 2]
+        two = F[F_TWO]  # 2.0 read at run time: x ** two calls libm pow as Python's x ** 2 does
+        deviation = math.sqrt(
+            (e0 - Q[Q_P0] - (c * dx - s * dy)) ** two
+            + (e1 - Q[Q_P0 + 1] - (s * dx + c * dy)) ** two
+            + (e2 - Q[Q_P0 + 2] - dz) ** two
+        )  # (a constant 2 would be compiled as x * x, which glibc's pow(x, 2) differs from rarely)
+    D[0], D[1], D[2] = e0, e1, e2
+    for i in range(3):
+        D[3 + i] = O[i]
+        I[10 + i] = D[i]
+        I[13 + i] = O[i]
+        I[16 + i] = O[6 + i]
+        Q[Q_ETA + i] = O[9 + i]
+    D[6], D[7], D[8] = deviation, err, threshold
+    D[9] = 1.0 if reason != 0 else 0.0
+    tau = _tracker_step(P, S, C, Z, X, W, I)
+    for i in range(11):
+        D[D_AGENT + i] = S[1 + i]
+    return tau[0], tau[1], tau[2], reason
+
+
 KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_bank_update",
     "_bank_advance",
@@ -485,6 +651,9 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_tracker_step",
     "_consensus_rhs",
     "_consensus_step",
+    "_leader_estimate",
+    "_trigger_check",
+    "_follower_step",
 )
 """The functions compiled (those of agents.controllers, .kinematics, .observers: their plain-float
 reference code itself)."""
@@ -588,6 +757,16 @@ class TrackerKernel:
         """(tau_u [N], tau_q, tau_r [N m]) for the Measurement m and the Reference ref."""
         _pack_inputs(self._inputs, 0, *m, *ref.position, *ref.velocity, *ref.acceleration)
         tau = self._step(self._P, self._S, self._C, self._Z, self._X, self._W, self._I)
+        self.count_step()
+        return tau
+
+    def arrays(self) -> tuple:
+        """(P, S, C, Z, X, W, I): what the compiled step takes, for a step fused with it (which
+        writes the measurement into I[:10] and the reference into I[10:], then ``count_step``)."""
+        return self._P, self._S, self._C, self._Z, self._X, self._W, self._I
+
+    def count_step(self) -> None:
+        """One step made: the horizon warning of the reference bank, at the same step."""
         self._n += 1
         if self._n > self._warn_after and not self._warned:
             self._warned = True
@@ -595,7 +774,6 @@ class TrackerKernel:
                 "fractional operators (soe, compiled tracker) ran past their horizon: far-history "
                 "weights now lose accuracy; raise horizon"
             )
-        return tau
 
     def diagnostics(self) -> tuple[float, ...]:
         """u_d, q_d, r_d, Delta_hat (u, q, r), x_e, y_e, z_e, theta_e, psi_e (Tracker.diagnostic_names)."""
@@ -661,11 +839,20 @@ class ConsensusKernel:
 
     def _allocate(self, neighbours: int) -> None:
         self._capacity = max(neighbours, 1)
+        old = getattr(self, "_Q", None)
         self._Q = np.zeros(Q_NBR + Q_ROW * self._capacity)
+        if old is not None:  # the header stays (a fused step keeps its state there)
+            self._Q[:Q_NBR] = old[:Q_NBR]
         self._buf = memoryview(self._Q).cast("B")
 
+    def arrays(self) -> tuple:
+        """(Q, O): the inputs (header and neighbour rows) and the outputs of the compiled step; Q
+        is a new array after ``set_neighbours`` with more rows than it had room for."""
+        return self._Q, self._O
+
     def set_neighbours(self, rows: list) -> None:
-        """The neighbours' rows (a_ij, position, velocity, t, d_j0), in the order of the sum."""
+        """The neighbours' rows (a_ij, position, velocity, t, d_j0, heading, heading rate), in the
+        order of the sum."""
         if len(rows) > self._capacity:
             self._allocate(len(rows))
         buf = self._buf

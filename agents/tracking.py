@@ -264,6 +264,7 @@ class Tracker:
             self.step = self._step_compiled
             self.diagnostics = self._kernel.diagnostics
         self.kernel = "compiled" if self._kernel is not None else "reference"
+        self.compiled: kernels.TrackerKernel | None = self._kernel  # for a step fused with it
         self.reset()
 
     def reset(self) -> None:

@@ -147,7 +147,7 @@ def test_reset_replays_bit_for_bit():
 
     first = go()
     agent.reset()
-    assert go() == first
+    assert repr(go()) == repr(first)  # repr: nan compares unequal to itself
 
 
 @pytest.mark.parametrize(

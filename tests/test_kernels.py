@@ -242,7 +242,7 @@ def follower_steps(consensus: dict, trigger: dict, kernel: str, steps: int, monk
         for event in EVENTS.get(k, ()):
             agent.apply_event(event)
         command, outbox = agent.step(k, t, Measurement.from_sequence(s), inbox)
-        rows.append(repr((command, outbox, agent.diagnostics(), agent.consensus.eta)))
+        rows.append(repr((command, outbox, agent.diagnostics(), agent.virtual_reference())))
         s = rk4_step(s, command.as_tuple(), case1_disturbance(t), 0.01, AUVParams())
     return rows
 
