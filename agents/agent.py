@@ -498,6 +498,11 @@ class FollowerAgent(Agent):
             return tuple(self._fused.D.tolist())
         return super().diagnostics()
 
+    @property
+    def fused(self) -> bool:
+        """Whether the step runs as one compiled call (agents/consensus.py ``FusedFollower``)."""
+        return self._fused is not None
+
     def virtual_reference(self) -> list[float] | None:
         """eta_ri(t_k + h) [m] after a step (None before the first)."""
         return self._fused.eta() if self._fused is not None else self.consensus.eta
@@ -560,8 +565,8 @@ class FollowerAgent(Agent):
                 message, record = fused.broadcast(k, t, reason)
                 self.records.append(record)
                 return Command(u, q, r), [message]
-            fused.hand_back()  # a plan: the generator's own step from here on
-            self._fused, inbox = None, ()
+            fused.hand_back()  # a plan (nothing of the inbox taken): the generator's own step from here on
+            self._fused = None
         m = measurement
         out = self.consensus.step(k, t, inbox, self.trigger, (m.x, m.y, m.z))
         self._record(out.record, out.reference, out.deviation)

@@ -606,19 +606,21 @@ class ConsensusGenerator:
 
 
 _pack_measurement = struct.Struct("10d").pack_into
+_pack_leader = struct.Struct(f"{kn.LI_ROW}d").pack_into
 
 
 class FusedFollower:
-    """A follower's step after its inbox is taken (leader estimate, trigger, Heun step, tracker,
-    diagnostics) as one compiled call (agents.kernels ``_follower_step``), the same operations as
-    ``ConsensusGenerator.step`` + ``Tracker.step``: for a generator on the compiled kernel (no
-    predictor), a periodic, static or dynamic trigger and a compiled tracker (``make`` says None
-    otherwise). The inbox is taken by ``ConsensusGenerator.receive`` (the held messages stay
-    objects); what changed of them is written into the kernel's arrays, as the parameters after an
-    event (``load``). The generator's eta, velocity, psi0 and own held value and the trigger's
-    last_k, last_t, count and chi live in the arrays (the trigger's are written back at each
-    broadcast); ``hand_back`` writes all of them back, for the generator's own step (a plan
-    received: a planned leader's estimate stays on the reference)."""
+    """A follower's step (the leader's messages taken, leader estimate, trigger, Heun step,
+    tracker, diagnostics) as one compiled call (agents.kernels ``_follower_step``), the same
+    operations as ``ConsensusGenerator.step`` + ``Tracker.step``, for a generator on the compiled
+    kernel (no predictor), a periodic, static or dynamic trigger and a compiled tracker (``make``
+    says None otherwise). The leader's messages are packed into an array that the step takes; the
+    neighbours' go through ``ConsensusGenerator.receive`` (held as objects, their rows written into
+    the kernel's array when they change, as the parameters after an event: ``load``). The
+    generator's eta, velocity, psi0, own held value and leader message and the trigger's last_k,
+    last_t, count and chi live in the arrays (the trigger's written back at each broadcast);
+    ``hand_back`` writes all of them back, for the generator's own step (an inbox with a plan: a
+    planned leader's estimate stays on the reference)."""
 
     def __init__(self, gen: ConsensusGenerator, trigger: Trigger, tracker) -> None:
         self.gen, self.trigger, self._tracker = gen, trigger, tracker
@@ -627,6 +629,10 @@ class FusedFollower:
         self._F = np.zeros(kn.F_SIZE)
         self.D = np.zeros(kn.D_AGENT + 11)  # agents.agent diagnostics, then the tracker's
         self._step = kn.compiled_follower_step()
+        self._leader_capacity = 4  # leader messages in one inbox (more: the array grows)
+        self._LI = np.zeros(kn.LI_ROW * self._leader_capacity)
+        self._leader_buf = memoryview(self._LI).cast("B")
+        self._n_leader = 0
         self._rows()
         # compiled (or loaded from the cache) here, on scratch copies: see agents.kernels.TrackerKernel
         Q, O = gen._kernel.arrays()
@@ -634,7 +640,7 @@ class FusedFollower:
         scratch[kn.Q_H] = 1.0
         self._step(
             scratch, O.copy(), self._F.copy(), self.D.copy(), self._P, self._S.copy(), self._C,
-            self._Z.copy(), self._X, self._W, self._I.copy(), 0, 0.0,
+            self._Z.copy(), self._X, self._W, self._I.copy(), self._LI, 0, 0, 0.0,
         )  # fmt: skip
         self.reset()
 
@@ -651,7 +657,7 @@ class FusedFollower:
         F = self._F
         F[:] = 0.0
         F[kn.F_TWO] = 2.0
-        self._leader = self._rates = None
+        self._n_leader = 0
         self.started = False
         self.load()
 
@@ -685,22 +691,38 @@ class FusedFollower:
         self._Q, self._O = gen._kernel.arrays()
 
     def receive(self, inbox) -> bool:
-        """Take the inbox (``ConsensusGenerator.receive``); False when it brought a plan (then
-        ``hand_back``: the generator's own step takes over)."""
-        gen = self.gen
-        gen.receive(inbox)
-        if gen._plan is not None:
-            return False
-        if gen._rows_changed:
-            self._rows()
-        L = gen._leader
-        if L is not None and (L is not self._leader or gen._leader_rates is not self._rates):
-            self._leader, self._rates = L, gen._leader_rates
-            (acc, omega), F = gen._leader_rates, self._F
-            F[kn.F_LHAS] = 1.0
-            F[kn.F_LP : kn.F_LT + 2] = (*L.position, *L.velocity, L.t, L.heading)
-            F[kn.F_LACC : kn.F_LOMEGA + 1] = (*acc, omega)
+        """Take the inbox: the leader's messages into the kernel's array (the step takes them), the
+        others by ``ConsensusGenerator.receive``; False, and nothing taken, when it holds a plan
+        (then ``hand_back``: the generator's own step takes over)."""
+        others = []
+        n = 0
+        for msg in inbox:
+            role = msg.role
+            if role == "leader":
+                if n == self._leader_capacity:
+                    self._grow_leader_rows()
+                _pack_leader(
+                    self._leader_buf, 8 * kn.LI_ROW * n, msg.step, msg.t, *msg.position,
+                    *msg.velocity, msg.heading, *msg.acceleration,
+                )  # fmt: skip
+                n += 1
+            elif role == "plan":
+                return False
+            else:
+                others.append(msg)
+        self._n_leader = n
+        if others:
+            gen = self.gen
+            gen.receive(others)
+            if gen._rows_changed:
+                self._rows()
         return True
+
+    def _grow_leader_rows(self) -> None:
+        self._leader_capacity *= 2
+        rows = np.zeros(kn.LI_ROW * self._leader_capacity)
+        rows[: self._LI.size] = self._LI
+        self._LI, self._leader_buf = rows, memoryview(rows).cast("B")
 
     def step(self, k: int, t: float, measurement) -> tuple[float, float, float, int]:
         """(tau_u, tau_q, tau_r, the trigger's reason code: agents.kernels.REASONS) at step k;
@@ -715,8 +737,9 @@ class FusedFollower:
         _pack_measurement(self._inputs, 0, *measurement)
         out = self._step(
             self._Q, self._O, self._F, self.D, self._P, self._S, self._C, self._Z, self._X, self._W,
-            self._I, k, t,
+            self._I, self._LI, self._n_leader, k, t,
         )  # fmt: skip
+        self._n_leader = 0
         self._tracker.count_step()
         return out
 
@@ -750,6 +773,14 @@ class FusedFollower:
         gen.eta = self.eta()
         gen.velocity = tuple(self.D[3:6].tolist())
         gen.psi0 = float(F[kn.F_PSI0])
+        if F[kn.F_LHAS]:
+            f = F.tolist()
+            lp, la = kn.F_LP, kn.F_LA
+            gen._leader = _Held(
+                tuple(f[lp : lp + 3]), tuple(f[lp + 3 : lp + 6]), f[kn.F_LT], f[kn.F_LHEAD],
+                int(f[kn.F_LSTEP]), 0.0, tuple(f[la : la + 3]),
+            )  # fmt: skip
+            gen._leader_rates = (tuple(f[kn.F_LACC : kn.F_LACC + 3]), f[kn.F_LOMEGA])
         if F[kn.F_HASOWN]:
             own = Q[kn.Q_OWN_P : kn.Q_OWN_T + 1].tolist()
             gen._own = _Held(

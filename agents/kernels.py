@@ -477,11 +477,37 @@ F_TIMEOUT, F_KI0, F_AI0, F_RELAY, F_PSI0, F_V0 = 13, 14, 15, 16, 17, 18
 F_TKIND, F_EVERY, F_CHI, F_KCHI, F_CHIMIN, F_CHIMAX = 21, 22, 23, 24, 28, 29
 F_ALPHA, F_FORM, F_SILENCE = 30, 31, 32
 F_HASLAST, F_LASTK, F_LASTT, F_COUNT, F_ORIGIN, F_HASCHI, F_CHIPREV = 33, 34, 35, 36, 37, 38, 39
-F_HASOWN, F_OWNHEAD, F_OWNK, F_TWO = 40, 41, 42, 43
-F_SIZE = 44
+F_HASOWN, F_OWNHEAD, F_OWNK, F_TWO, F_LSTEP, F_LA = 40, 41, 42, 43, 44, 45
+F_SIZE = 48
+LI_ROW = 12  # a leader message taken by the fused step: step, t, position, velocity, heading, acceleration
 D_AGENT = 10  # D[:10]: agents.agent.AGENT_DIAGNOSTICS; D[10:]: the tracker's
 TRIGGER_CODES = {"periodic": 0, "static": 1, "dynamic": 2}
 REASONS = ("", "initial", "periodic", "threshold", "max_silence")
+
+
+def _take_leader(F, LI, b):
+    """ConsensusGenerator.receive of the leader message in LI[b:b + LI_ROW] (F: the one held)."""
+    if F[F_LHAS] != 0.0 and LI[b] <= F[F_LSTEP]:
+        return
+    if F[F_LHAS] == 0.0:
+        for i in range(4):
+            F[F_LACC + i] = 0.0
+    else:
+        dt = LI[b + 1] - F[F_LT]
+        if 0.0 < dt <= F[F_TIMEOUT]:
+            for i in range(3):
+                F[F_LACC + i] = (LI[b + 5 + i] - F[F_LV + i]) / dt
+            F[F_LOMEGA] = ((LI[b + 8] - F[F_LHEAD] + math.pi) % (2.0 * math.pi) - math.pi) / dt
+        else:
+            for i in range(4):
+                F[F_LACC + i] = 0.0
+    F[F_LHAS] = 1.0
+    F[F_LSTEP] = LI[b]
+    for i in range(6):
+        F[F_LP + i] = LI[b + 2 + i]  # position, velocity
+    F[F_LT], F[F_LHEAD] = LI[b + 1], LI[b + 8]
+    for i in range(3):
+        F[F_LA + i] = LI[b + 9 + i]
 
 
 def _leader_estimate(Q, F, t):
@@ -577,10 +603,13 @@ def _trigger_check(F, k, t, err):
     return reason, threshold
 
 
-def _follower_step(Q, O, F, D, P, S, C, Z, X, W, I, k, t):
-    """FollowerAgent.step without a predictor or a plan, after the inbox is taken: the leader
-    estimate, the trigger, the Heun step, the tracker (measurement in I[:10]); the command and the
-    trigger's reason code (REASONS); the diagnostics in D."""
+def _follower_step(Q, O, F, D, P, S, C, Z, X, W, I, LI, n_leader, k, t):
+    """FollowerAgent.step without a predictor or a plan, after the neighbours' messages are taken:
+    the n_leader leader messages in LI, the leader estimate, the trigger, the Heun step, the tracker
+    (measurement in I[:10]); the command and the trigger's reason code (REASONS); the diagnostics
+    in D."""
+    for j in range(n_leader):
+        _take_leader(F, LI, LI_ROW * j)
     fresh = _leader_estimate(Q, F, t)
     psi0 = Q[Q_PSI0]
     F[F_PSI0] = psi0
@@ -651,6 +680,7 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_tracker_step",
     "_consensus_rhs",
     "_consensus_step",
+    "_take_leader",
     "_leader_estimate",
     "_trigger_check",
     "_follower_step",

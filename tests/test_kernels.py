@@ -20,7 +20,7 @@ from agents.consensus import ConsensusGenerator
 from agents.kernels import KERNEL_ENV
 from agents.messages import AgentEvent, Measurement, ReferenceMessage
 from agents.tracking import make_tracker
-from agents.trajectory import make_trajectory
+from agents.trajectory import make_trajectory, plan_message
 from agents.triggers import make_trigger
 from tests.auv_reference import AUVParams, rk4_step
 from tests.test_tracking import CASE1_INITIAL, CASE1_TRAJECTORY, METHODS, case1_disturbance
@@ -179,19 +179,32 @@ def test_no_writable_cache_location_only_slows_the_start(tmp_path):
 
 # ---------------------------------------------------------------------------------------- consensus
 CHAIN_OFFSETS = {"F1": [-3.0, 6.0, 0.0], "F2": [-3.0, 0.0, 0.0], "F3": [-3.0, -6.0, 0.0]}
-CONSENSUS_VARIANTS = {
-    "case 2 (dynamic trigger, zero-order hold)": ({}, {"type": "dynamic"}),
+CONSENSUS_VARIANTS = {  # consensus, trigger, the trigger's set_parameter event (the shipped kinds)
+    "case 2 (dynamic trigger, zero-order hold)": ({}, {"type": "dynamic"}, ("chi_min", 0.1)),
     "first-order hold, saturated corrections": (
         {"hold": "first_order", "max_correction_speed": 1.0, "leader_timeout": 5.0},
         {"type": "dynamic", "chi_min": 0.5, "chi_max": 1.5, "max_silence": 10.0},
+        ("chi_max", 1.0),
+    ),
+    "quotient form, restarted at the formation change, a heartbeat": (
+        {"restart_trigger_on_formation": True},
+        {"type": "dynamic", "form": "quotient", "k_chi0": 1.0, "k_chi2": 0.5, "max_silence": 2.0},
+        ("alpha", 0.6),
     ),
     "own current, no feedforward, static trigger": (
         {"own": "current", "offset_feedforward": False, "k_ij": 0.1},
         {"type": "static", "chi": 0.3},
+        ("chi", 0.1),
     ),
     "periodic, an explicit initial reference": (
         {"initial_reference": [1.0, -2.0, 0.5], "max_correction_speed": 1.5},
         {"type": "periodic", "every": 1},
+        ("every", 3),
+    ),
+    "periodic every 5 steps, a heartbeat, first-order hold": (
+        {"hold": "first_order"},
+        {"type": "periodic", "every": 5, "max_silence": 0.02},
+        ("max_silence", 1.0),
     ),
 }
 EVENTS = {  # step: the events applied before it (a link cut, a formation change, new gains)
@@ -201,15 +214,33 @@ EVENTS = {  # step: the events applied before it (a link cut, a formation change
         AgentEvent("topology", {"neighbours": {"F1": 1.0, "F3": 0.5}, "leader_weight": 1.0}),
     ],
     2000: [AgentEvent("set_parameter", {"key": "consensus.k_ij", "value": 2.0})],
+    2100: [
+        AgentEvent("set_parameter", {"key": "consensus.k_i0", "value": 0.5}),
+        AgentEvent("set_parameter", {"key": "consensus.leader_timeout", "value": 0.005}),
+    ],
+    2200: [
+        AgentEvent("set_parameter", {"key": "consensus.leader_timeout", "value": 1.0}),
+        AgentEvent("set_parameter", {"key": "consensus.max_correction_speed", "value": 0.5}),
+    ],
 }
+TRIGGER_EVENT_STEP = 1800
+BURST_STEP = 1200  # six leader messages in one inbox (delayed copies arriving together)
+PLAN_STEP = 2300  # a plan from the leader: the follower's step goes back to the generator's own
 
 
-def follower_steps(consensus: dict, trigger: dict, kernel: str, steps: int, monkeypatch) -> list[str]:
+def follower_steps(
+    consensus: dict, trigger: dict, kernel: str, steps: int, monkeypatch, trigger_event=None
+) -> list[str]:
     """Follower F2 of the case-2 chain with both layers on ``kernel``, in closed loop on the reference
-    plant behind the case-1 figure-eight leader (its messages lost for 3 s from step 500: the relay),
-    F1 and F3 broadcasting their formation points every 7 and 11 steps, the EVENTS applied; per step
-    the repr of (command, outbox, diagnostics, eta): every bit of every output."""
+    plant behind the case-1 figure-eight leader (its messages lost for 3 s from step 500: the relay;
+    a burst of six at BURST_STEP; a plan at PLAN_STEP), F1 and F3 broadcasting their formation points
+    every 7 and 11 steps, the EVENTS and the trigger's event (key, value) at TRIGGER_EVENT_STEP
+    applied; per step the repr of (command, outbox, diagnostics, eta): every bit of every output."""
     monkeypatch.setenv(KERNEL_ENV, kernel)
+    events = dict(EVENTS)
+    if trigger_event is not None:
+        key, value = trigger_event
+        events[TRIGGER_EVENT_STEP] = [AgentEvent("set_parameter", {"key": f"trigger.{key}", "value": value})]
     agent = make_agent(
         {
             "name": "F2",
@@ -223,7 +254,11 @@ def follower_steps(consensus: dict, trigger: dict, kernel: str, steps: int, monk
             "tracking": {"method": "fosmo-fotsmc"},
         }
     )
-    assert (agent.consensus.kernel, agent.tracker.kernel) == (kernel, kernel)
+    assert (agent.consensus.kernel, agent.tracker.kernel, agent.fused) == (
+        kernel,
+        kernel,
+        kernel == "compiled",
+    )
     traj = make_trajectory(CASE1_TRAJECTORY)
     s = np.array([-4.0, 1.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0])
     rows = []
@@ -232,6 +267,15 @@ def follower_steps(consensus: dict, trigger: dict, kernel: str, steps: int, monk
         p, v, _ = traj.derivatives(tp)
         psi = math.atan2(v[1], v[0])
         inbox = [ReferenceMessage("L", k - 1, tp, p, v, psi, "leader")] if k and not 500 <= k < 800 else []
+        if k == BURST_STEP:
+            inbox = []
+            for j in range(6, 0, -1):
+                pj, vj, _ = traj.derivatives((k - j) * 0.01)
+                inbox.append(
+                    ReferenceMessage("L", k - j, (k - j) * 0.01, pj, vj, math.atan2(vj[1], vj[0]), "leader")
+                )
+        if k == PLAN_STEP:
+            inbox.append(plan_message("L", k - 1, CASE1_TRAJECTORY))
         for name, every in (("F1", 7), ("F3", 11)):
             if k and (k - 1) % every == 0:
                 d = CHAIN_OFFSETS[name]
@@ -239,9 +283,11 @@ def follower_steps(consensus: dict, trigger: dict, kernel: str, steps: int, monk
                 q = (p[0] + c * d[0] - sn * d[1], p[1] + sn * d[0] + c * d[1], p[2] + d[2])
                 inbox.append(ReferenceMessage(name, k - 1, tp, q, v, psi, "follower"))
         inbox.sort(key=lambda m: (m.source, m.step))
-        for event in EVENTS.get(k, ()):
+        for event in events.get(k, ()):
             agent.apply_event(event)
         command, outbox = agent.step(k, t, Measurement.from_sequence(s), inbox)
+        if k == PLAN_STEP:
+            assert not agent.fused
         rows.append(repr((command, outbox, agent.diagnostics(), agent.virtual_reference())))
         s = rk4_step(s, command.as_tuple(), case1_disturbance(t), 0.01, AUVParams())
     return rows
@@ -249,10 +295,13 @@ def follower_steps(consensus: dict, trigger: dict, kernel: str, steps: int, monk
 
 @pytest.mark.parametrize("name", CONSENSUS_VARIANTS)
 def test_the_compiled_consensus_step_is_bit_identical(name, monkeypatch):
-    consensus, trigger = CONSENSUS_VARIANTS[name]
-    ref, comp = (follower_steps(consensus, trigger, k, 2_500, monkeypatch) for k in ("reference", "compiled"))
+    consensus, trigger, event = CONSENSUS_VARIANTS[name]
+    ref, comp = (
+        follower_steps(consensus, trigger, k, 2_500, monkeypatch, event) for k in ("reference", "compiled")
+    )
     assert first_difference(ref, comp) is None
-    assert "nan" not in comp[-1] and "ReferenceMessage" in "".join(comp)
+    assert "nan" not in comp[-1] and "ReferenceMessage" in "".join(comp[PLAN_STEP:])
+    assert "ReferenceMessage" in "".join(comp[TRIGGER_EVENT_STEP : TRIGGER_EVENT_STEP + 100])
 
 
 def test_a_predictor_keeps_the_consensus_on_the_reference():
