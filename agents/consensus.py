@@ -624,25 +624,27 @@ class FusedFollower:
 
     def __init__(self, gen: ConsensusGenerator, trigger: Trigger, tracker) -> None:
         self.gen, self.trigger, self._tracker = gen, trigger, tracker
-        self._P, self._S, self._C, self._Z, self._X, self._W, self._I = tracker.arrays()
-        self._inputs = memoryview(self._I).cast("B")
-        self._F = np.zeros(kn.F_SIZE)
-        self.D = np.zeros(kn.D_AGENT + 11)  # agents.agent diagnostics, then the tracker's
+        self._T, self._C = tracker.arrays()
+        self._inputs = memoryview(self._T[kn.T_I : kn.T_Z]).cast("B")
         self._step = kn.compiled_follower_step()
-        self._leader_capacity = 4  # leader messages in one inbox (more: the array grows)
-        self._LI = np.zeros(kn.LI_ROW * self._leader_capacity)
-        self._leader_buf = memoryview(self._LI).cast("B")
+        self._allocate(4)  # leader messages in one inbox (more: the array grows)
         self._n_leader = 0
         self._rows()
         # compiled (or loaded from the cache) here, on scratch copies: see agents.kernels.TrackerKernel
-        Q, O = gen._kernel.arrays()
-        scratch = Q.copy()
+        scratch = self._Q.copy()
         scratch[kn.Q_H] = 1.0
-        self._step(
-            scratch, O.copy(), self._F.copy(), self.D.copy(), self._P, self._S.copy(), self._C,
-            self._Z.copy(), self._X, self._W, self._I.copy(), self._LI, 0, 0, 0.0,
-        )  # fmt: skip
+        self._step(scratch, self._B.copy(), self._T.copy(), self._C, 0, 0, 0.0)
         self.reset()
+
+    def _allocate(self, leader_rows: int) -> None:
+        """B (agents.kernels ``B_*``) with room for ``leader_rows`` leader messages, its values kept."""
+        old = getattr(self, "_B", None)
+        self._leader_capacity = leader_rows
+        self._B = B = np.zeros(kn.B_LI + kn.LI_ROW * leader_rows)
+        if old is not None:
+            B[: old.size] = old  # the leader messages packed so far too
+        self._F, self.D = B[: kn.F_SIZE], B[kn.B_D : kn.B_O]  # D: the agent's diagnostics
+        self._leader_buf = memoryview(B[kn.B_LI :]).cast("B")
 
     @classmethod
     def make(cls, gen: ConsensusGenerator, trigger: Trigger, tracker) -> FusedFollower | None:
@@ -688,7 +690,7 @@ class FusedFollower:
         gen = self.gen
         if gen._rows_changed:
             gen.write_rows()
-        self._Q, self._O = gen._kernel.arrays()
+        self._Q = gen._kernel.arrays()[0]
 
     def receive(self, inbox) -> bool:
         """Take the inbox: the leader's messages into the kernel's array (the step takes them), the
@@ -700,7 +702,7 @@ class FusedFollower:
             role = msg.role
             if role == "leader":
                 if n == self._leader_capacity:
-                    self._grow_leader_rows()
+                    self._allocate(2 * n)
                 _pack_leader(
                     self._leader_buf, 8 * kn.LI_ROW * n, msg.step, msg.t, *msg.position,
                     *msg.velocity, msg.heading, *msg.acceleration,
@@ -718,12 +720,6 @@ class FusedFollower:
                 self._rows()
         return True
 
-    def _grow_leader_rows(self) -> None:
-        self._leader_capacity *= 2
-        rows = np.zeros(kn.LI_ROW * self._leader_capacity)
-        rows[: self._LI.size] = self._LI
-        self._LI, self._leader_buf = rows, memoryview(rows).cast("B")
-
     def step(self, k: int, t: float, measurement) -> tuple[float, float, float, int]:
         """(tau_u, tau_q, tau_r, the trigger's reason code: agents.kernels.REASONS) at step k;
         the diagnostics in ``D``."""
@@ -735,10 +731,7 @@ class FusedFollower:
                 self._Q[kn.Q_ETA : kn.Q_ETA + 3] = gen.initial_reference
             self.started = True
         _pack_measurement(self._inputs, 0, *measurement)
-        out = self._step(
-            self._Q, self._O, self._F, self.D, self._P, self._S, self._C, self._Z, self._X, self._W,
-            self._I, self._LI, self._n_leader, k, t,
-        )  # fmt: skip
+        out = self._step(self._Q, self._B, self._T, self._C, self._n_leader, k, t)
         self._n_leader = 0
         self._tracker.count_step()
         return out

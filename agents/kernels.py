@@ -47,7 +47,8 @@ from agents.observers import sgn, spow
 # C (int64): configuration and the bank's row lengths
 C_OBS, C_CTL, C_AW, C_FREEZE, C_SIDESLIP, C_COMP, C_NOPS = 0, 1, 2, 3, 4, 5, 6
 C_OBS_OP, C_CTL_OP, C_LEN = 7, 10, 13  # member index per channel (-1: none); row lengths
-C_SIZE = 13 + 6
+C_ROWS, C_WIDTH = 19, 20  # the shape of Z and X (W: rows, N0, width)
+C_SIZE = 13 + 6 + 2
 OBS_FOSMO, OBS_SMO, OBS_ESO = 0, 1, 2
 CTL_FOTSMC, CTL_SMC, CTL_TSMC = 0, 1, 2
 AW_CODES = {"continuous": 0, "saturated": 1, "none": 2}
@@ -62,6 +63,9 @@ S_L3, S_SIDE, S_CSIDE, S_DNPREV, S_TAU, S_UDDOT, S_BANKN = 31, 34, 37, 40, 43, 4
 S_DIAG = slice(1, 12)
 S_SIZE = 50
 N0 = 8  # agents.fractional: the ring of exact Grunwald-Letnikov weights
+# T (float64): one tracker's P, S, I, Z, X, W in one array (each a view of it), for a fused step
+T_S, T_I = P_SIZE, P_SIZE + S_SIZE
+T_Z = T_I + 19
 
 log = logging.getLogger(__name__)
 _pack_inputs = struct.Struct("19d").pack_into
@@ -481,6 +485,9 @@ F_HASOWN, F_OWNHEAD, F_OWNK, F_TWO, F_LSTEP, F_LA = 40, 41, 42, 43, 44, 45
 F_SIZE = 48
 LI_ROW = 12  # a leader message taken by the fused step: step, t, position, velocity, heading, acceleration
 D_AGENT = 10  # D[:10]: agents.agent.AGENT_DIAGNOSTICS; D[10:]: the tracker's
+B_D = F_SIZE  # B: F, then D (the diagnostics), O (the consensus step's outputs), LI (leader messages)
+B_O = B_D + D_AGENT + 11
+B_LI = B_O + O_SIZE
 TRIGGER_CODES = {"periodic": 0, "static": 1, "dynamic": 2}
 REASONS = ("", "initial", "periodic", "threshold", "max_silence")
 
@@ -603,11 +610,17 @@ def _trigger_check(F, k, t, err):
     return reason, threshold
 
 
-def _follower_step(Q, O, F, D, P, S, C, Z, X, W, I, LI, n_leader, k, t):
+def _follower_step(Q, B, T, C, n_leader, k, t):
     """FollowerAgent.step without a predictor or a plan, after the neighbours' messages are taken:
     the n_leader leader messages in LI, the leader estimate, the trigger, the Heun step, the tracker
     (measurement in I[:10]); the command and the trigger's reason code (REASONS); the diagnostics
-    in D."""
+    in D. B: F, D, O and LI in one array (``B_*``); T, C: the tracker's (TrackerKernel.arrays)."""
+    F, D, O, LI = B[:F_SIZE], B[B_D:B_O], B[B_O:B_LI], B[B_LI:]
+    size = C[C_ROWS] * C[C_WIDTH]
+    P, S, I = T[:P_SIZE], T[T_S:T_I], T[T_I:T_Z]
+    Z = T[T_Z : T_Z + size].reshape((C[C_ROWS], C[C_WIDTH]))
+    X = T[T_Z + size : T_Z + 2 * size].reshape((C[C_ROWS], C[C_WIDTH]))
+    W = T[T_Z + 2 * size :].reshape((C[C_ROWS], N0, C[C_WIDTH]))
     for j in range(n_leader):
         _take_leader(F, LI, LI_ROW * j)
     fresh = _leader_estimate(Q, F, t)
@@ -750,9 +763,14 @@ class TrackerKernel:
         P[P_CTL : P_CTL + 27] = _controller_parameters(controller)
         width = max((N0 + op.soe_terms for op in members), default=N0)
         n_ops = max(len(members), 1)
-        self._Z = np.zeros((n_ops, width))
-        self._X = np.zeros((n_ops, width))
-        self._W = np.zeros((n_ops, N0, width))
+        C[C_ROWS], C[C_WIDTH] = n_ops, width
+        size = n_ops * width
+        self._T = T = np.zeros(T_Z + (2 + N0) * size)  # every array below is a view of it
+        T[:P_SIZE] = P
+        P = T[:P_SIZE]
+        self._Z = T[T_Z : T_Z + size].reshape(n_ops, width)
+        self._X = T[T_Z + size : T_Z + 2 * size].reshape(n_ops, width)
+        self._W = T[T_Z + 2 * size :].reshape(n_ops, N0, width)
         for r, op in enumerate(members):
             rows, x = op.soe_tables()
             if rows.shape[0] != N0:
@@ -764,8 +782,8 @@ class TrackerKernel:
         # the reference bank warns at the step n > J, its n + 1-th advance
         self._warn_after = min((op.horizon_steps + 1 for op in members), default=math.inf)
         self._P, self._C = P, C
-        self._S = np.zeros(S_SIZE)
-        self._I = np.zeros(19)
+        self._S = T[T_S:T_I]
+        self._I = T[T_I:T_Z]
         self._inputs = memoryview(self._I).cast("B")
         self._warned = False
         self._step = compiled_step()
@@ -791,9 +809,11 @@ class TrackerKernel:
         return tau
 
     def arrays(self) -> tuple:
-        """(P, S, C, Z, X, W, I): what the compiled step takes, for a step fused with it (which
-        writes the measurement into I[:10] and the reference into I[10:], then ``count_step``)."""
-        return self._P, self._S, self._C, self._Z, self._X, self._W, self._I
+        """(T, C): every float array of the compiled step in one (agents.kernels ``T_*``: P, S,
+        I, Z, X, W) and the int64 one, for a step fused with it (which writes the measurement
+        into I[:10] and the reference into I[10:], then ``count_step``): fewer arguments, a
+        cheaper call."""
+        return self._T, self._C
 
     def count_step(self) -> None:
         """One step made: the horizon warning of the reference bank, at the same step."""

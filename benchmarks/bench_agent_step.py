@@ -13,7 +13,9 @@ behind a leader that follows the case-1 figure-eight; F1 and F3 broadcast their 
 every 7 and 11 steps. After ``--history`` steps (20,000 by default: every fractional operator then
 holds 20,000 samples), ``--steps`` further steps are timed one by one with perf_counter_ns, the agent
 step alone (not the plant), and reported as median / p90 / mean in microseconds, with the split into
-the consensus + trigger part and the tracking part. The whole run is repeated ``--repeat`` times
+the consensus + trigger part and the tracking part where the step is made of them (the reference;
+the compiled kernels fuse the whole step into one call: agents/consensus.py ``FusedFollower``,
+so no split there). The whole run is repeated ``--repeat`` times
 (3 by default) and the repeat with the lowest median is reported (the machine is shared: the other
 repeats measure the neighbours' load; the load average at the start is printed), for each
 kernel (agents/kernels.py KERNELS, the tracker's and the consensus step's: the compiled kernels and
@@ -111,6 +113,10 @@ def bench_agent(fractional: str, history: int, steps: int, kernel: str = "compil
         m = Measurement.from_sequence(state)
         if k < history:
             command, _ = agent.step(k, t, m, inbox)
+        elif agent.fused:  # one compiled call: no split
+            t0 = clock()
+            command, _ = agent.step(k, t, m, inbox)
+            total.append(clock() - t0)
         else:
             # the body of FollowerAgent.step, with a clock between its two layers
             t0 = clock()
@@ -132,9 +138,10 @@ def bench_agent(fractional: str, history: int, steps: int, kernel: str = "compil
         "timed_steps": steps,
         "fractional_operators": len(ops),
         "operator_history": history + steps if ops else 0,  # one sample per step (either kernel)
+        "fused": agent.fused,
         "step": _percentiles(total),
-        "consensus_trigger": _percentiles(upper),
-        "tracking": _percentiles(lower),
+        "consensus_trigger": _percentiles(upper) if upper else None,
+        "tracking": _percentiles(lower) if lower else None,
         "broadcasts": trigger.count,
     }
 
@@ -251,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for r in result["agent"]:
         print(
-            f"follower agent step, kernel={r['kernel']} (consensus {r['consensus_kernel']}), "
+            f"follower agent step, kernel={r['kernel']} (consensus {r['consensus_kernel']}"
+            f"{', fused: one compiled call' if r['fused'] else ''}), "
             f"fractional={r['fractional']}, "
             f"{r['fractional_operators']} operators holding {r['operator_history']} samples, "
             f"{r['timed_steps']} steps timed; best of {args.repeat} "
@@ -259,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         for part in ("step", "consensus_trigger", "tracking"):
             s = r[part]
+            if s is None:
+                continue
             print(
                 f"  {part:18s} median {s['median_us']:6.1f} us  p90 {s['p90_us']:6.1f} us  "
                 f"mean {s['mean_us']:6.1f} us"
