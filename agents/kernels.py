@@ -105,11 +105,6 @@ def _compiled() -> dict:
     return g
 
 
-def compiled_step():
-    """The compiled ``_tracker_step``."""
-    return _compiled()["_tracker_step"]
-
-
 def compiled_follower_step():
     """The compiled ``_follower_step`` (agents.consensus.FusedFollower)."""
     return _compiled()["_follower_step"]
@@ -610,17 +605,29 @@ def _trigger_check(F, k, t, err):
     return reason, threshold
 
 
+def _tracker_views(T, C):
+    """P, S, I, Z, X, W: the views of a tracker's one float array T (TrackerKernel.arrays)."""
+    size = C[C_ROWS] * C[C_WIDTH]
+    P, S, I = T[:P_SIZE], T[T_S:T_I], T[T_I:T_Z]
+    Z = T[T_Z : T_Z + size].reshape((C[C_ROWS], C[C_WIDTH]))
+    X = T[T_Z + size : T_Z + 2 * size].reshape((C[C_ROWS], C[C_WIDTH]))
+    W = T[T_Z + 2 * size :].reshape((C[C_ROWS], N0, C[C_WIDTH]))
+    return P, S, I, Z, X, W
+
+
+def _tracker_step_t(T, C):
+    """_tracker_step on the views of T (two arguments: a cheaper call)."""
+    P, S, I, Z, X, W = _tracker_views(T, C)
+    return _tracker_step(P, S, C, Z, X, W, I)
+
+
 def _follower_step(Q, B, T, C, n_leader, k, t):
     """FollowerAgent.step without a predictor or a plan, after the neighbours' messages are taken:
     the n_leader leader messages in LI, the leader estimate, the trigger, the Heun step, the tracker
     (measurement in I[:10]); the command and the trigger's reason code (REASONS); the diagnostics
     in D. B: F, D, O and LI in one array (``B_*``); T, C: the tracker's (TrackerKernel.arrays)."""
     F, D, O, LI = B[:F_SIZE], B[B_D:B_O], B[B_O:B_LI], B[B_LI:]
-    size = C[C_ROWS] * C[C_WIDTH]
-    P, S, I = T[:P_SIZE], T[T_S:T_I], T[T_I:T_Z]
-    Z = T[T_Z : T_Z + size].reshape((C[C_ROWS], C[C_WIDTH]))
-    X = T[T_Z + size : T_Z + 2 * size].reshape((C[C_ROWS], C[C_WIDTH]))
-    W = T[T_Z + 2 * size :].reshape((C[C_ROWS], N0, C[C_WIDTH]))
+    P, S, I, Z, X, W = _tracker_views(T, C)
     for j in range(n_leader):
         _take_leader(F, LI, LI_ROW * j)
     fresh = _leader_estimate(Q, F, t)
@@ -693,6 +700,8 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_tracker_step",
     "_consensus_rhs",
     "_consensus_step",
+    "_tracker_views",
+    "_tracker_step_t",
     "_take_leader",
     "_leader_estimate",
     "_trigger_check",
@@ -786,11 +795,11 @@ class TrackerKernel:
         self._I = T[T_I:T_Z]
         self._inputs = memoryview(self._I).cast("B")
         self._warned = False
-        self._step = compiled_step()
+        self._step_t = _compiled()["_tracker_step_t"]
         # compile (or load from the cache) here, in the thread that builds the tracker, not in the
         # Zenoh callback thread an agent process steps in (module docstring); on scratch copies, so
         # the state stays that of reset()
-        self._step(P.copy(), np.zeros(S_SIZE), C, self._Z.copy(), self._X, self._W, np.zeros(19))
+        self._step_t(T.copy(), C)
         self.reset()
 
     def reset(self) -> None:
@@ -804,7 +813,7 @@ class TrackerKernel:
     def step(self, m, ref) -> tuple[float, float, float]:
         """(tau_u [N], tau_q, tau_r [N m]) for the Measurement m and the Reference ref."""
         _pack_inputs(self._inputs, 0, *m, *ref.position, *ref.velocity, *ref.acceleration)
-        tau = self._step(self._P, self._S, self._C, self._Z, self._X, self._W, self._I)
+        tau = self._step_t(self._T, self._C)
         self.count_step()
         return tau
 
