@@ -87,7 +87,7 @@ from typing import NamedTuple
 import numpy as np
 
 from agents import kernels as kn
-from agents.kernels import ConsensusKernel, resolve_kernel
+from agents.kernels import resolve_kernel
 from agents.messages import Reference, ReferenceMessage, compact_sample
 from agents.trajectory import Trajectory, plan_trajectory, planned_estimate
 from agents.triggers import PREDICTORS, Trigger, TriggerRecord, predict_position
@@ -605,6 +605,53 @@ class ConsensusGenerator:
         return (fx, fy, fz)
 
 
+class ConsensusKernel:
+    """The Heun step of a consensus generator without a predictor, compiled (agents.kernels):
+    the neighbours' rows stay in one preallocated array (``set_neighbours`` when they change);
+    ``step`` packs the step's other numbers into it and makes one compiled call."""
+
+    def __init__(self, neighbours: int) -> None:
+        self._allocate(neighbours)
+        self._O = np.zeros(kn.O_SIZE)
+        self._step = kn.compiled("_consensus_step")
+        scratch = np.zeros(kn.Q_NBR)
+        scratch[kn.Q_H] = 1.0
+        self._step(scratch, np.zeros(kn.O_SIZE))  # compiled (or loaded) here: see TrackerKernel
+
+    def _allocate(self, neighbours: int) -> None:
+        self._capacity = max(neighbours, 1)
+        old = getattr(self, "_Q", None)
+        self._Q = np.zeros(kn.Q_NBR + kn.Q_ROW * self._capacity)
+        if old is not None:  # the header stays (a fused step keeps its state there)
+            self._Q[: kn.Q_NBR] = old[: kn.Q_NBR]
+        self._buf = memoryview(self._Q).cast("B")
+
+    def arrays(self) -> tuple:
+        """(Q, O): the inputs (header and neighbour rows) and the outputs of the compiled step; Q
+        is a new array after ``set_neighbours`` with more rows than it had room for."""
+        return self._Q, self._O
+
+    def set_neighbours(self, rows: list) -> None:
+        """The neighbours' rows (a_ij, position, velocity, t, d_j0, heading, heading rate), in the
+        order of the sum."""
+        if len(rows) > self._capacity:
+            self._allocate(len(rows))
+        buf = self._buf
+        off = 8 * kn.Q_NBR
+        for row in rows:
+            _pack_neighbour(buf, off, *row)
+            off += 8 * kn.Q_ROW
+        self._Q[kn.Q_N] = len(rows)
+
+    def step(self, header: tuple) -> list[float]:
+        """f0, f1, acceleration, eta(t_k + h) (12 floats) for the Q_N header values (agents.kernels)."""
+        _pack_header(self._buf, 0, *header)
+        self._step(self._Q, self._O)
+        return self._O.tolist()
+
+
+_pack_header = struct.Struct(f"{kn.Q_N}d").pack_into
+_pack_neighbour = struct.Struct(f"{kn.Q_ROW}d").pack_into
 _pack_measurement = struct.Struct("10d").pack_into
 _pack_leader = struct.Struct(f"{kn.LI_ROW}d").pack_into
 
@@ -626,7 +673,7 @@ class FusedFollower:
         self.gen, self.trigger, self._tracker = gen, trigger, tracker
         self._T, self._C = tracker.arrays()
         self._inputs = memoryview(self._T[kn.T_I : kn.T_Z]).cast("B")
-        self._step = kn.compiled_follower_step()
+        self._step = kn.compiled("_follower_step")
         self._allocate(4)  # leader messages in one inbox (more: the array grows)
         self._n_leader = 0
         self._rows()

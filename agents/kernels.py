@@ -105,9 +105,10 @@ def _compiled() -> dict:
     return g
 
 
-def compiled_follower_step():
-    """The compiled ``_follower_step`` (agents.consensus.FusedFollower)."""
-    return _compiled()["_follower_step"]
+def compiled(name: str):
+    """The compiled kernel ``name`` (one of KERNEL_FUNCTIONS), e.g. "_consensus_step" for
+    agents.consensus.ConsensusKernel, "_follower_step" for agents.consensus.FusedFollower."""
+    return _compiled()[name]
 
 
 # ---------------------------------------------------------------------------------------- kernels
@@ -710,9 +711,6 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
 """The functions compiled (those of agents.controllers, .kinematics, .observers: their plain-float
 reference code itself)."""
 
-_pack_header = struct.Struct(f"{Q_N}d").pack_into
-_pack_neighbour = struct.Struct(f"{Q_ROW}d").pack_into
-
 
 # ---------------------------------------------------------------------------------------- wrapper
 def supported(observer, controller, fractional_method: str) -> bool:
@@ -881,48 +879,3 @@ def _controller_parameters(controller) -> list[float]:
             ]
         out.extend(float(x) for x in row)
     return out
-
-
-class ConsensusKernel:
-    """The Heun step of a consensus generator without a predictor (agents/consensus.py), compiled:
-    the neighbours' rows stay in one preallocated array (``set_neighbours`` when they change);
-    ``step`` packs the step's other numbers into it and makes one compiled call."""
-
-    def __init__(self, neighbours: int) -> None:
-        self._allocate(neighbours)
-        self._O = np.zeros(O_SIZE)
-        self._step = _compiled()["_consensus_step"]
-        scratch = np.zeros(Q_NBR)
-        scratch[Q_H] = 1.0
-        self._step(scratch, np.zeros(O_SIZE))  # compiled (or loaded) here: see TrackerKernel
-
-    def _allocate(self, neighbours: int) -> None:
-        self._capacity = max(neighbours, 1)
-        old = getattr(self, "_Q", None)
-        self._Q = np.zeros(Q_NBR + Q_ROW * self._capacity)
-        if old is not None:  # the header stays (a fused step keeps its state there)
-            self._Q[:Q_NBR] = old[:Q_NBR]
-        self._buf = memoryview(self._Q).cast("B")
-
-    def arrays(self) -> tuple:
-        """(Q, O): the inputs (header and neighbour rows) and the outputs of the compiled step; Q
-        is a new array after ``set_neighbours`` with more rows than it had room for."""
-        return self._Q, self._O
-
-    def set_neighbours(self, rows: list) -> None:
-        """The neighbours' rows (a_ij, position, velocity, t, d_j0, heading, heading rate), in the
-        order of the sum."""
-        if len(rows) > self._capacity:
-            self._allocate(len(rows))
-        buf = self._buf
-        off = 8 * Q_NBR
-        for row in rows:
-            _pack_neighbour(buf, off, *row)
-            off += 8 * Q_ROW
-        self._Q[Q_N] = len(rows)
-
-    def step(self, header: tuple) -> list[float]:
-        """f0, f1, acceleration, eta(t_k + h) (12 floats) for the Q_N header values."""
-        _pack_header(self._buf, 0, *header)
-        self._step(self._Q, self._O)
-        return self._O.tolist()

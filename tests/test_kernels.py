@@ -348,3 +348,36 @@ def test_the_compiled_consensus_step_follows_new_neighbours_and_reset():
     ref, comp = generator_steps("reference"), generator_steps("compiled")
     assert first_difference(ref, comp) is None
     assert comp[:600] == [r.replace(", 1)", ", 0)") for r in comp[600:]]  # reset: the same run again
+
+
+# ---------------------------------------------------------------------------------------- whole run
+def test_a_run_with_every_event_kind_gives_the_same_bytes_with_either_kernel(tmp_path, monkeypatch):
+    """Case 2 in-process cut to 3 s with a formation change, a link cut and its repair, new gains
+    and trigger bounds (set_parameter) and an agent killed (policy "continue"): the fused followers
+    (compiled) and the reference give the same timeseries.csv and messages.csv, byte for byte."""
+    from orchestrator.runtime.master import run_scenario
+    from tests.test_distributed import case2, with_event
+
+    sc = case2(3.0)
+    events = (
+        (
+            0.5,
+            "formation",
+            {"offsets": {"F1": [0.0, 6.0, 2.0], "F2": [-2.0, 0.0, 0.0], "F3": [0.0, -6.0, 2.0]}},
+        ),
+        (1.0, "link_down", {"between": ["L", "F1"]}),
+        (1.2, "set_parameter", {"vehicle": "F2", "target": "agent", "name": "trigger.chi_min", "value": 0.1}),
+        (1.4, "set_parameter", {"vehicle": "F3", "target": "agent", "name": "consensus.k_ij", "value": 2.0}),
+        (1.8, "link_up", {"between": ["L", "F1"]}),
+        (2.0, "kill_agent", {"vehicle": "F2"}),
+    )
+    for time_s, kind, data in events:
+        sc = with_event(sc, time_s, kind, "continue", **data)
+    out = {}
+    for kernel in ("reference", "compiled"):
+        monkeypatch.setenv(KERNEL_ENV, kernel)
+        res = run_scenario(sc, agents="inprocess", out_dir=tmp_path / kernel)
+        assert res.completed, res.stopped_reason
+        assert [f["vehicle"] for f in res.summary["failures"]] == ["F2"]
+        out[kernel] = [(tmp_path / kernel / f).read_bytes() for f in ("timeseries.csv", "messages.csv")]
+    assert out["reference"] == out["compiled"]
