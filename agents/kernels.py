@@ -15,7 +15,10 @@ runtime's divergence guard then stops.
 ``TrackerKernel(kinematics, observer, controller, bank, compensation)`` takes the parameters of the
 reference parts once (their gains, the operators' weight rows and nodes) and holds the whole state in
 preallocated arrays; ``step`` writes the inputs into one array and makes one compiled call.
-``supported(observer, controller, fractional_method)`` says which configurations it covers (every
+``_follower_step`` is a follower's whole step (agents/consensus.py ``FusedFollower``: the leader's
+messages, leader estimate, trigger, the consensus Heun step, the tracker, diagnostics) over four
+arrays (the fewer, the cheaper numba's call). ``supported(observer, controller, fractional_method)``
+says which configurations the tracker kernel covers (every
 shipped method with the "soe" operators; the Caputo ``initial_value`` readings and the full-memory
 "gl" / "l1" operators stay on the reference).
 
