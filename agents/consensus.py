@@ -79,11 +79,15 @@ Reconstructions and choices (docs/paper-notes.md, "Consensus trajectory generati
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from agents.kernels import ConsensusKernel, resolve_kernel
+import numpy as np
+
+from agents import kernels as kn
+from agents.kernels import resolve_kernel
 from agents.messages import Reference, ReferenceMessage, compact_sample
 from agents.trajectory import Trajectory, plan_trajectory, planned_estimate
 from agents.triggers import PREDICTORS, Trigger, TriggerRecord, predict_position
@@ -488,9 +492,7 @@ class ConsensusGenerator:
     def _compiled_heun(self, kernel, eta, t, p0, v0, a0, psi0, omega, w0, d_own) -> list[float]:
         """f0, f1, the reference's acceleration and eta(t_k + h) from the compiled kernel (12 floats)."""
         if self._rows_changed:  # the neighbours' rows stay in the kernel's array until then
-            rows = self._held_neighbours()
-            kernel.set_neighbours([(a, *n.position, *n.velocity, n.t, *d) for a, n, d in rows])
-            self._rows_changed = False
+            self.write_rows()
         o = self._own
         vmax = self.max_correction_speed
         return kernel.step(
@@ -500,6 +502,14 @@ class ConsensusGenerator:
                 math.nan if vmax is None else vmax, self.offset_feedforward,
             )
         )  # fmt: skip
+
+    def write_rows(self) -> None:
+        """The compiled kernel's neighbour rows (agents.kernels ``Q_ROW``) from the held values."""
+        rows = self._held_neighbours()
+        self._kernel.set_neighbours(
+            [(a, *n.position, *n.velocity, n.t, *d, n.heading, n.rate) for a, n, d in rows]
+        )
+        self._rows_changed = False
 
     def _held_neighbours(self) -> list:
         """(a_ij, held value, d_j0) of the neighbours with a_ij > 0 heard from, in order (the rows
@@ -593,3 +603,226 @@ class ConsensusGenerator:
             fx -= omega * Dy  # psi0_dot S R d: S = [[0, -1, 0], [1, 0, 0], [0, 0, 0]]
             fy += omega * Dx
         return (fx, fy, fz)
+
+
+class ConsensusKernel:
+    """The Heun step of a consensus generator without a predictor, compiled (agents.kernels):
+    the neighbours' rows stay in one preallocated array (``set_neighbours`` when they change);
+    ``step`` packs the step's other numbers into it and makes one compiled call."""
+
+    def __init__(self, neighbours: int) -> None:
+        self._allocate(neighbours)
+        self._O = np.zeros(kn.O_SIZE)
+        self._step = kn.compiled("_consensus_step")
+        scratch = np.zeros(kn.Q_NBR)
+        scratch[kn.Q_H] = 1.0
+        self._step(scratch, np.zeros(kn.O_SIZE))  # compiled (or loaded) here: see TrackerKernel
+
+    def _allocate(self, neighbours: int) -> None:
+        self._capacity = max(neighbours, 1)
+        old = getattr(self, "_Q", None)
+        self._Q = np.zeros(kn.Q_NBR + kn.Q_ROW * self._capacity)
+        if old is not None:  # the header stays (a fused step keeps its state there)
+            self._Q[: kn.Q_NBR] = old[: kn.Q_NBR]
+        self._buf = memoryview(self._Q).cast("B")
+
+    def arrays(self) -> tuple:
+        """(Q, O): the inputs (header and neighbour rows) and the outputs of the compiled step; Q
+        is a new array after ``set_neighbours`` with more rows than it had room for."""
+        return self._Q, self._O
+
+    def set_neighbours(self, rows: list) -> None:
+        """The neighbours' rows (a_ij, position, velocity, t, d_j0, heading, heading rate), in the
+        order of the sum."""
+        if len(rows) > self._capacity:
+            self._allocate(len(rows))
+        buf = self._buf
+        off = 8 * kn.Q_NBR
+        for row in rows:
+            _pack_neighbour(buf, off, *row)
+            off += 8 * kn.Q_ROW
+        self._Q[kn.Q_N] = len(rows)
+
+    def step(self, header: tuple) -> list[float]:
+        """f0, f1, acceleration, eta(t_k + h) (12 floats) for the Q_N header values (agents.kernels)."""
+        _pack_header(self._buf, 0, *header)
+        self._step(self._Q, self._O)
+        return self._O.tolist()
+
+
+_pack_header = struct.Struct(f"{kn.Q_N}d").pack_into
+_pack_neighbour = struct.Struct(f"{kn.Q_ROW}d").pack_into
+_pack_measurement = struct.Struct("10d").pack_into
+_pack_leader = struct.Struct(f"{kn.LI_ROW}d").pack_into
+
+
+class FusedFollower:
+    """A follower's step (the leader's messages taken, leader estimate, trigger, Heun step,
+    tracker, diagnostics) as one compiled call (agents.kernels ``_follower_step``), the same
+    operations as ``ConsensusGenerator.step`` + ``Tracker.step``, for a generator on the compiled
+    kernel (no predictor), a periodic, static or dynamic trigger and a compiled tracker (``make``
+    says None otherwise). The leader's messages are packed into an array that the step takes; the
+    neighbours' go through ``ConsensusGenerator.receive`` (held as objects, their rows written into
+    the kernel's array when they change, as the parameters after an event: ``load``). The
+    generator's eta, velocity, psi0, own held value and leader message and the trigger's last_k,
+    last_t, count and chi live in the arrays (the trigger's written back at each broadcast);
+    ``hand_back`` writes all of them back, for the generator's own step (an inbox with a plan: a
+    planned leader's estimate stays on the reference)."""
+
+    def __init__(self, gen: ConsensusGenerator, trigger: Trigger, tracker) -> None:
+        self.gen, self.trigger, self._tracker = gen, trigger, tracker
+        self._T, self._C = tracker.arrays()
+        self._inputs = memoryview(self._T[kn.T_I : kn.T_Z]).cast("B")
+        self._step = kn.compiled("_follower_step")
+        self._allocate(4)  # leader messages in one inbox (more: the array grows)
+        self._n_leader = 0
+        self._rows()
+        # compiled (or loaded from the cache) here, on scratch copies: see agents.kernels.TrackerKernel
+        scratch = self._Q.copy()
+        scratch[kn.Q_H] = 1.0
+        self._step(scratch, self._B.copy(), self._T.copy(), self._C, 0, 0, 0.0)
+        self.reset()
+
+    def _allocate(self, leader_rows: int) -> None:
+        """B (agents.kernels ``B_*``) with room for ``leader_rows`` leader messages, its values kept."""
+        old = getattr(self, "_B", None)
+        self._leader_capacity = leader_rows
+        self._B = B = np.zeros(kn.B_LI + kn.LI_ROW * leader_rows)
+        if old is not None:
+            B[: old.size] = old  # the leader messages packed so far too
+        self._F, self.D = B[: kn.F_SIZE], B[kn.B_D : kn.B_O]  # D: the agent's diagnostics
+        self._leader_buf = memoryview(B[kn.B_LI :]).cast("B")
+
+    @classmethod
+    def make(cls, gen: ConsensusGenerator, trigger: Trigger, tracker) -> FusedFollower | None:
+        """The fused step of these parts (tracker: its agents.kernels.TrackerKernel or None), or
+        None where it does not cover them (class docstring)."""
+        if gen._kernel is None or tracker is None or trigger.type not in kn.TRIGGER_CODES:
+            return None
+        return cls(gen, trigger, tracker)
+
+    def reset(self) -> None:
+        """After the generator's, the trigger's and the tracker's reset."""
+        F = self._F
+        F[:] = 0.0
+        F[kn.F_TWO] = 2.0
+        self._n_leader = 0
+        self.started = False
+        self.load()
+
+    def load(self) -> None:
+        """The parameters of the generator and of the trigger into the arrays (after an event)."""
+        gen, trig, F = self.gen, self.trigger, self._F
+        self._rows()
+        Q = self._Q
+        Q[kn.Q_D : kn.Q_D + 3] = gen.offsets[gen.name]
+        vmax = gen.max_correction_speed
+        Q[kn.Q_H : kn.Q_FF + 1] = (
+            gen.h, gen.k_ij, gen.first_order, gen.own == "current",
+            math.nan if vmax is None else vmax, gen.offset_feedforward,
+        )  # fmt: skip
+        F[kn.F_TIMEOUT], F[kn.F_KI0], F[kn.F_AI0] = gen.leader_timeout, gen.k_i0, gen.leader_weight
+        F[kn.F_RELAY] = gen.relays_reference
+        F[kn.F_TKIND] = kn.TRIGGER_CODES[trig.type]
+        F[kn.F_EVERY] = getattr(trig, "every", 0)
+        F[kn.F_CHI] = getattr(trig, "chi", 0.0) if trig.type == "static" else 0.0
+        if trig.type == "dynamic":
+            F[kn.F_KCHI : kn.F_KCHI + 4] = (trig.k_chi0, trig.k_chi1, trig.k_chi2, trig.k_chi3)
+            F[kn.F_CHIMIN], F[kn.F_CHIMAX], F[kn.F_ALPHA] = trig.chi_min, trig.chi_max, trig.alpha
+            F[kn.F_FORM] = trig.form != "product"
+        F[kn.F_SILENCE] = math.nan if trig.max_silence is None else trig.max_silence
+        F[kn.F_ORIGIN] = trig.t_origin
+
+    def _rows(self) -> None:
+        gen = self.gen
+        if gen._rows_changed:
+            gen.write_rows()
+        self._Q = gen._kernel.arrays()[0]
+
+    def receive(self, inbox) -> bool:
+        """Take the inbox: the leader's messages into the kernel's array (the step takes them), the
+        others by ``ConsensusGenerator.receive``; False, and nothing taken, when it holds a plan
+        (then ``hand_back``: the generator's own step takes over)."""
+        others = []
+        n = 0
+        for msg in inbox:
+            role = msg.role
+            if role == "leader":
+                if n == self._leader_capacity:
+                    self._allocate(2 * n)
+                _pack_leader(
+                    self._leader_buf, 8 * kn.LI_ROW * n, msg.step, msg.t, *msg.position,
+                    *msg.velocity, msg.heading, *msg.acceleration,
+                )  # fmt: skip
+                n += 1
+            elif role == "plan":
+                return False
+            else:
+                others.append(msg)
+        self._n_leader = n
+        if others:
+            gen = self.gen
+            gen.receive(others)
+            if gen._rows_changed:
+                self._rows()
+        return True
+
+    def step(self, k: int, t: float, measurement) -> tuple[float, float, float, int]:
+        """(tau_u, tau_q, tau_r, the trigger's reason code: agents.kernels.REASONS) at step k;
+        the diagnostics in ``D``."""
+        if not self.started:
+            gen = self.gen
+            if isinstance(gen.initial_reference, str):
+                self._Q[kn.Q_ETA : kn.Q_ETA + 3] = measurement[:3]
+            else:
+                self._Q[kn.Q_ETA : kn.Q_ETA + 3] = gen.initial_reference
+            self.started = True
+        _pack_measurement(self._inputs, 0, *measurement)
+        out = self._step(self._Q, self._B, self._T, self._C, self._n_leader, k, t)
+        self._n_leader = 0
+        self._tracker.count_step()
+        return out
+
+    def broadcast(self, k: int, t: float, reason: int) -> tuple[ReferenceMessage, TriggerRecord]:
+        """The message and the trigger record of a step that fired; the trigger's state written back."""
+        gen, F, d = self.gen, self._F, self.D.tolist()
+        psi0 = float(F[kn.F_PSI0])
+        velocity = (d[3], d[4], d[5]) if gen.relays_reference else tuple(F[kn.F_V0 : kn.F_V0 + 3].tolist())
+        message = ReferenceMessage(gen.name, k, t, (d[0], d[1], d[2]), velocity, psi0, "follower")
+        self._trigger_back()
+        return message, TriggerRecord(k, t, True, kn.REASONS[reason], d[7], d[8])
+
+    def _trigger_back(self) -> None:
+        trig, F = self.trigger, self._F
+        if F[kn.F_HASLAST]:
+            trig.last_k, trig.last_t = int(F[kn.F_LASTK]), float(F[kn.F_LASTT])
+        trig.count = int(F[kn.F_COUNT])
+        if trig.type == "dynamic" and F[kn.F_HASCHI]:
+            trig.chi = float(F[kn.F_CHIPREV])
+
+    def eta(self) -> list[float] | None:
+        """eta_ri(t_k + h) after the last step (None before the first)."""
+        return self._Q[kn.Q_ETA : kn.Q_ETA + 3].tolist() if self.started else None
+
+    def hand_back(self) -> None:
+        """Every state the arrays hold written back into the generator and the trigger."""
+        gen, F, Q = self.gen, self._F, self._Q
+        self._trigger_back()
+        if not self.started:
+            return
+        gen.eta = self.eta()
+        gen.velocity = tuple(self.D[3:6].tolist())
+        gen.psi0 = float(F[kn.F_PSI0])
+        if F[kn.F_LHAS]:
+            f = F.tolist()
+            lp, la = kn.F_LP, kn.F_LA
+            gen._leader = _Held(
+                tuple(f[lp : lp + 3]), tuple(f[lp + 3 : lp + 6]), f[kn.F_LT], f[kn.F_LHEAD],
+                int(f[kn.F_LSTEP]), 0.0, tuple(f[la : la + 3]),
+            )  # fmt: skip
+            gen._leader_rates = (tuple(f[kn.F_LACC : kn.F_LACC + 3]), f[kn.F_LOMEGA])
+        if F[kn.F_HASOWN]:
+            own = Q[kn.Q_OWN_P : kn.Q_OWN_T + 1].tolist()
+            gen._own = _Held(
+                tuple(own[:3]), tuple(own[3:6]), own[6], float(F[kn.F_OWNHEAD]), int(F[kn.F_OWNK])
+            )

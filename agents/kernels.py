@@ -15,7 +15,10 @@ runtime's divergence guard then stops.
 ``TrackerKernel(kinematics, observer, controller, bank, compensation)`` takes the parameters of the
 reference parts once (their gains, the operators' weight rows and nodes) and holds the whole state in
 preallocated arrays; ``step`` writes the inputs into one array and makes one compiled call.
-``supported(observer, controller, fractional_method)`` says which configurations it covers (every
+``_follower_step`` is a follower's whole step (agents/consensus.py ``FusedFollower``: the leader's
+messages, leader estimate, trigger, the consensus Heun step, the tracker, diagnostics) over four
+arrays (the fewer, the cheaper numba's call). ``supported(observer, controller, fractional_method)``
+says which configurations the tracker kernel covers (every
 shipped method with the "soe" operators; the Caputo ``initial_value`` readings and the full-memory
 "gl" / "l1" operators stay on the reference).
 
@@ -47,7 +50,8 @@ from agents.observers import sgn, spow
 # C (int64): configuration and the bank's row lengths
 C_OBS, C_CTL, C_AW, C_FREEZE, C_SIDESLIP, C_COMP, C_NOPS = 0, 1, 2, 3, 4, 5, 6
 C_OBS_OP, C_CTL_OP, C_LEN = 7, 10, 13  # member index per channel (-1: none); row lengths
-C_SIZE = 13 + 6
+C_ROWS, C_WIDTH = 19, 20  # the shape of Z and X (W: rows, N0, width)
+C_SIZE = 13 + 6 + 2
 OBS_FOSMO, OBS_SMO, OBS_ESO = 0, 1, 2
 CTL_FOTSMC, CTL_SMC, CTL_TSMC = 0, 1, 2
 AW_CODES = {"continuous": 0, "saturated": 1, "none": 2}
@@ -62,6 +66,9 @@ S_L3, S_SIDE, S_CSIDE, S_DNPREV, S_TAU, S_UDDOT, S_BANKN = 31, 34, 37, 40, 43, 4
 S_DIAG = slice(1, 12)
 S_SIZE = 50
 N0 = 8  # agents.fractional: the ring of exact Grunwald-Letnikov weights
+# T (float64): one tracker's P, S, I, Z, X, W in one array (each a view of it), for a fused step
+T_S, T_I = P_SIZE, P_SIZE + S_SIZE
+T_Z = T_I + 19
 
 log = logging.getLogger(__name__)
 _pack_inputs = struct.Struct("19d").pack_into
@@ -101,9 +108,10 @@ def _compiled() -> dict:
     return g
 
 
-def compiled_step():
-    """The compiled ``_tracker_step``."""
-    return _compiled()["_tracker_step"]
+def compiled(name: str):
+    """The compiled kernel ``name`` (one of KERNEL_FUNCTIONS), e.g. "_consensus_step" for
+    agents.consensus.ConsensusKernel, "_follower_step" for agents.consensus.FusedFollower."""
+    return _compiled()[name]
 
 
 # ---------------------------------------------------------------------------------------- kernels
@@ -389,7 +397,7 @@ def _tracker_step(P, S, C, Z, X, W, I):
 Q_ETA, Q_OWN_P, Q_OWN_V, Q_OWN_T, Q_T = 0, 3, 6, 9, 10
 Q_P0, Q_V0, Q_A0, Q_PSI0, Q_OMEGA, Q_W0, Q_D = 11, 14, 17, 20, 21, 22, 23
 Q_H, Q_KIJ, Q_FIRST, Q_CURRENT, Q_VMAX, Q_FF, Q_N = 26, 27, 28, 29, 30, 31, 32  # Q_N: rows
-Q_NBR, Q_ROW = 33, 11  # per neighbour: a_ij, position, velocity, t, d_j0
+Q_NBR, Q_ROW = 33, 13  # per neighbour: a_ij, position, velocity, t, d_j0, heading, heading rate
 O_SIZE = 12  # f0, f1, acceleration, eta(t_k + h)
 
 
@@ -464,6 +472,217 @@ def _consensus_step(Q, O):
         O[9 + i] = Q[Q_ETA + i] + hh * (f0[i] + f1[i])
 
 
+# ---------------------------------------------------------------------------------------- follower
+# the fused follower step's leader, trigger and own-broadcast values (float64, one array F):
+# agents.consensus.FusedFollower; its outputs (the agent's first diagnostics) in D
+F_LHAS, F_LP, F_LV, F_LT, F_LHEAD, F_LACC, F_LOMEGA = 0, 1, 4, 7, 8, 9, 12
+F_TIMEOUT, F_KI0, F_AI0, F_RELAY, F_PSI0, F_V0 = 13, 14, 15, 16, 17, 18
+F_TKIND, F_EVERY, F_CHI, F_KCHI, F_CHIMIN, F_CHIMAX = 21, 22, 23, 24, 28, 29
+F_ALPHA, F_FORM, F_SILENCE = 30, 31, 32
+F_HASLAST, F_LASTK, F_LASTT, F_COUNT, F_ORIGIN, F_HASCHI, F_CHIPREV = 33, 34, 35, 36, 37, 38, 39
+F_HASOWN, F_OWNHEAD, F_OWNK, F_TWO, F_LSTEP, F_LA = 40, 41, 42, 43, 44, 45
+F_SIZE = 48
+LI_ROW = 12  # a leader message taken by the fused step: step, t, position, velocity, heading, acceleration
+D_AGENT = 10  # D[:10]: agents.agent.AGENT_DIAGNOSTICS; D[10:]: the tracker's
+B_D = F_SIZE  # B: F, then D (the diagnostics), O (the consensus step's outputs), LI (leader messages)
+B_O = B_D + D_AGENT + 11
+B_LI = B_O + O_SIZE
+TRIGGER_CODES = {"periodic": 0, "static": 1, "dynamic": 2}
+REASONS = ("", "initial", "periodic", "threshold", "max_silence")
+
+
+def _take_leader(F, LI, b):
+    """ConsensusGenerator.receive of the leader message in LI[b:b + LI_ROW] (F: the one held)."""
+    if F[F_LHAS] != 0.0 and LI[b] <= F[F_LSTEP]:
+        return
+    if F[F_LHAS] == 0.0:
+        for i in range(4):
+            F[F_LACC + i] = 0.0
+    else:
+        dt = LI[b + 1] - F[F_LT]
+        if 0.0 < dt <= F[F_TIMEOUT]:
+            for i in range(3):
+                F[F_LACC + i] = (LI[b + 5 + i] - F[F_LV + i]) / dt
+            F[F_LOMEGA] = ((LI[b + 8] - F[F_LHEAD] + math.pi) % (2.0 * math.pi) - math.pi) / dt
+        else:
+            for i in range(4):
+                F[F_LACC + i] = 0.0
+    F[F_LHAS] = 1.0
+    F[F_LSTEP] = LI[b]
+    for i in range(6):
+        F[F_LP + i] = LI[b + 2 + i]  # position, velocity
+    F[F_LT], F[F_LHEAD] = LI[b + 1], LI[b + 8]
+    for i in range(3):
+        F[F_LA + i] = LI[b + 9 + i]
+
+
+def _leader_estimate(Q, F, t):
+    """ConsensusGenerator.leader_estimate without a plan into Q (p0, v0, a0, psi0, omega) and F_V0;
+    whether it is fresh."""
+    p, v, a = Q_P0, Q_V0, Q_A0
+    if F[F_LHAS] != 0.0 and t - F[F_LT] <= F[F_TIMEOUT] + 1e-12:
+        dt = t - F[F_LT]
+        hh = 0.5 * dt * dt
+        for i in range(3):
+            acc = F[F_LACC + i]
+            Q[p + i] = F[F_LP + i] + F[F_LV + i] * dt + acc * hh
+            Q[v + i] = F[F_LV + i] + acc * dt
+            Q[a + i] = acc
+        omega = F[F_LOMEGA]
+        Q[Q_PSI0] = F[F_LHEAD] + omega * dt
+        Q[Q_OMEGA] = omega
+        return True
+    wsum = 0.0
+    vx = vy = vz = cs = ss = om = 0.0
+    relay = F[F_RELAY] != 0.0 and Q[Q_FF] != 0.0
+    for j in range(int(Q[Q_N])):
+        b = Q_NBR + Q_ROW * j
+        w, psi, rate = Q[b], Q[b + 11], Q[b + 12]
+        wsum += w
+        vx += w * Q[b + 4]
+        vy += w * Q[b + 5]
+        vz += w * Q[b + 6]
+        if relay and rate != 0.0:
+            c, s = math.cos(psi), math.sin(psi)
+            dx, dy = Q[b + 8], Q[b + 9]
+            vx += w * rate * (s * dx + c * dy)
+            vy -= w * rate * (c * dx - s * dy)
+        cs += w * math.cos(psi)
+        ss += w * math.sin(psi)
+        om += w * rate
+    for i in range(3):
+        Q[p + i] = 0.0
+        Q[a + i] = 0.0
+    if wsum > 0.0:
+        Q[v], Q[v + 1], Q[v + 2] = vx / wsum, vy / wsum, vz / wsum
+        Q[Q_PSI0] = math.atan2(ss, cs)
+        Q[Q_OMEGA] = om / wsum
+    elif F[F_LHAS] != 0.0:
+        Q[v], Q[v + 1], Q[v + 2] = F[F_LV], F[F_LV + 1], F[F_LV + 2]
+        Q[Q_PSI0] = F[F_LHEAD]
+        Q[Q_OMEGA] = 0.0
+    else:
+        Q[v] = Q[v + 1] = Q[v + 2] = 0.0
+        Q[Q_PSI0] = F[F_PSI0]
+        Q[Q_OMEGA] = 0.0
+    return False
+
+
+def _trigger_check(F, k, t, err):
+    """Trigger.check of a periodic, static or dynamic trigger: the reason code (REASONS, 0: did not
+    fire) and the threshold; the trigger's state in F."""
+    kind = F[F_TKIND]
+    if kind == 0.0:
+        fired = F[F_HASLAST] != 0.0 and k - F[F_LASTK] >= F[F_EVERY]
+        threshold = 0.0
+    elif kind == 1.0:
+        threshold = F[F_CHI]
+        fired = err >= threshold
+    else:
+        decay = math.exp(-F[F_KCHI + 2] * (t - F[F_ORIGIN]))
+        if F[F_FORM] == 0.0:
+            raw = F[F_KCHI] * (1.0 + F[F_KCHI + 1] * err) * decay + F[F_KCHI + 3]
+        else:
+            raw = F[F_KCHI] / (1.0 + F[F_KCHI + 1] * err) * decay + F[F_KCHI + 3]
+        lo = F[F_CHIMIN]
+        sat = raw if raw > lo else lo  # min(chi_max, max(chi_min, raw)) as Python evaluates it
+        hi = F[F_CHIMAX]
+        if not sat < hi:
+            sat = hi
+        alpha = F[F_ALPHA]
+        threshold = sat if F[F_HASCHI] == 0.0 else alpha * F[F_CHIPREV] + (1.0 - alpha) * sat
+        F[F_HASCHI] = 1.0
+        F[F_CHIPREV] = threshold
+        fired = err >= threshold
+    reason = 3 if fired else 0
+    if F[F_HASLAST] == 0.0:
+        reason = 1
+    elif fired and kind == 0.0:
+        reason = 2
+    elif not fired and t - F[F_LASTT] >= F[F_SILENCE] - 1e-12:  # nan (no max_silence): false
+        reason = 4
+    if reason != 0:
+        F[F_HASLAST] = 1.0
+        F[F_LASTK] = k
+        F[F_LASTT] = t
+        F[F_COUNT] += 1.0
+    return reason, threshold
+
+
+def _tracker_views(T, C):
+    """P, S, I, Z, X, W: the views of a tracker's one float array T (TrackerKernel.arrays)."""
+    size = C[C_ROWS] * C[C_WIDTH]
+    P, S, I = T[:P_SIZE], T[T_S:T_I], T[T_I:T_Z]
+    Z = T[T_Z : T_Z + size].reshape((C[C_ROWS], C[C_WIDTH]))
+    X = T[T_Z + size : T_Z + 2 * size].reshape((C[C_ROWS], C[C_WIDTH]))
+    W = T[T_Z + 2 * size :].reshape((C[C_ROWS], N0, C[C_WIDTH]))
+    return P, S, I, Z, X, W
+
+
+def _tracker_step_t(T, C):
+    """_tracker_step on the views of T (two arguments: a cheaper call)."""
+    P, S, I, Z, X, W = _tracker_views(T, C)
+    return _tracker_step(P, S, C, Z, X, W, I)
+
+
+def _follower_step(Q, B, T, C, n_leader, k, t):
+    """FollowerAgent.step without a predictor or a plan, after the neighbours' messages are taken:
+    the n_leader leader messages in LI, the leader estimate, the trigger, the Heun step, the tracker
+    (measurement in I[:10]); the command and the trigger's reason code (REASONS); the diagnostics
+    in D. B: F, D, O and LI in one array (``B_*``); T, C: the tracker's (TrackerKernel.arrays)."""
+    F, D, O, LI = B[:F_SIZE], B[B_D:B_O], B[B_O:B_LI], B[B_LI:]
+    P, S, I, Z, X, W = _tracker_views(T, C)
+    for j in range(n_leader):
+        _take_leader(F, LI, LI_ROW * j)
+    fresh = _leader_estimate(Q, F, t)
+    psi0 = Q[Q_PSI0]
+    F[F_PSI0] = psi0
+    for i in range(3):
+        F[F_V0 + i] = Q[Q_V0 + i]
+    e0, e1, e2 = Q[Q_ETA], Q[Q_ETA + 1], Q[Q_ETA + 2]
+    err = 0.0
+    if F[F_HASOWN] != 0.0:
+        dt = t - Q[Q_OWN_T] if Q[Q_FIRST] != 0.0 else 0.0
+        ex = Q[Q_OWN_P] + Q[Q_OWN_V] * dt - e0
+        ey = Q[Q_OWN_P + 1] + Q[Q_OWN_V + 1] * dt - e1
+        ez = Q[Q_OWN_P + 2] + Q[Q_OWN_V + 2] * dt - e2
+        err = math.sqrt(ex * ex + ey * ey + ez * ez)
+    reason, threshold = _trigger_check(F, k, t, err)
+    if reason != 0:
+        F[F_HASOWN], F[F_OWNHEAD], F[F_OWNK] = 1.0, psi0, k
+        Q[Q_OWN_P], Q[Q_OWN_P + 1], Q[Q_OWN_P + 2] = e0, e1, e2
+        Q[Q_OWN_V] = Q[Q_OWN_V + 1] = Q[Q_OWN_V + 2] = 0.0
+        Q[Q_OWN_T] = t
+    Q[Q_T] = t
+    Q[Q_W0] = F[F_KI0] * F[F_AI0] if fresh else 0.0
+    _consensus_step(Q, O)
+    if reason != 0:
+        Q[Q_OWN_V], Q[Q_OWN_V + 1], Q[Q_OWN_V + 2] = O[0], O[1], O[2]
+    deviation = math.nan
+    if fresh:
+        c, s = math.cos(psi0), math.sin(psi0)
+        dx, dy, dz = Q[Q_D], Q[Q_D + 1], Q[Q_D + 2]
+        two = F[F_TWO]  # 2.0 read at run time: x ** two calls libm pow as Python's x ** 2 does
+        deviation = math.sqrt(
+            (e0 - Q[Q_P0] - (c * dx - s * dy)) ** two
+            + (e1 - Q[Q_P0 + 1] - (s * dx + c * dy)) ** two
+            + (e2 - Q[Q_P0 + 2] - dz) ** two
+        )  # (a constant 2 would be compiled as x * x, which glibc's pow(x, 2) differs from rarely)
+    D[0], D[1], D[2] = e0, e1, e2
+    for i in range(3):
+        D[3 + i] = O[i]
+        I[10 + i] = D[i]
+        I[13 + i] = O[i]
+        I[16 + i] = O[6 + i]
+        Q[Q_ETA + i] = O[9 + i]
+    D[6], D[7], D[8] = deviation, err, threshold
+    D[9] = 1.0 if reason != 0 else 0.0
+    tau = _tracker_step(P, S, C, Z, X, W, I)
+    for i in range(11):
+        D[D_AGENT + i] = S[1 + i]
+    return tau[0], tau[1], tau[2], reason
+
+
 KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_bank_update",
     "_bank_advance",
@@ -485,12 +704,15 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_tracker_step",
     "_consensus_rhs",
     "_consensus_step",
+    "_tracker_views",
+    "_tracker_step_t",
+    "_take_leader",
+    "_leader_estimate",
+    "_trigger_check",
+    "_follower_step",
 )
 """The functions compiled (those of agents.controllers, .kinematics, .observers: their plain-float
 reference code itself)."""
-
-_pack_header = struct.Struct(f"{Q_N}d").pack_into
-_pack_neighbour = struct.Struct(f"{Q_ROW}d").pack_into
 
 
 # ---------------------------------------------------------------------------------------- wrapper
@@ -551,9 +773,14 @@ class TrackerKernel:
         P[P_CTL : P_CTL + 27] = _controller_parameters(controller)
         width = max((N0 + op.soe_terms for op in members), default=N0)
         n_ops = max(len(members), 1)
-        self._Z = np.zeros((n_ops, width))
-        self._X = np.zeros((n_ops, width))
-        self._W = np.zeros((n_ops, N0, width))
+        C[C_ROWS], C[C_WIDTH] = n_ops, width
+        size = n_ops * width
+        self._T = T = np.zeros(T_Z + (2 + N0) * size)  # every array below is a view of it
+        T[:P_SIZE] = P
+        P = T[:P_SIZE]
+        self._Z = T[T_Z : T_Z + size].reshape(n_ops, width)
+        self._X = T[T_Z + size : T_Z + 2 * size].reshape(n_ops, width)
+        self._W = T[T_Z + 2 * size :].reshape(n_ops, N0, width)
         for r, op in enumerate(members):
             rows, x = op.soe_tables()
             if rows.shape[0] != N0:
@@ -565,15 +792,15 @@ class TrackerKernel:
         # the reference bank warns at the step n > J, its n + 1-th advance
         self._warn_after = min((op.horizon_steps + 1 for op in members), default=math.inf)
         self._P, self._C = P, C
-        self._S = np.zeros(S_SIZE)
-        self._I = np.zeros(19)
+        self._S = T[T_S:T_I]
+        self._I = T[T_I:T_Z]
         self._inputs = memoryview(self._I).cast("B")
         self._warned = False
-        self._step = compiled_step()
+        self._step_t = _compiled()["_tracker_step_t"]
         # compile (or load from the cache) here, in the thread that builds the tracker, not in the
         # Zenoh callback thread an agent process steps in (module docstring); on scratch copies, so
         # the state stays that of reset()
-        self._step(P.copy(), np.zeros(S_SIZE), C, self._Z.copy(), self._X, self._W, np.zeros(19))
+        self._step_t(T.copy(), C)
         self.reset()
 
     def reset(self) -> None:
@@ -587,7 +814,19 @@ class TrackerKernel:
     def step(self, m, ref) -> tuple[float, float, float]:
         """(tau_u [N], tau_q, tau_r [N m]) for the Measurement m and the Reference ref."""
         _pack_inputs(self._inputs, 0, *m, *ref.position, *ref.velocity, *ref.acceleration)
-        tau = self._step(self._P, self._S, self._C, self._Z, self._X, self._W, self._I)
+        tau = self._step_t(self._T, self._C)
+        self.count_step()
+        return tau
+
+    def arrays(self) -> tuple:
+        """(T, C): every float array of the compiled step in one (agents.kernels ``T_*``: P, S,
+        I, Z, X, W) and the int64 one, for a step fused with it (which writes the measurement
+        into I[:10] and the reference into I[10:], then ``count_step``): fewer arguments, a
+        cheaper call."""
+        return self._T, self._C
+
+    def count_step(self) -> None:
+        """One step made: the horizon warning of the reference bank, at the same step."""
         self._n += 1
         if self._n > self._warn_after and not self._warned:
             self._warned = True
@@ -595,7 +834,6 @@ class TrackerKernel:
                 "fractional operators (soe, compiled tracker) ran past their horizon: far-history "
                 "weights now lose accuracy; raise horizon"
             )
-        return tau
 
     def diagnostics(self) -> tuple[float, ...]:
         """u_d, q_d, r_d, Delta_hat (u, q, r), x_e, y_e, z_e, theta_e, psi_e (Tracker.diagnostic_names)."""
@@ -644,39 +882,3 @@ def _controller_parameters(controller) -> list[float]:
             ]
         out.extend(float(x) for x in row)
     return out
-
-
-class ConsensusKernel:
-    """The Heun step of a consensus generator without a predictor (agents/consensus.py), compiled:
-    the neighbours' rows stay in one preallocated array (``set_neighbours`` when they change);
-    ``step`` packs the step's other numbers into it and makes one compiled call."""
-
-    def __init__(self, neighbours: int) -> None:
-        self._allocate(neighbours)
-        self._O = np.zeros(O_SIZE)
-        self._step = _compiled()["_consensus_step"]
-        scratch = np.zeros(Q_NBR)
-        scratch[Q_H] = 1.0
-        self._step(scratch, np.zeros(O_SIZE))  # compiled (or loaded) here: see TrackerKernel
-
-    def _allocate(self, neighbours: int) -> None:
-        self._capacity = max(neighbours, 1)
-        self._Q = np.zeros(Q_NBR + Q_ROW * self._capacity)
-        self._buf = memoryview(self._Q).cast("B")
-
-    def set_neighbours(self, rows: list) -> None:
-        """The neighbours' rows (a_ij, position, velocity, t, d_j0), in the order of the sum."""
-        if len(rows) > self._capacity:
-            self._allocate(len(rows))
-        buf = self._buf
-        off = 8 * Q_NBR
-        for row in rows:
-            _pack_neighbour(buf, off, *row)
-            off += 8 * Q_ROW
-        self._Q[Q_N] = len(rows)
-
-    def step(self, header: tuple) -> list[float]:
-        """f0, f1, acceleration, eta(t_k + h) (12 floats) for the Q_N header values."""
-        _pack_header(self._buf, 0, *header)
-        self._step(self._Q, self._O)
-        return self._O.tolist()
