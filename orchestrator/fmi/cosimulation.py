@@ -99,6 +99,47 @@ class CoSimulationPlant(FMUPlant):
         )
         return (*self._bare_io, *parts) if plain else None
 
+    def batch_parts(self) -> dict[str, Any] | None:
+        """What a ``PlantBatch`` (orchestrator/fmi/batch.py) needs to make this plant's step itself,
+        in the plain case (``_fused_parts``) of FMI 2.0: the library's fmi2SetReal, fmi2DoStep and
+        fmi2GetReal pointers, the component, the value-reference arrays, the sizes, doStep's last
+        argument, the inputs last set (None: none yet), the step; None otherwise (FMI 1.0 keeps the
+        plant's own fused step)."""
+        if self._fused is None or self.version != "2":
+            return None
+        get, put, comp_io, do_step, comp, _, _, flag_arg = self._fused
+        if comp_io.value != comp.value:
+            return None
+        return {
+            "set": put,
+            "do_step": do_step,
+            "get": get,
+            "component": comp,
+            "in_vr": self._in_vr,
+            "out_vr": self._meas_vr,
+            "n_in": len(self._in_vr),
+            "n_out": len(self._meas_vr),
+            "flag": flag_arg.value,
+            "last": self._last_inputs,
+            "step": self.h,
+        }
+
+    def set_measurement(self, values: Sequence[float]) -> None:
+        """The outputs a ``PlantBatch`` read after its step (canonical: the plain case's identity)."""
+        self._measurement = tuple(values)
+
+    def batch_failed(self, t: float, h: float, call: int, status: int) -> None:
+        """A ``PlantBatch`` step of this plant failed at ``call`` (orchestrator/fmi/batch.py: CALL_SET,
+        CALL_DO_STEP, CALL_GET with the status, NON_FINITE): raise what the plant's own step raises."""
+        if call == 1:
+            self._io_fail(self._io_names[1], status)
+        elif call == 2:
+            self._step_failed(t, h, status)
+        self.time = t + h
+        if call == 3:
+            self._io_fail(self._io_names[0], status)
+        self._read_measurement()  # a non-finite output: the general read names it
+
     def step(self, t: float, h: float, command: Command, disturbance: Sequence[float]) -> None:
         """``FMUPlant.step`` fused for the plain case (``_fused_parts``): the same C calls in the same
         order (inputs set only when they changed, doStep, outputs read), without the Python calls

@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
+from orchestrator.fmi.batch import PlantBatch
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError, PlantTerminated
 from orchestrator.hosting.factory import AGENT_MODES, make_host
@@ -402,6 +403,7 @@ def _loop(
     lag = ActuatorLag(plan.actuator_lag, names, h) if plan.actuator_lag else None
     guard = DivergenceGuard(plan.guards, recorder.diagnostic_names)
     _check_measurement_size(plant_list)  # so that a Measurement can be made from it as is
+    steppers = plant_steppers(plant_list, h)
     for k in range(N):
         if pace is not None:
             pace(k)
@@ -464,17 +466,51 @@ def _loop(
             record_messages(log_k)
         for observe in observers:
             observe(k, t, y, commands, dist_k, diagnostics, log_k)
-        for n, plant in plant_list:
-            command = commands[n]
-            if command is zero:  # no reply (a failed agent): zero thrust
-                command = ZERO_COMMAND
-            plant.step(t, h, lag.apply(n, command) if lag is not None else command, dist_k[n])
+        for batch, group in steppers:
+            if lag is not None:
+                cmds = [lag.apply(n, ZERO_COMMAND if commands[n] is zero else commands[n]) for n, _ in group]
+            else:
+                cmds = [commands[n] for n, _ in group]  # zero thrust is three zeros either way
+            if batch is None:  # a plant of the general path
+                (n, plant), command = group[0], cmds[0]
+                plant.step(t, h, ZERO_COMMAND if command is zero else command, dist_k[n])
+            else:
+                batch.inputs[:] = [(*c, *dist_k[n]) for c, (n, _) in zip(cmds, group, strict=True)]
+                batch.step(t, h)
         if sources:
             sources.advance(t, h)
         state["k"] = k + 1
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == N):
             state["messages_sent"] = network.totals()["sent"]
             progress(k + 1, N, (k + 1) * h, state["messages_sent"], step_times=host.step_times())
+
+
+def plant_steppers(plant_list: list[tuple[str, Any]], h: float) -> list[tuple[PlantBatch | None, list]]:
+    """How the loop steps its plants, in vehicle order: each run of consecutive plain Co-Simulation
+    plants (``batch_parts``, opened with the step h, the same numbers of inputs and outputs) as one
+    PlantBatch (one compiled call), each other plant by its own step: [(batch or None, [(name,
+    plant), ...])]. The same C calls in the same order as stepping each plant in turn."""
+    steppers: list[tuple[PlantBatch | None, list]] = []
+    run: list[tuple[str, Any]] = []
+    shape = None
+
+    def flush() -> None:
+        if run:
+            steppers.append((PlantBatch([p for _, p in run]), list(run)))
+            run.clear()
+
+    for n, plant in plant_list:
+        parts = plant.batch_parts() if hasattr(plant, "batch_parts") else None
+        if parts is None or parts["step"] != h:
+            flush()
+            steppers.append((None, [(n, plant)]))
+            continue
+        if (parts["n_in"], parts["n_out"]) != shape:
+            flush()
+            shape = (parts["n_in"], parts["n_out"])
+        run.append((n, plant))
+    flush()
+    return steppers
 
 
 def _non_finite(n: str, values: Sequence[float], k: int, t: float) -> StopRun:
