@@ -36,8 +36,7 @@ def inputs(rng: np.random.Generator, k: int, n: int) -> list[tuple[Command, tupl
 
 
 def batch_step(batch: PlantBatch, t: float, step_inputs) -> None:
-    batch.inputs[:] = [(*c, *d) for c, d in step_inputs]
-    batch.step(t, H)
+    batch.step(t, H, [v for c, d in step_inputs for v in (*c, *d)])
 
 
 def test_batch_gives_the_bits_of_each_plant_stepped_alone(auv_fmus, auv_map):

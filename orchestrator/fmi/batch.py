@@ -21,6 +21,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
+import struct
 from collections.abc import Sequence
 from typing import Any
 
@@ -148,6 +149,9 @@ class PlantBatch:
         parts = [p.batch_parts() for p in self.plants]
         if not self.plants or any(x is None for x in parts):
             raise ValueError("PlantBatch: every plant must be a plain Co-Simulation plant")
+        sizes = {(x["n_in"], x["n_out"]) for x in parts}
+        if len(sizes) > 1:
+            raise ValueError(f"PlantBatch: (inputs, outputs) of the plants differ: {sorted(sizes)}; valid: one")
         self.kernel = _compiled()
         size = len(self.plants)
         self.n_in = np.array([x["n_in"] for x in parts], dtype=np.int64)
@@ -155,6 +159,8 @@ class PlantBatch:
         self.inputs = np.zeros((size, int(self.n_in.max())))
         self.last = np.full_like(self.inputs, np.nan)  # NaN differs from everything: the first set
         self.outputs = np.zeros((size, int(self.n_out.max())))
+        self._inputs_bytes = memoryview(self.inputs).cast("B")
+        self._pack = struct.Struct(f"={self.inputs.size}d").pack_into
         for i, x in enumerate(parts):
             if x["last"] is not None:
                 self.last[i, : len(x["last"])] = x["last"]
@@ -175,9 +181,11 @@ class PlantBatch:
         )
         self._keep = parts  # the ctypes objects the addresses point into
 
-    def step(self, t: float, h: float) -> None:
-        """Step every plant from t to t + h with the inputs in ``self.inputs`` (row by plant: the
-        command, then the five disturbances). Raises the plant's own error for a failed call."""
+    def step(self, t: float, h: float, values: Sequence[float]) -> None:
+        """Step every plant from t to t + h with ``values``: plant after plant its inputs (the
+        command, then the five disturbances), packed into ``self.inputs`` as doubles in one call.
+        Raises the plant's own error for a failed call."""
+        self._pack(self._inputs_bytes, 0, *values)
         result = self.kernel(self.table, self.n_in, self.n_out, self.inputs, self.last, self.outputs, t, h)
         plants = self.plants
         stepped = len(plants) if result == 0 else (result >> 8) - 1

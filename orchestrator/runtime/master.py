@@ -475,8 +475,11 @@ def _loop(
                 (n, plant), command = group[0], cmds[0]
                 plant.step(t, h, ZERO_COMMAND if command is zero else command, dist_k[n])
             else:
-                batch.inputs[:] = [(*c, *dist_k[n]) for c, (n, _) in zip(cmds, group, strict=True)]
-                batch.step(t, h)
+                values: list[float] = []
+                for c, (n, _) in zip(cmds, group, strict=True):
+                    values += c
+                    values += dist_k[n]
+                batch.step(t, h, values)
         if sources:
             sources.advance(t, h)
         state["k"] = k + 1
