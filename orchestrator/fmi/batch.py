@@ -151,7 +151,7 @@ class PlantBatch:
             raise ValueError("PlantBatch: every plant must be a plain Co-Simulation plant")
         sizes = {(x["n_in"], x["n_out"]) for x in parts}
         if len(sizes) > 1:
-            raise ValueError(f"PlantBatch: (inputs, outputs) of the plants differ: {sorted(sizes)}; valid: one")
+            raise ValueError(f"PlantBatch: the plants' (inputs, outputs) differ: {sorted(sizes)}; valid: one")
         self.kernel = _compiled()
         size = len(self.plants)
         self.n_in = np.array([x["n_in"] for x in parts], dtype=np.int64)

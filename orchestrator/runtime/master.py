@@ -466,26 +466,34 @@ def _loop(
             record_messages(log_k)
         for observe in observers:
             observe(k, t, y, commands, dist_k, diagnostics, log_k)
-        for batch, group in steppers:
-            if lag is not None:
-                cmds = [lag.apply(n, ZERO_COMMAND if commands[n] is zero else commands[n]) for n, _ in group]
-            else:
-                cmds = [commands[n] for n, _ in group]  # zero thrust is three zeros either way
-            if batch is None:  # a plant of the general path
-                (n, plant), command = group[0], cmds[0]
-                plant.step(t, h, ZERO_COMMAND if command is zero else command, dist_k[n])
-            else:
-                values: list[float] = []
-                for c, (n, _) in zip(cmds, group, strict=True):
-                    values += c
-                    values += dist_k[n]
-                batch.step(t, h, values)
+        _step_plants(steppers, t, h, commands, dist_k, zero, lag)
         if sources:
             sources.advance(t, h)
         state["k"] = k + 1
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == N):
             state["messages_sent"] = network.totals()["sent"]
             progress(k + 1, N, (k + 1) * h, state["messages_sent"], step_times=host.step_times())
+
+
+def _step_plants(
+    steppers: list, t: float, h: float, commands: dict, dist_k: dict, zero: tuple, lag: ActuatorLag | None
+) -> None:
+    """Step every plant from t to t + h (``plant_steppers``' order): its command (``zero``: no reply,
+    zero thrust), through the actuator lag if any, and its disturbances over the step."""
+    for batch, group in steppers:
+        if lag is not None:
+            cmds = [lag.apply(n, ZERO_COMMAND if commands[n] is zero else commands[n]) for n, _ in group]
+        else:
+            cmds = [commands[n] for n, _ in group]  # zero thrust is three zeros either way
+        if batch is None:  # a plant of the general path
+            (n, plant), command = group[0], cmds[0]
+            plant.step(t, h, ZERO_COMMAND if command is zero else command, dist_k[n])
+        else:
+            values: list[float] = []
+            for c, (n, _) in zip(cmds, group, strict=True):
+                values += c
+                values += dist_k[n]
+            batch.step(t, h, values)
 
 
 def plant_steppers(plant_list: list[tuple[str, Any]], h: float) -> list[tuple[PlantBatch | None, list]]:
