@@ -242,6 +242,7 @@ def run_scenario(
                 stop=signals.requested,
                 pace=pacer,
                 observers=observers,
+                batch=agents == "inprocess",  # numba is loaded there anyway (the agents' kernels)
             )
             state["completed"] = True
         except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
@@ -376,13 +377,15 @@ def _loop(
     stop: list[int] | None = None,
     pace: Pacer | None = None,
     observers: Sequence[StepObserver] = (),
+    batch: bool = True,
 ) -> None:
     """Steps 1-6 of the module docstring for k = 0..N-1 (``state["k"]``: the steps completed). The
     in-process hot path: what it uses per step is bound to a local first; a fault ends it by raising.
 
     stop: the signals received (StopSignals.requested): tested before each step, a signal in it
     ends the run there. pace: called with k before each step (realtime pacing). observers: called
-    with each step once it is recorded."""
+    with each step once it is recorded. batch: the plain plants stepped by PlantBatch calls
+    (``plant_steppers``), else each by its own step (the same bits)."""
     h, N = plan.h, plan.steps
     names = plan.names
     policy = plan.failure_policy
@@ -403,7 +406,7 @@ def _loop(
     lag = ActuatorLag(plan.actuator_lag, names, h) if plan.actuator_lag else None
     guard = DivergenceGuard(plan.guards, recorder.diagnostic_names)
     _check_measurement_size(plant_list)  # so that a Measurement can be made from it as is
-    steppers = plant_steppers(plant_list, h)
+    steppers = plant_steppers(plant_list, h) if batch else [(None, [p]) for p in plant_list]
     for k in range(N):
         if pace is not None:
             pace(k)

@@ -1,0 +1,83 @@
+"""The plants' step of one communication step: each plain plant's own step against one PlantBatch
+call (orchestrator/fmi/batch.py), the same FMUs and inputs, interleaved rounds, CPU time per step.
+
+    .venv/bin/python benchmarks/bench_plant_batch.py [--vehicles 4] [--steps 4000] [--rounds 5]
+
+Two fleets of the built-in auv5dof-fmi2 FMU at case 2's step (0.01 s) get the same inputs (new
+commands on every step, as the agents give them); the measured work is what the master's loop does
+to step its plants: for the plants alone, `plant.step` per plant; for the batch, the inputs packed
+and one kernel call. The fleets' measurements are compared bit for bit at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from agents.messages import Command
+from fmus.build import builtin_map, ensure_built
+from orchestrator.fmi.batch import PlantBatch
+from orchestrator.fmi.loader import open_plant
+
+H = 0.01
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--vehicles", type=int, default=4)
+    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    fmu, imap = ensure_built("auv5dof-fmi2"), builtin_map("auv5dof-fmi2")
+    n = args.vehicles
+
+    def fleet() -> list:
+        return [open_plant(fmu, imap, name=f"V{i}", step=H, initial_state={"y": 3.0 * i}) for i in range(n)]
+
+    alone, together = fleet(), fleet()
+    batch = PlantBatch(together)
+    rng = np.random.default_rng(1)
+    k = 0
+    per_plant, per_batch = [], []
+    for _ in range(args.rounds):
+        cmds = [[Command(*(rng.normal(size=3) * 10.0)) for _ in range(n)] for _ in range(args.steps)]
+        dist = [0.0] * 5
+        t0 = time.process_time()
+        for j in range(args.steps):
+            t = (k + j) * H
+            for p, c in zip(alone, cmds[j], strict=True):
+                p.step(t, H, c, dist)
+        per_plant.append((time.process_time() - t0) / args.steps)
+        t0 = time.process_time()
+        for j in range(args.steps):
+            values: list[float] = []
+            for c in cmds[j]:
+                values += c
+                values += dist
+            batch.step((k + j) * H, H, values)
+        per_batch.append((time.process_time() - t0) / args.steps)
+        k += args.steps
+    same = (
+        np.array([p.measure() for p in alone]).tobytes()
+        == np.array([p.measure() for p in together]).tobytes()
+    )
+    for p in alone + together:
+        p.close()
+    print(f"{n} plants, {args.rounds} rounds of {args.steps} steps, CPU per step:")
+    print(f"  each plant's own step: median {statistics.median(per_plant) * 1e6:.1f} us ({_us(per_plant)})")
+    print(f"  one PlantBatch call:   median {statistics.median(per_batch) * 1e6:.1f} us ({_us(per_batch)})")
+    print(f"  ratio batch / own: {statistics.median(per_batch) / statistics.median(per_plant):.2f}")
+    print(f"  same bits: {same}")
+
+
+def _us(values: list[float]) -> str:
+    return ", ".join(f"{v * 1e6:.1f}" for v in values)
+
+
+if __name__ == "__main__":
+    main()
