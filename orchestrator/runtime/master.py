@@ -469,7 +469,7 @@ def _loop(
             record_messages(log_k)
         for observe in observers:
             observe(k, t, y, commands, dist_k, diagnostics, log_k)
-        _step_plants(steppers, t, h, commands, dist_k, zero, lag)
+        step_plants(steppers, t, h, commands, dist_k, zero, lag)
         if sources:
             sources.advance(t, h)
         state["k"] = k + 1
@@ -478,7 +478,7 @@ def _loop(
             progress(k + 1, N, (k + 1) * h, state["messages_sent"], step_times=host.step_times())
 
 
-def _step_plants(
+def step_plants(
     steppers: list, t: float, h: float, commands: dict, dist_k: dict, zero: tuple, lag: ActuatorLag | None
 ) -> None:
     """Step every plant from t to t + h (``plant_steppers``' order): its command (``zero``: no reply,
