@@ -2,8 +2,8 @@
 executables (two checkouts, each with its own venv) and compare every run directory: timeseries.csv
 and messages.csv byte for byte, summary.json but its wall time and real-time factor.
 
-    .venv/bin/python benchmarks/compare_runs.py OTHER/.venv/bin/auv-cosim --out /tmp/compare
-    .venv/bin/python benchmarks/compare_runs.py --compare /tmp/compare/a /tmp/compare/b
+    .venv/bin/python benchmarks/compare_runs.py OTHER/.venv/bin/auv-cosim --out compare-runs
+    .venv/bin/python benchmarks/compare_runs.py --compare compare-runs/a compare-runs/b
 
 Exit code 0 when every run is the same, 1 otherwise (each difference printed).
 """
