@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
+from orchestrator.fmi.batch import PlantBatch
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError, PlantTerminated
 from orchestrator.hosting.factory import AGENT_MODES, make_host
@@ -241,6 +242,7 @@ def run_scenario(
                 stop=signals.requested,
                 pace=pacer,
                 observers=observers,
+                batch=agents == "inprocess",  # numba is loaded there anyway (the agents' kernels)
             )
             state["completed"] = True
         except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
@@ -375,13 +377,15 @@ def _loop(
     stop: list[int] | None = None,
     pace: Pacer | None = None,
     observers: Sequence[StepObserver] = (),
+    batch: bool = True,
 ) -> None:
     """Steps 1-6 of the module docstring for k = 0..N-1 (``state["k"]``: the steps completed). The
     in-process hot path: what it uses per step is bound to a local first; a fault ends it by raising.
 
     stop: the signals received (StopSignals.requested): tested before each step, a signal in it
     ends the run there. pace: called with k before each step (realtime pacing). observers: called
-    with each step once it is recorded."""
+    with each step once it is recorded. batch: the plain plants stepped by PlantBatch calls
+    (``plant_steppers``), else each by its own step (the same bits)."""
     h, N = plan.h, plan.steps
     names = plan.names
     policy = plan.failure_policy
@@ -402,6 +406,7 @@ def _loop(
     lag = ActuatorLag(plan.actuator_lag, names, h) if plan.actuator_lag else None
     guard = DivergenceGuard(plan.guards, recorder.diagnostic_names)
     _check_measurement_size(plant_list)  # so that a Measurement can be made from it as is
+    steppers = plant_steppers(plant_list, h) if batch else [(None, [p]) for p in plant_list]
     for k in range(N):
         if pace is not None:
             pace(k)
@@ -464,17 +469,62 @@ def _loop(
             record_messages(log_k)
         for observe in observers:
             observe(k, t, y, commands, dist_k, diagnostics, log_k)
-        for n, plant in plant_list:
-            command = commands[n]
-            if command is zero:  # no reply (a failed agent): zero thrust
-                command = ZERO_COMMAND
-            plant.step(t, h, lag.apply(n, command) if lag is not None else command, dist_k[n])
+        step_plants(steppers, t, h, commands, dist_k, zero, lag)
         if sources:
             sources.advance(t, h)
         state["k"] = k + 1
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == N):
             state["messages_sent"] = network.totals()["sent"]
             progress(k + 1, N, (k + 1) * h, state["messages_sent"], step_times=host.step_times())
+
+
+def step_plants(
+    steppers: list, t: float, h: float, commands: dict, dist_k: dict, zero: tuple, lag: ActuatorLag | None
+) -> None:
+    """Step every plant from t to t + h (``plant_steppers``' order): its command (``zero``: no reply,
+    zero thrust), through the actuator lag if any, and its disturbances over the step."""
+    for batch, group in steppers:
+        if lag is not None:
+            cmds = [lag.apply(n, ZERO_COMMAND if commands[n] is zero else commands[n]) for n, _ in group]
+        else:
+            cmds = [commands[n] for n, _ in group]  # zero thrust is three zeros either way
+        if batch is None:  # a plant of the general path
+            (n, plant), command = group[0], cmds[0]
+            plant.step(t, h, ZERO_COMMAND if command is zero else command, dist_k[n])
+        else:
+            values: list[float] = []
+            for c, (n, _) in zip(cmds, group, strict=True):
+                values += c
+                values += dist_k[n]
+            batch.step(t, h, values)
+
+
+def plant_steppers(plant_list: list[tuple[str, Any]], h: float) -> list[tuple[PlantBatch | None, list]]:
+    """How the loop steps its plants, in vehicle order: each run of consecutive plain Co-Simulation
+    plants (``batch_parts``, opened with the step h, the same numbers of inputs and outputs) as one
+    PlantBatch (one compiled call), each other plant by its own step: [(batch or None, [(name,
+    plant), ...])]. The same C calls in the same order as stepping each plant in turn."""
+    steppers: list[tuple[PlantBatch | None, list]] = []
+    run: list[tuple[str, Any]] = []
+    shape = None
+
+    def flush() -> None:
+        if run:
+            steppers.append((PlantBatch([p for _, p in run]), list(run)))
+            run.clear()
+
+    for n, plant in plant_list:
+        parts = plant.batch_parts() if hasattr(plant, "batch_parts") else None
+        if parts is None or parts["step"] != h:
+            flush()
+            steppers.append((None, [(n, plant)]))
+            continue
+        if (parts["n_in"], parts["n_out"]) != shape:
+            flush()
+            shape = (parts["n_in"], parts["n_out"])
+        run.append((n, plant))
+    flush()
+    return steppers
 
 
 def _non_finite(n: str, values: Sequence[float], k: int, t: float) -> StopRun:
