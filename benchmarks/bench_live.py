@@ -10,11 +10,13 @@ Run from the project root:
 Each pair is one run without and one with a live view (a Foxglove WebSocket server on a free
 loopback port, no client), back to back, the order alternating from pair to pair so that a drift
 of the machine's speed does not favour either; each run in a fresh process (``auv-cosim run``, as a
-user runs it). Prints every wall time (the run's ``wall_time_s`` in summary.json: setup, the loop
-and the files) and CPU time (the run's process and those it waited for: the recorder's writer, the
-agent processes), the ratios of each pair and their medians, the load average, and checks that the
-two runs of a pair wrote the same timeseries.csv and messages.csv. Target: median wall ratio <= 1.05.
-On a machine shared with other jobs the CPU ratio is the steadier figure.
+user runs it). Prints every wall time of the whole command (from the process's start to its exit:
+the imports, the SDK's server started and stopped, the run, its files), the run's own wall time
+(``wall_time_s`` in summary.json: setup, the loop and the files) and CPU time (the run's process
+and those it waited for: the recorder's writer, the agent processes), the ratios of each pair and
+their medians, the load average, and checks that the two runs of a pair wrote the same
+timeseries.csv and messages.csv. Target: median wall ratio of the whole commands <= 1.05. On a
+machine shared with other jobs the CPU ratio is the steadier figure.
 
 ``--export``: then the time of ``auv-cosim export RUN_DIR --format mcap`` on the last run and the
 size of the recording.
@@ -42,14 +44,16 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run(scenario: Path, out: Path, agents: str, live: bool) -> tuple[float, float]:
-    """The run's wall time (summary.json) and the CPU time of its process and the processes it
-    waited for (the recorder's writer, agent processes) [s]."""
+def run(scenario: Path, out: Path, agents: str, live: bool) -> tuple[float, float, float]:
+    """The whole command's wall time, the run's wall time (summary.json) and the CPU time of its
+    process and the processes it waited for (the recorder's writer, agent processes) [s]."""
     cmd = [sys.executable, "-m", "orchestrator.cli", "run", str(scenario), "--agents", agents]
     cmd += ["--out", str(out), "--no-progress", *(["--live", "0"] if live else [])]
     cpu0 = _children_cpu()
+    t0 = time.perf_counter()
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return json.loads((out / "summary.json").read_text())["wall_time_s"], _children_cpu() - cpu0
+    wall = time.perf_counter() - t0
+    return wall, json.loads((out / "summary.json").read_text())["wall_time_s"], _children_cpu() - cpu0
 
 
 def same(a: Path, b: Path) -> bool:
@@ -68,9 +72,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.pairs):
             order = (False, True) if i % 2 == 0 else (True, False)
-            walls, cpus = {}, {}
+            walls, runs, cpus = {}, {}, {}
             for live in order:
-                walls[live], cpus[live] = run(
+                walls[live], runs[live], cpus[live] = run(
                     args.scenario, Path(tmp) / f"{i}-{int(live)}", args.agents, live
                 )
             identical = same(Path(tmp) / f"{i}-0", Path(tmp) / f"{i}-1")
@@ -79,6 +83,9 @@ def main() -> int:
                     "without": walls[False],
                     "live": walls[True],
                     "ratio": walls[True] / walls[False],
+                    "run_without": runs[False],
+                    "run_live": runs[True],
+                    "run_ratio": runs[True] / runs[False],
                     "cpu_without": cpus[False],
                     "cpu_live": cpus[True],
                     "cpu_ratio": cpus[True] / cpus[False],
@@ -86,8 +93,10 @@ def main() -> int:
                 }
             )
             print(
-                f"pair {i + 1}: without {walls[False]:.2f} s, --live {walls[True]:.2f} s, "
-                f"ratio {rows[-1]['ratio']:.3f}; CPU {cpus[False]:.2f} s, {cpus[True]:.2f} s, "
+                f"pair {i + 1}: command without {walls[False]:.2f} s, --live {walls[True]:.2f} s, "
+                f"ratio {rows[-1]['ratio']:.3f}; run (summary.json) {runs[False]:.2f} s, "
+                f"{runs[True]:.2f} s, ratio {rows[-1]['run_ratio']:.3f}; "
+                f"CPU {cpus[False]:.2f} s, {cpus[True]:.2f} s, "
                 f"ratio {rows[-1]['cpu_ratio']:.3f}; load {rows[-1]['load']:.1f}; same files: {identical}",
                 flush=True,
             )
@@ -99,12 +108,14 @@ def main() -> int:
             "agents": args.agents,
             "pairs": rows,
             "median_ratio": statistics.median(r["ratio"] for r in rows),
+            "median_run_ratio": statistics.median(r["run_ratio"] for r in rows),
             "median_cpu_ratio": statistics.median(r["cpu_ratio"] for r in rows),
             "load": os.getloadavg(),
         }
         print(
-            f"median ratio --live / without: wall {result['median_ratio']:.3f} (target <= 1.05), "
-            f"CPU {result['median_cpu_ratio']:.3f}"
+            f"median ratio --live / without: command wall {result['median_ratio']:.3f} (target <= 1.05), "
+            f"run wall {result['median_run_ratio']:.3f}, CPU {result['median_cpu_ratio']:.3f}; "
+            f"load average {' '.join(f'{x:.2f}' for x in result['load'])}"
         )
         if args.export:
             last = Path(tmp) / f"{args.pairs - 1}-0"

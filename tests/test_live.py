@@ -17,13 +17,14 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.runtime.foxglove_stream import FoxgloveStream
+from orchestrator.runtime.foxglove_stream import FoxgloveStream, nanoseconds
 from orchestrator.runtime.live import LiveError, LiveView
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.scenario import load_scenario
@@ -77,8 +78,9 @@ def state_of(stream) -> dict:
 
 
 def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
-    """No client: the same files, nothing sent, and the state a later client is shown from (kept
-    in batches while nobody subscribes) equal to an export's, fed step by step."""
+    """No client: the same files, nothing sent, the worker never woken during the run, and the
+    state a client is shown from (read from the run's memory at its end) equal to an export's, fed
+    step by step."""
     live = LiveView(port=0)
     try:
         run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=tmp_path / "run", observers=[live])
@@ -86,6 +88,7 @@ def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
         live.close()
     same_files(baseline, tmp_path / "run")
     assert state_of(live.stream) == state_of(exported_stream(tmp_path / "run"))
+    assert live.wakes == 2  # the worker's first turn and the run's end: no polling without a client
     assert live.stats() == {
         "published": 0,
         "idle": 2000,
@@ -199,6 +202,129 @@ async def read_all(url: str, topics: list[str]) -> tuple[dict[str, list[tuple[in
 def rows(run: Path) -> dict[int, dict[str, float]]:
     with (run / "timeseries.csv").open(newline="") as f:
         return {round(float(r["time"]) * 1e9): {k: float(v) for k, v in r.items()} for r in csv.DictReader(f)}
+
+
+class Joiner:
+    """An observer ahead of the live view: at step ``at`` a real client connects and subscribes to
+    ``topics`` (its own thread and event loop, reading until the server closes), and the loop waits
+    at that step until the live view has seen the subscription (the SDK's listener: no sleep)."""
+
+    def __init__(self, live: LiveView, at: int, topics: list[str]):
+        self.live, self.at, self.topics = live, at, topics
+        self.thread: threading.Thread | None = None
+        self.got: dict[str, list[tuple[int, bytes]]] = {}
+        self.channels: dict = {}
+
+    def start(self, *args, **kwargs) -> None:
+        pass
+
+    def finish(self, summary) -> None:
+        pass
+
+    def __call__(self, k, *step) -> None:
+        if k == self.at:
+            self.thread = threading.Thread(target=self._read, daemon=True)
+            self.thread.start()
+            assert self.live.wait_for_client(TIMEOUT_S)
+
+    def _read(self) -> None:
+        self.got, self.channels = asyncio.run(read_all(self.live.url, self.topics))
+
+
+def expected_by_step(run: Path, h: float) -> tuple[dict, dict, dict]:
+    """From messages.csv, after each step j: the copies by outcome so far, the copies in flight per
+    link (sent, not yet delivered or dropped) and F1's broadcasts per second."""
+    from orchestrator.runtime.runfiles import MESSAGES, read_messages
+
+    records = read_messages(run / MESSAGES)
+    window = round(1.0 / h)
+    outcomes: dict[str, int] = {"sent": 0, "delivered": 0}
+    flight: dict[frozenset, int] = {}
+    casts: list[int] = []
+    by_step_outcomes, by_step_flight, by_step_rate = {}, {}, {}
+    i = 0
+    for j in range(round(20.0 / h)):
+        while i < len(records) and records[i].step <= j:
+            r = records[i]
+            outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
+            key = frozenset((r.source, r.destination))
+            flight[key] = flight.get(key, 0) + (1 if r.outcome == "sent" else -1)
+            if r.outcome == "sent" and r.source == "F1" and r.send_step == j and casts[-1:] != [j]:
+                casts.append(j)
+            i += 1
+        by_step_outcomes[j] = dict(outcomes)
+        by_step_flight[j] = dict(flight)
+        by_step_rate[j] = len([s for s in casts if s > j - window]) / (window * h)
+    return by_step_outcomes, by_step_flight, by_step_rate
+
+
+@pytest.mark.parametrize("at", [1, 1000, 1990, 1999], ids=["first-steps", "mid-run-link-cut", "late", "end"])
+def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, at):
+    """A client subscribes at step ``at`` (of 2000; the link F1-F2 is down over steps 800-1199): the
+    live view takes the state from the run's memory at that step and publishes from the next one.
+    Every load, F1 plot, scene link and leader path it gets equals what messages.csv and
+    timeseries.csv give at that step; it gets every scenario event and the run's end; the live
+    view's state at the end equals an export's."""
+    topics = ["/network/load", "/vehicles/F1/plots", "/scene", "/scene/leader_path", "/events"]
+    live = LiveView(port=0)
+    joiner = Joiner(live, at, topics)
+    run = tmp_path / "run"
+    try:
+        run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=run, observers=[joiner, live])
+    finally:
+        live.close()
+        if joiner.thread is not None:
+            joiner.thread.join(TIMEOUT_S)
+    same_files(baseline, run)
+    assert state_of(live.stream) == state_of(exported_stream(run))
+    stats = live.stats()
+    assert stats["dropped"] == 0 and stats["published"] + stats["skipped"] == 1999 - at
+    assert stats["idle"] == at + 1  # the steps up to the join (the last one read from the memory)
+    h = 0.01
+    outcomes, flight, rate = expected_by_step(run, h)
+    got = joiner.got
+    loads = got["/network/load"]
+    assert len(loads) == stats["published"] and (loads or at == 1999)
+    if at < 1999 and stats["skipped"] == 0:
+        assert loads[0][0] == nanoseconds((at + 1) * h)  # from the step after the join
+    for log_time, payload in loads:
+        j = round(log_time * 1e-9 / h)
+        msg = json.loads(payload)
+        assert msg["in_flight"] == sum(flight[j].values()), j
+        assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
+    for log_time, payload in got["/vehicles/F1/plots"]:
+        j = round(log_time * 1e-9 / h)
+        assert json.loads(payload)["broadcasts_per_s"] == rate[j], j
+    scene_class = protobuf_class(joiner.channels["/scene"])
+    for log_time, payload in got["/scene"]:
+        j = round(log_time * 1e-9 / h)
+        links = {
+            e.id: e.metadata[0].value
+            for e in scene_class.FromString(payload).entities
+            if e.id.startswith("link/")
+        }
+        down = 800 <= j < 1200
+        for (a, b), state in (("F1", "F2"), links["link/F1-F2"]), (("L", "F1"), links["link/L-F1"]):
+            in_flight = flight[j].get(frozenset((a, b)), 0)
+            expected = "down" if down and b == "F2" else "in_flight" if in_flight else "up"
+            assert state == expected, (j, a, b)
+    recorded = rows(baseline)
+    times = sorted(recorded)
+    path_class = protobuf_class(joiner.channels["/scene/leader_path"])
+    paths = got["/scene/leader_path"]
+    assert paths and paths[-1][0] == times[-1]  # the last path at the run's end, whenever it joined
+    for log_time, payload in paths:
+        (entity,) = path_class.FromString(payload).entities
+        points = [(p.x, p.y, p.z) for p in entity.lines[0].points]
+        want = [
+            (recorded[t]["L.ref_x"], recorded[t]["L.ref_y"], recorded[t]["L.ref_z"])
+            for t in times
+            if t <= log_time
+        ]
+        assert points == want, log_time
+    log_class = protobuf_class(joiner.channels["/events"])
+    texts = [log_class.FromString(p).message for _, p in got["/events"]]
+    assert texts == ['link_down {"between": ["F1", "F2"]}', 'link_up {"between": ["F1", "F2"]}', "completed"]
 
 
 @pytest.mark.multiprocess

@@ -303,42 +303,32 @@ class FoxgloveStream:
         if k % self.layout.path_every() == 0:
             self._log_path(t, ns)
 
-    def keep(self, steps: Sequence[tuple[int, float, Sequence[tuple], Sequence[float] | None]]) -> None:
-        """Steps nobody watches taken at once into the state (their events and failures by
-        :meth:`note`) exactly as :meth:`step` with ``publish=False`` takes them one by one: each
-        step (k, t, its message records, the leader's block where :meth:`wants_path`, else None).
-        One loop over the records, the broadcast windows cut once at the end."""
-        if not steps:
-            return
-        in_flight, outcomes, pairs, recent = self.in_flight, self.outcomes, self.pairs, self.recent
-        remember = self._remember_path
-        for k, _t, records, block in steps:
-            last_source = None
-            for _step, _rt, source, destination, _size, outcome, send_step in records:
-                key = pairs.get((source, destination))
-                outcomes[outcome] += 1
-                if outcome == "sent":
-                    if key in in_flight:
-                        in_flight[key] += 1
-                    if send_step == k and source != last_source:
-                        q = recent.get(source)
-                        if q is not None and (not q or q[-1] != k):
-                            q.append(k)
-                        last_source = source
-                elif key in in_flight and in_flight[key] > 0:
-                    in_flight[key] -= 1
-            if block is not None:
-                remember(block)
-        k, t = steps[-1][0], steps[-1][1]
-        for q in recent.values():
-            while q and q[0] <= k - self.window:
-                q.popleft()
+    def resume(
+        self,
+        k: int,
+        t: float,
+        outcomes: Mapping[str, int],
+        in_flight: Mapping[frozenset, int],
+        recent: Mapping[str, Sequence[int]],
+        path: Sequence[tuple[float, float, float]],
+    ) -> None:
+        """The state after step k set at once, as :meth:`step` would hold it had it taken every
+        step up to k (the live view's reading of the run's memory when a client joins): the copies
+        by outcome so far, the copies in flight per link, each source's broadcast steps in the last
+        second, the leader's path. The events and failures go through :meth:`note`."""
+        self.outcomes = Counter(outcomes)
+        for key in self.in_flight:
+            self.in_flight[key] = in_flight.get(key, 0)
+        for n, q in self.recent.items():
+            q.clear()
+            q.extend(s for s in recent.get(n, ()) if s > k - self.window)
+        self.path = list(path)
         self.last = (k, t)
 
     def note(
         self, k: int, events: Sequence[Mapping[str, Any]], failures: Sequence[Mapping[str, Any]]
     ) -> None:
-        """The events applied at step k and the failures up to it, of steps taken by :meth:`keep`
+        """The events applied at step k and the failures up to it, of steps taken by :meth:`resume`
         (logged at step k's time, as :meth:`step` logs them)."""
         ns = nanoseconds(k * self.layout.step)
         self._events(events, ns)

@@ -2,25 +2,32 @@
 
 A :class:`LiveView` is an observer of the master loop (``run_scenario(observers=[...])``): the loop
 calls it once per step with what it already has (y_k, the commands, the disturbances, the
-diagnostics, the message records of the step). That call only appends to a bounded queue; a worker
-thread takes the steps off the queue and logs them through
+diagnostics, the message records of the step). While a client subscribes that call appends the
+step to a bounded queue; a worker thread takes the steps off the queue and logs them through
 :class:`~orchestrator.runtime.foxglove_stream.FoxgloveStream` (the channels of an MCAP export) on a
 ``foxglove.Context`` served by the Foxglove SDK's WebSocket server, which also sends clients the
 simulated time (the server's ``time`` capability).
 
+No client, no cost: while no client subscribes to a channel the loop's call tests one attribute
+(``want``) and returns, and the worker sleeps on a condition without a timeout (it never wakes, so
+it never takes the GIL from the loop). The SDK's server calls the view's listener when a client
+subscribes or unsubscribes (after it has added or removed the client's sink); that wakes the
+worker, which asks the channels whether they have a subscriber and sets ``want``. The loop's next
+call then takes, once, the state a client is shown from out of what the run keeps anyway
+(:meth:`LiveView._memory`): the network's counts per channel (the totals by outcome; the copies
+sent and not yet resolved, which are the links' messages in flight) and its broadcast steps per
+source (the broadcasts of the last second), read on the loop's thread between two steps; the
+leader's path the worker reads from the recorder's rows (written once, never moved); the events
+and failures from the run's own lists. From the next step on the loop queues its steps. At the
+run's end the same reading brings the state up to the last step whether a client watched or not,
+so the last path and the totals are exact for any run length and any moment a client joins.
+
 Never stalling the run:
 
-- while no client subscribes to a channel (the SDK tells whether a channel has a subscriber; the
-  worker asks every 50 ms) the loop's call queues only the step's message records as plain tuples
-  and, every ``path_stride`` steps, the leader's block: objects the garbage collector stops
-  tracking, so holding them adds no collections. The worker wakes every 50 ms and takes that batch
-  into the stream's state without encoding anything (the totals by outcome, the links in flight,
-  the broadcast counts, the leader's path; the events and failures it reads from the run's own
-  lists), so that a client that subscribes later gets all of it;
 - the worker skips the messages of a step (a dropped frame, counted) when it is more than
   ``max_behind`` steps behind the loop, and the queue holds at most ``max_queue`` steps: a step that
-  finds it full is dropped (counted, and its message records are then missing from the live link
-  colours and totals);
+  finds it full is dropped (counted), and the first step that finds room again takes the state from
+  the run's memory, as a joining client does, so no record is missing from the totals and links;
 - the SDK's server keeps a bounded backlog per client (``message_backlog_size``) and drops that
   client's oldest messages when it does not read, so a slow or vanished client costs a bounded
   amount of memory and never blocks the worker. The SDK does not say how many it dropped; it logs
@@ -28,7 +35,8 @@ Never stalling the run:
   counts (``outbox_full``) with the clients it names (``clients_behind``);
 - every error in the worker is logged and ends the live view, never the run.
 
-The run's files do not depend on the live view (it reads, never writes, what the loop hands it).
+The run's files do not depend on the live view (it reads, never writes, what the loop hands it and
+what the network and recorder keep).
 """
 
 from __future__ import annotations
@@ -37,21 +45,21 @@ import logging
 import math
 import re
 import threading
-import time
+from bisect import bisect_right
 from collections import deque
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from itertools import chain
 from typing import Any
 
 from orchestrator.runtime.foxglove_stream import FoxgloveStream, layout_of, nanoseconds
+from orchestrator.runtime.shared_acoustic import DROP_REASONS
 
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
-IDLE_WAIT_S = 0.02  # the worker's poll interval when the queue is empty
-SUBSCRIPTION_CHECK_S = 0.05  # how often the worker asks the SDK whether a client subscribes
-CHECK_EVERY = 16  # steps between two looks at the clock for that
+IDLE_WAIT_S = 0.02  # the worker's poll interval when a client subscribes and the queue is empty
 # the Foxglove SDK's notice (INFO, at most once per 30 s in a process) that it dropped the oldest
 # queued messages of a client that does not read; how many it dropped it does not tell
 SDK_OUTBOX_LOGGER = "foxglove.websocket.connected_client.send_lossy"
@@ -75,6 +83,43 @@ class _OutboxNotices(logging.Handler):
         if found:
             self.notices += 1
             self.clients.add(found.group(1))
+
+
+class _Listener:
+    """The SDK server's listener: a subscription or an unsubscription wakes the live view's worker
+    (the SDK calls it once the client's sink is added or removed)."""
+
+    def __init__(self, view: LiveView):
+        self.view = view
+
+    def on_subscribe(self, client, channel) -> None:
+        self.view._notify()
+
+    def on_unsubscribe(self, client, channel) -> None:
+        self.view._notify()
+
+
+def outcomes_of(network) -> tuple[str, ...]:
+    """The outcomes the network's model writes to messages.csv, each also a field of its per-channel
+    counts: the ideal model's, the acoustic model's (its busy modem's drops too) or the shared
+    medium's (each reason of a loss, not ``lost``, their sum)."""
+    if getattr(network, "channel", None) is not None:
+        return ("sent", "delivered", "dropped_link_down", *DROP_REASONS)
+    if getattr(network, "acoustic", None) is not None:
+        return ("sent", "delivered", "dropped_link_down", "lost", "dropped_busy")
+    return ("sent", "delivered", "dropped_link_down", "lost")
+
+
+@dataclass(slots=True)
+class _Resume:
+    """The state after step k read from the run's memory: per channel (source, destination) its
+    counts of each outcome (``outcomes_of`` order), per source with a channel its distinct
+    broadcast steps of the last second."""
+
+    k: int
+    t: float
+    counts: dict[tuple[str, str], tuple[int, ...]]
+    recent: dict[str, list[int]]
 
 
 class LiveView:
@@ -102,6 +147,11 @@ class LiveView:
             raise LiveError(f"--live {port}: valid: a TCP port 0-65535 (0: any free port)")
         self.context = foxglove.Context()
         self.outbox = _OutboxNotices()
+        self.changed = threading.Condition()  # notified by the listener, finish and close
+        self.notices = 0  # under ``changed``: how many times it was notified
+        self.want = False  # a client subscribes: set by the worker (and wait_for_client) only
+        self.feeding = False  # the loop queues its steps: set by the loop's thread only
+        self.stream: FoxgloveStream | None = None
         sdk_log = logging.getLogger(SDK_OUTBOX_LOGGER)
         sdk_log.addHandler(self.outbox)
         if not sdk_log.isEnabledFor(logging.INFO):  # the SDK asks before it logs
@@ -113,6 +163,7 @@ class LiveView:
                 port=port,
                 context=self.context,
                 capabilities=[foxglove.Capability.Time],
+                server_listener=_Listener(self),
                 message_backlog_size=backlog,
             )
         except Exception as exc:  # the SDK raises its own error for a taken or bad address
@@ -125,24 +176,23 @@ class LiveView:
         self.max_behind = max_behind
         self.queue: deque = deque()
         self.published = 0  # steps sent to the subscribed clients
-        self.idle = 0  # steps with no client subscribed (nothing to send)
         self.skipped = 0  # dropped frames: steps not sent because the worker was behind
         self.dropped = 0  # dropped frames: steps the loop could not queue (queue full)
-        self.stream: FoxgloveStream | None = None
+        self.steps_done = 0  # the run's steps (at its end)
+        self.wakes = 0  # the worker's turns (a turn each time it is notified or, with a client, every 20 ms)
         self.worker: threading.Thread | None = None
         self.done = threading.Event()
         self.failed: str | None = None
         self.events: Sequence[Any] = ()
         self.failures: Sequence[Mapping[str, Any]] = ()
+        self.network = None
+        self.recorder = None
+        self.outcome_names: tuple[str, ...] = ()
         self.summary: Mapping[str, Any] | None = None
         self.widths: dict[str, int] = {}
         self.nans: dict[str, tuple[float, ...]] = {}
-        self.subscribed = False
-        self.next_check = 0.0
         self.events_seen = 0
         self.leader = ""
-        self.path_stride = 1
-        self.calls = CHECK_EVERY  # the first call asks the SDK
         self.closed = False
 
     @property
@@ -152,51 +202,69 @@ class LiveView:
     # ------------------------------------------------------------------ the master's calls
 
     def start(
-        self, scenario, diagnostics: Mapping[str, Sequence[str]], events: Sequence[Any], failures: Sequence
+        self,
+        scenario,
+        diagnostics: Mapping[str, Sequence[str]],
+        events: Sequence[Any],
+        failures: Sequence,
+        *,
+        network=None,
+        recorder=None,
     ) -> None:
         """The run's vehicles and diagnostic names; ``events`` the schedule's applied-events list
-        and ``failures`` the run's failure list (both read as they grow, never written)."""
+        and ``failures`` the run's failure list (both read as they grow, never written); the run's
+        network and recorder, read when a client joins and at the end (without them a client that
+        joins late gets the totals, links and path only from its joining on)."""
         try:
             layout = layout_of(scenario, diagnostics)
             self.widths = {n: len(layout.diagnostics[n]) for n in layout.vehicles}
             self.nans = {n: (math.nan,) * w for n, w in self.widths.items()}
             self.events = events
             self.failures = failures
+            self.network = network
+            self.recorder = recorder
+            self.outcome_names = outcomes_of(network)
             self.stream = FoxgloveStream(self.context, layout)
             self.leader = self.stream.leader
-            self.path_stride = self.stream.path_stride
             if self.wait_s > 0:
-                self._wait_for_client()
+                self.wait_for_client(self.wait_s)
+            self.feeding = self.want  # a client from before the first step: the state is the initial one
             self.worker = threading.Thread(target=self._work, name="auv-cosim-live", daemon=True)
             self.worker.start()
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)
 
     def __call__(self, k: int, t: float, y, commands, disturbances, diagnostics, records) -> None:
-        """One step of the loop, queued for the worker (or dropped, counted, when the queue is full).
+        """One step of the loop: with no client subscribed, one attribute test (and a second on the
+        first step after the last client left); else the step queued for the worker (module
+        docstring)."""
+        if self.want:
+            self._feed(k, t, y, commands, disturbances, diagnostics, records)
+        elif self.feeding:
+            self.feeding = False
 
-        While a client subscribes: the step's references. While none does: only what a later
-        client needs, in objects the garbage collector stops tracking (tuples of numbers and
-        strings), so that holding them until the worker's next batch adds no collections: the
-        message records as plain tuples and, every ``path_stride`` steps, the leader's block (for
-        the path). The events and failures the worker reads from the run's own lists."""
-        if len(self.queue) >= self.max_queue:
+    def _feed(self, k: int, t: float, y, commands, disturbances, diagnostics, records) -> None:
+        queue = self.queue
+        if len(queue) >= self.max_queue:
             self.dropped += 1
-        elif self.subscribed:
-            self.queue.append((k, t, y, commands, disturbances, diagnostics, records))
+            self.feeding = False  # the first step that finds room takes the state from the run's memory
+        elif self.feeding:
+            queue.append((k, t, y, commands, disturbances, diagnostics, records))
         else:
-            leader = self.leader
-            block = (
-                self._block(leader, y, commands, disturbances, diagnostics)
-                if k % self.path_stride == 0
-                else None
-            )
-            self.queue.append((k, t, tuple(map(tuple, records)), block))
+            queue.append(self._memory(k, t))
+            self.feeding = True
+            self._notify()
 
     def finish(self, summary: Mapping[str, Any] | None) -> None:
-        """After the run: let the worker send what is queued and the run's end, then stop it."""
+        """After the run: the state brought up to the run's last step from its memory, the worker
+        lets it send what is queued and the run's end, then stops."""
         self.summary = summary
+        self.steps_done = int((summary or {}).get("step") or 0)
+        if self.stream is not None and self.failed is None and self.steps_done > 0:
+            k = self.steps_done - 1
+            self.queue.append(self._memory(k, k * self.stream.layout.step))
         self.done.set()
+        self._notify()
         if self.worker is not None:
             self.worker.join(timeout=30)
             if self.worker.is_alive():
@@ -207,6 +275,7 @@ class LiveView:
             return
         self.closed = True
         self.done.set()
+        self._notify()
         try:
             self.server.stop()
         except Exception:
@@ -214,13 +283,13 @@ class LiveView:
         logging.getLogger(SDK_OUTBOX_LOGGER).removeHandler(self.outbox)
 
     def stats(self) -> dict[str, Any]:
-        """Steps sent, idle (no client), skipped (behind) and dropped (queue full); the clients the
-        SDK's server dropped messages of (its outbox-full notices: ``outbox_full``, the notices;
-        ``clients_behind``, the client addresses they named), and why the view stopped early (if
-        it did)."""
+        """Steps sent, idle (no client: not sent), skipped (behind) and dropped (queue full); the
+        clients the SDK's server dropped messages of (its outbox-full notices: ``outbox_full``, the
+        notices; ``clients_behind``, the client addresses they named), and why the view stopped
+        early (if it did)."""
         out: dict[str, Any] = {
             "published": self.published,
-            "idle": self.idle,
+            "idle": max(0, self.steps_done - self.published - self.skipped - self.dropped),
             "skipped": self.skipped,
             "dropped": self.dropped,
             "outbox_full": self.outbox.notices,
@@ -244,75 +313,71 @@ class LiveView:
             text += f"; the live view stopped: {self.failed}"
         return text
 
-    def _wait_for_client(self) -> None:
-        end = time.monotonic() + self.wait_s
-        log.info("live view: waiting up to %g s for a client to subscribe at %s", self.wait_s, self.url)
-        while not self._ask():
-            if time.monotonic() >= end:
-                log.warning("live view: no client subscribed within %g s; the run starts", self.wait_s)
-                return
-            self.done.wait(IDLE_WAIT_S)
+    def wait_for_client(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a client to subscribe to a channel (woken by the SDK's
+        listener, no polling); whether one did."""
+        log.info("live view: waiting up to %g s for a client to subscribe at %s", timeout_s, self.url)
+        with self.changed:
+            found = self.changed.wait_for(self._ask, timeout_s)
+        if found:
+            self.want = True
+        else:
+            log.warning("live view: no client subscribed within %g s; the run goes on", timeout_s)
+        return found
 
-    # ------------------------------------------------------------------ the worker
+    # ------------------------------------------------------------------ the run's memory
 
-    def _subscribed(self) -> bool:
-        """Whether a client subscribes to a channel: asked of the SDK at most every 50 ms, and the
-        clock read every ``CHECK_EVERY`` calls only (reading it costs microseconds on some hosts)."""
-        self.calls += 1
-        if self.calls >= CHECK_EVERY:
-            self.calls = 0
-            now = time.monotonic()
-            if now >= self.next_check:
-                self.next_check = now + SUBSCRIPTION_CHECK_S
-                self._ask()
-        return self.subscribed
+    def _memory(self, k: int, t: float) -> _Resume:
+        """The counts and broadcast steps the network keeps, as they stand after step k (on the
+        loop's thread, between two steps; a few dozen integers and one slice per source)."""
+        net = self.network
+        if net is None:
+            return _Resume(k, t, {}, {})
+        names = self.outcome_names
+        counts = {ch: tuple(getattr(c, f) for f in names) for ch, c in net.per_channel.items()}
+        window = self.stream.window
+        recent = {}
+        for src in {s for s, _ in counts}:
+            steps = net.broadcasts[src]
+            recent[src] = sorted(set(steps[bisect_right(steps, k - window) :]))
+        return _Resume(k, t, counts, recent)
 
-    def _ask(self) -> bool:
-        self.subscribed = any(c.has_sinks() for c in self.stream.channels())
-        return self.subscribed
-
-    def _work(self) -> None:
-        """Take the queued steps off in order. While a client subscribes, step by step as they come
-        (every 20 ms when the queue is empty); while none does, every 50 ms the batch the loop
-        queued meanwhile, then sleep (each wake-up takes the GIL from the loop's thread)."""
-        try:
-            queue = self.queue
-            while True:
-                if queue and self.subscribed:
-                    self._process(queue.popleft())
-                    continue
-                n = len(queue)  # no client: what is queued now, not what the loop adds meanwhile
-                while n > 0:
-                    if len(queue[0]) == 4:  # queued while no client subscribed
-                        n -= self._take(queue, n)
-                    else:
-                        self._process(queue.popleft())
-                        n -= 1
-                if self.done.is_set() and not queue:
-                    break
-                self.done.wait(IDLE_WAIT_S if self.subscribed else SUBSCRIPTION_CHECK_S)
-                self._ask()
-            self.stream.finish(self.summary)
-        except Exception as exc:  # the live view ends; the run goes on
-            self._stop_on(exc)
-
-    def _take(self, queue: deque, n: int) -> int:
-        """The run of steps (at most n) at the head of the queue that were queued while no client
-        subscribed, kept at once; returns how many."""
-        batch = []
-        while queue and len(batch) < n and len(queue[0]) == 4:
-            batch.append(queue.popleft())
-        self._keep(batch)
-        return len(batch)
-
-    def _keep(self, batch: list[tuple]) -> None:
-        """Steps queued while no client subscribed into the stream's state: their records and the
-        leader's path at once (:meth:`FoxgloveStream.keep`), the events and failures up to the last
-        of them at their own steps (they change only which links are up)."""
+    def _resume(self, item: _Resume) -> None:
+        """The stream's state after step ``item.k`` (on the worker): the events and failures up to
+        it at their own steps, the totals, links in flight and broadcasts from ``item``, the
+        leader's path from the recorder's rows up to it."""
         stream = self.stream
-        k = batch[-1][0]
-        stream.keep(batch)
-        self.idle += len(batch)
+        k = item.k
+        self._note_up_to(k)
+        if self.network is None:
+            return
+        names = self.outcome_names
+        totals = dict.fromkeys(names, 0)
+        in_flight: dict[frozenset, int] = {}
+        for (src, dst), c in item.counts.items():
+            for f, v in zip(names, c, strict=True):
+                totals[f] += v
+            key = stream.pairs.get((src, dst))
+            if key is not None:
+                in_flight[key] = in_flight.get(key, 0) + c[0] - sum(c[1:])
+        outcomes = {f: v for f, v in totals.items() if v or f in ("sent", "delivered")}
+        stream.resume(k, item.t, outcomes, in_flight, item.recent, self._path(k))
+
+    def _path(self, k: int) -> list[tuple[float, float, float]]:
+        """The leader's path after step k from the recorder's rows 0..k (every ``path_stride``-th,
+        the finite points), as the stream keeps it step by step."""
+        rec, stream = self.recorder, self.stream
+        if rec is None:
+            return list(stream.path)
+        names = stream.names[self.leader]
+        ref = stream.ref_index[self.leader] or (0, 1, 2)
+        cols = [rec.index[f"{self.leader}.{names[i]}"] for i in ref]
+        rows = rec.data[: min(k + 1, rec.rows, rec.data.shape[0]) : stream.path_stride][:, cols]
+        return [p for p in map(tuple, rows.tolist()) if all(map(math.isfinite, p))]
+
+    def _note_up_to(self, k: int) -> None:
+        """The events and failures up to step k not yet handed to the stream, each at its step."""
+        stream = self.stream
         failures = self.failures
         if len(self.events) == self.events_seen and len(failures) == stream.failures_seen:
             return
@@ -323,6 +388,39 @@ class LiveView:
             stream.note(s, [e for e in events if e["step"] == s], failures)
         if len(failures) > stream.failures_seen:  # those of the startup (no step)
             stream.note(k, (), failures)
+
+    # ------------------------------------------------------------------ the worker
+
+    def _notify(self) -> None:
+        with self.changed:
+            self.notices += 1
+            self.changed.notify_all()
+
+    def _ask(self) -> bool:
+        """Whether a client subscribes to one of the stream's channels (the SDK's answer)."""
+        return self.stream is not None and any(c.has_sinks() for c in self.stream.channels())
+
+    def _work(self) -> None:
+        """Take the queued items off in order. While no client subscribes (and the queue is empty)
+        sleep until notified: a subscription, the run's end; while one does, look at the queue
+        every 20 ms when it is empty."""
+        try:
+            queue = self.queue
+            seen = -1
+            while True:
+                with self.changed:
+                    if self.notices == seen:
+                        self.changed.wait(IDLE_WAIT_S if self.want else None)
+                    seen = self.notices
+                self.wakes += 1
+                self.want = self.failed is None and self._ask()
+                while queue:
+                    self._process(queue.popleft())
+                if self.done.is_set() and not queue:
+                    break
+            self.stream.finish(self.summary)
+        except Exception as exc:  # the live view ends; the run goes on
+            self._stop_on(exc)
 
     def _new_events(self, k: int) -> list[dict[str, Any]]:
         """The schedule's events applied up to step k not yet handed to the stream."""
@@ -340,18 +438,17 @@ class LiveView:
             diag = self.nans[n]
         return tuple(map(float, chain(y[n], commands[n], dist[n], diag)))
 
-    def _process(self, item: tuple) -> None:
-        """One step into the stream: published when a client subscribes and the worker is not too
-        far behind, else kept as state only; a step queued while no client subscribed (four
-        values: k, t, its records, the leader's block or None) as :meth:`_keep` takes it."""
-        if len(item) == 4:  # queued while no client subscribed
-            self._keep([item])
+    def _process(self, item) -> None:
+        """One queued item into the stream: the state from the run's memory (a client joined, or the
+        run's end), or one step, published while a client subscribes and the worker is not too far
+        behind, else kept as state only."""
+        if isinstance(item, _Resume):
+            self._resume(item)
             return
         stream = self.stream
-        subscribed = self._subscribed()
         k, t, y, commands, dist, diagnostics, records = item
         events = self._new_events(k)
-        publish = subscribed and len(self.queue) <= self.max_behind
+        publish = self.want and len(self.queue) <= self.max_behind
         blocks = {
             n: self._block(n, y, commands, dist, diagnostics)
             for n in (self.widths if publish else (self.leader,) if stream.wants_path(k) else ())
@@ -360,13 +457,12 @@ class LiveView:
         if publish:
             self.server.broadcast_time(nanoseconds(t))
             self.published += 1
-        elif subscribed:
+        elif self.want:
             self.skipped += 1
-        else:
-            self.idle += 1
 
     def _stop_on(self, exc: Exception) -> None:
         self.failed = f"{type(exc).__name__}: {exc}"
         log.error("live view stopped: %s", self.failed, exc_info=True)
         self.max_queue = 0  # the loop's calls drop from now on
+        self.want = False
         self.queue.clear()

@@ -72,8 +72,9 @@ PROGRESS_EVERY = 50  # steps between progress callbacks
 
 # called once per step after it is recorded: (k, t_k, y, commands, disturbances, diagnostics, the
 # message records of the step), each a mapping by vehicle (records: a list); it must not block. Its
-# start(scenario, diagnostic names, applied events, failures) is called once the agents are up, its
-# finish(summary) after the run directory is written (orchestrator/runtime/live.py)
+# start(scenario, diagnostic names, applied events, failures, network=, recorder=) is called once the
+# agents are up (the network and recorder to read, never to write), its finish(summary) after the
+# run directory is written (orchestrator/runtime/live.py)
 StepObserver = Any
 
 # (steps done, steps, t [s], messages sent so far, step_times={vehicle or agent process: mean wall
@@ -227,7 +228,14 @@ def run_scenario(
             res.open(plan, out_dir, agents, endpoint, host_options)
             signals.immediate = False  # from here on a signal stops the run at a step boundary
             for o in observers:
-                o.start(scenario, res.host.diagnostic_names(), schedule.applied, state["failures"])
+                o.start(
+                    scenario,
+                    res.host.diagnostic_names(),
+                    schedule.applied,
+                    state["failures"],
+                    network=network,
+                    recorder=res.recorder,
+                )
             _loop(
                 plan,
                 res.plants,
