@@ -184,9 +184,14 @@ async def subscribe(url: str, topics: list[str]):
 
 async def read_all(url: str, topics: list[str]) -> tuple[dict[str, list[tuple[int, bytes]]], dict]:
     """Everything sent on the topics until the server closes the connection (the run ended)."""
+    ws, channels = await subscribe(url, topics)
+    return await read_until_closed(ws, topics), channels
+
+
+async def read_until_closed(ws, topics: list[str]) -> dict[str, list[tuple[int, bytes]]]:
+    """Every message on the topics (subscription i + 1 for topic i) until the connection closes."""
     import websockets
 
-    ws, channels = await subscribe(url, topics)
     got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
     try:
         while True:
@@ -196,7 +201,7 @@ async def read_all(url: str, topics: list[str]) -> tuple[dict[str, list[tuple[in
                 got[topics[sub - 1]].append((log_time, msg[13:]))
     except websockets.ConnectionClosed:
         pass
-    return got, channels
+    return got
 
 
 def rows(run: Path) -> dict[int, dict[str, float]]:
@@ -204,16 +209,39 @@ def rows(run: Path) -> dict[int, dict[str, float]]:
         return {round(float(r["time"]) * 1e9): {k: float(v) for k, v in r.items()} for r in csv.DictReader(f)}
 
 
-class Joiner:
-    """An observer ahead of the live view: at step ``at`` a real client connects and subscribes to
-    ``topics`` (its own thread and event loop, reading until the server closes), and the loop waits
-    at that step until the live view has seen the subscription (the SDK's listener: no sleep)."""
+class Client:
+    """A real client in a thread of its own (its own event loop): connects, subscribes to the
+    topics and reads until the server closes the connection or it leaves."""
 
-    def __init__(self, live: LiveView, at: int, topics: list[str]):
-        self.live, self.at, self.topics = live, at, topics
-        self.thread: threading.Thread | None = None
-        self.got: dict[str, list[tuple[int, bytes]]] = {}
+    def __init__(self, url: str, topics: list[str]):
+        self.url, self.topics = url, topics
+        self.subscribed = threading.Event()
+        self.got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
         self.channels: dict = {}
+        self.thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
+        self.thread.start()
+
+    async def _main(self) -> None:
+        self.loop = asyncio.get_running_loop()
+        self.ws, self.channels = await subscribe(self.url, self.topics)
+        self.subscribed.set()
+        self.got = await read_until_closed(self.ws, self.topics)
+
+    def leave(self) -> None:
+        assert self.subscribed.wait(TIMEOUT_S)
+        asyncio.run_coroutine_threadsafe(self.ws.close(), self.loop).result(TIMEOUT_S)
+        self.thread.join(TIMEOUT_S)
+
+
+class Clients:
+    """An observer ahead of the live view: at the steps of ``script`` a real client joins (the loop
+    waits at that step until the live view has seen its subscription) or the last one leaves (the
+    loop waits until the live view has seen that no client is left); the barriers are the SDK
+    listener's notices, no sleep."""
+
+    def __init__(self, live: LiveView, topics: list[str], script: dict[int, str]):
+        self.live, self.topics, self.script = live, topics, script
+        self.clients: list[Client] = []
 
     def start(self, *args, **kwargs) -> None:
         pass
@@ -222,13 +250,17 @@ class Joiner:
         pass
 
     def __call__(self, k, *step) -> None:
-        if k == self.at:
-            self.thread = threading.Thread(target=self._read, daemon=True)
-            self.thread.start()
+        action = self.script.get(k)
+        if action == "join":
+            self.clients.append(Client(self.live.url, self.topics))
+            channels = [c for c in self.live.stream.channels() if c.topic() in self.topics]
+            with self.live.changed:  # every topic subscribed (the SDK adds the sinks one by one)
+                assert self.live.changed.wait_for(lambda: all(c.has_sinks() for c in channels), TIMEOUT_S)
             assert self.live.wait_for_client(TIMEOUT_S)
-
-    def _read(self) -> None:
-        self.got, self.channels = asyncio.run(read_all(self.live.url, self.topics))
+        elif action == "leave":
+            self.clients[-1].leave()
+            with self.live.changed:
+                assert self.live.changed.wait_for(lambda: not self.live.want, TIMEOUT_S)
 
 
 def expected_by_step(run: Path, h: float) -> tuple[dict, dict, dict]:
@@ -258,73 +290,100 @@ def expected_by_step(run: Path, h: float) -> tuple[dict, dict, dict]:
     return by_step_outcomes, by_step_flight, by_step_rate
 
 
-@pytest.mark.parametrize("at", [1, 1000, 1990, 1999], ids=["first-steps", "mid-run-link-cut", "late", "end"])
-def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, at):
-    """A client subscribes at step ``at`` (of 2000; the link F1-F2 is down over steps 800-1199): the
-    live view takes the state from the run's memory at that step and publishes from the next one.
-    Every load, F1 plot, scene link and leader path it gets equals what messages.csv and
-    timeseries.csv give at that step; it gets every scenario event and the run's end; the live
-    view's state at the end equals an export's."""
+JOINS = [  # (id, script, marks): the quick suite keeps a mid-run join, a rejoin and the end
+    ("first-steps", {1: "join"}, [pytest.mark.slow]),
+    ("mid-run-link-cut", {1000: "join"}, []),
+    ("late", {1990: "join"}, [pytest.mark.slow]),
+    ("end", {1999: "join"}, []),
+    ("leaves-and-another-joins", {500: "join", 700: "leave", 1500: "join"}, []),
+]
+
+
+@pytest.mark.parametrize("script", [pytest.param(s, id=i, marks=m) for i, s, m in JOINS])
+def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, script):
+    """Clients subscribe (and one leaves) at the steps of ``script`` (of 2000; the link F1-F2 is
+    down over steps 800-1199): at a join the live view takes the state from the run's memory and
+    publishes from the next step. Every load, F1 plot, scene link and leader path a client gets
+    equals what messages.csv and timeseries.csv give at that step; the last client gets the
+    scenario events nobody was shown and the run's end; the live view's state at the end equals an
+    export's."""
     topics = ["/network/load", "/vehicles/F1/plots", "/scene", "/scene/leader_path", "/events"]
     live = LiveView(port=0)
-    joiner = Joiner(live, at, topics)
+    clients = Clients(live, topics, script)
     run = tmp_path / "run"
     try:
-        run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=run, observers=[joiner, live])
+        run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=run, observers=[clients, live])
     finally:
         live.close()
-        if joiner.thread is not None:
-            joiner.thread.join(TIMEOUT_S)
+        for c in clients.clients:
+            c.thread.join(TIMEOUT_S)
     same_files(baseline, run)
     assert state_of(live.stream) == state_of(exported_stream(run))
+    steps = sorted(script)
+    spans = [
+        (a, b if b is not None else 2000)
+        for a, b in zip(steps, [*steps[1:], None], strict=True)
+        if script[a] == "join"
+    ]
+    watched = sum(b - a - 1 for a, b in spans)  # the steps after each join until a leave or the end
     stats = live.stats()
-    assert stats["dropped"] == 0 and stats["published"] + stats["skipped"] == 1999 - at
-    assert stats["idle"] == at + 1  # the steps up to the join (the last one read from the memory)
+    sent_or_skipped = stats["published"] + stats["skipped"]
+    assert stats["dropped"] == 0 and sent_or_skipped + stats["idle"] == 2000
+    if "leave" in script.values():  # steps still queued when the client left are taken as idle
+        assert 0 < sent_or_skipped <= watched
+    else:  # idle: the steps before the join (the join's own step is read from the run's memory)
+        assert sent_or_skipped == watched
     h = 0.01
     outcomes, flight, rate = expected_by_step(run, h)
-    got = joiner.got
-    loads = got["/network/load"]
-    assert len(loads) == stats["published"] and (loads or at == 1999)
-    if at < 1999 and stats["skipped"] == 0:
-        assert loads[0][0] == nanoseconds((at + 1) * h)  # from the step after the join
-    for log_time, payload in loads:
-        j = round(log_time * 1e-9 / h)
-        msg = json.loads(payload)
-        assert msg["in_flight"] == sum(flight[j].values()), j
-        assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
-    for log_time, payload in got["/vehicles/F1/plots"]:
-        j = round(log_time * 1e-9 / h)
-        assert json.loads(payload)["broadcasts_per_s"] == rate[j], j
-    scene_class = protobuf_class(joiner.channels["/scene"])
-    for log_time, payload in got["/scene"]:
-        j = round(log_time * 1e-9 / h)
-        links = {
-            e.id: e.metadata[0].value
-            for e in scene_class.FromString(payload).entities
-            if e.id.startswith("link/")
-        }
-        down = 800 <= j < 1200
-        for (a, b), state in (("F1", "F2"), links["link/F1-F2"]), (("L", "F1"), links["link/L-F1"]):
-            in_flight = flight[j].get(frozenset((a, b)), 0)
-            expected = "down" if down and b == "F2" else "in_flight" if in_flight else "up"
-            assert state == expected, (j, a, b)
     recorded = rows(baseline)
     times = sorted(recorded)
-    path_class = protobuf_class(joiner.channels["/scene/leader_path"])
-    paths = got["/scene/leader_path"]
-    assert paths and paths[-1][0] == times[-1]  # the last path at the run's end, whenever it joined
-    for log_time, payload in paths:
-        (entity,) = path_class.FromString(payload).entities
-        points = [(p.x, p.y, p.z) for p in entity.lines[0].points]
-        want = [
-            (recorded[t]["L.ref_x"], recorded[t]["L.ref_y"], recorded[t]["L.ref_z"])
-            for t in times
-            if t <= log_time
-        ]
-        assert points == want, log_time
-    log_class = protobuf_class(joiner.channels["/events"])
-    texts = [log_class.FromString(p).message for _, p in got["/events"]]
-    assert texts == ['link_down {"between": ["F1", "F2"]}', 'link_up {"between": ["F1", "F2"]}', "completed"]
+    # the SDK drops a client's oldest messages when it reads too slowly, and what it still holds
+    # for a client that leaves: a client gets at most what was published while it watched
+    received = sum(len(c.got["/network/load"]) for c in clients.clients)
+    assert received <= stats["published"]
+    for client, (at, until) in zip(clients.clients, spans, strict=True):
+        got = client.got
+        loads = got["/network/load"]
+        assert loads or at == 1999
+        for log_time, _ in loads:
+            assert nanoseconds(at * h) < log_time < nanoseconds(until * h)
+        if stats["skipped"] == 0 and received == stats["published"] and loads:
+            assert loads[0][0] == nanoseconds((at + 1) * h)  # from the step after the join
+        for log_time, payload in loads:
+            j = round(log_time * 1e-9 / h)
+            msg = json.loads(payload)
+            assert msg["in_flight"] == sum(flight[j].values()), j
+            assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
+        for log_time, payload in got["/vehicles/F1/plots"]:
+            j = round(log_time * 1e-9 / h)
+            assert json.loads(payload)["broadcasts_per_s"] == rate[j], j
+        scene_class = protobuf_class(client.channels["/scene"])
+        for log_time, payload in got["/scene"]:
+            j = round(log_time * 1e-9 / h)
+            entities = scene_class.FromString(payload).entities
+            links = {e.id: e.metadata[0].value for e in entities if e.id.startswith("link/")}
+            for a, b in (("F1", "F2"), ("L", "F1")):
+                in_flight = flight[j].get(frozenset((a, b)), 0)
+                down = b == "F2" and 800 <= j < 1200
+                assert links[f"link/{a}-{b}"] == ("down" if down else "in_flight" if in_flight else "up"), j
+        path_class = protobuf_class(client.channels["/scene/leader_path"])
+        paths = got["/scene/leader_path"]
+        for log_time, payload in paths:
+            (entity,) = path_class.FromString(payload).entities
+            points = [(p.x, p.y, p.z) for p in entity.lines[0].points]
+            want = [(recorded[t]["L.ref_x"], recorded[t]["L.ref_y"], recorded[t]["L.ref_z"]) for t in times]
+            assert points == want[: times.index(log_time) + 1], log_time
+        log_class = protobuf_class(client.channels["/events"])
+        texts = [log_class.FromString(p).message for _, p in got["/events"]]
+        if until == 2000:  # the last client: the last path at the run's end, the events nobody was shown
+            assert paths and paths[-1][0] == times[-1]
+            assert texts == [
+                'link_down {"between": ["F1", "F2"]}',
+                'link_up {"between": ["F1", "F2"]}',
+                "completed",
+            ]
+        else:  # it left before the link cut
+            assert texts == []
 
 
 @pytest.mark.multiprocess

@@ -179,8 +179,8 @@ class FoxgloveStream:
     Per step, in order: :meth:`step` (k, t, each vehicle's block of values, the message records of
     the step, the events applied at it, the agent failures so far); at the end :meth:`finish`.
     ``publish=False`` to a step keeps the state (links in flight, the path, broadcast counts) but
-    logs nothing but the events and failures: the live view's way to skip a frame, and to keep
-    the state while no client subscribes.
+    logs nothing but the events and failures: the live view's way to skip a frame. :meth:`resume`
+    sets the state at once from what the run keeps (the live view, when a client joins).
     """
 
     def __init__(self, context, layout: StreamLayout):

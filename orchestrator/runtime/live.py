@@ -413,7 +413,11 @@ class LiveView:
                         self.changed.wait(IDLE_WAIT_S if self.want else None)
                     seen = self.notices
                 self.wakes += 1
-                self.want = self.failed is None and self._ask()
+                want = self.failed is None and self._ask()
+                if want != self.want:
+                    with self.changed:  # for wait_for_client and the like
+                        self.want = want
+                        self.changed.notify_all()
                 while queue:
                     self._process(queue.popleft())
                 if self.done.is_set() and not queue:
