@@ -254,13 +254,12 @@ class Clients:
         if action == "join":
             self.clients.append(Client(self.live.url, self.topics))
             channels = [c for c in self.live.stream.channels() if c.topic() in self.topics]
-            with self.live.changed:  # every topic subscribed (the SDK adds the sinks one by one)
-                assert self.live.changed.wait_for(lambda: all(c.has_sinks() for c in channels), TIMEOUT_S)
+            # every topic subscribed (the SDK adds the sinks one by one)
+            assert self.live.wait_until(lambda: all(c.has_sinks() for c in channels), TIMEOUT_S)
             assert self.live.wait_for_client(TIMEOUT_S)
         elif action == "leave":
             self.clients[-1].leave()
-            with self.live.changed:
-                assert self.live.changed.wait_for(lambda: not self.live.want, TIMEOUT_S)
+            assert self.live.wait_until(lambda: not self.live.want, TIMEOUT_S)
 
 
 def expected_by_step(run: Path, h: float) -> tuple[dict, dict, dict]:

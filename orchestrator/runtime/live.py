@@ -45,6 +45,7 @@ import logging
 import math
 import re
 import threading
+import time
 from bisect import bisect_right
 from collections import deque
 from collections.abc import Mapping, Sequence
@@ -317,13 +318,30 @@ class LiveView:
         """Wait up to ``timeout_s`` for a client to subscribe to a channel (woken by the SDK's
         listener, no polling); whether one did."""
         log.info("live view: waiting up to %g s for a client to subscribe at %s", timeout_s, self.url)
-        with self.changed:
-            found = self.changed.wait_for(self._ask, timeout_s)
+        found = self.wait_until(self._ask, timeout_s)
         if found:
             self.want = True
         else:
             log.warning("live view: no client subscribed within %g s; the run goes on", timeout_s)
         return found
+
+    def wait_until(self, predicate, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until ``predicate()`` holds, asking it again at each notice (a
+        client subscribed or unsubscribed, the worker saw a client come or go, the run ended);
+        whether it held. The predicate is asked without the lock (it may ask the SDK, whose thread
+        takes the lock to notify)."""
+        end = time.monotonic() + timeout_s
+        while True:
+            with self.changed:
+                seen = self.notices
+            if predicate():
+                return True
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            with self.changed:
+                if self.notices == seen:
+                    self.changed.wait(left)
 
     # ------------------------------------------------------------------ the run's memory
 
@@ -415,8 +433,11 @@ class LiveView:
                 self.wakes += 1
                 want = self.failed is None and self._ask()
                 if want != self.want:
-                    with self.changed:  # for wait_for_client and the like
+                    with self.changed:  # for wait_until; not a notice to itself unless one came meanwhile
+                        unseen = self.notices != seen
                         self.want = want
+                        self.notices += 1
+                        seen = self.notices - 1 if unseen else self.notices
                         self.changed.notify_all()
                 while queue:
                     self._process(queue.popleft())
