@@ -20,6 +20,13 @@ machine shared with other jobs the CPU ratio is the steadier figure.
 
 ``--export``: then the time of ``auv-cosim export RUN_DIR --format mcap`` on the last run and the
 size of the recording.
+
+``--parts``: instead, the live view's own parts inside one process (the agents in process): after a
+warm-up run, ``--pairs`` pairs of ``run_scenario`` without and with a live view (no client; the
+order alternating), each run's wall and process CPU time, and per live run the wall and CPU of
+creating the live view (the SDK's import in the first, its server), of its ``start`` and
+``finish``, the worker's turns, and the CPU of the process's other threads (the worker, the SDK's
+server threads); then the loop's call with no client timed alone.
 """
 
 from __future__ import annotations
@@ -60,6 +67,95 @@ def same(a: Path, b: Path) -> bool:
     return all((a / n).read_bytes() == (b / n).read_bytes() for n in ("timeseries.csv", "messages.csv"))
 
 
+def _threads_cpu() -> dict[str, float]:
+    """CPU time [s] of each thread of this process but the main one, by name (Linux /proc)."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) == os.getpid():
+            continue
+        fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        name = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+def parts(scenario_path: Path, pairs: int) -> dict:
+    """``--parts`` (module docstring)."""
+    import timeit
+
+    from orchestrator.runtime.live import LiveView
+    from orchestrator.runtime.master import run_scenario
+    from orchestrator.runtime.scenario import load_scenario
+
+    def clocks() -> tuple[float, float]:
+        return time.perf_counter(), time.process_time()
+
+    def since(mark: tuple[float, float]) -> tuple[float, float]:
+        now = clocks()
+        return now[0] - mark[0], now[1] - mark[1]
+
+    class Timed(LiveView):
+        """The live view with its start and finish timed."""
+
+        def start(self, *args, **kwargs) -> None:
+            mark = clocks()
+            super().start(*args, **kwargs)
+            self.start_time = since(mark)
+
+        def finish(self, summary) -> None:
+            mark = clocks()
+            super().finish(summary)
+            self.finish_time = since(mark)
+
+    scenario = load_scenario(scenario_path)
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        run_scenario(scenario, agents="inprocess", out_dir=Path(tmp) / "warm-up")
+        for i in range(pairs):
+            for live in (False, True) if i % 2 == 0 else (True, False):
+                mark = clocks()
+                view = Timed(port=0) if live else None
+                create = since(mark)
+                threads0 = _threads_cpu()
+                try:
+                    out = Path(tmp) / f"{i}-{int(live)}"
+                    run_scenario(scenario, agents="inprocess", out_dir=out, observers=[view] if view else [])
+                finally:
+                    if view is not None:
+                        view.close()
+                wall, cpu = since(mark)
+                row: dict = {"live": live, "wall": wall, "cpu": cpu}
+                text = f"pair {i + 1} {'--live' if live else 'without'}: wall {wall:.2f} s, CPU {cpu:.2f} s"
+                if view is not None:
+                    after = _threads_cpu()
+                    row |= {"create": create, "start": view.start_time, "finish": view.finish_time}
+                    row |= {
+                        "wakes": view.wakes,
+                        "threads": {n: c - threads0.get(n, 0.0) for n, c in after.items()},
+                    }
+                    times = ", ".join(
+                        f"{k} {1e3 * row[k][0]:.1f}/{1e3 * row[k][1]:.1f} ms"
+                        for k in ("create", "start", "finish")
+                    )
+                    threads = ", ".join(f"{n} {c:.2f} s" for n, c in sorted(row["threads"].items()))
+                    text += f"; wall/CPU: {times}; worker turns {view.wakes}; other threads' CPU: {threads}"
+                runs.append(row)
+                print(text, flush=True)
+        view = LiveView(port=0)
+        try:
+            view.start(scenario, {n: () for n in scenario.names}, [], [])
+            step = (1, 0.01, {}, {}, {}, {}, [])
+            n = 200_000
+            call = timeit.timeit(lambda: view(*step), number=n) / n
+            empty = timeit.timeit(lambda: None, number=n) / n
+            view.finish({"step": 0})
+        finally:
+            view.close()
+    print(f"the loop's call with no client: {call * 1e9:.0f} ns (an empty call {empty * 1e9:.0f} ns)")
+    return {"runs": runs, "call_ns": call * 1e9, "empty_call_ns": empty * 1e9, "load": os.getloadavg()}
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO)
@@ -67,7 +163,14 @@ def main() -> int:
     p.add_argument("--pairs", type=int, default=3)
     p.add_argument("--export", action="store_true", help="also time the MCAP export of the last run")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--parts", action="store_true", help="the live view's own parts, in one process")
     args = p.parse_args()
+    if args.parts:
+        result = parts(args.scenario, args.pairs)
+        print(f"load average {' '.join(f'{x:.2f}' for x in result['load'])}")
+        if args.json:
+            args.json.write_text(json.dumps(result, indent=2) + "\n")
+        return 0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.pairs):
