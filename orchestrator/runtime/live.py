@@ -8,8 +8,8 @@ step to a bounded queue; a worker thread takes the steps off the queue and logs 
 ``foxglove.Context`` served by the Foxglove SDK's WebSocket server, which also sends clients the
 simulated time (the server's ``time`` capability).
 
-No client, no cost: while no client subscribes to a channel the loop's call tests one attribute
-(``want``) and returns, and the worker sleeps on a condition without a timeout (it never wakes, so
+No client, no cost: while no client subscribes to a channel the loop's call tests two attributes
+(``want``: a client subscribes; ``feeding``: the loop was queueing) and returns, and the worker sleeps on a condition without a timeout (it never wakes, so
 it never takes the GIL from the loop). The SDK's server calls the view's listener when a client
 subscribes or unsubscribes (after it has added or removed the client's sink); that wakes the
 worker, which asks the channels whether they have a subscriber and sets ``want``. The loop's next
@@ -236,9 +236,9 @@ class LiveView:
             self._stop_on(exc)
 
     def __call__(self, k: int, t: float, y, commands, disturbances, diagnostics, records) -> None:
-        """One step of the loop: with no client subscribed, one attribute test (and a second on the
-        first step after the last client left); else the step queued for the worker (module
-        docstring)."""
+        """One step of the loop: with no client subscribed, two attribute tests (``feeding`` is
+        cleared on the first step after the last client left); else the step queued for the worker
+        (module docstring)."""
         if self.want:
             self._feed(k, t, y, commands, disturbances, diagnostics, records)
         elif self.feeding:
