@@ -385,6 +385,41 @@ def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, 
             assert texts == []
 
 
+NETWORKS = {  # the quick formation's [network] replaced: every model's outcomes in messages.csv
+    "acoustic": 'model = "acoustic"\nloss = 0.05\n',  # 80 bit/s: busy modems, losses
+    "shared_acoustic": 'model = "shared_acoustic"\nloss = 0.05\n',  # collisions, too large, ...
+}
+
+
+@pytest.mark.parametrize("network", NETWORKS.values(), ids=NETWORKS.keys())
+def test_a_joining_client_is_shown_the_exact_state_on_every_network_model(tmp_path, network):
+    """The state read from the network's counts (each model's outcomes, its modems' queues) at a
+    join mid-run and at the end equals what messages.csv gives at that step."""
+    text = QUICK.read_text(encoding="utf-8").replace("delay_steps = 1\nloss = 0.0\n", network)
+    assert network in text
+    path = tmp_path / "quick.toml"
+    path.write_text(text, encoding="utf-8")
+    live = LiveView(port=0)
+    clients = Clients(live, ["/network/load"], {1000: "join"})
+    run = tmp_path / "run"
+    try:
+        run_scenario(load_scenario(path), agents="inprocess", out_dir=run, observers=[clients, live])
+    finally:
+        live.close()
+        for c in clients.clients:
+            c.thread.join(TIMEOUT_S)
+    assert state_of(live.stream) == state_of(exported_stream(run))
+    outcomes, flight, _ = expected_by_step(run, 0.01)
+    assert len(outcomes[1999]) > 3  # more outcomes than sent, delivered and one drop
+    loads = clients.clients[0].got["/network/load"]
+    assert loads
+    for log_time, payload in loads:
+        j = round(log_time * 1e-9 / 0.01)
+        msg = json.loads(payload)
+        assert msg["in_flight"] == sum(flight[j].values()), j
+        assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
+
+
 @pytest.mark.multiprocess
 @pytest.mark.timeout(300)
 def test_a_client_gets_poses_and_scenes_in_order_from_agent_processes(baseline, tmp_path):
