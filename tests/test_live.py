@@ -289,6 +289,29 @@ def expected_by_step(run: Path, h: float) -> tuple[dict, dict, dict]:
     return by_step_outcomes, by_step_flight, by_step_rate
 
 
+def run_with_clients(scenario: Path, run: Path, topics: list[str], script: dict[int, str]):
+    """The scenario in process with a live view and the clients of ``script``; the live view (its
+    server stopped) and the clients (their threads ended)."""
+    live = LiveView(port=0)
+    clients = Clients(live, topics, script)
+    try:
+        run_scenario(load_scenario(scenario), agents="inprocess", out_dir=run, observers=[clients, live])
+    finally:
+        live.close()
+        for c in clients.clients:
+            c.thread.join(TIMEOUT_S)
+    return live, clients.clients
+
+
+def check_loads(loads: list[tuple[int, bytes]], outcomes: dict, flight: dict, h: float) -> None:
+    """Each /network/load message against messages.csv at its step: copies by outcome, in flight."""
+    for log_time, payload in loads:
+        j = round(log_time * 1e-9 / h)
+        msg = json.loads(payload)
+        assert msg["in_flight"] == sum(flight[j].values()), j
+        assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
+
+
 JOINS = [  # (id, script, marks): the quick suite keeps a mid-run join, a rejoin and the end
     ("first-steps", {1: "join"}, [pytest.mark.slow]),
     ("mid-run-link-cut", {1000: "join"}, []),
@@ -307,15 +330,8 @@ def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, 
     scenario events nobody was shown and the run's end; the live view's state at the end equals an
     export's."""
     topics = ["/network/load", "/vehicles/F1/plots", "/scene", "/scene/leader_path", "/events"]
-    live = LiveView(port=0)
-    clients = Clients(live, topics, script)
     run = tmp_path / "run"
-    try:
-        run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=run, observers=[clients, live])
-    finally:
-        live.close()
-        for c in clients.clients:
-            c.thread.join(TIMEOUT_S)
+    live, clients = run_with_clients(QUICK, run, topics, script)
     same_files(baseline, run)
     assert state_of(live.stream) == state_of(exported_stream(run))
     steps = sorted(script)
@@ -338,9 +354,9 @@ def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, 
     times = sorted(recorded)
     # the SDK drops a client's oldest messages when it reads too slowly, and what it still holds
     # for a client that leaves: a client gets at most what was published while it watched
-    received = sum(len(c.got["/network/load"]) for c in clients.clients)
+    received = sum(len(c.got["/network/load"]) for c in clients)
     assert received <= stats["published"]
-    for client, (at, until) in zip(clients.clients, spans, strict=True):
+    for client, (at, until) in zip(clients, spans, strict=True):
         got = client.got
         loads = got["/network/load"]
         assert loads or at == 1999
@@ -348,11 +364,7 @@ def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, 
             assert nanoseconds(at * h) < log_time < nanoseconds(until * h)
         if stats["skipped"] == 0 and received == stats["published"] and loads:
             assert loads[0][0] == nanoseconds((at + 1) * h)  # from the step after the join
-        for log_time, payload in loads:
-            j = round(log_time * 1e-9 / h)
-            msg = json.loads(payload)
-            assert msg["in_flight"] == sum(flight[j].values()), j
-            assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
+        check_loads(loads, outcomes, flight, h)
         for log_time, payload in got["/vehicles/F1/plots"]:
             j = round(log_time * 1e-9 / h)
             assert json.loads(payload)["broadcasts_per_s"] == rate[j], j
@@ -385,13 +397,13 @@ def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, 
             assert texts == []
 
 
-NETWORKS = {  # the quick formation's [network] replaced: every model's outcomes in messages.csv
-    "acoustic": 'model = "acoustic"\nloss = 0.05\n',  # 80 bit/s: busy modems, losses
-    "shared_acoustic": 'model = "shared_acoustic"\nloss = 0.05\n',  # collisions, too large, ...
-}
+NETWORKS = [  # the quick formation's [network] replaced: every model's outcomes in messages.csv
+    ("acoustic", 'model = "acoustic"\nloss = 0.05\n', [pytest.mark.slow]),  # busy modems, losses
+    ("shared_acoustic", 'model = "shared_acoustic"\nloss = 0.05\n', []),  # replaced queues, ...
+]
 
 
-@pytest.mark.parametrize("network", NETWORKS.values(), ids=NETWORKS.keys())
+@pytest.mark.parametrize("network", [pytest.param(n, id=i, marks=m) for i, n, m in NETWORKS])
 def test_a_joining_client_is_shown_the_exact_state_on_every_network_model(tmp_path, network):
     """The state read from the network's counts (each model's outcomes, its modems' queues) at a
     join mid-run and at the end equals what messages.csv gives at that step."""
@@ -399,25 +411,13 @@ def test_a_joining_client_is_shown_the_exact_state_on_every_network_model(tmp_pa
     assert network in text
     path = tmp_path / "quick.toml"
     path.write_text(text, encoding="utf-8")
-    live = LiveView(port=0)
-    clients = Clients(live, ["/network/load"], {1000: "join"})
     run = tmp_path / "run"
-    try:
-        run_scenario(load_scenario(path), agents="inprocess", out_dir=run, observers=[clients, live])
-    finally:
-        live.close()
-        for c in clients.clients:
-            c.thread.join(TIMEOUT_S)
+    live, (client,) = run_with_clients(path, run, ["/network/load"], {1000: "join"})
     assert state_of(live.stream) == state_of(exported_stream(run))
     outcomes, flight, _ = expected_by_step(run, 0.01)
     assert len(outcomes[1999]) > 3  # more outcomes than sent, delivered and one drop
-    loads = clients.clients[0].got["/network/load"]
-    assert loads
-    for log_time, payload in loads:
-        j = round(log_time * 1e-9 / 0.01)
-        msg = json.loads(payload)
-        assert msg["in_flight"] == sum(flight[j].values()), j
-        assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
+    assert client.got["/network/load"]
+    check_loads(client.got["/network/load"], outcomes, flight, 0.01)
 
 
 @pytest.mark.multiprocess
