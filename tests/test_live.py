@@ -188,17 +188,20 @@ async def read_all(url: str, topics: list[str]) -> tuple[dict[str, list[tuple[in
     return await read_until_closed(ws, topics), channels
 
 
-async def read_until_closed(ws, topics: list[str]) -> dict[str, list[tuple[int, bytes]]]:
-    """Every message on the topics (subscription i + 1 for topic i) until the connection closes."""
+async def read_until_closed(ws, topics: list[str], got: dict | None = None, seen=None) -> dict:
+    """Every message on the topics (subscription i + 1 for topic i) until the connection closes,
+    appended to ``got`` as it comes; ``seen(topic, log_time)`` after each."""
     import websockets
 
-    got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
+    got = {t: [] for t in topics} if got is None else got
     try:
         while True:
             msg = await asyncio.wait_for(ws.recv(), TIMEOUT_S)
             if isinstance(msg, bytes) and msg[0] == MESSAGE_DATA:
                 sub, log_time = struct.unpack_from("<IQ", msg, 1)
                 got[topics[sub - 1]].append((log_time, msg[13:]))
+                if seen is not None:
+                    seen(topics[sub - 1], log_time)
     except websockets.ConnectionClosed:
         pass
     return got
@@ -216,6 +219,7 @@ class Client:
     def __init__(self, url: str, topics: list[str]):
         self.url, self.topics = url, topics
         self.subscribed = threading.Event()
+        self.ended = threading.Event()  # it got the run's end (the last /events entry)
         self.got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
         self.channels: dict = {}
         self.thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
@@ -225,7 +229,11 @@ class Client:
         self.loop = asyncio.get_running_loop()
         self.ws, self.channels = await subscribe(self.url, self.topics)
         self.subscribed.set()
-        self.got = await read_until_closed(self.ws, self.topics)
+        await read_until_closed(self.ws, self.topics, self.got, self._seen)
+
+    def _seen(self, topic: str, log_time: int) -> None:
+        if topic == "/events" and log_time == nanoseconds(1999 * 0.01):  # the quick formation's last step
+            self.ended.set()
 
     def leave(self) -> None:
         assert self.subscribed.wait(TIMEOUT_S)
@@ -296,6 +304,10 @@ def run_with_clients(scenario: Path, run: Path, topics: list[str], script: dict[
     clients = Clients(live, topics, script)
     try:
         run_scenario(load_scenario(scenario), agents="inprocess", out_dir=run, observers=[clients, live])
+        # the server drops what a client has not read when it stops: the client still connected
+        # and reading /events reads up to the run's end first
+        watching = [c for c in clients.clients[-1:] if "/events" in c.topics and c.thread.is_alive()]
+        assert all(c.ended.wait(TIMEOUT_S) for c in watching)
     finally:
         live.close()
         for c in clients.clients:
