@@ -9,18 +9,19 @@ step to a bounded queue; a worker thread takes the steps off the queue and logs 
 simulated time (the server's ``time`` capability).
 
 No client, no cost: while no client subscribes to a channel the loop's call tests two attributes
-(``want``: a client subscribes; ``feeding``: the loop was queueing) and returns, and the worker sleeps on a condition without a timeout (it never wakes, so
-it never takes the GIL from the loop). The SDK's server calls the view's listener when a client
-subscribes or unsubscribes (after it has added or removed the client's sink); that wakes the
-worker, which asks the channels whether they have a subscriber and sets ``want``. The loop's next
-call then takes, once, the state a client is shown from out of what the run keeps anyway
-(:meth:`LiveView._memory`): the network's counts per channel (the totals by outcome; the copies
-sent and not yet resolved, which are the links' messages in flight) and its broadcast steps per
-source (the broadcasts of the last second), read on the loop's thread between two steps; the
-leader's path the worker reads from the recorder's rows (written once, never moved); the events
-and failures from the run's own lists. From the next step on the loop queues its steps. At the
-run's end the same reading brings the state up to the last step whether a client watched or not,
-so the last path and the totals are exact for any run length and any moment a client joins.
+(``want``: a client subscribes; ``feeding``: the loop was queueing) and returns, and the worker
+sleeps on a condition without a timeout (it never wakes, so it never takes the GIL from the loop).
+The SDK's server calls the view's listener when a client subscribes or unsubscribes (after it has
+added or removed the client's sink); that wakes the worker, which asks the channels whether they
+have a subscriber and sets ``want``. The loop's next call then takes, once, the state a client is
+shown from out of what the run keeps anyway (:meth:`LiveView._memory`): the network's counts per
+channel (the totals by outcome; the copies sent and not yet resolved, which are the links' messages
+in flight) and its broadcast steps per source (the broadcasts of the last second), read on the
+loop's thread between two steps; the leader's path the worker reads from the recorder's rows
+(written once, never moved); the events and failures from the run's own lists. From the next step on
+the loop queues its steps. At the run's end the same reading brings the state up to the last step
+whether a client watched or not, so the last path and the totals are exact for any run length and
+any moment a client joins.
 
 Never stalling the run:
 
