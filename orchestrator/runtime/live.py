@@ -62,6 +62,9 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
 IDLE_WAIT_S = 0.02  # the worker's poll interval when a client subscribes and the queue is empty
+# how long close keeps the server up while a client still subscribes: the SDK drops what it has not
+# yet sent a client when the server stops (it has no flush), so the run's end needs a moment
+LINGER_S = 1.0
 # the Foxglove SDK's notice (INFO, at most once per 30 s in a process) that it dropped the oldest
 # queued messages of a client that does not read; how many it dropped it does not tell
 SDK_OUTBOX_LOGGER = "foxglove.websocket.connected_client.send_lossy"
@@ -273,11 +276,15 @@ class LiveView:
                 log.warning("live view: the worker did not finish within 30 s")
 
     def close(self) -> None:
+        """Stop the server; while a client still subscribes, after up to ``LINGER_S`` (or until it
+        leaves) so that the SDK sends it the run's end. Idempotent."""
         if self.closed:
             return
         self.closed = True
         self.done.set()
         self._notify()
+        if self.want:
+            self.wait_until(lambda: not self._ask(), LINGER_S)
         try:
             self.server.stop()
         except Exception:
