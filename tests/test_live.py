@@ -17,13 +17,14 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.runtime.foxglove_stream import FoxgloveStream
+from orchestrator.runtime.foxglove_stream import FoxgloveStream, nanoseconds
 from orchestrator.runtime.live import LiveError, LiveView
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.scenario import load_scenario
@@ -77,8 +78,9 @@ def state_of(stream) -> dict:
 
 
 def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
-    """No client: the same files, nothing sent, and the state a later client is shown from (kept
-    in batches while nobody subscribes) equal to an export's, fed step by step."""
+    """No client: the same files, nothing sent, the worker never woken during the run, and the
+    state a client is shown from (read from the run's memory at its end) equal to an export's, fed
+    step by step."""
     live = LiveView(port=0)
     try:
         run_scenario(load_scenario(QUICK), agents="inprocess", out_dir=tmp_path / "run", observers=[live])
@@ -86,6 +88,7 @@ def test_no_client_changes_nothing_and_nothing_is_sent(baseline, tmp_path):
         live.close()
     same_files(baseline, tmp_path / "run")
     assert state_of(live.stream) == state_of(exported_stream(tmp_path / "run"))
+    assert live.wakes == 2  # the worker's first turn and the run's end: no polling without a client
     assert live.stats() == {
         "published": 0,
         "idle": 2000,
@@ -181,24 +184,252 @@ async def subscribe(url: str, topics: list[str]):
 
 async def read_all(url: str, topics: list[str]) -> tuple[dict[str, list[tuple[int, bytes]]], dict]:
     """Everything sent on the topics until the server closes the connection (the run ended)."""
+    ws, channels = await subscribe(url, topics)
+    return await read_until_closed(ws, topics), channels
+
+
+async def read_until_closed(ws, topics: list[str], got: dict | None = None, seen=None) -> dict:
+    """Every message on the topics (subscription i + 1 for topic i) until the connection closes,
+    appended to ``got`` as it comes; ``seen(topic, log_time)`` after each."""
     import websockets
 
-    ws, channels = await subscribe(url, topics)
-    got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
+    got = {t: [] for t in topics} if got is None else got
     try:
         while True:
             msg = await asyncio.wait_for(ws.recv(), TIMEOUT_S)
             if isinstance(msg, bytes) and msg[0] == MESSAGE_DATA:
                 sub, log_time = struct.unpack_from("<IQ", msg, 1)
                 got[topics[sub - 1]].append((log_time, msg[13:]))
+                if seen is not None:
+                    seen(topics[sub - 1], log_time)
     except websockets.ConnectionClosed:
         pass
-    return got, channels
+    return got
 
 
 def rows(run: Path) -> dict[int, dict[str, float]]:
     with (run / "timeseries.csv").open(newline="") as f:
         return {round(float(r["time"]) * 1e9): {k: float(v) for k, v in r.items()} for r in csv.DictReader(f)}
+
+
+class Client:
+    """A real client in a thread of its own (its own event loop): connects, subscribes to the
+    topics and reads until the server closes the connection or it leaves."""
+
+    def __init__(self, url: str, topics: list[str]):
+        self.url, self.topics = url, topics
+        self.subscribed = threading.Event()
+        self.ended = threading.Event()  # it got the run's end (the last /events entry)
+        self.got: dict[str, list[tuple[int, bytes]]] = {t: [] for t in topics}
+        self.channels: dict = {}
+        self.thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
+        self.thread.start()
+
+    async def _main(self) -> None:
+        self.loop = asyncio.get_running_loop()
+        self.ws, self.channels = await subscribe(self.url, self.topics)
+        self.subscribed.set()
+        await read_until_closed(self.ws, self.topics, self.got, self._seen)
+
+    def _seen(self, topic: str, log_time: int) -> None:
+        if topic == "/events" and log_time == nanoseconds(1999 * 0.01):  # the quick formation's last step
+            self.ended.set()
+
+    def leave(self) -> None:
+        assert self.subscribed.wait(TIMEOUT_S)
+        asyncio.run_coroutine_threadsafe(self.ws.close(), self.loop).result(TIMEOUT_S)
+        self.thread.join(TIMEOUT_S)
+
+
+class Clients:
+    """An observer ahead of the live view: at the steps of ``script`` a real client joins (the loop
+    waits at that step until the live view has seen its subscription) or the last one leaves (the
+    loop waits until the live view has seen that no client is left); the barriers are the SDK
+    listener's notices, no sleep."""
+
+    def __init__(self, live: LiveView, topics: list[str], script: dict[int, str]):
+        self.live, self.topics, self.script = live, topics, script
+        self.clients: list[Client] = []
+
+    def start(self, *args, **kwargs) -> None:
+        pass
+
+    def finish(self, summary) -> None:
+        pass
+
+    def __call__(self, k, *step) -> None:
+        action = self.script.get(k)
+        if action == "join":
+            self.clients.append(Client(self.live.url, self.topics))
+            channels = [c for c in self.live.stream.channels() if c.topic() in self.topics]
+            # every topic subscribed (the SDK adds the sinks one by one)
+            assert self.live.wait_until(lambda: all(c.has_sinks() for c in channels), TIMEOUT_S)
+            assert self.live.wait_for_client(TIMEOUT_S)
+        elif action == "leave":
+            self.clients[-1].leave()
+            assert self.live.wait_until(lambda: not self.live.want, TIMEOUT_S)
+
+
+def expected_by_step(run: Path, h: float) -> tuple[dict, dict, dict]:
+    """From messages.csv, after each step j: the copies by outcome so far, the copies in flight per
+    link (sent, not yet delivered or dropped) and F1's broadcasts per second."""
+    from orchestrator.runtime.runfiles import MESSAGES, read_messages
+
+    records = read_messages(run / MESSAGES)
+    window = round(1.0 / h)
+    outcomes: dict[str, int] = {"sent": 0, "delivered": 0}
+    flight: dict[frozenset, int] = {}
+    casts: list[int] = []
+    by_step_outcomes, by_step_flight, by_step_rate = {}, {}, {}
+    i = 0
+    for j in range(round(20.0 / h)):
+        while i < len(records) and records[i].step <= j:
+            r = records[i]
+            outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
+            key = frozenset((r.source, r.destination))
+            flight[key] = flight.get(key, 0) + (1 if r.outcome == "sent" else -1)
+            if r.outcome == "sent" and r.source == "F1" and r.send_step == j and casts[-1:] != [j]:
+                casts.append(j)
+            i += 1
+        by_step_outcomes[j] = dict(outcomes)
+        by_step_flight[j] = dict(flight)
+        by_step_rate[j] = len([s for s in casts if s > j - window]) / (window * h)
+    return by_step_outcomes, by_step_flight, by_step_rate
+
+
+def run_with_clients(scenario: Path, run: Path, topics: list[str], script: dict[int, str]):
+    """The scenario in process with a live view and the clients of ``script``; the live view (its
+    server stopped) and the clients (their threads ended)."""
+    live = LiveView(port=0)
+    clients = Clients(live, topics, script)
+    try:
+        run_scenario(load_scenario(scenario), agents="inprocess", out_dir=run, observers=[clients, live])
+        # the server drops what a client has not read when it stops: the client still connected
+        # and reading /events reads up to the run's end first
+        watching = [c for c in clients.clients[-1:] if "/events" in c.topics and c.thread.is_alive()]
+        assert all(c.ended.wait(TIMEOUT_S) for c in watching)
+    finally:
+        live.close()
+        for c in clients.clients:
+            c.thread.join(TIMEOUT_S)
+    return live, clients.clients
+
+
+def check_loads(loads: list[tuple[int, bytes]], outcomes: dict, flight: dict, h: float) -> None:
+    """Each /network/load message against messages.csv at its step: copies by outcome, in flight."""
+    for log_time, payload in loads:
+        j = round(log_time * 1e-9 / h)
+        msg = json.loads(payload)
+        assert msg["in_flight"] == sum(flight[j].values()), j
+        assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
+
+
+JOINS = [  # (id, script, marks): the quick suite keeps a mid-run join, a rejoin and the end
+    ("first-steps", {1: "join"}, [pytest.mark.slow]),
+    ("mid-run-link-cut", {1000: "join"}, []),
+    ("late", {1990: "join"}, [pytest.mark.slow]),
+    ("end", {1999: "join"}, []),
+    ("leaves-and-another-joins", {500: "join", 700: "leave", 1500: "join"}, []),
+]
+
+
+@pytest.mark.parametrize("script", [pytest.param(s, id=i, marks=m) for i, s, m in JOINS])
+def test_a_client_that_joins_later_is_shown_the_exact_state(baseline, tmp_path, script):
+    """Clients subscribe (and one leaves) at the steps of ``script`` (of 2000; the link F1-F2 is
+    down over steps 800-1199): at a join the live view takes the state from the run's memory and
+    publishes from the next step. Every load, F1 plot, scene link and leader path a client gets
+    equals what messages.csv and timeseries.csv give at that step; the last client gets the
+    scenario events nobody was shown and the run's end; the live view's state at the end equals an
+    export's."""
+    topics = ["/network/load", "/vehicles/F1/plots", "/scene", "/scene/leader_path", "/events"]
+    run = tmp_path / "run"
+    live, clients = run_with_clients(QUICK, run, topics, script)
+    same_files(baseline, run)
+    assert state_of(live.stream) == state_of(exported_stream(run))
+    steps = sorted(script)
+    spans = [
+        (a, b if b is not None else 2000)
+        for a, b in zip(steps, [*steps[1:], None], strict=True)
+        if script[a] == "join"
+    ]
+    watched = sum(b - a - 1 for a, b in spans)  # the steps after each join until a leave or the end
+    stats = live.stats()
+    sent_or_skipped = stats["published"] + stats["skipped"]
+    assert stats["dropped"] == 0 and sent_or_skipped + stats["idle"] == 2000
+    if "leave" in script.values():  # steps still queued when the client left are taken as idle
+        assert 0 < sent_or_skipped <= watched
+    else:  # idle: the steps before the join (the join's own step is read from the run's memory)
+        assert sent_or_skipped == watched
+    h = 0.01
+    outcomes, flight, rate = expected_by_step(run, h)
+    recorded = rows(baseline)
+    times = sorted(recorded)
+    # the SDK drops a client's oldest messages when it reads too slowly, and what it still holds
+    # for a client that leaves: a client gets at most what was published while it watched
+    received = sum(len(c.got["/network/load"]) for c in clients)
+    assert received <= stats["published"]
+    for client, (at, until) in zip(clients, spans, strict=True):
+        got = client.got
+        loads = got["/network/load"]
+        assert loads or at == 1999
+        for log_time, _ in loads:
+            assert nanoseconds(at * h) < log_time < nanoseconds(until * h)
+        if stats["skipped"] == 0 and received == stats["published"] and loads:
+            assert loads[0][0] == nanoseconds((at + 1) * h)  # from the step after the join
+        check_loads(loads, outcomes, flight, h)
+        for log_time, payload in got["/vehicles/F1/plots"]:
+            j = round(log_time * 1e-9 / h)
+            assert json.loads(payload)["broadcasts_per_s"] == rate[j], j
+        scene_class = protobuf_class(client.channels["/scene"])
+        for log_time, payload in got["/scene"]:
+            j = round(log_time * 1e-9 / h)
+            entities = scene_class.FromString(payload).entities
+            links = {e.id: e.metadata[0].value for e in entities if e.id.startswith("link/")}
+            for a, b in (("F1", "F2"), ("L", "F1")):
+                in_flight = flight[j].get(frozenset((a, b)), 0)
+                down = b == "F2" and 800 <= j < 1200
+                assert links[f"link/{a}-{b}"] == ("down" if down else "in_flight" if in_flight else "up"), j
+        path_class = protobuf_class(client.channels["/scene/leader_path"])
+        paths = got["/scene/leader_path"]
+        for log_time, payload in paths:
+            (entity,) = path_class.FromString(payload).entities
+            points = [(p.x, p.y, p.z) for p in entity.lines[0].points]
+            want = [(recorded[t]["L.ref_x"], recorded[t]["L.ref_y"], recorded[t]["L.ref_z"]) for t in times]
+            assert points == want[: times.index(log_time) + 1], log_time
+        log_class = protobuf_class(client.channels["/events"])
+        texts = [log_class.FromString(p).message for _, p in got["/events"]]
+        if until == 2000:  # the last client: the last path at the run's end, the events nobody was shown
+            assert paths and paths[-1][0] == times[-1]
+            assert texts == [
+                'link_down {"between": ["F1", "F2"]}',
+                'link_up {"between": ["F1", "F2"]}',
+                "completed",
+            ]
+        else:  # it left before the link cut
+            assert texts == []
+
+
+NETWORKS = [  # the quick formation's [network] replaced: every model's outcomes in messages.csv
+    ("acoustic", 'model = "acoustic"\nloss = 0.05\n', [pytest.mark.slow]),  # busy modems, losses
+    ("shared_acoustic", 'model = "shared_acoustic"\nloss = 0.05\n', []),  # replaced queues, ...
+]
+
+
+@pytest.mark.parametrize("network", [pytest.param(n, id=i, marks=m) for i, n, m in NETWORKS])
+def test_a_joining_client_is_shown_the_exact_state_on_every_network_model(tmp_path, network):
+    """The state read from the network's counts (each model's outcomes, its modems' queues) at a
+    join mid-run and at the end equals what messages.csv gives at that step."""
+    text = QUICK.read_text(encoding="utf-8").replace("delay_steps = 1\nloss = 0.0\n", network)
+    assert network in text
+    path = tmp_path / "quick.toml"
+    path.write_text(text, encoding="utf-8")
+    run = tmp_path / "run"
+    live, (client,) = run_with_clients(path, run, ["/network/load"], {1000: "join"})
+    assert state_of(live.stream) == state_of(exported_stream(run))
+    outcomes, flight, _ = expected_by_step(run, 0.01)
+    assert len(outcomes[1999]) > 3  # more outcomes than sent, delivered and one drop
+    assert client.got["/network/load"]
+    check_loads(client.got["/network/load"], outcomes, flight, 0.01)
 
 
 @pytest.mark.multiprocess
