@@ -486,9 +486,12 @@ class LiveView:
             n: self._block(n, y, commands, dist, diagnostics)
             for n in (self.widths if publish else (self.leader,) if stream.wants_path(k) else ())
         }
+        if publish:  # the clock first: a viewer stamps what it receives with the server's last time
+            # (the SDK sends the time on its control queue, messages on the data queue: sent first,
+            # the step's time usually leads its messages; the order is not guaranteed)
+            self.server.broadcast_time(nanoseconds(t))
         stream.step(k, t, blocks, records, events, self.failures, publish=publish)
         if publish:
-            self.server.broadcast_time(nanoseconds(t))
             self.published += 1
         elif self.want:
             self.skipped += 1
