@@ -65,7 +65,7 @@ import orchestrator.runtime.cli as run_cli  # the modules of the run verb, as `a
 marks["imports"] = time.monotonic()
 
 class Marks:
-    def start(self, *args):
+    def start(self, *args, **kwargs):
         marks["agents_up"] = time.monotonic()
     def __call__(self, k, *args):
         marks.setdefault("first_step", time.monotonic())
