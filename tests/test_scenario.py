@@ -211,6 +211,9 @@ def test_structural_errors(tmp_path):
     assert any("formation.offsets.F2 is missing" in p for p in found)
     found = problems(tmp_path, BASE.replace('name = "F2"', 'name = "F1"'))
     assert any("duplicate vehicle name" in p for p in found)
+    for reserved in ("all", "world", "ned"):  # [disturbances.all]; the recordings' fixed frames
+        found = problems(tmp_path, BASE.replace('name = "F2"', f'name = "{reserved}"'))
+        assert any(f"vehicles[2].name = '{reserved}'" in p and "is reserved" in p for p in found), found
     found = problems(
         tmp_path, BASE.replace('plant = "auv5dof-fmi2"\ninitial', 'plant = "nothere.fmu"\ninitial')
     )

@@ -58,6 +58,12 @@ POLICIES = ("stop", "continue")
 EVENT_KINDS = ("link_down", "link_up", "formation", "kill_agent", "set_parameter")
 PARAMETER_TARGETS = ("plant", "agent")
 MAX_NAME_CHARS = 64  # a vehicle name
+# names a vehicle may not take: each is a name of something else in the same namespace
+RESERVED_NAMES: dict[str, str] = {
+    ALL_VEHICLES: f"[disturbances.{ALL_VEHICLES}], every vehicle",
+    "world": "the root frame of MCAP recordings and of the live view (z up)",
+    "ned": "the north-east-down frame of MCAP recordings and of the live view",
+}
 
 TOP_KEYS = (
     "simulation",
@@ -488,8 +494,9 @@ def _check_vehicle(
             f'must be an identifier (letters, digits, _) of at most {MAX_NAME_CHARS} characters, e.g. "F1"',
         )
         return None
-    if name == ALL_VEHICLES:
-        chk.error(key + ".name", name, f"{ALL_VEHICLES!r} is reserved ([disturbances.{ALL_VEHICLES}])")
+    if name in RESERVED_NAMES:
+        why = f"{name!r} is reserved: {RESERVED_NAMES[name]} (reserved: {list(RESERVED_NAMES)})"
+        chk.error(key + ".name", name, why)
         return None
     if name in taken:
         chk.error(key + ".name", name, "duplicate vehicle name; names must be unique")
