@@ -462,6 +462,6 @@ def test_the_json_schema_rule_can_fail():
 def test_the_fixed_frames_are_names_no_vehicle_may_take():
     """A vehicle's frame is named after it: one named like a fixed frame would make /tf a cycle."""
     from orchestrator.runtime.foxglove_stream import NED_FRAME, ROOT_FRAME
-    from orchestrator.runtime.scenario import RESERVED_NAMES
+    from orchestrator.runtime.vehicle_names import RESERVED_NAMES
 
     assert {ROOT_FRAME, NED_FRAME} <= set(RESERVED_NAMES)

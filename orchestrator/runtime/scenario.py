@@ -52,18 +52,12 @@ from orchestrator.runtime.parameter_events import EventTarget, check_parameter_e
 from orchestrator.runtime.randomize import check_randomize
 from orchestrator.runtime.system_keys import SYSTEM_KEYS, check_system_keys
 from orchestrator.runtime.vehicle_io import check_vehicle_io, io_to_dict
+from orchestrator.runtime.vehicle_names import name_problem
 
 ROLES = ("leader", "follower")
 POLICIES = ("stop", "continue")
 EVENT_KINDS = ("link_down", "link_up", "formation", "kill_agent", "set_parameter")
 PARAMETER_TARGETS = ("plant", "agent")
-MAX_NAME_CHARS = 64  # a vehicle name
-# names a vehicle may not take: each is a name of something else in the same namespace
-RESERVED_NAMES: dict[str, str] = {
-    ALL_VEHICLES: f"[disturbances.{ALL_VEHICLES}], every vehicle",
-    "world": "the root frame of MCAP recordings and of the live view (z up)",
-    "ned": "the north-east-down frame of MCAP recordings and of the live view",
-}
 
 TOP_KEYS = (
     "simulation",
@@ -487,16 +481,9 @@ def _check_vehicle(
     if not chk.keys(v, key, VEHICLE_KEYS, required=("name", "role", "plant")):
         return None
     name = v.get("name")
-    if not isinstance(name, str) or not name.isidentifier() or len(name) > MAX_NAME_CHARS:
-        chk.error(
-            key + ".name",
-            name,
-            f'must be an identifier (letters, digits, _) of at most {MAX_NAME_CHARS} characters, e.g. "F1"',
-        )
-        return None
-    if name in RESERVED_NAMES:
-        why = f"{name!r} is reserved: {RESERVED_NAMES[name]} (reserved: {list(RESERVED_NAMES)})"
-        chk.error(key + ".name", name, why)
+    problem = name_problem(name)
+    if problem is not None:
+        chk.error(key + ".name", name, problem)
         return None
     if name in taken:
         chk.error(key + ".name", name, "duplicate vehicle name; names must be unique")
