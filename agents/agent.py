@@ -62,10 +62,14 @@ import math
 import sys
 from collections.abc import Sequence
 
-from agents.consensus import HOLD_MODES, OWN_MODES, ConsensusGenerator, FusedFollower
+import numpy as np
+
+from agents import kernels as kn
+from agents.consensus import HOLD_MODES, OWN_MODES, ConsensusGenerator, FusedFollower, _pack_measurement
 from agents.messages import AgentEvent, Command, Measurement, ReferenceMessage, compact_sample
 from agents.tracking import make_tracker, validate_tracking_config
 from agents.trajectory import (
+    TRAJECTORY_TYPES,
     make_trajectory,
     plan_message,
     plan_trajectory,
@@ -354,6 +358,72 @@ class Agent:
         )
 
 
+class FusedLeader:
+    """A leader's step (its path at t, the trigger error and decision, the broadcast values, the
+    tracker, the diagnostics) as one compiled call (agents.kernels ``_leader_step``): the same
+    operations as ``LeaderAgent.step``, for a periodic, static or dynamic trigger and a compiled
+    tracker (``make`` says None otherwise: the planned trigger stays on the reference). The path is
+    evaluated by the plain-float functions of agents/trajectory.py, compiled. The trigger's last_k,
+    last_t and count live in the array and are updated on the trigger at each broadcast, its chi
+    at each step;
+    ``load`` takes the path's and the trigger's parameters again (after an event)."""
+
+    def __init__(self, name: str, tracker) -> None:
+        self.name, self._tracker = name, tracker
+        self._T, self._C = tracker.arrays()
+        self._inputs = memoryview(self._T[kn.T_I : kn.T_Z]).cast("B")
+        self._step = kn.compiled("_leader_step")
+        self._B = np.zeros(kn.B_O)  # L (with the trigger's F_* slots), then D
+        self._L, self.D = self._B[: kn.F_SIZE], self._B[kn.B_D : kn.B_O]
+        # compiled (or loaded from the cache) here, in the thread that builds the agent
+        # (agents.kernels module docstring), on scratch copies
+        self._step(self._B.copy(), self._T.copy(), self._C, 0, 0.0)
+
+    @classmethod
+    def make(cls, name: str, trigger, tracker) -> FusedLeader | None:
+        """The fused step of these parts (tracker: its agents.kernels.TrackerKernel or None), or None
+        where it does not cover them (class docstring)."""
+        if tracker is None or trigger.type not in kn.TRIGGER_CODES:
+            return None
+        return cls(name, tracker)
+
+    def reset(self, kind: str, trajectory, trigger) -> None:
+        """After the trigger's and the tracker's reset: no broadcast yet; the parameters loaded."""
+        L = self._L
+        L[:] = 0.0
+        L[kn.F_TWO] = 2.0
+        self.load(kind, trajectory, trigger)
+
+    def load(self, kind: str, trajectory, trigger) -> None:
+        """The path's (type ``kind`` of TRAJECTORY_TYPES) and the trigger's parameters into L."""
+        L = self._L
+        L[kn.L_PATH] = TRAJECTORY_TYPES.index(kind)
+        L[kn.L_PARAMS : kn.L_PARAMS + 6] = trajectory.parameters()
+        kn.load_trigger(L, trigger)
+        self.trigger, self._dynamic = trigger, trigger.type == "dynamic"
+
+    def step(self, k: int, t: float, measurement) -> tuple[float, float, float, int]:
+        """(tau_u, tau_q, tau_r, the trigger's reason code: agents.kernels.REASONS) at step k;
+        the diagnostics in ``D``."""
+        _pack_measurement(self._inputs, 0, *measurement)
+        out = self._step(self._B, self._T, self._C, k, t)
+        self._tracker.count_step()
+        if self._dynamic:  # chi_k moves at every check: the trigger's kept current
+            self.trigger.chi = float(self._L[kn.F_CHIPREV])
+        return out
+
+    def broadcast(self, k: int, t: float, reason: int) -> tuple[ReferenceMessage, TriggerRecord]:
+        """The message and the trigger record of a step that fired; the trigger's state updated as
+        ``Trigger.check`` updates it when it fires (the kernel did the same in the array)."""
+        d = self.D.tolist()
+        heading = float(self._L[kn.L_MHEAD])
+        message = ReferenceMessage(self.name, k, t, (d[0], d[1], d[2]), (d[3], d[4], d[5]), heading, "leader")
+        trig = self.trigger
+        trig.last_k, trig.last_t = k, t
+        trig.count += 1
+        return message, TriggerRecord(k, t, True, kn.REASONS[reason], d[7], d[8])
+
+
 class LeaderAgent(Agent):
     """Tracks the reference path eta_0(t) and broadcasts it (position, velocity, path heading)."""
 
@@ -362,10 +432,19 @@ class LeaderAgent(Agent):
     def __init__(self, config: dict) -> None:
         super().__init__(config)
         self.trajectory = make_trajectory(config["trajectory"], where=f"{self.name}: trajectory")
+        # the whole step in one compiled call where the kernels cover it (FusedLeader)
+        self._fused = FusedLeader.make(self.name, self.trigger, self.tracker.compiled)
         self.reset()
+
+    @property
+    def fused(self) -> bool:
+        """Whether the step runs as one compiled call (``FusedLeader``)."""
+        return self._fused is not None
 
     def reset(self) -> None:
         super().reset()
+        if self._fused is not None:
+            self._fused.reset(self.config["trajectory"]["type"], self.trajectory, self.trigger)
         self._last: ReferenceMessage | None = None
         self._plan = None  # planned trigger: (the plan message in force, its trajectory)
         self._sample: ReferenceMessage | None = None  # the last deviation sample after that plan
@@ -382,6 +461,16 @@ class LeaderAgent(Agent):
         self.config["trajectory"] = cfg
         self.trajectory = make_trajectory(cfg, where=f"{self.name}: trajectory")
         self._replan = True
+
+    def apply_event(self, event: AgentEvent) -> None:
+        super().apply_event(event)
+        if self._fused is not None:
+            self._fused.load(self.config["trajectory"]["type"], self.trajectory, self.trigger)
+
+    def diagnostics(self) -> tuple[float, ...]:
+        if self._fused is not None:
+            return tuple(self._fused.D.tolist())
+        return super().diagnostics()
 
     def _step_planned(self, k: int, t: float, ref) -> tuple[TriggerRecord, list[ReferenceMessage]]:
         """The planned trigger's decision at step k and what it sends (module docstring)."""
@@ -414,6 +503,15 @@ class LeaderAgent(Agent):
     def step(
         self, k: int, t: float, measurement: Measurement, inbox: Sequence[ReferenceMessage]
     ) -> tuple[Command, list[ReferenceMessage]]:
+        fused = self._fused
+        if fused is not None:
+            u, q, r, reason = fused.step(k, t, measurement)
+            if not reason:
+                return Command(u, q, r), []
+            message, record = fused.broadcast(k, t, reason)
+            self._last = message
+            self.records.append(record)
+            return Command(u, q, r), [message]
         ref = self.trajectory.reference(t)
         if self.trigger.type == "planned":
             rec, outbox = self._step_planned(k, t, ref)

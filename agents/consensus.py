@@ -723,15 +723,7 @@ class FusedFollower:
         )  # fmt: skip
         F[kn.F_TIMEOUT], F[kn.F_KI0], F[kn.F_AI0] = gen.leader_timeout, gen.k_i0, gen.leader_weight
         F[kn.F_RELAY] = gen.relays_reference
-        F[kn.F_TKIND] = kn.TRIGGER_CODES[trig.type]
-        F[kn.F_EVERY] = getattr(trig, "every", 0)
-        F[kn.F_CHI] = getattr(trig, "chi", 0.0) if trig.type == "static" else 0.0
-        if trig.type == "dynamic":
-            F[kn.F_KCHI : kn.F_KCHI + 4] = (trig.k_chi0, trig.k_chi1, trig.k_chi2, trig.k_chi3)
-            F[kn.F_CHIMIN], F[kn.F_CHIMAX], F[kn.F_ALPHA] = trig.chi_min, trig.chi_max, trig.alpha
-            F[kn.F_FORM] = trig.form != "product"
-        F[kn.F_SILENCE] = math.nan if trig.max_silence is None else trig.max_silence
-        F[kn.F_ORIGIN] = trig.t_origin
+        kn.load_trigger(F, trig)
 
     def _rows(self) -> None:
         gen = self.gen
@@ -793,12 +785,7 @@ class FusedFollower:
         return message, TriggerRecord(k, t, True, kn.REASONS[reason], d[7], d[8])
 
     def _trigger_back(self) -> None:
-        trig, F = self.trigger, self._F
-        if F[kn.F_HASLAST]:
-            trig.last_k, trig.last_t = int(F[kn.F_LASTK]), float(F[kn.F_LASTT])
-        trig.count = int(F[kn.F_COUNT])
-        if trig.type == "dynamic" and F[kn.F_HASCHI]:
-            trig.chi = float(F[kn.F_CHIPREV])
+        kn.trigger_back(self._F, self.trigger)
 
     def eta(self) -> list[float] | None:
         """eta_ri(t_k + h) after the last step (None before the first)."""

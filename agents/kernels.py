@@ -45,6 +45,7 @@ import numpy as np
 from agents.controllers import limit_side, may_integrate
 from agents.kinematics import reference_attitude
 from agents.observers import sgn, spow
+from agents.trajectory import figure8_derivatives, helix_derivatives, line_derivatives
 
 # ---------------------------------------------------------------------------------------- layout
 # C (int64): configuration and the bank's row lengths
@@ -683,6 +684,58 @@ def _follower_step(Q, B, T, C, n_leader, k, t):
     return tau[0], tau[1], tau[2], reason
 
 
+# L (float64): the leader's fused step: its path, its last broadcast, the trigger (F_* slots of F)
+L_PATH, L_PARAMS, L_HASMSG, L_MT, L_MP, L_MV, L_MHEAD = 0, 1, 7, 8, 9, 12, 15
+# L_PATH: the index of the path type in agents.trajectory.TRAJECTORY_TYPES; L_PARAMS: its six numbers
+
+
+def _path(L, t):
+    """The leader's path (p, pdot, pddot) at t: the plain-float functions of agents.trajectory."""
+    b = L_PARAMS
+    if L[L_PATH] == 0.0:
+        return figure8_derivatives(L[b], L[b + 1], L[b + 2], L[b + 3], L[b + 4], L[b + 5], t)
+    if L[L_PATH] == 1.0:
+        return line_derivatives(L[b], L[b + 1], L[b + 2], L[b + 3], L[b + 4], L[b + 5], t)
+    return helix_derivatives(L[b], L[b + 1], L[b + 2], L[b + 3], L[b + 4], L[b + 5], t)
+
+
+def _leader_step(B, T, C, k, t):
+    """LeaderAgent.step with a periodic, static or dynamic trigger: the path at t, the trigger error
+    (the last broadcast extrapolated, Eq. 35), the trigger, the broadcast values (L_M*), the tracker
+    (measurement in I[:10]); the command and the trigger's reason code (REASONS); the diagnostics
+    in D. B: L (the F_* trigger slots included) then D; T, C: the tracker's."""
+    L, D = B[:F_SIZE], B[B_D:B_O]
+    P, S, I, Z, X, W = _tracker_views(T, C)
+    p, v, a = _path(L, t)
+    err = 0.0
+    if L[L_HASMSG] != 0.0:
+        dt = t - L[L_MT]
+        two = L[F_TWO]  # x ** two calls libm pow as Python's x ** 2 does (_follower_step)
+        err = math.sqrt(
+            (L[L_MP] + L[L_MV] * dt - p[0]) ** two
+            + (L[L_MP + 1] + L[L_MV + 1] * dt - p[1]) ** two
+            + (L[L_MP + 2] + L[L_MV + 2] * dt - p[2]) ** two
+        )
+    reason, threshold = _trigger_check(L, k, t, err)
+    if reason != 0:
+        L[L_HASMSG], L[L_MT], L[L_MHEAD] = 1.0, t, math.atan2(v[1], v[0])
+        for i in range(3):
+            L[L_MP + i] = p[i]
+            L[L_MV + i] = v[i]
+    for i in range(3):
+        D[i] = p[i]
+        D[3 + i] = v[i]
+        I[10 + i] = p[i]
+        I[13 + i] = v[i]
+        I[16 + i] = a[i]
+    D[6], D[7], D[8] = 0.0, err, threshold
+    D[9] = 1.0 if reason != 0 else 0.0
+    tau = _tracker_step(P, S, C, Z, X, W, I)
+    for i in range(11):
+        D[D_AGENT + i] = S[1 + i]
+    return tau[0], tau[1], tau[2], reason
+
+
 KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_bank_update",
     "_bank_advance",
@@ -710,9 +763,14 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
     "_leader_estimate",
     "_trigger_check",
     "_follower_step",
+    "figure8_derivatives",
+    "line_derivatives",
+    "helix_derivatives",
+    "_path",
+    "_leader_step",
 )
-"""The functions compiled (those of agents.controllers, .kinematics, .observers: their plain-float
-reference code itself)."""
+"""The functions compiled (those of agents.controllers, .kinematics, .observers, .trajectory: their
+plain-float reference code itself)."""
 
 
 # ---------------------------------------------------------------------------------------- wrapper
@@ -726,6 +784,29 @@ def supported(observer, controller, fractional_method: str) -> bool:
         return False
     fractional = ctl == "FOTSMC" or (obs == "SlidingModeObserver" and observer.fractional)
     return fractional_method == "soe" or not fractional
+
+
+def load_trigger(F, trig) -> None:
+    """The parameters of a periodic, static or dynamic trigger into F's trigger slots (F_TKIND ...
+    F_ORIGIN; its state F_HASLAST ... F_CHIPREV untouched): at the start and after an event."""
+    F[F_TKIND] = TRIGGER_CODES[trig.type]
+    F[F_EVERY] = getattr(trig, "every", 0)
+    F[F_CHI] = getattr(trig, "chi", 0.0) if trig.type == "static" else 0.0
+    if trig.type == "dynamic":
+        F[F_KCHI : F_KCHI + 4] = (trig.k_chi0, trig.k_chi1, trig.k_chi2, trig.k_chi3)
+        F[F_CHIMIN], F[F_CHIMAX], F[F_ALPHA] = trig.chi_min, trig.chi_max, trig.alpha
+        F[F_FORM] = trig.form != "product"
+    F[F_SILENCE] = math.nan if trig.max_silence is None else trig.max_silence
+    F[F_ORIGIN] = trig.t_origin
+
+
+def trigger_back(F, trig) -> None:
+    """The trigger's state in F (last_k, last_t, count, chi) written back into the trigger."""
+    if F[F_HASLAST]:
+        trig.last_k, trig.last_t = int(F[F_LASTK]), float(F[F_LASTT])
+    trig.count = int(F[F_COUNT])
+    if trig.type == "dynamic" and F[F_HASCHI]:
+        trig.chi = float(F[F_CHIPREV])
 
 
 class TrackerKernel:

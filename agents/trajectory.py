@@ -42,6 +42,10 @@ class Trajectory:
         """(p_r, pdot_r, pddot_r) at time t [s]."""
         raise NotImplementedError
 
+    def parameters(self) -> tuple[float, ...]:
+        """The six numbers its plain-float derivatives function (``figure8_derivatives``...) takes."""
+        raise NotImplementedError
+
     def reference(self, t: float) -> Reference:
         """The reference point at time t [s]: position [m], velocity [m/s], acceleration [m/s^2]."""
         p, v, a = self.derivatives(t)
@@ -53,6 +57,32 @@ class Trajectory:
         return math.atan2(v[1], v[0])
 
 
+# The paths as plain-float functions of six parameters and t: the classes below evaluate them, and
+# agents/kernels.py compiles the same code for the leader's fused step (bit-identical).
+def figure8_derivatives(A, w, c, x0, y0, z0, t):
+    """(p, pdot, pddot) of Figure8Helix with amplitude A, omega w, dive rate c, origin (x0, y0, z0)."""
+    s1, c1 = math.sin(w * t), math.cos(w * t)
+    s2, c2 = math.sin(2.0 * w * t), math.cos(2.0 * w * t)
+    p = (x0 + A * s1, y0 + 0.5 * A * s2, z0 + c * t)
+    v = (A * w * c1, A * w * c2, c)
+    a = (-A * w * w * s1, -2.0 * A * w * w * s2, 0.0)
+    return p, v, a
+
+
+def line_derivatives(vx, vy, vz, x0, y0, z0, t):
+    """(p, pdot, pddot) of Line with velocity (vx, vy, vz), origin (x0, y0, z0)."""
+    return (x0 + vx * t, y0 + vy * t, z0 + vz * t), (vx, vy, vz), (0.0, 0.0, 0.0)
+
+
+def helix_derivatives(R, w, c, x0, y0, z0, t):
+    """(p, pdot, pddot) of Helix with radius R, omega w, dive rate c, origin (x0, y0, z0)."""
+    s, co = math.sin(w * t), math.cos(w * t)
+    p = (x0 + R * s, y0 + R * (1.0 - co), z0 + c * t)
+    v = (R * w * co, R * w * s, c)
+    a = (-R * w * w * s, R * w * w * co, 0.0)
+    return p, v, a
+
+
 @dataclass(frozen=True)
 class Figure8Helix(Trajectory):
     """x = x0 + A sin(w t), y = y0 + (A/2) sin(2 w t), z = z0 + c t (case 1, reconstructed)."""
@@ -62,15 +92,12 @@ class Figure8Helix(Trajectory):
     dive_rate: float = 0.5  # c [m/s], positive = diving (z down)
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m]
 
+    def parameters(self) -> tuple[float, ...]:
+        """The six numbers of ``figure8_derivatives``."""
+        return (self.amplitude, self.omega, self.dive_rate, *self.origin)
+
     def derivatives(self, t: float):
-        A, w, c = self.amplitude, self.omega, self.dive_rate
-        x0, y0, z0 = self.origin
-        s1, c1 = math.sin(w * t), math.cos(w * t)
-        s2, c2 = math.sin(2.0 * w * t), math.cos(2.0 * w * t)
-        p = (x0 + A * s1, y0 + 0.5 * A * s2, z0 + c * t)
-        v = (A * w * c1, A * w * c2, c)
-        a = (-A * w * w * s1, -2.0 * A * w * w * s2, 0.0)
-        return p, v, a
+        return figure8_derivatives(*self.parameters(), t)
 
 
 @dataclass(frozen=True)
@@ -80,9 +107,12 @@ class Line(Trajectory):
     velocity: tuple[float, float, float] = (1.0, 0.0, 0.0)  # [m/s]
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m]
 
+    def parameters(self) -> tuple[float, ...]:
+        """The six numbers of ``line_derivatives``."""
+        return (*self.velocity, *self.origin)
+
     def derivatives(self, t: float):
-        o, v = self.origin, self.velocity
-        return (o[0] + v[0] * t, o[1] + v[1] * t, o[2] + v[2] * t), tuple(v), (0.0, 0.0, 0.0)
+        return line_derivatives(*self.parameters(), t)
 
 
 @dataclass(frozen=True)
@@ -97,14 +127,12 @@ class Helix(Trajectory):
     dive_rate: float = 0.0  # c [m/s]
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m]
 
+    def parameters(self) -> tuple[float, ...]:
+        """The six numbers of ``helix_derivatives``."""
+        return (self.radius, self.omega, self.dive_rate, *self.origin)
+
     def derivatives(self, t: float):
-        R, w, c = self.radius, self.omega, self.dive_rate
-        x0, y0, z0 = self.origin
-        s, co = math.sin(w * t), math.cos(w * t)
-        p = (x0 + R * s, y0 + R * (1.0 - co), z0 + c * t)
-        v = (R * w * co, R * w * s, c)
-        a = (-R * w * w * s, R * w * w * co, 0.0)
-        return p, v, a
+        return helix_derivatives(*self.parameters(), t)
 
 
 _SCHEMA: dict[str, dict[str, Any]] = {

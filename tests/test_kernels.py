@@ -381,3 +381,82 @@ def test_a_run_with_every_event_kind_gives_the_same_bytes_with_either_kernel(tmp
         assert [f["vehicle"] for f in res.summary["failures"]] == ["F2"]
         out[kernel] = [(tmp_path / kernel / f).read_bytes() for f in ("timeseries.csv", "messages.csv")]
     assert out["reference"] == out["compiled"]
+
+
+# ---------------------------------------------------------------------------------------- leader
+LEADER_VARIANTS = {  # trajectory, trigger, set_parameter events {step: [(key, value)]}: every path kind
+    "case 2: the case-1 figure-eight, periodic every step": (
+        CASE1_TRAJECTORY,
+        {"type": "periodic"},
+        {
+            700: [("trajectory.omega", 0.06), ("trajectory.dive_rate", 0.3)],
+            1300: [("trigger.every", 4)],
+        },
+    ),
+    "figure-eight, dynamic trigger, quotient form, a heartbeat": (
+        {"type": "figure8_helix", "amplitude": 40.0, "dive_rate": -0.2},
+        {"type": "dynamic", "form": "quotient", "k_chi0": 1.0, "chi_min": 0.001, "max_silence": 1.0},
+        {900: [("trigger.chi_min", 0.0005), ("trajectory.amplitude", 50.0)]},
+    ),
+    "helix, static trigger": (
+        {"type": "helix", "radius": 15.0, "omega": -0.08, "dive_rate": 0.1, "origin": [2.0, 1.0, 0.0]},
+        {"type": "static", "chi": 0.0005},
+        {1100: [("trigger.chi", 0.001), ("trajectory.radius", 18.0)]},
+    ),
+    "line, dynamic trigger": (
+        {"type": "line", "velocity": [1.0, 0.5, 0.1], "origin": [0.0, -1.0, 0.0]},
+        {"type": "dynamic", "chi_min": 0.001, "chi_max": 0.01},
+        {600: [("trigger.max_silence", 0.5)], 1200: [("trigger.alpha", 0.6)]},
+    ),
+}
+LEADER_RESET_STEP = 1500  # the agent reset (a second run from its initial state)
+
+
+def leader_steps(trajectory: dict, trigger: dict, events: dict, kernel: str, steps: int, monkeypatch) -> list:
+    """The leader with ``kernel`` (both layers) in closed loop on the reference plant, the events
+    (set_parameter on its path and its trigger) applied before their steps, reset at
+    LEADER_RESET_STEP; per step the repr of (command, outbox, diagnostics), then the records and the
+    trigger's state: every bit of every output."""
+    monkeypatch.setenv(KERNEL_ENV, kernel)
+    agent = make_agent(
+        {"name": "L", "role": "leader", "step": 0.01, "trajectory": trajectory, "trigger": trigger}
+    )
+    assert agent.fused is (kernel == "compiled" and trigger["type"] != "planned")
+    s = np.array(CASE1_INITIAL, dtype=float)
+    rows = []
+    for k in range(steps):
+        t = k * 0.01
+        if k == LEADER_RESET_STEP:
+            agent.reset()
+            s = np.array(CASE1_INITIAL, dtype=float)
+        for key, value in events.get(k, ()):
+            agent.apply_event(AgentEvent("set_parameter", {"key": key, "value": value}))
+        command, outbox = agent.step(k, t, Measurement.from_sequence(s), [])
+        rows.append(repr((command, outbox, agent.diagnostics())))
+        s = rk4_step(s, command.as_tuple(), case1_disturbance(t), 0.01, AUVParams())
+    trig = agent.trigger
+    rows.append(repr((agent.records, trig.last_k, trig.last_t, trig.count, getattr(trig, "chi", None))))
+    return rows
+
+
+@pytest.mark.parametrize("name", LEADER_VARIANTS)
+def test_the_fused_leader_step_is_bit_identical(name, monkeypatch):
+    trajectory, trigger, events = LEADER_VARIANTS[name]
+    ref, comp = (
+        leader_steps(trajectory, trigger, events, k, 2_000, monkeypatch) for k in ("reference", "compiled")
+    )
+    assert first_difference(ref, comp) is None
+    sent = [row.count("ReferenceMessage") for row in comp[:-1]]
+    assert 0 < sum(sent[1:LEADER_RESET_STEP]) < LEADER_RESET_STEP - 1 or trigger["type"] == "periodic"
+    assert sent[LEADER_RESET_STEP] == 1  # the first step after the reset broadcasts ("initial")
+    assert "nan" not in comp[-2]
+
+
+def test_a_planned_leader_stays_on_the_reference_step(monkeypatch):
+    trigger = {"type": "planned", "chi": 0.05}
+    events = {800: [("trajectory.omega", 0.06)]}
+    ref, comp = (
+        leader_steps(CASE1_TRAJECTORY, trigger, events, k, 1_000, monkeypatch)
+        for k in ("reference", "compiled")
+    )
+    assert first_difference(ref, comp) is None
