@@ -65,7 +65,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from agents import kernels as kn
-from agents.consensus import HOLD_MODES, OWN_MODES, ConsensusGenerator, FusedFollower, _pack_measurement
+from agents.consensus import (
+    HOLD_MODES,
+    OWN_MODES,
+    ConsensusGenerator,
+    FusedFollower,
+    load_trigger,
+    pack_measurement,
+)
 from agents.messages import AgentEvent, Command, Measurement, ReferenceMessage, compact_sample
 from agents.tracking import make_tracker, validate_tracking_config
 from agents.trajectory import (
@@ -381,7 +388,7 @@ class FusedLeader:
 
     @classmethod
     def make(cls, name: str, trigger, tracker) -> FusedLeader | None:
-        """The fused step of these parts (tracker: its agents.kernels.TrackerKernel or None), or None
+        """The fused step of these parts (tracker: its agents.tracker_kernel.TrackerKernel or None), or None
         where it does not cover them (class docstring)."""
         if tracker is None or trigger.type not in kn.TRIGGER_CODES:
             return None
@@ -399,13 +406,13 @@ class FusedLeader:
         L = self._L
         L[kn.L_PATH] = TRAJECTORY_TYPES.index(kind)
         L[kn.L_PARAMS : kn.L_PARAMS + 6] = trajectory.parameters()
-        kn.load_trigger(L, trigger)
+        load_trigger(L, trigger)
         self.trigger, self._dynamic = trigger, trigger.type == "dynamic"
 
     def step(self, k: int, t: float, measurement) -> tuple[float, float, float, int]:
         """(tau_u, tau_q, tau_r, the trigger's reason code: agents.kernels.REASONS) at step k;
         the diagnostics in ``D``."""
-        _pack_measurement(self._inputs, 0, *measurement)
+        pack_measurement(self._inputs, 0, *measurement)
         out = self._step(self._B, self._T, self._C, k, t)
         self._tracker.count_step()
         if self._dynamic:  # chi_k moves at every check: the trigger's kept current

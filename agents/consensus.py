@@ -652,8 +652,32 @@ class ConsensusKernel:
 
 _pack_header = struct.Struct(f"{kn.Q_N}d").pack_into
 _pack_neighbour = struct.Struct(f"{kn.Q_ROW}d").pack_into
-_pack_measurement = struct.Struct("10d").pack_into
+pack_measurement = struct.Struct("10d").pack_into  # a Measurement into a kernel's input array
 _pack_leader = struct.Struct(f"{kn.LI_ROW}d").pack_into
+
+
+def load_trigger(F, trig) -> None:
+    """The parameters of a periodic, static or dynamic trigger into F's trigger slots (agents.kernels
+    F_TKIND ... F_ORIGIN; its state F_HASLAST ... F_CHIPREV untouched): at the start and after an
+    event (the fused follower's and the fused leader's)."""
+    F[kn.F_TKIND] = kn.TRIGGER_CODES[trig.type]
+    F[kn.F_EVERY] = getattr(trig, "every", 0)
+    F[kn.F_CHI] = getattr(trig, "chi", 0.0) if trig.type == "static" else 0.0
+    if trig.type == "dynamic":
+        F[kn.F_KCHI : kn.F_KCHI + 4] = (trig.k_chi0, trig.k_chi1, trig.k_chi2, trig.k_chi3)
+        F[kn.F_CHIMIN], F[kn.F_CHIMAX], F[kn.F_ALPHA] = trig.chi_min, trig.chi_max, trig.alpha
+        F[kn.F_FORM] = trig.form != "product"
+    F[kn.F_SILENCE] = math.nan if trig.max_silence is None else trig.max_silence
+    F[kn.F_ORIGIN] = trig.t_origin
+
+
+def trigger_back(F, trig) -> None:
+    """The trigger's state in F (last_k, last_t, count, chi) written back into the trigger."""
+    if F[kn.F_HASLAST]:
+        trig.last_k, trig.last_t = int(F[kn.F_LASTK]), float(F[kn.F_LASTT])
+    trig.count = int(F[kn.F_COUNT])
+    if trig.type == "dynamic" and F[kn.F_HASCHI]:
+        trig.chi = float(F[kn.F_CHIPREV])
 
 
 class FusedFollower:
@@ -677,7 +701,7 @@ class FusedFollower:
         self._allocate(4)  # leader messages in one inbox (more: the array grows)
         self._n_leader = 0
         self._rows()
-        # compiled (or loaded from the cache) here, on scratch copies: see agents.kernels.TrackerKernel
+        # compiled (or loaded from the cache) here, on scratch copies: see agents.tracker_kernel.TrackerKernel
         scratch = self._Q.copy()
         scratch[kn.Q_H] = 1.0
         self._step(scratch, self._B.copy(), self._T.copy(), self._C, 0, 0, 0.0)
@@ -695,7 +719,7 @@ class FusedFollower:
 
     @classmethod
     def make(cls, gen: ConsensusGenerator, trigger: Trigger, tracker) -> FusedFollower | None:
-        """The fused step of these parts (tracker: its agents.kernels.TrackerKernel or None), or
+        """The fused step of these parts (tracker: its agents.tracker_kernel.TrackerKernel or None), or
         None where it does not cover them (class docstring)."""
         if gen._kernel is None or tracker is None or trigger.type not in kn.TRIGGER_CODES:
             return None
@@ -723,7 +747,7 @@ class FusedFollower:
         )  # fmt: skip
         F[kn.F_TIMEOUT], F[kn.F_KI0], F[kn.F_AI0] = gen.leader_timeout, gen.k_i0, gen.leader_weight
         F[kn.F_RELAY] = gen.relays_reference
-        kn.load_trigger(F, trig)
+        load_trigger(F, trig)
 
     def _rows(self) -> None:
         gen = self.gen
@@ -769,7 +793,7 @@ class FusedFollower:
             else:
                 self._Q[kn.Q_ETA : kn.Q_ETA + 3] = gen.initial_reference
             self.started = True
-        _pack_measurement(self._inputs, 0, *measurement)
+        pack_measurement(self._inputs, 0, *measurement)
         out = self._step(self._Q, self._B, self._T, self._C, self._n_leader, k, t)
         self._n_leader = 0
         self._tracker.count_step()
@@ -785,7 +809,7 @@ class FusedFollower:
         return message, TriggerRecord(k, t, True, kn.REASONS[reason], d[7], d[8])
 
     def _trigger_back(self) -> None:
-        kn.trigger_back(self._F, self.trigger)
+        trigger_back(self._F, self.trigger)
 
     def eta(self) -> list[float] | None:
         """eta_ri(t_k + h) after the last step (None before the first)."""

@@ -12,20 +12,25 @@ shipped methods). One difference on diverging runs only: where Python raises Ove
 power out of range) or ValueError (cos of an infinity), the kernel gives inf / nan, which the
 runtime's divergence guard then stops.
 
-``TrackerKernel(kinematics, observer, controller, bank, compensation)`` takes the parameters of the
-reference parts once (their gains, the operators' weight rows and nodes) and holds the whole state in
-preallocated arrays; ``step`` writes the inputs into one array and makes one compiled call.
-``_follower_step`` is a follower's whole step (agents/consensus.py ``FusedFollower``: the leader's
-messages, leader estimate, trigger, the consensus Heun step, the tracker, diagnostics) over four
-arrays (the fewer, the cheaper numba's call). ``supported(observer, controller, fractional_method)``
-says which configurations the tracker kernel covers (every
-shipped method with the "soe" operators; the Caputo ``initial_value`` readings and the full-memory
+``agents.tracker_kernel.TrackerKernel(kinematics, observer, controller, bank, compensation)`` takes
+the parameters of the reference parts once (their gains, the operators' weight rows and nodes) and
+holds the whole state in preallocated arrays; ``step`` writes the inputs into one array and makes one
+compiled call. ``_follower_step`` is a follower's whole step (agents/consensus.py ``FusedFollower``:
+the leader's messages, leader estimate, trigger, the consensus Heun step, the tracker, diagnostics)
+over four arrays (the fewer, the cheaper numba's call); ``_leader_step`` the leader's
+(agents/agent.py ``FusedLeader``: its path, trigger, broadcast values, tracker, diagnostics).
+``agents.tracker_kernel.supported(observer, controller, fractional_method)`` says which
+configurations the tracker kernel covers (every shipped method with the "soe" operators; the Caputo
+``initial_value`` readings and the full-memory
 "gl" / "l1" operators stay on the reference).
 
 Compilation: ``@njit(cache=True)``: compiled once per machine and Python / numba version into an
 on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directory when the package
 directory is read-only, or ``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
 location is writable at all the kernel is compiled in memory in every process (a slower start).
+numba keys the cache on this file only: a change to the functions compiled from agents.controllers,
+.kinematics, .observers or .trajectory alone is not seen by it (touch this file, or clear the
+cache, after such a change).
 The first call (compilation or the cache load) is made when a TrackerKernel is built, in the thread
 that builds it: an agent process serves its steps in a Zenoh callback thread, and with that first
 call made there every agent process died at step 0 without a traceback (the same compilation in a
@@ -38,7 +43,6 @@ import functools
 import logging
 import math
 import os
-import struct
 
 import numpy as np
 
@@ -72,7 +76,6 @@ T_S, T_I = P_SIZE, P_SIZE + S_SIZE
 T_Z = T_I + 19
 
 log = logging.getLogger(__name__)
-_pack_inputs = struct.Struct("19d").pack_into
 
 
 KERNELS: tuple[str, ...] = ("compiled", "reference")
@@ -771,195 +774,3 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
 )
 """The functions compiled (those of agents.controllers, .kinematics, .observers, .trajectory: their
 plain-float reference code itself)."""
-
-
-# ---------------------------------------------------------------------------------------- wrapper
-def supported(observer, controller, fractional_method: str) -> bool:
-    """Whether TrackerKernel covers these reference parts (agents.observers / agents.controllers)."""
-    obs = type(observer).__name__
-    ctl = type(controller).__name__
-    if obs not in ("SlidingModeObserver", "ExtendedStateObserver") or ctl not in ("FOTSMC", "SMC", "TSMC"):
-        return False
-    if ctl == "FOTSMC" and controller.initial_value != "rl":
-        return False
-    fractional = ctl == "FOTSMC" or (obs == "SlidingModeObserver" and observer.fractional)
-    return fractional_method == "soe" or not fractional
-
-
-def load_trigger(F, trig) -> None:
-    """The parameters of a periodic, static or dynamic trigger into F's trigger slots (F_TKIND ...
-    F_ORIGIN; its state F_HASLAST ... F_CHIPREV untouched): at the start and after an event."""
-    F[F_TKIND] = TRIGGER_CODES[trig.type]
-    F[F_EVERY] = getattr(trig, "every", 0)
-    F[F_CHI] = getattr(trig, "chi", 0.0) if trig.type == "static" else 0.0
-    if trig.type == "dynamic":
-        F[F_KCHI : F_KCHI + 4] = (trig.k_chi0, trig.k_chi1, trig.k_chi2, trig.k_chi3)
-        F[F_CHIMIN], F[F_CHIMAX], F[F_ALPHA] = trig.chi_min, trig.chi_max, trig.alpha
-        F[F_FORM] = trig.form != "product"
-    F[F_SILENCE] = math.nan if trig.max_silence is None else trig.max_silence
-    F[F_ORIGIN] = trig.t_origin
-
-
-def trigger_back(F, trig) -> None:
-    """The trigger's state in F (last_k, last_t, count, chi) written back into the trigger."""
-    if F[F_HASLAST]:
-        trig.last_k, trig.last_t = int(F[F_LASTK]), float(F[F_LASTT])
-    trig.count = int(F[F_COUNT])
-    if trig.type == "dynamic" and F[F_HASCHI]:
-        trig.chi = float(F[F_CHIPREV])
-
-
-class TrackerKernel:
-    """The state and parameters of one tracker in arrays, stepped by the compiled kernel.
-
-    kinematics, observer, controller: the reference parts (agents.tracking builds them); bank: their
-    agents.fractional.SoeBank (finalized) or None; compensation: Delta_hat enters the control law.
-    """
-
-    def __init__(self, kinematics, observer, controller, bank, compensation: bool) -> None:
-        members = bank.members if bank is not None else ()
-        if len(members) > 6:
-            raise ValueError(f"agents.kernels: {len(members)} soe operators in one tracker; at most 6")
-        C = np.zeros(C_SIZE, dtype=np.int64)
-        P = np.zeros(P_SIZE)
-        obs_name = type(observer).__name__
-        C[C_OBS] = (
-            OBS_ESO
-            if obs_name == "ExtendedStateObserver"
-            else (OBS_FOSMO if observer.fractional else OBS_SMO)
-        )
-        ctl_name = type(controller).__name__
-        C[C_CTL] = {"FOTSMC": CTL_FOTSMC, "SMC": CTL_SMC, "TSMC": CTL_TSMC}[ctl_name]
-        C[C_AW] = AW_CODES[controller.anti_windup]
-        C[C_FREEZE] = int(getattr(controller, "freeze_memory", False))
-        g = kinematics.g
-        C[C_SIDESLIP] = int(bool(g.sideslip_compensation))
-        C[C_COMP] = int(bool(compensation))
-        C[C_NOPS] = len(members)
-        C[C_OBS_OP : C_OBS_OP + 3] = -1
-        C[C_CTL_OP : C_CTL_OP + 3] = -1
-        index = {id(op): r for r, op in enumerate(members)}
-        for base, part in ((C_OBS_OP, observer), (C_CTL_OP, controller)):
-            for i, op in enumerate(getattr(part, "operators", ())):
-                if id(op) not in index:
-                    raise ValueError("agents.kernels: a fractional operator is not in the tracker's soe bank")
-                C[base + i] = index[id(op)]
-        P[P_H] = kinematics.h
-        P[P_KIN : P_KIN + 12] = (
-            g.k_x, g.k_y, g.k_z, g.k_theta, g.k_psi, g.o, kinematics.o_z,
-            g.u_d_min, g.u_d_max, g.rate_max, g.command_filter, g.sideslip_u_min,
-        )  # fmt: skip
-        P[P_MODEL : P_MODEL + 11] = observer.model.H_constants
-        P[P_OBS : P_OBS + 27] = _observer_parameters(observer)
-        P[P_CTL : P_CTL + 27] = _controller_parameters(controller)
-        width = max((N0 + op.soe_terms for op in members), default=N0)
-        n_ops = max(len(members), 1)
-        C[C_ROWS], C[C_WIDTH] = n_ops, width
-        size = n_ops * width
-        self._T = T = np.zeros(T_Z + (2 + N0) * size)  # every array below is a view of it
-        T[:P_SIZE] = P
-        P = T[:P_SIZE]
-        self._Z = T[T_Z : T_Z + size].reshape(n_ops, width)
-        self._X = T[T_Z + size : T_Z + 2 * size].reshape(n_ops, width)
-        self._W = T[T_Z + 2 * size :].reshape(n_ops, N0, width)
-        for r, op in enumerate(members):
-            rows, x = op.soe_tables()
-            if rows.shape[0] != N0:
-                raise ValueError(f"agents.kernels: a soe operator with a ring of {rows.shape[0]}, not {N0}")
-            m = rows.shape[1]
-            C[C_LEN + r] = m
-            self._W[r, :, :m] = rows
-            self._X[r, N0:m] = x
-        # the reference bank warns at the step n > J, its n + 1-th advance
-        self._warn_after = min((op.horizon_steps + 1 for op in members), default=math.inf)
-        self._P, self._C = P, C
-        self._S = T[T_S:T_I]
-        self._I = T[T_I:T_Z]
-        self._inputs = memoryview(self._I).cast("B")
-        self._warned = False
-        self._step_t = _compiled()["_tracker_step_t"]
-        # compile (or load from the cache) here, in the thread that builds the tracker, not in the
-        # Zenoh callback thread an agent process steps in (module docstring); on scratch copies, so
-        # the state stays that of reset()
-        self._step_t(T.copy(), C)
-        self.reset()
-
-    def reset(self) -> None:
-        self._S[:] = 0.0
-        self._S[S_KFIRST] = 1.0
-        self._S[S_OFIRST] = 1.0
-        self._Z[:] = 0.0
-        self._n = 0
-        self._warned = False
-
-    def step(self, m, ref) -> tuple[float, float, float]:
-        """(tau_u [N], tau_q, tau_r [N m]) for the Measurement m and the Reference ref."""
-        _pack_inputs(self._inputs, 0, *m, *ref.position, *ref.velocity, *ref.acceleration)
-        tau = self._step_t(self._T, self._C)
-        self.count_step()
-        return tau
-
-    def arrays(self) -> tuple:
-        """(T, C): every float array of the compiled step in one (agents.kernels ``T_*``: P, S,
-        I, Z, X, W) and the int64 one, for a step fused with it (which writes the measurement
-        into I[:10] and the reference into I[10:], then ``count_step``): fewer arguments, a
-        cheaper call."""
-        return self._T, self._C
-
-    def count_step(self) -> None:
-        """One step made: the horizon warning of the reference bank, at the same step."""
-        self._n += 1
-        if self._n > self._warn_after and not self._warned:
-            self._warned = True
-            log.warning(
-                "fractional operators (soe, compiled tracker) ran past their horizon: far-history "
-                "weights now lose accuracy; raise horizon"
-            )
-
-    def diagnostics(self) -> tuple[float, ...]:
-        """u_d, q_d, r_d, Delta_hat (u, q, r), x_e, y_e, z_e, theta_e, psi_e (Tracker.diagnostic_names)."""
-        return tuple(self._S[S_DIAG].tolist())
-
-
-def _observer_parameters(observer) -> list[float]:
-    out = []
-    for i in range(3):
-        if type(observer).__name__ == "ExtendedStateObserver":
-            row = [observer.lambda1[i], observer.lambda2[i], observer.inv_m[i], 0, 0, 0, 0, 0, 0]
-        else:
-            o = observer
-            row = [
-                o.k_v[i],
-                o.k1[i],
-                o.k2[i],
-                o.k3[i],
-                o.h * o.k4[i],
-                o.alpha1[i],
-                o.alpha2[i],
-                o.L_max[i],
-                o.inv_m[i],
-            ]
-        out.extend(float(x) for x in row)
-    return out
-
-
-def _controller_parameters(controller) -> list[float]:
-    c = controller
-    out = []
-    for i in range(3):
-        if type(c).__name__ == "SMC":
-            row = [c.k_U[i], c.K1[i], c.K2[i], c.mass[i], c.limits[i], 0, 0, 0, 0]
-        else:
-            row = [
-                c.k_U[i],
-                c.omega[i],
-                c.beta[i],
-                c.K1[i],
-                c.K2[i],
-                c.h * c.K3[i],
-                c.L3_max[i],
-                c.mass[i],
-                c.limits[i],
-            ]
-        out.extend(float(x) for x in row)
-    return out

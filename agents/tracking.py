@@ -24,7 +24,7 @@ import tomllib
 from functools import cache
 from importlib import resources
 
-from agents import kernels
+from agents import kernels, tracker_kernel
 from agents.controllers import DEFAULT_LIMITS, VelocityController, make_controller
 from agents.fractional import SoeBank
 from agents.kinematics import KinematicController, KinematicGains
@@ -255,16 +255,16 @@ class Tracker:
         bank.finalize()
         self._bank = bank if bank.size else None
         self._kernel = None
-        if kernel == "compiled" and kernels.supported(
+        if kernel == "compiled" and tracker_kernel.supported(
             self.observer, self.controller, resolved["fractional_method"]
         ):
-            self._kernel = kernels.TrackerKernel(
+            self._kernel = tracker_kernel.TrackerKernel(
                 self.kinematics, self.observer, self.controller, self._bank, self.compensation
             )
             self.step = self._step_compiled
             self.diagnostics = self._kernel.diagnostics
         self.kernel = "compiled" if self._kernel is not None else "reference"
-        self.compiled: kernels.TrackerKernel | None = self._kernel  # for a step fused with it
+        self.compiled: tracker_kernel.TrackerKernel | None = self._kernel  # for a step fused with it
         self.reset()
 
     def reset(self) -> None:
