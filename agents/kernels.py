@@ -29,8 +29,8 @@ on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directo
 directory is read-only, or ``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
 location is writable at all the kernel is compiled in memory in every process (a slower start).
 numba keys the cache on this file only: a change to the functions compiled from agents.controllers,
-.kinematics, .observers or .trajectory alone is not seen by it (touch this file, or clear the
-cache, after such a change).
+.kinematics, .observers or .trajectory alone is not seen by it, so ``DEPENDENCY_DIGEST`` here holds
+their sources' digest (tests/test_kernels.py checks it): a change there comes with a change here.
 The first call (compilation or the cache load) is made when a TrackerKernel is built, in the thread
 that builds it: an agent process serves its steps in a Zenoh callback thread, and with that first
 call made there every agent process died at step 0 without a traceback (the same compilation in a
@@ -774,3 +774,22 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
 )
 """The functions compiled (those of agents.controllers, .kinematics, .observers, .trajectory: their
 plain-float reference code itself)."""
+
+DEPENDENCY_DIGEST = "cc8124eb2c64457c"
+"""``dependency_digest()`` of the sources above: numba keys every cached kernel on this file only,
+so tests/test_kernels.py holds this constant to those sources, and a change there changes this
+file too (and numba rebuilds the cache) instead of leaving a stale kernel."""
+
+
+def dependency_digest() -> str:
+    """sha256 (16 hex digits) of the other modules whose functions KERNEL_FUNCTIONS compiles, by
+    module name, in name order."""
+    import hashlib
+    import sys
+
+    modules = sorted({globals()[name].__module__ for name in KERNEL_FUNCTIONS} - {__name__})
+    h = hashlib.sha256()
+    for module in modules:
+        with open(sys.modules[module].__file__, "rb") as f:
+            h.update(module.encode() + b"\0" + f.read())
+    return h.hexdigest()[:16]

@@ -460,3 +460,14 @@ def test_a_planned_leader_stays_on_the_reference_step(monkeypatch):
         for k in ("reference", "compiled")
     )
     assert first_difference(ref, comp) is None
+
+
+def test_the_kernels_file_changes_with_every_source_it_compiles():
+    """numba rebuilds a cached kernel only when agents/kernels.py changes: the digest of the other
+    sources it compiles is held in that file, so a change to them cannot leave a stale kernel."""
+    from agents import kernels
+
+    assert kernels.dependency_digest() == kernels.DEPENDENCY_DIGEST, (
+        "a source compiled into the agent kernels changed: set DEPENDENCY_DIGEST in agents/kernels.py "
+        f"to {kernels.dependency_digest()!r} (changing that file makes numba rebuild its cached kernels)"
+    )
