@@ -40,9 +40,11 @@ Python thread with a 2 MiB stack works; the cause inside Zenoh's thread was not 
 from __future__ import annotations
 
 import functools
+import hashlib
 import logging
 import math
 import os
+import sys
 
 import numpy as np
 
@@ -784,9 +786,6 @@ file too (and numba rebuilds the cache) instead of leaving a stale kernel."""
 def dependency_digest() -> str:
     """sha256 (16 hex digits) of the other modules whose functions KERNEL_FUNCTIONS compiles, by
     module name, in name order."""
-    import hashlib
-    import sys
-
     modules = sorted({globals()[name].__module__ for name in KERNEL_FUNCTIONS} - {__name__})
     h = hashlib.sha256()
     for module in modules:
