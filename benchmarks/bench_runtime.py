@@ -49,10 +49,10 @@ from orchestrator.hosting.session import (
 )
 from orchestrator.hosting.wire import (
     GROUP_STEP,
-    decode_group,
+    decode_step_group,
     decode_step_request,
     encode_group,
-    encode_reply,
+    encode_reply_group,
     encode_step_request,
 )
 
@@ -359,7 +359,8 @@ def bench_wake(repeats: int = 2000) -> dict:
 def bench_group_codec(repeats: int = 20000) -> dict:
     """CPU time, hot (back to back), of an agent process's codec for one group of four (case 2's
     shape: the leader's message in three inboxes, a neighbour's in one; 16 diagnostics per reply):
-    decoding the GROUP_STEP frame into the four StepRequests, and encoding the four REPLY entries."""
+    decoding the GROUP_STEP frame into the four StepRequests, and encoding the GROUP_REPLY frame of
+    the four replies (the functions the agent process calls: decode_step_group, encode_reply_group)."""
     m = Measurement(*(0.1 * i for i in range(10)))
     lead = ReferenceMessage("L", 5, 0.05, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), 0.4, "leader")
     nb = ReferenceMessage("F2", 4, 0.04, (1.0, 2.5, 3.0), (0.1, 0.2, 0.3))
@@ -368,14 +369,13 @@ def bench_group_codec(repeats: int = 20000) -> dict:
     subs = [(i, encode_step_request(StepRequest(6, 0.06, m, box), wires)) for i, box in enumerate(inboxes)]
     frame, diag = encode_group(GROUP_STEP, 6, subs), tuple(0.5 * i for i in range(16))
 
+    replies = [(i, (6, (1.0, 2.0, 3.0), diag, (lead,) if i == 0 else ())) for i in range(4)]
+
     def decode() -> None:
-        messages: dict = {}
-        for _i, start, end in decode_group(frame, GROUP_STEP, 4)[1]:
-            decode_step_request(frame, start, end, messages)
+        decode_step_group(frame, 4, {})
 
     def encode() -> None:
-        for i in range(4):
-            encode_reply(6, (1.0, 2.0, 3.0), diag, (lead,) if i == 0 else ())
+        encode_reply_group(6, replies)
 
     out = {}
     for label, fn in (("decode_group_us", decode), ("encode_replies_us", encode)):
@@ -537,7 +537,7 @@ def main() -> int:
     codec = results["group_codec_cpu_us"] = bench_group_codec()
     print(
         f"group of 4, hot: decode the request frame {codec['decode_group_us']:.1f} us, "
-        f"encode the four replies {codec['encode_replies_us']:.1f} us (CPU)"
+        f"encode the reply frame of the four {codec['encode_replies_us']:.1f} us (CPU)"
     )
     one = results["round_trip_1_agent"] = bench_floor(1, args.steps, indirect=args.zenoh_defaults)
     print(

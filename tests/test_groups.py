@@ -10,10 +10,12 @@ from __future__ import annotations
 import os
 import select
 import signal
+import struct
 import subprocess
 import sys
 import threading
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -29,13 +31,17 @@ from orchestrator.hosting.wire import (
     GROUP_REPLY,
     GROUP_STEP,
     REPLY,
+    FrameError,
     decode_control,
     decode_group,
+    decode_reply_group,
+    decode_step_group,
     decode_step_reply,
     decode_step_request,
     encode_control,
     encode_group,
     encode_reply,
+    encode_reply_group,
     encode_step_reply,
     encode_step_request,
 )
@@ -464,3 +470,47 @@ def test_encode_reply_is_the_step_reply_frame_for_any_sequence_of_floats():
     assert same_bits(decode_step_reply(encode_reply(3, Command(1.5, -2.5, 3.5), diag, out)), rep)
     with pytest.raises(ValueError):
         encode_reply(3, (1.0, 2.0), diag)  # not 3 command values
+
+
+def test_the_one_pass_group_codecs_are_decode_group_and_its_sub_frames_bit_for_bit():
+    lead = ReferenceMessage("L", 6, 0.06, (1.0, 2.0, -0.1), (0.3, 0.0, 1e-300), 0.7, "leader")
+    other = ReferenceMessage("F2", 5, 0.05, (4.0, 5.0, 6.0), (0.1, 0.2, 0.3))
+    m = Measurement(*(0.1 * i for i in range(10)))
+    inboxes = [(lead,), (lead, other), ()]
+    subs = [(i, encode_step_request(StepRequest(7, 0.07, m, box))) for i, box in enumerate(inboxes)]
+    bad = subs[2][1][:-1]  # one vehicle's entry cut short: that vehicle's error alone
+    frame = encode_group(GROUP_STEP, 7, [subs[1], subs[0], (2, bad)])
+    k, got = decode_step_group(frame, 3, {})
+    assert k == 7 and [i for i, _ in got] == [1, 0, 2]
+    assert same_bits(got[0][1], StepRequest(7, 0.07, m, inboxes[1]))
+    assert same_bits(got[1][1], StepRequest(7, 0.07, m, inboxes[0]))
+    assert got[0][1].inbox[0] is got[1][1].inbox[0]
+    assert asdict(got[0][1].inbox[1]) == asdict(ReferenceMessage.from_wire(other.to_wire())) == asdict(other)
+    assert isinstance(got[2][1], FrameError) and "shorter than its head" in str(got[2][1])
+    with pytest.raises(FrameError, match=r"entry indices \[1, 1\]"):
+        decode_step_group(encode_group(GROUP_STEP, 7, [subs[1], subs[1]]), 3)
+    with pytest.raises(FrameError, match="3 entries for a group of 2"):
+        decode_step_group(frame, 2)
+
+    diag = np.array([0.1, -0.0, float("inf"), 1e300])
+    error = encode_control(ERROR, "RuntimeError: boom (step 7)")
+    entries = [
+        (2, (7, Command(1.5, -2.5, 3.5), diag, (lead, other))),
+        (0, error),
+        (1, (7, (0.0, 1.0, 2.0), (), ())),
+    ]
+    reply = encode_reply_group(7, entries)
+    assert reply == encode_group(
+        GROUP_REPLY, 7, [(2, encode_reply(*entries[0][1])), (0, error), (1, encode_reply(*entries[2][1]))]
+    )
+    assert encode_reply_group(7, entries) == reply  # its Struct, built once, again
+    k, back = decode_reply_group(reply, 3)
+    assert k == 7 and back[1] == (0, ERROR)
+    assert same_bits(back[0][1], StepReply(7, Command(1.5, -2.5, 3.5), (lead, other), tuple(diag)))
+    assert same_bits(back[2][1], StepReply(7, Command(0.0, 1.0, 2.0)))
+    cut = encode_group(GROUP_REPLY, 7, [(0, encode_reply(*entries[2][1])[:-1])])
+    assert isinstance(decode_reply_group(cut, 1)[1][0][1], FrameError)
+    with pytest.raises(ValueError):
+        encode_reply_group(7, [(0, (7, (1.0, 2.0), diag, ()))])  # not 3 command values
+    with pytest.raises(struct.error, match="not a float"):
+        encode_reply_group(7, [(0, (7, (1.0, 2.0, "x"), diag, ()))])

@@ -43,31 +43,27 @@ from orchestrator.hosting.wire import (
     BYE,
     DEFAULT_KEY_PREFIX,
     ERROR,
-    GROUP_ENTRY,
-    GROUP_HEAD,
     GROUP_REPLY,
     GROUP_STEP,
     KILL,
     READY,
     START_ERROR,
     STOP,
-    WIRE_VERSION,
     FrameError,
     Keys,
     check_vehicle_name,
     decode_control,
-    decode_group,
-    decode_step_request,
+    decode_step_group,
     encode_control,
     encode_group,
     encode_reply,
+    encode_reply_group,
 )
 
 log = logging.getLogger("orchestrator.hosting.agent_process")
 
 EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_ORCHESTRATOR_LOST = 0, 1, 2, 3
 _perf_counter, _thread_time = time.perf_counter, time.thread_time
-_GROUP_HEAD_PACK, _GROUP_ENTRY_PACK = GROUP_HEAD.pack, GROUP_ENTRY.pack
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -534,7 +530,7 @@ class _GroupServer:
         the group's order (apply events, step, diagnostics), encode and publish the reply frame."""
         t0 = _perf_counter()
         c0 = _thread_time()
-        k, entries = decode_group(data, GROUP_STEP, len(self.members))
+        k, entries = decode_step_group(data, len(self.members), {})
         if not self.failure and self.last_k is not None and k != self.last_k + 1:
             self.failure = f"step k={k} received after k={self.last_k} (expected k={self.last_k + 1})"
             log.error("%s: %s", self.label, self.failure)
@@ -545,19 +541,16 @@ class _GroupServer:
             )
             return
         self.last_k = k
-        members, messages = self.members, {}
-        work = [
-            (i, members[i], _request_of(members[i], data, start, end, messages)) for i, start, end in entries
-        ]
+        members = self.members
+        work = [(i, members[i], _request_of(members[i], req)) for i, req in entries]
         c1 = _thread_time()
-        done = [(i, member, _run(member, req)) for i, member, req in work]
+        done = [(i, _run(member, req)) for i, member, req in work]
         c2 = _thread_time()
-        parts = [_GROUP_HEAD_PACK(GROUP_REPLY, WIRE_VERSION, k, len(done))]  # encode_group, inlined
-        for i, member, result in done:
-            sub = _reply_of(member, result)
-            parts.append(_GROUP_ENTRY_PACK(i, len(sub)))
-            parts.append(sub)
-        self.pub.put(b"".join(parts), source_info=self.source)
+        try:
+            frame = encode_reply_group(k, done)
+        except Exception:  # an entry that does not encode: find it, fail its agent alone
+            frame = encode_group(GROUP_REPLY, k, [(i, _reply_of(members[i], result)) for i, result in done])
+        self.pub.put(frame, source_info=self.source)
         c3 = _thread_time()
         self.busy_s += _perf_counter() - t0
         self.decode_cpu_s += c1 - c0
@@ -589,17 +582,16 @@ class _GroupServer:
         self.pub.put(encode_control(BYE), source_info=self.source)
 
 
-def _request_of(member: _Member, data: bytes, start: int, end: int, messages: dict):
-    """A vehicle's StepRequest from its entry of the group frame, or the bytes of the ERROR entry
-    that answers it (a failed or killed agent, or a malformed entry: it fails that agent)."""
+def _request_of(member: _Member, req):
+    """A vehicle's StepRequest from its decoded entry of the group frame, or the bytes of the ERROR
+    entry that answers it (a failed or killed agent, or a malformed entry: it fails that agent)."""
     if member.failure or member.killed:
         return encode_control(ERROR, member.failure or "killed (kill_agent event)")
-    try:
-        return decode_step_request(data, start, end, messages)
-    except FrameError as exc:
-        member.failure = f"malformed request from the orchestrator: {exc}"
+    if req.__class__ is FrameError:
+        member.failure = f"malformed request from the orchestrator: {req}"
         log.error("agent %s: %s", member.name, member.failure)
         return encode_control(ERROR, member.failure)
+    return req
 
 
 def _run(member: _Member, req):
@@ -608,17 +600,18 @@ def _run(member: _Member, req):
     if req.__class__ is bytes:
         return req
     agent = member.agent
+    k, t, measurement, inbox, events = req
     try:
-        if req.events:
-            for event in req.events:
+        if events:
+            for event in events:
                 agent.apply_event(event)
-        command, outbox = agent.step(req.k, req.t, req.measurement, req.inbox)
+        command, outbox = agent.step(k, t, measurement, inbox)
         diag = agent.diagnostics()
         if diag.__class__ is not tuple:  # a copy: the encoding comes after the group's other steps
             diag = tuple(diag)
-        return req.k, command, diag, outbox
+        return k, command, diag, outbox
     except Exception as exc:
-        return _agent_failed(member, req.k, exc)
+        return _agent_failed(member, k, exc)
 
 
 def _reply_of(member: _Member, result) -> bytes:

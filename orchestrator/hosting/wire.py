@@ -62,7 +62,7 @@ REPLY, READY, ERROR, BYE, GROUP_REPLY, START_ERROR = 0x11, 0x12, 0x13, 0x14, 0x1
 _REQ_HEAD = struct.Struct("<BBqd10dHI")  # kind, version, k, t [s], measurement, n_inbox, events bytes
 _REP_HEAD = struct.Struct("<BBq3dHH")  # kind, version, k, command, n_diagnostics, n_outbox
 _LEN = struct.Struct("<H")
-_REQ_HEAD_FROM, _REQ_HEAD_SIZE = _REQ_HEAD.unpack_from, _REQ_HEAD.size
+_REQ_HEAD_FROM, _REQ_HEAD_SIZE, _REQ_HEAD_PACK = _REQ_HEAD.unpack_from, _REQ_HEAD.size, _REQ_HEAD.pack
 _REP_HEAD_FROM, _REP_HEAD_SIZE = _REP_HEAD.unpack_from, _REP_HEAD.size
 _LEN_FROM, _LEN_PACK = _LEN.unpack_from, _LEN.pack
 _tuple_new = tuple.__new__  # a NamedTuple built from a slice of an unpacked head, without *args
@@ -170,16 +170,33 @@ def _message_from(data: bytes, pos: int, n: int) -> ReferenceMessage:
         return ReferenceMessage.from_wire(bytes(data[pos : pos + n]))  # compact, or raises naming the version
     version, step, t, px, py, pz, vx, vy, vz, heading = _MSG_HEAD.unpack_from(data, pos)
     role, source = str(data[pos + _MSG_HEAD.size : pos + n], "utf-8").split("\x00", 1)
-    return ReferenceMessage(source, step, t, (px, py, pz), (vx, vy, vz), heading, role, version)
+    msg = _object_new(ReferenceMessage)
+    _set_source(msg, source)
+    _set_step(msg, step)
+    _set_t(msg, t)
+    _set_position(msg, (px, py, pz))
+    _set_velocity(msg, (vx, vy, vz))
+    _set_heading(msg, heading)
+    _set_role(msg, role)
+    _set_version(msg, version)
+    _set_acceleration(msg, _NO_ACCELERATION)
+    _set_plan(msg, ())
+    return msg
 
 
-def _message_wire(msg: ReferenceMessage, cache: dict[int, bytes] | None) -> bytes:
-    if cache is None:
-        return msg.to_wire()
-    wire = cache.get(id(msg))
-    if wire is None:
-        wire = cache[id(msg)] = msg.to_wire()
-    return wire
+# ReferenceMessage(...) of the full form without its frozen dataclass's __init__ (one
+# object.__setattr__ call per field, twice the time): its slots set directly, every field.
+_object_new = object.__new__
+_set_source, _set_step, _set_t = (
+    ReferenceMessage.source.__set__,
+    ReferenceMessage.step.__set__,
+    ReferenceMessage.t.__set__,
+)
+_set_position, _set_velocity = ReferenceMessage.position.__set__, ReferenceMessage.velocity.__set__
+_set_heading, _set_role = ReferenceMessage.heading.__set__, ReferenceMessage.role.__set__
+_set_version, _set_plan = ReferenceMessage.version.__set__, ReferenceMessage.plan.__set__
+_set_acceleration = ReferenceMessage.acceleration.__set__
+_NO_ACCELERATION = (0.0, 0.0, 0.0)
 
 
 def encode_step_request(req: StepRequest, wire_cache: dict[int, bytes] | None = None) -> bytes:
@@ -188,17 +205,24 @@ def encode_step_request(req: StepRequest, wire_cache: dict[int, bytes] | None = 
     wire_cache: {id(message): its wire bytes}, shared by the requests of one step (a message
     delivered to several agents is serialised once); the caller keeps the messages alive meanwhile.
     """
-    events = b""
-    if req.events:
-        events = json.dumps(
-            [{"kind": e.kind, "data": e.data} for e in req.events], separators=(",", ":")
-        ).encode()
-    parts = [_REQ_HEAD.pack(STEP, WIRE_VERSION, req.k, req.t, *req.measurement, len(req.inbox), len(events))]
-    for msg in req.inbox:
-        wire = _message_wire(msg, wire_cache)
+    k, t, measurement, inbox, events = req
+    body = b""
+    if events:
+        body = json.dumps([{"kind": e.kind, "data": e.data} for e in events], separators=(",", ":")).encode()
+    head = _REQ_HEAD_PACK(STEP, WIRE_VERSION, k, t, *measurement, len(inbox), len(body))
+    if not inbox:
+        return head + body if body else head
+    parts = [head]
+    for msg in inbox:
+        if wire_cache is None:
+            wire = msg.to_wire()
+        else:
+            wire = wire_cache.get(id(msg))
+            if wire is None:
+                wire = wire_cache[id(msg)] = msg.to_wire()
         parts.append(_LEN_PACK(len(wire)))
         parts.append(wire)
-    parts.append(events)
+    parts.append(body)
     return b"".join(parts)
 
 
@@ -215,8 +239,18 @@ def decode_step_request(
         return _decode_step_request(data, start, len(data) if end is None else end, messages)
     except FrameError:
         raise
-    except (struct.error, IndexError, ValueError, TypeError, KeyError, AttributeError) as exc:
-        raise FrameError(f"StepRequest frame does not decode: {type(exc).__name__}: {exc}") from None
+    except _DECODE_ERRORS as exc:
+        raise _request_error(exc) from None
+
+
+_DECODE_ERRORS = (struct.error, IndexError, ValueError, TypeError, KeyError, AttributeError)
+"""What a sub-frame's decoder may raise on bad bytes (turned into a FrameError naming it)."""
+
+
+def _request_error(exc: Exception) -> FrameError:
+    if isinstance(exc, FrameError):
+        return exc
+    return FrameError(f"StepRequest frame does not decode: {type(exc).__name__}: {exc}")
 
 
 def _decode_step_request(
@@ -297,6 +331,62 @@ def encode_reply(k: int, command: Sequence[float], diagnostics: Sequence[float],
     return b"".join(parts)
 
 
+_REPLY_GROUPS: dict[tuple[int, ...], Any] = {}
+_REPLY_GROUP_CODECS = 256  # shapes kept (more: the cache starts over)
+
+
+def encode_reply_group(k: int, entries: Sequence[tuple[int, Any]]) -> bytes:
+    """A GROUP_REPLY frame for step k from (index in the group, entry) pairs, an entry being an
+    agent's ``(k, command, diagnostics, outbox)`` (as :func:`encode_reply` takes them) or the
+    bytes of a sub-frame (an ERROR): the same bytes as :func:`encode_group` of the encoded
+    entries, packed in one ``struct`` call (a Struct per shape of frame, built once). Raises what
+    encode_reply raises for any entry (a command or diagnostic that is not a float)."""
+    args: list[Any] = [GROUP_REPLY, WIRE_VERSION, k, len(entries)]
+    shape: list[int] = []
+    for index, entry in entries:
+        if entry.__class__ is bytes:
+            shape += (-1, len(entry))
+            args += (index, len(entry), entry)
+            continue
+        k_i, command, diagnostics, outbox = entry
+        n = len(diagnostics)
+        tau_u, tau_q, tau_r = command
+        size = _REP_HEAD_SIZE + 8 * n
+        if outbox:
+            wires = [msg.to_wire() for msg in outbox]
+            size += sum(2 + len(w) for w in wires)
+            shape += (n, len(wires), *map(len, wires))
+            args += (index, size, REPLY, WIRE_VERSION, k_i, tau_u, tau_q, tau_r, n, len(wires), *diagnostics)
+            for w in wires:
+                args += (len(w), w)
+        else:
+            shape += (n, 0)
+            args += (index, size, REPLY, WIRE_VERSION, k_i, tau_u, tau_q, tau_r, n, 0)
+            args.extend(diagnostics)  # (+= would be numpy's add for an array)
+    key = tuple(shape)
+    pack = _REPLY_GROUPS.get(key)
+    if pack is None:
+        if len(_REPLY_GROUPS) >= _REPLY_GROUP_CODECS:
+            _REPLY_GROUPS.clear()
+        pack = _REPLY_GROUPS[key] = struct.Struct(_reply_group_format(key)).pack
+    return pack(*args)
+
+
+def _reply_group_format(shape: tuple[int, ...]) -> str:
+    """The struct format of a GROUP_REPLY frame of this shape (encode_reply_group)."""
+    parts, i = [GROUP_HEAD.format], 0
+    while i < len(shape):
+        if shape[i] < 0:  # a sub-frame's bytes
+            parts.append(f"{GROUP_ENTRY.format[1:]}{shape[i + 1]}s")
+            i += 2
+            continue
+        n, m = shape[i], shape[i + 1]
+        parts.append(f"{GROUP_ENTRY.format[1:]}{_REP_HEAD.format[1:]}{n}d")
+        parts.extend(f"H{length}s" for length in shape[i + 2 : i + 2 + m])
+        i += 2 + m
+    return "".join(parts)
+
+
 def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> StepReply:
     """The inverse of :func:`encode_step_reply` (bit for bit), of the frame ``data[start:end]``;
     FrameError if it does not decode."""
@@ -304,11 +394,35 @@ def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> St
         return _decode_step_reply(data, start, len(data) if end is None else end)
     except FrameError:
         raise
-    except (struct.error, IndexError, ValueError, TypeError, AttributeError) as exc:
+    except _DECODE_ERRORS as exc:
         raise FrameError(f"StepReply frame does not decode: {type(exc).__name__}: {exc}") from None
 
 
+_FLAT_REPLY_DIAGNOSTICS = 64
+"""A REPLY of at most this many diagnostics and no outbox is unpacked by one Struct of its size."""
+_FLAT_REPLIES: dict[int, Any] = {}
+
+
+def _flat_reply(size: int):
+    """The unpack_from of a REPLY of ``size`` bytes if that is a head and n <= _FLAT_REPLY_DIAGNOSTICS
+    doubles (else None): the same fields as the head's and the diagnostics' unpacks, in one call."""
+    unpack = _FLAT_REPLIES.get(size)
+    if unpack is None:
+        n, rest = divmod(size - _REP_HEAD_SIZE, 8)
+        if rest or not 0 <= n <= _FLAT_REPLY_DIAGNOSTICS:
+            return None
+        unpack = _FLAT_REPLIES[size] = struct.Struct(_REP_HEAD.format + f"{n}d").unpack_from
+    return unpack
+
+
 def _decode_step_reply(data: bytes, start: int, end: int) -> StepReply:
+    flat = _flat_reply(end - start)
+    if flat is not None:
+        fields = flat(data, start)
+        # the frame of a reply without outbox whose head says so (else: the general path below)
+        kind, version, n_diag, n_out = fields[0], fields[1], fields[6], fields[7]
+        if kind == REPLY and version == WIRE_VERSION and n_out == 0 and n_diag == len(fields) - 8:
+            return _tuple_new(StepReply, (fields[2], _tuple_new(Command, fields[3:6]), (), fields[8:]))
     if end - start < _REP_HEAD_SIZE:
         raise FrameError(
             f"StepReply frame of {end - start} bytes is shorter than its head ({_REP_HEAD_SIZE})"
@@ -353,6 +467,33 @@ def decode_group(data: bytes, kind: int, size: int | None = None) -> tuple[int, 
 
     size: the number of vehicles in the group; an index out of ``range(size)`` or given twice is a
     FrameError (as is a frame that is short, truncated, too big or of another kind or version)."""
+    return _walk_group(data, kind, size, None, None)
+
+
+def decode_step_group(
+    data: bytes, size: int, messages: dict[bytes, ReferenceMessage] | None = None
+) -> tuple[int, list[tuple[int, StepRequest | FrameError]]]:
+    """(k, [(index in the group, its StepRequest)]) of a GROUP_STEP frame, in one pass: what
+    :func:`decode_group` then :func:`decode_step_request` of each entry give. An entry that does
+    not decode comes as the FrameError naming why (it fails that vehicle alone); a frame whose
+    structure does not (:func:`decode_group`) raises it. messages: as for decode_step_request."""
+    return _walk_group(data, GROUP_STEP, size, _decode_step_request, messages)
+
+
+def decode_reply_group(data: bytes, size: int) -> tuple[int, list[tuple[int, StepReply | FrameError | int]]]:
+    """(k, [(index in the group, its StepReply)]) of a GROUP_REPLY frame, in one pass; an entry that
+    is not a REPLY comes as its kind (an int: ``decode_control(data, start, end)`` of it is in the
+    entries of :func:`decode_group`), one that does not decode as its FrameError."""
+    return _walk_group(data, GROUP_REPLY, size, _reply_entry, None)
+
+
+def _reply_entry(data: bytes, start: int, end: int, _unused) -> StepReply | int:
+    return _decode_step_reply(data, start, end) if data[start] == REPLY else data[start]
+
+
+def _walk_group(data: bytes, kind: int, size: int | None, decode, extra) -> tuple[int, list]:
+    """The entries of a group frame (decode_group), each as (index, start, end), or with ``decode``
+    as (index, decode(data, start, end[, extra]) or the FrameError it raised)."""
     total = len(data)
     if total < _GROUP_HEAD_SIZE or total > MAX_FRAME_BYTES:
         raise FrameError(f"group frame of {total} bytes (valid: {_GROUP_HEAD_SIZE} to {MAX_FRAME_BYTES})")
@@ -363,7 +504,7 @@ def decode_group(data: bytes, kind: int, size: int | None = None) -> tuple[int, 
         raise FrameError(f"group frame wire version {version} is not supported (expected {WIRE_VERSION})")
     if size is not None and n > size:
         raise FrameError(f"group frame has {n} entries for a group of {size} vehicles")
-    pos, entries = _GROUP_HEAD_SIZE, []
+    pos, entries, seen = _GROUP_HEAD_SIZE, [], 0  # seen: a bit per index
     for _ in range(n):
         if pos + _GROUP_ENTRY_SIZE > total:
             raise FrameError("group frame truncated in an entry's head")
@@ -372,18 +513,30 @@ def decode_group(data: bytes, kind: int, size: int | None = None) -> tuple[int, 
         end = pos + length
         if end > total or length == 0:
             raise FrameError(f"group frame entry {index} of {length} bytes is empty or runs past the end")
-        entries.append((index, pos, end))
+        seen |= 1 << index
+        if decode is None:
+            entries.append((index, pos, end))
+        else:
+            try:
+                entries.append((index, decode(data, pos, end, extra)))
+            except _DECODE_ERRORS as exc:  # FrameError is a ValueError
+                entries.append((index, _entry_error(decode, exc)))
         pos = end
     if pos != total:
         raise FrameError(f"group frame has {total - pos} trailing bytes (corrupt frame)")
-    if size is not None:
-        indices = {e[0] for e in entries}
-        if len(indices) != n or (indices and max(indices) >= size):
-            raise FrameError(
-                f"group frame entry indices {sorted(e[0] for e in entries)} "
-                f"(valid: each of 0..{size - 1} once)"
-            )
+    if size is not None and (seen.bit_count() != n or seen >> size):
+        raise FrameError(
+            f"group frame entry indices {sorted(e[0] for e in entries)} (valid: each of 0..{size - 1} once)"
+        )
     return k, entries
+
+
+def _entry_error(decode, exc: Exception) -> FrameError:
+    if decode is _decode_step_request:
+        return _request_error(exc)
+    if isinstance(exc, FrameError):
+        return exc
+    return FrameError(f"StepReply frame does not decode: {type(exc).__name__}: {exc}")
 
 
 def encode_control(kind: int, payload: dict | str | None = None) -> bytes:
