@@ -526,8 +526,9 @@ class _GroupServer:
 
     def _step(self, data: bytes) -> None:
         """One GROUP_STEP frame, in three passes (each timed on the serving thread's CPU clock): decode
-        every entry (a message delivered to several hosted vehicles decoded once), step the agents in
-        the group's order (apply events, step, diagnostics), encode and publish the reply frame."""
+        every entry in one pass over the frame (a message delivered to several hosted vehicles decoded
+        once), step the agents in the group's order (apply events, step, diagnostics), encode the
+        reply frame in one ``struct`` call and publish it."""
         t0 = _perf_counter()
         c0 = _thread_time()
         k, entries = decode_step_group(data, len(self.members), {})
@@ -537,14 +538,19 @@ class _GroupServer:
         if self.failure:
             error = encode_control(ERROR, self.failure)
             self.pub.put(
-                encode_group(GROUP_REPLY, k, [(i, error) for i, _, _ in entries]), source_info=self.source
+                encode_group(GROUP_REPLY, k, [(i, error) for i, _ in entries]), source_info=self.source
             )
             return
         self.last_k = k
         members = self.members
-        work = [(i, members[i], _request_of(members[i], req)) for i, req in entries]
         c1 = _thread_time()
-        done = [(i, _run(member, req)) for i, member, req in work]
+        done = []
+        for i, req in entries:
+            member = members[i]
+            if req.__class__ is FrameError or member.failure or member.killed:
+                done.append((i, _refusal(member, req)))
+            else:
+                done.append((i, _run(member, req)))
         c2 = _thread_time()
         try:
             frame = encode_reply_group(k, done)
@@ -582,23 +588,18 @@ class _GroupServer:
         self.pub.put(encode_control(BYE), source_info=self.source)
 
 
-def _request_of(member: _Member, req):
-    """A vehicle's StepRequest from its decoded entry of the group frame, or the bytes of the ERROR
-    entry that answers it (a failed or killed agent, or a malformed entry: it fails that agent)."""
-    if member.failure or member.killed:
-        return encode_control(ERROR, member.failure or "killed (kill_agent event)")
-    if req.__class__ is FrameError:
+def _refusal(member: _Member, req) -> bytes:
+    """The ERROR entry that answers a vehicle's request that is not stepped: a failed or killed
+    agent, or a malformed entry (``req`` its FrameError: it fails that agent)."""
+    if not member.failure and not member.killed:
         member.failure = f"malformed request from the orchestrator: {req}"
         log.error("agent %s: %s", member.name, member.failure)
-        return encode_control(ERROR, member.failure)
-    return req
+    return encode_control(ERROR, member.failure or "killed (kill_agent event)")
 
 
 def _run(member: _Member, req):
     """Step one agent (its events, step, diagnostics): (k, command, diagnostics, outbox), or the
     ERROR entry's bytes if it raised (the agent is failed from then on)."""
-    if req.__class__ is bytes:
-        return req
     agent = member.agent
     k, t, measurement, inbox, events = req
     try:
