@@ -64,6 +64,10 @@ log = logging.getLogger("orchestrator.hosting.agent_process")
 
 EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_ORCHESTRATOR_LOST = 0, 1, 2, 3
 _perf_counter, _thread_time = time.perf_counter, time.thread_time
+_no_clock = float  # float() == 0.0: the passes of a step that is not sampled are not timed
+CPU_SAMPLE_STEPS = 17
+"""The passes of one step in this many are timed on the serving thread's CPU clock (a system call
+of about 3 us here, four per timed step); a prime, so that no periodic trigger is in phase with it."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -491,8 +495,10 @@ class _GroupServer:
         self.stop_code: int | None = None
         self.failure = ""  # the group's own (a step out of sequence): every entry is answered with it
         self.served = 0
+        self.sampled = 0  # the steps whose passes were timed on the thread's CPU clock
         self.busy_s = 0.0  # wall time spent serving steps [s]
-        self.decode_cpu_s = 0.0  # CPU time of the serving thread: decoding the group frames [s]
+        # CPU time of the serving thread, on the sampled steps: decoding the group frames [s]
+        self.decode_cpu_s = 0.0
         self.step_cpu_s = 0.0  # in the agents (apply_event, step, diagnostics) [s]
         self.encode_cpu_s = 0.0  # encoding and publishing the reply frames [s]
         self.cpu0 = time.process_time()  # the process's CPU (Zenoh's threads too) from here [s]
@@ -525,12 +531,13 @@ class _GroupServer:
             raise FrameError(f"unknown frame kind {kind!r}")
 
     def _step(self, data: bytes) -> None:
-        """One GROUP_STEP frame, in three passes (each timed on the serving thread's CPU clock): decode
-        every entry in one pass over the frame (a message delivered to several hosted vehicles decoded
-        once), step the agents in the group's order (apply events, step, diagnostics), encode the
-        reply frame in one ``struct`` call and publish it."""
+        """One GROUP_STEP frame, in three passes (timed on the serving thread's CPU clock on one step
+        in CPU_SAMPLE_STEPS): decode every entry in one pass over the frame (a message delivered to
+        several hosted vehicles decoded once), step the agents in the group's order (apply events,
+        step, diagnostics), encode the reply frame in one ``struct`` call and publish it."""
         t0 = _perf_counter()
-        c0 = _thread_time()
+        clock = _thread_time if self.served % CPU_SAMPLE_STEPS == 0 else _no_clock
+        c0 = clock()
         k, entries = decode_step_group(data, len(self.members), {})
         if not self.failure and self.last_k is not None and k != self.last_k + 1:
             self.failure = f"step k={k} received after k={self.last_k} (expected k={self.last_k + 1})"
@@ -543,7 +550,7 @@ class _GroupServer:
             return
         self.last_k = k
         members = self.members
-        c1 = _thread_time()
+        c1 = clock()
         done = []
         for i, req in entries:
             member = members[i]
@@ -551,35 +558,39 @@ class _GroupServer:
                 done.append((i, _refusal(member, req)))
             else:
                 done.append((i, _run(member, req)))
-        c2 = _thread_time()
+        c2 = clock()
         try:
             frame = encode_reply_group(k, done)
         except Exception:  # an entry that does not encode: find it, fail its agent alone
             frame = encode_group(GROUP_REPLY, k, [(i, _reply_of(members[i], result)) for i, result in done])
         self.pub.put(frame, source_info=self.source)
-        c3 = _thread_time()
+        c3 = clock()
         self.busy_s += _perf_counter() - t0
-        self.decode_cpu_s += c1 - c0
-        self.step_cpu_s += c2 - c1
-        self.encode_cpu_s += c3 - c2
+        if clock is _thread_time:
+            self.decode_cpu_s += c1 - c0
+            self.step_cpu_s += c2 - c1
+            self.encode_cpu_s += c3 - c2
+            self.sampled += 1
         self.served += 1
 
     def _stop(self) -> None:
-        n = max(self.served, 1)
+        n, m = max(self.served, 1), max(self.sampled, 1)
         cpu_s = self.decode_cpu_s + self.step_cpu_s + self.encode_cpu_s
         log.info(
             "%s: stop received after step %s; %d steps served, %.1f us each (decode, step, encode, "
-            "publish; wall time), %.1f us of the thread's CPU, of which %.1f us in the agents' steps "
+            "publish; wall time; the thread's CPU on every %dth step), %.1f us of the thread's CPU, of "
+            "which %.1f us in the agents' steps "
             "(decode %.1f us, encode and publish %.1f us); the process's CPU %.1f us per step; "
             "peak resident memory %d kB",
             self.label,
             self.last_k,
             self.served,
             1e6 * self.busy_s / n,
-            1e6 * cpu_s / n,
-            1e6 * self.step_cpu_s / n,
-            1e6 * self.decode_cpu_s / n,
-            1e6 * self.encode_cpu_s / n,
+            CPU_SAMPLE_STEPS,
+            1e6 * cpu_s / m,
+            1e6 * self.step_cpu_s / m,
+            1e6 * self.decode_cpu_s / m,
+            1e6 * self.encode_cpu_s / m,
             1e6 * (time.process_time() - self.cpu0) / n,
             resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,  # kB on Linux
         )

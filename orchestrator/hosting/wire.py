@@ -351,18 +351,17 @@ def encode_reply_group(k: int, entries: Sequence[tuple[int, Any]]) -> bytes:
         k_i, command, diagnostics, outbox = entry
         n = len(diagnostics)
         tau_u, tau_q, tau_r = command
-        size = _REP_HEAD_SIZE + 8 * n
-        if outbox:
-            wires = [msg.to_wire() for msg in outbox]
-            size += sum(2 + len(w) for w in wires)
-            shape += (n, len(wires), *map(len, wires))
-            args += (index, size, REPLY, WIRE_VERSION, k_i, tau_u, tau_q, tau_r, n, len(wires), *diagnostics)
-            for w in wires:
-                args += (len(w), w)
-        else:
-            shape += (n, 0)
-            args += (index, size, REPLY, WIRE_VERSION, k_i, tau_u, tau_q, tau_r, n, 0)
-            args.extend(diagnostics)  # (+= would be numpy's add for an array)
+        m = len(outbox)
+        shape += (n, m)
+        head = len(args) + 1  # where the entry's size goes, once the outbox is counted
+        args += (index, _REP_HEAD_SIZE + 8 * n, REPLY, WIRE_VERSION, k_i, tau_u, tau_q, tau_r, n, m)
+        args.extend(diagnostics)  # (+= would be numpy's add for an array)
+        for msg in outbox:
+            wire = msg.to_wire()
+            length = len(wire)
+            shape.append(length)
+            args += (length, wire)
+            args[head] += 2 + length
     key = tuple(shape)
     pack = _REPLY_GROUPS.get(key)
     if pack is None:
