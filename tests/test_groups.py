@@ -505,7 +505,7 @@ def test_the_one_pass_group_codecs_are_decode_group_and_its_sub_frames_bit_for_b
     )
     assert encode_reply_group(7, entries) == reply  # its Struct, built once, again
     k, back = decode_reply_group(reply, 3)
-    assert k == 7 and back[1] == (0, ERROR)
+    assert k == 7 and back[1] == (0, (ERROR, "RuntimeError: boom (step 7)"))
     assert same_bits(back[0][1], StepReply(7, Command(1.5, -2.5, 3.5), (lead, other), tuple(diag)))
     assert same_bits(back[2][1], StepReply(7, Command(0.0, 1.0, 2.0)))
     cut = encode_group(GROUP_REPLY, 7, [(0, encode_reply(*entries[2][1])[:-1])])

@@ -394,7 +394,7 @@ def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> St
     except FrameError:
         raise
     except _DECODE_ERRORS as exc:
-        raise FrameError(f"StepReply frame does not decode: {type(exc).__name__}: {exc}") from None
+        raise _reply_error(exc) from None
 
 
 _FLAT_REPLY_DIAGNOSTICS = 64
@@ -479,15 +479,20 @@ def decode_step_group(
     return _walk_group(data, GROUP_STEP, size, _decode_step_request, messages)
 
 
-def decode_reply_group(data: bytes, size: int) -> tuple[int, list[tuple[int, StepReply | FrameError | int]]]:
-    """(k, [(index in the group, its StepReply)]) of a GROUP_REPLY frame, in one pass; an entry that
-    is not a REPLY comes as its kind (an int: ``decode_control(data, start, end)`` of it is in the
-    entries of :func:`decode_group`), one that does not decode as its FrameError."""
+def decode_reply_group(
+    data: bytes, size: int
+) -> tuple[int, list[tuple[int, StepReply | tuple[int, Any] | FrameError]]]:
+    """(k, [(index in the group, its StepReply)]) of a GROUP_REPLY frame, in one pass: what
+    :func:`decode_group` then :func:`decode_step_reply` of each entry give. An entry that is not a
+    REPLY comes as its :func:`decode_control` (kind, payload), e.g. (ERROR, the agent's error); one
+    that does not decode as the FrameError naming why."""
     return _walk_group(data, GROUP_REPLY, size, _reply_entry, None)
 
 
-def _reply_entry(data: bytes, start: int, end: int, _unused) -> StepReply | int:
-    return _decode_step_reply(data, start, end) if data[start] == REPLY else data[start]
+def _reply_entry(data: bytes, start: int, end: int, _unused) -> StepReply | tuple[int, Any]:
+    if data[start] == REPLY:
+        return _decode_step_reply(data, start, end)
+    return decode_control(data, start, end)
 
 
 def _walk_group(data: bytes, kind: int, size: int | None, decode, extra) -> tuple[int, list]:
@@ -535,6 +540,10 @@ def _entry_error(decode, exc: Exception) -> FrameError:
         return _request_error(exc)
     if isinstance(exc, FrameError):
         return exc
+    return _reply_error(exc)
+
+
+def _reply_error(exc: Exception) -> FrameError:
     return FrameError(f"StepReply frame does not decode: {type(exc).__name__}: {exc}")
 
 
