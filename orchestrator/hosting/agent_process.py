@@ -66,8 +66,9 @@ EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_ORCHESTRATOR_LOST = 0, 1, 2, 3
 _perf_counter, _thread_time = time.perf_counter, time.thread_time
 _no_clock = float  # float() == 0.0: the passes of a step that is not sampled are not timed
 CPU_SAMPLE_STEPS = 17
-"""The passes of one step in this many are timed on the serving thread's CPU clock (a system call
-of about 3 us here, four per timed step); a prime, so that no periodic trigger is in phase with it."""
+"""The passes of one step in this many are timed on the serving thread's CPU clock (a system call,
+not served by the vDSO: four per timed step); a prime, so that no periodic trigger is in phase
+with it."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -397,31 +397,7 @@ def decode_step_reply(data: bytes, start: int = 0, end: int | None = None) -> St
         raise _reply_error(exc) from None
 
 
-_FLAT_REPLY_DIAGNOSTICS = 64
-"""A REPLY of at most this many diagnostics and no outbox is unpacked by one Struct of its size."""
-_FLAT_REPLIES: dict[int, Any] = {}
-
-
-def _flat_reply(size: int):
-    """The unpack_from of a REPLY of ``size`` bytes if that is a head and n <= _FLAT_REPLY_DIAGNOSTICS
-    doubles (else None): the same fields as the head's and the diagnostics' unpacks, in one call."""
-    unpack = _FLAT_REPLIES.get(size)
-    if unpack is None:
-        n, rest = divmod(size - _REP_HEAD_SIZE, 8)
-        if rest or not 0 <= n <= _FLAT_REPLY_DIAGNOSTICS:
-            return None
-        unpack = _FLAT_REPLIES[size] = struct.Struct(_REP_HEAD.format + f"{n}d").unpack_from
-    return unpack
-
-
 def _decode_step_reply(data: bytes, start: int, end: int) -> StepReply:
-    flat = _flat_reply(end - start)
-    if flat is not None:
-        fields = flat(data, start)
-        # the frame of a reply without outbox whose head says so (else: the general path below)
-        kind, version, n_diag, n_out = fields[0], fields[1], fields[6], fields[7]
-        if kind == REPLY and version == WIRE_VERSION and n_out == 0 and n_diag == len(fields) - 8:
-            return _tuple_new(StepReply, (fields[2], _tuple_new(Command, fields[3:6]), (), fields[8:]))
     if end - start < _REP_HEAD_SIZE:
         raise FrameError(
             f"StepReply frame of {end - start} bytes is shorter than its head ({_REP_HEAD_SIZE})"
