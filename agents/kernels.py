@@ -49,6 +49,7 @@ import sys
 import numpy as np
 
 from agents.controllers import limit_side, may_integrate
+from agents.jit import load_numba
 from agents.kinematics import reference_attitude
 from agents.observers import sgn, spow
 from agents.trajectory import figure8_derivatives, helix_derivatives, line_derivatives
@@ -102,6 +103,7 @@ def resolve_kernel(kernel: str | None, where: str) -> str:
 def _compiled() -> dict:
     """numba imported and every kernel decorated on the first call (with the on-disk cache, or in
     memory where numba finds no writable cache location): the module's globals, dispatchers in."""
+    load_numba()
     from numba import njit  # heavy (0.3 s of import): only once a compiled kernel is built
 
     g = globals()

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.jit import load_numba
+
 log = logging.getLogger(__name__)
 
 # columns of the kernel's address table, one row per plant
@@ -75,6 +77,7 @@ def _step_all(table, n_in, n_out, inputs, last, outputs, t, h):  # pragma: no co
 def _compiled() -> Any:
     """numba imported, the C calls defined as intrinsics and the kernel compiled (or loaded from
     the on-disk cache; in memory where numba finds no writable cache location) on the first call."""
+    load_numba()
     from llvmlite import ir  # heavy (numba's): only once a batch is built
     from numba import njit, types  # heavy (0.3 s of import): only once a batch is built
     from numba.extending import intrinsic  # heavy (numba's): only once a batch is built

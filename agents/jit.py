@@ -1,0 +1,67 @@
+"""numba's start for the project's compiled kernels (agents/kernels.py, orchestrator/fmi/batch.py):
+the same numba, the same compiled code, a cheaper start.
+
+``load_numba()`` imports numba and loads its target registries (every lowering implementation,
+what the first cached kernel's load would load) once per process, with two savings measured on
+``auv-cosim run`` (benchmarks/README.md, "Start-up and shutdown"):
+
+- the collector paused meanwhile: numba's import and registries allocate some hundreds of thousands
+  of long-lived objects (types, templates, registries) and no garbage, and with the collector on
+  they cost tens of full collections over a growing heap;
+- numba's BLAS check (``numba.np.linalg.ensure_blas``, run when its array functions load) imports
+  ``scipy.linalg.cython_blas``, the Cython module whose function pointers numba's ``np.dot`` calls;
+  as a plain import it runs all of ``scipy.linalg`` first (about 0.2 s). It is loaded here by its
+  file alone (the same extension module, so the same BLAS functions: the same bits) and registered
+  under its name, where numba's check and its C helpers find it. A later ``import scipy.linalg``
+  imports the package as usual (the module is not then an attribute of the package: nothing here
+  reads it so). Where scipy or that file is missing, numba's own import runs and reports.
+"""
+
+from __future__ import annotations
+
+import functools
+import gc
+import importlib.machinery
+import importlib.util
+import sys
+from pathlib import Path
+
+BLAS_MODULE = "scipy.linalg.cython_blas"
+
+
+def _load_blas_module() -> None:
+    """scipy.linalg.cython_blas loaded by its file, without running scipy.linalg's __init__."""
+    if BLAS_MODULE in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    scipy_spec = importlib.util.find_spec("scipy")
+    if scipy_spec is None or not scipy_spec.submodule_search_locations:
+        return
+    for location in scipy_spec.submodule_search_locations:
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            path = Path(location) / "linalg" / f"cython_blas{suffix}"
+            if path.is_file():
+                loader = importlib.machinery.ExtensionFileLoader(BLAS_MODULE, str(path))
+                spec = importlib.util.spec_from_file_location(BLAS_MODULE, path, loader=loader)
+                module = importlib.util.module_from_spec(spec)
+                sys.modules[BLAS_MODULE] = module
+                try:
+                    loader.exec_module(module)
+                except BaseException:
+                    del sys.modules[BLAS_MODULE]
+                    raise
+                return
+
+
+@functools.cache
+def load_numba() -> None:
+    """numba imported and its CPU target's registries loaded (once per process; module docstring)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        _load_blas_module()
+        from numba.core.registry import cpu_target  # heavy (numba: 0.3 s of import): only for a kernel
+
+        cpu_target.target_context.refresh()  # what the first kernel's compilation or cache load runs
+    finally:
+        if enabled:
+            gc.enable()
