@@ -2,25 +2,20 @@
 the same numba, the same compiled code, a cheaper start.
 
 ``load_numba()`` imports numba and loads its target registries (every lowering implementation,
-what the first cached kernel's load would load) once per process, with two savings measured on
-``auv-cosim run`` (benchmarks/README.md, "Start-up and shutdown"):
-
-- the collector paused meanwhile: numba's import and registries allocate some hundreds of thousands
-  of long-lived objects (types, templates, registries) and no garbage, and with the collector on
-  they cost tens of full collections over a growing heap;
-- numba's BLAS check (``numba.np.linalg.ensure_blas``, run when its array functions load) imports
-  ``scipy.linalg.cython_blas``, the Cython module whose function pointers numba's ``np.dot`` calls;
-  as a plain import it runs all of ``scipy.linalg`` first (about 0.2 s). It is loaded here by its
-  file alone (the same extension module, so the same BLAS functions: the same bits) and registered
-  under its name, where numba's check and its C helpers find it. A later ``import scipy.linalg``
-  imports the package as usual (the module is not then an attribute of the package: nothing here
-  reads it so). Where scipy or that file is missing, numba's own import runs and reports.
+what the first cached kernel's load would load) once per process. numba's BLAS check
+(``numba.np.linalg.ensure_blas``, run when its array functions load) imports
+``scipy.linalg.cython_blas``, the Cython module whose function pointers numba's ``np.dot`` calls; as
+a plain import it runs all of ``scipy.linalg`` first (about 0.2 s; benchmarks/README.md, "Start-up
+and shutdown"). Here that module is loaded by its file alone (the same extension module, so the same
+BLAS functions: the same bits) and registered under its name, where numba's check and its C helpers
+find it. A later ``import scipy.linalg`` imports the package as usual (the module is not then an
+attribute of the package: nothing here reads it so). Where scipy or that file is missing, numba's
+own import runs and reports.
 """
 
 from __future__ import annotations
 
 import functools
-import gc
 import importlib.machinery
 import importlib.util
 import sys
@@ -55,13 +50,7 @@ def _load_blas_module() -> None:
 @functools.cache
 def load_numba() -> None:
     """numba imported and its CPU target's registries loaded (once per process; module docstring)."""
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        _load_blas_module()
-        from numba.core.registry import cpu_target  # heavy (numba: 0.3 s of import): only for a kernel
+    _load_blas_module()
+    from numba.core.registry import cpu_target  # heavy (numba: 0.3 s of import): only for a kernel
 
-        cpu_target.target_context.refresh()  # what the first kernel's compilation or cache load runs
-    finally:
-        if enabled:
-            gc.enable()
+    cpu_target.target_context.refresh()  # what the first kernel's compilation or cache load runs

@@ -130,7 +130,14 @@ def main(argv: list[str] | None = None) -> int:
             # by reference count alone, without its last collections over numba's registries (about
             # 0.3 s of CPU); the run's files and sessions are closed already, atexit handlers still run
             gc.freeze()
-    parser = build_parser(argv)
+    collecting = gc.isenabled()
+    gc.disable()  # the verb's imports: long-lived objects, no garbage (as common.collector_paused)
+    try:
+        parser = build_parser(argv)
+    finally:
+        gc.freeze()
+        if collecting:
+            gc.enable()
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"

@@ -1,13 +1,15 @@
 """What every role of the orchestrator shares, importing nothing of the project: where the shipped
-scenarios are, close-match hints for error messages, how a number is printed in a table, and how an
-input file (a scenario, an interface map) is read."""
+scenarios are, close-match hints for error messages, how a number is printed in a table, how an
+input file (a scenario, an interface map) is read, and the collector paused over a start-up."""
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import gc
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -126,3 +128,23 @@ def read_text_file(path: Path, what: str, max_bytes: int = MAX_INPUT_FILE_BYTES)
             f"{path}: is not UTF-8 text: byte 0x{data[exc.start]:02x} at offset {exc.start} (line {line}) "
             f"cannot be decoded; valid: {a} {what} saved as UTF-8"
         ) from None
+
+
+@contextlib.contextmanager
+def collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector paused over a block that builds long-lived objects and little
+    garbage (a verb's imports, a run's set-up: numba's registries, the FMUs, the agents), and what
+    exists at its end moved to the permanent generation (``gc.freeze``): without it the collector
+    makes a hundred collections over the growing heap there, and after it the first collection
+    (young objects counted since the pause: all of them) and every full one would traverse them
+    (together about 0.3 s of CPU per ``auv-cosim run``). Reference counting still frees;
+    ``gc.unfreeze()`` hands the frozen objects back to the collector; the collector's previous
+    state (enabled or not) is restored."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.freeze()
+        if enabled:
+            gc.enable()

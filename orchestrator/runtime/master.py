@@ -36,6 +36,7 @@ summary.json then says how late the steps started. Without it the loop never sle
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import signal
@@ -48,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
+from orchestrator.common import collector_paused
 from orchestrator.fmi.batch import PlantBatch
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError, PlantTerminated
@@ -226,7 +228,8 @@ def run_scenario(
     res = _Resources(host=host, series=series_files)
     with StopSignals() as signals:
         try:
-            res.open(plan, out_dir, agents, endpoint, host_options)
+            with collector_paused():  # what set-up builds: out of the loop's collections (frozen)
+                res.open(plan, out_dir, agents, endpoint, host_options)
             signals.immediate = False  # from here on a signal stops the run at a step boundary
             for o in observers:
                 o.start(
@@ -259,6 +262,7 @@ def run_scenario(
         except (StopRun, AgentFailure, KeyboardInterrupt, Exception) as exc:
             _record_stop(state, exc, plan.h)
         finally:
+            gc.unfreeze()  # the set-up's objects collectable again (a study runs many runs in a process)
             if pacer is not None:
                 state["realtime"] = pacer.summary()
             res.close()
