@@ -22,11 +22,15 @@ import resource
 import signal
 import socket
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Sequence
 from typing import Any
 
+from agents.jit import load_numba
+from agents.kernels import KERNEL_ENV
+from orchestrator.common import collector_paused
 from orchestrator.hosting.agent_factories import FactoryRegistry, check_factory_spec, parse_config_answer
 from orchestrator.hosting.credentials import Auth, agent_auth
 from orchestrator.hosting.integrity import FrameLedger, sender_zid, source_info
@@ -411,6 +415,18 @@ def _serve_steps(server: _GroupServer, link: _AgentLink) -> int:
             return item[1]
 
 
+def _load_numba_meanwhile() -> threading.Thread | None:
+    """numba for the agents' compiled kernels (agents/jit.py) loaded in a thread while the main thread
+    opens the session, waits for the orchestrator and fetches the configs (waits that release the
+    GIL), so READY comes that much sooner; None where the agents step on the reference code
+    ($AUV_COSIM_AGENT_KERNEL=reference). A failure there is raised again where the agents are built."""
+    if os.environ.get(KERNEL_ENV, "compiled") != "compiled":
+        return None
+    thread = threading.Thread(target=load_numba, name="numba-start", daemon=True)
+    thread.start()
+    return thread
+
+
 def serve(
     vehicles: str | Sequence[str],
     connect: str,
@@ -439,14 +455,18 @@ def serve(
     keys = Keys(key_prefix or DEFAULT_KEY_PREFIX)
     lease_ms = lease_ms or LEASE_MS
     conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms, "auth": auth}
+    numba_start = _load_numba_meanwhile()
     session = _open_session(zenoh, conf_args, wait_s)
     link = _AgentLink(zenoh, session, keys, vehicles, connect, wait_s, lease_ms / 1000)
     try:
-        link.find_orchestrator()
-        bodies = [link.fetch_config(vehicle) for vehicle in vehicles]
-        _check_factories(bodies, vehicles, link, registry)
-        pub, dispatch = link.open_step_channels(bodies[0].get("step_in_receiver", True))
-        server = _start_group(bodies, vehicles, link, pub, registry)
+        with collector_paused():  # the agents' start: long-lived objects (numba's, the agents')
+            link.find_orchestrator()
+            bodies = [link.fetch_config(vehicle) for vehicle in vehicles]
+            _check_factories(bodies, vehicles, link, registry)
+            pub, dispatch = link.open_step_channels(bodies[0].get("step_in_receiver", True))
+            if numba_start is not None:
+                numba_start.join()
+            server = _start_group(bodies, vehicles, link, pub, registry)
         dispatch[0] = server.on_frame
         link.announce()
         log.info("%s ready (pid %d): serving steps", link.label, os.getpid())
@@ -456,6 +476,8 @@ def serve(
             log.warning("%s: the orchestrator's liveliness token disappeared; exiting", link.label)
         return stop.code
     finally:
+        if numba_start is not None:
+            numba_start.join()  # never an interpreter's exit in the middle of numba's import
         counts = link.ledger.counts()
         if any(counts.values()):
             log.warning(
