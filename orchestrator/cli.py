@@ -124,20 +124,27 @@ def main(argv: list[str] | None = None) -> int:
     """Run the verb argv names (None: the program's own command line, sys.argv[1:])."""
     if argv is None:  # the program itself (console script, python -m): the process ends after this
         try:
-            return main(sys.argv[1:])
+            return _main(sys.argv[1:], program=True)
         finally:
             # every live object to the collector's permanent generation: the interpreter's exit frees
             # by reference count alone, without its last collections over numba's registries (about
             # 0.3 s of CPU); the run's files and sessions are closed already, atexit handlers still run
             gc.freeze()
-    collecting = gc.isenabled()
-    gc.disable()  # the verb's imports: long-lived objects, no garbage (as common.collector_paused)
-    try:
+    return _main(argv, program=False)
+
+
+def _main(argv: list[str], program: bool) -> int:
+    if program:  # the verb's imports: long-lived objects, no garbage (as common.collector_paused)
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            parser = build_parser(argv)
+        finally:
+            gc.freeze()
+            if collecting:
+                gc.enable()
+    else:
         parser = build_parser(argv)
-    finally:
-        gc.freeze()
-        if collecting:
-            gc.enable()
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
