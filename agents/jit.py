@@ -9,8 +9,8 @@ a plain import it runs all of ``scipy.linalg`` first (about 0.2 s; benchmarks/RE
 and shutdown"). Here that module is loaded by its file alone (the same extension module, so the same
 BLAS functions: the same bits) and registered under its name, where numba's check and its C helpers
 find it. A later ``import scipy.linalg`` imports the package as usual (the module is not then an
-attribute of the package: nothing here reads it so). Where scipy or that file is missing, numba's
-own import runs and reports.
+attribute of the package: nothing here reads it so). Where scipy or that file is missing or does not
+load, numba's own import runs and reports.
 """
 
 from __future__ import annotations
@@ -41,9 +41,8 @@ def _load_blas_module() -> None:
                 sys.modules[BLAS_MODULE] = module
                 try:
                     loader.exec_module(module)
-                except BaseException:
+                except ImportError:  # numba's own import of it then runs (and reports)
                     del sys.modules[BLAS_MODULE]
-                    raise
                 return
 
 

@@ -135,9 +135,9 @@ def collector_paused() -> Iterator[None]:
     """The cyclic garbage collector paused over a block that builds long-lived objects and little
     garbage (a verb's imports, a run's set-up: numba's registries, the FMUs, the agents), and what
     exists at its end moved to the permanent generation (``gc.freeze``): without it the collector
-    makes a hundred collections over the growing heap there, and after it the first collection
+    makes hundreds of collections over the growing heap there, and after it the first collection
     (young objects counted since the pause: all of them) and every full one would traverse them
-    (together about 0.3 s of CPU per ``auv-cosim run``). Reference counting still frees;
+    (benchmarks/README.md, "Start-up and shutdown"). Reference counting still frees;
     ``gc.unfreeze()`` hands the frozen objects back to the collector; the collector's previous
     state (enabled or not) is restored."""
     enabled = gc.isenabled()
