@@ -41,6 +41,7 @@ from orchestrator.hosting.wire import (
 )
 from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
 from tests.test_transport import (
+    HOSTS,
     PROBE,
     agent_children,
     in_process_replies,
@@ -198,9 +199,10 @@ def test_a_vehicle_that_raises_gets_an_error_entry_and_its_group_goes_on():
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
-def test_a_killed_group_process_fails_every_vehicle_it_hosted():
+@pytest.mark.parametrize("link", list(HOSTS))
+def test_a_killed_group_process_fails_every_vehicle_it_hosted(link):
     configs = probe_configs(4)
-    with ProcessHost(factory=PROBE, step_timeout_s=5.0, groups=[["L", "F3"], ["F1", "F2"]]) as host:
+    with HOSTS[link](factory=PROBE, step_timeout_s=5.0, groups=[["L", "F3"], ["F1", "F2"]]) as host:
         host.start(configs)
         last: dict[str, StepReply] = {}
         for k in range(4):
@@ -230,10 +232,11 @@ def test_a_killed_group_process_fails_every_vehicle_it_hosted():
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
-def test_kill_agent_drops_one_vehicle_of_a_group_and_keeps_the_others():
+@pytest.mark.parametrize("link", list(HOSTS))
+def test_kill_agent_drops_one_vehicle_of_a_group_and_keeps_the_others(link):
     configs = probe_configs(3)
     expected = in_process_replies(configs, 6)
-    with ProcessHost(factory=PROBE, step_timeout_s=5.0, groups=[["L", "F1", "F2"]]) as host:
+    with HOSTS[link](factory=PROBE, step_timeout_s=5.0, groups=[["L", "F1", "F2"]]) as host:
         host.start(configs)
         last = steps(host, configs, expected, 0, 3)
         host.kill("F1")  # the scheduled kill_agent event: F1 alone, whatever the placement

@@ -25,6 +25,7 @@ from agents.messages import (
     StepRequest,
 )
 from orchestrator.hosting.host import AgentFailure
+from orchestrator.hosting.pipe_host import PipeProcessHost
 from orchestrator.hosting.session import (
     AGENT_RUNTIME,
     LEASE_MS,
@@ -48,6 +49,8 @@ from orchestrator.hosting.wire import (
 from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
 
 PROBE = "tests.test_transport:make_probe_agent"
+HOSTS = {"zenoh": ProcessHost, "pipe": PipeProcessHost}
+"""The spawning hosts by agent link (``--agent-link``): the fault cases hold over either."""
 
 
 def bits(x: float) -> bytes:
@@ -296,12 +299,12 @@ def agent_children() -> list[int]:
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("step_in_receiver", [True, False])
-def test_process_host_is_bit_identical_to_in_process(step_in_receiver):
+@pytest.mark.parametrize(("link", "step_in_receiver"), [("zenoh", True), ("zenoh", False), ("pipe", True)])
+def test_process_host_is_bit_identical_to_in_process(link, step_in_receiver):
     configs = probe_configs(4)
     steps = 300
     expected = in_process_replies(configs, steps)
-    with ProcessHost(factory=PROBE, step_timeout_s=10.0, step_in_receiver=step_in_receiver) as host:
+    with HOSTS[link](factory=PROBE, step_timeout_s=10.0, step_in_receiver=step_in_receiver) as host:
         host.start(configs)
         assert host.diagnostic_names() == {n: ("acc", "n_inbox", "bias") for n in configs}
         pids = [p.pid for p in host.procs.values()]
@@ -318,10 +321,11 @@ def test_process_host_is_bit_identical_to_in_process(step_in_receiver):
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
-def test_killed_agent_is_detected_within_one_step_timeout():
+@pytest.mark.parametrize("link", list(HOSTS))
+def test_killed_agent_is_detected_within_one_step_timeout(link):
     configs = probe_configs(3)
     timeout = 3.0
-    with ProcessHost(factory=PROBE, step_timeout_s=timeout) as host:
+    with HOSTS[link](factory=PROBE, step_timeout_s=timeout) as host:
         host.start(configs)
         pids = [p.pid for p in host.procs.values()]
         last: dict[str, StepReply] = {}
@@ -346,10 +350,11 @@ def test_killed_agent_is_detected_within_one_step_timeout():
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
-def test_scheduled_kill_and_hung_agent_are_detected():
+@pytest.mark.parametrize("link", list(HOSTS))
+def test_scheduled_kill_and_hung_agent_are_detected(link):
     configs = probe_configs(3, F2={"hang_at": 4})
     timeout = 4.0
-    with ProcessHost(factory=PROBE, step_timeout_s=timeout) as host:
+    with HOSTS[link](factory=PROBE, step_timeout_s=timeout) as host:
         host.start(configs)
         pids = [p.pid for p in host.procs.values()]
         last: dict[str, StepReply] = {}
@@ -414,9 +419,10 @@ def test_zenoh_runtime_of_the_agents_unless_the_user_chose_one():
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
-def test_agent_errors_are_reported_with_vehicle_and_step():
+@pytest.mark.parametrize("link", list(HOSTS))
+def test_agent_errors_are_reported_with_vehicle_and_step(link):
     configs = probe_configs(2, F1={"fail_at": 2})
-    with ProcessHost(factory=PROBE, step_timeout_s=5.0) as host:
+    with HOSTS[link](factory=PROBE, step_timeout_s=5.0) as host:
         failure, _ = failure_at(host, configs, 2)
         assert (failure.vehicle, failure.k) == ("F1", 2)
         assert "probe failure requested at step 2" in failure.reason

@@ -30,6 +30,7 @@ from typing import Any
 from orchestrator.hosting.agent_factories import FactoryRegistry, check_factory_spec, parse_config_answer
 from orchestrator.hosting.credentials import Auth, agent_auth
 from orchestrator.hosting.integrity import FrameLedger, sender_zid, source_info
+from orchestrator.hosting.pipe_link import PipePublisher, serve_pipe
 from orchestrator.hosting.placement import group_label
 from orchestrator.hosting.session import (
     AGENT_RUNTIME,
@@ -136,6 +137,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="connect without authentication (a trusted network only: anyone who reaches the "
         "endpoint can then read and send frames); without it the agent needs --credentials or "
         "--zenoh-config",
+    )
+    parser.add_argument(
+        "--step-fd",
+        type=int,
+        default=None,
+        metavar="FD",
+        help=argparse.SUPPRESS,  # set by a spawning orchestrator (--agent-link pipe): its socket's fd
     )
 
 
@@ -394,21 +402,40 @@ def _serve_steps(server: _GroupServer, link: _AgentLink) -> int:
     thread), the orchestrator's token, a vehicle to drop, the exit code; returns that code."""
     events = link.events
     while True:
-        item = events.get()
-        if item[0] == "orch":
-            if server.stop_code is not None:
-                return server.stop_code
-            if not item[1]:
-                raise _StopServing(EXIT_ORCHESTRATOR_LOST if not server.failed() else EXIT_ERROR)
-        elif item[0] == "msg":
-            server.on_frame(item[1])
-        elif item[0] == "kill":
-            link.drop_token(item[1])
-            if all(m.killed for m in server.members):
-                log.warning("%s: kill requested for every hosted vehicle; SIGKILL self", link.label)
-                os.kill(os.getpid(), signal.SIGKILL)
-        elif item[0] == "exit":
-            return item[1]
+        code = _on_event(events.get(), server, link)
+        if code is not None:
+            return code
+
+
+def _on_event(item: tuple, server: _GroupServer, link: _AgentLink) -> int | None:
+    """One item of the link's queue, in the main thread; the exit code once the process is done."""
+    if item[0] == "orch":
+        if server.stop_code is not None:
+            return server.stop_code
+        if not item[1]:
+            raise _StopServing(EXIT_ORCHESTRATOR_LOST if not server.failed() else EXIT_ERROR)
+    elif item[0] == "msg":
+        server.on_frame(item[1])
+    elif item[0] == "kill":
+        link.drop_token(item[1])
+        if all(m.killed for m in server.members):
+            log.warning("%s: kill requested for every hosted vehicle; SIGKILL self", link.label)
+            os.kill(os.getpid(), signal.SIGKILL)
+    elif item[0] == "exit":
+        return item[1]
+    return None
+
+
+def _serve_over_pipe(server: _GroupServer, link: _AgentLink, step_fd: int) -> int:
+    """``--step-fd``: the steps (and STOP, KILL) over the socket the orchestrator handed this
+    process, read in this thread (orchestrator/hosting/pipe_link.py); the rest stays on Zenoh."""
+    with socket.socket(fileno=step_fd) as sock:
+        server.pub = PipePublisher(sock)
+        code = serve_pipe(sock, server.on_frame, link.events, lambda item: _on_event(item, server, link))
+    if code is None:
+        log.warning("%s: the orchestrator closed the step pipe; exiting", link.label)
+        return EXIT_ORCHESTRATOR_LOST if not server.failed() else EXIT_ERROR
+    return code
 
 
 def serve(
@@ -421,12 +448,14 @@ def serve(
     lease_ms: int | None = None,
     factories: Sequence[str] = (),
     auth: Auth | None = None,
+    step_fd: int | None = None,
 ) -> int:
     """Run the agents of one or more vehicles until the orchestrator stops them; returns the exit code.
 
     factories: the ``module:function`` agent factories this process may use besides the project's
     own and the installed entry points (the config answer names one; see agent_factories.py).
-    auth: how the session authenticates (orchestrator/hosting/credentials.py); None: none."""
+    auth: how the session authenticates (orchestrator/hosting/credentials.py); None: none.
+    step_fd: the step pipe's end handed over by a spawning orchestrator (``--agent-link pipe``)."""
     import zenoh  # heavy; loaded by an agent process alone, when it opens its session
 
     vehicles = [vehicles] if isinstance(vehicles, str) else list(vehicles)
@@ -447,9 +476,12 @@ def serve(
         _check_factories(bodies, vehicles, link, registry)
         pub, dispatch = link.open_step_channels(bodies[0].get("step_in_receiver", True))
         server = _start_group(bodies, vehicles, link, pub, registry)
-        dispatch[0] = server.on_frame
+        if step_fd is None:  # over the pipe, any frame over Zenoh is queued for the main thread
+            dispatch[0] = server.on_frame
         link.announce()
         log.info("%s ready (pid %d): serving steps", link.label, os.getpid())
+        if step_fd is not None:
+            return _serve_over_pipe(server, link, step_fd)
         return _serve_steps(server, link)
     except _StopServing as stop:
         if stop.code == EXIT_ORCHESTRATOR_LOST:
@@ -664,6 +696,7 @@ def main(args: argparse.Namespace) -> int:
             lease_ms=args.lease_ms,
             factories=args.factory,
             auth=auth,
+            step_fd=args.step_fd,
         )
     except (ConnectionError, ValueError) as exc:
         log.error("%s", exc)

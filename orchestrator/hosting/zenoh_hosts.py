@@ -109,13 +109,26 @@ class ProcessHost(ZenohHost):
             cmd += ["--lease-ms", str(self.lease_ms)]
             if self.factory != DEFAULT_FACTORY:  # the agents build only through factories they know
                 cmd += ["--factory", self.factory]
+            args, fds = self._step_link(gid)
+            cmd += args
             logf = open(self._log_path(gid), "wb")  # closed in _reap
             self._logs[gid] = logf
             # Own session: Ctrl-C goes to the orchestrator alone, which then stops the agents.
             self.procs[gid] = subprocess.Popen(
-                cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=logf, env=env, start_new_session=True
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=logf,
+                stderr=logf,
+                env=env,
+                start_new_session=True,
+                pass_fds=fds,
             )
             log.debug("spawned the agent process of %s: pid %d", group_label(vehicles), self.procs[gid].pid)
+
+    def _step_link(self, gid: str) -> tuple[list[str], tuple[int, ...]]:
+        """The extra arguments and inherited fds of group ``gid``'s process for its step link: none
+        over Zenoh (orchestrator/hosting/pipe_host.py: a socket pair)."""
+        return [], ()
 
     def process_of(self, name: str) -> subprocess.Popen:
         """The process that hosts vehicle ``name``."""

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
 from orchestrator.hosting.credentials import choose_auth
+from orchestrator.hosting.pipe_link import AGENT_LINKS
 from orchestrator.hosting.wire import check_key_prefix
 from orchestrator.runtime.export import write_mat
 from orchestrator.runtime.live import DEFAULT_HOST, DEFAULT_PORT, LiveError, LiveView
@@ -124,6 +125,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "default when it is left out: real time; 2: twice as fast), for hardware or a person in the "
         "loop; summary.json gets realtime: factor, overruns, max and mean lateness. Give FACTOR, or "
         "put the option after the scenario",
+    )
+    parser.add_argument(
+        "--agent-link",
+        choices=AGENT_LINKS,
+        default="zenoh",
+        help="--agents processes: how the step frames reach the spawned agent processes: over Zenoh "
+        "(default) or over a socket pair per process (pipe: same host only, faster); the control "
+        "plane stays on Zenoh either way",
     )
     parser.add_argument(
         "--agents-per-process",
@@ -252,6 +261,13 @@ def _host_options(args: argparse.Namespace) -> dict:
     if args.key_prefix is not None and args.agents == "inprocess":
         raise ValueError("--key-prefix: only for --agents processes or external")
     options: dict = {}
+    if args.agent_link != "zenoh":
+        if args.agents != "processes":
+            raise ValueError(
+                f"--agent-link {args.agent_link}: only for --agents processes (agents spawned on this "
+                f"host), not --agents {args.agents}; agents started by hand step over Zenoh"
+            )
+        options["agent_link"] = args.agent_link
     if args.key_prefix is not None:
         options["key_prefix"] = check_key_prefix(args.key_prefix)
     if args.agents == "external":

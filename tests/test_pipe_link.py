@@ -1,0 +1,159 @@
+"""`--agent-link pipe`: the step frames of spawned agent processes over a socket pair per process
+(orchestrator/hosting/pipe_link.py, pipe_host.py). The framing and the refused options without
+processes; with real agent processes (``multiprocess``): results byte-identical to in-process, and
+a crash, a hang, an agent error and kill_agent reported as over Zenoh."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from agents.messages import StepReply
+from orchestrator.common import SCENARIOS_DIR
+from orchestrator.hosting.factory import make_host
+from orchestrator.hosting.host import AgentFailure
+from orchestrator.hosting.pipe_host import PipeProcessHost
+from orchestrator.hosting.pipe_link import PipePublisher, check_agent_link, recv_frame, send_frame
+from orchestrator.hosting.wire import MAX_FRAME_BYTES, FrameError
+from orchestrator.hosting.zenoh_hosts import ProcessHost
+from orchestrator.runtime.master import run_scenario
+from orchestrator.runtime.scenario import load_scenario
+from tests.test_transport import (
+    PROBE,
+    agent_children,
+    in_process_replies,
+    live_pids,
+    probe_configs,
+    probe_requests,
+    same_bits,
+)
+
+CLI = str(Path(sys.executable).with_name("auv-cosim"))
+QUICK = SCENARIOS_DIR / "examples" / "quick_formation.toml"
+CASE2 = SCENARIOS_DIR / "paper" / "case2_event.toml"
+
+
+def test_frames_cross_the_pipe_unchanged_and_a_cut_stream_reads_as_closed():
+    frames = [b"", b"\x04", bytes(range(256)) * 3, os.urandom(300_000)]  # the last beyond a socket buffer
+    a, b = socket.socketpair()
+    with a, b:
+        writer = threading.Thread(target=lambda: [send_frame(a, f) for f in frames])
+        writer.start()
+        got = [recv_frame(b) for _ in frames]
+        writer.join(timeout=30)
+        assert got == frames
+        a.sendall((1000).to_bytes(4, "little") + b"only part")  # cut in mid-frame: the writer died
+        a.close()
+        assert recv_frame(b) is None
+        assert recv_frame(b) is None  # and closed from then on
+    a, b = socket.socketpair()
+    with a, b:
+        a.sendall((MAX_FRAME_BYTES + 1).to_bytes(4, "little"))
+        with pytest.raises(FrameError, match="on the step pipe"):
+            recv_frame(b)
+        b.close()
+        pipe = PipePublisher(a)
+        pipe.put(b"x" * 100)  # to a closed pipe: noted, not raised (the reader reports the failure)
+        assert pipe.broken
+
+
+def test_the_agent_link_is_checked_and_only_for_spawned_processes():
+    assert check_agent_link("pipe") == "pipe"
+    with pytest.raises(ValueError, match="'udp' is invalid; valid: zenoh, pipe"):
+        check_agent_link("udp")
+    for agents in ("inprocess", "external"):
+        with pytest.raises(ValueError, match=f"only for agents='processes'.*not '{agents}'"):
+            make_host(agents, agent_link="pipe")
+    assert type(make_host("processes", agent_link="pipe")) is PipeProcessHost
+    assert type(make_host("processes")) is ProcessHost  # Zenoh stays the default
+
+
+def _cli(*args: str, tmp_path: Path) -> subprocess.CompletedProcess:
+    cmd = [CLI, "run", str(QUICK), "--no-progress", "--out", str(tmp_path / "out"), *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+
+def test_cli_refuses_a_bad_agent_link_and_one_without_spawned_processes(tmp_path):
+    out = _cli("--agent-link", "shm", tmp_path=tmp_path)
+    assert out.returncode == 2
+    assert "--agent-link" in out.stderr and "'shm'" in out.stderr and "'zenoh', 'pipe'" in out.stderr
+    for agents in ("inprocess", "external"):
+        out = _cli("--agents", agents, "--agent-link", "pipe", tmp_path=tmp_path)
+        assert out.returncode == 2, out.stderr
+        assert "--agent-link pipe: only for --agents processes" in out.stderr, out.stderr
+        assert f"not --agents {agents}" in out.stderr
+    assert not (tmp_path / "out" / "timeseries.csv").exists()
+
+
+# -- with agent processes
+
+
+def case2(stop_time: float):
+    sc = load_scenario(CASE2)
+    return dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, stop_time=stop_time))
+
+
+@pytest.fixture(scope="module")
+def case2_in_process(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("case2-inprocess")
+    res = run_scenario(case2(3.0), agents="inprocess", out_dir=out)
+    assert res.completed, res.stopped_reason
+    return out
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("per_process", [4, 1], ids=["group-of-4", "per-agent"])
+def test_pipe_runs_are_byte_identical_to_in_process(tmp_path, case2_in_process, per_process):
+    sc = case2(3.0)
+    res = run_scenario(
+        sc,
+        agents="processes",
+        out_dir=tmp_path,
+        agents_per_process=per_process,
+        host_options={"agent_link": "pipe"},
+    )
+    assert res.completed, res.stopped_reason
+    assert res.step == sc.simulation.steps
+    for f in ("timeseries.csv", "messages.csv"):
+        assert (tmp_path / f).read_bytes() == (case2_in_process / f).read_bytes(), f
+    logs = list((tmp_path / "agents").iterdir())
+    assert len(logs) == 4 // per_process
+    for log in logs:  # every process served every step over its pipe and was stopped
+        assert f"stop received after step {sc.simulation.steps - 1}" in log.read_text()
+    assert agent_children() == []
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(120)
+def test_an_agent_error_and_a_step_past_the_timeout_in_a_group():
+    """(Crash, hang, kill_agent over the pipe: tests/test_transport.py and test_groups.py, HOSTS.)"""
+    configs = probe_configs(3, F1={"fail_at": 2}, F2={"slow_at": (3, 4.0)})
+    expected = in_process_replies(probe_configs(3), 2)
+    with PipeProcessHost(factory=PROBE, step_timeout_s=2.0, groups=[["L", "F1", "F2"]]) as host:
+        host.start(configs)
+        last: dict[str, StepReply] = {}
+        for k in range(2):
+            last = host.exchange(probe_requests(list(configs), k, last))
+        assert same_bits(last, expected[1])
+        with pytest.raises(AgentFailure) as info:
+            host.exchange(probe_requests(list(configs), 2, last))
+        assert (info.value.vehicle, info.value.k) == ("F1", 2)
+        assert "probe failure requested at step 2" in info.value.reason
+        assert set(info.value.replies) == {"L", "F2"}
+        last = {**last, **info.value.replies}
+        # F2 sleeps 4 s in step 3 (its Zenoh session stays alive): the step timeout (2 s) fails the group
+        with pytest.raises(AgentFailure) as info:
+            host.exchange({n: r for n, r in probe_requests(list(configs), 3, last).items() if n != "F1"})
+        assert (info.value.vehicle, info.value.k) == ("L", 3)
+        assert "no reply within 2 s (step timeout)" in info.value.reason
+        pids = [p.pid for p in host.procs.values()]
+    assert live_pids(pids) == []
+    assert agent_children() == []
