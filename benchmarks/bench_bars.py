@@ -163,13 +163,25 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
         "case2 x real time on CPU": stop / r["case2"]["cpu_s"],
         "case2 / peer on CPU": r["case2"]["cpu_s"] / r["peer"]["cpu_s"],
     }
+    pipe = only == "all"
+
+    def both(key: str, scenario: Path, out: str, *placement: str) -> tuple[float, float | None]:
+        """The command over Zenoh and (``pipe``) the same with --agent-link pipe right before or
+        after it (turn about from round to round): (Zenoh wall, pipe wall or None)."""
+        runs = [(key, out, placement)]
+        if pipe:
+            runs.append((f"{key}-pipe", f"{out}-pipe", (*placement, "--agent-link", "pipe")))
+        walls = {}
+        for name, folder, args in runs if rnd % 2 == 0 else runs[::-1]:
+            walls[name] = measure(name, run_cmd(scenario, tmp / f"{folder}-{rnd}", *args))
+        return walls[key], walls.get(f"{key}-pipe")
+
     if only != "inprocess":
         steps = round(stop / step)
-        group = measure(
-            "case2-group",
-            run_cmd(CASE2, tmp / f"group-{rnd}", "--agents", "processes", "--agents-per-process", "4"),
+        group, group_pipe = both(
+            "case2-group", CASE2, "group", "--agents", "processes", "--agents-per-process", "4"
         )
-        per = measure("case2-per-agent", run_cmd(CASE2, tmp / f"per-{rnd}", "--agents", "processes"))
+        per, per_pipe = both("case2-per-agent", CASE2, "per", "--agents", "processes")
         floor1 = bench_floor(1, steps)["wall_s"]
         floor4 = bench_floor(4, steps)["wall_s"]
         r["floor_1_s"], r["floor_4_s"] = floor1, floor4
@@ -180,16 +192,27 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
             "group": same_timeseries(tmp / f"case2-{rnd}", tmp / f"group-{rnd}"),
             "per-agent": same_timeseries(tmp / f"case2-{rnd}", tmp / f"per-{rnd}"),
         }
+        if pipe:
+            r["bars"]["pipe: case2-group / (floor1 + case2) (<= 1.3)"] = group_pipe / (floor1 + case2)
+            r["bars"]["pipe: case2-per-agent / (1.5 floor4 + case2) (<= 1.0)"] = per_pipe / (
+                1.5 * floor4 + case2
+            )
+            r["identical"]["group-pipe"] = same_timeseries(tmp / f"case2-{rnd}", tmp / f"group-pipe-{rnd}")
+            r["identical"]["per-agent-pipe"] = same_timeseries(tmp / f"case2-{rnd}", tmp / f"per-pipe-{rnd}")
     fleet = measure("fleet32", run_cmd(FLEET32, tmp / f"fleet32-{rnd}", "--agents", "inprocess"))
     r["bars"]["fleet32 x real time (>= 8)"] = 60.0 / fleet
     r["cpu"]["fleet32 x real time on CPU"] = 60.0 / r["fleet32"]["cpu_s"]
     if only != "inprocess":
-        g8 = measure(
-            "fleet32-groups-8",
-            run_cmd(FLEET32, tmp / f"g8-{rnd}", "--agents", "processes", "--agents-per-process", "8"),
+        g8, g8_pipe = both(
+            "fleet32-groups-8", FLEET32, "g8", "--agents", "processes", "--agents-per-process", "8"
         )
         r["bars"]["fleet32-groups-8 / fleet32 (<= 1.3)"] = g8 / fleet
         r["identical"]["fleet32-groups-8"] = same_timeseries(tmp / f"fleet32-{rnd}", tmp / f"g8-{rnd}")
+        if pipe:
+            r["bars"]["pipe: fleet32-groups-8 / fleet32 (<= 1.3)"] = g8_pipe / fleet
+            r["identical"]["fleet32-groups-8-pipe"] = same_timeseries(
+                tmp / f"fleet32-{rnd}", tmp / f"g8-pipe-{rnd}"
+            )
     return r
 
 
@@ -200,6 +223,10 @@ BARS = {  # bar -> (limit, "min" if the ratio must be at least the limit else "m
     "case2-per-agent / (1.5 floor4 + case2) (<= 1.0)": (1.0, "max"),
     "fleet32 x real time (>= 8)": (8.0, "min"),
     "fleet32-groups-8 / fleet32 (<= 1.3)": (1.3, "max"),
+    # the same process bars with --agent-link pipe (extra rows)
+    "pipe: case2-group / (floor1 + case2) (<= 1.3)": (1.3, "max"),
+    "pipe: case2-per-agent / (1.5 floor4 + case2) (<= 1.0)": (1.0, "max"),
+    "pipe: fleet32-groups-8 / fleet32 (<= 1.3)": (1.3, "max"),
 }
 
 
@@ -213,9 +240,10 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=1, help="rounds (interleaved), default 1")
     parser.add_argument(
         "--only",
-        choices=("all", "inprocess"),
+        choices=("all", "inprocess", "zenoh"),
         default="all",
-        help="inprocess: case 2, the FMPy peer and 32 vehicles in-process only (no agent processes)",
+        help="inprocess: case 2, the FMPy peer and 32 vehicles in-process only (no agent processes); "
+        "zenoh: without the --agent-link pipe rows",
     )
     parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
     parser.add_argument("--peer", nargs=3, metavar=("SSP", "STOP", "STEP"), help=argparse.SUPPRESS)

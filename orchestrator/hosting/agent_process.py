@@ -429,7 +429,11 @@ def _on_event(item: tuple, server: _GroupServer, link: _AgentLink) -> int | None
 def _serve_over_pipe(server: _GroupServer, link: _AgentLink, step_fd: int) -> int:
     """``--step-fd``: the steps (and STOP, KILL) over the socket the orchestrator handed this
     process, read in this thread (orchestrator/hosting/pipe_link.py); the rest stays on Zenoh."""
-    with socket.socket(fileno=step_fd) as sock:
+    try:
+        sock = socket.socket(fileno=step_fd)
+    except OSError as exc:
+        raise ConnectionError(f"--step-fd {step_fd}: not a socket of this process ({exc})") from None
+    with sock:
         server.pub = PipePublisher(sock)
         code = serve_pipe(sock, server.on_frame, link.events, lambda item: _on_event(item, server, link))
     if code is None:

@@ -91,7 +91,7 @@ class PipeProcessHost(ProcessHost):
                 break
             ready = poller.poll(1000 * min(remaining, _POLL_S))
             if not ready:
-                self._look_around(by_gid, owed, poller, failures)
+                self._look_around(k, by_gid, owed, poller, failures)
                 continue
             for fd, _ in ready:
                 gid = owed[fd]
@@ -103,7 +103,7 @@ class PipeProcessHost(ProcessHost):
                 if reason:
                     collector.drop(gid)
                     failures.update(dict.fromkeys(by_gid[gid], reason))
-        self._look_around(by_gid, owed, poller, failures)
+        self._look_around(k, by_gid, owed, poller, failures)
 
     def _read_reply(self, gid: str, k: int) -> str | None:
         """One frame from ``gid``'s pipe: "" when it is this step's reply, None for another frame
@@ -134,14 +134,15 @@ class PipeProcessHost(ProcessHost):
         how = PIPE_CLOSED + (f", {why}" if why else "") + (f", exit code {code}" if code is not None else "")
         return self._groups[gid].lost(how) + (self._tail(gid) if code is not None else "")
 
-    def _look_around(self, by_gid, owed: dict[int, str], poller, failures: dict[str, str]) -> None:
+    def _look_around(self, k: int, by_gid, owed: dict[int, str], poller, failures: dict[str, str]) -> None:
         """The Zenoh side's news while replies are owed (liveliness tokens gone, links down: a frozen
-        process, after the lease) and processes known dead; drains the events queue."""
+        process, after the lease) and processes known dead; drains the events queue (a frame on a
+        reply key over Zenoh is only logged or counted: the steps are on the pipes)."""
         events = self._events
         lost: dict[str, str] = {}
         while True:
             try:
-                name, what, _ = events.get_nowait()
+                name, what, payload = events.get_nowait()
             except queue.Empty:
                 break
             if what == "lost":
@@ -151,6 +152,8 @@ class PipeProcessHost(ProcessHost):
             elif what == "link_down":
                 for gid in self._link_down(name):
                     lost.setdefault(gid, self._groups[gid].lost(LINK_DOWN))
+            elif what == "msg":
+                self._late_frame(name, k, *payload)
         if owed:
             for gid, reason in self._dead_groups():
                 lost.setdefault(gid, reason)
