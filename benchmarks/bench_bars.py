@@ -5,6 +5,7 @@ Run from the project root:
     .venv/bin/python benchmarks/bench_bars.py                  # every bar, one round (~3-4 minutes)
     .venv/bin/python benchmarks/bench_bars.py --repeat 3       # three interleaved rounds
     .venv/bin/python benchmarks/bench_bars.py --only inprocess # case 2, the FMPy peer, 32 vehicles
+    .venv/bin/python benchmarks/bench_bars.py --only zenoh     # without the --agent-link pipe rows
     .venv/bin/python benchmarks/bench_bars.py --json bars.json
 
 Each round times, as a user runs them (a subprocess each, start-up included):
@@ -17,7 +18,10 @@ Each round times, as a user runs them (a subprocess each, start-up included):
   process), and ``case2-per-agent`` (one process per agent); the bare Zenoh lock-step floor of one
   echo process (and of four) for the same number of steps (benchmarks/bench_runtime.py);
 - ``fleet32`` / ``fleet32-groups-8``: scenarios/scale/fleet32.toml (32 vehicles, 60 s) in-process
-  and in groups of 8 (four processes).
+  and in groups of 8 (four processes);
+- ``case2-group-pipe``, ``case2-per-agent-pipe``, ``fleet32-groups-8-pipe`` (not with ``--only
+  zenoh``): each process command again with ``--agent-link pipe``, right before or after its Zenoh
+  twin (turn about from round to round); their bars are extra rows (``pipe: ...``).
 
 The bars (each a ratio of two commands of the same round):
 
