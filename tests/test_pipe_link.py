@@ -5,7 +5,6 @@ a crash, a hang, an agent error and kill_agent reported as over Zenoh."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import socket
 import subprocess
@@ -24,7 +23,7 @@ from orchestrator.hosting.pipe_link import PipePublisher, check_agent_link, recv
 from orchestrator.hosting.wire import MAX_FRAME_BYTES, FrameError
 from orchestrator.hosting.zenoh_hosts import ProcessHost
 from orchestrator.runtime.master import run_scenario
-from orchestrator.runtime.scenario import load_scenario
+from tests.test_distributed import case2, case2_in_process, with_event  # noqa: F401 (a fixture, used below)
 from tests.test_transport import (
     PROBE,
     agent_children,
@@ -37,7 +36,6 @@ from tests.test_transport import (
 
 CLI = str(Path(sys.executable).with_name("auv-cosim"))
 QUICK = SCENARIOS_DIR / "examples" / "quick_formation.toml"
-CASE2 = SCENARIOS_DIR / "paper" / "case2_event.toml"
 
 
 def test_frames_cross_the_pipe_unchanged_and_a_cut_stream_reads_as_closed():
@@ -95,23 +93,10 @@ def test_cli_refuses_a_bad_agent_link_and_one_without_spawned_processes(tmp_path
 # -- with agent processes
 
 
-def case2(stop_time: float):
-    sc = load_scenario(CASE2)
-    return dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, stop_time=stop_time))
-
-
-@pytest.fixture(scope="module")
-def case2_in_process(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("case2-inprocess")
-    res = run_scenario(case2(3.0), agents="inprocess", out_dir=out)
-    assert res.completed, res.stopped_reason
-    return out
-
-
 @pytest.mark.multiprocess
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("per_process", [4, 1], ids=["group-of-4", "per-agent"])
-def test_pipe_runs_are_byte_identical_to_in_process(tmp_path, case2_in_process, per_process):
+def test_pipe_runs_are_byte_identical_to_in_process(tmp_path, case2_in_process, per_process):  # noqa: F811
     sc = case2(3.0)
     res = run_scenario(
         sc,
@@ -156,4 +141,20 @@ def test_an_agent_error_and_a_step_past_the_timeout_in_a_group():
         assert "no reply within 2 s (step timeout)" in info.value.reason
         pids = [p.pid for p in host.procs.values()]
     assert live_pids(pids) == []
+    assert agent_children() == []
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(600)
+def test_a_scheduled_kill_agent_gives_the_same_run_over_the_pipe_as_over_zenoh(tmp_path):
+    sc = with_event(case2(1.0), 0.5, "kill_agent", "continue", vehicle="F2")
+    runs = {}
+    for link in ("zenoh", "pipe"):
+        options = {"agent_link": link, "step_timeout_s": 5.0, "groups": [["L", "F1"], ["F2", "F3"]]}
+        res = run_scenario(sc, agents="processes", out_dir=tmp_path / link, host_options=options)
+        assert res.completed, res.stopped_reason  # policy "continue": the run goes on without F2
+        runs[link] = [(f["vehicle"], f["step"], f["reason"]) for f in res.summary["failures"]]
+    assert runs["pipe"] == runs["zenoh"] == [("F2", sc.events[-1].step, "killed (kill_agent event)")]
+    for f in ("timeseries.csv", "messages.csv"):
+        assert (tmp_path / "pipe" / f).read_bytes() == (tmp_path / "zenoh" / f).read_bytes(), f
     assert agent_children() == []
