@@ -287,6 +287,9 @@ def apply_set_parameter(resolved: dict, key: object, value: object, where: str =
 
 
 # ----------------------------------------------------------------------------------------------- agents
+_NEW = tuple.__new__  # _NEW(Command, (u, q, r)): a Command without its Python __new__ (a hot path)
+
+
 class Agent:
     """Common part of both roles: tracker, trigger, diagnostics, events."""
 
@@ -514,11 +517,11 @@ class LeaderAgent(Agent):
         if fused is not None:
             u, q, r, reason = fused.step(k, t, measurement)
             if not reason:
-                return Command(u, q, r), []
+                return _NEW(Command, (u, q, r)), []
             message, record = fused.broadcast(k, t, reason)
             self._last = message
             self.records.append(record)
-            return Command(u, q, r), [message]
+            return _NEW(Command, (u, q, r)), [message]
         ref = self.trajectory.reference(t)
         if self.trigger.type == "planned":
             rec, outbox = self._step_planned(k, t, ref)
@@ -666,10 +669,10 @@ class FollowerAgent(Agent):
             if not inbox or fused.receive(inbox):
                 u, q, r, reason = fused.step(k, t, measurement)
                 if not reason:
-                    return Command(u, q, r), []
+                    return _NEW(Command, (u, q, r)), []
                 message, record = fused.broadcast(k, t, reason)
                 self.records.append(record)
-                return Command(u, q, r), [message]
+                return _NEW(Command, (u, q, r)), [message]
             fused.hand_back()  # a plan (nothing of the inbox taken): the generator's own step from here on
             self._fused = None
         m = measurement

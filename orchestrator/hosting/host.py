@@ -171,13 +171,15 @@ class InProcessHost:
         t0 = clock()
         for name, req in requests.items():
             agent, to_floats, spent = slots[name]
-            k = req.k
+            k, t, measurement, inbox, events = req  # the StepRequest's fields
             try:
-                if req.events:
-                    for event in req.events:
+                if events:
+                    for event in events:
                         agent.apply_event(event)
-                command, outbox = agent.step(k, req.t, req.measurement, req.inbox)
-                diagnostics = to_floats(agent.diagnostics())
+                command, outbox = agent.step(k, t, measurement, inbox)
+                diagnostics = agent.diagnostics()
+                if not getattr(agent, "fused", False):  # a fused agent's are floats (an array's tolist)
+                    diagnostics = to_floats(diagnostics)
             except Exception as exc:  # an agent process would crash here: the same failure
                 log.debug("agent %s raised at step %d", name, k, exc_info=True)
                 self._killed.add(name)

@@ -40,7 +40,7 @@ import logging
 import math
 import signal
 import time as _time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -401,7 +401,7 @@ def _loop(
     pending_events: dict[str, list[AgentEvent]] = {}
     zero = ZERO_COMMAND.as_tuple()
     nan_diag = {n: () for n in names}
-    dist_table = plan.disturbances  # step k's row: {vehicle: 5 floats} built when the step needs it
+    dist_rows = _disturbance_rows(plan.disturbances, names)  # step k's {vehicle: 5 floats}, in turn
     isfinite = math.isfinite
     new = tuple.__new__  # a NamedTuple from a tuple of its fields, without its Python __new__
     send = network.send
@@ -458,13 +458,12 @@ def _loop(
                 commands[n] = zero
                 diagnostics[n] = nan_diag[n]
                 continue
-            commands[n] = rep.command  # a Command is a tuple of its three values: recorded as is
-            diagnostics[n] = rep.diagnostics
-            for msg in rep.outbox:
+            _, commands[n], outbox, diagnostics[n] = rep  # a Command (a tuple) is recorded as is
+            for msg in outbox:
                 if msg.source != n:
                     raise StopRun(f"agent {n} sent a message as {msg.source!r} at t = {t:.6g} s (step {k})")
                 send(k, t, msg)
-        dist_k = dict(zip(names, dist_table[k].tolist(), strict=True))
+        dist_k = next(dist_rows)
         if sources:  # disturbance FMUs: their outputs at t_k replace their channels
             dist_k = sources.apply(dist_k)
         recorder.record_step(t, y, commands, dist_k, diagnostics)
@@ -484,6 +483,15 @@ def _loop(
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == N):
             state["messages_sent"] = network.totals()["sent"]
             progress(k + 1, N, (k + 1) * h, state["messages_sent"], step_times=host.step_times())
+
+
+def _disturbance_rows(table: np.ndarray, names: Sequence[str], chunk: int = 1024) -> Iterator[dict]:
+    """Step after step, the disturbance table's row as {vehicle: its 5 floats}: the table
+    (steps, vehicles, 5) converted to floats a chunk of steps at a time (the same values as each
+    row's own ``tolist``)."""
+    for k0 in range(0, table.shape[0], chunk):
+        for row in table[k0 : k0 + chunk].tolist():
+            yield dict(zip(names, row, strict=True))
 
 
 def step_plants(
@@ -554,31 +562,45 @@ def _check_measurement_size(plant_list: list[tuple[str, Any]]) -> None:
 def _exchange(
     host, requests: dict[str, StepRequest], policy: str, failed: set[str], state: dict, h: float
 ) -> dict[str, StepReply]:
+    """Every active agent's reply of the step; an agent that fails is recorded and, under the
+    "continue" policy, added to ``failed`` and the agents still missing asked again."""
+    if not requests:
+        return {}
+    try:
+        return host.exchange(requests)  # the usual step: every agent answers
+    except AgentFailure as exc:
+        failure = exc
     replies: dict[str, StepReply] = {}
     pending = dict(requests)
-    while pending:
+    while True:
+        _agent_failed(failure, policy, failed, state, h)
+        replies.update({n: r for n, r in failure.replies.items() if n in pending})
+        pending = {n: r for n, r in pending.items() if n not in replies and n not in failed}
+        if not pending:
+            return replies
         try:
             replies.update(host.exchange(pending))
-            break
+            return replies
         except AgentFailure as exc:
-            k = exc.k
-            state["failures"].append({"vehicle": exc.vehicle, "step": k, "time": k * h, "reason": exc.reason})
-            if policy == "stop":
-                raise StopRun(
-                    f"agent {exc.vehicle} failed at t = {k * h:.6g} s (step {k}): {exc.reason}; "
-                    "failure policy 'stop'"
-                ) from exc
-            log.warning(
-                "agent %s failed at t = %.6g s (step %d): %s; policy 'continue': zero thrust, links down",
-                exc.vehicle,
-                k * h,
-                k,
-                exc.reason,
-            )
-            failed.add(exc.vehicle)
-            replies.update({n: r for n, r in exc.replies.items() if n in pending})
-            pending = {n: r for n, r in pending.items() if n not in replies and n not in failed}
-    return replies
+            failure = exc
+
+
+def _agent_failed(exc: AgentFailure, policy: str, failed: set[str], state: dict, h: float) -> None:
+    """Record an agent's failure; StopRun under the "stop" policy, else the agent joins ``failed``."""
+    k = exc.k
+    state["failures"].append({"vehicle": exc.vehicle, "step": k, "time": k * h, "reason": exc.reason})
+    if policy == "stop":
+        raise StopRun(
+            f"agent {exc.vehicle} failed at t = {k * h:.6g} s (step {k}): {exc.reason}; failure policy 'stop'"
+        ) from exc
+    log.warning(
+        "agent %s failed at t = %.6g s (step %d): %s; policy 'continue': zero thrust, links down",
+        exc.vehicle,
+        k * h,
+        k,
+        exc.reason,
+    )
+    failed.add(exc.vehicle)
 
 
 # --------------------------------------------------------------------------------------------

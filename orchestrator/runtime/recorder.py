@@ -211,6 +211,7 @@ class Recorder:
         self._sent = 0  # rows handed to the writer
         self._extra: list[list[float]] = []  # rows beyond the planned steps (never in a normal run)
         self._msg_buffer: list[str] = []
+        self._msg_middles: dict[tuple, str] = {}  # (source, destination, bytes, outcome) -> its text
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._writer_lost = False  # the writer process died: close writes the missing rows
         self._closed = False
@@ -263,14 +264,22 @@ class Recorder:
         if not self.series:
             return
         append = self._msg_buffer.append
-        # the records of one step share its time object: repr (the shortest exact form, a few
-        # thousand instructions) once per distinct object; the same object gives the same text
+        # the records of one step share its step and time objects: their text (repr of t, the
+        # shortest exact form, a few thousand instructions) once per distinct pair; the middle of a
+        # line (source to outcome) once per distinct content, kept for the run
+        middles = self._msg_middles
+        last_step: object = None
         last_t: object = None
-        t_text = ""
+        head = step_text = ""
         for step, t, source, destination, size, outcome, send_step in records:  # MessageRecord fields
-            if t is not last_t:
-                last_t, t_text = t, repr(t)
-            append(f"{step},{t_text},{source},{destination},{size},{outcome},{send_step}")
+            if t is not last_t or step is not last_step:
+                last_step, last_t, step_text = step, t, str(step)
+                head = f"{step_text},{t!r},"
+            key = (source, destination, size, outcome)
+            middle = middles.get(key)
+            if middle is None:
+                middle = middles[key] = f"{source},{destination},{size},{outcome},"
+            append(head + middle + (step_text if send_step is step else str(send_step)))
         if len(self._msg_buffer) >= 4 * self.chunk_rows:
             self._flush()
 
