@@ -157,16 +157,21 @@ def _json_clean(value: Any) -> Any:
     return value
 
 
-def _widen_pipe(stream: Any) -> None:
+PIPE_DEFAULT = 1 << 16  # [bytes] a pipe's capacity where it cannot be read or set (POSIX's usual)
+
+
+def _widen_pipe(stream: Any) -> int:
     """Give the pipe to the writer process 1 MiB (Linux; the default is 64 KiB, less than one chunk),
     so that a chunk handed over while the writer is still formatting the previous one (another
-    process holding the other core) does not block the step loop. Elsewhere the default stays."""
+    process holding the other core) does not block the step loop. Elsewhere the default stays.
+    Returns the pipe's capacity [bytes]."""
     try:
         import fcntl  # POSIX only: elsewhere the ImportError below keeps the default
 
-        fcntl.fcntl(stream.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
+        return fcntl.fcntl(stream.fileno(), fcntl.F_SETPIPE_SZ, 1 << 20)
     except (ImportError, AttributeError, OSError) as exc:  # not Linux, or above fs.pipe-max-size
         log.debug("timeseries writer pipe keeps its default size (%s)", exc)
+        return PIPE_DEFAULT
 
 
 class Recorder:
@@ -208,6 +213,7 @@ class Recorder:
         self._data_bytes = memoryview(self.data).cast("B") if self.data.size else None
         self.rows = 0
         self.chunk_rows = chunk_rows
+        self._send_rows = chunk_rows  # rows per chunk handed to the writer (set with its pipe)
         self._sent = 0  # rows handed to the writer
         self._extra: list[list[float]] = []  # rows beyond the planned steps (never in a normal run)
         self._msg_buffer: list[str] = []
@@ -228,7 +234,10 @@ class Recorder:
             stdout=subprocess.DEVNULL,
             start_new_session=True,  # no terminal or process-group signal reaches it
         )
-        _widen_pipe(self._writer.stdin)
+        # a chunk at most half the pipe (a wide row: fewer rows), so that handing one over while the
+        # writer formats the previous one never waits for the writer
+        pipe = _widen_pipe(self._writer.stdin)
+        self._send_rows = min(chunk_rows, max(1, (pipe // 2 - 8) // self._row_bytes))
 
     def __enter__(self) -> Recorder:
         return self
@@ -257,7 +266,7 @@ class Recorder:
         else:
             self._extra.append(row)
         self.rows += 1
-        if self.rows - self._sent >= self.chunk_rows:
+        if self.rows - self._sent >= self._send_rows:
             self._flush()
 
     def record_messages(self, records: Sequence[MessageRecord]) -> None:
