@@ -488,10 +488,18 @@ def _loop(
 def _disturbance_rows(table: np.ndarray, names: Sequence[str], chunk: int = 1024) -> Iterator[dict]:
     """Step after step, the disturbance table's row as {vehicle: its 5 floats}: the table
     (steps, vehicles, 5) converted to floats a chunk of steps at a time (the same values as each
-    row's own ``tolist``)."""
+    row's own ``tolist``). A chunk whose rows are all the same bits (no disturbance, or a constant
+    one) gives one mapping for all its steps (read only, as every row: nothing writes into them)."""
     for k0 in range(0, table.shape[0], chunk):
-        for row in table[k0 : k0 + chunk].tolist():
-            yield dict(zip(names, row, strict=True))
+        block = table[k0 : k0 + chunk]
+        bits = block.reshape(block.shape[0], -1).view(np.int64)  # -0.0 and NaN payloads told apart
+        if (bits == bits[0]).all():
+            row = dict(zip(names, block[0].tolist(), strict=True))
+            for _ in range(block.shape[0]):
+                yield row
+            continue
+        for values in block.tolist():
+            yield dict(zip(names, values, strict=True))
 
 
 def step_plants(
