@@ -130,19 +130,6 @@ def _compiled() -> Any:
     return kernel
 
 
-def load_kernel() -> bool:
-    """Import numba and compile (or load) the kernel now, e.g. in a thread while the agent processes
-    start; True once it is ready, False (logged) if it cannot be built: the plants then step one by one."""
-    try:
-        _compiled()
-    except Exception as exc:  # the per-plant path gives the same bits: a run need not fail for this
-        log.warning(
-            "orchestrator.fmi.batch: the batch kernel could not be built (%s); plants step one by one", exc
-        )
-        return False
-    return True
-
-
 def _address(obj: Any) -> int:
     """The address of a ctypes function pointer, instance or array."""
     if isinstance(obj, ctypes._CFuncPtr):

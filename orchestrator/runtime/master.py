@@ -39,7 +39,6 @@ from __future__ import annotations
 import logging
 import math
 import signal
-import threading
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -49,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
-from orchestrator.fmi.batch import PlantBatch, load_kernel
+from orchestrator.fmi.batch import PlantBatch
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError, PlantTerminated
 from orchestrator.hosting.factory import AGENT_MODES, make_host
@@ -137,7 +136,6 @@ class _Resources:
     sources: DisturbanceSources | None = None
     recorder: Recorder | None = None
     series: bool = True  # the recorder writes timeseries.csv and messages.csv
-    batch: bool = False  # the plain plants are stepped by PlantBatch calls (the numba kernel is ready)
 
     def open(self, plan: RunPlan, out_dir: Path, agents: str, endpoint: str | None, host_options) -> None:
         """The host (unless given), the plants and disturbance FMUs; then, the plant events checked,
@@ -148,11 +146,7 @@ class _Resources:
         if plan.scenario.disturbance_fmus:
             self.sources = open_disturbance_fmus(plan.scenario)
         _check_plant_events(plan, self.plants)
-        # numba and the plants' batch kernel load while the agents start (in-process runs have
-        # numba loaded already, by the agents' kernels): ready, the plants step in one call
-        kernel = _Kernel() if agents != "inprocess" else None
         self.host.start(plan.agent_configs)
-        self.batch = kernel.ready() if kernel is not None else load_kernel()
         diag_names = self.host.diagnostic_names()
         self.recorder = Recorder(
             out_dir,
@@ -174,24 +168,6 @@ class _Resources:
                 closer()
             except Exception:
                 log.warning("error while closing", exc_info=True)
-
-
-class _Kernel(threading.Thread):
-    """orchestrator.fmi.batch.load_kernel in a thread of its own (numba's import and the kernel's
-    load take about a second, the agent processes' start longer)."""
-
-    def __init__(self) -> None:
-        super().__init__(name="plant-batch-kernel", daemon=True)
-        self._ok = False
-        self.start()
-
-    def run(self) -> None:
-        self._ok = load_kernel()
-
-    def ready(self) -> bool:
-        """Whether the kernel loaded; waits for the thread (the same path whatever the timing)."""
-        self.join()
-        return self._ok
 
 
 def run_scenario(
@@ -274,7 +250,7 @@ def run_scenario(
                 stop=signals.requested,
                 pace=pacer,
                 observers=observers,
-                batch=res.batch,
+                batch=agents == "inprocess",  # numba is loaded there anyway (the agents' kernels)
             )
             state["completed"] = True
         except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
