@@ -17,13 +17,13 @@ the caller (another kind of frame, a frame too short to be a group reply, anothe
 
 
 class ReplyCollector:
-    """Gathers the GROUP_REPLY frames of one step; with ``events``, it puts ("", "all", None) there
-    when the last one is in (for a waiter in another thread than the one offering the frames).
+    """Gathers the GROUP_REPLY frames of one step in Zenoh's callback threads and wakes the waiting
+    orchestrator once, when the last one is in (one thread hand-off per step, not one per group).
 
     It keeps the last reply frame of each group: a second reply of that group for the same step is a
     duplicate when its bytes are the same, else a conflict (never "first wins")."""
 
-    def __init__(self, events: queue.SimpleQueue | None = None) -> None:
+    def __init__(self, events: queue.SimpleQueue) -> None:
         self._lock = threading.Lock()
         self._events = events
         self._k = -1
@@ -38,7 +38,7 @@ class ReplyCollector:
             self._k, self._expect, self._frames, self.arrivals = k, set(gids), {}, {}
 
     def offer(self, gid: str, data: bytes) -> str:
-        """Take a frame if it is an expected GROUP_REPLY of the current step."""
+        """Take a frame if it is an expected GROUP_REPLY of the current step (callback thread)."""
         if len(data) < _MIN or data[0] != GROUP_REPLY:
             return OTHER
         now = time.perf_counter()
@@ -61,7 +61,7 @@ class ReplyCollector:
         if conflict:
             self.conflicts.append((gid, k))  # read by the orchestrator after each step
             return CONFLICT
-        if last_one and self._events is not None:
+        if last_one:
             self._events.put(("", "all", None))
         return TAKEN
 

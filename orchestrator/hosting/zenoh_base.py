@@ -19,7 +19,7 @@ request frame and one reply frame per group and step, one liveliness token per h
 Startup barrier: ``start`` returns when every vehicle is in a group that has sent READY, its
 liveliness token is present and the orchestrator's request publisher to its group reports a
 matching subscriber (Zenoh drops a sample put before the publisher has a matching subscriber). No
-sleeps: every wait is on the replies' channel (below). The matching listeners are undeclared once the
+sleeps: every wait is on a queue fed by callbacks. The matching listeners are undeclared once the
 barrier is reached: with one left on a publisher whose link is lost, closing the session blocked
 until Zenoh's own close timeout (10 s).
 
@@ -37,13 +37,6 @@ that do not decode too (from the group's own session they fail its vehicles), an
 replies of a group for one step are an integrity failure (``collector.py``). ``integrity()`` gives
 the counts for summary.json.
 
-How the orchestrator waits: every group's reply frames come in one ``zenoh.handlers.FifoChannel``
-that the main thread reads itself (``recv``, the GIL released), so a reply wakes it straight from
-Zenoh's receiving thread, with no Python callback thread in between. The other things it waits for
-come from callbacks (liveliness, links, matching): each puts an event on a queue and then a wake-up
-frame on the channel (``_post``); a ticker thread wakes it every ``TICK_S`` while it waits, for the
-step timeout and the check of dead processes (so a timeout is seen at most a tick late).
-
 An agent runs its step right in its Zenoh worker thread (``step_in_receiver``, the default): one
 thread wake-up per step in an agent process. The price: the agent's link is not served during a
 step, so a step longer than the lease counts as a lost agent; ``step_in_receiver=False`` hands each
@@ -55,7 +48,6 @@ from __future__ import annotations
 import json
 import logging
 import queue
-import threading
 import time
 from math import isfinite
 from typing import Any
@@ -106,12 +98,6 @@ DEFAULT_EXTERNAL_PORT = 7447
 DEFAULT_EXTERNAL_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_EXTERNAL_PORT}"
 """Loopback unless an address is given: an agent on another host needs ``endpoint=tls/ADDRESS:PORT``."""
 TOKEN_GONE, LINK_DOWN = "liveliness token gone", "its Zenoh link went down"
-WAKE = "orchestrator-wake"
-"""The group key the orchestrator's own wake-up frames are put on (heard from its own session only)."""
-TICK_S = 0.5
-"""While the orchestrator waits, it is woken at least this often [s]: timeouts, dead processes."""
-FIFO_CAPACITY = 4096
-"""Frames the reply channel holds until the orchestrator takes them."""
 
 
 class ZenohHost:
@@ -159,14 +145,8 @@ class ZenohHost:
         self._lost: set[str] = set()
         self._failed: dict[str, str] = {}
         self._killed: set[str] = set()
-        self._events: queue.SimpleQueue = queue.SimpleQueue()  # fed by callbacks and by _take
-        self._collector = ReplyCollector()
-        self._replies: Any = None  # the subscriber of every group's replies (a FIFO channel)
-        self._wake_pub: Any = None
-        self._wake_source: Any = None
-        self._own_zid = ""
-        self._waiting = False  # the main thread is in (or about to enter) the replies' recv
-        self._stop_ticks = threading.Event()
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._collector = ReplyCollector(self._events)
         self._times = StepTimes()
         self._closed = False
         self._auth: Auth = NO_AUTH
@@ -229,32 +209,50 @@ class ZenohHost:
         self._zenoh = zenoh
         self._session = self._open_session(zenoh)
         s = self._session
+        ev = self._events
         keys = self.keys
-        self._own_zid = str(s.info.zid())
-        self._wake_pub = s.declare_publisher(  # to this session's own subscriber only
-            keys.reply(WAKE), express=True, allowed_destination=zenoh.Locality.SESSION_LOCAL
-        )
-        self._entities.append(self._wake_pub)
-        self._wake_source = source_info(zenoh, self._wake_pub)
-        # Every group's replies in one FIFO channel that the main thread reads itself (_take): no
-        # Python callback thread between Zenoh's receiving thread and the waiting orchestrator.
-        # What else it waits for comes from callbacks (_post): an event, then a wake-up frame.
-        self._replies = s.declare_subscriber(keys.replies, zenoh.handlers.FifoChannel(FIFO_CAPACITY))
-        self._entities.append(self._replies)
-        post = self._post
+        collector = self._collector
         self._entities.append(s.declare_queryable(keys.configs, self._answer_config))
 
         def on_liveliness(sample) -> None:
             name = keys.name_from(str(sample.key_expr))
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(name)
-                post((name, "alive", None))
+                ev.put((name, "alive", None))
             else:
                 self._alive.discard(name)
                 self._lost.add(name)
                 self._plans.clear()
-                post((name, "lost", None))
+                ev.put((name, "lost", None))
 
+        zids, ledger, configs = self._zids, self._ledger, self._configs
+
+        def drop_stranger(key: str, data: bytes, zid: str | None, want: str | None) -> None:
+            why = frame_problem(data)
+            if why:
+                ledger.malformed_frame(key, zid, why)
+            else:
+                ledger.foreign_frame(key, zid, want)
+
+        def on_reply(sample) -> None:
+            try:
+                key = str(sample.key_expr)
+                gid = keys.name_from(key)
+                zid = sender_zid(sample)
+                want = zids.get(gid)
+                if (want is not None and zid != want) or (want is None and gid not in configs):
+                    # only the session that sent the group's READY; no group of no vehicle of the run
+                    drop_stranger(key, sample.payload.to_bytes(), zid, want)
+                    return
+                data = sample.payload.to_bytes()
+                if want is None or collector.offer(gid, data) is OTHER:
+                    ev.put((gid, "msg", (data, zid)))
+            except Exception as exc:  # never a traceback out of Zenoh's callback
+                log.error("a reply frame could not be handled: %s: %s", type(exc).__name__, exc)
+
+        # One subscriber for every group's replies: zenoh-python runs each subscriber's Python
+        # callback in a thread of its own, so one thread wakes per step instead of one per group.
+        self._entities.append(s.declare_subscriber(keys.replies, on_reply))
         self._entities.append(
             s.liveliness().declare_subscriber(keys.agents_alive, on_liveliness, history=True)
         )
@@ -264,71 +262,11 @@ class ZenohHost:
         # every link's removal but sometimes not the tokens of one of them (run after run).
         def on_link(event) -> None:
             if event.kind == zenoh.SampleKind.DELETE:
-                post((str(event.link.zid), "link_down", None))
+                ev.put((str(event.link.zid), "link_down", None))
 
         self._entities.append(s.info.declare_link_events_listener(on_link))
         # last: the token tells agents that everything they need is declared
         self._entities.append(s.liveliness().declare_token(keys.orchestrator_alive))
-        threading.Thread(target=self._tick, name="orchestrator-ticks", daemon=True).start()
-
-    # -- the main thread's wait: the replies' channel, woken by callbacks and ticks
-    def _post(self, item: tuple) -> None:
-        """An event for the main thread (from a Zenoh callback), and a wake-up of its wait."""
-        self._events.put(item)
-        self._wake()
-
-    def _wake(self) -> None:
-        try:
-            self._wake_pub.put(b"", source_info=self._wake_source)
-        except Exception as exc:  # the session may be closing
-            log.debug("could not wake the orchestrator: %s", exc)
-
-    def _tick(self) -> None:
-        """Wake the main thread every TICK_S while it waits (its timeouts), until the host closes."""
-        while not self._stop_ticks.wait(TICK_S):
-            if self._waiting:
-                self._wake()
-
-    def _take(self, sample) -> None:
-        """A frame from the replies' channel (main thread): a group's reply of this step into the
-        collector; anything else from the group's own session (READY, BYE, another step's reply) to
-        the events as (gid, "msg", (frame, zid)); from anyone else dropped and counted."""
-        try:
-            key = str(sample.key_expr)
-            gid = self.keys.name_from(key)
-            zid = sender_zid(sample)
-            if gid == WAKE and zid == self._own_zid:
-                return
-            want = self._zids.get(gid)
-            data = sample.payload.to_bytes()
-            if (want is not None and zid != want) or (want is None and gid not in self._configs):
-                # only the session that sent the group's READY; no group of no vehicle of the run
-                why = frame_problem(data)
-                if why:
-                    self._ledger.malformed_frame(key, zid, why)
-                else:
-                    self._ledger.foreign_frame(key, zid, want)
-                return
-            if want is None or self._collector.offer(gid, data) is OTHER:
-                self._events.put((gid, "msg", (data, zid)))
-        except Exception as exc:  # a frame that cannot be handled is logged, the run goes on
-            log.error("a reply frame could not be handled: %s: %s", type(exc).__name__, exc)
-
-    def _next_event(self, timeout: float) -> tuple:
-        """The next (name, what, payload) event, waiting at most about ``timeout`` [s] (to the next
-        tick past it); queue.Empty if none came."""
-        deadline = time.monotonic() + timeout
-        events, recv, take = self._events, self._replies.recv, self._take
-        while True:
-            if not events.empty():
-                return events.get_nowait()
-            if time.monotonic() >= deadline:
-                raise queue.Empty
-            self._waiting = True
-            try:
-                take(recv())
-            finally:
-                self._waiting = False
 
     def _open_session(self, zenoh):
         use_zenoh_runtime(ORCHESTRATOR_RUNTIME)
@@ -381,7 +319,7 @@ class ZenohHost:
                 log.info("waiting for agents: %s", self._missing_message(missing))
                 next_note = now + 10.0
             try:
-                name, what, payload = self._next_event(min(0.5, deadline - now, next_note - now))
+                name, what, payload = self._events.get(timeout=min(0.5, deadline - now, next_note - now))
             except queue.Empty:
                 dead = self._dead_groups()
                 if dead:
@@ -486,7 +424,7 @@ class ZenohHost:
             entry = body.get("vehicles", {}).get(n, {})
             names = entry.get("diagnostic_names", ()) if isinstance(entry, dict) else ()
             self._diag_names[n] = tuple(str(x) for x in names) if isinstance(names, list) else ()
-        zenoh, post = self._zenoh, self._post
+        zenoh, ev = self._zenoh, self._events
         pub = self._session.declare_publisher(
             self.keys.request(gid),
             congestion_control=zenoh.CongestionControl.BLOCK,  # bounded: see agent_process.py
@@ -495,7 +433,7 @@ class ZenohHost:
         )
         self._pubs[gid] = pub
         self._sources[gid] = source_info(zenoh, pub)
-        self._listeners.append(pub.declare_matching_listener(lambda status: post((gid, "match", None))))
+        self._listeners.append(pub.declare_matching_listener(lambda status: ev.put((gid, "match", None))))
         log.debug("agent process %s ready (%s)", group_label(group.vehicles), group.where())
 
     def diagnostic_names(self) -> dict[str, tuple[str, ...]]:
@@ -614,46 +552,36 @@ class ZenohHost:
         return (by_gid, sends), failures
 
     def _await_replies(self, k: int, by_gid: dict[str, list[str]], failures: dict[str, str]) -> None:
-        """Wait until every group has replied to step k, or is known to have failed (``failures``).
-        The replies are read from their channel right here (``_take``); the ticks wake it for the
-        step timeout and the check of dead processes, every TICK_S."""
+        """Wait until every group has replied to step k, or is known to have failed (``failures``)."""
         collector = self._collector
-        now = time.monotonic()
-        deadline, next_poll = now + self.step_timeout_s, now + TICK_S
-        events, recv, take = self._events, self._replies.recv, self._take
-        self._waiting = True
-        try:
-            while not collector.done():
-                if events.empty():
-                    now = time.monotonic()
-                    if now >= deadline:
-                        for gid in collector.missing():
-                            for n in by_gid[gid]:
-                                failures[n] = f"no reply within {self.step_timeout_s:g} s (step timeout)"
-                        return
-                    if now >= next_poll:
-                        next_poll = now + TICK_S
-                        for gid, reason in self._dead_groups():
-                            if collector.drop(gid):
-                                failures.update(dict.fromkeys(by_gid[gid], reason))
-                        continue
-                    take(recv())
-                    continue
-                name, what, payload = events.get_nowait()
-                if what == "lost":
-                    gid = self._gid_of.get(name)
-                    if gid in by_gid and name in by_gid[gid] and collector.drop(gid):
-                        failures.update(dict.fromkeys(by_gid[gid], self._groups[gid].lost(TOKEN_GONE)))
-                elif what == "link_down":
-                    for gid in self._link_down(name):
-                        if gid in by_gid and collector.drop(gid):
-                            failures.update(dict.fromkeys(by_gid[gid], self._groups[gid].lost(LINK_DOWN)))
-                elif what == "msg":
-                    reason = self._late_frame(name, k, *payload)
-                    if reason and name in by_gid and collector.drop(name):
-                        failures.update(dict.fromkeys(by_gid[name], reason))
-        finally:
-            self._waiting = False
+        deadline = time.monotonic() + self.step_timeout_s
+        get = self._events.get
+        while not collector.done():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                for gid in collector.missing():
+                    for n in by_gid[gid]:
+                        failures[n] = f"no reply within {self.step_timeout_s:g} s (step timeout)"
+                return
+            try:
+                name, what, payload = get(timeout=min(remaining, 0.5))
+            except queue.Empty:
+                for gid, reason in self._dead_groups():
+                    if collector.drop(gid):
+                        failures.update(dict.fromkeys(by_gid[gid], reason))
+                continue
+            if what == "lost":
+                gid = self._gid_of.get(name)
+                if gid in by_gid and name in by_gid[gid] and collector.drop(gid):
+                    failures.update(dict.fromkeys(by_gid[gid], self._groups[gid].lost(TOKEN_GONE)))
+            elif what == "link_down":
+                for gid in self._link_down(name):
+                    if gid in by_gid and collector.drop(gid):
+                        failures.update(dict.fromkeys(by_gid[gid], self._groups[gid].lost(LINK_DOWN)))
+            elif what == "msg":
+                reason = self._late_frame(name, k, *payload)
+                if reason and name in by_gid and collector.drop(name):
+                    failures.update(dict.fromkeys(by_gid[name], reason))
 
     def _link_down(self, zid: str) -> list[str]:
         """The groups whose session had the link that went down (``zid``): their vehicles are lost."""
@@ -771,7 +699,7 @@ class ZenohHost:
                 )
                 return
             try:
-                name, what, payload = self._next_event(remaining)
+                name, what, payload = self._events.get(timeout=remaining)
             except queue.Empty:
                 continue
             if what == "msg" and payload[0][:1] == bytes((BYE,)) and payload[1] == self._zids.get(name):
@@ -793,7 +721,6 @@ class ZenohHost:
                 self._shutdown_agents()
             self._reap()
         finally:
-            self._stop_ticks.set()
             if self._session is not None:
                 undeclare_all(self._listeners, log)
                 undeclare_all(reversed(self._entities), log)
