@@ -5,6 +5,7 @@ Run from the project root:
     .venv/bin/python benchmarks/bench_runtime.py                 # everything (case 2 takes minutes)
     .venv/bin/python benchmarks/bench_runtime.py --skip-case2    # transport only (seconds)
     .venv/bin/python benchmarks/bench_runtime.py --zenoh-defaults  # the untuned settings, for comparison
+    .venv/bin/python benchmarks/bench_runtime.py --wait-paths --steps 1500 --repeat 4  # how a reply wakes
 
 Measured in one run, on the same machine state:
 
@@ -239,17 +240,89 @@ def _floor(
                 rtts.append(time.perf_counter() - t0)
             wall = time.perf_counter() - t_start
         finally:
-            for p in pubs.values():
-                p.put(b"stop")
-            for proc in procs:
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-            for e in entities + list(pubs.values()):
-                e.undeclare()
+            _stop_echoes(pubs.values(), procs, [*entities, *pubs.values()])
     return {"steps": steps, "wall_s": wall, "steps_per_s": steps / wall, **_rtt_stats(rtts)}
+
+
+def wait_paths(steps: int, repeat: int) -> dict:
+    """The orchestrator's put and wait against one echo process (a frame of four requests, its
+    source info), interleaved ``repeat`` times: the reply read by the main thread from a
+    ``FifoChannel``, or handed over by zenoh-python's callback thread through a queue (what
+    zenoh_base.py does), and the publisher's priorities. Median round trip and the orchestrator's
+    CPU per step [us]."""
+    import zenoh  # heavy; only the Zenoh benchmarks need it
+
+    endpoint, prefix = f"tcp/127.0.0.1:{free_tcp_port()}", f"bench/{os.getpid()}"
+    alive: queue.SimpleQueue = queue.SimpleQueue()
+    out: dict[str, list] = {}
+    with zenoh.open(session_config(mode="peer", listen=[endpoint])) as s:
+        entities = [s.liveliness().declare_token(f"{prefix}/orch")]
+        entities.append(
+            s.liveliness().declare_subscriber(f"{prefix}/agent/*", lambda _: alive.put(1), history=True)
+        )
+        pubs = {
+            name: s.declare_publisher(
+                f"{prefix}/a0/req",
+                express=True,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+                priority=getattr(zenoh.Priority, name),
+            )
+            for name in ("DATA", "DATA_HIGH", "INTERACTIVE_HIGH", "REAL_TIME")
+        }
+        cmd = [sys.executable, __file__, "--echo", "a0", "--connect", endpoint, "--prefix", prefix]
+        proc = subprocess.Popen(cmd, start_new_session=True, env=agent_environ(os.environ))
+        try:
+            alive.get(timeout=60)
+            for p in pubs.values():  # matching: a Zenoh listener, as in _floor
+                q: queue.SimpleQueue = queue.SimpleQueue()
+                listener = p.declare_matching_listener(lambda st, q=q: q.put(st.matching))
+                while not p.matching_status.matching:
+                    q.get(timeout=60)
+                listener.undeclare()
+            payload = bytes(REQUEST_BYTES * 4)
+            variants = [(f"fifo recv, priority {n}", n, True) for n in pubs] + [
+                ("callback thread + queue, priority DATA", "DATA", False)
+            ]
+            for _ in range(repeat):
+                for label, prio, fifo in variants:
+                    pub = pubs[prio]
+                    info = zenoh.SourceInfo(pub.id, 0)
+                    if fifo:
+                        sub = s.declare_subscriber(f"{prefix}/*/rep", zenoh.handlers.FifoChannel(64))
+                        wait = sub.recv
+                    else:
+                        box: queue.SimpleQueue = queue.SimpleQueue()
+                        sub = s.declare_subscriber(f"{prefix}/*/rep", lambda smp, b=box: b.put(smp))
+                        wait = box.get
+                    rtts = []
+                    c0 = time.process_time()
+                    for _ in range(steps):
+                        t0 = time.perf_counter()
+                        pub.put(payload, source_info=info)
+                        wait().payload.to_bytes()
+                        rtts.append(time.perf_counter() - t0)
+                    cpu = (time.process_time() - c0) / steps * 1e6
+                    sub.undeclare()
+                    out.setdefault(label, []).append((statistics.median(rtts) * 1e6, cpu))
+        finally:
+            _stop_echoes([pubs["DATA"]], [proc], [*entities, *pubs.values()])
+    return out
+
+
+def _stop_echoes(pubs, procs, entities) -> None:
+    """Tell the echo processes to stop (b"stop" on each of ``pubs``), wait for them (killed after
+    10 s), undeclare the benchmark's Zenoh ``entities``."""
+    for p in pubs:
+        p.put(b"stop")
+    for proc in procs:
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    for e in entities:
+        e.undeclare()
 
 
 def _rtt_stats(rtts: list[float]) -> dict:
@@ -503,7 +576,15 @@ def main() -> int:
         "setting of ZENOH_OPTIONS (QoS off, low-latency transport, shared memory, a Unix socket), "
         "interleaved --repeat times",
     )
-    parser.add_argument("--repeat", type=int, default=3, help="--zenoh-options: rounds (default 3)")
+    parser.add_argument(
+        "--wait-paths",
+        action="store_true",
+        help="only the orchestrator's put and wait against one echo process: the replies read from a "
+        "FifoChannel or handed over by a callback thread, and the publisher's priorities (--steps, --repeat)",
+    )
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="--zenoh-options, --wait-paths: rounds (default 3)"
+    )
     parser.add_argument("--indirect", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--settings", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -524,6 +605,17 @@ def main() -> int:
 
     if args.zenoh_options:
         return zenoh_options(args.agents, args.steps, args.repeat, args.json)
+    if args.wait_paths:
+        paths = wait_paths(args.steps, args.repeat)
+        print(
+            f"load average {os.getloadavg()[0]:.1f}; per round: "
+            "median round trip / orchestrator CPU per step [us]"
+        )
+        for label, rounds in paths.items():
+            print(f"  {label:40s} " + "  ".join(f"{rtt:5.0f} / {cpu:4.0f}" for rtt, cpu in rounds))
+        if args.json:
+            args.json.write_text(json.dumps(paths, indent=2))
+        return 0
     results: dict = {
         "cpus": os.cpu_count(),
         "load_average_1min": os.getloadavg()[0],
