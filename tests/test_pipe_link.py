@@ -19,7 +19,13 @@ from orchestrator.common import SCENARIOS_DIR
 from orchestrator.hosting.factory import make_host
 from orchestrator.hosting.host import AgentFailure
 from orchestrator.hosting.pipe_host import PipeProcessHost
-from orchestrator.hosting.pipe_link import PipePublisher, check_agent_link, recv_frame, send_frame
+from orchestrator.hosting.pipe_link import (
+    PipePublisher,
+    check_agent_link,
+    recv_frame,
+    send_frame,
+    step_socket_pair,
+)
 from orchestrator.hosting.wire import MAX_FRAME_BYTES, FrameError
 from orchestrator.hosting.zenoh_hosts import ProcessHost
 from orchestrator.runtime.master import run_scenario
@@ -60,6 +66,18 @@ def test_frames_cross_the_pipe_unchanged_and_a_cut_stream_reads_as_closed():
         pipe = PipePublisher(a)
         pipe.put(b"x" * 100)  # to a closed pipe: noted, not raised (the reader reports the failure)
         assert pipe.broken
+
+
+def test_a_child_stalled_inside_a_frame_times_out_the_orchestrators_end():
+    mine, theirs = step_socket_pair(0.2)
+    with mine, theirs:
+        assert theirs.gettimeout() is None  # the child's end blocks: its main thread waits for steps
+        theirs.sendall((100).to_bytes(4, "little") + b"ten bytes.")  # half a frame, then nothing
+        with pytest.raises(TimeoutError):
+            recv_frame(mine)
+        pipe = PipePublisher(mine)
+        pipe.put(os.urandom(8 << 20))  # more than the buffers hold while the child does not read
+        assert "TimeoutError" in pipe.broken
 
 
 def test_the_agent_link_is_checked_and_only_for_spawned_processes():

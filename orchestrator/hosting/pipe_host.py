@@ -27,7 +27,7 @@ import time
 from typing import Any
 
 from orchestrator.hosting.collector import CONFLICT, DUPLICATE, TAKEN
-from orchestrator.hosting.pipe_link import PipePublisher, recv_frame
+from orchestrator.hosting.pipe_link import PipePublisher, recv_frame, step_socket_pair
 from orchestrator.hosting.wire import BYE, STOP, FrameError, encode_control
 from orchestrator.hosting.zenoh_base import LINK_DOWN, TOKEN_GONE
 from orchestrator.hosting.zenoh_hosts import ProcessHost
@@ -51,7 +51,7 @@ class PipeProcessHost(ProcessHost):
     # -- spawning
     def _launch(self) -> None:
         for gid in self._spawned:
-            mine, theirs = socket.socketpair()
+            mine, theirs = step_socket_pair(self.step_timeout_s)
             self._socks[gid], self._child_ends[gid] = mine, theirs
             self._pipes[gid] = PipePublisher(mine)
         try:

@@ -33,6 +33,16 @@ def check_agent_link(link: str) -> str:
     return link
 
 
+def step_socket_pair(timeout_s: float) -> tuple[socket.socket, socket.socket]:
+    """(the orchestrator's end, the child's end) of a step pipe. The orchestrator's end times out
+    after ``timeout_s`` (the step timeout): a child that stalls inside a frame (half written, or
+    not reading the orchestrator's) fails its group then (TimeoutError, an OSError) instead of
+    blocking the orchestrator's read or write forever. The child's end stays blocking."""
+    mine, theirs = socket.socketpair()
+    mine.settimeout(timeout_s)
+    return mine, theirs
+
+
 def send_frame(sock: socket.socket, frame: bytes) -> None:
     """Write one frame, length first (OSError if the other end is gone)."""
     sock.sendall(_LENGTH_PACK(len(frame)) + frame)
