@@ -5,8 +5,9 @@ the same numba, the same compiled code, a cheaper start.
 what the first cached kernel's load would load) once per process. numba's BLAS check
 (``numba.np.linalg.ensure_blas``, run when its array functions load) imports
 ``scipy.linalg.cython_blas``, the Cython module whose function pointers numba's ``np.dot`` calls; as
-a plain import it runs all of ``scipy.linalg`` first (about 0.2 s; benchmarks/README.md, "Start-up
-and shutdown"). Here that module is loaded by its file alone (the same extension module, so the same
+a plain import it runs all of ``scipy.linalg`` first (0.2-0.3 s:
+``python -X importtime -c "import scipy.linalg"``). Here that module is loaded by its file alone
+(the same extension module, so the same
 BLAS functions: the same bits) and registered under its name, where numba's check and its C helpers
 find it. A later ``import scipy.linalg`` imports the package as usual (the module is not then an
 attribute of the package: nothing here reads it so). Where scipy or that file is missing or does not

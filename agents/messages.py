@@ -224,6 +224,47 @@ class ReferenceMessage:
         )
 
 
+# ReferenceMessage(...) of the full form without its frozen dataclass's __init__ (which sets each
+# field through object.__setattr__: twice the time), for the frames' decoders: its slots set directly
+_object_new = object.__new__
+_set_source, _set_step, _set_t = (
+    ReferenceMessage.source.__set__,
+    ReferenceMessage.step.__set__,
+    ReferenceMessage.t.__set__,
+)
+_set_position, _set_velocity = ReferenceMessage.position.__set__, ReferenceMessage.velocity.__set__
+_set_heading, _set_role = ReferenceMessage.heading.__set__, ReferenceMessage.role.__set__
+_set_version, _set_plan = ReferenceMessage.version.__set__, ReferenceMessage.plan.__set__
+_set_acceleration = ReferenceMessage.acceleration.__set__
+_NO_ACCELERATION = (0.0, 0.0, 0.0)
+
+
+def reference_message(
+    source: str,
+    step: int,
+    t: float,
+    position: tuple[float, float, float],
+    velocity: tuple[float, float, float],
+    heading: float,
+    role: str,
+    version: int,
+) -> ReferenceMessage:
+    """``ReferenceMessage(source, step, t, position, velocity, heading, role, version)`` (the
+    acceleration and plan at their defaults), equal to it field for field, built faster."""
+    msg = _object_new(ReferenceMessage)
+    _set_source(msg, source)
+    _set_step(msg, step)
+    _set_t(msg, t)
+    _set_position(msg, position)
+    _set_velocity(msg, velocity)
+    _set_heading(msg, heading)
+    _set_role(msg, role)
+    _set_version(msg, version)
+    _set_acceleration(msg, _NO_ACCELERATION)
+    _set_plan(msg, ())
+    return msg
+
+
 _SAMPLE = struct.Struct("<II")  # step, t ticks
 _VEL = struct.Struct("<3h")
 _ACC = struct.Struct("<3b")

@@ -29,7 +29,6 @@ from typing import Any
 from orchestrator.hosting.collector import CONFLICT, DUPLICATE, TAKEN
 from orchestrator.hosting.pipe_link import PipePublisher, recv_frame, step_socket_pair
 from orchestrator.hosting.wire import BYE, STOP, FrameError, encode_control
-from orchestrator.hosting.zenoh_base import LINK_DOWN, TOKEN_GONE
 from orchestrator.hosting.zenoh_hosts import ProcessHost
 
 log = logging.getLogger(__name__)
@@ -145,15 +144,11 @@ class PipeProcessHost(ProcessHost):
                 name, what, payload = events.get_nowait()
             except queue.Empty:
                 break
-            if what == "lost":
-                gid = self._gid_of.get(name)
-                if gid in by_gid and name in by_gid[gid]:
-                    lost.setdefault(gid, self._groups[gid].lost(TOKEN_GONE))
-            elif what == "link_down":
-                for gid in self._link_down(name):
-                    lost.setdefault(gid, self._groups[gid].lost(LINK_DOWN))
-            elif what == "msg":
+            if what == "msg":  # logged or counted only: this step's replies come on the pipes
                 self._late_frame(name, k, *payload)
+                continue
+            for gid, reason in self._losses(k, by_gid, name, what, payload):
+                lost.setdefault(gid, reason)
         if owed:
             for gid, reason in self._dead_groups():
                 lost.setdefault(gid, reason)

@@ -40,6 +40,7 @@ from agents.messages import (
     ReferenceMessage,
     StepReply,
     StepRequest,
+    reference_message,
 )
 
 DEFAULT_KEY_PREFIX = "auv-cosim"
@@ -170,33 +171,7 @@ def _message_from(data: bytes, pos: int, n: int) -> ReferenceMessage:
         return ReferenceMessage.from_wire(bytes(data[pos : pos + n]))  # compact, or raises naming the version
     version, step, t, px, py, pz, vx, vy, vz, heading = _MSG_HEAD.unpack_from(data, pos)
     role, source = str(data[pos + _MSG_HEAD.size : pos + n], "utf-8").split("\x00", 1)
-    msg = _object_new(ReferenceMessage)
-    _set_source(msg, source)
-    _set_step(msg, step)
-    _set_t(msg, t)
-    _set_position(msg, (px, py, pz))
-    _set_velocity(msg, (vx, vy, vz))
-    _set_heading(msg, heading)
-    _set_role(msg, role)
-    _set_version(msg, version)
-    _set_acceleration(msg, _NO_ACCELERATION)
-    _set_plan(msg, ())
-    return msg
-
-
-# ReferenceMessage(...) of the full form without its frozen dataclass's __init__ (one
-# object.__setattr__ call per field, twice the time): its slots set directly, every field.
-_object_new = object.__new__
-_set_source, _set_step, _set_t = (
-    ReferenceMessage.source.__set__,
-    ReferenceMessage.step.__set__,
-    ReferenceMessage.t.__set__,
-)
-_set_position, _set_velocity = ReferenceMessage.position.__set__, ReferenceMessage.velocity.__set__
-_set_heading, _set_role = ReferenceMessage.heading.__set__, ReferenceMessage.role.__set__
-_set_version, _set_plan = ReferenceMessage.version.__set__, ReferenceMessage.plan.__set__
-_set_acceleration = ReferenceMessage.acceleration.__set__
-_NO_ACCELERATION = (0.0, 0.0, 0.0)
+    return reference_message(source, step, t, (px, py, pz), (vx, vy, vz), heading, role, version)
 
 
 def encode_step_request(req: StepRequest, wire_cache: dict[int, bytes] | None = None) -> bytes:

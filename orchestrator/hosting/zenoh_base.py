@@ -76,7 +76,6 @@ from orchestrator.hosting.wire import (
     GROUP_REPLY,
     GROUP_STEP,
     READY,
-    REPLY,
     START_ERROR,
     STOP,
     WIRE_VERSION,
@@ -84,8 +83,7 @@ from orchestrator.hosting.wire import (
     Keys,
     check_vehicle_name,
     decode_control,
-    decode_group,
-    decode_step_reply,
+    decode_reply_group,
     encode_control,
     encode_step_request,
     frame_problem,
@@ -488,12 +486,13 @@ class ZenohHost:
         entry, a non-finite command; every vehicle of the group for a frame that does not decode)."""
         vehicles = self._groups[gid].vehicles
         try:
-            for i, start, end in decode_group(data, GROUP_REPLY, len(vehicles))[1]:
+            for i, reply in decode_reply_group(data, len(vehicles))[1]:
                 name = vehicles[i]
-                if data[start] != REPLY:
-                    failures[name] = f"agent raised: {decode_control(data, start, end)[1]}"
+                if reply.__class__ is not StepReply:
+                    if isinstance(reply, FrameError):
+                        raise reply  # an entry that does not decode: the frame is malformed
+                    failures[name] = f"agent raised: {reply[1]}"  # its ERROR entry's (kind, text)
                     continue
-                reply = decode_step_reply(data, start, end)
                 command = reply.command
                 if not isfinite(command[0] + command[1] + command[2]) and not all(map(isfinite, command)):
                     failures[name] = non_finite_command(command, reply.k)
@@ -570,18 +569,26 @@ class ZenohHost:
                     if collector.drop(gid):
                         failures.update(dict.fromkeys(by_gid[gid], reason))
                 continue
-            if what == "lost":
-                gid = self._gid_of.get(name)
-                if gid in by_gid and name in by_gid[gid] and collector.drop(gid):
-                    failures.update(dict.fromkeys(by_gid[gid], self._groups[gid].lost(TOKEN_GONE)))
-            elif what == "link_down":
-                for gid in self._link_down(name):
-                    if gid in by_gid and collector.drop(gid):
-                        failures.update(dict.fromkeys(by_gid[gid], self._groups[gid].lost(LINK_DOWN)))
-            elif what == "msg":
-                reason = self._late_frame(name, k, *payload)
-                if reason and name in by_gid and collector.drop(name):
-                    failures.update(dict.fromkeys(by_gid[name], reason))
+            for gid, reason in self._losses(k, by_gid, name, what, payload):
+                if collector.drop(gid):
+                    failures.update(dict.fromkeys(by_gid[gid], reason))
+
+    def _losses(self, k: int, by_gid: dict[str, list[str]], name: str, what: str, payload) -> list:
+        """[(group, why its vehicles fail)] that one event of the queue during step k means for the
+        groups owed a reply (``by_gid``): a vehicle's liveliness token gone, its process's link
+        down, or a frame on its reply key that fails it (``_late_frame``)."""
+        if what == "lost":
+            gid = self._gid_of.get(name)
+            if gid in by_gid and name in by_gid[gid]:
+                return [(gid, self._groups[gid].lost(TOKEN_GONE))]
+        elif what == "link_down":
+            gids = self._link_down(name)  # (marks them lost, whether owed a reply or not)
+            return [(gid, self._groups[gid].lost(LINK_DOWN)) for gid in gids if gid in by_gid]
+        elif what == "msg":
+            reason = self._late_frame(name, k, *payload)
+            if reason and name in by_gid:
+                return [(name, reason)]
+        return []
 
     def _link_down(self, zid: str) -> list[str]:
         """The groups whose session had the link that went down (``zid``): their vehicles are lost."""
