@@ -118,6 +118,10 @@ def test_a_taken_port_is_refused_before_the_run(tmp_path, capsys):
         (["--live", "x"], "PORT must be a TCP port"),
         (["--live-wait", "5"], "only for --live"),
         (["--live", "0", "--live-wait", "-1"], "--live-wait -1.0: valid"),
+        (["--live-backlog", "5000"], "only for --live"),
+        (["--live-linger", "5"], "only for --live"),
+        (["--live", "0", "--live-backlog", "0"], "--live-backlog 0: valid: an integer >= 1"),
+        (["--live", "0", "--live-linger", "nan"], "--live-linger nan: valid"),
     ],
 )
 def test_bad_live_options(argv, needle, tmp_path, capsys):
@@ -182,26 +186,48 @@ async def subscribe(url: str, topics: list[str]):
     return ws, channels
 
 
+# a run streamed to a client that reads everything: a backlog larger than the quick formation's
+# messages (2,000 steps, a few topics), so the SDK neither drops nor disconnects a client that a
+# loaded machine slows down, and a linger the client ends (it leaves on the run's end)
+WHOLE_RUN = ["--live-backlog", "100000", "--live-linger", str(TIMEOUT_S)]
+
+
 async def read_all(url: str, topics: list[str]) -> tuple[dict[str, list[tuple[int, bytes]]], dict]:
-    """Everything sent on the topics until the server closes the connection (the run ended)."""
+    """Everything sent on the topics (one of them /events) up to the run's end (its last /events
+    entry, from the run, not a scenario event), then leave."""
     ws, channels = await subscribe(url, topics)
-    return await read_until_closed(ws, topics), channels
+    log_class = protobuf_class(channels["/events"])
+
+    def the_end(topic: str, payload: bytes) -> bool:
+        return topic == "/events" and log_class.FromString(payload).name == "run"
+
+    got = await read_until_closed(ws, topics, until=the_end)
+    await ws.close()
+    return got, channels
 
 
-async def read_until_closed(ws, topics: list[str], got: dict | None = None, seen=None) -> dict:
-    """Every message on the topics (subscription i + 1 for topic i) until the connection closes,
-    appended to ``got`` as it comes; ``seen(topic, log_time)`` after each."""
+async def read_until_closed(ws, topics: list[str], got: dict | None = None, seen=None, until=None) -> dict:
+    """Every message on the topics (subscription i + 1 for topic i) until the connection closes
+    (or ``until(topic, payload)`` holds for one), appended to ``got`` as it comes;
+    ``seen(topic, log_time)`` after each. A status message from the server (it disconnects a client
+    that is too far behind with one) fails the read."""
     import websockets
 
     got = {t: [] for t in topics} if got is None else got
     try:
         while True:
             msg = await asyncio.wait_for(ws.recv(), TIMEOUT_S)
-            if isinstance(msg, bytes) and msg[0] == MESSAGE_DATA:
+            if isinstance(msg, str):
+                m = json.loads(msg)
+                assert m.get("op") != "status" or m.get("level", 0) < 2, f"the server says: {m}"
+            elif msg[0] == MESSAGE_DATA:
                 sub, log_time = struct.unpack_from("<IQ", msg, 1)
-                got[topics[sub - 1]].append((log_time, msg[13:]))
+                topic, payload = topics[sub - 1], msg[13:]
+                got[topic].append((log_time, payload))
                 if seen is not None:
-                    seen(topics[sub - 1], log_time)
+                    seen(topic, log_time)
+                if until is not None and until(topic, payload):
+                    break
     except websockets.ConnectionClosed:
         pass
     return got
@@ -436,7 +462,7 @@ def test_a_joining_client_is_shown_the_exact_state_on_every_network_model(tmp_pa
 @pytest.mark.timeout(300)
 def test_a_client_gets_poses_and_scenes_in_order_from_agent_processes(baseline, tmp_path):
     out = tmp_path / "live"
-    proc, url, err = start_run(out, "--agents", "processes")
+    proc, url, err = start_run(out, "--agents", "processes", *WHOLE_RUN)
     try:
         topics = ["/tf", "/scene", "/events", "/vehicles/F1/state"]
         got, channels = asyncio.run(asyncio.wait_for(read_all(url, topics), TIMEOUT_S * 2))
@@ -495,7 +521,9 @@ def test_a_client_gets_the_run_of_agents_started_by_hand(baseline, tmp_path):
     out = tmp_path / "live"
     proc = None
     try:
-        proc, url, err = start_run(out, "--agents", "external", "--endpoint", endpoint, "--insecure")
+        proc, url, err = start_run(
+            out, "--agents", "external", "--endpoint", endpoint, "--insecure", *WHOLE_RUN
+        )
         got, channels = asyncio.run(asyncio.wait_for(read_all(url, ["/tf", "/events"]), TIMEOUT_S * 2))
         assert proc.wait(timeout=TIMEOUT_S) == 0, err.read_text()
         assert agent.wait(timeout=60) == 0, agent_log.read_text()  # STOP at the run's end

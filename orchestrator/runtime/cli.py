@@ -17,7 +17,14 @@ from orchestrator.hosting.credentials import choose_auth
 from orchestrator.hosting.pipe_link import AGENT_LINKS
 from orchestrator.hosting.wire import check_key_prefix
 from orchestrator.runtime.export import write_mat
-from orchestrator.runtime.live import DEFAULT_HOST, DEFAULT_PORT, LiveError, LiveView
+from orchestrator.runtime.live import (
+    DEFAULT_BACKLOG,
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    LINGER_S,
+    LiveError,
+    LiveView,
+)
 from orchestrator.runtime.load_warnings import load_and_warn
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.mcap_export import RECORDING, write_mcap
@@ -151,6 +158,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "run.mcap, the run as an MCAP recording for Foxglove / Lichtblick (as `auv-cosim export RUN_DIR "
         "--format mcap`)",
     )
+    _add_live_arguments(parser)
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.epilog = EXIT_CODES
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+
+
+def _add_live_arguments(parser: argparse.ArgumentParser) -> None:
+    """--live and its options (docs/visualisation.md)."""
     parser.add_argument(
         "--live",
         nargs="?",
@@ -177,9 +192,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="--live: once the agents are up, wait up to SECONDS for a client to subscribe before the "
         "first step, so the viewer sees the whole run (default 0: start at once)",
     )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.epilog = EXIT_CODES
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.add_argument(
+        "--live-backlog",
+        type=int,
+        default=DEFAULT_BACKLOG,
+        metavar="MESSAGES",
+        help=f"--live: the messages the server queues per client (default {DEFAULT_BACKLOG}): a client that "
+        "falls further behind loses its oldest messages, and one more than MESSAGES steps behind is "
+        "disconnected by the server (each published step sends the simulated time, which is never dropped)",
+    )
+    parser.add_argument(
+        "--live-linger",
+        type=float,
+        default=LINGER_S,
+        metavar="SECONDS",
+        help=f"--live: after the run, keep the server up to SECONDS (default {LINGER_S:g}) while a client "
+        "still subscribes, so a client that is behind gets the run's end",
+    )
 
 
 def format_summary(summary: dict) -> str:
@@ -320,16 +349,32 @@ def main(args: argparse.Namespace) -> int:
         )
         return 2
 
-    if (args.live_host != DEFAULT_HOST or args.live_wait) and args.live is None:
-        print("--live-host and --live-wait are only for --live", file=sys.stderr)
+    live_options = args.live_host != DEFAULT_HOST or args.live_wait or args.live_linger != LINGER_S
+    if (live_options or args.live_backlog != DEFAULT_BACKLOG) and args.live is None:
+        print(
+            "--live-host, --live-wait, --live-backlog and --live-linger are only for --live", file=sys.stderr
+        )
         return 2
-    if not (math.isfinite(args.live_wait) and args.live_wait >= 0):
-        print(f"--live-wait {args.live_wait}: valid: a number of seconds >= 0", file=sys.stderr)
+    for flag, value in (("--live-wait", args.live_wait), ("--live-linger", args.live_linger)):
+        if not (math.isfinite(value) and value >= 0):
+            print(f"{flag} {value}: valid: a number of seconds >= 0", file=sys.stderr)
+            return 2
+    if args.live_backlog < 1:
+        print(
+            f"--live-backlog {args.live_backlog}: valid: an integer >= 1 (messages per client)",
+            file=sys.stderr,
+        )
         return 2
     live = None
     if args.live is not None:
         try:
-            live = LiveView(args.live, args.live_host, wait_s=args.live_wait)
+            live = LiveView(
+                args.live,
+                args.live_host,
+                wait_s=args.live_wait,
+                backlog=args.live_backlog,
+                linger_s=args.live_linger,
+            )
         except LiveError as exc:
             print(exc, file=sys.stderr)
             return 2

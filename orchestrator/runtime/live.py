@@ -29,11 +29,14 @@ Never stalling the run:
   ``max_behind`` steps behind the loop, and the queue holds at most ``max_queue`` steps: a step that
   finds it full is dropped (counted), and the first step that finds room again takes the state from
   the run's memory, as a joining client does, so no record is missing from the totals and links;
-- the SDK's server keeps a bounded backlog per client (``message_backlog_size``) and drops that
-  client's oldest messages when it does not read, so a slow or vanished client costs a bounded
-  amount of memory and never blocks the worker. The SDK does not say how many it dropped; it logs
-  ``outbox for client ADDRESS full`` (at most once per 30 s in a process), which the live view
-  counts (``outbox_full``) with the clients it names (``clients_behind``);
+- the SDK's server keeps a bounded backlog per client (``message_backlog_size``, ``--live-backlog``)
+  and drops that client's oldest messages when it does not read, so a slow or vanished client costs
+  a bounded amount of memory and never blocks the worker. The SDK does not say how many it dropped;
+  it logs ``outbox for client ADDRESS full`` (at most once per 30 s in a process), which the live
+  view counts (``outbox_full``) with the clients it names (``clients_behind``). The simulated time
+  (one message per published step, which a viewer stamps what it receives with) goes on the SDK's
+  control queue of the same size, which is never dropped from: a client more than the backlog's
+  steps behind is disconnected by the SDK (with a status message saying so), not slowed down;
 - every error in the worker is logged and ends the live view, never the run.
 
 The run's files do not depend on the live view (it reads, never writes, what the loop hands it and
@@ -65,6 +68,10 @@ IDLE_WAIT_S = 0.02  # the worker's poll interval when a client subscribes and th
 # how long close keeps the server up while a client still subscribes: the SDK drops what it has not
 # yet sent a client when the server stops (it has no flush), so the run's end needs a moment
 LINGER_S = 1.0
+# the messages the SDK's server queues per client, on each of its two queues: the data queue drops
+# its oldest message when full; the control queue (the simulated time, one per published step) is
+# never dropped from, and the server disconnects a client whose control queue is full
+DEFAULT_BACKLOG = 1024
 # the Foxglove SDK's notice (INFO, at most once per 30 s in a process) that it dropped the oldest
 # queued messages of a client that does not read; how many it dropped it does not tell
 SDK_OUTBOX_LOGGER = "foxglove.websocket.connected_client.send_lossy"
@@ -143,8 +150,9 @@ class LiveView:
         *,
         max_queue: int = 4096,
         max_behind: int = 64,
-        backlog: int = 1024,
+        backlog: int = DEFAULT_BACKLOG,
         wait_s: float = 0.0,
+        linger_s: float = LINGER_S,
     ):
         import foxglove  # the Foxglove SDK (a native library): only for a live view
 
@@ -177,6 +185,7 @@ class LiveView:
         self.host = host
         self.port = int(self.server.port)
         self.wait_s = wait_s
+        self.linger_s = linger_s
         self.max_queue = max_queue
         self.max_behind = max_behind
         self.queue: deque = deque()
@@ -276,7 +285,7 @@ class LiveView:
                 log.warning("live view: the worker did not finish within 30 s")
 
     def close(self) -> None:
-        """Stop the server; while a client still subscribes, after up to ``LINGER_S`` (or until it
+        """Stop the server; while a client still subscribes, after up to ``linger_s`` (or until it
         leaves) so that the SDK sends it the run's end. Idempotent."""
         if self.closed:
             return
@@ -284,7 +293,7 @@ class LiveView:
         self.done.set()
         self._notify()
         if self.want:
-            self.wait_until(lambda: not self._ask(), LINGER_S)
+            self.wait_until(lambda: not self._ask(), self.linger_s)
         try:
             self.server.stop()
         except Exception:
