@@ -325,8 +325,9 @@ def expected_by_step(run: Path, h: float) -> tuple[dict, dict, dict]:
 
 def run_with_clients(scenario: Path, run: Path, topics: list[str], script: dict[int, str]):
     """The scenario in process with a live view and the clients of ``script``; the live view (its
-    server stopped) and the clients (their threads ended)."""
-    live = LiveView(port=0)
+    server stopped) and the clients (their threads ended). The clients read in this process beside
+    the run: a backlog larger than the run's messages (``WHOLE_RUN``)."""
+    live = LiveView(port=0, backlog=100_000)
     clients = Clients(live, topics, script)
     try:
         run_scenario(load_scenario(scenario), agents="inprocess", out_dir=run, observers=[clients, live])
