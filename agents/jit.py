@@ -25,7 +25,7 @@ from pathlib import Path
 BLAS_MODULE = "scipy.linalg.cython_blas"
 
 
-def _load_blas_module() -> None:
+def load_blas_module() -> None:
     """scipy.linalg.cython_blas loaded by its file, without running scipy.linalg's __init__."""
     if BLAS_MODULE in sys.modules or "scipy.linalg" in sys.modules:
         return
@@ -50,7 +50,7 @@ def _load_blas_module() -> None:
 @functools.cache
 def load_numba() -> None:
     """numba imported and its CPU target's registries loaded (once per process; module docstring)."""
-    _load_blas_module()
+    load_blas_module()
     from numba.core.registry import cpu_target  # heavy (numba: 0.3 s of import): only for a kernel
 
     cpu_target.target_context.refresh()  # what the first kernel's compilation or cache load runs

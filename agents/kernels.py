@@ -45,9 +45,11 @@ import logging
 import math
 import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
+from agents import aot
 from agents.controllers import limit_side, may_integrate
 from agents.jit import load_numba
 from agents.kinematics import reference_attitude
@@ -116,10 +118,29 @@ def _compiled() -> dict:
     return g
 
 
+@functools.cache
+def _ahead_of_time():
+    """The ahead-of-time module of AOT_EXPORTS (agents/aot.py), or None: the JIT kernels."""
+    return aot.load(AOT_MODULE)
+
+
 def compiled(name: str):
     """The compiled kernel ``name`` (one of KERNEL_FUNCTIONS), e.g. "_consensus_step" for
-    agents.consensus.ConsensusKernel, "_follower_step" for agents.consensus.FusedFollower."""
+    agents.consensus.ConsensusKernel, "_follower_step" for agents.consensus.FusedFollower: the
+    ahead-of-time function for the AOT_EXPORTS where $AUV_COSIM_COMPILED allows it and the module
+    builds and loads (agents/aot.py), else numba's JIT dispatcher."""
+    if name in AOT_EXPORTS and aot.source() == "aot":
+        module = _ahead_of_time()
+        if module is not None:
+            return getattr(module, name)
     return _compiled()[name]
+
+
+def prepare() -> None:
+    """The compiled kernels' code ready: the ahead-of-time module loaded (built on first use), or
+    numba started for the JIT kernels (agents/jit.py); for a process that builds its agents later."""
+    if aot.source() != "aot" or _ahead_of_time() is None:
+        load_numba()
 
 
 # ---------------------------------------------------------------------------------------- kernels
@@ -785,6 +806,23 @@ so tests/test_kernels.py holds this constant to those sources, and a change ther
 file too (and numba rebuilds the cache) instead of leaving a stale kernel."""
 
 
+_F1, _I1 = "f8[::1]", "i8[::1]"  # the callers' arrays: float64 / int64, 1-D, C-contiguous
+AOT_EXPORTS: dict[str, str] = {
+    "_follower_step": f"Tuple((f8, f8, f8, i8))({_F1}, {_F1}, {_F1}, {_I1}, i8, i8, f8)",
+    "_leader_step": f"Tuple((f8, f8, f8, i8))({_F1}, {_F1}, {_I1}, i8, f8)",
+    "_consensus_step": f"void({_F1}, {_F1})",
+    "_tracker_step_t": f"UniTuple(f8, 3)({_F1}, {_I1})",
+}
+"""The kernels called from Python and their numba signatures: the entry points of the
+ahead-of-time module (agents/aot.py; its functions check no argument type, so the callers pass
+exactly these: the arrays they preallocate, Python ints and floats)."""
+
+
+def _aot_exports() -> dict:
+    g = _compiled()  # the callees njit dispatchers in the module's globals
+    return {name: (g[name].py_func, signature) for name, signature in AOT_EXPORTS.items()}
+
+
 def dependency_digest() -> str:
     """sha256 (16 hex digits) of the other modules whose functions KERNEL_FUNCTIONS compiles, by
     module name, in name order."""
@@ -794,3 +832,12 @@ def dependency_digest() -> str:
         with open(sys.modules[module].__file__, "rb") as f:
             h.update(module.encode() + b"\0" + f.read())
     return h.hexdigest()[:16]
+
+
+AOT_MODULE = aot.AotModule(
+    "auv_cosim_agent_kernels",
+    sources=(Path(__file__), Path(aot.__file__)),
+    key=dependency_digest,
+    exports=_aot_exports,
+    blas=True,
+)

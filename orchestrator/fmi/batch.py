@@ -23,10 +23,12 @@ import functools
 import logging
 import struct
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from agents import aot
 from agents.jit import load_numba
 
 log = logging.getLogger(__name__)
@@ -74,12 +76,11 @@ def _step_all(table, n_in, n_out, inputs, last, outputs, t, h):  # pragma: no co
 
 
 @functools.cache
-def _compiled() -> Any:
-    """numba imported, the C calls defined as intrinsics and the kernel compiled (or loaded from
-    the on-disk cache; in memory where numba finds no writable cache location) on the first call."""
+def _define_calls() -> None:
+    """numba imported and the C calls defined as intrinsics (the globals ``_step_all`` calls)."""
     load_numba()
     from llvmlite import ir  # heavy (numba's): only once a batch is built
-    from numba import njit, types  # heavy (0.3 s of import): only once a batch is built
+    from numba import types  # heavy (0.3 s of import): only once a batch is built
     from numba.extending import intrinsic  # heavy (numba's): only once a batch is built
 
     def _pointer_call(arg_types: list, builder: Any, args: Sequence[Any]) -> Any:
@@ -122,6 +123,15 @@ def _compiled() -> Any:
         return sig, codegen
 
     globals().update(_call_io=call_io, _call_do_step=call_do_step)
+
+
+@functools.cache
+def _compiled() -> Any:
+    """numba imported, the C calls defined and the kernel compiled (or loaded from the on-disk
+    cache; in memory where numba finds no writable cache location) on the first call."""
+    _define_calls()
+    from numba import njit  # heavy (0.3 s of import): only once a batch is built on the JIT path
+
     try:
         kernel = njit(cache=True)(_step_all)
     except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available"
@@ -131,6 +141,38 @@ def _compiled() -> Any:
     none, rows = np.zeros(0, dtype=np.int64), np.zeros((0, 1))
     kernel(np.zeros((0, 7), dtype=np.int64), none, none, rows, rows, rows, 0.0, 0.0)
     return kernel
+
+
+STEP_ALL_SIGNATURE = "i8(i8[:, ::1], i8[::1], i8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8, f8)"
+"""``_step_all``'s numba signature: PlantBatch's arrays (int64 / float64, C-contiguous), t and h."""
+
+
+def _aot_exports() -> dict:
+    _define_calls()
+    return {"_step_all": (_step_all, STEP_ALL_SIGNATURE)}
+
+
+AOT_MODULE = aot.AotModule(
+    "auv_cosim_plant_batch",
+    sources=(Path(__file__), Path(aot.__file__)),
+    key=str,  # nothing but the sources: "" (the kernel calls no other module's functions)
+    exports=_aot_exports,
+)
+
+
+@functools.cache
+def _ahead_of_time() -> Any:
+    """The ahead-of-time ``_step_all`` (agents/aot.py), or None: the JIT kernel."""
+    module = aot.load(AOT_MODULE)
+    return None if module is None else module._step_all
+
+
+def kernel() -> Any:
+    """The compiled ``_step_all``: the ahead-of-time function where $AUV_COSIM_COMPILED allows it
+    and its module builds and loads (agents/aot.py), else numba's JIT dispatcher."""
+    if aot.source() == "aot" and _ahead_of_time() is not None:
+        return _ahead_of_time()
+    return _compiled()
 
 
 def _address(obj: Any) -> int:
@@ -155,7 +197,7 @@ class PlantBatch:
         sizes = {(x["n_in"], x["n_out"]) for x in parts}
         if len(sizes) > 1:
             raise ValueError(f"PlantBatch: the plants' (inputs, outputs) differ: {sorted(sizes)}; valid: one")
-        self.kernel = _compiled()
+        self.kernel = kernel()
         size = len(self.plants)
         self.n_in = np.array([x["n_in"] for x in parts], dtype=np.int64)
         self.n_out = np.array([x["n_out"] for x in parts], dtype=np.int64)

@@ -28,8 +28,7 @@ import traceback
 from collections.abc import Sequence
 from typing import Any
 
-from agents.jit import load_numba
-from agents.kernels import KERNEL_ENV
+from agents.kernels import KERNEL_ENV, prepare
 from orchestrator.common import collector_paused
 from orchestrator.hosting.agent_factories import FactoryRegistry, check_factory_spec, parse_config_answer
 from orchestrator.hosting.credentials import Auth, agent_auth
@@ -447,14 +446,15 @@ def _serve_over_pipe(server: _GroupServer, link: _AgentLink, step_fd: int) -> in
     return code
 
 
-def _load_numba_meanwhile() -> threading.Thread | None:
-    """numba for the agents' compiled kernels (agents/jit.py) loaded in a thread while the main thread
+def _load_kernels_meanwhile() -> threading.Thread | None:
+    """The agents' compiled kernels (agents/kernels.py ``prepare``: the ahead-of-time module, or
+    numba for the JIT kernels) loaded in a thread while the main thread
     opens the session, waits for the orchestrator and fetches the configs (waits that release the
     GIL), so READY comes that much sooner; None where the agents step on the reference code
     ($AUV_COSIM_AGENT_KERNEL=reference). A failure there is raised again where the agents are built."""
     if os.environ.get(KERNEL_ENV, "compiled") != "compiled":
         return None
-    thread = threading.Thread(target=load_numba, name="numba-start", daemon=True)
+    thread = threading.Thread(target=prepare, name="kernels-start", daemon=True)
     thread.start()
     return thread
 
@@ -489,7 +489,7 @@ def serve(
     keys = Keys(key_prefix or DEFAULT_KEY_PREFIX)
     lease_ms = lease_ms or LEASE_MS
     conf_args = {"mode": mode, "connect": [connect], "lease_ms": lease_ms, "auth": auth}
-    numba_start = _load_numba_meanwhile()
+    kernels_start = _load_kernels_meanwhile()
     session = _open_session(zenoh, conf_args, wait_s)
     link = _AgentLink(zenoh, session, keys, vehicles, connect, wait_s, lease_ms / 1000)
     try:
@@ -498,8 +498,8 @@ def serve(
             bodies = [link.fetch_config(vehicle) for vehicle in vehicles]
             _check_factories(bodies, vehicles, link, registry)
             pub, dispatch = link.open_step_channels(bodies[0].get("step_in_receiver", True))
-            if numba_start is not None:
-                numba_start.join()
+            if kernels_start is not None:
+                kernels_start.join()
             server = _start_group(bodies, vehicles, link, pub, registry)
         if step_fd is None:  # over the pipe, any frame over Zenoh is queued for the main thread
             dispatch[0] = server.on_frame
@@ -513,8 +513,8 @@ def serve(
             log.warning("%s: the orchestrator's liveliness token disappeared; exiting", link.label)
         return stop.code
     finally:
-        if numba_start is not None:
-            numba_start.join()  # never an interpreter's exit in the middle of numba's import
+        if kernels_start is not None:
+            kernels_start.join()  # never an interpreter's exit in the middle of numba's import
         counts = link.ledger.counts()
         if any(counts.values()):
             log.warning(

@@ -1,0 +1,212 @@
+"""The compiled kernels ahead of time: numba's kernels (agents/kernels.py, orchestrator/fmi/batch.py)
+compiled once by ``numba.pycc`` into a plain extension module, which a process then loads by its file
+without importing numba (numpy alone), so a run's start does not pay numba's import and target set-up.
+
+An ``AotModule`` names the entry points called from Python and their signatures (the exact types
+the callers pass; an ahead-of-time function checks no argument type). ``load(spec)`` returns the
+module, or None where the JIT path runs instead:
+
+- The module's file is named by a digest of the kernels' sources, the numba and llvmlite versions,
+  the Python ABI and the machine's architecture (the code is compiled for the generic CPU of that
+  architecture, ``numba.pycc``'s default), so a change to any of them builds a new module.
+- It is looked for, and built, where numba keeps its cache: ``$NUMBA_CACHE_DIR/auv_cosim`` where
+  that variable is set, else the ``__pycache__`` directory next to the sources where writable, else
+  the user's cache directory (``$XDG_CACHE_HOME/auv-cosim``, default ``~/.cache/auv-cosim``).
+- Where no file is found it is built once, on first use (this imports numba and compiles the
+  kernels: seconds, logged with its duration), under a file lock (concurrent processes wait for one
+  build), into a temporary directory and renamed into place (no partial file is ever seen).
+- Where the build fails (no C compiler, for one: pycc links the module with the platform's C
+  compiler), a warning names the cause, a ``<module>.failed`` file beside the module's place records
+  it (later processes go to the JIT path at once; delete it to try again) and the JIT kernels run:
+  the same results, numba's start.
+
+``$AUV_COSIM_COMPILED`` chooses where the compiled kernels come from: "aot" (default: this module,
+with the JIT fallback) or "jit" (numba's JIT and its on-disk cache, always). Which arithmetic runs
+(the compiled kernels or the plain-Python reference) is ``$AUV_COSIM_AGENT_KERNEL`` (agents/kernels.py).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.machinery
+import importlib.metadata
+import importlib.util
+import logging
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+
+from agents.jit import load_blas_module, load_numba
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no lock; two builds may race, the rename keeps every file whole
+    fcntl = None
+
+log = logging.getLogger(__name__)
+
+COMPILED_ENV = "AUV_COSIM_COMPILED"
+COMPILED_SOURCES: tuple[str, ...] = ("aot", "jit")
+CACHE_SUBDIR = "auv_cosim"  # under $NUMBA_CACHE_DIR
+
+
+@dataclass(frozen=True)
+class AotModule:
+    """One ahead-of-time module: ``prefix`` (its name, the digest appended), ``sources`` (the files
+    whose text keys it), ``key`` (more text that keys it, e.g. a digest of the callees' modules),
+    ``exports`` (called at build time, numba loaded: {entry point: (Python function, numba
+    signature)}, the callees njit dispatchers in the function's globals) and ``blas`` (its kernels
+    call np.dot: BLAS's module is loaded first, agents/jit.py)."""
+
+    prefix: str
+    sources: tuple[Path, ...]
+    key: Callable[[], str]
+    exports: Callable[[], dict[str, tuple[Callable, str]]]
+    blas: bool = False
+
+
+def source() -> str:
+    """Where the compiled kernels come from: $AUV_COSIM_COMPILED ("aot" by default), checked."""
+    value = os.environ.get(COMPILED_ENV, "aot")
+    if value not in COMPILED_SOURCES:
+        valid = ", ".join(COMPILED_SOURCES)
+        raise ValueError(f"${COMPILED_ENV} = {value!r} is not valid; valid: {valid}")
+    return value
+
+
+def digest(spec: AotModule) -> str:
+    """sha256 (16 hex digits) of everything the compiled module depends on (module docstring)."""
+    h = hashlib.sha256()
+    for path in spec.sources:
+        h.update(path.read_bytes())
+    for dist in ("numba", "llvmlite"):
+        h.update(f"\0{dist} {importlib.metadata.version(dist)}".encode())
+    abi = importlib.machinery.EXTENSION_SUFFIXES[0]
+    h.update(f"\0{spec.key()}\0{sys.implementation.cache_tag}{abi}\0{platform.machine()}".encode())
+    return h.hexdigest()[:16]
+
+
+def cache_dirs(spec: AotModule) -> list[Path]:
+    """Where the module is looked for, in order; it is built in the first writable one."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    if env:
+        return [Path(env) / CACHE_SUBDIR]
+    user = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "auv-cosim"
+    return [spec.sources[0].parent / "__pycache__", user]
+
+
+def module_file(directory: Path, name: str) -> Path:
+    """The file of the module ``name`` in ``directory`` (beside it: ``<name>.lock``, ``<name>.failed``)."""
+    return directory / f"{name}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+
+
+def load(spec: AotModule) -> ModuleType | None:
+    """The ahead-of-time module of ``spec``: loaded from its file, else built once and loaded;
+    None (logged) where it cannot be built or loaded: the caller runs the JIT kernels."""
+    name = f"{spec.prefix}_{digest(spec)}"
+    dirs = cache_dirs(spec)
+    for directory in dirs:
+        path = module_file(directory, name)
+        if path.is_file():
+            return _load_file(spec, name, path)
+        failed = directory / f"{name}.failed"
+        if failed.is_file():
+            log.info("%s: no ahead-of-time kernels (%s records why); the JIT kernels run", name, failed)
+            return None
+    for directory in dirs:
+        with contextlib.suppress(OSError):
+            directory.mkdir(parents=True, exist_ok=True)
+        if os.access(directory, os.W_OK):
+            return _build_and_load(spec, name, directory)
+    where = ", ".join(str(d) for d in dirs)
+    log.warning("%s: no writable cache directory (%s); the JIT kernels run", name, where)
+    return None
+
+
+def _load_file(spec: AotModule, name: str, path: Path) -> ModuleType | None:
+    """The extension module at ``path``, loaded by its file (numba not imported)."""
+    if spec.blas:
+        load_blas_module()
+    loader = importlib.machinery.ExtensionFileLoader(name, str(path))
+    spec_ = importlib.util.spec_from_file_location(name, path, loader=loader)
+    module = importlib.util.module_from_spec(spec_)
+    try:
+        loader.exec_module(module)
+    except (ImportError, OSError) as exc:
+        log.warning("%s: the ahead-of-time kernels do not load (%s); the JIT kernels run", path, exc)
+        return None
+    return module
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` (created) for the block: one build at a time."""
+    with open(path, "a") as f:
+        if fcntl is not None:
+            fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            if fcntl is not None:
+                fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _build_and_load(spec: AotModule, name: str, directory: Path) -> ModuleType | None:
+    """Build the module ``name`` into ``directory`` (once: under the lock, another process may
+    have built it meanwhile), then load it; a failed build is recorded and gives None."""
+    path = module_file(directory, name)
+    failed = directory / f"{name}.failed"
+    with _locked(directory / f"{name}.lock"):
+        if not path.is_file() and not failed.is_file():
+            log.info("%s: building the ahead-of-time kernels into %s (once)", name, directory)
+            start = time.monotonic()
+            try:
+                build(spec, name, path)
+            except Exception as exc:  # pycc / distutils / the C compiler: any failure means the JIT path
+                failed.write_text(f"{type(exc).__name__}: {exc}\n")
+                log.warning(
+                    "%s: the ahead-of-time build failed (%s: %s; a C compiler is needed); the JIT "
+                    "kernels run (%s records it: delete it to try again)",
+                    name,
+                    type(exc).__name__,
+                    exc,
+                    failed,
+                )
+                return None
+            log.info("%s: built in %.1f s", name, time.monotonic() - start)
+    if failed.is_file():
+        return None
+    return _load_file(spec, name, path)
+
+
+def build(spec: AotModule, name: str, path: Path) -> None:
+    """Compile the entry points of ``spec`` into the extension module ``name`` at ``path``: built
+    in a temporary directory beside it and renamed into place."""
+    load_numba()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # numba.pycc's pending-deprecation warning
+        from numba.pycc import CC  # heavy (numba's compiler and setuptools): only for a build
+
+    exports = spec.exports()
+    first = next(iter(exports.values()))[0]
+    cc = CC(name, source_module=sys.modules[first.__module__])
+    tmp = Path(tempfile.mkdtemp(prefix=f"{name}.build-", dir=path.parent))
+    try:
+        cc.output_dir = str(tmp)
+        for entry, (func, signature) in exports.items():
+            cc.export(entry, signature)(func)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cc.compile()
+        os.replace(tmp / cc.output_file, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
