@@ -1,5 +1,6 @@
-"""numba's start for the project's compiled kernels (agents/kernels.py, orchestrator/fmi/batch.py):
-the same numba, the same compiled code, a cheaper start.
+"""numba's start for the project's compiled kernels (agents/kernels.py, orchestrator/fmi/batch.py)
+where they run on numba's JIT or their ahead-of-time module is built (agents/aot.py: a process that
+loads that module imports no numba): the same numba, the same compiled code, a cheaper start.
 
 ``load_numba()`` imports numba and loads its target registries (every lowering implementation,
 what the first cached kernel's load would load) once per process. numba's BLAS check
@@ -11,7 +12,8 @@ a plain import it runs all of ``scipy.linalg`` first (0.2-0.3 s:
 BLAS functions: the same bits) and registered under its name, where numba's check and its C helpers
 find it. A later ``import scipy.linalg`` imports the package as usual (the module is not then an
 attribute of the package: nothing here reads it so). Where scipy or that file is missing or does not
-load, numba's own import runs and reports.
+load, numba's own import runs and reports. ``load_blas_module()`` alone serves the ahead-of-time
+module, whose ``np.dot`` imports that module by its name at its first call.
 """
 
 from __future__ import annotations

@@ -24,8 +24,12 @@ configurations the tracker kernel covers (every shipped method with the "soe" op
 ``initial_value`` readings and the full-memory
 "gl" / "l1" operators stay on the reference).
 
-Compilation: ``@njit(cache=True)``: compiled once per machine and Python / numba version into an
-on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directory when the package
+Compilation: the entry points called from Python (``AOT_EXPORTS``) come ahead of time from a plain
+extension module that loads without numba (agents/aot.py: built once by ``numba.pycc`` into the
+cache below, on first use; ``compiled(name)`` returns its functions), the same bits as the JIT
+kernels. Where that module cannot be built (no C compiler: a warning says so) or loaded, or with
+``AUV_COSIM_COMPILED=jit``, they are numba's JIT dispatchers: ``@njit(cache=True)``, compiled once
+per machine and Python / numba version into an on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directory when the package
 directory is read-only, or ``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
 location is writable at all the kernel is compiled in memory in every process (a slower start).
 numba keys the cache on this file only: a change to the functions compiled from agents.controllers,
@@ -87,7 +91,9 @@ KERNELS: tuple[str, ...] = ("compiled", "reference")
 """How a tracker (agents/tracking.py) or a consensus generator (agents/consensus.py) steps:
 "compiled" (this module: numba kernels, bit-identical, for every configuration they cover; the others
 run on the reference) or "reference" (the plain-float / numpy code). The default is "compiled", or
-the environment variable AUV_COSIM_AGENT_KERNEL."""
+the environment variable AUV_COSIM_AGENT_KERNEL. Where the compiled code comes from (the
+ahead-of-time module or numba's JIT) is $AUV_COSIM_COMPILED ("aot", the default, or "jit":
+agents/aot.py)."""
 KERNEL_ENV = "AUV_COSIM_AGENT_KERNEL"
 
 

@@ -11,9 +11,12 @@ same values: the same bits. A call returning more than Warning, or a non-finite 
 kernel at that plant; the plant then raises the error its own step raises (which plant, which call,
 the status, the time). The plants after it are not stepped, as in a loop over the plants' steps.
 
-Compilation: ``@njit(cache=True)`` with the C calls as LLVM intrinsics on integer addresses (the
-function pointers, the component, the value-reference and value arrays), so the compiled kernel
-depends on no process's addresses and is cached on disk like the agents' kernels (agents/kernels.py).
+Compilation: the C calls are LLVM intrinsics on integer addresses (the function pointers, the
+component, the value-reference and value arrays), so the compiled kernel depends on no process's
+addresses: ``kernel()`` gives it ahead of time from a plain extension module that loads without
+numba (agents/aot.py, built once by ``numba.pycc`` with the intrinsics compiled in), else (no C
+compiler, ``AUV_COSIM_COMPILED=jit``) as ``@njit(cache=True)`` from numba's on-disk cache, like the
+agents' kernels (agents/kernels.py).
 """
 
 from __future__ import annotations
