@@ -29,8 +29,9 @@ extension module that loads without numba (agents/aot.py: built once by ``numba.
 cache below, on first use; ``compiled(name)`` returns its functions), the same bits as the JIT
 kernels. Where that module cannot be built (no C compiler: a warning says so) or loaded, or with
 ``AUV_COSIM_COMPILED=jit``, they are numba's JIT dispatchers: ``@njit(cache=True)``, compiled once
-per machine and Python / numba version into an on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directory when the package
-directory is read-only, or ``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
+per machine and Python / numba version into an on-disk cache (the package's ``__pycache__``, or
+numba's user-wide cache directory when the package directory is read-only, or
+``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
 location is writable at all the kernel is compiled in memory in every process (a slower start).
 numba keys the cache on this file only: a change to the functions compiled from agents.controllers,
 .kinematics, .observers or .trajectory alone is not seen by it, so ``DEPENDENCY_DIGEST`` here holds
