@@ -144,6 +144,7 @@ def _load_file(spec: AotModule, name: str, path: Path) -> ModuleType | None:
     except (ImportError, OSError) as exc:
         log.warning("%s: the ahead-of-time kernels do not load (%s); the JIT kernels run", path, exc)
         return None
+    sys.modules[name] = module  # as an import leaves it: the module lives as long as the process
     return module
 
 
