@@ -14,7 +14,8 @@ module, or None where the JIT path runs instead:
   the user's cache directory (``$XDG_CACHE_HOME/auv-cosim``, default ``~/.cache/auv-cosim``).
 - Where no file is found it is built once, on first use (this imports numba and compiles the
   kernels: seconds, logged with its duration), under a file lock (concurrent processes wait for one
-  build), into a temporary directory and renamed into place (no partial file is ever seen).
+  build), into a temporary directory and renamed into place (no partial file is ever seen). A build
+  in the package's ``__pycache__`` removes the files of the module's other versions there.
 - Where the build fails (no C compiler, for one: pycc links the module with the platform's C
   compiler), a warning names the cause, a ``<module>.failed`` file beside the module's place records
   it (later processes go to the JIT path at once; delete it to try again) and the JIT kernels run:
@@ -138,8 +139,8 @@ def _load_file(spec: AotModule, name: str, path: Path) -> ModuleType | None:
         load_blas_module()
     loader = importlib.machinery.ExtensionFileLoader(name, str(path))
     spec_ = importlib.util.spec_from_file_location(name, path, loader=loader)
-    module = importlib.util.module_from_spec(spec_)
     try:
+        module = importlib.util.module_from_spec(spec_)  # the shared library opened here
         loader.exec_module(module)
     except (ImportError, OSError) as exc:
         log.warning("%s: the ahead-of-time kernels do not load (%s); the JIT kernels run", path, exc)
@@ -184,9 +185,21 @@ def _build_and_load(spec: AotModule, name: str, directory: Path) -> ModuleType |
                 )
                 return None
             log.info("%s: built in %.1f s", name, time.monotonic() - start)
+            if directory == spec.sources[0].parent / "__pycache__":
+                _remove_other_versions(spec, name, directory)
     if failed.is_file():
         return None
     return _load_file(spec, name, path)
+
+
+def _remove_other_versions(spec: AotModule, name: str, directory: Path) -> None:
+    """The files of the module's other versions removed from the package's own ``__pycache__``
+    (that checkout's sources changed: they are stale; a shared cache directory keeps them, for the
+    other checkouts that may use it). A process that loaded one keeps its image."""
+    for other in directory.glob(f"{spec.prefix}_*"):
+        if not other.name.startswith(f"{name}."):
+            with contextlib.suppress(OSError):
+                other.unlink()
 
 
 def build(spec: AotModule, name: str, path: Path) -> None:

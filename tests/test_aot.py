@@ -83,6 +83,34 @@ def test_the_ahead_of_time_plant_batch_gives_the_jit_bits(auv_fmus, auv_map, mon
     assert out["jit"] == out["aot"]
 
 
+def test_a_build_in_the_package_cache_removes_the_other_versions_there(tmp_path, monkeypatch):
+    """The build itself stood in for (a file written at the module's path): the package's own
+    ``__pycache__`` keeps the new version's files alone; a shared cache directory keeps the others."""
+    source = tmp_path / "pkg" / "kernels.py"
+    source.parent.mkdir()
+    source.write_text("x = 1\n")
+    spec = aot.AotModule("demo_kernels", sources=(source,), key=str, exports=dict)
+    monkeypatch.setattr(aot, "build", lambda spec, name, path: path.write_bytes(b"not a module"))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    cache = source.parent / "__pycache__"
+    cache.mkdir()
+    stale = [cache / "demo_kernels_0123456789abcdef.so", cache / "demo_kernels_0123456789abcdef.lock"]
+    for p in (*stale, cache / "other_module.so"):
+        p.write_text("")
+    assert aot.load(spec) is None  # the stand-in does not load (warned): the JIT kernels would run
+    name = f"demo_kernels_{aot.digest(spec)}"
+    assert sorted(p.name for p in cache.iterdir()) == sorted(
+        ["other_module.so", f"{name}.lock", aot.module_file(cache, name).name]
+    )
+    shared = tmp_path / "shared"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(shared))
+    (shared / aot.CACHE_SUBDIR).mkdir(parents=True)
+    kept = shared / aot.CACHE_SUBDIR / "demo_kernels_0123456789abcdef.so"
+    kept.write_text("")
+    aot.load(spec)
+    assert kept.is_file() and aot.module_file(shared / aot.CACHE_SUBDIR, name).is_file()
+
+
 CHILD = f"""
 import logging
 import sys
