@@ -24,9 +24,14 @@ configurations the tracker kernel covers (every shipped method with the "soe" op
 ``initial_value`` readings and the full-memory
 "gl" / "l1" operators stay on the reference).
 
-Compilation: ``@njit(cache=True)``: compiled once per machine and Python / numba version into an
-on-disk cache (the package's ``__pycache__``, or numba's user-wide cache directory when the package
-directory is read-only, or ``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
+Compilation: the entry points called from Python (``AOT_EXPORTS``) come ahead of time from a plain
+extension module that loads without numba (agents/aot.py: built once by ``numba.pycc`` into the
+cache below, on first use; ``compiled(name)`` returns its functions), the same bits as the JIT
+kernels. Where that module cannot be built (no C compiler: a warning says so) or loaded, or with
+``AUV_COSIM_COMPILED=jit``, they are numba's JIT dispatchers: ``@njit(cache=True)``, compiled once
+per machine and Python / numba version into an on-disk cache (the package's ``__pycache__``, or
+numba's user-wide cache directory when the package directory is read-only, or
+``NUMBA_CACHE_DIR``); concurrent processes share it. Where no cache
 location is writable at all the kernel is compiled in memory in every process (a slower start).
 numba keys the cache on this file only: a change to the functions compiled from agents.controllers,
 .kinematics, .observers or .trajectory alone is not seen by it, so ``DEPENDENCY_DIGEST`` here holds
@@ -45,9 +50,11 @@ import logging
 import math
 import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
+from agents import aot
 from agents.controllers import limit_side, may_integrate
 from agents.jit import load_numba
 from agents.kinematics import reference_attitude
@@ -85,7 +92,9 @@ KERNELS: tuple[str, ...] = ("compiled", "reference")
 """How a tracker (agents/tracking.py) or a consensus generator (agents/consensus.py) steps:
 "compiled" (this module: numba kernels, bit-identical, for every configuration they cover; the others
 run on the reference) or "reference" (the plain-float / numpy code). The default is "compiled", or
-the environment variable AUV_COSIM_AGENT_KERNEL."""
+the environment variable AUV_COSIM_AGENT_KERNEL. Where the compiled code comes from (the
+ahead-of-time module or numba's JIT) is $AUV_COSIM_COMPILED ("aot", the default, or "jit":
+agents/aot.py)."""
 KERNEL_ENV = "AUV_COSIM_AGENT_KERNEL"
 
 
@@ -116,10 +125,29 @@ def _compiled() -> dict:
     return g
 
 
+@functools.cache
+def _ahead_of_time():
+    """The ahead-of-time module of AOT_EXPORTS (agents/aot.py), or None: the JIT kernels."""
+    return aot.load(AOT_MODULE)
+
+
 def compiled(name: str):
     """The compiled kernel ``name`` (one of KERNEL_FUNCTIONS), e.g. "_consensus_step" for
-    agents.consensus.ConsensusKernel, "_follower_step" for agents.consensus.FusedFollower."""
+    agents.consensus.ConsensusKernel, "_follower_step" for agents.consensus.FusedFollower: the
+    ahead-of-time function for the AOT_EXPORTS where $AUV_COSIM_COMPILED allows it and the module
+    builds and loads (agents/aot.py), else numba's JIT dispatcher."""
+    if name in AOT_EXPORTS and aot.source() == "aot":
+        module = _ahead_of_time()
+        if module is not None:
+            return getattr(module, name)
     return _compiled()[name]
+
+
+def prepare() -> None:
+    """The compiled kernels' code ready: the ahead-of-time module loaded (built on first use), or
+    numba started for the JIT kernels (agents/jit.py); for a process that builds its agents later."""
+    if aot.source() != "aot" or _ahead_of_time() is None:
+        load_numba()
 
 
 # ---------------------------------------------------------------------------------------- kernels
@@ -785,6 +813,23 @@ so tests/test_kernels.py holds this constant to those sources, and a change ther
 file too (and numba rebuilds the cache) instead of leaving a stale kernel."""
 
 
+_F1, _I1 = "f8[::1]", "i8[::1]"  # the callers' arrays: float64 / int64, 1-D, C-contiguous
+AOT_EXPORTS: dict[str, str] = {
+    "_follower_step": f"Tuple((f8, f8, f8, i8))({_F1}, {_F1}, {_F1}, {_I1}, i8, i8, f8)",
+    "_leader_step": f"Tuple((f8, f8, f8, i8))({_F1}, {_F1}, {_I1}, i8, f8)",
+    "_consensus_step": f"void({_F1}, {_F1})",
+    "_tracker_step_t": f"UniTuple(f8, 3)({_F1}, {_I1})",
+}
+"""The kernels called from Python and their numba signatures: the entry points of the
+ahead-of-time module (agents/aot.py; its functions check no argument type, so the callers pass
+exactly these: the arrays they preallocate, Python ints and floats)."""
+
+
+def _aot_exports() -> dict:
+    g = _compiled()  # the callees njit dispatchers in the module's globals
+    return {name: (g[name].py_func, signature) for name, signature in AOT_EXPORTS.items()}
+
+
 def dependency_digest() -> str:
     """sha256 (16 hex digits) of the other modules whose functions KERNEL_FUNCTIONS compiles, by
     module name, in name order."""
@@ -794,3 +839,12 @@ def dependency_digest() -> str:
         with open(sys.modules[module].__file__, "rb") as f:
             h.update(module.encode() + b"\0" + f.read())
     return h.hexdigest()[:16]
+
+
+AOT_MODULE = aot.AotModule(
+    "auv_cosim_agent_kernels",
+    sources=(Path(__file__), Path(aot.__file__)),
+    key=dependency_digest,
+    exports=_aot_exports,
+    blas=True,
+)
