@@ -170,12 +170,17 @@ def _ahead_of_time() -> Any:
     return None if module is None else module._step_all
 
 
+def loads_without_numba() -> bool:
+    """Whether the batch's kernel is the ahead-of-time one (built or loaded now if need be): a
+    process that runs no compiled agent kernel then steps its plants in a batch without numba's
+    start (the orchestrator of agent processes)."""
+    return aot.source() == "aot" and _ahead_of_time() is not None
+
+
 def kernel() -> Any:
     """The compiled ``_step_all``: the ahead-of-time function where $AUV_COSIM_COMPILED allows it
     and its module builds and loads (agents/aot.py), else numba's JIT dispatcher."""
-    if aot.source() == "aot" and _ahead_of_time() is not None:
-        return _ahead_of_time()
-    return _compiled()
+    return _ahead_of_time() if loads_without_numba() else _compiled()
 
 
 def _address(obj: Any) -> int:

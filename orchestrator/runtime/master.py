@@ -50,7 +50,7 @@ import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
 from orchestrator.common import collector_paused
-from orchestrator.fmi.batch import PlantBatch
+from orchestrator.fmi.batch import PlantBatch, loads_without_numba
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError, PlantTerminated
 from orchestrator.hosting.factory import AGENT_MODES, make_host
@@ -253,7 +253,8 @@ def run_scenario(
                 stop=signals.requested,
                 pace=pacer,
                 observers=observers,
-                batch=agents == "inprocess",  # numba is loaded there anyway (the agents' kernels)
+                # in process the agents' kernels are loaded anyway; elsewhere only without numba's start
+                batch=agents == "inprocess" or loads_without_numba(),
             )
             state["completed"] = True
         except ScenarioError as exc:  # found when an FMU opens: refused input, for the caller to report
