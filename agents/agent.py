@@ -70,10 +70,20 @@ from agents.consensus import (
     OWN_MODES,
     ConsensusGenerator,
     FusedFollower,
+    diagnostics_reader,
+    fired_record,
     load_trigger,
     pack_measurement,
 )
-from agents.messages import AgentEvent, Command, Measurement, ReferenceMessage, compact_sample
+from agents.messages import (
+    MESSAGE_VERSION,
+    AgentEvent,
+    Command,
+    Measurement,
+    ReferenceMessage,
+    compact_sample,
+    reference_message,
+)
 from agents.tracking import make_tracker, validate_tracking_config
 from agents.trajectory import (
     TRAJECTORY_TYPES,
@@ -385,6 +395,7 @@ class FusedLeader:
         self._step = kn.compiled("_leader_step")
         self._B = np.zeros(kn.B_O)  # L (with the trigger's F_* slots), then D
         self._L, self.D = self._B[: kn.F_SIZE], self._B[kn.B_D : kn.B_O]
+        self.diagnostics = diagnostics_reader(self.D)  # the diagnostics after a step, a tuple
         # compiled (or loaded from the cache) here, in the thread that builds the agent
         # (agents.kernels module docstring), on scratch copies
         self._step(self._B.copy(), self._T.copy(), self._C, 0, 0.0)
@@ -425,13 +436,15 @@ class FusedLeader:
     def broadcast(self, k: int, t: float, reason: int) -> tuple[ReferenceMessage, TriggerRecord]:
         """The message and the trigger record of a step that fired; the trigger's state updated as
         ``Trigger.check`` updates it when it fires (the kernel did the same in the array)."""
-        d = self.D.tolist()
+        d = self.diagnostics()
         heading = float(self._L[kn.L_MHEAD])
-        message = ReferenceMessage(self.name, k, t, (d[0], d[1], d[2]), (d[3], d[4], d[5]), heading, "leader")
+        message = reference_message(
+            self.name, k, t, (d[0], d[1], d[2]), (d[3], d[4], d[5]), heading, "leader", MESSAGE_VERSION
+        )
         trig = self.trigger
         trig.last_k, trig.last_t = k, t
         trig.count += 1
-        return message, TriggerRecord(k, t, True, kn.REASONS[reason], d[7], d[8])
+        return message, fired_record(k, t, reason, d)
 
 
 class LeaderAgent(Agent):
@@ -479,7 +492,7 @@ class LeaderAgent(Agent):
 
     def diagnostics(self) -> tuple[float, ...]:
         if self._fused is not None:
-            return tuple(self._fused.D.tolist())
+            return self._fused.diagnostics()
         return super().diagnostics()
 
     def _step_planned(self, k: int, t: float, ref) -> tuple[TriggerRecord, list[ReferenceMessage]]:
@@ -603,7 +616,7 @@ class FollowerAgent(Agent):
 
     def diagnostics(self) -> tuple[float, ...]:
         if self._fused is not None:
-            return tuple(self._fused.D.tolist())
+            return self._fused.diagnostics()
         return super().diagnostics()
 
     @property

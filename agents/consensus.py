@@ -88,7 +88,7 @@ import numpy as np
 
 from agents import kernels as kn
 from agents.kernels import resolve_kernel
-from agents.messages import Reference, ReferenceMessage, compact_sample
+from agents.messages import MESSAGE_VERSION, Reference, ReferenceMessage, compact_sample, reference_message
 from agents.trajectory import Trajectory, plan_trajectory, planned_estimate
 from agents.triggers import PREDICTORS, Trigger, TriggerRecord, predict_position
 
@@ -671,6 +671,23 @@ def load_trigger(F, trig) -> None:
     F[kn.F_ORIGIN] = trig.t_origin
 
 
+def diagnostics_reader(D: np.ndarray):
+    """``tuple(D.tolist())`` of a fused step's diagnostics array as one call: the doubles unpacked
+    from the array's bytes (the same floats), without the list (the fused follower's and leader's)."""
+    unpack, view = struct.Struct(f"={D.size}d").unpack_from, memoryview(D).cast("B")
+    return lambda: unpack(view)
+
+
+_NEW = tuple.__new__  # a NamedTuple from a tuple of its fields, without its Python __new__ (a hot path)
+
+
+def fired_record(k: int, t: float, reason: int, d: list[float]) -> TriggerRecord:
+    """The TriggerRecord of a fused step that fired at step k: its reason code (agents.kernels
+    REASONS), the error and threshold from the diagnostics ``d`` (the fused follower's and the
+    fused leader's)."""
+    return _NEW(TriggerRecord, (k, t, True, kn.REASONS[reason], d[7], d[8]))
+
+
 def trigger_back(F, trig) -> None:
     """The trigger's state in F (last_k, last_t, count, chi) written back into the trigger."""
     if F[kn.F_HASLAST]:
@@ -715,6 +732,7 @@ class FusedFollower:
         if old is not None:
             B[: old.size] = old  # the leader messages packed so far too
         self._F, self.D = B[: kn.F_SIZE], B[kn.B_D : kn.B_O]  # D: the agent's diagnostics
+        self.diagnostics = diagnostics_reader(self.D)
         self._leader_buf = memoryview(B[kn.B_LI :]).cast("B")
 
     @classmethod
@@ -801,12 +819,14 @@ class FusedFollower:
 
     def broadcast(self, k: int, t: float, reason: int) -> tuple[ReferenceMessage, TriggerRecord]:
         """The message and the trigger record of a step that fired; the trigger's state written back."""
-        gen, F, d = self.gen, self._F, self.D.tolist()
+        gen, F, d = self.gen, self._F, self.diagnostics()
         psi0 = float(F[kn.F_PSI0])
         velocity = (d[3], d[4], d[5]) if gen.relays_reference else tuple(F[kn.F_V0 : kn.F_V0 + 3].tolist())
-        message = ReferenceMessage(gen.name, k, t, (d[0], d[1], d[2]), velocity, psi0, "follower")
+        message = reference_message(
+            gen.name, k, t, (d[0], d[1], d[2]), velocity, psi0, "follower", MESSAGE_VERSION
+        )
         self._trigger_back()
-        return message, TriggerRecord(k, t, True, kn.REASONS[reason], d[7], d[8])
+        return message, fired_record(k, t, reason, d)
 
     def _trigger_back(self) -> None:
         trigger_back(self._F, self.trigger)

@@ -169,9 +169,8 @@ class InProcessHost:
         replies: dict[str, StepReply] = {}
         slots, clock, new = self._slots, time.perf_counter, tuple.__new__
         t0 = clock()
-        for name, req in requests.items():
+        for name, (k, t, measurement, inbox, events) in requests.items():  # the StepRequest's fields
             agent, to_floats, spent = slots[name]
-            k, t, measurement, inbox, events = req  # the StepRequest's fields
             try:
                 if events:
                     for event in events:

@@ -426,12 +426,9 @@ def _loop(
             raise SignalStop(stop[0])
         state["k"] = k
         t = k * h
-        y: dict[str, tuple[float, ...]] = {}
-        for n, plant in plant_list:
-            values = plant.measure()
-            if not isfinite(sum(values)) and not all(map(isfinite, values)):  # sum: one test
-                raise _non_finite(n, values, k, t)
-            y[n] = values
+        y: dict[str, tuple[float, ...]] = {n: plant.measure() for n, plant in plant_list}
+        if not isfinite(sum(map(sum, y.values()))):  # one test: a non-finite value makes the sum so
+            _check_finite(y, k, t)
         agent_events = (
             schedule.apply(k, t, network=network, host=host, plants=plants, inactive=failed)
             if k in event_steps
@@ -444,9 +441,12 @@ def _loop(
         inboxes = network.deliver(k, t, y)  # y: positions for the acoustic model
         seen = noise.apply(y) if noise is not None else y  # what the agents measure
         active = [n for n in names if n not in failed] if failed else names
-        evs = {n: tuple(e) for n, e in agent_events.items()} if agent_events else {}  # most steps: none
+        evs = {n: tuple(e) for n, e in agent_events.items()} if agent_events else None  # most steps: none
         requests = {
-            n: new(StepRequest, (k, t, new(Measurement, seen[n]), inboxes.get(n, ()), evs.get(n, ())))
+            n: new(
+                StepRequest,
+                (k, t, new(Measurement, seen[n]), inboxes.get(n, ()), evs.get(n, ()) if evs else ()),
+            )
             for n in active
         }
         replies = _exchange(host, requests, policy, failed, state, h)
@@ -493,7 +493,9 @@ def _disturbance_rows(table: np.ndarray, names: Sequence[str], chunk: int = 1024
     """Step after step, the disturbance table's row as {vehicle: its 5 floats}: the table
     (steps, vehicles, 5) converted to floats a chunk of steps at a time (the same values as each
     row's own ``tolist``). A chunk whose rows are all the same bits (no disturbance, or a constant
-    one) gives one mapping for all its steps (read only, as every row: nothing writes into them)."""
+    one) gives one mapping for all its steps; a chunk where every vehicle has the same bits as the
+    first (one disturbance for all) gives each step one list for all its vehicles (read only, as
+    every row: nothing writes into them)."""
     for k0 in range(0, table.shape[0], chunk):
         block = table[k0 : k0 + chunk]
         bits = block.reshape(block.shape[0], -1).view(np.int64)  # -0.0 and NaN payloads told apart
@@ -501,6 +503,12 @@ def _disturbance_rows(table: np.ndarray, names: Sequence[str], chunk: int = 1024
             row = dict(zip(names, block[0].tolist(), strict=True))
             for _ in range(block.shape[0]):
                 yield row
+            continue
+        per_vehicle = block.view(np.int64)  # (steps, vehicles, 5)
+        if (per_vehicle == per_vehicle[:, :1]).all():
+            fromkeys = dict.fromkeys
+            for values in block[:, 0].tolist():
+                yield fromkeys(names, values)
             continue
         for values in block.tolist():
             yield dict(zip(names, values, strict=True))
@@ -555,9 +563,14 @@ def plant_steppers(plant_list: list[tuple[str, Any]], h: float) -> list[tuple[Pl
     return steppers
 
 
-def _non_finite(n: str, values: Sequence[float], k: int, t: float) -> StopRun:
-    name, v = next((c, v) for c, v in zip(MEASUREMENT_NAMES, values, strict=True) if not math.isfinite(v))
-    return StopRun(f"plant of {n} returned {name} = {v} at t = {t:.6g} s (step {k})")
+def _check_finite(y: dict[str, Sequence[float]], k: int, t: float) -> None:
+    """StopRun naming the first plant (vehicle order) and value that is not finite, if any (a sum of
+    finite values can overflow: then nothing is raised)."""
+    for n, values in y.items():
+        bad = [(c, v) for c, v in zip(MEASUREMENT_NAMES, values, strict=True) if not math.isfinite(v)]
+        if bad:
+            name, v = bad[0]
+            raise StopRun(f"plant of {n} returned {name} = {v} at t = {t:.6g} s (step {k})")
 
 
 def _check_measurement_size(plant_list: list[tuple[str, Any]]) -> None:

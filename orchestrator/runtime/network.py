@@ -266,6 +266,7 @@ class Network:
         append = self.log.append
         rank = self._rank[src]
         routes = self._routes[src]
+        in_flight, step = self._in_flight, message.step
         per_src.sent += len(routes)
         per_src.bytes += size * len(routes)
         for dst, ch, key, delay, loss in routes:
@@ -282,11 +283,11 @@ class Network:
                 per_src.lost += 1
             else:
                 when = k + delay
-                flights = self._in_flight.get(when)
+                flights = in_flight.get(when)
                 if flights is None:
-                    self._in_flight[when] = [(rank, message.step, message, dst, size, ch)]
+                    in_flight[when] = [(rank, step, message, dst, size, ch)]
                 else:
-                    flights.append((rank, message.step, message, dst, size, ch))
+                    flights.append((rank, step, message, dst, size, ch))
                 continue
             append(_NEW(MessageRecord, (k, t, src, dst, size, outcome, k)))
 

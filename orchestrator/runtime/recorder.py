@@ -157,6 +157,29 @@ def _json_clean(value: Any) -> Any:
     return value
 
 
+def _row_filler(blocks: Sequence[tuple[str, int, tuple]], pack_row: Any) -> Any:
+    """``fill(buf, offset, t, states, commands, disturbances, diagnostics)``: one row packed into
+    ``buf`` at ``offset`` by one ``pack_row`` call, the vehicles' blocks in order (``blocks``: (name,
+    number of diagnostics, the NaNs recorded instead of missing ones)). The function is generated
+    for the run's vehicles, so that a row is one call over the vehicles' sequences unpacked in
+    place (no list grown block by block, no loop over the vehicles): the same doubles as packing
+    the row's list. The names reach it as values of its namespace, never as source text."""
+    env: dict[str, Any] = {"pack": pack_row}
+    lines = ["def fill(buf, off, t, s, c, d, g):"]
+    args = ["buf", "off", "t"]
+    for i, (name, width, nans) in enumerate(blocks):
+        env[f"v{i}"], env[f"w{i}"], env[f"nan{i}"] = name, width, nans
+        lines += [
+            f"    g{i} = g.get(v{i})",
+            f"    if g{i} is None or len(g{i}) != w{i}:",
+            f"        g{i} = nan{i}",
+        ]
+        args += [f"*s[v{i}]", f"*c[v{i}]", f"*d[v{i}]", f"*g{i}"]
+    lines.append(f"    pack({', '.join(args)})")
+    exec(compile("\n".join(lines), "<recorder row>", "exec"), env)  # our own source: no input text
+    return env["fill"]
+
+
 PIPE_DEFAULT = 1 << 16  # [bytes] a pipe's capacity where it cannot be read or set (POSIX's usual)
 
 
@@ -209,6 +232,7 @@ class Recorder:
         # a row goes straight into the bytes of self.data as native doubles: the same values as
         # numpy's element-wise conversion (float(x) of each), without its per-element type discovery
         self._pack_row = struct.Struct(f"={len(self.columns)}d").pack_into
+        self._fill_row = _row_filler(self._blocks, self._pack_row)
         self._row_bytes = 8 * len(self.columns)
         self._data_bytes = memoryview(self.data).cast("B") if self.data.size else None
         self.rows = 0
@@ -253,17 +277,20 @@ class Recorder:
         disturbances: Mapping[str, Sequence[float]],
         diagnostics: Mapping[str, Sequence[float]],
     ) -> None:
-        """One row: t_k [s]; per vehicle y_k, the command and disturbance over the step, diagnostics."""
-        row: list = [t]  # numbers of any float type: the float64 array converts them exactly
-        for n, width, nans in self._blocks:
-            row += states[n]
-            row += commands[n]
-            row += disturbances[n]
-            diag = diagnostics.get(n)
-            row += diag if diag is not None and len(diag) == width else nans
+        """One row: t_k [s]; per vehicle y_k, the command and disturbance over the step, diagnostics
+        (NaNs where a vehicle's are missing or not as many as its names)."""
         if self.rows < self.data.shape[0]:
-            self._pack_row(self._data_bytes, self.rows * self._row_bytes, *row)
+            self._fill_row(
+                self._data_bytes, self.rows * self._row_bytes, t, states, commands, disturbances, diagnostics
+            )
         else:
+            row: list = [t]  # numbers of any float type: the float64 array converts them exactly
+            for n, width, nans in self._blocks:
+                row += states[n]
+                row += commands[n]
+                row += disturbances[n]
+                diag = diagnostics.get(n)
+                row += diag if diag is not None and len(diag) == width else nans
             self._extra.append(row)
         self.rows += 1
         if self.rows - self._sent >= self._send_rows:
@@ -279,16 +306,23 @@ class Recorder:
         middles = self._msg_middles
         last_step: object = None
         last_t: object = None
-        head = step_text = ""
+        last_send: object = None
+        head = step_text = send_text = ""
         for step, t, source, destination, size, outcome, send_step in records:  # MessageRecord fields
             if t is not last_t or step is not last_step:
                 last_step, last_t, step_text = step, t, str(step)
                 head = f"{step_text},{t!r},"
-            key = (source, destination, size, outcome)
-            middle = middles.get(key)
+            middle = middles.get((source, destination, size, outcome))
             if middle is None:
-                middle = middles[key] = f"{source},{destination},{size},{outcome},"
-            append(head + middle + (step_text if send_step is step else str(send_step)))
+                middle = middles[(source, destination, size, outcome)] = (
+                    f"{source},{destination},{size},{outcome},"
+                )
+            if send_step is step:
+                append(f"{head}{middle}{step_text}")
+                continue
+            if send_step != last_send:  # the deliveries of one step mostly share their send step
+                last_send, send_text = send_step, str(send_step)
+            append(f"{head}{middle}{send_text}")
         if len(self._msg_buffer) >= 4 * self.chunk_rows:
             self._flush()
 
@@ -307,8 +341,9 @@ class Recorder:
         if self.rows > self._sent:
             if not self._writer_lost:
                 chunk = np.ascontiguousarray(self._rows(self._sent, self.rows), dtype="<f8")
-                try:
-                    self._writer.stdin.write(struct.pack("<II", *chunk.shape) + chunk.tobytes())
+                try:  # the header, then the rows' bytes as they lie in the array (no copy)
+                    self._writer.stdin.write(struct.pack("<II", *chunk.shape))
+                    self._writer.stdin.write(memoryview(chunk).cast("B"))
                     self._writer.stdin.flush()
                 except OSError as exc:  # BrokenPipeError: the writer process is gone
                     self._writer_lost = True
