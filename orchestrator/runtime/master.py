@@ -419,6 +419,8 @@ def _loop(
     guard = DivergenceGuard(plan.guards, recorder.diagnostic_names)
     _check_measurement_size(plant_list)  # so that a Measurement can be made from it as is
     steppers = plant_steppers(plant_list, h) if batch else [(None, [p]) for p in plant_list]
+    # checked finite below after step 0: a PlantBatch checks its plants' outputs itself
+    own = [n for b, group in steppers if b is None for n, _ in group]
     for k in range(N):
         if pace is not None:
             pace(k)
@@ -427,7 +429,7 @@ def _loop(
         state["k"] = k
         t = k * h
         y: dict[str, tuple[float, ...]] = {n: plant.measure() for n, plant in plant_list}
-        if not isfinite(sum(map(sum, y.values()))):  # one test: a non-finite value makes the sum so
+        if not isfinite(sum([sum(y[n]) for n in (own if k else names)])):  # a non-finite value: the sum
             _check_finite(y, k, t)
         agent_events = (
             schedule.apply(k, t, network=network, host=host, plants=plants, inactive=failed)
@@ -449,7 +451,10 @@ def _loop(
             )
             for n in active
         }
-        replies = _exchange(host, requests, policy, failed, state, h)
+        try:
+            replies = host.exchange(requests) if requests else {}  # the usual step: every agent answers
+        except AgentFailure as exc:
+            replies = _exchange(host, requests, policy, failed, state, h, exc)
         for n in list(failed) if failed else ():
             if n in requests and n not in replies:  # failed at this step: its links down from now on
                 for b, topology in schedule.cut_links(n, network, failed):
@@ -585,16 +590,17 @@ def _check_measurement_size(plant_list: list[tuple[str, Any]]) -> None:
 
 
 def _exchange(
-    host, requests: dict[str, StepRequest], policy: str, failed: set[str], state: dict, h: float
+    host,
+    requests: dict[str, StepRequest],
+    policy: str,
+    failed: set[str],
+    state: dict,
+    h: float,
+    failure: AgentFailure,
 ) -> dict[str, StepReply]:
-    """Every active agent's reply of the step; an agent that fails is recorded and, under the
-    "continue" policy, added to ``failed`` and the agents still missing asked again."""
-    if not requests:
-        return {}
-    try:
-        return host.exchange(requests)  # the usual step: every agent answers
-    except AgentFailure as exc:
-        failure = exc
+    """Every active agent's reply of the step after ``host.exchange(requests)`` raised ``failure``:
+    the agent that failed is recorded and, under the "continue" policy, added to ``failed`` and the
+    agents still missing asked again."""
     replies: dict[str, StepReply] = {}
     pending = dict(requests)
     while True:
