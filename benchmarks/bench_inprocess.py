@@ -12,7 +12,9 @@ Run from the project root:
 
 Prints steps/s and the speed against real time, from the wall clock and from the process's CPU time
 (``time.process_time``: user + sys of this process and its threads; the recorder's writer
-subprocess is not included, its CPU is reported apart from ``resource.getrusage(RUSAGE_CHILDREN)``).
+subprocess is not included, its CPU is reported apart from ``resource.getrusage(RUSAGE_CHILDREN)``),
+and the CPU of the master's step loop alone (``LoopClock``, a step observer: from the first step's
+end to the last's, without the set-up and the teardown).
 On a shared machine the CPU figure is the stable one; the wall figure is what the target is about.
 
 The profile (pyinstrument, a sampling profiler, when installed; otherwise cProfile) attributes every
@@ -78,12 +80,40 @@ def _load(scenario_path: Path, steps: int | None):
     return scenario
 
 
+class LoopClock:
+    """A step observer of the master's loop: the process's CPU time at its first and at its last
+    call, so the loop's CPU apart from the set-up and teardown (one call of ``observe`` per step
+    more than the run makes without it: the same for every tree it compares)."""
+
+    def __init__(self) -> None:
+        self.first: float | None = None
+        self.last = 0.0
+        self.calls = 0
+
+    def start(self, *args, **kwargs) -> None:
+        pass
+
+    def finish(self, summary: dict) -> None:
+        pass
+
+    def __call__(self, k, *args) -> None:
+        self.last = time.process_time()
+        if self.first is None:
+            self.first = self.last
+        self.calls += 1
+
+    def loop_cpu_s(self) -> float:
+        """CPU [s] from the end of the first step to the end of the last (calls - 1 steps)."""
+        return self.last - self.first if self.first is not None else 0.0
+
+
 def timed_run(scenario_path: Path, out: Path, steps: int | None = None) -> dict:
     scenario = _load(scenario_path, steps)
+    clock = LoopClock()
     c0 = time.process_time()
     ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     w0 = time.perf_counter()
-    result = run_scenario(scenario, agents="inprocess", out_dir=out)
+    result = run_scenario(scenario, agents="inprocess", out_dir=out, observers=[clock])
     wall = time.perf_counter() - w0
     cpu = time.process_time() - c0
     ch1 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -95,6 +125,8 @@ def timed_run(scenario_path: Path, out: Path, steps: int | None = None) -> dict:
         "sim_time_s": sim_time,
         "wall_s": wall,
         "cpu_s": cpu,
+        "loop_cpu_s": clock.loop_cpu_s(),
+        "loop_cpu_us_per_step": 1e6 * clock.loop_cpu_s() / max(clock.calls - 1, 1),
         "children_cpu_s": (ch1.ru_utime + ch1.ru_stime) - (ch0.ru_utime + ch0.ru_stime),
         "steps_per_s_wall": result.step / wall,
         "steps_per_s_cpu": result.step / cpu,
@@ -175,7 +207,8 @@ def main() -> int:
         print(
             f"run {i}: wall {r['wall_s']:.2f} s ({r['steps_per_s_wall']:,.0f} steps/s, "
             f"{r['realtime_wall']:.1f}x real time), CPU {r['cpu_s']:.2f} s ({r['steps_per_s_cpu']:,.0f} "
-            f"steps/s, {r['realtime_cpu']:.1f}x real time), recorder writer subprocess CPU "
+            f"steps/s, {r['realtime_cpu']:.1f}x real time), of which the loop {r['loop_cpu_s']:.2f} s "
+            f"({r['loop_cpu_us_per_step']:.1f} us per step), recorder writer subprocess CPU "
             f"{r['children_cpu_s']:.2f} s"
         )
     print(
