@@ -1,12 +1,13 @@
 """Stopping a run on a signal and pacing it in real time, in process: the handlers (installed in the
 main thread only, restored afterwards, an ignored signal left ignored), the stop at a step boundary
-with its reason, summary.json's ``realtime``, and `auv-cosim run`'s options and exit codes."""
+with its reason, summary.json's ``realtime``, and `auv-cosim run`'s options and exit codes. The
+signals are raised in the main thread (``signal.raise_signal``: handled before it returns); a
+signal sent to the process may be taken by another of its threads, whose handler then runs later."""
 
 import argparse
 import csv
 import json
 import math
-import os
 import signal
 import threading
 import time
@@ -50,14 +51,14 @@ def test_stop_signals_flag_in_the_loop_raise_at_setup_and_on_a_second_signal(sen
     with StopSignals() as s:
         assert signal.getsignal(signal.SIGTERM) != handler
         with pytest.raises(SignalStop) as info:  # while setting up: at once
-            os.kill(os.getpid(), signal.SIGTERM)
+            signal.raise_signal(signal.SIGTERM)
         assert info.value.signum == signal.SIGTERM and s.requested == []
         s.immediate = False  # the loop runs: the first signal is only recorded
-        os.kill(os.getpid(), signal.SIGHUP)
-        os.kill(os.getpid(), signal.SIGTERM)
+        signal.raise_signal(signal.SIGHUP)
+        signal.raise_signal(signal.SIGTERM)
         assert s.requested == [signal.SIGHUP, signal.SIGTERM]
         with pytest.raises(SignalStop) as info:  # the same kind again while stopping: at once
-            os.kill(os.getpid(), signal.SIGHUP)
+            signal.raise_signal(signal.SIGHUP)
         assert info.value.signum == signal.SIGHUP and isinstance(info.value, KeyboardInterrupt)
     assert signal.getsignal(signal.SIGTERM) is handler and signal.getsignal(signal.SIGHUP) is handler
     assert calls == []
@@ -98,7 +99,7 @@ def test_a_signal_stops_the_run_at_a_step_boundary_with_partial_results(
 
     def progress(done, steps, t, sent, **_):
         if done == 100:
-            os.kill(os.getpid(), signum)  # handled at once: the flag; the loop stops before step 100
+            signal.raise_signal(signum)  # handled at once: the flag; the loop stops before step 100
 
     res = run_scenario(short(tmp_path, 2.0), out_dir=tmp_path / "run", progress=progress)
     assert not res.completed and res.step == 100 and res.signal == signum
