@@ -39,7 +39,8 @@ and the in-process bars on CPU time: informative, not the bars (those are wall t
 neighbours' load changes least. The 1-minute load average is printed beside every command: on a
 shared machine a ratio of two commands run seconds apart is the number to read, an absolute time
 is not. ``timeseries.csv`` of
-the process placements is compared with the in-process one (they must be byte-identical).
+the process placements is compared with the in-process one (they must be byte-identical). Before
+the first round the project's bytecode is compiled (``compile_bytecode``).
 """
 
 from __future__ import annotations
@@ -239,6 +240,18 @@ def met(bar: str, value: float) -> bool:
     return value >= limit if kind == "min" else value <= limit
 
 
+def compile_bytecode() -> None:
+    """The project's modules compiled to bytecode (``__pycache__``) before anything is timed, as
+    Python writes it on a command's first import, and as pip's install of a wheel does: where
+    $PYTHONDONTWRITEBYTECODE is set nothing writes it, and each command would compile the sources
+    of an editable install again at its start (the peer's FMPy, installed by pip, has its bytecode)."""
+    import compileall
+
+    dirs = [ROOT / d for d in ("orchestrator", "agents", "fmus")]
+    ok = all(compileall.compile_dir(d, quiet=1) for d in dirs)
+    print(f"bytecode of {', '.join(d.name for d in dirs)} compiled ({'ok' if ok else 'with errors'})")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=1, help="rounds (interleaved), default 1")
@@ -264,6 +277,7 @@ def main() -> int:
     rounds = []
     start = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     print(f"{start}, {os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f}")
+    compile_bytecode()
     with tempfile.TemporaryDirectory(prefix="bench-bars-") as tmp:
         tmp = Path(tmp)
         ssp = write_ssp(Path(ensure_built(PLANT)), tmp / "bare_auvs.ssp")
