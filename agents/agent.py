@@ -76,7 +76,6 @@ from agents.consensus import (
     pack_measurement,
 )
 from agents.messages import (
-    MESSAGE_VERSION,
     AgentEvent,
     Command,
     Measurement,
@@ -439,7 +438,7 @@ class FusedLeader:
         d = self.diagnostics()
         heading = float(self._L[kn.L_MHEAD])
         message = reference_message(
-            self.name, k, t, (d[0], d[1], d[2]), (d[3], d[4], d[5]), heading, "leader", MESSAGE_VERSION
+            self.name, k, t, (d[0], d[1], d[2]), (d[3], d[4], d[5]), heading, "leader"
         )
         trig = self.trigger
         trig.last_k, trig.last_t = k, t

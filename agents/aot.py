@@ -29,6 +29,7 @@ with the JIT fallback) or "jit" (numba's JIT and its on-disk cache, always). Whi
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import importlib.machinery
 import importlib.metadata
@@ -82,6 +83,13 @@ def source() -> str:
         valid = ", ".join(COMPILED_SOURCES)
         raise ValueError(f"${COMPILED_ENV} = {value!r} is not valid; valid: {valid}")
     return value
+
+
+def ahead_of_time(spec: AotModule) -> ModuleType | None:
+    """The module of ``spec`` where $AUV_COSIM_COMPILED allows it ("aot"), loaded (built on first
+    use) once per process; None where it is "jit" or the module cannot be built or loaded: the
+    caller runs the JIT kernels."""
+    return _loaded(spec) if source() == "aot" else None
 
 
 def digest(spec: AotModule) -> str:
@@ -224,3 +232,6 @@ def build(spec: AotModule, name: str, path: Path) -> None:
         os.replace(tmp / cc.output_file, path)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+_loaded = functools.cache(load)  # one load (or build) per module and process

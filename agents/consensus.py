@@ -80,7 +80,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -88,7 +88,7 @@ import numpy as np
 
 from agents import kernels as kn
 from agents.kernels import resolve_kernel
-from agents.messages import MESSAGE_VERSION, Reference, ReferenceMessage, compact_sample, reference_message
+from agents.messages import Reference, ReferenceMessage, compact_sample, reference_message
 from agents.trajectory import Trajectory, plan_trajectory, planned_estimate
 from agents.triggers import PREDICTORS, Trigger, TriggerRecord, predict_position
 
@@ -681,7 +681,7 @@ def diagnostics_reader(D: np.ndarray):
 _NEW = tuple.__new__  # a NamedTuple from a tuple of its fields, without its Python __new__ (a hot path)
 
 
-def fired_record(k: int, t: float, reason: int, d: list[float]) -> TriggerRecord:
+def fired_record(k: int, t: float, reason: int, d: Sequence[float]) -> TriggerRecord:
     """The TriggerRecord of a fused step that fired at step k: its reason code (agents.kernels
     REASONS), the error and threshold from the diagnostics ``d`` (the fused follower's and the
     fused leader's)."""
@@ -822,9 +822,7 @@ class FusedFollower:
         gen, F, d = self.gen, self._F, self.diagnostics()
         psi0 = float(F[kn.F_PSI0])
         velocity = (d[3], d[4], d[5]) if gen.relays_reference else tuple(F[kn.F_V0 : kn.F_V0 + 3].tolist())
-        message = reference_message(
-            gen.name, k, t, (d[0], d[1], d[2]), velocity, psi0, "follower", MESSAGE_VERSION
-        )
+        message = reference_message(gen.name, k, t, (d[0], d[1], d[2]), velocity, psi0, "follower")
         self._trigger_back()
         return message, fired_record(k, t, reason, d)
 

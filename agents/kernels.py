@@ -125,28 +125,19 @@ def _compiled() -> dict:
     return g
 
 
-@functools.cache
-def _ahead_of_time():
-    """The ahead-of-time module of AOT_EXPORTS (agents/aot.py), or None: the JIT kernels."""
-    return aot.load(AOT_MODULE)
-
-
 def compiled(name: str):
     """The compiled kernel ``name`` (one of KERNEL_FUNCTIONS), e.g. "_consensus_step" for
     agents.consensus.ConsensusKernel, "_follower_step" for agents.consensus.FusedFollower: the
     ahead-of-time function for the AOT_EXPORTS where $AUV_COSIM_COMPILED allows it and the module
     builds and loads (agents/aot.py), else numba's JIT dispatcher."""
-    if name in AOT_EXPORTS and aot.source() == "aot":
-        module = _ahead_of_time()
-        if module is not None:
-            return getattr(module, name)
-    return _compiled()[name]
+    module = aot.ahead_of_time(AOT_MODULE) if name in AOT_EXPORTS else None
+    return getattr(module, name) if module is not None else _compiled()[name]
 
 
 def prepare() -> None:
     """The compiled kernels' code ready: the ahead-of-time module loaded (built on first use), or
     numba started for the JIT kernels (agents/jit.py); for a process that builds its agents later."""
-    if aot.source() != "aot" or _ahead_of_time() is None:
+    if aot.ahead_of_time(AOT_MODULE) is None:
         load_numba()
 
 

@@ -247,7 +247,7 @@ def reference_message(
     velocity: tuple[float, float, float],
     heading: float,
     role: str,
-    version: int,
+    version: int = MESSAGE_VERSION,
 ) -> ReferenceMessage:
     """``ReferenceMessage(source, step, t, position, velocity, heading, role, version)`` (the
     acceleration and plan at their defaults), equal to it field for field, built faster."""

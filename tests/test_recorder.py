@@ -90,3 +90,20 @@ os.kill(os.getpid(), signal.SIGKILL)
         time.sleep(0.05)
     assert len(rows) == 20
     assert float(rows[19]["A.x"]) == 19 / 3
+
+
+def test_rows_beyond_the_planned_steps_are_kept_as_the_planned_ones(tmp_path):
+    """A run that records more rows than it planned (steps=2 here): the extra rows go through the
+    same packing (NaNs for missing diagnostics included) and reach the file and the columns."""
+    rec = Recorder(tmp_path, vehicles=["A"], diagnostics={"A": ("d",)}, steps=2, chunk_rows=2)
+    for k in range(5):
+        diag = {"A": (k / 3,)} if k % 2 else {}
+        rec.record_step(k * 0.01, {"A": [k + 0.1] * 10}, {"A": (1.0, 2.0, 3.0)}, {"A": [0.5] * 5}, diag)
+    rec.close()
+    with open(tmp_path / "timeseries.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [float(r["time"]) for r in rows] == [k * 0.01 for k in range(5)]
+    assert rec.column("A.x").tolist() == [k + 0.1 for k in range(5)]
+    d = rec.column("A.d").tolist()
+    assert [d[1], d[3]] == [1 / 3, 3 / 3] and all(math.isnan(d[k]) for k in (0, 2, 4))
+    assert [float(r["A.d"]) for r in rows][3] == 1.0 and math.isnan(float(rows[4]["A.d"]))

@@ -163,24 +163,18 @@ AOT_MODULE = aot.AotModule(
 )
 
 
-@functools.cache
-def _ahead_of_time() -> Any:
-    """The ahead-of-time ``_step_all`` (agents/aot.py), or None: the JIT kernel."""
-    module = aot.load(AOT_MODULE)
-    return None if module is None else module._step_all
-
-
 def loads_without_numba() -> bool:
     """Whether the batch's kernel is the ahead-of-time one (built or loaded now if need be): a
     process that runs no compiled agent kernel then steps its plants in a batch without numba's
     start (the orchestrator of agent processes)."""
-    return aot.source() == "aot" and _ahead_of_time() is not None
+    return aot.ahead_of_time(AOT_MODULE) is not None
 
 
 def kernel() -> Any:
     """The compiled ``_step_all``: the ahead-of-time function where $AUV_COSIM_COMPILED allows it
     and its module builds and loads (agents/aot.py), else numba's JIT dispatcher."""
-    return _ahead_of_time() if loads_without_numba() else _compiled()
+    module = aot.ahead_of_time(AOT_MODULE)
+    return module._step_all if module is not None else _compiled()
 
 
 def _address(obj: Any) -> int:

@@ -444,12 +444,9 @@ def _loop(
         inboxes = network.deliver(k, t, y)  # y: positions for the acoustic model
         seen = noise.apply(y) if noise is not None else y  # what the agents measure
         active = [n for n in names if n not in failed] if failed else names
-        evs = {n: tuple(e) for n, e in agent_events.items()} if agent_events else None  # most steps: none
+        evs = {n: tuple(e) for n, e in agent_events.items()} if agent_events else {}  # most steps: none
         requests = {
-            n: new(
-                StepRequest,
-                (k, t, new(Measurement, seen[n]), inboxes.get(n, ()), evs.get(n, ()) if evs else ()),
-            )
+            n: new(StepRequest, (k, t, new(Measurement, seen[n]), inboxes.get(n, ()), evs.get(n, ())))
             for n in active
         }
         try:

@@ -239,7 +239,7 @@ class Recorder:
         self.chunk_rows = chunk_rows
         self._send_rows = chunk_rows  # rows per chunk handed to the writer (set with its pipe)
         self._sent = 0  # rows handed to the writer
-        self._extra: list[list[float]] = []  # rows beyond the planned steps (never in a normal run)
+        self._extra: list[np.ndarray] = []  # rows beyond the planned steps (never in a normal run)
         self._msg_buffer: list[str] = []
         self._msg_middles: dict[tuple, str] = {}  # (source, destination, bytes, outcome) -> its text
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -283,15 +283,10 @@ class Recorder:
             self._fill_row(
                 self._data_bytes, self.rows * self._row_bytes, t, states, commands, disturbances, diagnostics
             )
-        else:
-            row: list = [t]  # numbers of any float type: the float64 array converts them exactly
-            for n, width, nans in self._blocks:
-                row += states[n]
-                row += commands[n]
-                row += disturbances[n]
-                diag = diagnostics.get(n)
-                row += diag if diag is not None and len(diag) == width else nans
-            self._extra.append(row)
+        else:  # beyond the planned steps: the same packing into a row of its own
+            row = bytearray(self._row_bytes)
+            self._fill_row(row, 0, t, states, commands, disturbances, diagnostics)
+            self._extra.append(np.frombuffer(row))
         self.rows += 1
         if self.rows - self._sent >= self._send_rows:
             self._flush()
@@ -360,8 +355,8 @@ class Recorder:
         return {name: rows[:, i] for i, name in enumerate(self.columns)}
 
     def column(self, name: str) -> np.ndarray:
-        """One recorded column over the rows written so far."""
-        return self.data[: min(self.rows, self.data.shape[0]), self.index[name]]
+        """One recorded column over the rows written so far (those beyond the planned steps too)."""
+        return self._rows(0, self.rows)[:, self.index[name]]
 
     def has(self, name: str) -> bool:
         return name in self.index
