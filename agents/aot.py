@@ -21,6 +21,9 @@ module, or None where the JIT path runs instead:
   it (later processes go to the JIT path at once; delete it to try again) and the JIT kernels run:
   the same results, numba's start.
 
+``ensure(spec)`` puts a module on disk without loading it (found, built, or its failure recorded),
+for ``auv-cosim build-kernels`` (orchestrator/runtime/build_kernels.py).
+
 ``$AUV_COSIM_COMPILED`` chooses where the compiled kernels come from: "aot" (default: this module,
 with the JIT fallback) or "jit" (numba's JIT and its on-disk cache, always). Which arithmetic runs
 (the compiled kernels or the plain-Python reference) is ``$AUV_COSIM_AGENT_KERNEL`` (agents/kernels.py).
@@ -123,22 +126,92 @@ def load(spec: AotModule) -> ModuleType | None:
     None (logged) where it cannot be built or loaded: the caller runs the JIT kernels."""
     name = f"{spec.prefix}_{digest(spec)}"
     dirs = cache_dirs(spec)
+    path, failed = _lookup(dirs, name)
+    if path is not None:
+        return _load_file(spec, name, path)
+    if failed is not None:
+        log.info("%s: no ahead-of-time kernels (%s records why); the JIT kernels run", name, failed)
+        return None
+    directory = _writable(dirs)
+    if directory is None:
+        log.warning("%s: no writable cache directory (%s); the JIT kernels run", name, _listed(dirs))
+        return None
+    if _build_once(spec, name, directory):
+        return None
+    return _load_file(spec, name, module_file(directory, name))
+
+
+@dataclass(frozen=True)
+class Built:
+    """What ``ensure`` found or did for one module: ``state`` "present" (its file was there),
+    "built" (in ``seconds``) or "failed" (``reason``; ``record`` the file that records it, if
+    any); ``path`` where the module's file is (or would be)."""
+
+    name: str
+    state: str
+    path: Path | None
+    seconds: float = 0.0
+    reason: str = ""
+    record: Path | None = None
+
+
+def ensure(spec: AotModule, rebuild: bool = False) -> Built:
+    """The module of ``spec`` on disk without loading it (``auv-cosim build-kernels``): found, or
+    built where it is missing; rebuild: built again, its file and any failure record replaced. A
+    failure recorded earlier is reported as is (rebuild tries again)."""
+    name = f"{spec.prefix}_{digest(spec)}"
+    dirs = cache_dirs(spec)
+    if not rebuild:
+        path, failed = _lookup(dirs, name)
+        if path is not None:
+            return Built(name, "present", path)
+        if failed is not None:
+            return Built(name, "failed", None, reason=_recorded(failed), record=failed)
+    directory = _writable(dirs)
+    if directory is None:
+        return Built(name, "failed", None, reason=f"no writable cache directory ({_listed(dirs)})")
+    start = time.monotonic()
+    reason = _build_once(spec, name, directory, rebuild=rebuild)
+    path = module_file(directory, name)
+    if reason:
+        return Built(name, "failed", path, reason=reason, record=directory / f"{name}.failed")
+    return Built(name, "built", path, seconds=time.monotonic() - start)
+
+
+def _lookup(dirs: list[Path], name: str) -> tuple[Path | None, Path | None]:
+    """(the module's file, None) or (None, its failure record) in the first of ``dirs`` that holds
+    either; (None, None) where none does."""
     for directory in dirs:
         path = module_file(directory, name)
         if path.is_file():
-            return _load_file(spec, name, path)
+            return path, None
         failed = directory / f"{name}.failed"
         if failed.is_file():
-            log.info("%s: no ahead-of-time kernels (%s records why); the JIT kernels run", name, failed)
-            return None
+            return None, failed
+    return None, None
+
+
+def _writable(dirs: list[Path]) -> Path | None:
+    """The first of ``dirs`` that exists (made if need be) and is writable."""
     for directory in dirs:
         with contextlib.suppress(OSError):
             directory.mkdir(parents=True, exist_ok=True)
         if os.access(directory, os.W_OK):
-            return _build_and_load(spec, name, directory)
-    where = ", ".join(str(d) for d in dirs)
-    log.warning("%s: no writable cache directory (%s); the JIT kernels run", name, where)
+            return directory
     return None
+
+
+def _listed(dirs: list[Path]) -> str:
+    return ", ".join(str(d) for d in dirs)
+
+
+def _recorded(failed: Path) -> str:
+    """The cause a failure record holds (its first line)."""
+    try:
+        text = failed.read_text(encoding="utf-8", errors="replace").strip()
+    except OSError as exc:
+        return f"recorded in {failed}, unreadable ({exc})"
+    return text.splitlines()[0] if text else f"recorded in {failed}"
 
 
 def _load_file(spec: AotModule, name: str, path: Path) -> ModuleType | None:
@@ -170,12 +243,17 @@ def _locked(path: Path) -> Iterator[None]:
                 fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _build_and_load(spec: AotModule, name: str, directory: Path) -> ModuleType | None:
-    """Build the module ``name`` into ``directory`` (once: under the lock, another process may
-    have built it meanwhile), then load it; a failed build is recorded and gives None."""
+def _build_once(spec: AotModule, name: str, directory: Path, rebuild: bool = False) -> str:
+    """Build the module ``name`` into ``directory`` once: under the lock, where another process has
+    not built it (or recorded its failure) meanwhile; rebuild: its file and record removed first.
+    Returns "" where the module's file is there, else why not (the failure is recorded)."""
     path = module_file(directory, name)
     failed = directory / f"{name}.failed"
     with _locked(directory / f"{name}.lock"):
+        if rebuild:
+            for stale in (path, failed):  # a process that loaded the old file keeps its image
+                with contextlib.suppress(FileNotFoundError):
+                    stale.unlink()
         if not path.is_file() and not failed.is_file():
             log.info("%s: building the ahead-of-time kernels into %s (once)", name, directory)
             start = time.monotonic()
@@ -191,13 +269,11 @@ def _build_and_load(spec: AotModule, name: str, directory: Path) -> ModuleType |
                     exc,
                     failed,
                 )
-                return None
+                return f"{type(exc).__name__}: {exc}"
             log.info("%s: built in %.1f s", name, time.monotonic() - start)
             if directory == spec.sources[0].parent / "__pycache__":
                 _remove_other_versions(spec, name, directory)
-    if failed.is_file():
-        return None
-    return _load_file(spec, name, path)
+    return _recorded(failed) if failed.is_file() else ""
 
 
 def _remove_other_versions(spec: AotModule, name: str, directory: Path) -> None:

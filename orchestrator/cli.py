@@ -25,6 +25,10 @@ DOCS = "Docs: README.md and docs/ in the repository (docs/architecture.md: where
 # verb path -> (module, help)
 VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("build-fmus",): ("fmus.build", "compile the reference plant FMUs from their C sources"),
+    ("build-kernels",): (
+        "orchestrator.runtime.build_kernels",
+        "compile the agents' and the plant batch's kernels ahead of time (else on first use)",
+    ),
     ("fmu", "inspect"): ("orchestrator.fmi.cli", "show an FMU's version, interfaces, flags, variables"),
     ("fmu", "simulate"): ("orchestrator.fmi.cli", "simulate one plant FMU alone, inputs from a CSV"),
     ("fmu", "check"): ("orchestrator.fmi.check", "can this FMU (with its map) serve as a plant?"),
