@@ -21,7 +21,10 @@ Each round times, as a user runs them (a subprocess each, start-up included):
   and in groups of 8 (four processes);
 - ``case2-group-pipe``, ``case2-per-agent-pipe``, ``fleet32-groups-8-pipe`` (not with ``--only
   zenoh``): each process command again with ``--agent-link pipe``, right before or after its Zenoh
-  twin (turn about from round to round); their bars are extra rows (``pipe: ...``).
+  twin (turn about from round to round); their bars are extra rows (``pipe: ...``);
+- ``case2-group-no-busy-wait`` (and its pipe twin): the group again with ``--busy-wait-us 0``, the
+  waits of the lock-step blocking at once (orchestrator/hosting/busywait.py), the control of what
+  the default busy-wait gains: a ``control`` row, not a bar.
 
 The bars (each a ratio of two commands of the same round):
 
@@ -186,6 +189,13 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
         group, group_pipe = both(
             "case2-group", CASE2, "group", "--agents", "processes", "--agents-per-process", "4"
         )
+        # the control: the same group with the waits blocking at once (--busy-wait-us 0)
+        still, still_pipe = both(
+            "case2-group-no-busy-wait",
+            CASE2,
+            "group-still",
+            *("--agents", "processes", "--agents-per-process", "4", "--busy-wait-us", "0"),
+        )
         per, per_pipe = both("case2-per-agent", CASE2, "per", "--agents", "processes")
         floor1 = bench_floor(1, steps)["wall_s"]
         floor4 = bench_floor(4, steps)["wall_s"]
@@ -193,8 +203,14 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
         print(f"  floor: 1 echo process {floor1:.2f} s, 4 echo processes {floor4:.2f} s", flush=True)
         r["bars"]["case2-group / (floor1 + case2) (<= 1.3)"] = group / (floor1 + case2)
         r["bars"]["case2-per-agent / (1.5 floor4 + case2) (<= 1.0)"] = per / (1.5 * floor4 + case2)
+        r["controls"] = {"no busy wait: case2-group / (floor1 + case2)": still / (floor1 + case2)}
+        if pipe:
+            r["controls"]["no busy wait, pipe: case2-group / (floor1 + case2)"] = still_pipe / (
+                floor1 + case2
+            )
         r["identical"] = {
             "group": same_timeseries(tmp / f"case2-{rnd}", tmp / f"group-{rnd}"),
+            "group-no-busy-wait": same_timeseries(tmp / f"case2-{rnd}", tmp / f"group-still-{rnd}"),
             "per-agent": same_timeseries(tmp / f"case2-{rnd}", tmp / f"per-{rnd}"),
         }
         if pipe:
@@ -298,6 +314,8 @@ def main() -> int:
             else "some rounds"
         )
         print(f"| {bar} | " + " | ".join(f"{v:.2f}" for v in values) + f" | {verdict} |")
+    for name in rounds[0].get("controls", {}):
+        print(f"control, {name}: " + " | ".join(f"{r['controls'][name]:.2f}" for r in rounds))
     for name in rounds[0]["cpu"]:
         print(f"{name}: " + " | ".join(f"{r['cpu'][name]:.2f}" for r in rounds))
     for r in rounds:

@@ -31,6 +31,7 @@ from orchestrator.hosting.zenoh_hosts import ProcessHost
 from orchestrator.runtime.master import run_scenario
 from tests.test_distributed import case2, case2_in_process, with_event  # noqa: F401 (a fixture, used below)
 from tests.test_transport import (
+    HOSTS,
     PROBE,
     agent_children,
     in_process_replies,
@@ -42,6 +43,7 @@ from tests.test_transport import (
 
 CLI = str(Path(sys.executable).with_name("auv-cosim"))
 QUICK = SCENARIOS_DIR / "examples" / "quick_formation.toml"
+SPINNING = 0.002  # the lock-step's waits spin first, whatever the machine
 
 
 def test_frames_cross_the_pipe_unchanged_and_a_cut_stream_reads_as_closed():
@@ -136,12 +138,30 @@ def test_pipe_runs_are_byte_identical_to_in_process(tmp_path, case2_in_process, 
 
 @pytest.mark.multiprocess
 @pytest.mark.timeout(120)
-def test_an_agent_error_and_a_step_past_the_timeout_in_a_group():
-    """(Crash, hang, kill_agent over the pipe: tests/test_transport.py and test_groups.py, HOSTS.)"""
+@pytest.mark.parametrize(
+    ("link", "busy_wait_s"),
+    [("pipe", None), ("pipe", SPINNING), ("zenoh", SPINNING)],
+    ids=["pipe", "pipe-spinning", "zenoh-spinning"],
+)
+def test_an_agent_error_and_a_step_past_the_timeout_in_a_group(link, busy_wait_s):
+    """Also with the waits spinning first (orchestrator/hosting/busywait.py; the budget on the
+    command line of a pipe's agent: over Zenoh the agent's step runs in Zenoh's thread, and the slow
+    step goes to a Python thread, so that it passes the step timeout rather than the lease).
+    (Crash, hang, kill_agent over the pipe: tests/test_transport.py and test_groups.py, HOSTS.)"""
     configs = probe_configs(3, F1={"fail_at": 2}, F2={"slow_at": (3, 4.0)})
     expected = in_process_replies(probe_configs(3), 2)
-    with PipeProcessHost(factory=PROBE, step_timeout_s=2.0, groups=[["L", "F1", "F2"]]) as host:
+    options = {"factory": PROBE, "step_timeout_s": 2.0, "groups": [["L", "F1", "F2"]]}
+    options["busy_wait_s"] = busy_wait_s
+    if link == "zenoh":
+        options["step_in_receiver"] = False
+    with HOSTS[link](**options) as host:
         host.start(configs)
+        if busy_wait_s is not None:
+            assert host.busy_wait_s == busy_wait_s
+            (proc,) = host.procs.values()
+            args = proc.args
+            given = args[args.index("--busy-wait-us") + 1] if "--busy-wait-us" in args else None
+            assert given == ("2000" if link == "pipe" else None)
         last: dict[str, StepReply] = {}
         for k in range(2):
             last = host.exchange(probe_requests(list(configs), k, last))

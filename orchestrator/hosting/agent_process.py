@@ -31,6 +31,7 @@ from typing import Any
 from agents.kernels import KERNEL_ENV, prepare
 from orchestrator.common import collector_paused
 from orchestrator.hosting.agent_factories import FactoryRegistry, check_factory_spec, parse_config_answer
+from orchestrator.hosting.busywait import parse_budget
 from orchestrator.hosting.credentials import Auth, agent_auth
 from orchestrator.hosting.integrity import FrameLedger, sender_zid, source_info
 from orchestrator.hosting.pipe_link import PipePublisher, serve_pipe
@@ -149,6 +150,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FD",
         help=argparse.SUPPRESS,  # set by a spawning orchestrator (--agent-link pipe): its socket's fd
     )
+    parser.add_argument(
+        "--busy-wait-us",
+        type=_busy_wait_arg,
+        default=0.0,
+        metavar="US",
+        help=argparse.SUPPRESS,  # with --step-fd: how long the wait for a request spins (busywait.py)
+    )
+
+
+def _busy_wait_arg(text: str) -> float:
+    try:
+        value = parse_budget(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return 0.0 if value is None else value  # auto: an agent cannot tell what else runs: no spinning
 
 
 def _factory_arg(text: str) -> str:
@@ -430,16 +446,19 @@ def _on_event(item: tuple, server: _GroupServer, link: _AgentLink) -> int | None
     return None
 
 
-def _serve_over_pipe(server: _GroupServer, link: _AgentLink, step_fd: int) -> int:
+def _serve_over_pipe(server: _GroupServer, link: _AgentLink, step_fd: int, busy_wait_s: float) -> int:
     """``--step-fd``: the steps (and STOP, KILL) over the socket the orchestrator handed this
-    process, read in this thread (orchestrator/hosting/pipe_link.py); the rest stays on Zenoh."""
+    process, read in this thread (orchestrator/hosting/pipe_link.py), each wait spinning up to
+    ``busy_wait_s`` first; the rest stays on Zenoh."""
     try:
         sock = socket.socket(fileno=step_fd)
     except OSError as exc:
         raise ConnectionError(f"--step-fd {step_fd}: not a socket of this process ({exc})") from None
     with sock:
         server.pub = PipePublisher(sock)
-        code = serve_pipe(sock, server.on_frame, link.events, lambda item: _on_event(item, server, link))
+        code = serve_pipe(
+            sock, server.on_frame, link.events, lambda item: _on_event(item, server, link), busy_wait_s
+        )
     if code is None:
         log.warning("%s: the orchestrator closed the step pipe; exiting", link.label)
         return EXIT_ORCHESTRATOR_LOST if not server.failed() else EXIT_ERROR
@@ -470,13 +489,15 @@ def serve(
     factories: Sequence[str] = (),
     auth: Auth | None = None,
     step_fd: int | None = None,
+    busy_wait_s: float = 0.0,
 ) -> int:
     """Run the agents of one or more vehicles until the orchestrator stops them; returns the exit code.
 
     factories: the ``module:function`` agent factories this process may use besides the project's
     own and the installed entry points (the config answer names one; see agent_factories.py).
     auth: how the session authenticates (orchestrator/hosting/credentials.py); None: none.
-    step_fd: the step pipe's end handed over by a spawning orchestrator (``--agent-link pipe``)."""
+    step_fd: the step pipe's end handed over by a spawning orchestrator (``--agent-link pipe``);
+    busy_wait_s: how long the wait for its next request spins before it blocks (busywait.py)."""
     import zenoh  # heavy; loaded by an agent process alone, when it opens its session
 
     vehicles = [vehicles] if isinstance(vehicles, str) else list(vehicles)
@@ -506,7 +527,7 @@ def serve(
         link.announce()
         log.info("%s ready (pid %d): serving steps", link.label, os.getpid())
         if step_fd is not None:
-            return _serve_over_pipe(server, link, step_fd)
+            return _serve_over_pipe(server, link, step_fd, busy_wait_s)
         return _serve_steps(server, link)
     except _StopServing as stop:
         if stop.code == EXIT_ORCHESTRATOR_LOST:
@@ -729,6 +750,7 @@ def main(args: argparse.Namespace) -> int:
             factories=args.factory,
             auth=auth,
             step_fd=args.step_fd,
+            busy_wait_s=args.busy_wait_us,
         )
     except (ConnectionError, ValueError) as exc:
         log.error("%s", exc)

@@ -18,7 +18,8 @@ the caller (another kind of frame, a frame too short to be a group reply, anothe
 
 class ReplyCollector:
     """Gathers the GROUP_REPLY frames of one step in Zenoh's callback threads and wakes the waiting
-    orchestrator once, when the last one is in (one thread hand-off per step, not one per group).
+    orchestrator once, when the last one is in (one thread hand-off per step, not one per group),
+    if it waits blocked (``block``); an orchestrator that busy-waits sees ``done`` instead.
 
     It keeps the last reply frame of each group: a second reply of that group for the same step is a
     duplicate when its bytes are the same, else a conflict (never "first wins")."""
@@ -32,10 +33,20 @@ class ReplyCollector:
         self._last: dict[str, tuple[int, bytes]] = {}  # gid -> (k, frame) of its last reply taken
         self.conflicts: list[tuple[str, int]] = []  # (gid, k) of each conflicting reply seen
         self.arrivals: dict[str, float] = {}  # gid -> time.perf_counter() when its frame came in
+        self._blocked = False  # the orchestrator waits on the events queue: the last reply wakes it
 
     def arm(self, k: int, gids) -> None:
         with self._lock:
             self._k, self._expect, self._frames, self.arrivals = k, set(gids), {}, {}
+            self._blocked = False
+
+    def block(self) -> bool:
+        """Whether a reply is still owed; if so, the last one to come puts the wake-up on the events
+        queue (the caller then waits there): asked under the lock that ``offer`` takes, so no last
+        reply falls between the test and the wait."""
+        with self._lock:
+            self._blocked = bool(self._expect)
+            return self._blocked
 
     def offer(self, gid: str, data: bytes) -> str:
         """Take a frame if it is an expected GROUP_REPLY of the current step (callback thread)."""
@@ -57,7 +68,7 @@ class ReplyCollector:
                 self._frames[gid] = data
                 self._last[gid] = (k, data)
                 self.arrivals[gid] = now
-                last_one = not self._expect
+                last_one = self._blocked and not self._expect
         if conflict:
             self.conflicts.append((gid, k))  # read by the orchestrator after each step
             return CONFLICT

@@ -24,8 +24,10 @@ import select
 import socket
 import subprocess
 import time
+from functools import partial
 from typing import Any
 
+from orchestrator.hosting.busywait import spin
 from orchestrator.hosting.collector import CONFLICT, DUPLICATE, TAKEN
 from orchestrator.hosting.pipe_link import PipePublisher, recv_frame, step_socket_pair
 from orchestrator.hosting.wire import BYE, STOP, FrameError, encode_control
@@ -62,7 +64,8 @@ class PipeProcessHost(ProcessHost):
 
     def _step_link(self, gid: str) -> tuple[list[str], tuple[int, ...]]:
         fd = self._child_ends[gid].fileno()
-        return ["--step-fd", str(fd)], (fd,)
+        busy_us = str(round(self.busy_wait_s * 1e6))  # the agent's wait for a request spins as long
+        return ["--step-fd", str(fd), "--busy-wait-us", busy_us], (fd,)
 
     # -- steps
     def _plan(self, requests):
@@ -80,6 +83,7 @@ class PipeProcessHost(ProcessHost):
         for fd in owed:
             poller.register(fd, _POLLIN)
         deadline = time.monotonic() + self.step_timeout_s
+        busy, poll_now = self.busy_wait_s, partial(poller.poll, 0)
         while owed:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -88,7 +92,7 @@ class PipeProcessHost(ProcessHost):
                     for n in by_gid[gid]:
                         failures[n] = f"no reply within {self.step_timeout_s:g} s (step timeout)"
                 break
-            ready = poller.poll(1000 * min(remaining, _POLL_S))
+            ready = (busy and spin(poll_now, busy)) or poller.poll(1000 * min(remaining, _POLL_S))
             if not ready:
                 self._look_around(k, by_gid, owed, poller, failures)
                 continue

@@ -14,10 +14,13 @@ server, whose replies go back over the same socket.
 
 from __future__ import annotations
 
+import select
 import socket
 import struct
 from collections.abc import Callable
+from functools import partial
 
+from orchestrator.hosting.busywait import spin
 from orchestrator.hosting.wire import MAX_FRAME_BYTES, FrameError
 
 AGENT_LINKS = ("zenoh", "pipe")
@@ -95,13 +98,21 @@ class PipePublisher:
             self.broken = f"{type(exc).__name__}: {exc}"
 
 
-def serve_pipe(sock: socket.socket, on_frame: Callable[[bytes], None], pending, on_event) -> int | None:
+def serve_pipe(
+    sock: socket.socket, on_frame: Callable[[bytes], None], pending, on_event, busy_wait_s: float = 0.0
+) -> int | None:
     """The agent's main thread over the pipe: each frame from the orchestrator to ``on_frame`` (its
     replies go back through a PipePublisher on ``sock``), then any queued event (``pending``: the
     link's queue) to ``on_event``, which returns the exit code once the process is done. Returns that
-    code, or None when the orchestrator closed the pipe (it is gone)."""
+    code, or None when the orchestrator closed the pipe (it is gone). busy_wait_s: how long the wait
+    for the next frame spins before the blocking read (orchestrator/hosting/busywait.py)."""
     empty, get = pending.empty, pending.get_nowait
+    poller = select.poll()
+    poller.register(sock.fileno(), select.POLLIN | select.POLLHUP | select.POLLERR)
+    poll_now = partial(poller.poll, 0)
     while True:
+        if busy_wait_s:
+            spin(poll_now, busy_wait_s)
         data = recv_frame(sock)
         if data is None:
             return None

@@ -54,6 +54,7 @@ from typing import Any
 
 from agents.messages import StepReply, StepRequest
 from orchestrator.hosting.agent_factories import DEFAULT_FACTORY, check_factory_spec
+from orchestrator.hosting.busywait import MAX_BUDGET_US, spin
 from orchestrator.hosting.collector import OTHER, ReplyCollector
 from orchestrator.hosting.credentials import NO_AUTH, Auth
 from orchestrator.hosting.host import AgentFailure, StepTimes, non_finite_command
@@ -112,11 +113,20 @@ class ZenohHost:
         factory: str = DEFAULT_FACTORY,
         lease_ms: int = LEASE_MS,
         step_in_receiver: bool = True,
+        busy_wait_s: float | None = None,
     ) -> None:
         """step_in_receiver: the agents run their steps right in Zenoh's receiving thread (one thread
         wake-up per step less); an agent step longer than the lease (``lease_ms``) then stops that
         agent's link, and it is reported lost. False: each step is handed to a Python thread first,
-        and a step may take up to ``step_timeout_s``."""
+        and a step may take up to ``step_timeout_s``. busy_wait_s: how long the wait for a step's
+        replies spins before it blocks (orchestrator/hosting/busywait.py); None: ProcessHost decides
+        from the processes and the CPUs, no spinning for agents started by hand."""
+        if busy_wait_s is not None and not 0 <= busy_wait_s <= MAX_BUDGET_US / 1e6:
+            raise ValueError(
+                f"busy_wait_s = {busy_wait_s!r} is not valid (valid: None, or 0 to {MAX_BUDGET_US / 1e6:g} s)"
+            )
+        self.busy_wait_request = busy_wait_s
+        self.busy_wait_s = float(busy_wait_s or 0.0)
         if step_timeout_s <= 0:
             raise ValueError(f"step_timeout_s = {step_timeout_s} is not valid (valid: > 0 s)")
         if startup_timeout_s <= 0:
@@ -553,9 +563,11 @@ class ZenohHost:
     def _await_replies(self, k: int, by_gid: dict[str, list[str]], failures: dict[str, str]) -> None:
         """Wait until every group has replied to step k, or is known to have failed (``failures``)."""
         collector = self._collector
+        if self.busy_wait_s and spin(collector.done, self.busy_wait_s):
+            return  # every reply in (the queued events are taken by the next wait that blocks)
         deadline = time.monotonic() + self.step_timeout_s
         get = self._events.get
-        while not collector.done():
+        while collector.block():
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 for gid in collector.missing():

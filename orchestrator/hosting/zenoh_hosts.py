@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.hosting.agent_factories import DEFAULT_FACTORY
+from orchestrator.hosting.busywait import budget, usable_cpus
 from orchestrator.hosting.credentials import RunSecret, choose_auth
 from orchestrator.hosting.placement import check_groups, group_label, normalize_groups
 from orchestrator.hosting.session import agent_environ, free_tcp_port
@@ -62,6 +63,8 @@ class ProcessHost(ZenohHost):
         names = list(self._configs)
         groups = check_groups(self.groups, names) if self.groups is not None else [[n] for n in names]
         self._spawned = {g[0]: g for g in groups}
+        self.busy_wait_s = budget(len(groups), self.busy_wait_request)  # auto: spin if they fit the CPUs
+        log.debug("busy-wait %g s: %d agent processes, %d CPUs", self.busy_wait_s, len(groups), usable_cpus())
         # this run's user and password: a session without them is refused at the transport
         self._secret = RunSecret()
         self._auth = self._secret.orchestrator_auth()

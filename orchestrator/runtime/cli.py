@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from orchestrator.common import SCENARIOS_DIR, format_number
+from orchestrator.hosting.busywait import parse_budget
 from orchestrator.hosting.credentials import choose_auth
 from orchestrator.hosting.pipe_link import AGENT_LINKS
 from orchestrator.hosting.wire import check_key_prefix
@@ -55,6 +56,14 @@ def _realtime_factor(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"FACTOR must be a finite number > 0 (1 = real time, 2 = twice as fast), not {text!r}"
         ) from None
+
+
+def _busy_wait(text: str) -> float | None:
+    """--busy-wait-us: auto (None) or whole microseconds, as seconds."""
+    try:
+        return parse_budget(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _port(text: str) -> int:
@@ -140,6 +149,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="--agents processes: how the step frames reach the spawned agent processes: over Zenoh "
         "(default) or over a socket pair per process (pipe: same host only, faster); the control "
         "plane stays on Zenoh either way",
+    )
+    parser.add_argument(
+        "--busy-wait-us",
+        type=_busy_wait,
+        default=None,
+        metavar="US",
+        help="--agents processes or external: how long each wait of the lock-step (the orchestrator's "
+        "for the replies; over --agent-link pipe also the agent's for its next request) spins before it "
+        "blocks, in microseconds (0: never). Default auto: 2000 when the orchestrator and the agent "
+        "processes it spawns fit this machine's CPUs, else 0 (agents started by hand: 0). The same "
+        "results; more CPU for fewer wake-ups",
     )
     parser.add_argument(
         "--agents-per-process",
@@ -297,6 +317,10 @@ def _host_options(args: argparse.Namespace) -> dict:
                 f"host), not --agents {args.agents}; agents started by hand step over Zenoh"
             )
         options["agent_link"] = args.agent_link
+    if args.busy_wait_us is not None:
+        if args.agents == "inprocess":
+            raise ValueError("--busy-wait-us: only for --agents processes or external (nothing waits)")
+        options["busy_wait_s"] = args.busy_wait_us
     if args.key_prefix is not None:
         options["key_prefix"] = check_key_prefix(args.key_prefix)
     if args.agents == "external":
