@@ -6,7 +6,8 @@ An ``AotModule`` names the entry points called from Python and their signatures 
 the callers pass; an ahead-of-time function checks no argument type). ``load(spec)`` returns the
 module, or None where the JIT path runs instead:
 
-- The module's file is named by a digest of the kernels' sources, the numba and llvmlite versions,
+- The module's file is named by a digest of the kernels' sources, the numba and llvmlite versions
+  (their ``_version.py``, read without importing them),
   the Python ABI and the machine's architecture (the code is compiled for the generic CPU of that
   architecture, ``numba.pycc``'s default), so a change to any of them builds a new module.
 - It is looked for, and built, where numba keeps its cache: ``$NUMBA_CACHE_DIR/auv_cosim`` where
@@ -35,7 +36,6 @@ import contextlib
 import functools
 import hashlib
 import importlib.machinery
-import importlib.metadata
 import importlib.util
 import logging
 import os
@@ -101,10 +101,24 @@ def digest(spec: AotModule) -> str:
     for path in spec.sources:
         h.update(path.read_bytes())
     for dist in ("numba", "llvmlite"):
-        h.update(f"\0{dist} {importlib.metadata.version(dist)}".encode())
+        h.update(f"\0{dist} ".encode() + _installed(dist))
     abi = importlib.machinery.EXTENSION_SUFFIXES[0]
     h.update(f"\0{spec.key()}\0{sys.implementation.cache_tag}{abi}\0{platform.machine()}".encode())
     return h.hexdigest()[:16]
+
+
+def _installed(dist: str) -> bytes:
+    """What names the installed version of ``dist`` (numba, llvmlite) without importing it or
+    importlib.metadata (20-50 ms of a run's start): its package's ``_version.py``, which both write
+    at their build (versioneer: the version and the commit), else the version in its metadata."""
+    spec = importlib.util.find_spec(dist)  # a top-level package: found, not imported
+    for location in (spec.submodule_search_locations or []) if spec is not None else []:
+        path = Path(location) / "_version.py"
+        if path.is_file():
+            return path.read_bytes()
+    from importlib import metadata  # heavy (email parsing): only for a package without _version.py
+
+    return metadata.version(dist).encode()
 
 
 def cache_dirs(spec: AotModule) -> list[Path]:

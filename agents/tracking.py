@@ -19,6 +19,7 @@ command held over [t_k, t_{k+1}].
 from __future__ import annotations
 
 import copy
+import json
 import sys
 import tomllib
 from functools import cache
@@ -74,13 +75,35 @@ def load_method(name: str, where: str = "tracking") -> dict:
     return copy.deepcopy(_load_method(name))
 
 
+_VALIDATED: dict[str, dict] = {}
+"""The resolved form of each tracking config that passed (by its canonical JSON): a run checks the
+same config at its load, its agents' configs and their construction, each check building the
+parts once (a few ms each)."""
+_VALIDATED_MAX = 256
+
+
 def validate_tracking_config(config: dict, where: str = "tracking") -> dict:
     """Check a tracking config; return the resolved form (method tables with overrides applied).
 
     Raises ValueError naming ``where``, the key, the bad value and what is valid. The resolved dict has
     keys method, kinematics, observer, controller, nominal_model, limits, fractional_method,
-    compensation.
-    """
+    compensation. A config with the same content as one that passed before is not checked again:
+    its resolved form is copied (a config JSON cannot hold is always checked)."""
+    try:
+        key = json.dumps(config, sort_keys=True)
+    except (TypeError, ValueError):  # not plain data (or keys of mixed types): no key, checked
+        key = None
+    resolved = _VALIDATED.get(key) if key is not None else None
+    if resolved is None:
+        resolved = _validate(config, where)
+        if key is not None and len(_VALIDATED) < _VALIDATED_MAX:
+            _VALIDATED[key] = copy.deepcopy(resolved)
+        return resolved
+    return copy.deepcopy(resolved)
+
+
+def _validate(config: dict, where: str) -> dict:
+    """validate_tracking_config's checks, every time."""
     if not isinstance(config, dict):
         raise ValueError(f"{where}: expected a table (dict), got {type(config).__name__}")
     unknown = sorted(set(config) - set(TRACKING_KEYS))

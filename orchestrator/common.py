@@ -1,6 +1,7 @@
 """What every role of the orchestrator shares, importing nothing of the project: where the shipped
 scenarios are, close-match hints for error messages, how a number is printed in a table, how an
-input file (a scenario, an interface map) is read, and the collector paused over a start-up."""
+input file (a scenario, an interface map) is read, the collector paused over a start-up, and the
+wait for a child process's exit."""
 
 from __future__ import annotations
 
@@ -8,7 +9,10 @@ import contextlib
 import difflib
 import gc
 import math
+import os
 import re
+import select
+import subprocess
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -148,3 +152,28 @@ def collector_paused() -> Iterator[None]:
         gc.freeze()
         if enabled:
             gc.enable()
+
+
+def wait_exit(proc: subprocess.Popen, timeout_s: float) -> int:
+    """``proc.wait(timeout=timeout_s)``, woken the moment the child exits: where the OS gives a
+    process file descriptor (Linux's pidfd), a ``poll`` on it; elsewhere Popen's own wait, which
+    polls with sleeps that double from 0.5 ms to 50 ms and so oversleeps an exit by up to as long
+    again (a run's writer or agent processes exiting after 30 ms: woken after 63 ms).
+    subprocess.TimeoutExpired as Popen.wait raises it; the child is reaped on return."""
+    if proc.returncode is not None:
+        return proc.returncode
+    pidfd_open = getattr(os, "pidfd_open", None)
+    try:
+        fd = pidfd_open(proc.pid) if pidfd_open is not None and timeout_s > 0 else None
+    except OSError:  # a kernel without pidfds (before 5.3): Popen's own wait
+        fd = None
+    if fd is None:
+        return proc.wait(timeout=timeout_s)
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLIN)
+        if not poller.poll(timeout_s * 1000):  # readable once the process has exited
+            raise subprocess.TimeoutExpired(proc.args, timeout_s)
+    finally:
+        os.close(fd)
+    return proc.wait()

@@ -10,7 +10,9 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
+from orchestrator.common import wait_exit
 from orchestrator.runtime.recorder import _WRITER_SOURCE, Recorder
 
 ROWS = 50
@@ -117,3 +119,28 @@ os.kill(os.getpid(), signal.SIGKILL)
     assert text.endswith("\n") and len(lines) == 1 + 20 + 3
     width = len(lines[0].split(","))
     assert all(len(line.split(",")) == width for line in lines)
+
+
+def test_wait_exit_gives_the_exit_code_and_times_out_on_a_child_that_runs_on():
+    """orchestrator.common.wait_exit, which waits for the writer and for agent processes: the child's
+    exit code (reaped), Popen.wait's TimeoutExpired for one still running, the code again once known."""
+    quick = subprocess.Popen([sys.executable, "-c", "raise SystemExit(7)"])
+    assert wait_exit(quick, 60) == 7 and quick.returncode == 7
+    assert wait_exit(quick, 0) == 7  # known already: no wait
+    slow = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):
+            wait_exit(slow, 0.2)
+        assert slow.poll() is None
+    finally:
+        slow.kill()
+        assert wait_exit(slow, 60) == -signal.SIGKILL
+
+
+def test_the_writer_exits_at_the_end_of_its_input_with_every_row_written(tmp_path):
+    """The writer leaves by os._exit once its file is closed: exit code 0, no row lost."""
+    with Recorder(tmp_path / "r", vehicles=["A"], diagnostics={}, steps=ROWS, chunk_rows=10) as rec:
+        record(rec, 0, ROWS)
+        writer = rec._writer
+    assert writer.returncode == 0
+    assert (tmp_path / "r" / "timeseries.csv").read_bytes() == reference(tmp_path)

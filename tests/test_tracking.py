@@ -207,6 +207,24 @@ def test_overrides_and_limits_apply():
     assert np.abs(r["tau"][:, 0]).max() <= 80.0
 
 
+def test_a_config_checked_again_gives_a_fresh_copy_and_a_near_twin_is_still_checked():
+    """validate_tracking_config keeps the resolved form of a config that passed (by its content):
+    asked again, a copy of it that the caller may change; a config that differs in one value (a bool
+    against its int, an int against its float) is checked on its own."""
+    config = {"method": "fosmo-fotsmc", "limits": {"tau_u": 80}}
+    first = validate_tracking_config(config)
+    first["limits"]["tau_u"] = -1.0  # the caller's copy
+    config["limits"]["tau_u"] = 80  # (the same content as before)
+    second = validate_tracking_config(config)
+    assert second["limits"]["tau_u"] == 80.0 and second is not first
+    assert second["observer"] is not first["observer"]
+    with pytest.raises(ValueError, match="'compensation' = 1 is not valid"):
+        validate_tracking_config({"method": "fosmo-fotsmc", "compensation": 1})
+    assert validate_tracking_config({"method": "fosmo-fotsmc", "compensation": True})["compensation"] is True
+    with pytest.raises(ValueError, match="'compensation' = 1 is not valid"):
+        validate_tracking_config({"method": "fosmo-fotsmc", "compensation": 1})  # after true passed
+
+
 @pytest.mark.parametrize(
     "config, fragment",
     [

@@ -15,7 +15,6 @@ import importlib
 import json
 import math
 from collections.abc import Callable, Sequence
-from importlib.metadata import entry_points
 from typing import Any
 
 DEFAULT_FACTORY = "agents.agent:make_agent"
@@ -45,6 +44,8 @@ class FactoryRegistry:
         for spec in extra:
             self.specs[check_factory_spec(spec)] = spec
         if use_entry_points:
+            from importlib.metadata import entry_points  # heavy (20-50 ms): only in an agent process
+
             for ep in entry_points(group=ENTRY_POINT_GROUP):
                 self.specs.setdefault(ep.name, ep.value)
                 self.specs.setdefault(ep.value, ep.value)

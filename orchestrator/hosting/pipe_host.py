@@ -27,6 +27,7 @@ import time
 from functools import partial
 from typing import Any
 
+from orchestrator.common import wait_exit
 from orchestrator.hosting.busywait import spin
 from orchestrator.hosting.collector import CONFLICT, DUPLICATE, TAKEN
 from orchestrator.hosting.pipe_link import PipePublisher, recv_frame, step_socket_pair
@@ -131,7 +132,7 @@ class PipeProcessHost(ProcessHost):
         code = None
         if proc is not None:
             try:
-                code = proc.wait(timeout=0.5)  # a dead child closes its end a moment before it is reaped
+                code = wait_exit(proc, 0.5)  # a dead child closes its end a moment before it is reaped
             except subprocess.TimeoutExpired:  # still running: it closed the pipe itself
                 code = None
         how = PIPE_CLOSED + (f", {why}" if why else "") + (f", exit code {code}" if code is not None else "")

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from orchestrator.common import wait_exit
 from orchestrator.hosting.agent_factories import DEFAULT_FACTORY
 from orchestrator.hosting.busywait import budget, usable_cpus
 from orchestrator.hosting.credentials import RunSecret, choose_auth
@@ -205,7 +206,7 @@ class ProcessHost(ZenohHost):
         deadline = time.monotonic() + self.shutdown_timeout_s
         for gid, proc in self.procs.items():
             try:
-                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                wait_exit(proc, max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 log.warning(
                     "the agent process of %s (pid %d) did not stop within %g s; killing it",

@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
+from orchestrator.common import wait_exit
 from orchestrator.runtime.netlog import MessageRecord
 
 log = logging.getLogger(__name__)
@@ -75,7 +76,8 @@ _BINARY = getattr(os, "O_BINARY", 0)  # no newline translation where the OS has 
 # The writer child: ignores SIGINT, SIGTERM and SIGHUP; reads chunks (header: rows, columns as two
 # little-endian uint32; then rows * columns little-endian doubles) from stdin and appends each as
 # CSV rows (repr of each float) to the file argv[1] with one os.write (repeated on a short write);
-# a chunk cut short gives its whole rows; exits at end of input. The text: orjson's numpy
+# a chunk cut short gives its whole rows; exits at end of input (``os._exit``: the file is closed, no
+# interpreter shutdown to wait for). The text: orjson's numpy
 # serialisation of the chunk (one C call: the shortest round-trip digits, as repr writes them), with
 # the values it writes in another notation than repr (non-finite; 0 < |x| < 1e-4 and |x| >= 1e16,
 # which repr writes with an exponent such as 1e-05 or 1e+16) put in as their repr; without orjson
@@ -129,6 +131,7 @@ while True:
         while out:
             out = out[os.write(fd, out):]
 os.close(fd)
+os._exit(0)  # every row is written: no interpreter shutdown (numpy's and orjson's) to wait for
 """
 
 
@@ -387,7 +390,7 @@ class Recorder:
                 self._writer_lost = True
             finally:
                 try:
-                    code = self._writer.wait(timeout=120)
+                    code = wait_exit(self._writer, 120)
                 except subprocess.TimeoutExpired:
                     self._writer.kill()
                     self._writer.wait()
