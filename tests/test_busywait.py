@@ -18,6 +18,7 @@ from orchestrator.common import SCENARIOS_DIR
 from orchestrator.hosting import busywait
 from orchestrator.hosting.collector import TAKEN, ReplyCollector
 from orchestrator.hosting.wire import GROUP_REPLY, encode_group
+from orchestrator.hosting.zenoh_hosts import ProcessHost
 from orchestrator.runtime.master import run_scenario
 from tests.test_distributed import case2, case2_in_process  # noqa: F401 (a fixture, used below)
 from tests.test_transport import (
@@ -93,6 +94,39 @@ def test_the_collector_wakes_only_an_orchestrator_that_blocks():
     assert events.get_nowait() == ("", "all", None)
     c.arm(2, ["A"])  # a new step: no waiter until block says so
     assert c.offer("A", _reply(2)) == TAKEN and events.empty()
+
+
+def _replied(host, k: int, gid: str = "A") -> None:
+    host._collector.arm(k, [gid])
+    assert host._collector.offer(gid, _reply(k)) == TAKEN
+
+
+@pytest.mark.parametrize("busy_wait_s", [0.0, FORCED])
+def test_news_queued_during_a_step_are_looked_at_by_a_wait_that_spins_too(busy_wait_s):
+    """A malformed frame from a group's own session, queued after its reply: the next step's wait
+    takes it (the group fails) instead of spinning past it, as the blocking wait does. (The wait
+    alone, with the collector and the events queue of a host that was not started.)"""
+    host = ProcessHost(busy_wait_s=busy_wait_s)
+    host._zids["A"] = "zid-of-A"
+    _replied(host, 5)
+    host._events.put(("A", "msg", (b"\xee not a frame", "zid-of-A")))
+    failures: dict[str, str] = {}
+    host._await_replies(5, {"A": ["A"]}, failures)  # every reply in at once
+    assert failures == {}
+    host._collector.arm(6, ["A"])
+    done = host._collector.done
+
+    def reply_comes_while_spinning() -> bool:  # A's step-6 reply arrives at the first look
+        host._collector.offer("A", _reply(6))
+        return done()
+
+    host._collector.done = reply_comes_while_spinning
+    host._await_replies(6, {"A": ["A"]}, failures)
+    assert failures == {"A": "malformed frame from its agent process (13 bytes) during step 6"}
+    assert host._events.empty()
+    _replied(host, 7)  # nothing queued: a spinning wait returns at once, a blocking one too
+    host._await_replies(7, {"A": ["A"]}, failures)
+    assert len(failures) == 1
 
 
 def test_cli_refuses_a_busy_wait_where_nothing_waits_and_a_bad_value(tmp_path):

@@ -562,11 +562,16 @@ class ZenohHost:
 
     def _await_replies(self, k: int, by_gid: dict[str, list[str]], failures: dict[str, str]) -> None:
         """Wait until every group has replied to step k, or is known to have failed (``failures``)."""
-        collector = self._collector
-        if self.busy_wait_s and spin(collector.done, self.busy_wait_s):
-            return  # every reply in (the queued events are taken by the next wait that blocks)
+        collector, events = self._collector, self._events
+        if self.busy_wait_s and events.empty():  # news queued (a late frame, a loss): taken below
+
+            def over() -> bool:
+                return collector.done() or not events.empty()
+
+            if spin(over, self.busy_wait_s) and events.empty():
+                return  # every reply in, nothing else to look at
         deadline = time.monotonic() + self.step_timeout_s
-        get = self._events.get
+        get = events.get
         while collector.block():
             remaining = deadline - time.monotonic()
             if remaining <= 0:
