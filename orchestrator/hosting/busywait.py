@@ -9,8 +9,9 @@ process goes first; the GIL is released), and the caller blocks as before only i
 The results are the same bits either way: only how the wait is spent changes.
 
 Spinning pays only while every process of the lock-step has a CPU of its own; with more processes
-than CPUs the spinning ones take CPU time from the ones computing (measured: a case-2 run with one
-process per agent on 2 cores took 10 s without and 15 s with it). So the default, ``auto``
+than CPUs the spinning ones take CPU time from the ones computing (measured, benchmarks/README.md
+"Speed bars": case 2 with one process per agent over the pipe, on 2 cores, 9.9-11.3 s without and
+14.0-14.4 s with it). So the default, ``auto``
 (``budget(processes, None)``), spins for ``DEFAULT_BUDGET_S`` when the orchestrator and the agent
 processes it spawned fit the CPUs this process may run on, and not at all otherwise. The same logic
 as MPI implementations that poll for messages unless the node is oversubscribed.
