@@ -19,11 +19,12 @@ import json
 import logging
 import struct
 import time
+from collections.abc import Sequence
 from math import isfinite
 from typing import Any, Protocol
 
 from agents.agent import make_agent
-from agents.messages import Command, StepReply, StepRequest
+from agents.messages import Command, Measurement, StepReply, StepRequest
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +79,12 @@ def non_finite_command(command, k: int) -> str:
 def wire_config(config: dict) -> dict:
     """The config as an agent process receives it (a JSON round trip: floats exact, tuples -> lists)."""
     return json.loads(json.dumps(config))
+
+
+def _replies(k: int, commands: dict, diagnostics: dict, sent: list) -> dict[str, StepReply]:
+    """The StepReply of each agent stepped so far (an AgentFailure's replies)."""
+    outboxes = dict(sent)
+    return {n: StepReply(k, c, outboxes.get(n, ()), diagnostics[n]) for n, c in commands.items()}
 
 
 def _float_converter(n: int):
@@ -166,34 +173,74 @@ class InProcessHost:
     def exchange(self, requests: dict[str, StepRequest]) -> dict[str, StepReply]:
         if self._killed or not requests.keys() <= self._slots.keys():  # one C-level test when all is well
             self._check_requests(requests)
-        replies: dict[str, StepReply] = {}
+        new = tuple.__new__
+        names = list(requests)
+        measurements = {n: r.measurement for n, r in requests.items()}
+        inboxes = {n: r.inbox for n, r in requests.items()}
+        events = {n: r.events for n, r in requests.items() if r.events}
+        k = requests[names[0]].k if names else 0
+        t = requests[names[0]].t if names else 0.0
+        commands, diagnostics, sent = self._step(k, t, measurements, inboxes, events, names)
+        outboxes = dict(sent)
+        return {n: new(StepReply, (k, commands[n], outboxes.get(n, ()), diagnostics[n])) for n in names}
+
+    def step_all(
+        self,
+        k: int,
+        t: float,
+        measurements: dict[str, Any],
+        inboxes: dict[str, tuple],
+        events: dict[str, tuple],
+        names: Sequence[str],
+    ) -> tuple[dict, dict, list] | None:
+        """The step of the agents ``names`` (in that order) without a StepRequest or StepReply:
+        ``measurements`` (each vehicle's 10 values), ``inboxes`` and ``events`` by vehicle (absent:
+        none); returns (commands, diagnostics, [(vehicle, its outbox)] of the agents that sent), or
+        None, nothing stepped, where an agent is killed or unknown (``exchange`` reports that). An
+        agent that raises or commands a non-finite value is an AgentFailure, as in ``exchange``
+        (its replies: the agents stepped before it). The master's in-process loop."""
+        if self._killed or not self._slots.keys() >= set(names):
+            return None
+        return self._step(k, t, measurements, inboxes, events, names)
+
+    def _step(self, k: int, t: float, measurements, inboxes, events, names) -> tuple[dict, dict, list]:
+        """The per-agent calls of the module docstring, for both ``exchange`` and ``step_all``."""
         slots, clock, new = self._slots, time.perf_counter, tuple.__new__
+        commands: dict[str, Any] = {}
+        diagnostics: dict[str, tuple[float, ...]] = {}
+        sent: list[tuple[str, tuple]] = []
         t0 = clock()
-        for name, (k, t, measurement, inbox, events) in requests.items():  # the StepRequest's fields
+        for name in names:
             agent, to_floats, spent = slots[name]
             try:
-                if events:
-                    for event in events:
+                if events and name in events:
+                    for event in events[name]:
                         agent.apply_event(event)
-                command, outbox = agent.step(k, t, measurement, inbox)
-                diagnostics = agent.diagnostics()
+                measurement = new(Measurement, measurements[name])
+                command, outbox = agent.step(k, t, measurement, inboxes.get(name, ()))
+                diag = agent.diagnostics()
                 if not getattr(agent, "fused", False):  # a fused agent's are floats (an array's tolist)
-                    diagnostics = to_floats(diagnostics)
+                    diag = to_floats(diag)
             except Exception as exc:  # an agent process would crash here: the same failure
                 log.debug("agent %s raised at step %d", name, k, exc_info=True)
                 self._killed.add(name)
+                replies = _replies(k, commands, diagnostics, sent)
                 raise AgentFailure(name, k, f"{type(exc).__name__}: {exc}", replies) from exc
             if command.__class__ is not Command and not isinstance(command, Command):
                 command = Command(*command)
             if not isfinite(command[0] + command[1] + command[2]) and not all(map(isfinite, command)):
                 self._killed.add(name)  # as over the wire: the agent's failure, not the plant's
+                replies = _replies(k, commands, diagnostics, sent)
                 raise AgentFailure(name, k, non_finite_command(command, k), replies)
-            replies[name] = new(StepReply, (k, command, tuple(outbox), diagnostics))
+            commands[name] = command
+            diagnostics[name] = diag
+            if outbox:
+                sent.append((name, tuple(outbox)))
             t1 = clock()
             spent[0] += t1 - t0
             spent[1] += 1.0
             t0 = t1
-        return replies
+        return commands, diagnostics, sent
 
     def _check_requests(self, requests: dict[str, StepRequest]) -> None:
         """AgentFailure for the first request to a killed or unknown agent."""

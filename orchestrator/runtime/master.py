@@ -408,7 +408,6 @@ def _loop(
     nan_diag = {n: () for n in names}
     dist_rows = _disturbance_rows(plan.disturbances, names)  # step k's {vehicle: 5 floats}, in turn
     isfinite = math.isfinite
-    new = tuple.__new__  # a NamedTuple from a tuple of its fields, without its Python __new__
     send = network.send
     take_log = network.take_log
     record_messages = recorder.record_messages
@@ -422,6 +421,7 @@ def _loop(
     steppers = plant_steppers(plant_list, h) if batch else [(None, [p]) for p in plant_list]
     # checked finite below after step 0: a PlantBatch checks its plants' outputs itself
     own = [n for b, group in steppers if b is None for n, _ in group]
+    plain = getattr(host, "step_all", None)  # the in-process host's step without request objects
     for k in range(N):
         if pace is not None:
             pace(k)
@@ -445,27 +445,27 @@ def _loop(
         seen = noise.apply(y) if noise is not None else y  # what the agents measure
         active = [n for n in names if n not in failed] if failed else names
         evs = {n: tuple(e) for n, e in agent_events.items()} if agent_events else {}  # most steps: none
-        requests = {
-            n: new(StepRequest, (k, t, new(Measurement, seen[n]), inboxes.get(n, ()), evs.get(n, ())))
-            for n in active
-        }
-        try:
-            replies = host.exchange(requests) if requests else {}  # the usual step: every agent answers
-        except AgentFailure as exc:
-            replies = _exchange(host, requests, policy, failed, state, h, exc)
-        for n in list(failed) if failed else ():
-            if n in requests and n not in replies:  # failed at this step: its links down from now on
-                for b, topology in schedule.cut_links(n, network, failed):
-                    pending_events.setdefault(b, []).append(topology)
-        commands: dict[str, tuple[float, ...]] = {}
-        diagnostics: dict[str, tuple[float, ...]] = {}
-        for n in names:
-            rep: StepReply | None = replies.get(n)
-            if rep is None:
-                commands[n] = zero
-                diagnostics[n] = nan_diag[n]
-                continue
-            _, commands[n], outbox, diagnostics[n] = rep  # a Command (a tuple) is recorded as is
+        stepped = replies = None
+        if plain is not None and not failed:  # in process: no request or reply objects
+            try:
+                stepped = plain(k, t, seen, inboxes, evs, names)
+            except AgentFailure as exc:
+                requests = _requests(k, t, seen, inboxes, evs, active)
+                replies = _exchange(host, requests, policy, failed, state, h, exc)
+        if stepped is None:
+            if replies is None:
+                requests = _requests(k, t, seen, inboxes, evs, active)
+                try:
+                    replies = host.exchange(requests) if requests else {}  # every agent answers
+                except AgentFailure as exc:
+                    replies = _exchange(host, requests, policy, failed, state, h, exc)
+            for n in list(failed) if failed else ():
+                if n in requests and n not in replies:  # failed at this step: its links down from now on
+                    for b, topology in schedule.cut_links(n, network, failed):
+                        pending_events.setdefault(b, []).append(topology)
+            stepped = _from_replies(replies, names, zero, nan_diag)
+        commands, diagnostics, sent = stepped
+        for n, outbox in sent:
             for msg in outbox:
                 if msg.source != n:
                     raise StopRun(f"agent {n} sent a message as {msg.source!r} at t = {t:.6g} s (step {k})")
@@ -490,6 +490,33 @@ def _loop(
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == N):
             state["messages_sent"] = network.totals()["sent"]
             progress(k + 1, N, (k + 1) * h, state["messages_sent"], step_times=host.step_times())
+
+
+def _requests(k: int, t: float, seen: dict, inboxes: dict, evs: dict, active) -> dict[str, StepRequest]:
+    """Step k's StepRequest of every active vehicle (its measurement, inbox and events)."""
+    new = tuple.__new__  # a NamedTuple from a tuple of its fields, without its Python __new__
+    return {
+        n: new(StepRequest, (k, t, new(Measurement, seen[n]), inboxes.get(n, ()), evs.get(n, ())))
+        for n in active
+    }
+
+
+def _from_replies(replies: dict, names, zero: tuple, nan_diag: dict) -> tuple[dict, dict, list]:
+    """(commands, diagnostics, [(vehicle, outbox)]) from a step's replies, in vehicle order: a vehicle
+    without a reply gets zero thrust and no diagnostics (NaNs in its row)."""
+    commands: dict[str, tuple[float, ...]] = {}
+    diagnostics: dict[str, tuple[float, ...]] = {}
+    sent = []
+    for n in names:
+        rep: StepReply | None = replies.get(n)
+        if rep is None:
+            commands[n] = zero
+            diagnostics[n] = nan_diag[n]
+            continue
+        _, commands[n], outbox, diagnostics[n] = rep  # a Command (a tuple) is recorded as is
+        if outbox:
+            sent.append((n, outbox))
+    return commands, diagnostics, sent
 
 
 def _disturbance_rows(table: np.ndarray, names: Sequence[str], chunk: int = 1024) -> Iterator[dict]:
