@@ -82,9 +82,10 @@ def wire_config(config: dict) -> dict:
 
 
 def _replies(k: int, commands: dict, diagnostics: dict, sent: list) -> dict[str, StepReply]:
-    """The StepReply of each agent stepped so far (an AgentFailure's replies)."""
-    outboxes = dict(sent)
-    return {n: StepReply(k, c, outboxes.get(n, ()), diagnostics[n]) for n, c in commands.items()}
+    """The StepReply of each agent stepped (``InProcessHost._step``'s results: exchange's replies,
+    or an AgentFailure's, those stepped so far), in stepping order."""
+    outboxes, new = dict(sent), tuple.__new__
+    return {n: new(StepReply, (k, c, outboxes.get(n, ()), diagnostics[n])) for n, c in commands.items()}
 
 
 def _float_converter(n: int):
@@ -173,16 +174,13 @@ class InProcessHost:
     def exchange(self, requests: dict[str, StepRequest]) -> dict[str, StepReply]:
         if self._killed or not requests.keys() <= self._slots.keys():  # one C-level test when all is well
             self._check_requests(requests)
-        new = tuple.__new__
         names = list(requests)
         measurements = {n: r.measurement for n, r in requests.items()}
         inboxes = {n: r.inbox for n, r in requests.items()}
         events = {n: r.events for n, r in requests.items() if r.events}
         k = requests[names[0]].k if names else 0
         t = requests[names[0]].t if names else 0.0
-        commands, diagnostics, sent = self._step(k, t, measurements, inboxes, events, names)
-        outboxes = dict(sent)
-        return {n: new(StepReply, (k, commands[n], outboxes.get(n, ()), diagnostics[n])) for n in names}
+        return _replies(k, *self._step(k, t, measurements, inboxes, events, names))
 
     def step_all(
         self,

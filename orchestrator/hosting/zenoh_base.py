@@ -564,11 +564,7 @@ class ZenohHost:
         """Wait until every group has replied to step k, or is known to have failed (``failures``)."""
         collector, events = self._collector, self._events
         if self.busy_wait_s and events.empty():  # news queued (a late frame, a loss): taken below
-
-            def over() -> bool:
-                return collector.done() or not events.empty()
-
-            if spin(over, self.busy_wait_s) and events.empty():
+            if spin(self._replied_or_news, self.busy_wait_s) and events.empty():
                 return  # every reply in, nothing else to look at
         deadline = time.monotonic() + self.step_timeout_s
         get = events.get
@@ -589,6 +585,10 @@ class ZenohHost:
             for gid, reason in self._losses(k, by_gid, name, what, payload):
                 if collector.drop(gid):
                     failures.update(dict.fromkeys(by_gid[gid], reason))
+
+    def _replied_or_news(self) -> bool:
+        """What ends a spinning wait: every reply in, or an event queued."""
+        return self._collector.done() or not self._events.empty()
 
     def _losses(self, k: int, by_gid: dict[str, list[str]], name: str, what: str, payload) -> list:
         """[(group, why its vehicles fail)] that one event of the queue during step k means for the
