@@ -3,7 +3,9 @@ bounded errors or is stopped with a reason; none completes with diverged states.
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -190,17 +192,22 @@ def test_report_of_a_user_scenario_names_only_its_own_events(tmp_path):
 
 
 def test_a_closed_pipe_ends_quietly(tmp_path):
-    # `auv-cosim scenario check FILE | head -1`: the reader leaves after one line
+    """`auv-cosim scenario check FILE | head -1`: the reader leaves after one line. The pipe holds
+    one page and the output is some 48 kB, so the command still has text to write when the reader
+    has gone, whatever the timing (in a pipe of the default 64 kB it could have written it all)."""
     src = tmp_path / "s.toml"
-    src.write_text(new_scenario(12, "grid", "helix", 6.0, 60.0))
+    src.write_text(new_scenario(60, "grid", "helix", 6.0, 60.0))
+    read_end, write_end = os.pipe()
+    fcntl.fcntl(write_end, fcntl.F_SETPIPE_SZ, 4096)
     p = subprocess.Popen(
         [sys.executable, "-m", "orchestrator.cli", "scenario", "check", str(src)],
-        stdout=subprocess.PIPE,
+        stdout=write_end,
         stderr=subprocess.PIPE,
         cwd=ROOT,
     )
-    p.stdout.readline()
-    p.stdout.close()
+    os.close(write_end)
+    with os.fdopen(read_end, "rb") as out:
+        out.readline()
     err = p.stderr.read().decode()
     p.stderr.close()
     assert p.wait(timeout=120) == 141
