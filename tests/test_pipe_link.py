@@ -20,6 +20,7 @@ from orchestrator.hosting.factory import make_host
 from orchestrator.hosting.host import AgentFailure
 from orchestrator.hosting.pipe_host import PipeProcessHost
 from orchestrator.hosting.pipe_link import (
+    SPAWNED_LINK,
     PipePublisher,
     check_agent_link,
     recv_frame,
@@ -27,7 +28,7 @@ from orchestrator.hosting.pipe_link import (
     step_socket_pair,
 )
 from orchestrator.hosting.wire import MAX_FRAME_BYTES, FrameError
-from orchestrator.hosting.zenoh_hosts import ProcessHost
+from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
 from orchestrator.runtime.master import run_scenario
 from tests.test_distributed import case2, case2_in_process, with_event  # noqa: F401 (a fixture, used below)
 from tests.test_transport import (
@@ -90,7 +91,14 @@ def test_the_agent_link_is_checked_and_only_for_spawned_processes():
         with pytest.raises(ValueError, match=f"only for agents='processes'.*not '{agents}'"):
             make_host(agents, agent_link="pipe")
     assert type(make_host("processes", agent_link="pipe")) is PipeProcessHost
-    assert type(make_host("processes")) is ProcessHost  # Zenoh stays the default
+    assert type(make_host("processes", agent_link="zenoh")) is ProcessHost
+    # spawned processes step over the pipe unless told otherwise (where a child can be handed a socket)
+    assert SPAWNED_LINK == ("pipe" if os.name == "posix" else "zenoh")
+    assert check_agent_link(None) == SPAWNED_LINK
+    assert type(make_host("processes")) is (PipeProcessHost if SPAWNED_LINK == "pipe" else ProcessHost)
+    for agents in ("inprocess", "external"):  # agents started by hand (or none) have no pipe
+        assert check_agent_link(None, agents) == "zenoh"
+    assert type(make_host("external", agent_link="zenoh", insecure=True)) is ExternalHost
 
 
 def _cli(*args: str, tmp_path: Path) -> subprocess.CompletedProcess:
@@ -107,6 +115,9 @@ def test_cli_refuses_a_bad_agent_link_and_one_without_spawned_processes(tmp_path
         assert out.returncode == 2, out.stderr
         assert "--agent-link pipe: only for --agents processes" in out.stderr, out.stderr
         assert f"not --agents {agents}" in out.stderr
+    out = _cli("--agents", "inprocess", "--agent-link", "zenoh", tmp_path=tmp_path)  # nothing to link
+    assert out.returncode == 2, out.stderr
+    assert "--agent-link zenoh: only for --agents processes or external, not --agents inprocess" in out.stderr
     assert not (tmp_path / "out" / "timeseries.csv").exists()
 
 

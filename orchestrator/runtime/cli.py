@@ -145,10 +145,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--agent-link",
         choices=AGENT_LINKS,
-        default="zenoh",
-        help="--agents processes: how the step frames reach the spawned agent processes: over Zenoh "
-        "(default) or over a socket pair per process (pipe: same host only, faster); the control "
-        "plane stays on Zenoh either way",
+        default=None,
+        help="--agents processes: how the step frames reach the spawned agent processes: over a "
+        "socket pair per process (pipe, the default: same host, the faster) or over Zenoh (zenoh: "
+        "the link of agents started by hand); the control plane stays on Zenoh either way",
     )
     parser.add_argument(
         "--busy-wait-us",
@@ -310,8 +310,13 @@ def _host_options(args: argparse.Namespace) -> dict:
     if args.key_prefix is not None and args.agents == "inprocess":
         raise ValueError("--key-prefix: only for --agents processes or external")
     options: dict = {}
-    if args.agent_link != "zenoh":
-        if args.agents != "processes":
+    if args.agent_link is not None:
+        if args.agents == "inprocess":
+            raise ValueError(
+                f"--agent-link {args.agent_link}: only for --agents processes or external, not --agents "
+                "inprocess (nothing is linked)"
+            )
+        if args.agent_link == "pipe" and args.agents != "processes":
             raise ValueError(
                 f"--agent-link {args.agent_link}: only for --agents processes (agents spawned on this "
                 f"host), not --agents {args.agents}; agents started by hand step over Zenoh"
