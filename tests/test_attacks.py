@@ -23,6 +23,7 @@ import pytest
 
 from orchestrator.common import SCENARIOS_DIR
 from orchestrator.hosting.credentials import NO_AUTH
+from orchestrator.hosting.pipe_host import PipeProcessHost
 from orchestrator.hosting.session import free_tcp_port
 from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
 from orchestrator.runtime.master import run_scenario
@@ -132,8 +133,9 @@ def with_strangers(host, make: list) -> list[Stranger]:
 
 
 @pytest.mark.timeout(300)
-def test_a_stranger_reads_nothing_and_changes_nothing_in_a_processes_run(tmp_path, reference):
-    host = ProcessHost(log_dir=tmp_path / "agents")
+@pytest.mark.parametrize("link", ["zenoh", "pipe"])
+def test_a_stranger_reads_nothing_and_changes_nothing_in_a_processes_run(tmp_path, reference, link):
+    host = (ProcessHost if link == "zenoh" else PipeProcessHost)(log_dir=tmp_path / "agents")
     strangers = with_strangers(
         host,
         lambda h: [
@@ -166,6 +168,7 @@ def test_a_stranger_reads_nothing_and_changes_nothing_in_a_processes_run(tmp_pat
     assert summary["integrity"] == {
         "authenticated": True,
         "authentication": "usrpwd",
+        "step_link": link,
         "foreign_frames_dropped": 0,  # nothing of theirs even reached the orchestrator
         "malformed_frames_dropped": 0,
         "conflicting_replies": 0,

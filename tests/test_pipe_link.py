@@ -29,6 +29,7 @@ from orchestrator.hosting.pipe_link import (
 )
 from orchestrator.hosting.wire import MAX_FRAME_BYTES, FrameError
 from orchestrator.hosting.zenoh_hosts import ExternalHost, ProcessHost
+from orchestrator.runtime.cli import integrity_text
 from orchestrator.runtime.master import run_scenario
 from tests.test_distributed import case2, case2_in_process, with_event  # noqa: F401 (a fixture, used below)
 from tests.test_transport import (
@@ -99,6 +100,15 @@ def test_the_agent_link_is_checked_and_only_for_spawned_processes():
     for agents in ("inprocess", "external"):  # agents started by hand (or none) have no pipe
         assert check_agent_link(None, agents) == "zenoh"
     assert type(make_host("external", agent_link="zenoh", insecure=True)) is ExternalHost
+
+
+def test_the_closing_integrity_line_names_the_step_link():
+    counts = {"foreign_frames_dropped": 0, "malformed_frames_dropped": 2, "conflicting_replies": 0}
+    piped = integrity_text({"authenticated": True, "authentication": "usrpwd", "step_link": "pipe", **counts})
+    assert piped.startswith("integrity: authenticated (usrpwd), the steps over the step pipes; 0 foreign")
+    zenoh = integrity_text({"authenticated": False, "step_link": "zenoh", **counts})
+    assert "NOT authenticated (--insecure), the steps over Zenoh; 0 foreign and 2 malformed" in zenoh
+    assert PipeProcessHost.STEP_LINK == "pipe" and ProcessHost.STEP_LINK == ExternalHost.STEP_LINK == "zenoh"
 
 
 def _cli(*args: str, tmp_path: Path) -> subprocess.CompletedProcess:

@@ -44,6 +44,8 @@ _POLLIN = select.POLLIN | select.POLLHUP | select.POLLERR
 class PipeProcessHost(ProcessHost):
     """ProcessHost with the step frames over one socket pair per agent process."""
 
+    STEP_LINK = "pipe"
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._socks: dict[str, socket.socket] = {}  # gid -> the orchestrator's end

@@ -103,6 +103,7 @@ class ZenohHost:
     """What ProcessHost and ExternalHost share: the orchestrator's session, barrier and exchange."""
 
     _mode = "peer"
+    STEP_LINK = "zenoh"  # how the step frames travel (summary.json integrity.step_link)
 
     def __init__(
         self,
@@ -526,11 +527,13 @@ class ZenohHost:
         self._collector.conflicts.clear()
 
     def integrity(self) -> dict:
-        """summary.json ``integrity``: whether the sessions were authenticated (and how), and the
-        frames dropped as foreign or malformed, and the conflicting replies seen."""
+        """summary.json ``integrity``: whether the sessions were authenticated (and how), the link
+        the step frames took (``zenoh`` or ``pipe``), the frames dropped as foreign or malformed,
+        and the conflicting replies seen."""
         return {
             "authenticated": self._auth.authenticated,
             "authentication": self._auth.kind or "none",
+            "step_link": self.STEP_LINK,
             **self._ledger.counts(),
         }
 

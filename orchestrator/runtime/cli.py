@@ -288,8 +288,10 @@ def integrity_text(integrity: dict) -> str:
     """The closing line of a run with agent processes: authentication and the frames dropped."""
     how = integrity.get("authentication", "none")
     auth = f"authenticated ({how})" if integrity.get("authenticated") else "NOT authenticated (--insecure)"
+    link = integrity.get("step_link", "zenoh")
+    steps = "the steps over the step pipes" if link == "pipe" else "the steps over Zenoh"
     return (
-        f"integrity: {auth}; {integrity['foreign_frames_dropped']} foreign and "
+        f"integrity: {auth}, {steps}; {integrity['foreign_frames_dropped']} foreign and "
         f"{integrity['malformed_frames_dropped']} malformed frames dropped, "
         f"{integrity['conflicting_replies']} conflicting replies"
     )
