@@ -5,7 +5,7 @@ Run from the project root:
     .venv/bin/python benchmarks/bench_bars.py                  # every bar, one round (~3-4 minutes)
     .venv/bin/python benchmarks/bench_bars.py --repeat 3       # three interleaved rounds
     .venv/bin/python benchmarks/bench_bars.py --only inprocess # case 2, the FMPy peer, 32 vehicles
-    .venv/bin/python benchmarks/bench_bars.py --only default   # without the --agent-link zenoh rows
+    .venv/bin/python benchmarks/bench_bars.py --only zenoh     # without the --agent-link pipe rows
     .venv/bin/python benchmarks/bench_bars.py --json bars.json
 
 Each round times, as a user runs them (a subprocess each, start-up included):
@@ -15,16 +15,14 @@ Each round times, as a user runs them (a subprocess each, start-up included):
   outputs of every FMU at every step) over the same 200 s at the same step as case 2;
 - ``case2``: ``auv-cosim run scenarios/paper/case2_event.toml --agents inprocess``;
 - ``case2-group``: the same with ``--agents processes --agents-per-process 4`` (one agent group
-  process, its steps over the default link of spawned processes, the step pipe), and
-  ``case2-per-agent`` (one process per agent); the bare Zenoh lock-step floor of one echo process
-  (and of four) for the same number of steps (benchmarks/bench_runtime.py);
+  process), and ``case2-per-agent`` (one process per agent); the bare Zenoh lock-step floor of one
+  echo process (and of four) for the same number of steps (benchmarks/bench_runtime.py);
 - ``fleet32`` / ``fleet32-groups-8``: scenarios/scale/fleet32.toml (32 vehicles, 60 s) in-process
   and in groups of 8 (four processes);
-- ``case2-group-zenoh``, ``case2-per-agent-zenoh``, ``fleet32-groups-8-zenoh`` (not with ``--only
-  default``): each process command again with ``--agent-link zenoh`` (the step frames over Zenoh,
-  the link of agents started by hand), right before or after its twin (turn about from round to
-  round); their bars are extra rows (``zenoh: ...``);
-- ``case2-group-no-busy-wait`` (and its Zenoh twin): the group again with ``--busy-wait-us 0``, the
+- ``case2-group-pipe``, ``case2-per-agent-pipe``, ``fleet32-groups-8-pipe`` (not with ``--only
+  zenoh``): each process command again with ``--agent-link pipe``, right before or after its Zenoh
+  twin (turn about from round to round); their bars are extra rows (``pipe: ...``);
+- ``case2-group-no-busy-wait`` (and its pipe twin): the group again with ``--busy-wait-us 0``, the
   waits of the lock-step blocking at once (orchestrator/hosting/busywait.py), the control of what
   the default busy-wait gains: a ``control`` row, not a bar.
 
@@ -173,33 +171,32 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
         "case2 x real time on CPU": stop / r["case2"]["cpu_s"],
         "case2 / peer on CPU": r["case2"]["cpu_s"] / r["peer"]["cpu_s"],
     }
-    zenoh = only == "all"
+    pipe = only == "all"
 
     def both(key: str, scenario: Path, out: str, *placement: str) -> tuple[float, float | None]:
-        """The command as a user types it (the default link) and (``zenoh``) the same with
-        --agent-link zenoh right before or after it (turn about from round to round): (its wall,
-        the Zenoh wall or None)."""
+        """The command over Zenoh and (``pipe``) the same with --agent-link pipe right before or
+        after it (turn about from round to round): (Zenoh wall, pipe wall or None)."""
         runs = [(key, out, placement)]
-        if zenoh:
-            runs.append((f"{key}-zenoh", f"{out}-zenoh", (*placement, "--agent-link", "zenoh")))
+        if pipe:
+            runs.append((f"{key}-pipe", f"{out}-pipe", (*placement, "--agent-link", "pipe")))
         walls = {}
         for name, folder, args in runs if rnd % 2 == 0 else runs[::-1]:
             walls[name] = measure(name, run_cmd(scenario, tmp / f"{folder}-{rnd}", *args))
-        return walls[key], walls.get(f"{key}-zenoh")
+        return walls[key], walls.get(f"{key}-pipe")
 
     if only != "inprocess":
         steps = round(stop / step)
-        group, group_zenoh = both(
+        group, group_pipe = both(
             "case2-group", CASE2, "group", "--agents", "processes", "--agents-per-process", "4"
         )
         # the control: the same group with the waits blocking at once (--busy-wait-us 0)
-        still, still_zenoh = both(
+        still, still_pipe = both(
             "case2-group-no-busy-wait",
             CASE2,
             "group-still",
             *("--agents", "processes", "--agents-per-process", "4", "--busy-wait-us", "0"),
         )
-        per, per_zenoh = both("case2-per-agent", CASE2, "per", "--agents", "processes")
+        per, per_pipe = both("case2-per-agent", CASE2, "per", "--agents", "processes")
         floor1 = bench_floor(1, steps)["wall_s"]
         floor4 = bench_floor(4, steps)["wall_s"]
         r["floor_1_s"], r["floor_4_s"] = floor1, floor4
@@ -207,8 +204,8 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
         r["bars"]["case2-group / (floor1 + case2) (<= 1.3)"] = group / (floor1 + case2)
         r["bars"]["case2-per-agent / (1.5 floor4 + case2) (<= 1.0)"] = per / (1.5 * floor4 + case2)
         r["controls"] = {"no busy wait: case2-group / (floor1 + case2)": still / (floor1 + case2)}
-        if zenoh:
-            r["controls"]["no busy wait, zenoh: case2-group / (floor1 + case2)"] = still_zenoh / (
+        if pipe:
+            r["controls"]["no busy wait, pipe: case2-group / (floor1 + case2)"] = still_pipe / (
                 floor1 + case2
             )
         r["identical"] = {
@@ -216,29 +213,26 @@ def one_round(tmp: Path, rnd: int, only: str, ssp: Path, stop: float, step: floa
             "group-no-busy-wait": same_timeseries(tmp / f"case2-{rnd}", tmp / f"group-still-{rnd}"),
             "per-agent": same_timeseries(tmp / f"case2-{rnd}", tmp / f"per-{rnd}"),
         }
-        if zenoh:
-            r["bars"]["zenoh: case2-group / (floor1 + case2) (<= 1.3)"] = group_zenoh / (floor1 + case2)
-            r["bars"]["zenoh: case2-per-agent / (1.5 floor4 + case2) (<= 1.0)"] = per_zenoh / (
+        if pipe:
+            r["bars"]["pipe: case2-group / (floor1 + case2) (<= 1.3)"] = group_pipe / (floor1 + case2)
+            r["bars"]["pipe: case2-per-agent / (1.5 floor4 + case2) (<= 1.0)"] = per_pipe / (
                 1.5 * floor4 + case2
             )
-            twins = (("group", "group"), ("group-no-busy-wait", "group-still"), ("per-agent", "per"))
-            for name, folder in twins:
-                r["identical"][f"{name}-zenoh"] = same_timeseries(
-                    tmp / f"case2-{rnd}", tmp / f"{folder}-zenoh-{rnd}"
-                )
+            r["identical"]["group-pipe"] = same_timeseries(tmp / f"case2-{rnd}", tmp / f"group-pipe-{rnd}")
+            r["identical"]["per-agent-pipe"] = same_timeseries(tmp / f"case2-{rnd}", tmp / f"per-pipe-{rnd}")
     fleet = measure("fleet32", run_cmd(FLEET32, tmp / f"fleet32-{rnd}", "--agents", "inprocess"))
     r["bars"]["fleet32 x real time (>= 8)"] = 60.0 / fleet
     r["cpu"]["fleet32 x real time on CPU"] = 60.0 / r["fleet32"]["cpu_s"]
     if only != "inprocess":
-        g8, g8_zenoh = both(
+        g8, g8_pipe = both(
             "fleet32-groups-8", FLEET32, "g8", "--agents", "processes", "--agents-per-process", "8"
         )
         r["bars"]["fleet32-groups-8 / fleet32 (<= 1.3)"] = g8 / fleet
         r["identical"]["fleet32-groups-8"] = same_timeseries(tmp / f"fleet32-{rnd}", tmp / f"g8-{rnd}")
-        if zenoh:
-            r["bars"]["zenoh: fleet32-groups-8 / fleet32 (<= 1.3)"] = g8_zenoh / fleet
-            r["identical"]["fleet32-groups-8-zenoh"] = same_timeseries(
-                tmp / f"fleet32-{rnd}", tmp / f"g8-zenoh-{rnd}"
+        if pipe:
+            r["bars"]["pipe: fleet32-groups-8 / fleet32 (<= 1.3)"] = g8_pipe / fleet
+            r["identical"]["fleet32-groups-8-pipe"] = same_timeseries(
+                tmp / f"fleet32-{rnd}", tmp / f"g8-pipe-{rnd}"
             )
     return r
 
@@ -250,10 +244,10 @@ BARS = {  # bar -> (limit, "min" if the ratio must be at least the limit else "m
     "case2-per-agent / (1.5 floor4 + case2) (<= 1.0)": (1.0, "max"),
     "fleet32 x real time (>= 8)": (8.0, "min"),
     "fleet32-groups-8 / fleet32 (<= 1.3)": (1.3, "max"),
-    # the same process bars with --agent-link zenoh (extra rows)
-    "zenoh: case2-group / (floor1 + case2) (<= 1.3)": (1.3, "max"),
-    "zenoh: case2-per-agent / (1.5 floor4 + case2) (<= 1.0)": (1.0, "max"),
-    "zenoh: fleet32-groups-8 / fleet32 (<= 1.3)": (1.3, "max"),
+    # the same process bars with --agent-link pipe (extra rows)
+    "pipe: case2-group / (floor1 + case2) (<= 1.3)": (1.3, "max"),
+    "pipe: case2-per-agent / (1.5 floor4 + case2) (<= 1.0)": (1.0, "max"),
+    "pipe: fleet32-groups-8 / fleet32 (<= 1.3)": (1.3, "max"),
 }
 
 
@@ -279,10 +273,10 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=1, help="rounds (interleaved), default 1")
     parser.add_argument(
         "--only",
-        choices=("all", "inprocess", "default"),
+        choices=("all", "inprocess", "zenoh"),
         default="all",
         help="inprocess: case 2, the FMPy peer and 32 vehicles in-process only (no agent processes); "
-        "default: without the --agent-link zenoh rows",
+        "zenoh: without the --agent-link pipe rows",
     )
     parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
     parser.add_argument("--peer", nargs=3, metavar=("SSP", "STOP", "STEP"), help=argparse.SUPPRESS)

@@ -20,7 +20,6 @@ from orchestrator.hosting.factory import make_host
 from orchestrator.hosting.host import AgentFailure
 from orchestrator.hosting.pipe_host import PipeProcessHost
 from orchestrator.hosting.pipe_link import (
-    SPAWNED_LINK,
     PipePublisher,
     check_agent_link,
     recv_frame,
@@ -92,14 +91,7 @@ def test_the_agent_link_is_checked_and_only_for_spawned_processes():
         with pytest.raises(ValueError, match=f"only for agents='processes'.*not '{agents}'"):
             make_host(agents, agent_link="pipe")
     assert type(make_host("processes", agent_link="pipe")) is PipeProcessHost
-    assert type(make_host("processes", agent_link="zenoh")) is ProcessHost
-    # spawned processes step over the pipe unless told otherwise (where a child can be handed a socket)
-    assert SPAWNED_LINK == ("pipe" if os.name == "posix" else "zenoh")
-    assert check_agent_link(None) == SPAWNED_LINK
-    assert type(make_host("processes")) is (PipeProcessHost if SPAWNED_LINK == "pipe" else ProcessHost)
-    for agents in ("inprocess", "external"):  # agents started by hand (or none) have no pipe
-        assert check_agent_link(None, agents) == "zenoh"
-    assert type(make_host("external", agent_link="zenoh", insecure=True)) is ExternalHost
+    assert type(make_host("processes")) is ProcessHost  # Zenoh stays the default
 
 
 def test_the_closing_integrity_line_names_the_step_link():

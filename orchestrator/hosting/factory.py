@@ -18,11 +18,9 @@ def make_host(agents: str, *, endpoint: str | None = None, out_dir: Path | None 
 
     options go to the host: e.g. ``groups=[["L", "F1"], ["F2", "F3"]]`` (ProcessHost: the vehicles of
     each agent process; ``pack_groups(names, n)`` makes chunks of n), ``step_timeout_s``, ...;
-    ``agent_link``: how the step frames of spawned processes travel, "pipe" (a socket pair per
-    process, the default on POSIX: pipe_link.SPAWNED_LINK) or "zenoh"; agents started by hand step
-    over Zenoh ("pipe" is refused for them).
+    ``agent_link="pipe"`` (processes only): the step frames over a socket pair per process.
     """
-    link = check_agent_link(options.pop("agent_link", None), agents)
+    link = check_agent_link(options.pop("agent_link", "zenoh"))
     if link != "zenoh" and agents != "processes":
         raise ValueError(
             f"agent link {link!r} is only for agents='processes' (spawned on this host), not {agents!r}: "

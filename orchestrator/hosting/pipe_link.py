@@ -14,7 +14,6 @@ server, whose replies go back over the same socket.
 
 from __future__ import annotations
 
-import os
 import select
 import socket
 import struct
@@ -25,19 +24,13 @@ from orchestrator.hosting.busywait import spin
 from orchestrator.hosting.wire import MAX_FRAME_BYTES, FrameError
 
 AGENT_LINKS = ("zenoh", "pipe")
-"""How the step frames of spawned agent processes travel: over Zenoh or a socket pair."""
-SPAWNED_LINK = "pipe" if os.name == "posix" else "zenoh"
-"""The default link of spawned agent processes: the pipe where a child can be handed a socket
-(``pass_fds``, POSIX), else Zenoh. Agents started by hand always step over Zenoh."""
+"""How the step frames of spawned agent processes travel: over Zenoh (default) or a socket pair."""
 LENGTH = struct.Struct("<I")
 _LENGTH_PACK, _LENGTH_UNPACK = LENGTH.pack, LENGTH.unpack
 
 
-def check_agent_link(link: str | None, agents: str = "processes") -> str:
-    """``link`` if it is a valid agent link for ``agents`` (None: the default, SPAWNED_LINK for
-    spawned processes, else zenoh), else ValueError naming the valid ones."""
-    if link is None:
-        return SPAWNED_LINK if agents == "processes" else "zenoh"
+def check_agent_link(link: str) -> str:
+    """``link`` if it is a valid agent link, else ValueError naming the valid ones."""
     if link not in AGENT_LINKS:
         raise ValueError(f"agent link {link!r} is invalid; valid: {', '.join(AGENT_LINKS)}")
     return link

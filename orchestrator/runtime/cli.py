@@ -146,9 +146,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--agent-link",
         choices=AGENT_LINKS,
         default=None,
-        help="--agents processes: how the step frames reach the spawned agent processes: over a "
-        "socket pair per process (pipe, the default: same host, the faster) or over Zenoh (zenoh: "
-        "the link of agents started by hand); the control plane stays on Zenoh either way",
+        help="--agents processes: how the step frames reach the spawned agent processes: over Zenoh "
+        "(default) or over a socket pair per process (pipe: same host only, faster); the control "
+        "plane stays on Zenoh either way",
     )
     parser.add_argument(
         "--busy-wait-us",
