@@ -243,6 +243,10 @@ def test_expression_checker():
     assert evaluate_disturbance(4, t).tolist() == [4.0, 4.0, 4.0]
     segs = [{"until": 100, "expr": "t"}, {"expr": "-t"}]
     assert evaluate_disturbance(segs, t).tolist() == [0.0, 50.0, -150.0]
+    # a last segment with an until ends there: 0 after it (never what was in memory)
+    t = np.arange(40, dtype=float) * 5.0
+    ended = evaluate_disturbance([{"until": 10.0, "expr": "1"}, {"until": 100.0, "expr": "t"}], t)
+    assert ended.tolist() == [1.0, 1.0] + [float(x) for x in t[2:20]] + [0.0] * 20
 
 
 @pytest.mark.parametrize("path", sorted((REPO / "scenarios").rglob("*.toml")), ids=lambda p: p.name)

@@ -181,12 +181,13 @@ def evaluate_expression(expr: str, t: np.ndarray) -> np.ndarray:
 
 
 def evaluate_disturbance(spec: Any, t: np.ndarray) -> np.ndarray:
-    """Evaluate one channel's spec (number, expression, or list of {until, expr} segments) at times t [s]."""
+    """Evaluate one channel's spec (number, expression, or list of {until, expr} segments) at times t [s].
+    After a last segment that has an ``until`` the channel is 0."""
     if isinstance(spec, int | float):
         return np.full(t.shape, float(spec))
     if isinstance(spec, str):
         return evaluate_expression(spec, t)
-    out = np.empty(t.shape)
+    out = np.zeros(t.shape)  # 0 past the last until, where the last segment has one
     lower = -math.inf
     for seg in spec:
         upper = float(seg.get("until", math.inf))
