@@ -240,3 +240,39 @@ def test_plain_progress_writes_a_line_every_few_seconds(capsys):
         "x: t = 12.0/20 s, 600/1000 steps, 6 msgs",  # 5 s of wall time later
         "x: t = 20.0/20 s, 1000/1000 steps, 10 msgs",  # the end
     ]
+
+
+def test_a_run_stopped_early_reports_only_the_events_that_took_place(tmp_path):
+    """summary.json's steady windows, the report's windows and the figures' event captions come
+    from the events applied before the stop, not from the scenario's later ones."""
+    from orchestrator.analysis.figures_events import event_note
+    from orchestrator.analysis.measures import run_windows
+    from orchestrator.analysis.rundir import load_run
+    from orchestrator.runtime.master import run_scenario
+
+    doc = _quick()
+    doc["events"] = [
+        {"time": 2.0, "kind": "link_down", "between": ["F1", "F2"]},
+        {"time": 3.0, "kind": "formation", "offsets": {"F1": [-60000.0, -30.0, 0.0]}},  # diverges here
+        {"time": 12.0, "kind": "link_up", "between": ["F1", "F2"]},
+        {"time": 15.0, "kind": "formation", "offsets": {"F1": [-3.0, 6.0, 0.0]}},
+    ]
+    summary = run_scenario(load_scenario(_write(tmp_path, doc)), out_dir=tmp_path / "run").summary
+    assert not summary["completed"] and "reference speed" in summary["stopped_reason"]
+    assert [e["time"] for e in summary["events"]] == [2.0, 3.0]
+    assert summary["steady_windows_s"] == [[0.0, 10.0], [2.0, 12.0], [3.0, 13.0]]
+    run = load_run(tmp_path / "run")
+    assert [e["kind"] for e in run.events] == ["link_down", "formation"]
+    assert run_windows(run) == [(0.0, 10.0), (2.0, 12.0), (3.0, 13.0)]
+    end = float(run.time[-1])
+    assert end < 3.1
+    assert event_note(run) == (
+        f"; dashed: formation change at 3 s, link F1-F2 down 2-{end:g} s (shaded: links down)"
+    )
+    # the same scenario run to its end: every event, the link back up at 12 s
+    doc["events"][1]["offsets"] = {"F1": [-3.0, 5.0, 0.0]}
+    whole = load_scenario(_write(tmp_path, doc, "whole.toml"))
+    complete = run_scenario(whole, out_dir=tmp_path / "whole").summary
+    assert complete["completed"]
+    assert [w[0] for w in complete["steady_windows_s"]] == [0.0, 2.0, 3.0, 12.0, 15.0]
+    assert "link F1-F2 down 2-12 s" in event_note(load_run(tmp_path / "whole"))

@@ -3,7 +3,8 @@ beyond the paper's: commands against their limits, the minimum separation over t
 per second.
 
 - ``run_events(run)``: the run's formation / kill events (markers) and link-down intervals (from
-  each ``link_down`` to its ``link_up``, or to the end), from its own scenario.toml;
+  each ``link_down`` to its ``link_up``, or to the end), from the events of its scenario.toml that
+  took place (``Run.events``: a run stopped early shows none after its end);
 - ``mark_events(ax, run)``: dashed lines at the markers and shaded link-down intervals on a time
   axis; ``zoom_window(run, kind)``: the window a zoom panel enlarges, from those events (None for
   a run without them: no zoom panel);
@@ -34,7 +35,7 @@ def run_events(run: Run) -> tuple[list[tuple[float, str]], list[tuple[float, flo
     markers: list[tuple[float, str]] = []
     down: dict[frozenset, float] = {}
     intervals: list[tuple[float, float, str]] = []
-    events = sorted(run.scenario.get("events", []), key=lambda e: float(e.get("time", 0.0)))
+    events = sorted(run.events, key=lambda e: float(e.get("time", 0.0)))
     for e in events:
         kind, t = e.get("kind"), float(e.get("time", 0.0))
         if kind in ("formation", "kill_agent"):
@@ -136,7 +137,7 @@ def offsets_at(run: Run, t: float) -> dict[str, list[float]]:
     """Every vehicle's slot at time t [s]: the leader at 0, the followers' offsets after the
     formation events up to t."""
     current = {f: list(d) for f, d in run.scenario.get("formation", {}).get("offsets", {}).items()}
-    for e in sorted(run.scenario.get("events", []), key=lambda e: float(e.get("time", 0.0))):
+    for e in sorted(run.events, key=lambda e: float(e.get("time", 0.0))):
         if e.get("kind") == "formation" and float(e["time"]) <= t + 1e-9:
             current.update({n: list(d) for n, d in e.get("offsets", {}).items()})
     slots = {run.leader: [0.0, 0.0, 0.0]} if run.leader else {}

@@ -78,11 +78,7 @@ def formation_offsets(run: Run, follower: str) -> np.ndarray | None:
     if initial is None:
         return None
     events = sorted(
-        (
-            e
-            for e in run.scenario.get("events", [])
-            if e.get("kind") == "formation" and follower in e.get("offsets", {})
-        ),
+        (e for e in run.events if e.get("kind") == "formation" and follower in e.get("offsets", {})),
         key=lambda e: float(e["time"]),
     )
     changes = [(0, initial)] + [
@@ -105,10 +101,10 @@ def true_disturbance(run: Run, vehicle: str, channel: str) -> np.ndarray | None:
 
 
 def run_windows(run: Run, window_s: float = TRANSIENT_WINDOW_S) -> list[tuple[float, float]]:
-    """The transient windows of a run from its own scenario.toml: after t = 0 and after each of its
-    formation, link and kill events (``orchestrator.runtime.metrics.transient_windows``, the rule
-    summary.json uses)."""
-    events = [(str(e.get("kind")), float(e["time"])) for e in run.scenario.get("events", []) if "time" in e]
+    """The transient windows of a run from its own events (``Run.events``: those that took place):
+    after t = 0 and after each of its formation, link and kill events
+    (``orchestrator.runtime.metrics.transient_windows``, the rule summary.json uses)."""
+    events = [(str(e.get("kind")), float(e["time"])) for e in run.events if "time" in e]
     return metrics.transient_windows(events, window_s)
 
 

@@ -105,6 +105,17 @@ class Run:
     def completed(self) -> bool:
         return bool(self.summary.get("completed", False))
 
+    @property
+    def events(self) -> list[dict]:
+        """The events of scenario.toml that took place, in time order: all of them in a completed
+        run, the ones applied before the end in a run that stopped early (as many as summary.json's
+        ``events`` lists: the run applies them in time order, so they are the first ones). A
+        summary without ``events``: all of them."""
+        listed = [e for e in self.scenario.get("events", []) if isinstance(e, dict) and "time" in e]
+        ordered = sorted(listed, key=lambda e: float(e["time"]))  # stable: the file's order at one time
+        applied = self.summary.get("events")
+        return ordered[: len(applied)] if isinstance(applied, list) else ordered
+
     def thinned(self, max_points: int = 4000) -> Run:
         """A view with every n-th row (for drawing long lines; numbers use the full run)."""
         n = len(self.columns["time"])

@@ -701,7 +701,10 @@ def build_summary(
     leader = plan.leader
     leader_ref, leader_heading = _leader_path(recorder, leader) if rows else (None, None)
     vehicles: dict[str, dict] = {}
-    windows = plan.steady_windows
+    # the windows of the events that took place (a run stopped early: not those after its end);
+    # the schedule applies them in this order
+    fired = sorted(plan.events, key=lambda e: (e.step, e.index))[: len(schedule.applied)]
+    windows = metrics.transient_windows([(e.kind, e.time) for e in fired])
     time = recorder.column("time") if rows else np.zeros(0)
     positions = {
         n: np.column_stack([recorder.column(f"{n}.{c}") for c in ("x", "y", "z")]) for n in plan.names if rows

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.runtime import metrics
 from orchestrator.runtime.guards import GuardBounds
 from orchestrator.runtime.network import ChannelParams, Network
 from orchestrator.runtime.scenario import Event, Link, Scenario, Vehicle
@@ -44,8 +43,6 @@ class RunPlan:
     links: tuple[Link, ...]
     offsets: dict[str, tuple[float, float, float]]
     events: tuple[Event, ...]
-    event_kinds_times: tuple[tuple[str, float], ...]  # (kind, time [s]) of each event, for the summary
-    steady_windows: list[tuple[float, float]]  # the transient windows the steady errors leave out
     disturbances: np.ndarray  # (steps, vehicles, 5) [N, N m]: step k, vehicle in ``names`` order
     measurement_noise: dict[str, float]
     actuator_lag: dict[str, float]
@@ -72,7 +69,6 @@ def make_plan(scenario: Scenario) -> RunPlan:
     """The run plan of a loaded scenario (with the seed the run uses)."""
     sim = scenario.simulation
     names = scenario.names
-    kinds_times = tuple((e.kind, e.time) for e in scenario.events)
     return RunPlan(
         scenario=scenario,
         path=scenario.path,
@@ -91,8 +87,6 @@ def make_plan(scenario: Scenario) -> RunPlan:
         links=scenario.links,
         offsets=scenario.offsets,
         events=scenario.events,
-        event_kinds_times=kinds_times,
-        steady_windows=metrics.transient_windows(list(kinds_times)),
         disturbances=np.stack([scenario.disturbance_table(n) for n in names], axis=1),
         measurement_noise=dict(scenario.measurement_noise),
         actuator_lag=dict(scenario.actuator_lag),
