@@ -164,6 +164,11 @@ def _main(argv: list[str], program: bool) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush does not fail
         return 141  # 128 + SIGPIPE, as a program killed by the closed pipe
+    except OSError as exc:  # a file or directory the verb could not read or write: said, not a traceback
+        logging.getLogger("orchestrator.cli").debug("%s", exc, exc_info=True)
+        where = f"{exc.filename}: " if exc.filename is not None else ""
+        print(f"auv-cosim {args.verb}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

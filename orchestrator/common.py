@@ -1,10 +1,11 @@
 """What every role of the orchestrator shares, importing nothing of the project: where the shipped
 scenarios are, close-match hints for error messages, how a number is printed in a table, how an
-input file (a scenario, an interface map) is read, the collector paused over a start-up, and the
-wait for a child process's exit."""
+input file (a scenario, an interface map) is read, the command-line types of an output directory
+and a seed, the collector paused over a start-up, and the wait for a child process's exit."""
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import difflib
 import gc
@@ -104,8 +105,9 @@ class InputFileError(ValueError):
 
 def read_text_file(path: Path, what: str, max_bytes: int = MAX_INPUT_FILE_BYTES) -> str:
     """The text of the input file ``path`` (``what`` names it in messages, e.g. "scenario file"):
-    a regular file of at most ``max_bytes``, decoded as UTF-8. Raises InputFileError naming the
-    file, and for a decoding error the byte offset and line of the first byte that is not UTF-8."""
+    a regular file of at most ``max_bytes``, decoded as UTF-8 (a leading byte-order mark dropped).
+    Raises InputFileError naming the file, and for a decoding error the byte offset and line of the
+    first byte that is not UTF-8."""
     a = "an" if what[:1] in "aeiou" else "a"
     try:
         if not path.exists():
@@ -125,13 +127,57 @@ def read_text_file(path: Path, what: str, max_bytes: int = MAX_INPUT_FILE_BYTES)
     if len(data) > max_bytes:
         raise InputFileError(f"{path}: is over {max_bytes} bytes; {a} {what} is at most {max_bytes} bytes")
     try:
-        return data.decode("utf-8")
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
         raise InputFileError(
             f"{path}: is not UTF-8 text: byte 0x{data[exc.start]:02x} at offset {exc.start} (line {line}) "
             f"cannot be decoded; valid: {a} {what} saved as UTF-8"
         ) from None
+    return text.removeprefix("\ufeff")  # a byte-order mark (some Windows editors write one) is no content
+
+
+def output_dir_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be (made) a directory to write results in, or None: it is a file, a file
+    lies on the way to it, or the directory it would be made in is not writable. Nothing is created.
+    The reason names the path on the way, not ``path`` itself ("is a file, not a directory")."""
+    path = Path(os.path.abspath(path))
+    for at in (path, *path.parents):
+        if not at.exists():
+            continue
+        where = "" if at == path else f"{at} "
+        if not at.is_dir():
+            return f"{where}is a file, not a directory"
+        if not os.access(at, os.W_OK | os.X_OK):
+            return f"{where}is a directory this user cannot write in"
+        return None
+    return None
+
+
+def output_dir(text: str) -> Path:
+    """argparse type of an output directory option (``--out DIR``): the path, or
+    ArgumentTypeError saying why it cannot be one (:func:`output_dir_problem`)."""
+    why = output_dir_problem(Path(text))
+    if why:
+        raise argparse.ArgumentTypeError(
+            f"{text}: {why}; valid: a directory to write in, or a new one inside a writable directory"
+        )
+    return Path(text)
+
+
+SEED_MAX = 2**63 - 1
+"""The largest seed (a scenario's simulation.seed is an integer of at most 64 bits, >= 0)."""
+
+
+def seed_value(text: str) -> int:
+    """argparse type of ``--seed``: an integer from 0 to SEED_MAX, else ArgumentTypeError."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid; valid: an integer from 0 to {SEED_MAX}")
+    return value
 
 
 @contextlib.contextmanager

@@ -62,7 +62,7 @@ from orchestrator.analysis.study import (
     write_results,
     write_variant,
 )
-from orchestrator.common import SCENARIOS_DIR, format_number
+from orchestrator.common import SCENARIOS_DIR, format_number, output_dir
 from orchestrator.runtime import metrics
 from orchestrator.runtime.scenario import Scenario, ScenarioError, load_scenario
 
@@ -394,6 +394,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     scales = ",".join(f"{s:g}" for s in DEFAULT_SCALES)
     parser.add_argument(
         "--out",
+        type=output_dir,
         default="runs/mismatch",
         metavar="DIR",
         help="output directory: results.csv, results.md, mismatch.png, cases/ (default: ./runs/mismatch)",

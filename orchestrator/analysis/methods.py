@@ -64,7 +64,7 @@ from orchestrator.analysis.study import (
     write_variant,
 )
 from orchestrator.analysis.sweep import BOUND_M, WINDOW_S, run_variant
-from orchestrator.common import SCENARIOS_DIR
+from orchestrator.common import SCENARIOS_DIR, output_dir
 from orchestrator.runtime import metrics
 from orchestrator.runtime.scenario import Scenario, ScenarioError, load_scenario
 
@@ -334,6 +334,7 @@ def run_methods(
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out",
+        type=output_dir,
         default="runs/methods",
         metavar="DIR",
         help="output directory: results.csv, formation.csv, results.md, the PNGs, runs/ "

@@ -70,7 +70,7 @@ from orchestrator.analysis.sweep import (
     rows_key,
     run_variant,
 )
-from orchestrator.common import format_number
+from orchestrator.common import format_number, output_dir
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.randomize import Randomize, RunDraws, apply, check_randomize, draw
 from orchestrator.runtime.scenario import Scenario, ScenarioError, load_scenario
@@ -407,6 +407,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--out",
+        type=output_dir,
         default="runs/montecarlo",
         metavar="DIR",
         help="output directory (default: ./runs/montecarlo)",

@@ -33,6 +33,7 @@ from orchestrator.analysis.measures import (
     table1,
 )
 from orchestrator.analysis.rundir import Run, RunDirError, load_run
+from orchestrator.common import output_dir
 
 log = logging.getLogger(__name__)
 
@@ -346,6 +347,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories written by `run`")
     parser.add_argument(
         "--out",
+        type=output_dir,
         default="report",
         metavar="DIR",
         help="output directory for the figures and index.html (default: ./report)",

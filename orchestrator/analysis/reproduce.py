@@ -38,7 +38,7 @@ from orchestrator.analysis.measures import (
 from orchestrator.analysis.report import write_report_runs
 from orchestrator.analysis.rundir import load_run
 from orchestrator.analysis.study import completed_run, print_failures, read_summary, run_tasks, run_timed
-from orchestrator.common import SCENARIOS_DIR, format_number
+from orchestrator.common import SCENARIOS_DIR, format_number, output_dir
 from orchestrator.runtime.scenario import load_scenario
 
 PAPER_SCENARIO_DIR = SCENARIOS_DIR / "paper"
@@ -179,6 +179,7 @@ def print_results(results: list[dict], index: Path, wall_s: float) -> None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out",
+        type=output_dir,
         default="paper-results",
         metavar="DIR",
         help="output directory: runs/ and report/ (default: ./paper-results)",

@@ -70,7 +70,7 @@ from orchestrator.analysis.study import (
     write_rows,
     write_variant,
 )
-from orchestrator.common import format_number
+from orchestrator.common import format_number, output_dir
 from orchestrator.runtime import metrics
 from orchestrator.runtime.scenario import ROLES, Scenario, ScenarioError, load_scenario
 
@@ -392,6 +392,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--out",
+        type=output_dir,
         default="runs/sweep",
         metavar="DIR",
         help="output directory: results.csv, results.md, runs/ (default: ./runs/sweep)",

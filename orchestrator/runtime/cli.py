@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from orchestrator.common import SCENARIOS_DIR, format_number
+from orchestrator.common import SCENARIOS_DIR, format_number, output_dir, seed_value
 from orchestrator.hosting.busywait import parse_budget
 from orchestrator.hosting.credentials import choose_auth
 from orchestrator.hosting.pipe_link import AGENT_LINKS
@@ -94,9 +94,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "or started by hand (auv-cosim agent --vehicle NAME --connect ENDPOINT)",
     )
     parser.add_argument(
-        "--out", type=Path, default=None, help="run directory (default: runs/<scenario file stem>)"
+        "--out", type=output_dir, default=None, help="run directory (default: runs/<scenario file stem>)"
     )
-    parser.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    parser.add_argument("--seed", type=seed_value, default=None, help="random seed (default: the scenario's)")
     parser.add_argument(
         "--endpoint",
         default=None,

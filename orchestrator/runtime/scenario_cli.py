@@ -218,8 +218,17 @@ def main_check(args: argparse.Namespace) -> int:
 
 
 def main_new(args: argparse.Namespace) -> int:
+    if args.file.is_dir():
+        print(f"{args.file}: is a directory; valid: the path of the scenario file to write", file=sys.stderr)
+        return 2
     if args.file.exists() and not args.force:
         print(f"{args.file}: exists; choose another name or pass --force", file=sys.stderr)
+        return 2
+    parent = args.file.parent
+    if not parent.is_dir():
+        why = "is not a directory" if parent.exists() else "does not exist"
+        message = f"{args.file}: its directory {parent} {why}; valid: a file in an existing directory"
+        print(message, file=sys.stderr)
         return 2
     try:
         text = new_scenario(args.vehicles, args.formation, args.leader_path, args.spacing, args.stop_time)

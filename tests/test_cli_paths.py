@@ -1,0 +1,86 @@
+"""Bad output paths and seeds on the command line: exit 2 naming the option, the value and what is
+valid (argparse's own error line), an unwritable place exit 1 with one line, never a traceback;
+a scenario file with a byte-order mark reads as without one."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.common import SEED_MAX
+from orchestrator.runtime.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICK = ROOT / "scenarios" / "examples" / "quick_formation.toml"
+
+
+def _exit(argv: list[str], capsys) -> tuple[int, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's error: exit 2
+        code = exc.code
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return code, err
+
+
+@pytest.mark.parametrize(
+    "verb",
+    [
+        ["run", str(QUICK)],
+        ["report", str(QUICK.parent)],
+        ["experiment", "sweep", str(QUICK), "--set", "network.loss=0"],
+        ["experiment", "montecarlo", str(QUICK), "--runs", "2"],
+    ],
+    ids=lambda v: " ".join(v[:2]),
+)
+def test_an_output_directory_that_is_a_file_is_refused_before_anything_runs(tmp_path, capsys, verb):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for out, said in ((blocker, f"{blocker}: is a file"), (blocker / "sub", f"{blocker} is a file")):
+        code, err = _exit([*verb, "--out", str(out)], capsys)
+        assert code == 2 and "argument --out" in err and said in err and "valid:" in err, err
+    assert blocker.read_text() == "x"
+
+
+def test_a_place_the_run_cannot_create_is_one_line_exit_1(tmp_path, capsys):
+    target = Path("/proc/auv-cosim-test/run")  # /proc takes no new directories, even from root
+    code, err = _exit(
+        ["run", str(QUICK), "--agents", "inprocess", "--no-progress", "--out", str(target)], capsys
+    )
+    assert code == 1, err
+    assert err.strip().splitlines()[-1].startswith("auv-cosim run: error: /proc/auv-cosim-test")
+
+
+@pytest.mark.parametrize("seed", ["-1", str(SEED_MAX + 1), "1.5", "x"])
+def test_run_refuses_a_seed_the_scenario_could_not_hold(tmp_path, capsys, seed):
+    code, err = _exit(["run", str(QUICK), "--seed", seed, "--out", str(tmp_path / "r")], capsys)
+    assert code == 2 and "argument --seed" in err and f"0 to {SEED_MAX}" in err, err
+    assert not (tmp_path / "r").exists()
+
+
+def test_scenario_new_names_a_missing_directory_and_a_directory_given_as_the_file(tmp_path, capsys):
+    code, err = _exit(
+        ["scenario", "new", str(tmp_path / "nodir" / "x.toml"), "--vehicles", "3", "--formation", "v"], capsys
+    )
+    assert code == 2 and "its directory" in err and "does not exist" in err, err
+    code, err = _exit(
+        ["scenario", "new", str(tmp_path), "--vehicles", "3", "--formation", "v", "--force"], capsys
+    )
+    assert code == 2 and "is a directory" in err, err
+    code, _ = _exit(
+        ["scenario", "new", str(tmp_path / "ok.toml"), "--vehicles", "3", "--formation", "v"], capsys
+    )
+    assert code == 0 and (tmp_path / "ok.toml").is_file()
+
+
+def test_a_byte_order_mark_is_not_part_of_the_scenario(tmp_path):
+    shutil.copy(QUICK, tmp_path / "plain.toml")
+    (tmp_path / "bom.toml").write_bytes(b"\xef\xbb\xbf" + QUICK.read_bytes())
+    assert (
+        load_scenario(tmp_path / "bom.toml").resolved_toml().split("\n", 2)[2]
+        == load_scenario(tmp_path / "plain.toml").resolved_toml().split("\n", 2)[2]
+    )
