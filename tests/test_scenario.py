@@ -419,3 +419,25 @@ def test_set_parameter_events_checked_against_the_agent_config(tmp_path):
         ScenarioError, match=r"\.name = 'consensus\.k_ij2': F1's agent cannot change it; valid: consensus"
     ):
         load_scenario(f)
+
+
+def test_a_link_set_twice_in_network_links_is_refused(tmp_path):
+    text = BASE.replace(
+        "loss = 0.0\n",
+        'loss = 0.0\n[[network.links]]\nbetween = ["L", "F1"]\nloss = 0.5\n'
+        '[[network.links]]\nbetween = ["F2", "L"]\nloss = 0.2\n'
+        '[[network.links]]\nbetween = ["F1", "L"]\nloss = 0.1\n',
+        1,
+    )
+    assert [p.split(": ", 1)[1] for p in problems(tmp_path, text)] == [
+        "network.links[2].between = ['F1', 'L']: this link has a table already, network.links[0] "
+        "(links are undirected)"
+    ]
+    ok = load(
+        tmp_path, text.replace('between = ["F1", "L"]\nloss = 0.1\n', 'between = ["F1", "F2"]\nloss = 0.1\n')
+    )
+    assert sorted((*sorted((c.a, c.b)), c.loss) for c in ok.channel_overrides) == [
+        ("F1", "F2", 0.1),
+        ("F1", "L", 0.5),
+        ("F2", "L", 0.2),
+    ]

@@ -667,6 +667,7 @@ def _check_network(
     if not isinstance(raw, list):
         chk.error("network.links", raw, "must be an array of tables [[network.links]]")
         raw = []
+    seen: dict[frozenset, int] = {}  # link -> the index of its table
     for i, o in enumerate(raw):
         key = f"network.links[{i}]"
         if not chk.keys(o, key, ("between", "delay_steps", "loss"), required=("between",)):
@@ -677,6 +678,11 @@ def _check_network(
             _check_delay(chk, o, key, d, steps)
         p = chk.number(o, "loss", key, default=loss, lo=0.0, hi=1.0, hi_open=True)
         if pair is not None and _is_topology_link(chk, pair, o["between"], key + ".between", links):
+            first = seen.setdefault(frozenset(pair), i)
+            if first != i:  # a second table for a link would silently win over the first
+                why = f"this link has a table already, network.links[{first}] (links are undirected)"
+                chk.error(key + ".between", o["between"], why)
+                continue
             overrides.append(ChannelOverride(pair[0], pair[1], d, p))
     return delay_steps, loss, overrides, acoustic
 
