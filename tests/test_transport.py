@@ -32,6 +32,7 @@ from orchestrator.hosting.session import (
     ORCHESTRATOR_RUNTIME,
     ZENOH_RUNTIME_ENV,
     agent_environ,
+    endpoint_problem,
     free_tcp_port,
     session_config,
 )
@@ -556,3 +557,25 @@ def test_external_host_names_the_endpoint_it_cannot_listen_on():
         host.close()
     with pytest.raises(ValueError, match=r"'127\.0\.0\.1:7447' is not a Zenoh endpoint"):
         ExternalHost(endpoint="127.0.0.1:7447")
+
+
+@pytest.mark.parametrize("endpoint", ["garbage", "tcp/", "tcpp/127.0.0.1:7447"])
+@pytest.mark.timeout(120)
+def test_an_agent_given_a_malformed_endpoint_is_refused_at_once_not_retried(endpoint):
+    WAIT = ("--insecure", "--wait", "600")
+    """A typo in --connect is not a host that is not up yet: exit 2 naming it, no retry loop
+    (the agent's --wait is 10 minutes here, so a retry loop would outlast the timeout)."""
+    import subprocess
+    import sys
+
+    p = subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", "agent", "--vehicle", "F1", "--connect", endpoint, *WAIT],
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
+    assert p.returncode == 2, p.stderr
+    assert f"--connect: endpoint {endpoint!r} is not a Zenoh endpoint" in p.stderr
+    assert "retrying" not in p.stderr
+    for ok in ("tcp/127.0.0.1:7447", "tls/host.example:7447", "unixsock-stream//tmp/x.sock"):
+        assert endpoint_problem(ok) is None

@@ -40,6 +40,7 @@ from orchestrator.hosting.session import (
     AGENT_RUNTIME,
     LEASE_MS,
     close_session,
+    endpoint_problem,
     session_config,
     undeclare_all,
     use_zenoh_runtime,
@@ -734,6 +735,10 @@ def main(args: argparse.Namespace) -> int:
     import zenoh  # heavy; loaded by an agent process alone (after ZENOH_RUNTIME is set)
 
     zenoh.init_log_from_env_or("error")  # RUST_LOG=debug shows Zenoh's own log
+    why = endpoint_problem(args.connect)
+    if why:  # a typo, not a host that is not up yet: refused at once, not retried
+        log.error("--connect: %s", why)
+        return EXIT_REFUSED
     try:
         auth = agent_auth(args.credentials, args.zenoh_config, args.insecure, args.connect, log)
     except ValueError as exc:  # refused input: nothing was started

@@ -68,6 +68,28 @@ def session_config(
     return conf
 
 
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "quic", "tls", "ws", "unixsock-stream")
+"""The Zenoh link protocols a run's endpoints may use."""
+
+
+def endpoint_problem(endpoint: str) -> str | None:
+    """Why ``endpoint`` is not a Zenoh endpoint a run can use, or None: a protocol other than
+    ENDPOINT_PROTOCOLS, or a form Zenoh refuses (``<protocol>/<address>``)."""
+    import zenoh  # heavy and needed only with agent processes
+
+    valid = (
+        f"valid: <protocol>/<address>, the protocol one of {', '.join(ENDPOINT_PROTOCOLS)}, "
+        "e.g. tcp/192.168.1.10:7447"
+    )
+    try:
+        if endpoint.partition("/")[0] in ENDPOINT_PROTOCOLS:
+            zenoh.Config().insert_json5("connect/endpoints", json.dumps([endpoint]))  # Zenoh's parser
+            return None
+    except zenoh.ZError:
+        pass
+    return f"endpoint {endpoint!r} is not a Zenoh endpoint ({valid})"
+
+
 ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
 _ONE_RUNTIME = "rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app)"
 ORCHESTRATOR_RUNTIME = f"(app: (worker_threads: 2), {_ONE_RUNTIME})"

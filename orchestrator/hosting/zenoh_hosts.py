@@ -21,7 +21,7 @@ from orchestrator.hosting.agent_factories import DEFAULT_FACTORY
 from orchestrator.hosting.busywait import budget, usable_cpus
 from orchestrator.hosting.credentials import RunSecret, choose_auth
 from orchestrator.hosting.placement import check_groups, group_label, normalize_groups
-from orchestrator.hosting.session import agent_environ, free_tcp_port
+from orchestrator.hosting.session import agent_environ, endpoint_problem, free_tcp_port
 from orchestrator.hosting.wire import DEFAULT_KEY_PREFIX, KILL, encode_control
 from orchestrator.hosting.zenoh_base import DEFAULT_EXTERNAL_ENDPOINT, ZenohHost
 
@@ -255,10 +255,9 @@ class ExternalHost(ZenohHost):
             endpoint = DEFAULT_EXTERNAL_ENDPOINT.replace(
                 "tcp/", "tls/" if credentials is not None else "tcp/"
             )
-        if not endpoint.startswith(("tcp/", "udp/", "quic/", "tls/", "ws/")):
-            raise ValueError(
-                f"endpoint {endpoint!r} is not a Zenoh endpoint (valid: e.g. tls/192.168.1.10:7447)"
-            )
+        why = endpoint_problem(endpoint)
+        if why:
+            raise ValueError(why)
         self.endpoint = endpoint
         self.credentials = str(credentials) if credentials is not None else None
         self.zenoh_config = str(zenoh_config) if zenoh_config is not None else None
