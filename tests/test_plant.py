@@ -340,6 +340,33 @@ def test_error_malformed_model_description(model_fmus, tmp_path):
         inspect_fmu(dst)
 
 
+@pytest.mark.parametrize("ident", ["../../../../tmp/evil", "/tmp/evil", "Dahl quist", "3x", ""])
+def test_a_model_identifier_that_is_not_a_c_identifier_is_refused(model_fmus, tmp_path, ident):
+    """The modelIdentifier names the binary: a path in it would load a library from outside the FMU."""
+
+    def edit(root):
+        for tag in ("CoSimulation", "ModelExchange"):
+            if root.find(tag) is not None:
+                root.find(tag).set("modelIdentifier", ident)
+
+    fmu = rewrite_fmu(model_fmus["Dahlquist"], tmp_path / "ident.fmu", edit_xml=edit)
+    with pytest.raises(PlantError, match=r"modelIdentifier=.* is not a C identifier"):
+        inspect_fmu(fmu)
+    with pytest.raises(PlantError, match=r"is not a C identifier"):
+        open_fmu(fmu, step=0.1)
+
+
+def test_an_fmu_without_its_guid_is_refused_naming_the_attribute(model_fmus, auv_fmus, tmp_path):
+    fmu2 = rewrite_fmu(model_fmus["Dahlquist"], tmp_path / "g2.fmu", edit_xml=lambda r: r.attrib.pop("guid"))
+    with pytest.raises(PlantError, match=r"has no guid \(required in FMI 2\.0"):
+        inspect_fmu(fmu2)
+    fmu3 = rewrite_fmu(
+        auv_fmus["auv5dof-fmi3"], tmp_path / "g3.fmu", edit_xml=lambda r: r.attrib.pop("instantiationToken")
+    )
+    with pytest.raises(PlantError, match=r"has no instantiationToken \(required in FMI 3\.0"):
+        inspect_fmu(fmu3)
+
+
 def test_error_no_binary_lists_platforms(model_fmus, tmp_path):
     dst = rewrite_fmu(
         model_fmus["Dahlquist"],

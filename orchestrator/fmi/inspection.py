@@ -11,6 +11,7 @@ raises :class:`~orchestrator.fmi.plant.PlantError` naming the file and what woul
 from __future__ import annotations
 
 import os
+import re
 import stat
 import zipfile
 from dataclasses import dataclass, field
@@ -192,6 +193,7 @@ def inspect_fmu(fmu: Path | str) -> FMUInfo:
             f"{path}: declares none of CoSimulation, ModelExchange, ScheduledExecution; an FMU has "
             f"at least one"
         )
+    _check_identity(path, md, version, parts)
     platforms = set()
     for n in names:
         parts_ = n.split("/")
@@ -208,6 +210,30 @@ def inspect_fmu(fmu: Path | str) -> FMUInfo:
         flags=_capability_flags(root, version, declared),
         declared=declared,
     )
+
+
+_C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _check_identity(path: Path, md: Any, version: str, parts) -> None:
+    """Every interface's modelIdentifier is a C identifier (FMI: the binary's file name and its
+    functions' prefix; anything else, a ``../`` for one, would load a library from outside the FMU),
+    and the FMU has its guid (FMI 1.0/2.0; instantiationToken in 3.0), which instantiation passes on."""
+    tags = {"cs": "CoSimulation", "me": "ModelExchange", "se": "ScheduledExecution"}
+    for iface, part in parts:
+        ident = getattr(part, "modelIdentifier", None) if part is not None else ""
+        if part is not None and not (isinstance(ident, str) and _C_IDENTIFIER.fullmatch(ident)):
+            raise PlantError(
+                f"{path}: modelDescription.xml: <{tags[iface]} modelIdentifier={ident!r}> is not a C "
+                "identifier (FMI: letters, digits and _, not starting with a digit; it names the "
+                "binary and its functions)"
+            )
+    if not md.guid:
+        attribute = "instantiationToken" if version.startswith("3.") else "guid"
+        raise PlantError(
+            f"{path}: modelDescription.xml: fmiModelDescription has no {attribute} (required in "
+            f"FMI {version}; the FMU's instantiation needs it)"
+        )
 
 
 def _archive(path: Path) -> tuple[list[str], bytes]:
