@@ -12,7 +12,6 @@ import argparse
 import csv
 import itertools
 import logging
-import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
 from orchestrator.fmi.compile import CompilerNotFoundError, find_compiler
+from orchestrator.fmi.experiment import resolve_times
 from orchestrator.fmi.in_process import choose_interface
 from orchestrator.fmi.inputs import INTERPOLATIONS, InputTable, is_discrete
 from orchestrator.fmi.inspection import INTERFACE_NAMES, FMUInfo, host_platform, inspect_fmu
@@ -395,14 +395,10 @@ def simulate(
 def _experiment(
     info: FMUInfo, start: float | None, stop: float | None, step: float | None
 ) -> tuple[float, float, float]:
-    """(start, stop, step) [s]: as given, else the FMU's DefaultExperiment, else 0, start + 1, 1/500."""
+    """(start, stop, step) [s]: as given, else the FMU's DefaultExperiment (experiment.resolve_times)."""
     de = info.model_description.defaultExperiment
-    t0 = float(start if start is not None else (de.startTime if de and de.startTime is not None else 0.0))
-    t1 = float(stop if stop is not None else (de.stopTime if de and de.stopTime is not None else t0 + 1.0))
-    h = float(step if step is not None else (de.stepSize if de and de.stepSize else (t1 - t0) / 500))
-    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
-        raise ValueError(f"--start {t0} / --stop {t1}: stop must be after start")
-    return t0, t1, h
+    declared = {a: getattr(de, a, None) for a in ("startTime", "stopTime", "stepSize")} if de else {}
+    return resolve_times(start, stop, step, declared, str(info.path))
 
 
 def _step_count(t0: float, t1: float, h: float) -> int:

@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from orchestrator.fmi.experiment import resolve_times
 from orchestrator.fmi.inspection import INTERFACE_NAMES, inspect_fmu
 from orchestrator.fmi.loader import open_fmu
 from orchestrator.fmi.plant import Plant
@@ -40,13 +41,7 @@ def system_experiment(
     stepSize), else 0, start + 1, (stop - start) / 500."""
     system = read_system(path)
     system.close()
-    de = system.default_experiment
-    t0 = float(start if start is not None else de.get("startTime", 0.0))
-    t1 = float(stop if stop is not None else de.get("stopTime", t0 + 1.0))
-    h = float(step if step is not None else de.get("stepSize", (t1 - t0) / 500))
-    if not t1 > t0:
-        raise ValueError(f"--start {t0} / --stop {t1}: stop must be after start")
-    return t0, t1, h
+    return resolve_times(start, stop, step, system.default_experiment, str(path))
 
 
 def open_system_raw(
