@@ -367,6 +367,15 @@ def test_an_fmu_without_its_guid_is_refused_naming_the_attribute(model_fmus, auv
         inspect_fmu(fmu3)
 
 
+def test_a_member_that_cannot_be_unpacked_is_named(model_fmus, tmp_path):
+    fmu = rewrite_fmu(model_fmus["Dahlquist"], tmp_path / "clash.fmu")
+    with zipfile.ZipFile(fmu, "a") as z:  # a file, then a member under it as if it were a directory
+        z.writestr("resources/up", b"a file")
+        z.writestr("resources/up/x.txt", b"under a file")
+    with pytest.raises(PlantError, match=r"clash\.fmu: its member 'resources/up/x\.txt' cannot be unpacked"):
+        open_fmu(fmu, step=0.1)
+
+
 def test_error_no_binary_lists_platforms(model_fmus, tmp_path):
     dst = rewrite_fmu(
         model_fmus["Dahlquist"],

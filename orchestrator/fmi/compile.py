@@ -101,7 +101,14 @@ def compile_sources(unzipdir: Path, info: FMUInfo) -> Path:
 def prepare_fmu(info: FMUInfo, unzipdir: Path) -> None:
     """Extract the FMU into unzipdir and make sure a binary for this platform is there."""
     with zipfile.ZipFile(info.path) as zf:
-        zf.extractall(unzipdir)
+        for member in zf.infolist():  # one by one, so that a member that cannot be unpacked is named
+            try:
+                zf.extract(member, unzipdir)
+            except OSError as exc:  # e.g. a member under a path that another member made a file
+                raise PlantError(
+                    f"{info.path}: its member {member.filename!r} cannot be unpacked: "
+                    f"{exc.strerror or exc} (a malformed archive: two members on one path?)"
+                ) from None
     if info.has_binary:
         return
     if info.has_sources:
