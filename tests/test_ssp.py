@@ -354,6 +354,11 @@ def _bad(tmp_path: Path, parts, **change) -> Path:
             },
             ["'tau_x' is not a variable of the FMU", "unknown connector"],
         ),
+        (  # an input connector connected to nothing must still be an input of the FMU
+            {"inputs": ["tau_u", "bogus"]},
+            ["input connector 'bogus' is not a variable of the FMU", "unknown connector"],
+        ),
+        ({"inputs": ["tau_u", "x"]}, ["input connector 'x' is the FMU's output", "unknown connector"]),
         ({"ssd": "<ssd:SystemStructureDescription"}, ["not well-formed XML"]),
         (
             {

@@ -290,6 +290,15 @@ class SystemPlant(Plant):
                     f"{fmu}: connector {k.name!r} is declared {k.type} but the FMU variable is {var.type} "
                     f"(a type mismatch); valid: the variable's own type"
                 )
+        inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+        for name in spec.unconnected:  # input connectors left at their start values: FMU inputs too
+            var = by_name.get(name)
+            if var is None or var.causality != "input":
+                what = "is not a variable of the FMU" if var is None else f"is the FMU's {var.causality}"
+                raise SSPError(
+                    f"{fmu}: input connector {name!r} {what} (an unknown connector); close matches "
+                    f"among its inputs: {close_matches(name, inputs)}"
+                )
 
     def _start_values(self, parameters: dict[str, Any], initial: dict[str, float]) -> dict[str, dict]:
         """Scenario parameters (``component.variable`` or map aliases) and the canonical initial
