@@ -572,3 +572,38 @@ def test_nothing_left_extracted_after_close_or_failure(tmp_path, monkeypatch):
         assert [p.name for p in tmp_path.iterdir()] == []
     finally:
         tempfile.tempdir = None
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [
+        ('<ssv:Boolean value="true"/>', "a Boolean value for the FMU's Real variable 'M'"),
+        ('<ssv:Real value="NaN"/>', "value 'NaN' is not a valid Real"),
+        ('<ssv:Real value="inf"/>', "value 'inf' is not a valid Real"),
+        ('<ssv:Integer value="1.5"/>', "value '1.5' is not a valid Integer; valid: a whole number"),
+        ('<ssv:Real value="60000" unit="g"/>', "unit 'g', but the FMU variable 'M' is in"),
+    ],
+)
+def test_a_bound_value_of_the_wrong_type_or_unit_is_refused(parts, tmp_path, capsys, value, expected):
+    member = "resources/hull.ssv"
+    comps = [Comp("hull", parts["hull"], TAUS, STATES, binding=member)]
+    conns = [(None, c, "hull", c) for c in TAUS] + [("hull", s, None, s) for s in STATES]
+    ssp = write_ssp(tmp_path / "t.ssp", TAUS, STATES, comps, conns, ssv={member: {"M": value}})
+    code, err = _run_cli("fmu", "simulate", str(ssp), "--stop", "0.1", capsys=capsys)
+    assert code == 2, err
+    assert str(ssp) in err and expected in err, err
+
+
+def test_an_integer_value_for_a_real_and_a_unit_the_variable_has_are_taken(parts, tmp_path):
+    from fmpy import read_model_description
+
+    unit = next(v.unit for v in read_model_description(str(parts["hull"])).modelVariables if v.name == "M")
+    member = "resources/hull.ssv"
+    comps = [Comp("hull", parts["hull"], TAUS, STATES, binding=member)]
+    conns = [(None, c, "hull", c) for c in TAUS] + [("hull", s, None, s) for s in STATES]
+    for i, element in enumerate(['<ssv:Integer value="60"/>', f'<ssv:Real value="60.0" unit="{unit}"/>']):
+        if unit is None and "unit" in element:
+            continue
+        ssp = write_ssp(tmp_path / f"ok{i}.ssp", TAUS, STATES, comps, conns, ssv={member: {"M": element}})
+        with open_fmu(ssp, step=H, master="jacobi") as p:
+            assert p.system.component("hull").parameters["M"] == 60.0

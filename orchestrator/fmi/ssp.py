@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import shutil
 import tempfile
@@ -572,11 +573,25 @@ def _owner(name: str, by_name: dict[str, ComponentSpec]) -> ComponentSpec | None
     return best
 
 
+class UnitValue(float):
+    """A Real parameter value with the unit its .ssv gives (``unit``): checked against the FMU
+    variable's unit when the component opens (values are not converted between units)."""
+
+    unit: str
+    where: str
+
+
 def _parameter_value(path: Path, label: str, p: Any) -> Any:
     where = f"{path}: {label}: parameter {p.name!r}"
     try:
         if p.type == "Real":
-            return float(p.value)
+            value = float(p.value)
+            if not math.isfinite(value):
+                raise ValueError("not finite")
+            if getattr(p, "unit", None):
+                value = UnitValue(value)
+                value.unit, value.where = p.unit, where
+            return value
         if p.type in ("Integer", "Enumeration"):
             return int(p.value)
         if p.type == "Boolean":
@@ -584,7 +599,10 @@ def _parameter_value(path: Path, label: str, p: Any) -> Any:
                 raise ValueError(f"Boolean {p.value!r}")
             return p.value in ("true", "1")
     except (TypeError, ValueError) as e:
-        raise SSPError(f"{where}: value {p.value!r} ({e}); valid: a {p.type} literal") from e
+        example = {"Real": "a finite number, e.g. 0.05", "Boolean": "true, false, 1 or 0"}.get(
+            str(p.type), "a whole number, e.g. 3"
+        )
+        raise SSPError(f"{where}: value {p.value!r} is not a valid {p.type}; valid: {example}") from e
     raise SSPError(f"{where}: type {p.type}: valid parameter types: Real, Integer, Enumeration, Boolean")
 
 

@@ -183,16 +183,45 @@ def system_model_description(system: SystemDescription, component_mds: Sequence[
     return md
 
 
-def _own_names(spec: ComponentSpec, md: Any) -> dict[str, Any]:
+def _own_names(spec: ComponentSpec, md: Any, system: str) -> dict[str, Any]:
     """The component's bound parameters by FMU variable name: a name written with the component's
     path in front (``hull.M`` in a set bound to ``hull``, as FMPy's parameter sets name them) that is
     not itself a variable is taken as the variable after the path."""
-    names = {v.name for v in md.modelVariables}
+    by_name = {v.name: v for v in md.modelVariables}
     out: dict[str, Any] = {}
     for key, value in spec.parameters.items():
         own = key[len(spec.name) + 1 :] if key.startswith(spec.name + ".") else None
-        out[own if key not in names and own in names else key] = value
+        name = own if key not in by_name and own in by_name else key
+        var = by_name.get(name)
+        out[name] = _checked_binding(spec, var, name, value, system) if var is not None else value
     return out
+
+
+def _checked_binding(spec: ComponentSpec, var: Any, name: str, value: Any, system: str) -> Any:
+    """A bound value for the FMU variable ``var``: of its type (a Boolean for a Real, a Real for an
+    Integer are refused; an Integer for a Real is exact) and, for a Real given with a unit, in the
+    variable's unit (values are not converted: a unit the variable does not declare is refused)."""
+    vtype = "Real" if var.type in ("Real", "Float64", "Float32") else var.type
+    vtype = "Integer" if vtype.startswith(("Int", "UInt")) else vtype
+    given = "Boolean" if isinstance(value, bool) else "Integer" if isinstance(value, int) else "Real"
+    fits = {"Real": ("Real", "Integer"), "Integer": ("Integer",), "Enumeration": ("Integer",)}
+    fits["Boolean"] = ("Boolean",)
+    where = getattr(value, "where", None) or f"{system}: component {spec.name!r}: parameter {name!r}"
+    if given not in fits.get(vtype, (given,)):
+        raise SSPError(
+            f"{where}: a {given} value for the FMU's {var.type} variable {name!r}; valid: a {vtype}"
+        )
+    unit = getattr(value, "unit", None)
+    if unit is not None:
+        declared = var.unit or (var.declaredType.unit if var.declaredType is not None else None)
+        if declared != unit:
+            raise SSPError(
+                f"{where}: unit {unit!r}, but the FMU variable {name!r} is in {declared or 'no unit'}; "
+                f"valid: the value in the variable's unit, given without a unit or with unit={declared!r} "
+                "(parameter values are not converted between units)"
+            )
+        return float(value)
+    return value
 
 
 class SystemPlant(Plant):
@@ -234,7 +263,7 @@ class SystemPlant(Plant):
             override = component_kwargs.pop("interface", "auto")
             for i, spec in enumerate(system.components):
                 self._check_connectors(spec, mds[i])
-                values = {**_own_names(spec, mds[i]), **starts.get(spec.name, {})}
+                values = {**_own_names(spec, mds[i], str(system.path)), **starts.get(spec.name, {})}
                 self.components.append(
                     self._open(
                         open_component,
