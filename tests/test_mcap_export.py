@@ -395,6 +395,15 @@ def test_the_json_schemas_are_ones_the_apps_read(quick):
         fields = set(schemas[topic]["properties"])
         assert {"position_error_m", "tau_u", "trigger_error", "broadcasts_per_s"} <= fields, topic
         assert all(set(m) == fields for _, m in rec.messages[topic]), topic
+    # every field a message of a JSON channel carries is in its schema (the apps offer only those)
+    for topic, schema in schemas.items():
+        fields = set(schema["properties"])
+        sent = set().union(*(set(m) for _, m in rec.messages[topic])) if rec.messages[topic] else set()
+        assert sent <= fields, (topic, sent - fields)
+    assert {"bytes", "trigger_error", "trigger_threshold"} <= set(
+        schemas["/vehicles/F1/broadcasts"]["properties"]
+    )
+    assert {"sent", "delivered", "dropped_link_down"} <= set(schemas["/network/load"]["properties"])
 
 
 def test_the_layout_names_only_channels_and_fields_of_a_recording(quick):

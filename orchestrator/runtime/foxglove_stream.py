@@ -61,6 +61,7 @@ from typing import Any
 from agents.controllers import DEFAULT_LIMITS
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
 from orchestrator.runtime.netlog import MessageRecord
+from orchestrator.runtime.shared_acoustic import DROP_REASONS
 
 TF = "/tf"
 SCENE = "/scene"
@@ -84,6 +85,8 @@ COLOURS = {
 }
 BLOCK_NAMES = (*MEASUREMENT_NAMES, *COMMAND_NAMES, *DISTURBANCE_NAMES)  # before the diagnostics
 TRIGGER_FIELDS = ("trigger_error", "trigger_threshold", "triggered")  # of the diagnostics, on plots
+LOAD_OUTCOMES = ("sent", "delivered", "dropped_link_down", "lost", "dropped_busy", *DROP_REASONS)
+"""The outcomes /network/load counts (each message's outcome in messages.csv, every network model)."""
 
 
 def follow_frame(leader: str) -> str:
@@ -228,8 +231,10 @@ class FoxgloveStream:
             self.plots[n] = self._json(
                 vehicle_topic(n, "plots"), _number_schema("auv_cosim.VehiclePlots", self.plot_fields(n))
             )
+            trigger = [c for c in ("trigger_error", "trigger_threshold") if c in self.names[n]]
             self.casts[n] = self._json(
-                vehicle_topic(n, "broadcasts"), _number_schema("auv_cosim.Broadcast", ("t", "k", "copies"))
+                vehicle_topic(n, "broadcasts"),
+                _number_schema("auv_cosim.Broadcast", ("t", "k", "copies", "bytes", *trigger)),
             )
         self.messages = self._json(
             NETWORK_MESSAGES,
@@ -239,7 +244,9 @@ class FoxgloveStream:
                 {c: {"type": "string"} for c in ("source", "destination", "outcome")},
             ),
         )
-        self.load = self._json(NETWORK_LOAD, _number_schema("auv_cosim.NetworkLoad", ("t", "in_flight")))
+        self.load = self._json(
+            NETWORK_LOAD, _number_schema("auv_cosim.NetworkLoad", ("t", "in_flight", *LOAD_OUTCOMES))
+        )
         self.up = {frozenset(lk): True for lk in layout.links}
         self.in_flight = {frozenset(lk): 0 for lk in layout.links}
         self.pairs = {}  # (source, destination) -> its link's key
