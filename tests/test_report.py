@@ -250,3 +250,28 @@ def test_reproduce_on_a_local_cluster_equals_inline_runs_and_report(tmp_path):
     inline_pngs = sorted(p.name for p in (tmp_path / "inline" / "report").glob("*.png"))
     assert inline_pngs == sorted(p.name for p in (tmp_path / "cluster" / "report").glob("*.png"))
     assert len(inline_pngs) > 5
+
+
+def test_the_paper_s_numbers_go_only_beside_the_paper_s_own_case2(tmp_path):
+    """A copy of case2_event.toml edited in anything but its seed is a scenario of its own, whatever
+    its path: the report sets no paper numbers beside it."""
+    import tomllib
+
+    from orchestrator.analysis.measures import is_paper_case2
+    from orchestrator.analysis.rundir import Run
+    from orchestrator.runtime.scenario import load_scenario
+
+    shipped = ROOT / "scenarios" / "paper" / "case2_event.toml"
+    doc = tomllib.loads(load_scenario(shipped).resolved_toml())
+
+    def run(scenario: dict, path: str) -> Run:
+        return Run(path=tmp_path, summary={"scenario": path}, scenario=scenario, columns={}, label="r")
+
+    assert is_paper_case2(run(doc, str(shipped)))
+    reseeded = {**doc, "simulation": {**doc["simulation"], "seed": 12345}}
+    assert is_paper_case2(run(reseeded, "/elsewhere/paper/case2_event.toml"))
+    shorter = {**doc, "simulation": {**doc["simulation"], "stop_time": 20.0}}
+    assert not is_paper_case2(run(shorter, "/home/me/paper/case2_event.toml"))
+    no_events = {k: v for k, v in doc.items() if k != "events"}
+    assert not is_paper_case2(run(no_events, str(shipped)))
+    assert not is_paper_case2(run(doc, "/home/me/my_case.toml"))

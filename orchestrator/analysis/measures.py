@@ -8,17 +8,21 @@ method, case 2 the formation, periodic and event-triggered.
 
 from __future__ import annotations
 
+import functools
 import math
+import tomllib
 from collections.abc import Sequence
 
 import numpy as np
 
 from agents.triggers import validate_trigger_config
 from orchestrator.analysis.rundir import Run
+from orchestrator.common import SCENARIOS_DIR
 from orchestrator.runtime import metrics
 from orchestrator.runtime.disturbances import ALL_VEHICLES
 from orchestrator.runtime.expressions import evaluate_disturbance
 from orchestrator.runtime.recorder import SCENARIO
+from orchestrator.runtime.scenario import load_scenario
 
 TRANSIENT_WINDOW_S = metrics.STEADY_WINDOW_S  # [s] the default transient window
 # Case 1 starts 3.6 m off its reference: the method table also gives the errors after this [s].
@@ -37,10 +41,24 @@ numbers and figure numbers."""
 
 
 def is_paper_case2(run: Run) -> bool:
-    """Whether the run is of one of the paper's case-2 scenarios (its summary's scenario file)."""
-    scenario = str(run.summary.get("scenario", ""))
-    parts = scenario.replace("\\", "/").split("/")
-    return len(parts) >= 2 and parts[-2] == "paper" and parts[-1] in PAPER_CASE2_FILES
+    """Whether the run is of one of the paper's case-2 scenarios: its scenario.toml is the shipped
+    scenarios/paper/<case2 file> of the same name as resolved (the seed aside), so that the
+    paper's numbers are set beside it. A copy edited in anything else is a scenario of its own."""
+    name = str(run.summary.get("scenario", "")).replace("\\", "/").rsplit("/", 1)[-1]
+    if name not in PAPER_CASE2_FILES:
+        return False
+    return _without_seed(run.scenario) == _without_seed(_shipped_resolved(name))
+
+
+@functools.cache
+def _shipped_resolved(name: str) -> dict:
+    return tomllib.loads(load_scenario(SCENARIOS_DIR / "paper" / name).resolved_toml())
+
+
+def _without_seed(doc: dict) -> dict:
+    out = {k: v for k, v in doc.items() if k != "simulation"}
+    out["simulation"] = {k: v for k, v in doc.get("simulation", {}).items() if k != "seed"}
+    return out
 
 
 def number_or_inf(value) -> float:
