@@ -249,3 +249,35 @@ def test_a_local_cluster_montecarlo_writes_the_bytes_of_the_inline_one(tmp_path)
     assert (tmp_path / "inline" / "results.md").read_bytes() == (
         tmp_path / "cluster" / "results.md"
     ).read_bytes()
+
+
+def test_runs_without_a_steady_sample_are_not_counted_as_outside_the_bound():
+    def rows(run: str, steady: list, completed: bool = True) -> list[dict]:
+        out = [{"run": run, "vehicle": "L", "role": "leader", "completed": completed}]
+        for i, e in enumerate(steady):
+            out.append(
+                {
+                    "run": run,
+                    "vehicle": f"F{i + 1}",
+                    "role": "follower",
+                    "completed": completed,
+                    "steady_formation_error_max_m": e,
+                    "formation_error_rmse_m": 0.1,
+                    "broadcasts": 10,
+                }
+            )
+        return out
+
+    table = rows("a", [0.2, 0.3]) + rows("b", [None, None]) + rows("c", [0.9, 0.1]) + rows("d", [0.1, None])
+    table += rows("e", [0.1, 0.1], completed=False)
+    stats = montecarlo.summarize(table, 0.5)
+    assert stats["within_bound"] == {"runs": 1, "of": 3, "share": 1 / 3, "no_steady_samples": 2}
+    assert stats["unjudged"] == ["b", "d"] and stats["stopped"] == ["e"]
+    md = montecarlo.markdown_report("x.toml", 5, 1, stats, 0.5, 10.0)
+    assert "Within bound: 1 of 3 runs (33.3 %)" in md
+    assert "Not judged, a follower without a steady sample" in md and "b, d" in md
+    every = montecarlo.summarize(rows("b", [None, None]), 0.5)["within_bound"]
+    assert every == {"runs": 0, "of": 0, "share": None, "no_steady_samples": 1}
+    assert "Within bound: 0 of 0 runs (-)" in montecarlo.markdown_report(
+        "x.toml", 1, 1, {**stats, "within_bound": every}, 0.5, 10.0
+    )

@@ -266,14 +266,15 @@ def _percentiles(values: Sequence[float]) -> list[float] | None:
 
 def summarize(rows: Sequence[dict], bound_m: float) -> dict:
     """Per follower, the values over the runs and their percentiles; the worst follower's steady
-    error per run; the runs within the bound (completed, every follower's steady error <= bound)."""
+    error per run; the runs within the bound (completed, every follower's steady error <= bound) of
+    the runs judged (a completed run with a follower without a steady sample is not: ``unjudged``)."""
     by_run: dict[str, list[dict]] = {}
     for r in rows:
         by_run.setdefault(r["run"], []).append(r)
     followers = list(dict.fromkeys(r["vehicle"] for r in rows if r["role"] == "follower"))
     values: dict[str, dict[str, list]] = {f: {"steady": [], "rmse": [], "broadcasts": []} for f in followers}
     worst: list[float | None] = []
-    within = []
+    within, unjudged = [], []  # unjudged: completed, a follower without a steady sample
     for run, vehicle_rows in by_run.items():
         errors = []
         for r in vehicle_rows:
@@ -285,7 +286,9 @@ def summarize(rows: Sequence[dict], bound_m: float) -> dict:
             errors.append(r["steady_formation_error_max_m"])
         known = [e for e in errors if e is not None]
         worst.append(max(known) if known and len(known) == len(errors) else None)
-        if vehicle_rows[0]["completed"] and known and len(known) == len(errors) and max(known) <= bound_m:
+        if vehicle_rows[0]["completed"] and len(known) < len(errors):
+            unjudged.append(run)  # neither within nor outside the bound: nothing to judge
+        elif vehicle_rows[0]["completed"] and known and max(known) <= bound_m:
             within.append(run)
     return {
         "followers": {
@@ -296,9 +299,11 @@ def summarize(rows: Sequence[dict], bound_m: float) -> dict:
         "worst_percentiles": _percentiles(worst),
         "within_bound": {
             "runs": len(within),
-            "of": len(by_run),
-            "share": len(within) / len(by_run) if by_run else None,
+            "of": len(by_run) - len(unjudged),
+            "share": len(within) / (len(by_run) - len(unjudged)) if len(by_run) > len(unjudged) else None,
+            "no_steady_samples": len(unjudged),
         },
+        "unjudged": unjudged,
         "stopped": [run for run, vr in by_run.items() if not vr[0]["completed"]],
     }
 
@@ -330,6 +335,12 @@ def markdown_report(name: str, runs: int, root: int, stats: dict, bound_m: float
     ]
     if stats["stopped"]:
         lines.append(f"Stopped early (counted outside the bound): {', '.join(stats['stopped'])}.")
+    if stats["unjudged"]:
+        lines.append(
+            f"Not judged, a follower without a steady sample (the {window_s:g} s windows after t = 0 "
+            f"and the events cover the run): {', '.join(stats['unjudged'])}; a longer run or a "
+            "shorter --window gives them one."
+        )
     lines += [
         "",
         f"Steady: outside {window_s:g} s after t = 0 and after every formation change, link event and agent "
