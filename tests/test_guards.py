@@ -100,6 +100,11 @@ def test_guard_names_vehicle_quantity_and_time():
     assert "not finite" in why and "ref_x = nan" in why
     why = guard.check(6, 0.06, y, {"F1": (900.0, 0.0, 0.0, 0.0, 0.0, 0.0)})
     assert "tracking error" in why and "900 m" in why
+    # finite values whose squares overflow: the quantity is named, not an empty "not finite ()"
+    why = guard.check(8, 0.08, y, {"F1": (1e200, 0.0, 0.0, 0.0, 0.0, 0.0)})
+    assert "tracking error" in why and "= inf m" in why and "not finite" not in why
+    why = guard.check(9, 0.09, y, {"F1": (0.0, 0.0, 0.0, 1e200, 0.0, 0.0)})
+    assert "reference speed = inf m/s" in why
     fast = {"F1": (0.0,) * 5 + (25.0, 0.0, 0.0, 0.0, 0.0)}
     assert "F1 speed = 25 m/s > simulation.max_speed_m_s = 20" in guard.check(7, 0.07, fast, {"F1": ()})
 

@@ -109,7 +109,9 @@ class DivergenceGuard:
                     if not math.isfinite(d[j + m])
                 ]
                 at = f"at t = {t:.6g} s (step {k})"
-                return f"divergence: the reference of {n} is not finite ({', '.join(bad)}) {at}"
+                if bad:
+                    return f"divergence: the reference of {n} is not finite ({', '.join(bad)}) {at}"
+                # a finite reference: its speed or its distance to the vehicle overflowed when squared
             if rv2 > r2max:
                 return self._reason(n, "reference speed", math.sqrt(rv2), "max_reference_speed_m_s", k, t)
             return self._reason(
