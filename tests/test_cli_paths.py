@@ -84,3 +84,25 @@ def test_a_byte_order_mark_is_not_part_of_the_scenario(tmp_path):
         load_scenario(tmp_path / "bom.toml").resolved_toml().split("\n", 2)[2]
         == load_scenario(tmp_path / "plain.toml").resolved_toml().split("\n", 2)[2]
     )
+
+
+def test_run_says_a_randomize_table_is_not_used_by_it(tmp_path, capsys):
+    text = QUICK.read_text().split("[[events]]")[0].replace("stop_time = 20.0", "stop_time = 1.0", 1)
+    plain = tmp_path / "plain.toml"
+    plain.write_text(text + "\n# a [randomize] table in a comment is no table\n")
+    drawn = tmp_path / "drawn.toml"
+    drawn.write_text(text + "\n[randomize]\ninitial_state = { x = 1.0 }\n")
+    said = "the [randomize] table is for `auv-cosim experiment montecarlo`"
+    for path, warned in ((plain, False), (drawn, True)):
+        argv = [
+            "run",
+            str(path),
+            "--agents",
+            "inprocess",
+            "--no-progress",
+            "--out",
+            str(tmp_path / path.stem),
+        ]
+        code, err = _exit(argv, capsys)
+        assert code == 0, err
+        assert (said in err) is warned, err

@@ -10,9 +10,10 @@ import math
 import socket
 import sys
 import time
+import tomllib
 from pathlib import Path
 
-from orchestrator.common import SCENARIOS_DIR, format_number, output_dir, seed_value
+from orchestrator.common import SCENARIOS_DIR, format_number, output_dir, read_text_file, seed_value
 from orchestrator.hosting.busywait import parse_budget
 from orchestrator.hosting.credentials import choose_auth
 from orchestrator.hosting.pipe_link import AGENT_LINKS
@@ -363,6 +364,12 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_and_warn(args.scenario)
     if scenario is None:
         return 2
+    if "randomize" in tomllib.loads(read_text_file(scenario.path, "scenario file")):  # Monte Carlo only
+        print(
+            "warning: the [randomize] table is for `auv-cosim experiment montecarlo`; this run uses "
+            "the scenario's own values",
+            file=sys.stderr,
+        )
     out = args.out if args.out is not None else Path("runs") / args.scenario.stem
     if args.endpoint is not None and args.agents != "external":
         print("--endpoint is only for --agents external", file=sys.stderr)

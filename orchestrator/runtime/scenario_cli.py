@@ -82,7 +82,9 @@ def tree_links(slots: dict[str, list[float]]) -> list[tuple[str, str]]:
     return links
 
 
-def new_scenario(vehicles: int, formation: str, leader_path: str, spacing: float, stop_time: float) -> str:
+def new_scenario(
+    vehicles: int, formation: str, leader_path: str, spacing: float, stop_time: float, file: str = "FILE.toml"
+) -> str:
     """The text of a new scenario (module docstring)."""
     if not isinstance(vehicles, int) or not 2 <= vehicles <= 64:
         raise ValueError(f"--vehicles = {vehicles!r} must be an integer in [2, 64]")
@@ -105,7 +107,7 @@ def new_scenario(vehicles: int, formation: str, leader_path: str, spacing: float
         f"# {vehicles} vehicles in a {formation} formation ({spacing:g} m spacing), the leader on a "
         f"{leader_path} path.",
         "# Written by `auv-cosim scenario new`; every key is explained in docs/scenarios.md.",
-        "#   auv-cosim scenario check {this file}    auv-cosim run {this file}",
+        f"#   auv-cosim scenario check {file}    auv-cosim run {file}",
         "",
         "[simulation]",
         f"stop_time = {stop_time:g}   # s",
@@ -231,7 +233,9 @@ def main_new(args: argparse.Namespace) -> int:
         print(message, file=sys.stderr)
         return 2
     try:
-        text = new_scenario(args.vehicles, args.formation, args.leader_path, args.spacing, args.stop_time)
+        text = new_scenario(
+            args.vehicles, args.formation, args.leader_path, args.spacing, args.stop_time, str(args.file)
+        )
     except ValueError as exc:
         print(exc, file=sys.stderr)
         return 2
