@@ -105,6 +105,15 @@ def test_guard_names_vehicle_quantity_and_time():
     assert "tracking error" in why and "= inf m" in why and "not finite" not in why
     why = guard.check(9, 0.09, y, {"F1": (0.0, 0.0, 0.0, 1e200, 0.0, 0.0)})
     assert "reference speed = inf m/s" in why
+    # an observer's estimate beyond its bound, or NaN: the observer named, with the step
+    observed = DivergenceGuard(
+        GuardBounds(max_disturbance_estimate=100.0), {"F1": ("dhat_u", "dhat_q", "dhat_r")}, 0.04
+    )
+    assert observed.check(1, 0.04, y, {"F1": (1.0, -99.0, 0.0)}) is None
+    why = observed.check(2, 0.08, y, {"F1": (1.0, -250.0, 0.0)})
+    assert "F1's observer diverged: its disturbance estimate dhat_q = -250" in why
+    assert "simulation.max_disturbance_estimate = 100" in why and "the step h = 0.04 s" in why
+    assert "dhat_r = nan" in observed.check(3, 0.12, y, {"F1": (1.0, 2.0, math.nan)})
     fast = {"F1": (0.0,) * 5 + (25.0, 0.0, 0.0, 0.0, 0.0)}
     assert "F1 speed = 25 m/s > simulation.max_speed_m_s = 20" in guard.check(7, 0.07, fast, {"F1": ()})
 
@@ -281,3 +290,33 @@ def test_a_run_stopped_early_reports_only_the_events_that_took_place(tmp_path):
     assert complete["completed"]
     assert [w[0] for w in complete["steady_windows_s"]] == [0.0, 2.0, 3.0, 12.0, 15.0]
     assert "link F1-F2 down 2-12 s" in event_note(load_run(tmp_path / "whole"))
+
+
+def test_a_step_too_coarse_for_the_observer_stops_naming_it_with_either_kernel(tmp_path):
+    """At h = 0.07 s the observers' estimates run away while the saturated commands hide it; the run
+    stops on the estimate, the same step and reason with the compiled and the reference kernel."""
+    import os
+
+    doc = _quick(step=0.07, stop_time=7.0)
+    doc["events"] = []
+    src = _write(tmp_path, doc)
+    reasons = []
+    for kernel in ("compiled", "reference"):
+        out = tmp_path / f"run-{kernel}"
+        env = dict(os.environ)
+        env.pop("AUV_COSIM_AGENT_KERNEL", None)
+        if kernel == "reference":
+            env["AUV_COSIM_AGENT_KERNEL"] = "reference"
+        argv = ["run", str(src), "--agents", "inprocess", "--no-progress", "--out", str(out)]
+        p = subprocess.run(
+            [sys.executable, "-m", "orchestrator.cli", *argv],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=ROOT,
+            env=env,
+        )
+        assert p.returncode == 1, p.stderr
+        reasons.append(json.loads((out / "summary.json").read_text())["stopped_reason"])
+    assert reasons[0] == reasons[1]
+    assert "observer diverged" in reasons[0] and "the step h = 0.07 s may be too coarse" in reasons[0]

@@ -7,7 +7,10 @@ any vehicle:
 - its speed sqrt(u^2 + v^2 + w^2) exceeds ``simulation.max_speed_m_s``;
 - the speed of the reference it tracks, sqrt(ref_vx^2 + ref_vy^2 + ref_vz^2), exceeds
   ``simulation.max_reference_speed_m_s``, or the reference is not finite;
-- the distance between its position and that reference exceeds ``simulation.max_tracking_error_m``.
+- the distance between its position and that reference exceeds ``simulation.max_tracking_error_m``;
+- one of its observer's disturbance estimates (dhat_u, dhat_q, dhat_r) is larger in magnitude than
+  ``simulation.max_disturbance_estimate``, or not finite: the observer diverged (a step too coarse
+  for its gains, say), which the commands' saturation would hide until they turn NaN.
 
 The reason names the vehicle, the quantity, its value, the bound and the time. The bounds are keys
 of ``[simulation]`` (``check_guard_keys``), far above what a vehicle of metres and metres per second
@@ -32,9 +35,13 @@ GUARD_DEFAULTS: dict[str, float] = {
     "max_speed_m_s": 20.0,
     "max_reference_speed_m_s": 500.0,
     "max_tracking_error_m": 500.0,
+    "max_disturbance_estimate": 1e6,
     "safety_distance_m": 1.0,
 }
-"""[simulation] keys of this module and their defaults (m/s, m/s, m, m)."""
+"""[simulation] keys of this module and their defaults (m/s, m/s, m, the estimates' own units:
+m/s^2 and rad/s^2, m)."""
+DHAT_NAMES = ("dhat_u", "dhat_q", "dhat_r")
+"""The observers' disturbance estimates among an agent's diagnostics."""
 GUARD_LIMIT = 1e6
 """Every bound is in (0, 1e6]: above it a bound could never stop anything."""
 
@@ -44,6 +51,7 @@ class GuardBounds:
     max_speed_m_s: float = GUARD_DEFAULTS["max_speed_m_s"]
     max_reference_speed_m_s: float = GUARD_DEFAULTS["max_reference_speed_m_s"]
     max_tracking_error_m: float = GUARD_DEFAULTS["max_tracking_error_m"]
+    max_disturbance_estimate: float = GUARD_DEFAULTS["max_disturbance_estimate"]
     safety_distance_m: float = GUARD_DEFAULTS["safety_distance_m"]
 
     def as_dict(self) -> dict[str, float]:
@@ -68,16 +76,22 @@ class DivergenceGuard:
     """The per-step check of the module docstring. ``diagnostics``: each vehicle's diagnostic
     names (a vehicle whose agent reports no ``ref_x``..``ref_vz`` is checked on its speed only)."""
 
-    def __init__(self, bounds: GuardBounds, diagnostics: dict[str, tuple[str, ...]]) -> None:
+    def __init__(
+        self, bounds: GuardBounds, diagnostics: dict[str, tuple[str, ...]], step_s: float | None = None
+    ) -> None:
         self.bounds = bounds
         self._v2 = bounds.max_speed_m_s**2
         self._r2 = bounds.max_reference_speed_m_s**2
         self._e2 = bounds.max_tracking_error_m**2
+        self._dmax = bounds.max_disturbance_estimate
         self._refs: dict[str, tuple[int, int] | None] = {}
+        self._dhat: dict[str, tuple[tuple[int, str], ...]] = {}  # vehicle -> (index, name) of each estimate
+        self.step_s = step_s  # the run's step [s], named when an observer diverges
         for n, names in diagnostics.items():
             names = tuple(names)
             ok = all(c in names for c in ("ref_x", "ref_y", "ref_z", "ref_vx", "ref_vy", "ref_vz"))
             self._refs[n] = (names.index("ref_x"), names.index("ref_vx")) if ok else None
+            self._dhat[n] = tuple((names.index(c), c) for c in DHAT_NAMES if c in names)
 
     def check(self, k: int, t: float, y: dict, diagnostics: dict) -> str | None:
         """None, or why the run must stop at step k (t [s]): y the measurements, diagnostics the
@@ -89,7 +103,12 @@ class DivergenceGuard:
             if v2 > v2max:
                 return self._reason(n, "speed", math.sqrt(v2), "max_speed_m_s", k, t)
             d = diagnostics.get(n)
-            if refs is None or not d:
+            if not d:
+                continue
+            for j, name in self._dhat.get(n, ()):
+                if not -self._dmax <= d[j] <= self._dmax:  # NaN too
+                    return self._observer_diverged(n, name, d[j], k, t)
+            if refs is None:
                 continue
             i, j = refs
             rv2 = d[j] * d[j] + d[j + 1] * d[j + 1] + d[j + 2] * d[j + 2]
@@ -118,6 +137,13 @@ class DivergenceGuard:
                 n, "tracking error (distance to its reference)", math.sqrt(e2), "max_tracking_error_m", k, t
             )
         return None
+
+    def _observer_diverged(self, n: str, name: str, value: float, k: int, t: float) -> str:
+        step = f"; the step h = {self.step_s:g} s may be too coarse for its gains" if self.step_s else ""
+        return (
+            f"divergence: {n}'s observer diverged: its disturbance estimate {name} = {value:.6g} is beyond "
+            f"simulation.max_disturbance_estimate = {self._dmax:g} at t = {t:.6g} s (step {k}){step}"
+        )
 
     def _reason(self, n: str, what: str, value: float, key: str, k: int, t: float) -> str:
         unit = "m" if key.endswith("_m") else "m/s"

@@ -416,7 +416,7 @@ def _loop(
     stop = stop if stop is not None else []
     noise = SensorNoise(plan.measurement_noise, names, plan.seed) if plan.measurement_noise else None
     lag = ActuatorLag(plan.actuator_lag, names, h) if plan.actuator_lag else None
-    guard = DivergenceGuard(plan.guards, recorder.diagnostic_names)
+    guard = DivergenceGuard(plan.guards, recorder.diagnostic_names, h)
     _check_measurement_size(plant_list)  # so that a Measurement can be made from it as is
     steppers = plant_steppers(plant_list, h) if batch else [(None, [p]) for p in plant_list]
     # checked finite below after step 0: a PlantBatch checks its plants' outputs itself
