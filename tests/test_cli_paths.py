@@ -106,3 +106,32 @@ def test_run_says_a_randomize_table_is_not_used_by_it(tmp_path, capsys):
         code, err = _exit(argv, capsys)
         assert code == 0, err
         assert (said in err) is warned, err
+
+
+def test_a_run_whose_plant_does_not_open_claims_nothing_about_sessions(tmp_path, capsys):
+    """The plants open before any agent session: a run stopped there has no integrity to report
+    (it said 'NOT authenticated (--insecure)' without --insecure)."""
+    import zipfile
+
+    import tomli_w
+
+    from fmus.build import builtin_map, ensure_built
+
+    bad = tmp_path / "clash.fmu"
+    bad.write_bytes(ensure_built("auv5dof-fmi2").read_bytes())
+    with zipfile.ZipFile(bad, "a") as z:  # a member under a path another member made a file
+        z.writestr("resources/up", b"a file")
+        z.writestr("resources/up/x.txt", b"under it")
+    import tomllib
+
+    doc = tomllib.loads(QUICK.read_text())
+    doc["vehicles"][1].update(plant=str(bad), map=str(builtin_map("auv5dof-fmi2")))
+    src = tmp_path / "s.toml"
+    src.write_text(tomli_w.dumps(doc))
+    out = tmp_path / "run"
+    code = main(["run", str(src), "--agents", "processes", "--no-progress", "--out", str(out)])
+    said = capsys.readouterr()
+    text = said.out + said.err
+    summary = __import__("json").loads((out / "summary.json").read_text())
+    assert code != 0 and "clash.fmu" in summary["stopped_reason"], text
+    assert "integrity" not in summary and "NOT authenticated" not in text and "integrity:" not in text

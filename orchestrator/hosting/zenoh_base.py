@@ -526,10 +526,13 @@ class ZenohHost:
                 )
         self._collector.conflicts.clear()
 
-    def integrity(self) -> dict:
+    def integrity(self) -> dict | None:
         """summary.json ``integrity``: whether the sessions were authenticated (and how), the link
         the step frames took (``zenoh`` or ``pipe``), the frames dropped as foreign or malformed,
-        and the conflicting replies seen."""
+        and the conflicting replies seen; None for a host never started (the run stopped before its
+        agents, e.g. on a plant that did not open: there were no sessions to speak of)."""
+        if not self._configs:
+            return None
         return {
             "authenticated": self._auth.authenticated,
             "authentication": self._auth.kind or "none",
