@@ -607,3 +607,31 @@ def test_an_integer_value_for_a_real_and_a_unit_the_variable_has_are_taken(parts
         ssp = write_ssp(tmp_path / f"ok{i}.ssp", TAUS, STATES, comps, conns, ssv={member: {"M": element}})
         with open_fmu(ssp, step=H, master="jacobi") as p:
             assert p.system.component("hull").parameters["M"] == 60.0
+
+
+def test_two_elements_of_one_name_and_a_component_that_is_no_fmu_are_named(parts, tmp_path, capsys):
+    twice = [Comp("hull", parts["hull"], ["tau_u"], ["x"]), Comp("hull", parts["hull"], ["tau_u"], ["x"])]
+    ssp = write_ssp(
+        tmp_path / "twice.ssp", ["f"], ["y"], twice, [(None, "f", "hull", "tau_u"), ("hull", "x", None, "y")]
+    )
+    code, err = _run_cli("fmu", "simulate", str(ssp), "--stop", "0.1", capsys=capsys)
+    assert code == 2 and "two elements are named 'hull'" in err, err
+    fake = tmp_path / "fake.fmu"
+    fake.write_text("not an FMU")
+    comps = [Comp("hull", fake, ["tau_u"], ["x"])]
+    ssp = write_ssp(
+        tmp_path / "fake.ssp", ["f"], ["y"], comps, [(None, "f", "hull", "tau_u"), ("hull", "x", None, "y")]
+    )
+    code, err = _run_cli("fmu", "simulate", str(ssp), "--stop", "0.1", capsys=capsys)
+    assert code == 2, err
+    assert f"{ssp}: component 'hull' (resources/fake.fmu): resources/fake.fmu: not a zip archive" in err, err
+    assert tempfile.gettempdir() + "/ssp-" not in err  # the member, not where it was unpacked
+
+
+def test_a_parameter_set_missing_from_the_archive_is_named(parts, tmp_path, capsys):
+    member = "resources/hull.ssv"
+    comps = [Comp("hull", parts["hull"], TAUS, STATES, binding=member)]
+    conns = [(None, c, "hull", c) for c in TAUS] + [("hull", s, None, s) for s in STATES]
+    ssp = write_ssp(tmp_path / "m.ssp", TAUS, STATES, comps, conns, ssv={member: {"M": 60.0}}, skip=(member,))
+    code, err = _run_cli("fmu", "simulate", str(ssp), "--stop", "0.1", capsys=capsys)
+    assert code == 2 and "refers to 'resources/hull.ssv', which is not in the archive" in err, err

@@ -162,7 +162,12 @@ def _parse_ssd(path: Path, zf: zipfile.ZipFile) -> tuple[Any, Any]:
         with _no_schema_checks():
             desc = fssd.read_ssd(str(path), validate=False)
     except KeyError as e:  # a referenced .ssv / .ssm / signal dictionary missing from the archive
-        raise SSPError(f"{path}: SystemStructure.ssd refers to {e} which is not in the archive") from e
+        said = str(e.args[0]) if e.args else str(e)  # zipfile's: "There is no item named 'x' in the archive"
+        member = said.split("'")[1] if said.count("'") >= 2 else said
+        raise SSPError(
+            f"{path}: SystemStructure.ssd refers to {member!r}, which is not in the archive "
+            "(a missing resource); valid: a member of the .ssp, e.g. resources/<name>.ssv"
+        ) from e
     except etree.XMLSyntaxError as e:
         raise SSPError(f"{path}: a parameter file referenced by SystemStructure.ssd is not XML: {e}") from e
     except Exception as e:  # FMPy raises a bare Exception listing the schema violations
@@ -302,6 +307,11 @@ class _Flattener:
                 raise SSPError(
                     f"{self.where(label)}: ssd:SignalDictionaryReference {e.name!r}: signal dictionaries are "
                     f"not supported; valid: connections between connectors"
+                )
+            if e.name in self.elements[prefix]:
+                raise SSPError(
+                    f"{self.where(label)}: two elements are named {e.name!r}; valid: a name of its own for "
+                    "each element of a system (connections name them)"
                 )
             self.elements[prefix].add(e.name)
             if isinstance(e, fssd.System):

@@ -251,7 +251,7 @@ class SystemPlant(Plant):
         self.time = float(start_time)
         self.components: list[Plant] = []
         try:
-            infos = [inspect_fmu(c.fmu) for c in system.components]
+            infos = [self._inspect(c) for c in system.components]
             mds = [i.model_description for i in infos]
             self.model_description = system_model_description(system, mds)
             starts = self._start_values(parameters or {}, initial_state or {})
@@ -289,6 +289,14 @@ class SystemPlant(Plant):
         """A component opened raw; its errors name the system and the component, not the temporary file."""
         try:
             return open_component(spec.fmu, **kwargs)
+        except PlantError as e:
+            text = str(e).replace(str(spec.fmu), spec.source)
+            raise SSPError(f"{self.system.path}: component {spec.name!r} ({spec.source}): {text}") from e
+
+    def _inspect(self, spec: ComponentSpec) -> Any:
+        """inspect_fmu of a component, its errors naming the system and the component's member."""
+        try:
+            return inspect_fmu(spec.fmu)
         except PlantError as e:
             text = str(e).replace(str(spec.fmu), spec.source)
             raise SSPError(f"{self.system.path}: component {spec.name!r} ({spec.source}): {text}") from e
