@@ -242,7 +242,14 @@ def test_a_run_cut_short_keeps_its_whole_rows(quick, tmp_path):
     shutil.copytree(run, cut, ignore=shutil.ignore_patterns("*.mcap"))
     lines = (run / "timeseries.csv").read_text().splitlines(keepends=True)
     (cut / "timeseries.csv").write_text("".join(lines[:301]) + lines[301][:17])  # 300 rows, a torn line
-    rec = read_recording(write_mcap(cut, tmp_path / "cut.mcap"))
+    # the summary still says 2000 steps: a file cut short, refused rather than exported as the run
+    with pytest.raises(
+        ExportError, match=r"holds 300 whole rows, but summary\.json says the run recorded 2000"
+    ):
+        write_mcap(cut, tmp_path / "cut.mcap")
+    summary = json.loads((cut / "summary.json").read_text())
+    (cut / "summary.json").write_text(json.dumps({**summary, "step": 300, "completed": False}))
+    rec = read_recording(write_mcap(cut, tmp_path / "cut.mcap"))  # a torn last line: left out
     assert rec.count("/tf") == 300
     assert run_files(rec)[0] == "".join(lines[:301])
 
@@ -275,6 +282,13 @@ def test_the_out_file_is_never_a_run_file(quick, tmp_path):
     assert (copy / "timeseries.csv").read_bytes() == before
 
 
+def _one_row_run(d: Path, timeseries: str) -> None:
+    """``d``'s timeseries.csv replaced, its summary saying the run recorded one step."""
+    (d / "timeseries.csv").write_text(timeseries)
+    summary = json.loads((d / "summary.json").read_text())
+    (d / "summary.json").write_text(json.dumps({**summary, "step": 1, "completed": False}))
+
+
 @pytest.mark.parametrize(
     ("change", "needle"),
     [
@@ -289,7 +303,7 @@ def test_the_out_file_is_never_a_run_file(quick, tmp_path):
         ),
         (lambda d: (d / "summary.json").write_text("{"), "summary.json: not JSON"),
         (
-            lambda d: (d / "timeseries.csv").write_text("time,L.x\n0.0,1.0\n"),
+            lambda d: _one_row_run(d, "time,L.x\n0.0,1.0\n"),
             "columns do not match the vehicles",
         ),
     ],

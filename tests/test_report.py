@@ -133,7 +133,7 @@ def test_partial_run_is_reported_as_partial(run_dirs, tmp_path):
     partial = tmp_path / "partial"
     shutil.copytree(run_dirs["case2_event"], partial)
     summary = json.loads((partial / "summary.json").read_text())
-    summary.update(completed=False, stopped_reason="agent F2 killed at t = 0.50 s")
+    summary.update(completed=False, stopped_reason="agent F2 killed at t = 0.50 s", step=50)
     (partial / "summary.json").write_text(json.dumps(summary))
     lines = (partial / "timeseries.csv").read_text().splitlines()
     # a crash can leave a last line cut in the middle: it is dropped, the rows before it are kept
@@ -142,6 +142,9 @@ def test_partial_run_is_reported_as_partial(run_dirs, tmp_path):
     shutil.copytree(run_dirs["case1_smo-smc"], empty)
     header = (empty / "timeseries.csv").read_text().splitlines()[0]
     (empty / "timeseries.csv").write_text(header + "\n")
+    stopped = json.loads((empty / "summary.json").read_text())
+    stopped.update(completed=False, stopped_reason="stopped before its first step", step=0)
+    (empty / "summary.json").write_text(json.dumps(stopped))
     assert len(rundir.load_run(partial).time) == 50
     assert len(rundir.load_run(empty).time) == 0
     index = report.write_report([partial, empty], tmp_path / "out")
@@ -275,3 +278,16 @@ def test_the_paper_s_numbers_go_only_beside_the_paper_s_own_case2(tmp_path):
     no_events = {k: v for k, v in doc.items() if k != "events"}
     assert not is_paper_case2(run(no_events, str(shipped)))
     assert not is_paper_case2(run(doc, "/home/me/my_case.toml"))
+
+
+def test_a_timeseries_cut_short_of_its_summary_is_refused(run_dirs, tmp_path):
+    """A run's summary.json says how many steps it recorded; a timeseries.csv with fewer rows (a copy
+    made while the run wrote it) is not reported as that run."""
+    cut = tmp_path / "cut"
+    shutil.copytree(run_dirs["case2_event"], cut)
+    lines = (cut / "timeseries.csv").read_text().splitlines(keepends=True)
+    (cut / "timeseries.csv").write_text("".join(lines[:30]))
+    with pytest.raises(
+        rundir.RunDirError, match=r"holds 29 whole rows, but summary\.json says the run recorded"
+    ):
+        rundir.load_run(cut)

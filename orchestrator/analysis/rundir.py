@@ -20,6 +20,7 @@ import numpy as np
 
 from agents.agent import DEFAULT_TRACKING, DEFAULT_TRIGGER
 from orchestrator.runtime.recorder import MESSAGES, SCENARIO, SUMMARY, TIMESERIES
+from orchestrator.runtime.runfiles import rows_problem
 
 REQUIRED_FILES: tuple[str, ...] = (SUMMARY, SCENARIO, TIMESERIES, MESSAGES)
 
@@ -203,6 +204,9 @@ def load_run(path: str | Path) -> Run:
     except tomllib.TOMLDecodeError as exc:
         raise RunDirError(f"{path / SCENARIO}: not valid TOML: {exc}") from exc
     columns = _read_timeseries(path / TIMESERIES)
+    why = rows_problem(path / TIMESERIES, len(columns["time"]), summary if isinstance(summary, dict) else {})
+    if why:
+        raise RunDirError(why)
     return Run(path=path, summary=summary, scenario=scenario, columns=columns, label=path.name)
 
 

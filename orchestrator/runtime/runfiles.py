@@ -8,22 +8,39 @@ line cut short by a crash is left out, as the report does; any other bad line is
 from __future__ import annotations
 
 import csv
+import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from orchestrator.runtime.netlog import MessageRecord
-from orchestrator.runtime.recorder import MESSAGE_COLUMNS, MESSAGES, TIMESERIES
+from orchestrator.runtime.recorder import MESSAGE_COLUMNS, MESSAGES, SUMMARY, TIMESERIES
 
 
 class ExportError(ValueError):
     """A run directory or output that cannot be exported; the message names the file and why."""
 
 
+def rows_problem(path: Path, rows: int, summary: Mapping[str, Any]) -> str | None:
+    """Why the timeseries.csv ``path`` of ``rows`` whole rows is not the run's, or None: fewer rows
+    than the steps its summary.json says the run recorded (a file cut short)."""
+    step = summary.get("step")
+    if isinstance(step, int) and not isinstance(step, bool) and rows < step:
+        return (
+            f"{path}: holds {rows} whole rows, but summary.json says the run recorded {step} steps: the "
+            "file is cut short (copied while it was written, or a full disk?); valid: the run directory "
+            "as the run left it (re-run the scenario to get it whole)"
+        )
+    return None
+
+
 def read_timeseries(path: Path) -> tuple[list[str], np.ndarray]:
     """The columns and rows (float64; an empty field is NaN) of a timeseries.csv. A last line cut
-    short by a crash is left out, as the report does."""
+    short by a crash is left out, as the report does; fewer rows than the summary.json beside it
+    says were recorded is an ExportError (:func:`rows_problem`)."""
     if not path.is_file():
         raise ExportError(f"{path}: not found; a run directory holds {TIMESERIES} (auv-cosim run --out DIR)")
     with path.open(newline="", encoding="utf-8") as f:
@@ -44,6 +61,13 @@ def read_timeseries(path: Path) -> tuple[list[str], np.ndarray]:
             values[i - 2] = [float(v) if v else math.nan for v in row]
         except ValueError as e:
             raise ExportError(f"{path}: line {i}: {e}; valid: numbers (or empty for a missing value)") from e
+    try:
+        summary = json.loads((path.parent / SUMMARY).read_text(encoding="utf-8"))
+    except (OSError, ValueError):  # no summary beside it (a copied file), or an unreadable one
+        summary = {}
+    why = rows_problem(path, len(values), summary if isinstance(summary, dict) else {})
+    if why:
+        raise ExportError(why)
     return header, values
 
 
