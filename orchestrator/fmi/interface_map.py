@@ -339,7 +339,10 @@ def _check_measurement(where: str, b: Binding, by_name: dict, md: Any) -> str | 
             f"elements, e.g. {element_names(var)[0]!r}"
         )
     if not _is_real(var):
-        raise InterfaceMapError(f"{where}: variable {b.variable!r} has type {var.type}; valid: Real/Float64")
+        raise InterfaceMapError(
+            f"{where}: variable {b.variable!r} has type {var.type}; valid: a floating-point variable "
+            "(Real, Float64 or Float32)"
+        )
     if var.causality == "output":
         return None
     if var.causality == "local":

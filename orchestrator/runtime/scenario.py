@@ -402,7 +402,7 @@ def _check_simulation(chk: Checker, sim_t: Any) -> tuple[float | None, float | N
                 chk.error(
                     "simulation.stop_time",
                     sim_t["stop_time"],
-                    f"must be a whole number of steps of {step} s (e.g. {max(1, n) * step:g})",
+                    f"must be a whole number of steps of {step} s (e.g. {max(2, n) * step:g})",
                 )
             elif n == 1:
                 chk.error(
