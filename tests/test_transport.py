@@ -579,3 +579,53 @@ def test_an_agent_given_a_malformed_endpoint_is_refused_at_once_not_retried(endp
     assert "retrying" not in p.stderr
     for ok in ("tcp/127.0.0.1:7447", "tls/host.example:7447", "unixsock-stream//tmp/x.sock"):
         assert endpoint_problem(ok) is None
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(120)
+def test_a_spawned_agent_stops_when_its_orchestrator_process_is_gone(tmp_path):
+    """An agent spawned with --parent-pid (as ProcessHost spawns them) that is still looking for its
+    orchestrator stops once that process is gone (killed before the agent reached it), instead of
+    retrying for --wait: no orphan."""
+    import subprocess
+    import sys
+
+    port = free_tcp_port()  # nobody listens there
+    log = tmp_path / "agent.log"
+    parent = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import subprocess, sys, os, time\n"
+            "cmd = [sys.executable, '-m', 'orchestrator.cli', 'agent', '--vehicle', 'F1', '--connect',\n"
+            f"       'tcp/127.0.0.1:{port}', '--insecure', '--wait', '600',\n"
+            "       '--parent-pid', str(os.getpid())]\n"
+            f"p = subprocess.Popen(cmd, stderr=open({str(log)!r}, 'wb'), start_new_session=True)\n"
+            "print(p.pid, flush=True)\n"
+            "time.sleep(600)\n",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    agent = int(parent.stdout.readline())
+    try:
+        deadline = time.monotonic() + 90
+        while b"not reachable yet" not in (log.read_bytes() if log.exists() else b""):  # in its retry loop
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.05)
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + 30
+        while (
+            os.path.exists(f"/proc/{agent}")
+            and open(f"/proc/{agent}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+        ):
+            assert time.monotonic() < deadline, "the agent outlived its orchestrator process"
+            time.sleep(0.05)
+        assert "that spawned this agent is gone" in log.read_text()
+    finally:
+        parent.kill()
+        try:
+            os.kill(agent, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

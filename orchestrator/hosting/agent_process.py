@@ -19,6 +19,7 @@ import logging
 import os
 import queue
 import resource
+import select
 import signal
 import socket
 import sys
@@ -152,12 +153,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=argparse.SUPPRESS,  # set by a spawning orchestrator (--agent-link pipe): its socket's fd
     )
     parser.add_argument(
+        "--parent-pid",
+        type=int,
+        default=None,
+        metavar="PID",
+        help=argparse.SUPPRESS,  # set by a spawning orchestrator: the agent stops when it is gone
+    )
+    parser.add_argument(
         "--busy-wait-us",
         type=_busy_wait_arg,
         default=0.0,
         metavar="US",
         help=argparse.SUPPRESS,  # with --step-fd: how long the wait for a request spins (busywait.py)
     )
+
+
+def watch_parent(pid: int) -> None:
+    """Stop this agent process (a SIGTERM to itself: the main thread leaves through its finally
+    blocks) once the orchestrator process ``pid`` that spawned it is gone: one that died or was
+    interrupted before this agent reached it would otherwise leave it retrying its connection for
+    ``--wait``. Waits on a pidfd where Linux has one (no wake-ups), else polls the parent's pid."""
+
+    def gone() -> None:
+        log.warning("the orchestrator process (pid %d) that spawned this agent is gone; stopping", pid)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    if os.getppid() != pid:  # gone already (this process was handed to init)
+        gone()
+        return
+
+    def run() -> None:
+        try:
+            fd = os.pidfd_open(pid)
+        except (AttributeError, OSError):  # no pidfd (not Linux, or older than 5.3): poll
+            while os.getppid() == pid:
+                time.sleep(0.5)
+        else:
+            select.select([fd], [], [])  # readable once the process has exited
+            os.close(fd)
+        gone()
+
+    threading.Thread(target=run, name="parent-watch", daemon=True).start()
 
 
 def _busy_wait_arg(text: str) -> float:
@@ -731,6 +767,8 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, on_term)
+    if args.parent_pid is not None:
+        watch_parent(args.parent_pid)
     use_zenoh_runtime(AGENT_RUNTIME)  # before the first session (Zenoh reads it once per process)
     import zenoh  # heavy; loaded by an agent process alone (after ZENOH_RUNTIME is set)
 

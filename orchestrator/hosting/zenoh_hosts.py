@@ -110,7 +110,7 @@ class ProcessHost(ZenohHost):
             for name in vehicles:
                 cmd += ["--vehicle", name]
             cmd += ["--connect", self.endpoint, "--mode", "peer", "--key-prefix", self.keys.prefix]
-            cmd += ["--lease-ms", str(self.lease_ms)]
+            cmd += ["--lease-ms", str(self.lease_ms), "--parent-pid", str(os.getpid())]
             if self.factory != DEFAULT_FACTORY:  # the agents build only through factories they know
                 cmd += ["--factory", self.factory]
             args, fds = self._step_link(gid)
@@ -203,6 +203,9 @@ class ProcessHost(ZenohHost):
         log.info("killed agent %s (pid %d)", name, proc.pid)
 
     def _reap(self) -> None:
+        for gid, proc in self.procs.items():  # never READY (still starting): nothing to wait for
+            if gid not in self._zids and proc.poll() is None:
+                proc.terminate()  # its SIGTERM handler leaves through its finally blocks
         deadline = time.monotonic() + self.shutdown_timeout_s
         for gid, proc in self.procs.items():
             try:
