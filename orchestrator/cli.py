@@ -129,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:  # the program itself (console script, python -m): the process ends after this
         try:
             return _main(sys.argv[1:], program=True)
+        except KeyboardInterrupt:  # Ctrl-C while the verb's modules load, before it runs
+            print("interrupted", file=sys.stderr)
+            return 130
         finally:
             # every live object to the collector's permanent generation: the interpreter's exit frees
             # by reference count alone, without its last collections over numba's registries (about
