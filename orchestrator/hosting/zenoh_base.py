@@ -7,7 +7,8 @@ Two hosts (orchestrator/hosting/zenoh_hosts.py) build on :class:`ZenohHost` to i
 - :class:`ProcessHost` (``--agents processes``): spawns the agent processes
   (``python -m orchestrator.hosting.agent_process``) on loopback, one per vehicle or one per group of
   vehicles (``groups``). Every session is a Zenoh *peer* with multicast and gossip scouting off; the
-  orchestrator listens on ``tcp/127.0.0.1:<free port>`` and the agents connect to it.
+  orchestrator listens on a Unix socket in a private directory (``unixsock-stream/...``; a free
+  loopback TCP port where there are no Unix sockets) and the agents connect to it.
 - :class:`ExternalHost` (``--agents external``): the orchestrator's session is a Zenoh *router*
   listening on a configurable endpoint; agent processes started by hand (``auv-cosim agent
   --vehicle NAME [--vehicle NAME2 ...] --connect tls/HOST:PORT --credentials DIR``), possibly on other

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -26,6 +27,9 @@ from orchestrator.hosting.wire import DEFAULT_KEY_PREFIX, KILL, encode_control
 from orchestrator.hosting.zenoh_base import DEFAULT_EXTERNAL_ENDPOINT, ZenohHost
 
 log = logging.getLogger(__name__)
+
+UNIX_PATH_MAX = 104
+"""The longest Unix socket path every POSIX system takes (sun_path: 108 bytes on Linux, 104 on the BSDs)."""
 
 
 class ProcessHost(ZenohHost):
@@ -59,6 +63,7 @@ class ProcessHost(ZenohHost):
         self._spawned: dict[str, list[str]] = {}  # gid -> the vehicles of that process
         self._logs: dict[str, Any] = {}
         self._secret: RunSecret | None = None
+        self._socket_dir: str | None = None  # the private directory of the Unix socket endpoint
 
     def _prepare(self) -> None:
         names = list(self._configs)
@@ -71,6 +76,18 @@ class ProcessHost(ZenohHost):
         self._auth = self._secret.orchestrator_auth()
 
     def _listen_endpoints(self) -> list[str]:
+        """A Unix socket in a directory of this user's alone (mode 0700) where the OS has them: no
+        other user can even connect to it (on a TCP port anyone on the host could, and a flood of
+        idle connections held the agents' start-up back until the barrier timed out). Else, or
+        when the path would be too long for a socket, a free TCP port on loopback."""
+        if hasattr(socket, "AF_UNIX") and os.name == "posix":
+            if self._socket_dir is not None:  # a second try to open the session: a fresh directory
+                shutil.rmtree(self._socket_dir, ignore_errors=True)
+            self._socket_dir = tempfile.mkdtemp(prefix="auv-cosim-zenoh-")  # 0700
+            path = os.path.join(self._socket_dir, "orchestrator.sock")
+            if len(path.encode()) < UNIX_PATH_MAX:
+                self.endpoint = f"unixsock-stream/{path}"
+                return [self.endpoint]
         self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         return [self.endpoint]
 
@@ -225,6 +242,9 @@ class ProcessHost(ZenohHost):
                 raise
         for f in self._logs.values():
             f.close()
+        if self._socket_dir is not None:
+            shutil.rmtree(self._socket_dir, ignore_errors=True)
+            self._socket_dir = None
         if self._tmpdir is not None:
             self._tmpdir.cleanup()
             self._tmpdir = None
