@@ -13,6 +13,7 @@ import math
 import os
 import re
 import select
+import stat
 import subprocess
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -150,7 +151,25 @@ def output_dir_problem(path: Path) -> str | None:
             return f"{where}is a file, not a directory"
         if not os.access(at, os.W_OK | os.X_OK):
             return f"{where}is a directory this user cannot write in"
+        if at == path:
+            return _shared_dir_problem(at)
         return None
+    return None
+
+
+def _shared_dir_problem(path: Path) -> str | None:
+    """An existing output directory that other users may write in without the sticky bit (mode
+    0777 say, or a group-writable one of another owner): they could put links in it, named as the
+    run's files, to files outside it, which the run would then overwrite."""
+    st = path.stat()
+    uid = os.getuid() if hasattr(os, "getuid") else st.st_uid  # no uids (Windows): the mode alone
+    others = st.st_mode & stat.S_IWOTH or (st.st_mode & stat.S_IWGRP and st.st_uid != uid)
+    if others and not st.st_mode & stat.S_ISVTX:
+        return (
+            f"is a directory other users may write in (mode {stat.S_IMODE(st.st_mode):04o}, owner uid "
+            f"{st.st_uid}, not sticky): they could put links in it to files outside it, which the run "
+            "would overwrite; valid: a directory of your own (or a new one)"
+        )
     return None
 
 
@@ -159,9 +178,12 @@ def output_dir(text: str) -> Path:
     ArgumentTypeError saying why it cannot be one (:func:`output_dir_problem`)."""
     why = output_dir_problem(Path(text))
     if why:
-        raise argparse.ArgumentTypeError(
-            f"{text}: {why}; valid: a directory to write in, or a new one inside a writable directory"
+        valid = (
+            ""
+            if "valid:" in why
+            else "; valid: a directory to write in, or a new one inside a writable directory"
         )
+        raise argparse.ArgumentTypeError(f"{text}: {why}{valid}")
     return Path(text)
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.common import SEED_MAX
+from orchestrator.common import SEED_MAX, output_dir
 from orchestrator.runtime.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,3 +135,21 @@ def test_a_run_whose_plant_does_not_open_claims_nothing_about_sessions(tmp_path,
     summary = __import__("json").loads((out / "summary.json").read_text())
     assert code != 0 and "clash.fmu" in summary["stopped_reason"], text
     assert "integrity" not in summary and "NOT authenticated" not in text and "integrity:" not in text
+
+
+def test_an_output_directory_others_may_write_in_is_refused_unless_sticky(tmp_path, capsys):
+    """In a directory every user may write in, another user could plant links named as the run's
+    files (timeseries.csv -> a file of yours); the sticky bit (as /tmp has) keeps them out."""
+    import os
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o777)
+    code, err = _exit(["run", str(QUICK), "--out", str(shared)], capsys)
+    assert code == 2 and "is a directory other users may write in (mode 0777" in err, err
+    assert err.count("valid:") == 1 and list(shared.iterdir()) == []
+    os.chmod(shared, 0o1777)
+    assert output_dir(str(shared)) == shared
+    own = tmp_path / "own"
+    own.mkdir(mode=0o755)
+    assert output_dir(str(own)) == own and output_dir(str(own / "new")) == own / "new"
