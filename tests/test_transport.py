@@ -629,3 +629,16 @@ def test_a_spawned_agent_stops_when_its_orchestrator_process_is_gone(tmp_path):
             os.kill(agent, signal.SIGKILL)
         except ProcessLookupError:
             pass
+
+
+def test_agent_log_names_stay_within_what_a_file_system_takes(tmp_path):
+    from orchestrator.hosting.zenoh_hosts import LOG_NAME_MAX, log_file_name
+
+    assert log_file_name(["L", "F1"]) == "agent-L+F1.log"
+    long = [c * 64 for c in "ABCD"]  # four 64-character names in one group: 270 bytes joined
+    wide = ["é" * 64]  # one name of 64 two-byte characters... and of four-byte ones
+    for vehicles in (long, wide, ["\U0001d4d0" * 64], long[:2]):
+        name = log_file_name(vehicles)
+        assert len(name.encode()) <= LOG_NAME_MAX and name.startswith("agent-") and name.endswith(".log")
+        (tmp_path / name).write_text("x")  # the file system takes it
+    assert log_file_name(long) != log_file_name([*long[:3], "E" * 64])  # the digest keeps them apart

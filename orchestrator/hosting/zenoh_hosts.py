@@ -4,6 +4,7 @@ describes the startup barrier, failure detection and who is heard)."""
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import shutil
@@ -30,6 +31,23 @@ log = logging.getLogger(__name__)
 
 UNIX_PATH_MAX = 104
 """The longest Unix socket path every POSIX system takes (sun_path: 108 bytes on Linux, 104 on the BSDs)."""
+
+
+LOG_NAME_MAX = 200
+"""The longest agent log file name [bytes]: file systems take 255."""
+
+
+def log_file_name(vehicles: Sequence[str]) -> str:
+    """``agent-<A>+<B>.log`` of an agent process's vehicles; past LOG_NAME_MAX bytes (a group of
+    long names) the first vehicle, how many more, and a digest of the whole label, which keeps it
+    unique: ``agent-<A>+3-more-<8 hex>.log``."""
+    label = group_label(vehicles)
+    name = f"agent-{label}.log"
+    if len(name.encode()) <= LOG_NAME_MAX:
+        return name
+    digest = hashlib.sha256(label.encode()).hexdigest()[:8]
+    first = vehicles[0].encode()[:64].decode(errors="ignore")  # 64 bytes of it at most
+    return f"agent-{first}+{len(vehicles) - 1}-more-{digest}.log"
 
 
 class ProcessHost(ZenohHost):
@@ -106,7 +124,7 @@ class ProcessHost(ZenohHost):
         raise AssertionError("unreachable")
 
     def _log_path(self, gid: str) -> Path:
-        return Path(self.log_dir or ".") / f"agent-{group_label(self._spawned[gid])}.log"
+        return Path(self.log_dir or ".") / log_file_name(self._spawned[gid])
 
     def _launch(self) -> None:
         if self.log_dir is None:
