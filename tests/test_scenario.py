@@ -441,3 +441,8 @@ def test_a_link_set_twice_in_network_links_is_refused(tmp_path):
         ("F1", "L", 0.5),
         ("F2", "L", 0.2),
     ]
+
+
+def test_an_expression_with_a_complex_value_is_refused(tmp_path):
+    text = BASE.replace('tau_d1 = "13*sin(0.3*t) + cos(0.5*t)"', 'tau_d1 = "(-8)**(1/3)*t"', 1)
+    assert any("disturbances.all.tau_d1" in p and "complex number" in p for p in problems(tmp_path, text))

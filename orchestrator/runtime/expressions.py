@@ -177,6 +177,11 @@ def evaluate_expression(expr: str, t: np.ndarray) -> np.ndarray:
     evaluator = SimpleEval(operators=_EXPR_OPERATORS, functions=EXPR_FUNCTIONS, names={"t": t, "pi": math.pi})
     with np.errstate(all="ignore"):
         value = evaluator.eval(expr.strip())
+    if np.iscomplexobj(value):  # e.g. (-8)**(1/3): Python's power of a negative number is complex
+        raise ValueError(
+            "its value is a complex number (a negative number to a fractional power?); valid: a real "
+            "expression, e.g. -(8**(1/3)) for the real cube root of -8"
+        )
     return np.broadcast_to(np.asarray(value, dtype=float), t.shape).astype(float)
 
 
