@@ -169,28 +169,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def watch_parent(pid: int) -> None:
-    """Stop this agent process (a SIGTERM to itself: the main thread leaves through its finally
-    blocks) once the orchestrator process ``pid`` that spawned it is gone: one that died or was
-    interrupted before this agent reached it would otherwise leave it retrying its connection for
-    ``--wait``. Waits on a pidfd where Linux has one (no wake-ups), else polls the parent's pid."""
+    """End this agent process (exit code 3, its log flushed) once the orchestrator process ``pid``
+    that spawned it is gone: one that died or was interrupted before this agent reached it would
+    otherwise leave it retrying its connection for ``--wait``. Waits on a pidfd where Linux has one
+    (no wake-ups), else asks every 0.5 s whether the process still exists."""
 
     def gone() -> None:
         log.warning("the orchestrator process (pid %d) that spawned this agent is gone; stopping", pid)
-        os.kill(os.getpid(), signal.SIGTERM)
+        for handler in logging.getLogger().handlers:
+            handler.flush()
+        sys.stderr.flush()
+        os._exit(EXIT_ORCHESTRATOR_LOST)  # nothing to hand over: no one is left to read it
 
-    if os.getppid() != pid:  # gone already (this process was handed to init)
+    def exists() -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:  # it exists (another user's: not ours, but not gone either)
+            return True
+        return True
+
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
         gone()
         return
+    except (AttributeError, OSError):  # no pidfd (not Linux, or older than 5.3): poll
+        fd = None
 
     def run() -> None:
-        try:
-            fd = os.pidfd_open(pid)
-        except (AttributeError, OSError):  # no pidfd (not Linux, or older than 5.3): poll
-            while os.getppid() == pid:
-                time.sleep(0.5)
-        else:
+        if fd is not None:
             select.select([fd], [], [])  # readable once the process has exited
-            os.close(fd)
+        else:
+            while exists():
+                time.sleep(0.5)
         gone()
 
     threading.Thread(target=run, name="parent-watch", daemon=True).start()
@@ -254,6 +267,7 @@ class _AgentLink:
         self.label = f"agent {group_label(vehicles)}"
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.entities: list[Any] = []
+        self.closing = False  # set by close(): a frame served after it fails quietly (debug)
         self.tokens: dict[str, Any] = {}
         self.deadline = time.monotonic() + wait_s  # of every wait before the agents are built
         self.orchestrator_zids: set[str] = set()
@@ -353,8 +367,13 @@ class _AgentLink:
                     return
                 dispatch[0](sample.payload.to_bytes())
             except Exception as exc:  # never a traceback out of Zenoh's callback
-                log.error(
-                    "%s: a request frame could not be served: %s: %s", self.label, type(exc).__name__, exc
+                # a frame still arriving while this process closes its session is no error of the run
+                log.log(
+                    logging.DEBUG if self.closing else logging.ERROR,
+                    "%s: a request frame could not be served: %s: %s",
+                    self.label,
+                    type(exc).__name__,
+                    exc,
                 )
 
         indirect = not step_in_receiver
@@ -393,6 +412,7 @@ class _AgentLink:
             undeclare_all([token], log)
 
     def close(self) -> None:
+        self.closing = True
         undeclare_all(self.tokens.values(), log)
         undeclare_all(reversed(self.entities), log)
         close_session(self.session, max(1.0, self.lease_s), log)

@@ -238,9 +238,6 @@ class ProcessHost(ZenohHost):
         log.info("killed agent %s (pid %d)", name, proc.pid)
 
     def _reap(self) -> None:
-        for gid, proc in self.procs.items():  # never READY (still starting): nothing to wait for
-            if gid not in self._zids and proc.poll() is None:
-                proc.terminate()  # its SIGTERM handler leaves through its finally blocks
         deadline = time.monotonic() + self.shutdown_timeout_s
         for gid, proc in self.procs.items():
             try:
