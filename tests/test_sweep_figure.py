@@ -76,3 +76,21 @@ def test_several_sweeps_make_one_line_per_scenario_and_other_settings(tmp_path):
     two = _sweep(tmp_path / "two", [("a", 80, "F1", "follower", 0.3, 1.0, 20)], extra="predictor=cv,")
     points = sweep_figure.sweep_points([one, two], "bit_rate_bps")
     assert [(p["scenario"], p["steady_max"]) for p in points] == [("a", 0.2), ("a (predictor=cv)", 0.3)]
+
+
+def test_a_sweep_without_steady_samples_still_draws_its_figure(tmp_path):
+    """Runs shorter than their transient windows have no steady error: that panel says so on linear
+    axes (a log axis of no positive value cannot be drawn), the broadcasts panel stays logarithmic."""
+    rows = [
+        ("s", rate, v, role, None, 0.5, 100 + rate // 100)
+        for rate in (100, 400)
+        for v, role in (("L", "leader"), ("F1", "follower"))
+    ]
+    points = sweep_figure.sweep_points(_sweep(tmp_path / "sw", rows), "bit_rate_bps")
+    out = tmp_path / "fig.png"
+    sweep_figure.write_figure(points, "bit_rate_bps", out)
+    assert out.stat().st_size > 5000
+    assert (
+        sweep_figure.main([str(tmp_path / "sw"), "--key", "bit_rate_bps", "--out", str(tmp_path / "m.png")])
+        == 0
+    )

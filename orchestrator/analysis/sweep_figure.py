@@ -10,7 +10,8 @@ variant's other settings in parentheses when it has any) and value, prints one m
 worst follower's steady formation error max and formation RMSE [m], the fleet's broadcasts (every
 vehicle, leader included) and broadcasts per second (over the run's duration: ``stop_time`` of the
 summary.json in the row's ``run_dir``, relative to the sweep's directory), and whether every run
-completed. ``--out PNG``: the figure, two panels against the setting (log axes): the worst steady
+completed. ``--out PNG``: the figure, two panels against the setting (log axes where every value
+is positive): the worst steady
 formation error (the sweep's ``--bound`` as a line) and the fleet's broadcasts per second, one line
 per scenario.
 """
@@ -100,6 +101,14 @@ def markdown(points: Sequence[dict], key: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _all_positive(values: Sequence) -> bool:
+    return bool(values) and all(isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in values)
+
+
+def _positive_or_zero(value) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value) and value >= 0
+
+
 def write_figure(points: Sequence[dict], key: str, out: Path, bound_m: float = BOUND_M) -> None:
     plt = pyplot()
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
@@ -111,9 +120,17 @@ def write_figure(points: Sequence[dict], key: str, out: Path, bound_m: float = B
     ax1.axhline(bound_m, color="tab:red", lw=1, ls="--", label=f"{bound_m:g} m")
     ax1.set_ylabel("worst follower's steady formation error max [m]")
     ax2.set_ylabel("fleet broadcasts per second")
-    for ax in (ax1, ax2):
-        ax.set_xscale("log")
-        ax.set_yscale("log")
+    xs = [p["x"] for p in points]
+    for ax, field in ((ax1, "steady_max"), (ax2, "rate")):
+        # log axes where every value drawn is a positive number; linear where one is 0 or missing
+        ys = [p[field] for p in points]
+        drawn = any(_positive_or_zero(y) for y in ys)  # a panel of NaNs only has no data limits
+        ax.set_xscale("log" if drawn and _all_positive(xs) else "linear")
+        ax.set_yscale("log" if _all_positive(ys) else "linear")
+        if not drawn:
+            ax.text(0.5, 0.7, "no values (no steady sample in any run)", transform=ax.transAxes, ha="center")
+            if xs and min(xs) < max(xs):
+                ax.set_xlim(min(xs), max(xs))
         ax.set_xlabel(key)
         ax.grid(alpha=0.3, which="both")
     ax1.legend(fontsize=7)
