@@ -22,7 +22,7 @@ Reconstructed (docs/paper-notes.md, section "Tracking layer"):
   has its own constant o_z (``o_z``, 0 = the same o; the shipped methods use o_z = 3: the term is the
   pitch stiffening k_z |z_e| sin theta_e / o_z for small errors, and with o_z = o = 1 it slowed the
   depth change of case 2's delta formation past the paper's quick recovery; docs/paper-notes.md,
-  "Tracking layer", rev. 4);
+  "Tracking layer", "o_z");
 - U_d is saturated (u_d in [u_d_min, u_d_max] m/s, |q_d|, |r_d| <= rate_max rad/s, defaults
   [-1, 6] m/s and 0.5 rad/s: what 150 N / 150 N m can deliver and hold against the Munk moment);
 - sideslip compensation (not in the paper, ``sideslip_compensation``, off by default, on in the

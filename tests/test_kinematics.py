@@ -228,7 +228,7 @@ def kz_and_ky_terms(o: float, o_z: float) -> tuple[float, float]:
 
 
 def test_o_z_softens_only_the_kz_term_and_zero_means_o():
-    """o_z is the k_z term's own smoothing width (docs/paper-notes.md, rev. 4): a wider o_z makes the
+    """o_z is the k_z term's own smoothing width (docs/paper-notes.md, "o_z"): a wider o_z makes the
     k_z term weaker for the same error, o_z = 0 behaves as o_z = o, and the k_y term does not
     depend on o_z."""
     kz = {o_z: kz_and_ky_terms(1.0, o_z)[0] for o_z in (0.25, 1.0, 3.0)}
