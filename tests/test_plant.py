@@ -356,6 +356,15 @@ def test_a_model_identifier_that_is_not_a_c_identifier_is_refused(model_fmus, tm
         open_fmu(fmu, step=0.1)
 
 
+def test_a_variable_of_no_fmi_causality_is_refused(model_fmus, tmp_path):
+    def edit(root):
+        root.find("ModelVariables")[1].set("causality", "bogus")
+
+    fmu = rewrite_fmu(model_fmus["Dahlquist"], tmp_path / "c.fmu", edit_xml=edit)
+    with pytest.raises(PlantError, match=r"has causality 'bogus'; valid in FMI 2\.0: calculatedParameter"):
+        inspect_fmu(fmu)
+
+
 def test_an_fmu_without_its_guid_is_refused_naming_the_attribute(model_fmus, auv_fmus, tmp_path):
     fmu2 = rewrite_fmu(model_fmus["Dahlquist"], tmp_path / "g2.fmu", edit_xml=lambda r: r.attrib.pop("guid"))
     with pytest.raises(PlantError, match=r"has no guid \(required in FMI 2\.0"):

@@ -213,6 +213,9 @@ def inspect_fmu(fmu: Path | str) -> FMUInfo:
 
 
 _C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+CAUSALITIES = frozenset(("parameter", "calculatedParameter", "input", "output", "local", "independent"))
+"""A variable's causality in FMI 2.0 (FMPy reads FMI 1.0's internal as local; 1.0 also has none,
+3.0 structuralParameter)."""
 
 
 def _check_identity(path: Path, md: Any, version: str, parts) -> None:
@@ -227,6 +230,15 @@ def _check_identity(path: Path, md: Any, version: str, parts) -> None:
                 f"{path}: modelDescription.xml: <{tags[iface]} modelIdentifier={ident!r}> is not a C "
                 "identifier (FMI: letters, digits and _, not starting with a digit; it names the "
                 "binary and its functions)"
+            )
+    causalities = {"1": CAUSALITIES | {"none"}, "3": CAUSALITIES | {"structuralParameter"}}.get(
+        version[0], CAUSALITIES
+    )
+    for var in md.modelVariables:
+        if var.causality not in causalities:
+            raise PlantError(
+                f"{path}: modelDescription.xml: variable {var.name!r} has causality {var.causality!r}; "
+                f"valid in FMI {version}: {', '.join(sorted(causalities))}"
             )
     if not md.guid:
         attribute = "instantiationToken" if version.startswith("3.") else "guid"
