@@ -798,7 +798,7 @@ KERNEL_FUNCTIONS: tuple[str, ...] = (
 """The functions compiled (those of agents.controllers, .kinematics, .observers, .trajectory: their
 plain-float reference code itself)."""
 
-DEPENDENCY_DIGEST = "cc8124eb2c64457c"
+DEPENDENCY_DIGEST = "64310bef8c486e57"
 """``dependency_digest()`` of the sources above: numba keys every cached kernel on this file only,
 so tests/test_kernels.py holds this constant to those sources, and a change there changes this
 file too (and numba rebuilds the cache) instead of leaving a stale kernel."""
