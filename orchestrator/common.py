@@ -168,7 +168,7 @@ def _shared_dir_problem(path: Path) -> str | None:
         return (
             f"is a directory other users may write in (mode {stat.S_IMODE(st.st_mode):04o}, owner uid "
             f"{st.st_uid}, not sticky): they could put links in it to files outside it, which the run "
-            "would overwrite; valid: a directory of your own (or a new one)"
+            "would overwrite"
         )
     return None
 
@@ -178,12 +178,10 @@ def output_dir(text: str) -> Path:
     ArgumentTypeError saying why it cannot be one (:func:`output_dir_problem`)."""
     why = output_dir_problem(Path(text))
     if why:
-        valid = (
-            ""
-            if "valid:" in why
-            else "; valid: a directory to write in, or a new one inside a writable directory"
+        raise argparse.ArgumentTypeError(
+            f"{text}: {why}; valid: a directory of your own to write in, or a new one inside a "
+            "writable directory"
         )
-        raise argparse.ArgumentTypeError(f"{text}: {why}{valid}")
     return Path(text)
 
 

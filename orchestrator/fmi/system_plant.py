@@ -32,7 +32,7 @@ from fmpy.model_description import ModelDescription, ModelVariable
 
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES, Command
 from orchestrator.common import close_matches
-from orchestrator.fmi.inspection import inspect_fmu
+from orchestrator.fmi.inspection import REAL_TYPES, inspect_fmu
 from orchestrator.fmi.interface_map import Binding, InterfaceMap, check_against_model
 from orchestrator.fmi.plant import Plant, PlantError, PlantNaNError
 from orchestrator.fmi.ssp import ComponentSpec, SSPError, SystemDescription
@@ -197,17 +197,31 @@ def _own_names(spec: ComponentSpec, md: Any, system: str) -> dict[str, Any]:
     return out
 
 
+def ssp_type(var: Any) -> str:
+    """An FMU variable's type in SSP's terms: Real (Real, Float64, Float32), Integer (Integer and
+    every Int / UInt), else its own (Boolean, Enumeration, String ...)."""
+    if var.type in REAL_TYPES:
+        return "Real"
+    return "Integer" if var.type.startswith(("Int", "UInt")) else var.type
+
+
+_BOUND_FITS = {
+    "Real": ("Real", "Integer"),
+    "Integer": ("Integer",),
+    "Enumeration": ("Integer",),
+    "Boolean": ("Boolean",),
+}
+"""The types of bound value each variable type takes (an Integer is exact for a Real)."""
+
+
 def _checked_binding(spec: ComponentSpec, var: Any, name: str, value: Any, system: str) -> Any:
     """A bound value for the FMU variable ``var``: of its type (a Boolean for a Real, a Real for an
     Integer are refused; an Integer for a Real is exact) and, for a Real given with a unit, in the
     variable's unit (values are not converted: a unit the variable does not declare is refused)."""
-    vtype = "Real" if var.type in ("Real", "Float64", "Float32") else var.type
-    vtype = "Integer" if vtype.startswith(("Int", "UInt")) else vtype
+    vtype = ssp_type(var)
     given = "Boolean" if isinstance(value, bool) else "Integer" if isinstance(value, int) else "Real"
-    fits = {"Real": ("Real", "Integer"), "Integer": ("Integer",), "Enumeration": ("Integer",)}
-    fits["Boolean"] = ("Boolean",)
     where = getattr(value, "where", None) or f"{system}: component {spec.name!r}: parameter {name!r}"
-    if given not in fits.get(vtype, (given,)):
+    if given not in _BOUND_FITS.get(vtype, (given,)):
         raise SSPError(
             f"{where}: a {given} value for the FMU's {var.type} variable {name!r}; valid: a {vtype}"
         )
@@ -320,8 +334,7 @@ class SystemPlant(Plant):
                     f"{fmu}: connector {k.name!r} has kind {k.kind} but the FMU variable's causality is "
                     f"{var.causality}; valid: kind input for FMU inputs, output for FMU outputs"
                 )
-            vtype = "Real" if var.type in ("Real", "Float64", "Float32") else var.type
-            vtype = "Integer" if vtype.startswith(("Int", "UInt")) else vtype
+            vtype = ssp_type(var)
             if k.type and k.type != vtype:
                 raise SSPError(
                     f"{fmu}: connector {k.name!r} is declared {k.type} but the FMU variable is {var.type} "

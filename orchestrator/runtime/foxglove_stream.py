@@ -85,8 +85,13 @@ COLOURS = {
 }
 BLOCK_NAMES = (*MEASUREMENT_NAMES, *COMMAND_NAMES, *DISTURBANCE_NAMES)  # before the diagnostics
 TRIGGER_FIELDS = ("trigger_error", "trigger_threshold", "triggered")  # of the diagnostics, on plots
-LOAD_OUTCOMES = ("sent", "delivered", "dropped_link_down", "lost", "dropped_busy", *DROP_REASONS)
-"""The outcomes /network/load counts (each message's outcome in messages.csv, every network model)."""
+IDEAL_OUTCOMES = ("sent", "delivered", "dropped_link_down", "lost")
+ACOUSTIC_OUTCOMES = (*IDEAL_OUTCOMES, "dropped_busy")  # a busy modem's drops too
+SHARED_OUTCOMES = ("sent", "delivered", "dropped_link_down", *DROP_REASONS)  # each reason of a loss
+"""The outcomes each network model writes to messages.csv (ideal, acoustic, shared medium), each
+also a field of its per-channel counts."""
+LOAD_OUTCOMES = tuple(dict.fromkeys((*ACOUSTIC_OUTCOMES, *SHARED_OUTCOMES)))
+"""The outcomes /network/load counts: those of every network model."""
 
 
 def follow_frame(leader: str) -> str:

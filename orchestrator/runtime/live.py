@@ -57,8 +57,14 @@ from dataclasses import dataclass
 from itertools import chain
 from typing import Any
 
-from orchestrator.runtime.foxglove_stream import FoxgloveStream, layout_of, nanoseconds
-from orchestrator.runtime.shared_acoustic import DROP_REASONS
+from orchestrator.runtime.foxglove_stream import (
+    ACOUSTIC_OUTCOMES,
+    IDEAL_OUTCOMES,
+    SHARED_OUTCOMES,
+    FoxgloveStream,
+    layout_of,
+    nanoseconds,
+)
 
 log = logging.getLogger(__name__)
 
@@ -116,10 +122,10 @@ def outcomes_of(network) -> tuple[str, ...]:
     counts: the ideal model's, the acoustic model's (its busy modem's drops too) or the shared
     medium's (each reason of a loss, not ``lost``, their sum)."""
     if getattr(network, "channel", None) is not None:
-        return ("sent", "delivered", "dropped_link_down", *DROP_REASONS)
+        return SHARED_OUTCOMES
     if getattr(network, "acoustic", None) is not None:
-        return ("sent", "delivered", "dropped_link_down", "lost", "dropped_busy")
-    return ("sent", "delivered", "dropped_link_down", "lost")
+        return ACOUSTIC_OUTCOMES
+    return IDEAL_OUTCOMES
 
 
 @dataclass(slots=True)

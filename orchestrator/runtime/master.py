@@ -267,9 +267,9 @@ def run_scenario(
             if pacer is not None:
                 state["realtime"] = pacer.summary()
             res.close()
-            integrity = getattr(res.host, "integrity", None)  # the Zenoh hosts: who was heard
-            if integrity is not None and integrity() is not None:
-                state["integrity"] = integrity()
+            integrity = getattr(res.host, "integrity", lambda: None)()  # the Zenoh hosts: who was heard
+            if integrity is not None:
+                state["integrity"] = integrity
             summary = _write_results(plan, res.recorder, out_dir, network, schedule, state, wall0)
             _finish_observers(observers, summary)
     if not state["completed"]:
