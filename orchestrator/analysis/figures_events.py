@@ -2,7 +2,8 @@
 beyond the paper's: commands against their limits, the minimum separation over time, broadcasts
 per second.
 
-- ``run_events(run)``: the run's formation / kill events (markers) and link-down intervals (from
+- ``run_events(run)``: the run's formation / kill / set_parameter events (markers) and link-down
+  intervals (a killed vehicle's links down from its kill to the end; from
   each ``link_down`` to its ``link_up``, or to the end), from the events of its scenario.toml that
   took place (``Run.events``: a run stopped early shows none after its end);
 - ``mark_events(ax, run)``: dashed lines at the markers and shaded link-down intervals on a time
@@ -36,22 +37,30 @@ def run_events(run: Run) -> tuple[list[tuple[float, str]], list[tuple[float, flo
     down: dict[frozenset, float] = {}
     intervals: list[tuple[float, float, str]] = []
     events = sorted(run.events, key=lambda e: float(e.get("time", 0.0)))
+    links = [tuple(x.get("between", ())) for x in (run.scenario.get("topology") or {}).get("links", ())]
+    killed: set[str] = set()
     for e in events:
         kind, t = e.get("kind"), float(e.get("time", 0.0))
         if kind in ("formation", "kill_agent"):
             markers.append((t, "formation change" if kind == "formation" else f"{e.get('vehicle')} killed"))
+        if kind == "kill_agent":  # its links are down from then on (a later link_up leaves them down)
+            killed.add(str(e.get("vehicle")))
+            for pair in (frozenset(p) for p in links if len(p) == 2 and e.get("vehicle") in p):
+                down.setdefault(pair, t)
+        elif kind == "set_parameter":
+            markers.append((t, f"{e.get('vehicle')} {e.get('name')} = {e.get('value')}"))
         elif kind in ("link_down", "link_up") and len(e.get("between", ())) == 2:
             pair = frozenset(e["between"])
             if kind == "link_down":
                 down.setdefault(pair, t)
-            elif pair in down:
+            elif pair in down and not (pair & killed):
                 intervals.append((down.pop(pair), t, "-".join(e["between"])))
     intervals += [(t0, end, "-".join(sorted(p))) for p, t0 in down.items()]
     return markers, sorted(intervals)
 
 
 def mark_events(ax, run: Run, labels: bool = False) -> None:
-    """Dashed lines at the run's formation/kill events, shaded link-down intervals."""
+    """Dashed lines at the run's formation, kill and set_parameter events, shaded link-down intervals."""
     markers, intervals = run_events(run)
     lo, hi = ax.get_xlim()  # call after the data is drawn: the marks keep its range
     markers = [(t, x) for t, x in markers if lo <= t <= hi]

@@ -34,6 +34,7 @@ from orchestrator.analysis.measures import (
 )
 from orchestrator.analysis.rundir import Run, RunDirError, load_run
 from orchestrator.common import output_dir
+from orchestrator.runtime.network import outcome_text
 
 log = logging.getLogger(__name__)
 
@@ -62,11 +63,15 @@ def _pct(x) -> str | None:
 
 def _run_status(run: Run) -> str:
     s = run.summary
+    failed = sorted({str(f.get("vehicle")) for f in s.get("failures") or () if isinstance(f, dict)})
+    notes = (f", agents failed: {', '.join(failed)}" if failed else "") + (
+        f", {len(s['warnings'])} warning(s)" if s.get("warnings") else ""
+    )
     if run.completed:
-        return "completed"
+        return "completed" + notes
     return (
         f"PARTIAL: stopped at t = {_fmt(s.get('stop_time'))} s (step {_fmt(s.get('step'))} of "
-        f"{_fmt(s.get('steps'))}): {_fmt(s.get('stopped_reason'))}"
+        f"{_fmt(s.get('steps'))}): {_fmt(s.get('stopped_reason'))}" + notes.replace(", ", "; ", 1)
     )
 
 
@@ -107,6 +112,8 @@ def render_html(runs: Sequence[Run], figures: Sequence[Figure], sections: dict[s
                 f"{html.escape(_run_status(run))}. Its figures and numbers cover only the recorded "
                 f"part.</p>"
             )
+        for warning in run.summary.get("warnings") or ():
+            parts.append(f"<p class='partial'>Run {html.escape(run.label)}: {html.escape(str(warning))}</p>")
     for title, body in sections.items():
         parts.append(f"<h2>{html.escape(title)}</h2>{body}")
     parts.append("<h2>Figures</h2>")
@@ -228,8 +235,7 @@ def _formation_section(runs: Sequence[Run]) -> str:
                 None,
                 None,
                 net.get("sent"),
-                f"delivered {net.get('delivered')}, dropped (link down) {net.get('dropped_link_down')}, "
-                f"lost {net.get('lost')}",
+                outcome_text(net, sent=False),
             ]
         )
     headers = [

@@ -56,7 +56,7 @@ from orchestrator.fmi.plant import PlantError, PlantTerminated
 from orchestrator.hosting.factory import AGENT_MODES, make_host
 from orchestrator.hosting.host import AgentFailure
 from orchestrator.hosting.placement import pack_groups
-from orchestrator.runtime import metrics
+from orchestrator.runtime import health, metrics
 from orchestrator.runtime.disturbance_fmus import DisturbanceSources, open_disturbance_fmus
 from orchestrator.runtime.events import EventSchedule
 from orchestrator.runtime.guards import DivergenceGuard, min_separation
@@ -646,7 +646,10 @@ def _agent_failed(exc: AgentFailure, policy: str, failed: set[str], state: dict,
     """Record an agent's failure; StopRun under the "stop" policy, else the agent joins ``failed``."""
     k = exc.k
     state["failures"].append({"vehicle": exc.vehicle, "step": k, "time": k * h, "reason": exc.reason})
-    if policy == "stop":
+    if policy == "stop":  # the run ends here: the others of the step are recorded too (continue: asked again)
+        state["failures"] += [
+            {"vehicle": n, "step": k, "time": k * h, "reason": r} for n, r in exc.others.items()
+        ]
         raise StopRun(
             f"agent {exc.vehicle} failed at t = {k * h:.6g} s (step {k}): {exc.reason}; failure policy 'stop'"
         ) from exc
@@ -711,6 +714,8 @@ def build_summary(
         n: np.column_stack([recorder.column(f"{n}.{c}") for c in ("x", "y", "z")]) for n in plan.names if rows
     }
     closest = min_separation(time, positions) if rows else {}
+    judged: dict[str, tuple[str, np.ndarray]] = {}  # the errors of the vehicles running at the end
+    failed = {f["vehicle"] for f in state["failures"]}
     for n in plan.names:
         role = plan.roles[n]
         entry: dict[str, Any] = {"role": role}
@@ -719,6 +724,8 @@ def build_summary(
             pos = positions[n]
             ref = leader_ref if role == "leader" else _reference(recorder, n)
             err = metrics.position_errors(pos, ref) if ref is not None else np.full(rows, math.nan)
+            if n not in failed:
+                judged[n] = (role, err)
             entry["position_rmse_m"] = metrics.rmse(err)
             entry["position_mae_m"] = metrics.mae(err)
             if role == "follower":
@@ -727,6 +734,8 @@ def build_summary(
                 entry["formation_error_rmse_m"] = metrics.rmse(ferr)
                 entry["formation_error_final_m"] = float(ferr[-1])
                 steady = metrics.steady_max(time, ferr, windows)
+                if n not in failed:
+                    judged[n] = (role, ferr)
             else:
                 entry["formation_error_rmse_m"] = None
                 entry["formation_error_final_m"] = None
@@ -758,6 +767,11 @@ def build_summary(
         if fails:
             entry["failed"] = fails[0]
         vehicles[n] = entry
+    column = recorder.column
+    done = rows and state["completed"]  # a run that stopped early says why in its stopped_reason
+    warnings = (
+        health.run_warnings(time, windows, judged, column, plan.agent_configs, plan.offsets) if done else []
+    )
     net = network.totals()
     net["links"] = {f"{a}->{b}": c.as_dict() for (a, b), c in network.per_channel.items()}
     return {
@@ -779,5 +793,6 @@ def build_summary(
         "vehicles": vehicles,
         "network": net,
         "failures": state["failures"],
+        "warnings": warnings,
         "events": [{"step": e.step, "time": e.t, "kind": e.kind, **e.data} for e in schedule.applied],
     }
