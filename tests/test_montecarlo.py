@@ -281,3 +281,61 @@ def test_runs_without_a_steady_sample_are_not_counted_as_outside_the_bound():
     assert "Within bound: 0 of 0 runs (-)" in montecarlo.markdown_report(
         "x.toml", 1, 1, {**stats, "within_bound": every}, 0.5, 10.0
     )
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(300)
+def test_ctrl_c_on_a_cluster_study_writes_the_finished_runs_quietly_and_resumes(tmp_path):
+    """Ctrl-C (SIGINT to the terminal's process group: the study and its Dask workers) once runs have
+    finished: no worker traceback, exit 130, results.csv / results.md of the finished runs marked
+    partial, one line saying how many were not run; the same command then reuses them and completes."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = short_quick(tmp_path)
+    out = tmp_path / "mc"
+    cmd = [sys.executable, "-m", "orchestrator.cli", "experiment", "montecarlo", str(path), "--runs", "40"]
+    cmd += ["--seed", "5", "--jobs", "2", "--window", "1", "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(out.glob("runs/*/summary.json"))) < 2:  # the barrier: two runs written
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        stderr = proc.communicate(timeout=120)[1]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    not_run = int(re.search(r"interrupted \(Ctrl-C\): (\d+) not run", stderr).group(1))
+    with (out / "results.csv").open(newline="") as fh:
+        finished = {r["run"] for r in csv.DictReader(fh)}
+    assert 1 <= len(finished) and len(finished) + not_run == 40
+    assert "**Partial:** interrupted (Ctrl-C)" in (out / "results.md").read_text()
+    again = subprocess.run([*cmd[:-1]], capture_output=True, text=True, timeout=240)
+    assert again.returncode == 0, again.stderr
+    skipped = int(re.search(r"resuming: (\d+) of 40 runs skipped", again.stderr).group(1))
+    assert len(finished) <= skipped < 40, again.stderr  # every run that had finished (and any written)
+    with (out / "results.csv").open(newline="") as fh:
+        assert len({r["run"] for r in csv.DictReader(fh)}) == 40
+
+
+def test_a_scenario_without_randomize_is_warned_that_its_runs_differ_only_by_seed(tmp_path, caplog):
+    path = short_quick(tmp_path, extra="", stop_time=1.0)
+    with caplog.at_level("WARNING", logger="orchestrator"):
+        montecarlo.run_montecarlo(path, 2, tmp_path / "mc", seed=1, jobs=1, window_s=0.5)
+    assert any("has no [randomize] table" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="orchestrator"):
+        montecarlo.run_montecarlo(
+            short_quick(tmp_path, stop_time=1.0), 2, tmp_path / "mc2", seed=1, jobs=1, window_s=0.5
+        )
+    assert not any("has no [randomize] table" in r.getMessage() for r in caplog.records)

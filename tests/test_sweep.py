@@ -48,9 +48,12 @@ def test_parse_set(text, key, values):
         ("a b=1", "is not a dotted key"),
     ],
 )
-def test_parse_set_errors(text, fragment):
+def test_parse_set_errors(text, fragment, capsys):
     with pytest.raises(ValueError, match=fragment):
         sweep.parse_set(text)
+    with pytest.raises(SystemExit):  # the command line shows the same message, not argparse's own
+        cli.main(["experiment", "sweep", str(QUICK), "--set", text])
+    assert fragment in capsys.readouterr().err
 
 
 def test_apply_setting_targets():
@@ -214,3 +217,51 @@ def test_a_local_cluster_sweep_writes_the_bytes_of_the_inline_sweep(tmp_path):
     inline = (tmp_path / "inline" / "results.csv").read_bytes()
     assert inline == (tmp_path / "cluster" / "results.csv").read_bytes()
     assert inline.count(b"\r\n") == 1 + 3 * 3
+
+
+def test_a_follower_without_steady_samples_is_not_judged_against_the_bound():
+    """'none' in the above-bound column means no steady sample was above the bound; a follower with
+    no steady sample at all (windows over the whole run) is 'not judged', not 'none'."""
+    row = {
+        "role": "follower", "scenario": "s", "variant": "v", "vehicle": "F1", "completed": True,
+        "stopped_reason": "completed", "position_rmse_m": 1.1, "formation_error_rmse_m": 1.5,
+        "steady_formation_error_max_m": None, "steady_max_time_s": None, "above_bound_from_s": None,
+        "above_bound_to_s": None, "broadcasts": 235,
+    }  # fmt: skip
+    judged = {**row, "steady_formation_error_max_m": 0.2, "steady_max_time_s": 15.0}
+    table = sweep.markdown_table([row, judged])
+    lines = [line for line in table.splitlines() if line.startswith("| s |")]
+    assert lines[0].endswith("| - | not judged | 235 |") and lines[1].endswith(
+        "| 0.200 (15.00) | none | 235 |"
+    )
+
+
+def test_variant_names_tell_keys_apart_and_stay_short():
+    assert sweep.variant_name([("agent.tracking.o_z", 3), ("agent.tracking.method", "smo-smc")]) == (
+        "o_z=3,method=smo-smc"
+    )
+    same_tail = [("agent.leader.consensus.k_ij", 1), ("agent.follower.consensus.k_ij", 2)]
+    assert sweep.variant_name(same_tail) == "leader.consensus.k_ij=1,follower.consensus.k_ij=2"
+    long = sweep.variant_name([("agent.follower.consensus.k_ij", 10**400)])
+    assert len(long) == sweep.MAX_VARIANT_NAME and long != sweep.variant_name(
+        [("agent.follower.consensus.k_ij", 10**400 + 1)]
+    )
+
+
+def test_a_setting_that_does_not_load_names_the_variant_and_leaves_no_file(tmp_path, capsys):
+    out = tmp_path / "sw"
+    argv = [
+        "experiment",
+        "sweep",
+        str(QUICK),
+        "--set",
+        "agent.follower.trigger.chi_mn=0.1,0.2",
+        "--out",
+        str(out),
+    ]
+    assert cli.main([*argv, "--jobs", "1"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "variant 'chi_mn=0.1' (" in err and "sweep: agent.follower.trigger.chi_mn = 0.1; not kept)" in err
+    ), err
+    assert not list(out.rglob("*.toml"))

@@ -13,8 +13,9 @@ Three ways, chosen by two options (:func:`add_executor_arguments`):
 
 A task that raises is reported with its name and error (:class:`Outcome`) and does not stop the
 others. Ctrl-C (KeyboardInterrupt) cancels the futures not yet finished and closes the client and
-any cluster the executor started. Dask's worker processes are daemonic: a task cannot start child
-processes through ``multiprocessing`` (the studies run their agents in-process).
+any cluster the executor started (its workers ignore SIGINT, ``dask_worker``); ``Executor.finished``
+keeps the outcomes of the tasks that had finished. Dask's worker processes are daemonic: a task
+cannot start child processes through ``multiprocessing`` (the studies run their agents in-process).
 """
 
 from __future__ import annotations
@@ -103,6 +104,9 @@ class Executor:
         self.workers = max(1, min(jobs or default_workers(), tasks or default_workers()))  # a LocalCluster's
         self.client = None
         self.cluster = None
+        # the outcomes of the last ``run`` so far, in task order (None: not finished): what a
+        # KeyboardInterrupt out of ``run`` leaves (a study writes its table of the finished ones)
+        self.finished: list[Outcome | None] = []
         self._starting: threading.Thread | None = None
         self._start_error: BaseException | None = None
 
@@ -157,6 +161,7 @@ class Executor:
                 processes=True,
                 dashboard_address=":0",  # any free port: two studies at once never collide
                 silence_logs=logging.ERROR,
+                preload=["orchestrator.analysis.dask_worker"],  # Ctrl-C: for the study, not each worker
             )
             self.client = Client(self.cluster)
         except BaseException as exc:  # handed to the thread that waits for the cluster
@@ -219,9 +224,8 @@ class Executor:
             if bar is not None:
                 bar.close()
 
-    @staticmethod
-    def _run_inline(tasks: Sequence[Task], done: Callable[[int, Outcome], None]) -> list[Outcome]:
-        outcomes = []
+    def _run_inline(self, tasks: Sequence[Task], done: Callable[[int, Outcome], None]) -> list[Outcome]:
+        outcomes = self.finished = []
         for i, task in enumerate(tasks):
             try:
                 outcome = Outcome(task.name, task.fn(*task.args))
@@ -237,6 +241,7 @@ class Executor:
         futures = [self.client.submit(t.fn, *t.args, pure=False) for t in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
         outcomes: list[Outcome | None] = [None] * len(tasks)
+        self.finished = outcomes
         try:
             for future in as_completed(futures):
                 i = index[future.key]

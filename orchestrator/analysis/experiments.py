@@ -53,6 +53,7 @@ from orchestrator.analysis.study import (
     RESULTS_MD,
     StudyResult,
     completed_run,
+    exit_code,
     failures_markdown,
     open_executor,
     plant_nominal,
@@ -480,4 +481,4 @@ def main(args: argparse.Namespace) -> int:
     print_failures(result.failures)
     print(f"wall time: {time.perf_counter() - t0:.1f} s")
     print(f"written: {out / RESULTS_CSV}, {out / RESULTS_MD}, {out / 'mismatch.png'}")
-    return 1 if stopped or result.failures else 0
+    return exit_code(result.failures, stopped)

@@ -56,6 +56,7 @@ from orchestrator.analysis.study import (
     RESULTS_MD,
     StudyResult,
     completed_run,
+    exit_code,
     open_executor,
     prebuild,
     print_failures,
@@ -373,4 +374,4 @@ def main(args: argparse.Namespace) -> int:
         f"wall time: {time.perf_counter() - t0:.1f} s; written: {out / RESULTS_CSV}, {out / RESULTS_MD} "
         "and the PNGs"
     )
-    return 1 if result.failures else 0
+    return exit_code(result.failures)

@@ -51,6 +51,7 @@ from orchestrator.analysis.study import (
     StudyResult,
     add_run_files_argument,
     check_run_files,
+    exit_code,
     failures_markdown,
     open_executor,
     plant_nominal,
@@ -74,6 +75,8 @@ from orchestrator.common import format_number, output_dir
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.randomize import Randomize, RunDraws, apply, check_randomize, draw
 from orchestrator.runtime.scenario import Scenario, ScenarioError, load_scenario
+
+log = logging.getLogger(__name__)
 
 PERCENTILES: tuple[float, ...] = (5.0, 50.0, 95.0)
 CSV_COLUMNS: tuple[str, ...] = (
@@ -152,6 +155,14 @@ def write_runs(
     """Draw and write every run's scenario file (validated); -> [(name, file, scenario, draws)]."""
     base = load_scenario(path)
     spec = randomize_spec(path, settings, base.names)
+    if not spec.varies():
+        log.warning(
+            "%s has no [randomize] table (nor --set randomize.*): the %d runs differ only by their seeds "
+            "(which draw the packet losses and the measurement noise, where the scenario has any); "
+            "docs/experiments.md says what [randomize] can vary",
+            path,
+            runs,
+        )
     doc = base.to_dict()
     for axis in settings:
         if axis.key.split(".")[0] != "randomize":
@@ -470,4 +481,4 @@ def main(args: argparse.Namespace) -> int:
         f"wall time: {time.perf_counter() - t0:.1f} s; written: {out / RESULTS_CSV}, {out / RESULTS_MD}, "
         f"{out / BOXPLOTS_PNG}, {out / CDF_PNG}"
     )
-    return 1 if result.failures else 0
+    return exit_code(result.failures)

@@ -37,7 +37,14 @@ from orchestrator.analysis.measures import (
 )
 from orchestrator.analysis.report import write_report_runs
 from orchestrator.analysis.rundir import load_run
-from orchestrator.analysis.study import completed_run, print_failures, read_summary, run_tasks, run_timed
+from orchestrator.analysis.study import (
+    completed_run,
+    exit_code,
+    print_failures,
+    read_summary,
+    run_tasks,
+    run_timed,
+)
 from orchestrator.common import SCENARIOS_DIR, format_number, output_dir
 from orchestrator.runtime.scenario import load_scenario
 
@@ -206,4 +213,4 @@ def main(args: argparse.Namespace) -> int:
         return 2
     print_results(results, index, time.perf_counter() - start)
     print_failures(failures)
-    return 1 if failures else 0
+    return exit_code(failures)

@@ -31,7 +31,7 @@ from orchestrator.analysis.executor import Executor, Outcome, Task
 from orchestrator.analysis.rundir import Run, load_run
 from orchestrator.runtime.master import RunResult, run_scenario
 from orchestrator.runtime.recorder import SCENARIO, SUMMARY, TIMESERIES
-from orchestrator.runtime.scenario import Scenario, load_scenario
+from orchestrator.runtime.scenario import Scenario, ScenarioError, load_scenario
 
 RESULTS_CSV = "results.csv"
 RESULTS_MD = "results.md"
@@ -45,9 +45,25 @@ def write_variant(path: Path, doc: dict, header: str) -> Scenario:
     """Write the resolved scenario document ``doc`` as TOML to ``path``, after the comment lines
     ``header``, and load it back: the loader's complete validation (ScenarioError on a bad key or
     value) before anything runs."""
+    made = [d for d in (path.parent, path.parent.parent) if not d.exists()]  # made here: removable
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(header + tomli_w.dumps(doc), encoding="utf-8")
-    return load_scenario(path)
+    try:
+        return load_scenario(path)
+    except ScenarioError as exc:  # the study's settings made a scenario that does not load
+        path.unlink(missing_ok=True)  # nothing refused is left behind
+        for parent in made:
+            with contextlib.suppress(OSError):
+                parent.rmdir()  # only where it is empty
+        what = f"variant {path.stem!r} ({header_text(header)}; not kept)"
+        raise ScenarioError([line.replace(str(path), what, 1) for line in exc.problems]) from None
+
+
+def header_text(header: str, limit: int = 300) -> str:
+    """A variant's header comment (what it is made of: the scenario, the study's settings) in one
+    line, cut to ``limit`` characters."""
+    text = "; ".join(line.lstrip("#").strip().rstrip(":") for line in header.splitlines() if line.strip("# "))
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def run_timed(
@@ -207,23 +223,66 @@ def run_tasks(
     skipped: int = 0,
     what: str = "runs",
 ) -> list[Outcome]:
-    """Every task's Outcome in task order, once the executor is ready (announced on stderr)."""
+    """Every task's Outcome in task order, once the executor is ready (announced on stderr). Ctrl-C
+    while they run: the tasks that had finished keep their outcomes, the others get NOT_RUN as their
+    error (the study writes its table of the finished ones; ``exit_code`` then says 130)."""
     executor.wait_ready()
     announce(executor, len(tasks), skipped, what)
-    return executor.run(tasks, progress=progress)
+    try:
+        return executor.run(tasks, progress=progress)
+    except KeyboardInterrupt:
+        finished = list(executor.finished) + [None] * (len(tasks) - len(executor.finished))
+        return [
+            o if o is not None else Outcome(t.name, error=NOT_RUN)
+            for t, o in zip(tasks, finished, strict=True)
+        ]
+
+
+NOT_RUN = "not run: the study was interrupted (Ctrl-C)"
+"""The error of a task that had not finished when the study was interrupted."""
+
+
+def _split(failures: dict[str, str]) -> tuple[dict[str, str], list[str]]:
+    """(the failures proper, the names of the tasks not run)."""
+    return {n: e for n, e in failures.items() if e != NOT_RUN}, [
+        n for n, e in failures.items() if e == NOT_RUN
+    ]
+
+
+def interrupted_text(failures: dict[str, str]) -> str | None:
+    """One line for the tasks an interrupted study did not run, or None."""
+    _, not_run = _split(failures)
+    if not not_run:
+        return None
+    shown = ", ".join(not_run[:3]) + (", ..." if len(not_run) > 3 else "")
+    return (
+        f"interrupted (Ctrl-C): {len(not_run)} not run ({shown}); "
+        "the table holds the ones that finished; rerun the same command to resume (finished runs are reused)"
+    )
 
 
 def print_failures(failures: dict[str, str]) -> None:
-    """Print every failed variant (name: error) on stderr."""
-    for name, error in failures.items():
+    """Print every failed variant (name: error) on stderr, and one line for those not run."""
+    proper, _ = _split(failures)
+    for name, error in proper.items():
         print(f"failed: {name}: {error}", file=sys.stderr)
+    if interrupted_text(failures):
+        print(interrupted_text(failures), file=sys.stderr)
+
+
+def exit_code(failures: dict[str, str], stopped: bool = False) -> int:
+    """A study verb's exit code: 130 when interrupted, 1 when a variant failed or stopped, else 0."""
+    if interrupted_text(failures):
+        return 130
+    return 1 if stopped or failures else 0
 
 
 def failures_markdown(failures: dict[str, str]) -> str:
-    """The failed variants under a table (nothing when none failed)."""
-    if not failures:
-        return ""
-    return "\nFailed (no rows):\n\n" + "".join(f"- {name}: {error}\n" for name, error in failures.items())
+    """The failed variants under a table (nothing when none failed); those not run in one line."""
+    proper, _ = _split(failures)
+    text = "".join(f"- {name}: {error}\n" for name, error in proper.items())
+    note = interrupted_text(failures)
+    return ("\nFailed (no rows):\n\n" + text if text else "") + (f"\n**Partial:** {note}\n" if note else "")
 
 
 def write_csv(path: Path, columns: Sequence[str], rows: Sequence[dict], *, line_end: str = "\n") -> None:

@@ -30,6 +30,7 @@ change, link event and agent kill of the scenario, with the first and last time 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 import json
 import math
@@ -58,6 +59,7 @@ from orchestrator.analysis.study import (
     StudyResult,
     add_run_files_argument,
     check_run_files,
+    exit_code,
     failures_markdown,
     open_executor,
     prebuild,
@@ -93,22 +95,27 @@ class Axis:
     values: tuple[Any, ...]
 
 
+class SetError(argparse.ArgumentTypeError, ValueError):
+    """A ``--set`` that does not parse: argparse shows its message as it is (a ValueError for the
+    callers that parse a setting themselves)."""
+
+
 def parse_set(text: str) -> Axis:
     """``KEY=V1,V2,...`` -> Axis; values are TOML values, a bare word is a string."""
     key, sep, values = text.partition("=")
     key = key.strip()
     if not sep or not key or not values.strip():
-        raise ValueError(
+        raise SetError(
             f"--set {text!r}: expected KEY=V1,V2,... (e.g. agent.tracking.method=smo-smc,fosmo-fotsmc)"
         )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*", key):
-        raise ValueError(f"--set {text!r}: key {key!r} is not a dotted key (letters, digits, _ and -)")
+        raise SetError(f"--set {text!r}: key {key!r} is not a dotted key (letters, digits, _ and -)")
     try:
         parsed = tuple(tomllib.loads(f"v = [{values}]")["v"])
     except tomllib.TOMLDecodeError:
         parsed = tuple(_value(v.strip()) for v in values.split(","))
     if not parsed:
-        raise ValueError(f"--set {text!r}: no values")
+        raise SetError(f"--set {text!r}: no values")
     return Axis(key, parsed)
 
 
@@ -147,13 +154,26 @@ def apply_setting(doc: dict, key: str, value: Any) -> None:
         _put(doc, path, value, key)
 
 
+MAX_VARIANT_NAME = 120
+"""A grid point's directory name is at most this long (a longer one ends in a digest of it)."""
+
+
 def variant_name(settings: Sequence[tuple[str, Any]]) -> str:
-    """A directory name for one grid point: 'o_z=3,method=smo-smc' (last key parts)."""
+    """A directory name for one grid point: 'o_z=3,method=smo-smc' (the keys' last parts, or as many
+    parts as tell two keys apart: 'leader.k_ij=1,follower.k_ij=2'); at most MAX_VARIANT_NAME
+    characters."""
+    keys = [key.split(".") for key, _ in settings]
     parts = []
-    for key, value in settings:
+    for (_key, value), split in zip(settings, keys, strict=True):
+        n = 1
+        while n < len(split) and any(o[-n:] == split[-n:] for o in keys if o is not split):
+            n += 1
         shown = json.dumps(value) if not isinstance(value, str) else value
-        parts.append(f"{key.split('.')[-1]}={shown}")
-    return re.sub(r"[^A-Za-z0-9_.,=+\-]", "_", ",".join(parts)) or "base"
+        parts.append(f"{'.'.join(split[-n:])}={shown}")
+    name = re.sub(r"[^A-Za-z0-9_.,=+\-]", "_", ",".join(parts)) or "base"
+    if len(name) > MAX_VARIANT_NAME:
+        name = name[: MAX_VARIANT_NAME - 17] + "~" + hashlib.sha256(name.encode()).hexdigest()[:16]
+    return name
 
 
 def transient_starts(scenario) -> list[float]:
@@ -358,11 +378,10 @@ def markdown_table(rows: Sequence[dict], bound_m: float = BOUND_M, window_s: flo
             if r["steady_formation_error_max_m"] is not None
             else "-"
         )
-        above = (
-            f"{r['above_bound_from_s']:.2f}-{r['above_bound_to_s']:.2f}"
-            if r["above_bound_from_s"] is not None
-            else "none"
-        )
+        if r["above_bound_from_s"] is not None:
+            above = f"{r['above_bound_from_s']:.2f}-{r['above_bound_to_s']:.2f}"
+        else:  # "none" only where there was a steady sample to judge
+            above = "none" if r["steady_formation_error_max_m"] is not None else "not judged"
         status = "" if r["completed"] else f" (stopped: {r['stopped_reason']})"
         lines.append(
             f"| {r['scenario']} | {r['variant']}{status} | {r['vehicle']} | "
@@ -372,7 +391,8 @@ def markdown_table(rows: Sequence[dict], bound_m: float = BOUND_M, window_s: flo
         )
     note = (
         f"\nSteady: outside {window_s:g} s after t = 0 and after every formation change, link event "
-        f"and agent kill. Followers only (the leader has no formation error).\n"
+        f'and agent kill. Followers only (the leader has no formation error). "not judged": no steady '
+        f"sample (the run is shorter than its windows, or stopped inside them).\n"
     )
     return head + "\n".join(lines) + "\n" + note
 
@@ -440,4 +460,4 @@ def main(args: argparse.Namespace) -> int:
         print(f"stopped early (partial results): {', '.join(stopped)}")
     print_failures(result.failures)
     print(f"wall time: {time.perf_counter() - t0:.1f} s; written: {out / RESULTS_CSV}, {out / RESULTS_MD}")
-    return 1 if stopped or result.failures else 0
+    return exit_code(result.failures, stopped)
