@@ -14,6 +14,9 @@ Roles:
                                              forged leader broadcast, STOP, KILL and step-jump frames
   malformed ENDPOINT PREFIX MODE KIND        sends frames of one malformed KIND on every reply and
                                              request key it sees
+  replay ENDPOINT PREFIX MODE                keeps the first genuine reply frames it reads and puts
+                                             them again, under their senders' copied ids, at every
+                                             request it sees (old steps' replies)
 """
 
 from __future__ import annotations
@@ -92,6 +95,8 @@ def main(argv: list[str]) -> int:
                 query.reply(query.key_expr, json.dumps(body))
 
             entities.append(session.declare_queryable(f"{prefix}/config/*", rival, complete=True))
+        elif role == "replay":
+            entities += _replayer(zenoh, session, prefix, count)
         elif role in ("forge", "malformed"):
             entities += _forger(zenoh, session, prefix, count, argv[4] if role == "malformed" else "")
         else:
@@ -184,6 +189,36 @@ def _forger(zenoh, session, prefix: str, count: list[int], kind: str) -> list:
 
     sub = session.declare_subscriber(f"{prefix}/group/*/request", on_request)
     return [sub]
+
+
+def _replayer(zenoh, session, prefix: str, count: list[int]) -> list:
+    """Old replies again: the first 20 reply frames of each group, with the source id they came
+    with, put 10 at a time at every request (a replay by anyone who can read the frames)."""
+    kept: dict[str, list[tuple[bytes, object]]] = {}
+    pubs: dict[str, object] = {}
+    lock = threading.Lock()
+
+    def on_reply(sample) -> None:
+        key = str(sample.key_expr)
+        with lock:
+            frames = kept.setdefault(key, [])
+            if len(frames) < 20 and sample.source_info is not None:
+                frames.append((sample.payload.to_bytes(), sample.source_info.source_id))
+
+    def on_request(sample) -> None:
+        key = str(sample.key_expr).rsplit("/", 1)[0] + "/reply"
+        with lock:
+            frames = list(kept.get(key, ()))
+            if key not in pubs:
+                pubs[key] = session.declare_publisher(key)
+        for data, source in frames[:10]:
+            pubs[key].put(data, source_info=zenoh.SourceInfo(source, 0))
+            count[0] += 1
+
+    return [
+        session.declare_subscriber(f"{prefix}/group/*/reply", on_reply),
+        session.declare_subscriber(f"{prefix}/group/*/request", on_request),
+    ]
 
 
 if __name__ == "__main__":

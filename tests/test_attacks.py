@@ -17,6 +17,7 @@ import queue
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -115,6 +116,19 @@ def start_agent(vehicles, endpoint: str, log: Path, *extra: str) -> subprocess.P
         return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=f, stderr=f, env=ENV, cwd=ROOT)
 
 
+def start_agents_with(host, tmp_path: Path, agents: list) -> None:
+    """Once the external host has started (and its strangers), start the agents L, F1, F2 by hand
+    (--insecure), appended to ``agents``; their logs in tmp_path/agent-<name>.log."""
+    launch = host._launch
+
+    def launch_agents() -> None:
+        launch()
+        for n in ("L", "F1", "F2"):
+            agents.append(start_agent([n], host.endpoint, tmp_path / f"agent-{n}.log", "--insecure"))
+
+    host._launch = launch_agents
+
+
 def with_strangers(host, make: list) -> list[Stranger]:
     """Start the strangers ``make(host)`` gives once the host's session is open, before its agents
     (the barrier: each has printed READY or REFUSED)."""
@@ -172,6 +186,7 @@ def test_a_stranger_reads_nothing_and_changes_nothing_in_a_processes_run(tmp_pat
         "foreign_frames_dropped": 0,  # nothing of theirs even reached the orchestrator
         "malformed_frames_dropped": 0,
         "conflicting_replies": 0,
+        "stale_replies_dropped": 0,
     }
     secret = host._secret.agent[1]
     assert cmdlines and not any(secret.encode() in c for c in cmdlines)
@@ -195,14 +210,7 @@ def test_forged_and_malformed_frames_on_an_insecure_external_run_are_not_heard(t
             ("rival-config", endpoint, h.keys.prefix, "client", MARKER_FACTORY, str(marker)),
         ],
     )
-    launch = host._launch
-
-    def launch_agents() -> None:
-        launch()
-        for n in ("L", "F1", "F2"):
-            agents.append(start_agent([n], endpoint, tmp_path / f"agent-{n}.log", "--insecure"))
-
-    host._launch = launch_agents
+    start_agents_with(host, tmp_path, agents)
     try:
         res = run_scenario(scenario(), agents="external", out_dir=tmp_path / "run", host=host)
         codes = [a.wait(timeout=30) for a in agents]
@@ -228,6 +236,79 @@ def test_forged_and_malformed_frames_on_an_insecure_external_run_are_not_heard(t
     for n, text in logs.items():  # the agents dropped the forged control frames and the rival's config
         assert "dropped a foreign frame" in text, (n, text[-2000:])
         assert "Traceback" not in text
+
+
+@pytest.mark.timeout(300)
+def test_replayed_old_replies_are_counted_not_queued_and_logged_once(tmp_path, reference, caplog):
+    """On --insecure a stranger replays genuine reply frames of earlier steps under their senders'
+    copied ids: the results are the reference's, every replayed frame is counted as stale (none as
+    conflicting), and the orchestrator logs one line per group for them, not one per frame."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    host = ExternalHost(endpoint=endpoint, insecure=True, startup_timeout_s=120.0)
+    agents: list[subprocess.Popen] = []
+    strangers = with_strangers(host, lambda h: [("replay", endpoint, h.keys.prefix, "client")])
+    start_agents_with(host, tmp_path, agents)
+    try:
+        with caplog.at_level("DEBUG", logger="orchestrator"):
+            res = run_scenario(scenario(), agents="external", out_dir=tmp_path / "run", host=host)
+        codes = [a.wait(timeout=30) for a in agents]
+    finally:
+        replayed = strangers[0].finish()
+        for p in agents:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        strangers[0].kill()
+    assert res.completed, res.stopped_reason
+    assert codes == [0, 0, 0]
+    assert same_results(reference, tmp_path / "run")
+    integrity = json.loads((tmp_path / "run" / "summary.json").read_text())["integrity"]
+    assert replayed > 100 and integrity["stale_replies_dropped"] > 100, (replayed, integrity)
+    assert integrity["conflicting_replies"] == 0 and integrity["malformed_frames_dropped"] == 0
+    stale = [r for r in caplog.records if "dropped a stale frame" in r.getMessage()]
+    assert 1 <= sum(r.levelname == "WARNING" for r in stale) <= 3  # one warning per group, the rest debug
+
+
+@pytest.mark.timeout(300)
+def test_a_second_agent_for_a_served_vehicle_is_named_and_refused(tmp_path, reference, caplog):
+    """A second `auv-cosim agent --vehicle L` while L's agent serves the run: the orchestrator says
+    so once, naming that process, drops its frames, and the results are the reference's."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    host = ExternalHost(endpoint=endpoint, insecure=True, startup_timeout_s=120.0)
+    agents: list[subprocess.Popen] = []
+    start_agents_with(host, tmp_path, agents)
+
+    class SecondAgent:  # a step observer: at step 1, when L is served, start another agent for L
+        def start(self, *args, **kwargs) -> None:
+            pass
+
+        def finish(self, summary) -> None:
+            pass
+
+        def __call__(self, k, *step) -> None:
+            if k == 1:
+                agents.append(start_agent(["L"], endpoint, tmp_path / "agent-L2.log", "--insecure"))
+                deadline = time.monotonic() + 60
+                while not host.integrity()["foreign_frames_dropped"]:  # the barrier: its READY heard
+                    assert time.monotonic() < deadline, (tmp_path / "agent-L2.log").read_text()
+                    time.sleep(0.01)
+
+    second_agent = SecondAgent()
+
+    try:
+        with caplog.at_level("WARNING", logger="orchestrator"):
+            res = run_scenario(
+                scenario(), agents="external", out_dir=tmp_path / "run", host=host, observers=[second_agent]
+            )
+    finally:
+        for p in agents:
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+    assert res.completed, res.stopped_reason
+    assert same_results(reference, tmp_path / "run")
+    (said,) = [r.getMessage() for r in caplog.records if "a second agent process" in r.getMessage()]
+    assert f"pid {agents[-1].pid}" in said and "announced L" in said and "refused" in said
 
 
 @pytest.mark.timeout(120)

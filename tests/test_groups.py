@@ -221,6 +221,7 @@ def test_a_killed_group_process_fails_every_vehicle_it_hosted(link):
         assert (failure.vehicle, failure.k) == ("F1", 4)
         assert "exited/lost" in failure.reason and "hosting F1, F2" in failure.reason
         assert "also failed at step 4: F2" in failure.reason
+        assert list(failure.others) == ["F2"] and "hosting F1, F2" in failure.others["F2"]
         assert set(failure.replies) == {"L", "F3"}
         # the master's "continue" policy asks F2 again: it fails at once, at the same step
         with pytest.raises(AgentFailure) as info:
@@ -319,22 +320,89 @@ def test_external_host_learns_the_groups_started_by_hand():
         reap(procs)
 
 
+class StartInBackground:
+    """``host.start(configs)`` in a thread, so that a test can act between the READYs; ``until``
+    waits for a condition of the host's own state (the barrier), failing on a start-up error."""
+
+    def __init__(self, host, configs: dict) -> None:
+        self.errors: list[BaseException] = []
+        self.thread = threading.Thread(target=self._start, args=(host, configs))
+        self.thread.start()
+
+    def _start(self, host, configs: dict) -> None:
+        try:
+            host.start(configs)
+        except BaseException as exc:
+            self.errors.append(exc)
+
+    def until(self, condition, what: str, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            assert time.monotonic() < deadline and not self.errors, (what, self.errors)
+            time.sleep(0.01)
+
+    def join(self, timeout_s: float = 90.0) -> None:
+        self.thread.join(timeout_s)
+        assert not self.errors and not self.thread.is_alive(), self.errors
+
+
 @pytest.mark.multiprocess
-@pytest.mark.timeout(120)
-def test_external_host_refuses_a_vehicle_claimed_by_two_processes():
+@pytest.mark.timeout(180)
+def test_external_host_refuses_the_second_claim_of_a_vehicle_and_goes_on(caplog):
+    """Agents started by hand: L+F1 serves, then F1+F2 claims F1 too: the second is refused, naming
+    both processes, the first keeps its vehicles, and a lone F2 process then fills the run."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    procs = [start_group(["L", "F1"], endpoint), start_group(["F1", "F2"], endpoint)]
+    configs = probe_configs(3)
+    procs = [start_group(["L", "F1"], endpoint)]
+
     try:
-        host = ExternalHost(endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=60.0)
-        with pytest.raises(AgentFailure) as info:  # whichever READY comes second is refused
-            host.start(probe_configs(3))
-        host.close()
-        reason = info.value.reason
-        assert info.value.vehicle == "F1" and "claimed by two agent processes" in reason, reason
-        assert f"pid {procs[0].pid}" in reason and f"pid {procs[1].pid}" in reason
-        assert "(L+F1)" in reason and "(F1+F2)" in reason
-        for proc in procs:  # the orchestrator is gone: both exit by themselves
-            proc.communicate(timeout=30)
+        with caplog.at_level("WARNING", logger="orchestrator"):
+            with ExternalHost(
+                endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=120.0
+            ) as host:
+                starting = StartInBackground(host, configs)
+                starting.until(lambda: "F1" in host._gid_of, "L+F1 registered")
+                procs.append(start_group(["F1", "F2"], endpoint))
+                starting.until(
+                    lambda: any("claimed by two" in r.getMessage() for r in caplog.records), "refused"
+                )
+                procs.append(start_group(["F2"], endpoint))
+                starting.join()
+                assert sorted(g.vehicles for g in host.placement()) == [("F2",), ("L", "F1")]
+                assert list(host.exchange(probe_requests(list(configs), 0, {}))) == ["L", "F1", "F2"]
+        (said,) = [
+            r.getMessage() for r in caplog.records if "claimed by two agent processes" in r.getMessage()
+        ]
+        assert f"pid {procs[0].pid} on" in said and f"pid {procs[1].pid} on" in said, said
+        assert "(L+F1)" in said and "(F1+F2)" in said and "the second is refused" in said
+    finally:
+        reap(procs)
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(180)
+def test_external_host_waits_again_for_an_agent_that_left_before_the_run(caplog):
+    """Agents started by hand: L's process is stopped before the others come; the orchestrator
+    says so and waits for L again, and the run starts once a new L process and the others are up."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    configs = probe_configs(3)
+    procs = [start_group(["L"], endpoint)]
+
+    try:
+        with caplog.at_level("WARNING", logger="orchestrator"):
+            with ExternalHost(
+                endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=120.0
+            ) as host:
+                starting = StartInBackground(host, configs)
+                starting.until(lambda: "L" in host._gid_of, "L registered")
+                procs[0].send_signal(signal.SIGTERM)
+                procs[0].wait(30)
+                starting.until(lambda: "L" not in host._gid_of, "L forgotten")
+                procs += [start_group([n], endpoint) for n in ("L", "F1", "F2")]
+                starting.join()
+                assert {g.pid for g in host.placement()} == {p.pid for p in procs[1:]}
+                assert list(host.exchange(probe_requests(list(configs), 0, {}))) == ["L", "F1", "F2"]
+        assert any("before the run started; waiting for it again" in r.getMessage() for r in caplog.records)
     finally:
         reap(procs)
 

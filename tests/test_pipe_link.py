@@ -209,3 +209,37 @@ def test_a_scheduled_kill_agent_gives_the_same_run_over_the_pipe_as_over_zenoh(t
     for f in ("timeseries.csv", "messages.csv"):
         assert (tmp_path / "pipe" / f).read_bytes() == (tmp_path / "zenoh" / f).read_bytes(), f
     assert agent_children() == []
+
+
+def test_stale_socket_directories_of_gone_orchestrators_are_removed(tmp_path):
+    """A SIGKILLed run leaves its socket directory behind: the next run removes this user's
+    directories whose socket no longer listens (or that hold none and are old), never a live one."""
+    import os
+    import socket as socket_module
+
+    from orchestrator.hosting.zenoh_hosts import SOCKET_DIR_PREFIX, remove_stale_socket_dirs
+
+    def socket_dir(name: str, listen: bool) -> tuple[Path, socket_module.socket]:
+        d = tmp_path / f"{SOCKET_DIR_PREFIX}{name}"
+        d.mkdir(mode=0o700)
+        s = socket_module.socket(socket_module.AF_UNIX, socket_module.SOCK_STREAM)
+        s.bind(str(d / "orchestrator.sock"))
+        if listen:
+            s.listen()
+        return d, s
+
+    gone, gone_sock = socket_dir("gone", listen=False)
+    gone_sock.close()  # the file stays; nothing accepts on it
+    live, live_sock = socket_dir("live", listen=True)
+    empty_old = tmp_path / f"{SOCKET_DIR_PREFIX}empty"
+    empty_old.mkdir()
+    os.utime(empty_old, (0, 0))
+    empty_new = tmp_path / f"{SOCKET_DIR_PREFIX}new"
+    empty_new.mkdir()  # being set up by a run that has not bound its socket yet
+    other = tmp_path / "somebody-else"
+    other.mkdir()
+    try:
+        assert sorted(remove_stale_socket_dirs(tmp_path)) == sorted([gone, empty_old])
+        assert live.is_dir() and empty_new.is_dir() and other.is_dir()
+    finally:
+        live_sock.close()

@@ -7,6 +7,7 @@ so these tests exercise the transport alone; tests/test_distributed.py runs the 
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import signal
@@ -579,6 +580,12 @@ def test_an_agent_given_a_malformed_endpoint_is_refused_at_once_not_retried(endp
     assert "retrying" not in p.stderr
     for ok in ("tcp/127.0.0.1:7447", "tls/host.example:7447", "unixsock-stream//tmp/x.sock"):
         assert endpoint_problem(ok) is None
+    from orchestrator.hosting.agent_process import lease_ms  # --lease-ms: refused, not the default
+
+    for bad in ("0", "-5", "99", "600001", "1.5", "x"):
+        with pytest.raises(argparse.ArgumentTypeError, match="valid: whole milliseconds from 100 to 600000"):
+            lease_ms(bad)
+    assert lease_ms("2500") == 2500
 
 
 @pytest.mark.multiprocess
@@ -642,3 +649,20 @@ def test_agent_log_names_stay_within_what_a_file_system_takes(tmp_path):
         assert len(name.encode()) <= LOG_NAME_MAX and name.startswith("agent-") and name.endswith(".log")
         (tmp_path / name).write_text("x")  # the file system takes it
     assert log_file_name(long) != log_file_name([*long[:3], "E" * 64])  # the digest keeps them apart
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(120)
+def test_agents_stopped_before_any_step_say_goodbye_and_exit_0(tmp_path, caplog):
+    """A run that ends before its first step (the agents are up, nothing is stepped): each agent
+    process still sends its BYE after its exit code is set, so the orchestrator does not wait for
+    its token to go, and each exits 0, logging that it served no step."""
+    with caplog.at_level("DEBUG", logger="orchestrator"):
+        with ProcessHost(factory=PROBE, log_dir=tmp_path / "agents") as host:
+            host.start(probe_configs(2))
+            procs = list(host.procs.values())
+    assert [p.returncode for p in procs] == [0, 0]
+    byes = {r.getMessage() for r in caplog.records if r.getMessage().startswith("goodbye from")}
+    assert byes == {"goodbye from the agent process of L", "goodbye from the agent process of F1"}, byes
+    for log in (tmp_path / "agents").glob("*.log"):
+        assert "stop received before any step; 0 steps served" in log.read_text(), log.read_text()[-2000:]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 
 import pytest
@@ -256,6 +257,11 @@ def test_a_non_finite_command_is_the_agents_failure_in_process_too():
         (["--agents", "inprocess", "--key-prefix", "lab"], "--key-prefix: only for"),
         (["--agents", "external", "--insecure", "--key-prefix", "a/*"], "key prefix 'a/*' is not valid"),
         (["--agents", "external", "--zenoh-config", "NOWHERE.json5"], "no such file"),
+        (
+            ["--agents", "external", "--insecure", "--credentials", "CREDS"],
+            "--insecure and --credentials contradict",
+        ),
+        (["--agents", "external", "--insecure", "--endpoint", "127.0.0.1:7447"], "is not a Zenoh endpoint"),
     ],
 )
 def test_refused_security_options_exit_2_and_write_nothing(tmp_path, capsys, argv, expected):
@@ -318,6 +324,35 @@ def test_credentials_new_writes_a_ca_and_keys_only_the_owner_reads(tmp_path, cap
     assert "already holds credentials" in capsys.readouterr().err
 
 
+def test_credentials_others_could_swap_or_read_are_refused_naming_the_fix(tmp_path):
+    """A credentials directory (or a file in it) that other users may write, or a private key they
+    may read, is refused for both roles with the mode and the chmod that fixes it."""
+    import os
+    import shutil
+
+    from orchestrator.cli import main
+    from orchestrator.hosting.credentials import tls_auth
+
+    good = tmp_path / "creds"
+    assert main(["credentials", "new", str(good)]) == 0
+    assert tls_auth(good, "agent").kind == tls_auth(good, "orchestrator").kind == "mtls"
+    cases = [
+        ("", 0o777, "the directory is writable by other users (mode 0777)", "chmod 700 it"),
+        ("ca.pem", 0o666, "ca.pem is writable by other users (mode 0666)", "chmod 600 it"),
+        ("agent-key.pem", 0o644, "the private key agent-key.pem is readable by other users (mode 0644)", ""),
+    ]
+    for i, (name, mode, why, fix) in enumerate(cases):
+        bad = tmp_path / f"bad{i}"
+        shutil.copytree(good, bad)
+        os.chmod(bad / name if name else bad, mode)
+        with pytest.raises(ValueError, match=re.escape(f"--credentials {bad}: {why}") + ".*" + fix):
+            tls_auth(bad, "agent")
+    sticky = tmp_path / "sticky"
+    shutil.copytree(good, sticky)
+    os.chmod(sticky, 0o1777)  # like /tmp: others cannot replace what is in it
+    assert tls_auth(sticky, "orchestrator").kind == "mtls"
+
+
 def test_dropped_frames_are_all_counted_but_warned_about_a_bounded_number_of_times():
     import logging
 
@@ -340,5 +375,6 @@ def test_dropped_frames_are_all_counted_but_warned_about_a_bounded_number_of_tim
         "foreign_frames_dropped": 500,
         "malformed_frames_dropped": 500,
         "conflicting_replies": 0,
+        "stale_replies_dropped": 0,
     }
     assert Count.warnings == MAX_WARNINGS + 1  # one per kind up to the cap, and the notice of the cap

@@ -11,6 +11,7 @@ import logging
 import os
 import shutil
 import subprocess
+import threading
 import zipfile
 from pathlib import Path
 
@@ -98,9 +99,37 @@ def compile_sources(unzipdir: Path, info: FMUInfo) -> Path:
     return out
 
 
+MAX_LIVE_UNPACKED_BYTES = 8 * 1024**3
+"""At most this many bytes of FMU archives unpacked by this process at once (8 GiB): one FMU may
+unpack to as much (inspection.MAX_UNPACKED_BYTES), and a plant per vehicle unpacks its own copy."""
+_live: dict[Path, int] = {}  # unzipdir -> the bytes unpacked there, until release_unpacked
+_live_lock = threading.Lock()
+
+
+def release_unpacked(unzipdir: Path) -> None:
+    """The FMU unpacked into ``unzipdir`` is gone (its directory removed): its bytes count no more."""
+    with _live_lock:
+        _live.pop(Path(unzipdir), None)
+
+
+def _reserve(info: FMUInfo, unzipdir: Path, zf: zipfile.ZipFile) -> None:
+    size = sum(i.file_size for i in zf.infolist())  # declared sizes bound what extraction writes
+    with _live_lock:
+        in_use = sum(_live.values())
+        if in_use + size > MAX_LIVE_UNPACKED_BYTES:
+            raise PlantError(
+                f"{info.path}: unpacking it takes {size} bytes beside the {in_use} bytes of the FMUs this "
+                f"process has unpacked already, more than the {MAX_LIVE_UNPACKED_BYTES // 1024**3} GiB at "
+                f"once (each plant unpacks its own copy: fewer vehicles on this FMU, or a smaller FMU)"
+            )
+        _live[Path(unzipdir)] = size
+
+
 def prepare_fmu(info: FMUInfo, unzipdir: Path) -> None:
-    """Extract the FMU into unzipdir and make sure a binary for this platform is there."""
+    """Extract the FMU into unzipdir and make sure a binary for this platform is there; the bytes
+    count against MAX_LIVE_UNPACKED_BYTES until ``release_unpacked(unzipdir)``."""
     with zipfile.ZipFile(info.path) as zf:
+        _reserve(info, unzipdir, zf)
         for member in zf.infolist():  # one by one, so that a member that cannot be unpacked is named
             try:
                 zf.extract(member, unzipdir)

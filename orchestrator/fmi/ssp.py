@@ -40,6 +40,7 @@ from fmpy.ssp import ssd as fssd
 from lxml import etree
 
 from orchestrator.common import close_matches
+from orchestrator.fmi.inspection import MAX_UNPACKED_BYTES, MAX_XML_BYTES
 from orchestrator.fmi.plant import PlantError
 
 log = logging.getLogger(__name__)
@@ -137,6 +138,14 @@ def _open_archive(path: Path) -> zipfile.ZipFile:
             f"{path}: no SystemStructure.ssd at the archive's root"
             + (f" (found {names}: only the default SystemStructure.ssd is read)" if names else "")
         )
+    ssd, total = zf.getinfo("SystemStructure.ssd").file_size, sum(i.file_size for i in zf.infolist())
+    for what, size, limit in (
+        ("SystemStructure.ssd unpacks to", ssd, MAX_XML_BYTES),
+        ("the archive unpacks to", total, MAX_UNPACKED_BYTES),
+    ):
+        if size > limit:  # a zip's declared sizes bound what reading its members gives
+            zf.close()
+            raise SSPError(f"{path}: {what} {size} bytes, more than the {limit // 1024**2} MiB an .ssp may")
     return zf
 
 
@@ -275,6 +284,7 @@ class _Flattener:
 
     def __init__(self, path: Path, zf: zipfile.ZipFile, members: set[str], types: dict, tmp: Path) -> None:
         self.path, self.zf, self.members, self.types, self.tmp = path, zf, members, types, tmp
+        self.copied: dict[str, Path] = {}  # archive member -> its copy in tmp
         self.components: list[ComponentSpec] = []
         self.connectors: dict[str, Connector] = {}  # path -> connector (components, root, sub-systems)
         self.relays: set[str] = set()  # sub-system connector paths
@@ -363,10 +373,13 @@ class _Flattener:
                 f"{self.where(label)}: implementation {implementation!r}; valid: any, CoSimulation, "
                 f"ModelExchange"
             )
-        target = self.tmp / f"{len(self.components):03d}" / Path(member).name
-        target.parent.mkdir()
-        with self.zf.open(member) as src, target.open("wb") as dst:
-            shutil.copyfileobj(src, dst)
+        target = self.copied.get(member)  # a member several components use is copied once
+        if target is None:
+            target = self.tmp / f"{len(self.copied):03d}" / Path(member).name
+            target.parent.mkdir()
+            with self.zf.open(member) as src, target.open("wb") as dst:
+                shutil.copyfileobj(src, dst)
+            self.copied[member] = target
         spec = ComponentSpec(name, source, target, IMPLEMENTATIONS[implementation])
         for conn in c.connectors:
             k = self._connector(name, conn, label)

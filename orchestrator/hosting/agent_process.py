@@ -78,6 +78,22 @@ not served by the vDSO: four per timed step); a prime, so that no periodic trigg
 with it."""
 
 
+MIN_LEASE_MS, MAX_LEASE_MS = 100, 600_000
+
+
+def lease_ms(text: str) -> int:
+    """argparse type of ``--lease-ms``: whole milliseconds from MIN_LEASE_MS to MAX_LEASE_MS."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not MIN_LEASE_MS <= value <= MAX_LEASE_MS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is invalid; valid: whole milliseconds from {MIN_LEASE_MS} to {MAX_LEASE_MS}"
+        )
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--vehicle",
@@ -112,7 +128,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="how long to wait for the orchestrator before giving up (default 300 s)",
     )
     parser.add_argument(
-        "--lease-ms", type=int, default=LEASE_MS, help=f"Zenoh link lease [ms] (default {LEASE_MS})"
+        "--lease-ms",
+        type=lease_ms,
+        default=LEASE_MS,
+        help=f"Zenoh link lease [ms], {MIN_LEASE_MS} to {MAX_LEASE_MS} (default {LEASE_MS})",
     )
     parser.add_argument(
         "--factory",
@@ -711,6 +730,15 @@ class _GroupServer:
         self.served += 1
 
     def _stop(self) -> None:
+        if self.served:
+            self._log_costs()
+        else:  # stopped before its first step: no per-step costs to speak of
+            log.info("%s: stop received before any step; 0 steps served", self.label)
+        self.stop_code = EXIT_ERROR if self.failed() else EXIT_OK  # before BYE: the orchestrator
+        self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
+        self.pub.put(encode_control(BYE), source_info=self.source)
+
+    def _log_costs(self) -> None:
         n, m = max(self.served, 1), max(self.sampled, 1)
         cpu_s = self.decode_cpu_s + self.step_cpu_s + self.encode_cpu_s
         log.info(
@@ -731,9 +759,6 @@ class _GroupServer:
             1e6 * (time.process_time() - self.cpu0) / n,
             resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,  # kB on Linux
         )
-        self.stop_code = EXIT_ERROR if self.failed() else EXIT_OK  # before BYE: the orchestrator
-        self.events.put(("exit", self.stop_code))  # may vanish as soon as it has the BYE
-        self.pub.put(encode_control(BYE), source_info=self.source)
 
 
 def _refusal(member: _Member, req) -> bytes:

@@ -129,8 +129,9 @@ def tls_auth(directory: str | Path, role: str) -> Auth:
                 f"--credentials {directory}: {name} is missing (valid: a directory made by "
                 f"`auv-cosim credentials new DIR`, holding {', '.join(sorted(FILES.values()))})"
             )
-    if (d / key).stat().st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        log.warning("%s is readable by other users: chmod 600 it", d / key)
+    why = _permission_problem(d, (FILES["ca"], cert, key), key)
+    if why:
+        raise ValueError(f"--credentials {directory}: {why}")
     side = "listen" if role == ORCHESTRATOR else "connect"
     items = [
         ("transport/link/tls/root_ca_certificate", json.dumps(str(d / FILES["ca"]))),
@@ -140,6 +141,28 @@ def tls_auth(directory: str | Path, role: str) -> Auth:
         ("transport/link/tls/verify_name_on_connect", "false"),
     ]
     return Auth(tuple(items), "mtls")
+
+
+def _permission_problem(d: Path, names: tuple[str, ...], key: str) -> str | None:
+    """Why the credentials in ``d`` cannot be trusted, or None: another user may write in the
+    directory (so swap the CA or a certificate; unless it is sticky) or in one of ``names``, or may
+    read the private key ``key`` (as ssh refuses an unprotected private key file)."""
+    st = d.stat()
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
+        return (
+            f"the directory is writable by other users (mode {stat.S_IMODE(st.st_mode):04o}): they could "
+            "replace the CA or a certificate; chmod 700 it"
+        )
+    for name in names:
+        mode = (d / name).stat().st_mode
+        if mode & (stat.S_IWGRP | stat.S_IWOTH):
+            return f"{name} is writable by other users (mode {stat.S_IMODE(mode):04o}): chmod 600 it"
+    mode = (d / key).stat().st_mode
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        return (
+            f"the private key {key} is readable by other users (mode {stat.S_IMODE(mode):04o}): chmod 600 it"
+        )
+    return None
 
 
 def file_auth(path: str | Path) -> Auth:
@@ -194,6 +217,12 @@ def choose_auth(
     ``zenoh_config`` file sets up; without either, only ``insecure`` (explicit, warned once)."""
     tls = endpoint.startswith("tls/")
     auth = NO_AUTH
+    if insecure and (credentials is not None or zenoh_config is not None):
+        given = "--credentials" if credentials is not None else "--zenoh-config"
+        raise ValueError(
+            f"--insecure and {given} contradict each other: give {given} (authenticated sessions) or "
+            "--insecure (none, on a trusted network), not both"
+        )
     if credentials is not None:
         if not tls:
             raise ValueError(

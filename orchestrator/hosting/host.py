@@ -36,12 +36,21 @@ class AgentFailure(Exception):  # noqa: N818 - the contract's name
     under the "continue" policy and asks only the agents missing from it again).
     """
 
-    def __init__(self, vehicle: str, k: int, reason: str, replies: dict[str, StepReply] | None = None):
+    def __init__(
+        self,
+        vehicle: str,
+        k: int,
+        reason: str,
+        replies: dict[str, StepReply] | None = None,
+        others: dict[str, str] | None = None,
+    ):
         super().__init__(f"agent {vehicle!r} failed at step {k}: {reason}")
         self.vehicle = vehicle
         self.k = k
         self.reason = reason
         self.replies: dict[str, StepReply] = dict(replies or {})
+        # the other agents that failed at the same step (e.g. of the same process), with their reasons
+        self.others: dict[str, str] = dict(others or {})
 
 
 class AgentHost(Protocol):

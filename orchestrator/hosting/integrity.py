@@ -35,7 +35,8 @@ def sender_zid(sample) -> str | None:
 
 class FrameLedger:
     """The frames one receiver dropped: foreign (not from the expected session), malformed (that do
-    not decode) and conflicting (a second, different reply for the same group and step); one
+    not decode), conflicting (a second, different reply for the same group and step) and stale (a
+    reply of the expected session for another step: a replay); one
     warning per (reason, sender, key), the rest at debug level. Thread-safe (Zenoh's callbacks)."""
 
     def __init__(self, logger: logging.Logger, label: str) -> None:
@@ -43,6 +44,7 @@ class FrameLedger:
         self.foreign = 0
         self.malformed = 0
         self.conflicting = 0
+        self.stale = 0
         self._lock = threading.Lock()
         self._said: set[tuple[str, str | None, str]] = set()
 
@@ -83,10 +85,18 @@ class FrameLedger:
             self.conflicting += 1
             self._note("conflicting", key, sender, why)
 
+    def stale_reply(self, key: str, sender: str | None, why: str) -> None:
+        """A reply of the expected session for a step other than the one awaited (a replay, or a
+        reply the run had stopped waiting for)."""
+        with self._lock:
+            self.stale += 1
+            self._note("stale", key, sender, why)
+
     def counts(self) -> dict[str, int]:
         with self._lock:
             return {
                 "foreign_frames_dropped": self.foreign,
                 "malformed_frames_dropped": self.malformed,
                 "conflicting_replies": self.conflicting,
+                "stale_replies_dropped": self.stale,
             }

@@ -100,11 +100,22 @@ DEFAULT_EXTERNAL_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_EXTERNAL_PORT}"
 TOKEN_GONE, LINK_DOWN = "liveliness token gone", "its Zenoh link went down"
 
 
+REPLY_KIND = bytes((GROUP_REPLY,))  # the first byte of a GROUP_REPLY frame
+READY_KIND = bytes((READY,))
+MAX_QUEUED_FRAMES = 10_000
+"""Frames of the agents' sessions (other than the awaited replies) queued for the orchestrator's
+loop at most; beyond, a frame is dropped and counted (``stale_replies_dropped``)."""
+
+
 class ZenohHost:
     """What ProcessHost and ExternalHost share: the orchestrator's session, barrier and exchange."""
 
     _mode = "peer"
     STEP_LINK = "zenoh"  # how the step frames travel (summary.json integrity.step_link)
+    # agents started by hand (ExternalHost): before the run starts, a vehicle claimed a second time
+    # is refused and the first process keeps it, and a process that leaves is waited for again
+    # (spawned agents: either ends the run's start, named)
+    REFUSE_LATECOMERS = False
 
     def __init__(
         self,
@@ -237,12 +248,26 @@ class ZenohHost:
 
         zids, ledger, configs = self._zids, self._ledger, self._configs
 
+        rivals: set[str | None] = set()  # the sessions told of as a second agent of a group
+
         def drop_stranger(key: str, data: bytes, zid: str | None, want: str | None) -> None:
             why = frame_problem(data)
             if why:
                 ledger.malformed_frame(key, zid, why)
-            else:
-                ledger.foreign_frame(key, zid, want)
+                return
+            ledger.foreign_frame(key, zid, want)
+            if want is not None and data[:1] == READY_KIND and zid not in rivals:
+                rivals.add(zid)  # a second agent process for a group that has one: said once, plainly
+                body = decode_control(data)[1]
+                log.warning(
+                    "a second agent process (pid %s on %s, session %s) announced %s, which the agent "
+                    "process of session %s already serves; refused (its frames are dropped): stop it",
+                    body.get("pid"),
+                    body.get("host"),
+                    zid,
+                    keys.name_from(key),
+                    want,
+                )
 
         def on_reply(sample) -> None:
             try:
@@ -256,6 +281,13 @@ class ZenohHost:
                     return
                 data = sample.payload.to_bytes()
                 if want is None or collector.offer(gid, data) is OTHER:
+                    if want is not None and data[:1] == REPLY_KIND and len(data) >= GROUP_HEAD.size:
+                        got = FRAME_K.unpack_from(data, 2)[0]  # another step's reply: counted here,
+                        ledger.stale_reply(key, zid, f"a reply for step {got}, not the one awaited")
+                        return  # not queued, so a replay cannot grow the queue or the log
+                    if ev.qsize() >= MAX_QUEUED_FRAMES:  # a flood of other frames: dropped, counted
+                        ledger.stale_reply(key, zid, f"more than {MAX_QUEUED_FRAMES} frames waiting")
+                        return
                     ev.put((gid, "msg", (data, zid)))
             except Exception as exc:  # never a traceback out of Zenoh's callback
                 log.error("a reply frame could not be handled: %s: %s", type(exc).__name__, exc)
@@ -340,10 +372,18 @@ class ZenohHost:
                 self._on_startup_frame(name, *payload)
             elif what == "lost" and name in self._gid_of and not self._token_present(name):
                 group = self._groups[self._gid_of[name]]
-                raise AgentFailure(name, -1, f"{group.lost(TOKEN_GONE)} during startup")
+                if not self.REFUSE_LATECOMERS:
+                    raise AgentFailure(name, -1, f"{group.lost(TOKEN_GONE)} during startup")
+                log.warning("%s before the run started; waiting for it again", group.lost(TOKEN_GONE))
+                self._forget(self._gid_of[name])
             elif what == "link_down":
                 for gid in self._link_down(name):
-                    raise AgentFailure(gid, -1, f"{self._groups[gid].lost(LINK_DOWN)} during startup")
+                    if not self.REFUSE_LATECOMERS:
+                        raise AgentFailure(gid, -1, f"{self._groups[gid].lost(LINK_DOWN)} during startup")
+                    log.warning(
+                        "%s before the run started; waiting for it again", self._groups[gid].lost(LINK_DOWN)
+                    )
+                    self._forget(gid)
         undeclare_all(self._listeners, log)  # see the module docstring
         self._listeners.clear()
         log.info(
@@ -417,18 +457,21 @@ class ZenohHost:
                 )
             other = self._groups.get(self._gid_of.get(n, ""))
             if other is not None and other != group:
-                raise AgentFailure(
-                    n,
-                    -1,
+                why = (
                     f"vehicle {n!r} is claimed by two agent processes: pid {other.pid} on {other.host} "
                     f"({group_label(other.vehicles)}) and pid {group.pid} on {group.host} "
-                    f"({group_label(group.vehicles)}); stop one",
+                    f"({group_label(group.vehicles)})"
                 )
+                if self.REFUSE_LATECOMERS:  # agents started by hand: the first keeps it, the run goes on
+                    log.warning("%s; the second is refused (its frames are dropped): stop it", why)
+                    return
+                raise AgentFailure(n, -1, why + "; stop one")
         if gid in self._groups:
             return  # the same READY again
         self._groups[gid] = group
         self._zids[gid] = zid
         for i, n in enumerate(group.vehicles):
+            self._lost.discard(n)  # a token gone before this READY was another process's
             self._gid_of[n] = gid
             self._index[n] = i
             entry = body.get("vehicles", {}).get(n, {})
@@ -445,6 +488,22 @@ class ZenohHost:
         self._sources[gid] = source_info(zenoh, pub)
         self._listeners.append(pub.declare_matching_listener(lambda status: ev.put((gid, "match", None))))
         log.debug("agent process %s ready (%s)", group_label(group.vehicles), group.where())
+
+    def _forget(self, gid: str) -> None:
+        """Undo ``_register`` of a group whose process left before the run started (agents started
+        by hand): its vehicles are missing again, and a new READY for them is heard."""
+        group = self._groups.pop(gid)
+        self._zids.pop(gid, None)
+        self._sources.pop(gid, None)
+        pub = self._pubs.pop(gid, None)
+        if pub is not None:
+            undeclare_all([pub], log)
+        for n in group.vehicles:
+            self._gid_of.pop(n, None)
+            self._index.pop(n, None)
+            self._diag_names.pop(n, None)
+            self._alive.discard(n)
+            self._lost.discard(n)  # a new process's token is its own
 
     def diagnostic_names(self) -> dict[str, tuple[str, ...]]:
         return {n: self._diag_names[n] for n in self._configs if n in self._diag_names}
@@ -629,10 +688,10 @@ class ZenohHost:
         """A frame on ``gid``'s reply key during step k that the collector did not take: a reply of
         another step (logged), a READY of another process (logged), or one that does not decode
         (counted; from the group's own session, the reason its vehicles fail, returned)."""
-        if data[:1] == bytes((GROUP_REPLY,)) and len(data) >= GROUP_HEAD.size:
+        if data[:1] == REPLY_KIND and len(data) >= GROUP_HEAD.size:
             if self._collector.offer(gid, data) is OTHER:
                 got = FRAME_K.unpack_from(data, 2)[0]
-                log.warning("agent process %s replied for step %d during step %d; ignored", gid, got, k)
+                self._ledger.stale_reply(self.keys.reply(gid), zid, f"a reply for step {got} during step {k}")
             return ""
         kind, body = self._control(gid, data, zid)
         if kind is None:
@@ -680,7 +739,7 @@ class ZenohHost:
         others = [n for n in new if n != first]
         if others:
             reason += f"; also failed at step {k}: {', '.join(others)}"
-        raise AgentFailure(first, k, reason, replies)
+        raise AgentFailure(first, k, reason, replies, {n: failures[n] for n in others})
 
     def kill(self, name: str) -> None:
         raise NotImplementedError
@@ -734,6 +793,7 @@ class ZenohHost:
             except queue.Empty:
                 continue
             if what == "msg" and payload[0][:1] == bytes((BYE,)) and payload[1] == self._zids.get(name):
+                log.debug("goodbye from the agent process of %s", group_label(groups[name].vehicles))
                 waiting.discard(name)
             elif what == "link_down":
                 waiting.difference_update(self._link_down(name))

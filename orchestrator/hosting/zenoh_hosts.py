@@ -4,6 +4,7 @@ describes the startup barrier, failure detection and who is heard)."""
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import logging
 import os
@@ -48,6 +49,37 @@ def log_file_name(vehicles: Sequence[str]) -> str:
     digest = hashlib.sha256(label.encode()).hexdigest()[:8]
     first = vehicles[0].encode()[:64].decode(errors="ignore")  # 64 bytes of it at most
     return f"agent-{first}+{len(vehicles) - 1}-more-{digest}.log"
+
+
+SOCKET_DIR_PREFIX = "auv-cosim-zenoh-"
+REAP_GRACE_S = 2.0
+"""How long a spawned agent process has to exit on its own after the run's STOP before SIGTERM [s]."""
+
+
+def remove_stale_socket_dirs(tmp: Path) -> list[Path]:
+    """Remove this user's socket directories of orchestrators that are gone (a SIGKILLed run leaves
+    its directory behind): one whose ``orchestrator.sock`` no longer accepts a connection, or that
+    holds no socket and is older than a minute (one being set up is younger). Returns them."""
+    removed = []
+    uid = os.getuid()
+    for d in tmp.glob(SOCKET_DIR_PREFIX + "*"):
+        try:
+            st = d.lstat()
+            if not d.is_dir() or d.is_symlink() or st.st_uid != uid:
+                continue
+            sock = d / "orchestrator.sock"
+            if sock.exists():
+                with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
+                    probe.settimeout(0.2)
+                    if probe.connect_ex(str(sock)) not in (errno.ECONNREFUSED, errno.ENOENT):
+                        continue  # a live orchestrator listens there (or is too busy to answer: kept)
+            elif time.time() - st.st_mtime < 60:
+                continue
+        except OSError:
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(d)
+    return removed
 
 
 class ProcessHost(ZenohHost):
@@ -101,7 +133,8 @@ class ProcessHost(ZenohHost):
         if hasattr(socket, "AF_UNIX") and os.name == "posix":
             if self._socket_dir is not None:  # a second try to open the session: a fresh directory
                 shutil.rmtree(self._socket_dir, ignore_errors=True)
-            self._socket_dir = tempfile.mkdtemp(prefix="auv-cosim-zenoh-")  # 0700
+            remove_stale_socket_dirs(Path(tempfile.gettempdir()))
+            self._socket_dir = tempfile.mkdtemp(prefix=SOCKET_DIR_PREFIX)  # 0700
             path = os.path.join(self._socket_dir, "orchestrator.sock")
             if len(path.encode()) < UNIX_PATH_MAX:
                 self.endpoint = f"unixsock-stream/{path}"
@@ -238,10 +271,18 @@ class ProcessHost(ZenohHost):
         log.info("killed agent %s (pid %d)", name, proc.pid)
 
     def _reap(self) -> None:
-        deadline = time.monotonic() + self.shutdown_timeout_s
+        """Wait for every spawned process: a short grace (one told STOP exits at once), then SIGTERM
+        (it leaves through its finally blocks: one that never got the STOP, e.g. not yet subscribed
+        when a start-up failed elsewhere), then, after the rest of the shutdown timeout, SIGKILL."""
+        now = time.monotonic()
+        deadline, grace = now + self.shutdown_timeout_s, now + min(REAP_GRACE_S, self.shutdown_timeout_s)
         for gid, proc in self.procs.items():
             try:
-                wait_exit(proc, max(0.0, deadline - time.monotonic()))
+                try:
+                    wait_exit(proc, max(0.0, grace - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    proc.terminate()
+                    wait_exit(proc, max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 log.warning(
                     "the agent process of %s (pid %d) did not stop within %g s; killing it",
@@ -270,6 +311,8 @@ class ProcessHost(ZenohHost):
 class ExternalHost(ZenohHost):
     """Agent processes started by hand, possibly on other hosts, each hosting one or more vehicles;
     the orchestrator is a Zenoh router and learns the placement from their READY frames."""
+
+    REFUSE_LATECOMERS = True
 
     _mode = "router"
 

@@ -19,6 +19,10 @@ from orchestrator.runtime.checker import Checker
 
 MAX_STEPS = 10**7
 """A run has at most this many communication steps (stop_time / step)."""
+MAX_VEHICLES = 256
+"""A scenario has at most this many vehicles: the agents' configs are checked against the whole
+formation (each follower's offsets table), so loading grows with the square of the fleet; a larger
+fleet is refused before that work starts."""
 MAX_RUN_MEMORY = 4 * 1024**3
 """The estimated memory of a run's results is at most this many bytes (4 GiB)."""
 COLUMNS_PER_VEHICLE = (
@@ -94,13 +98,23 @@ def check_agent_numbers(chk: Checker, doc: dict) -> None:
         for dotted, value in _numbers(table, where):
             key = dotted.split(".agent.", 1)[-1] if ".agent." in dotted else dotted.split("agent.", 1)[-1]
             key = key.split(".", 1)[1] if key.startswith(("leader.", "follower.")) else key
-            if abs(value) > AGENT_NUMBER_BOUND and not key.startswith(UNBOUNDED_PREFIX):
-                chk.error(
-                    dotted,
-                    value,
-                    f"must be within +-{AGENT_NUMBER_BOUND:g} (a gain or threshold of that size is not a "
-                    "setting of a vehicle)",
-                )
+            why = agent_number_problem(key, value)
+            if why:
+                chk.error(dotted, value, why)
+
+
+def agent_number_problem(key: str, value: object) -> str | None:
+    """Why the number ``value`` of the agent key ``key`` (e.g. ``consensus.k_i0``: at load, or set
+    by a set_parameter event) is refused, or None: beyond AGENT_NUMBER_BOUND, ``tracking.limits``
+    excepted."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or key.startswith(UNBOUNDED_PREFIX):
+        return None
+    if (isinstance(value, int) or math.isfinite(value)) and abs(value) > AGENT_NUMBER_BOUND:  # ints: any size
+        return (
+            f"must be within +-{AGENT_NUMBER_BOUND:g} (a gain or threshold of that size is not a setting "
+            "of a vehicle)"
+        )
+    return None
 
 
 def _numbers(value, dotted: str):
@@ -114,3 +128,11 @@ def _numbers(value, dotted: str):
         yield dotted, value
     elif isinstance(value, float) and math.isfinite(value):  # nan and inf are the agent's to refuse
         yield dotted, value
+
+
+def vehicle_count_fits(chk: Checker, raw_vehicles: object) -> bool:
+    """Whether [[vehicles]] has at most MAX_VEHICLES entries (reported, with the count, when not)."""
+    if not isinstance(raw_vehicles, list) or len(raw_vehicles) <= MAX_VEHICLES:
+        return True
+    chk.error("vehicles", f"<{len(raw_vehicles)} vehicles>", f"at most {MAX_VEHICLES} vehicles")
+    return False
