@@ -185,6 +185,38 @@ def output_dir(text: str) -> Path:
     return Path(text)
 
 
+def output_file(text: str) -> Path:
+    """argparse type of an output file option (``--output CSV``, ``--plot PNG``): the path, or
+    ArgumentTypeError when it is a directory or its directory cannot be written in (checked before
+    any work, so a long run is not lost to a typo in the path)."""
+    path = Path(text)
+    parent = Path(os.path.abspath(path)).parent
+    if path.is_dir():
+        why = "is a directory"
+    elif not parent.is_dir():
+        why = (
+            f"its directory {parent} does not exist"
+            if not parent.exists()
+            else f"{parent} is not a directory"
+        )
+    elif not os.access(parent, os.W_OK | os.X_OK):
+        why = f"its directory {parent} is not writable by this user"
+    else:
+        return path
+    raise argparse.ArgumentTypeError(f"{text}: {why}; valid: a file path in an existing, writable directory")
+
+
+def relative_tolerance(text: str) -> float:
+    """argparse type of ``--rtol``: a number strictly between 0 and 1, else ArgumentTypeError."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid; valid: a number between 0 and 1 (e.g. 1e-6)")
+    return value
+
+
 SEED_MAX = 2**63 - 1
 """The largest seed (a scenario's simulation.seed is an integer of at most 64 bits, >= 0)."""
 

@@ -265,7 +265,8 @@ def test_inspect_describes_clocks_scheduled_execution_arrays(fmi3, capsys):
     row = next(line for line in out.splitlines() if line.split()[:1] == ["u"])
     assert row.split()[:4] == ["u", "input", "continuous", "Float64[2]"]
     assert main(["fmu", "inspect", str(fmi3["Feedthrough"])]) == 0
-    assert "left alone        String_parameter (String)" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "left alone        String_parameter (String)" in out
 
 
 def test_model_exchange_with_clocks_is_refused(auv_fmus, tmp_path):

@@ -187,3 +187,53 @@ def test_simulate_errors_are_clear(mworks_fmu, model_fmus, tmp_path, capsys):
     inp = write_inputs(tmp_path / "in.csv", ["speed"], [[0, 1]])
     assert main(["fmu", "simulate", str(model_fmus["Dahlquist"]), "--input", str(inp)]) == 2
     assert "column(s) ['speed'] are not inputs of Dahlquist-rumoca-fmi2.fmu" in capsys.readouterr().err
+
+
+def test_simulate_options_are_checked_before_the_run(model_fmus, tmp_path, capsys):
+    """--rtol outside (0, 1), an --output or --plot in a directory that is not there (or a directory
+    itself) are refused by argparse (exit 2) before any step; --rtol / --solver on a Co-Simulation run
+    do nothing and say so."""
+    fmu = str(model_fmus["Dahlquist"])
+    for bad in ("-1", "0", "1", "nan", "inf", "abc"):
+        with pytest.raises(SystemExit) as exc:
+            main(["fmu", "simulate", fmu, "--interface", "me", "--rtol", bad])
+        assert exc.value.code == 2
+        assert (
+            f"argument --rtol: {bad!r} is invalid; valid: a number between 0 and 1" in capsys.readouterr().err
+        )
+    for option, path, why in (
+        ("--output", tmp_path / "absent" / "x.csv", "does not exist"),
+        ("--plot", tmp_path, "is a directory"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main(["fmu", "simulate", fmu, option, str(path)])
+        assert exc.value.code == 2
+        assert f"argument {option}: {path}: " in (err := capsys.readouterr().err) and why in err
+    assert main(["fmu", "simulate", fmu, "--interface", "cs", "--rtol", "1e-6", "--solver", "rk4"]) == 0
+    assert (
+        "note: --rtol 1e-06 and --solver rk4: for Model Exchange; this run is Co-Simulation"
+        in capsys.readouterr().out
+    )
+    assert main(["fmu", "simulate", fmu, "--interface", "me", "--rtol", "1e-6"]) == 0
+    assert "note:" not in capsys.readouterr().out
+
+
+def test_a_stop_time_off_the_step_grid_ends_as_fmpy_ends(tmp_path):
+    """--stop 1.5 --step 0.2: rows at t0 + k h, then a last, shorter step to 1.5 where the FMU takes
+    a variable step (FMPy's rule and time labels, bit for bit); never past the stop time."""
+    import fmpy
+
+    from orchestrator.fmi.cli import _step_count, simulate
+    from tests.fixtures.reference_fmus.build import build_reference_fmu
+
+    fmu = build_reference_fmu("Feedthrough", 2, tmp_path)
+    for interface, fmi_type in (("cs", "CoSimulation"), ("me", "ModelExchange")):
+        rows = simulate(fmu, interface=interface, stop=1.5, step=0.2)[1]
+        ref = fmpy.simulate_fmu(str(fmu), stop_time=1.5, output_interval=0.2, fmi_type=fmi_type)
+        assert [r[0] for r in rows] == [float(t) for t in ref["time"]], interface
+        assert rows[-1][0] == 1.5
+    assert _step_count(0.0, 1.5, 0.2, variable=True) == (7, pytest.approx(0.1))
+    assert _step_count(0.0, 1.5, 0.2, variable=False) == (7, 0.0)  # stops at 1.4, never at 1.6
+    assert _step_count(0.0, 1.0, 0.1, variable=False) == (10, 0.0)
+    assert _step_count(0.0, 0.01, 1.0, variable=True) == (0, 0.01)
+    assert _step_count(0.0, 0.3, 1.0, variable=False) == (0, 0.0)  # the step is longer: the start row alone

@@ -84,6 +84,16 @@ def test_parse_valid_map_keeps_canonical_order_and_units():
             r"\[command\] tau_u and \[disturbance\] tau_d1 are both bound to the FMU input 'tau_u'",
         ),
         (
+            lambda d: (
+                d["command"].update(tau_r={"variable": "tau_q"}),
+                d["disturbance"].update(tau_d1={"variable": "tau_u"}, tau_d5={"variable": "tau_u"}),
+                d["disturbance"]["missing"].remove("tau_d5"),
+            ),
+            r"\[command\] tau_u, \[disturbance\] tau_d1 and \[disturbance\] tau_d5 are all bound to the "
+            r"FMU input 'tau_u'; \[command\] tau_q and \[command\] tau_r are both bound to the FMU input "
+            r"'tau_q'; valid: each input bound once",
+        ),
+        (
             lambda d: d.update(initial={"x": "x0", "y": {"variable": "x0"}}),
             r"\[initial\] x and \[initial\] y are both bound to 'x0'",
         ),
@@ -156,6 +166,14 @@ def test_check_against_model_causality_and_close_matches(auv_fmus, auv_map, tmp_
         check_against_model(type(base)(**{**base.__dict__, "command": cmd}), md)
     init = {**base.initial, "x": Binding("x", "tau_u")}  # inputs may carry a start value: accepted
     assert check_against_model(type(base)(**{**base.__dict__, "initial": init}), md) == []
+    # a parameter alias on an input would be set again by the plant's inputs: refused
+    params = {**base.parameters, "mass": Binding("mass", "tau_u")}
+    with pytest.raises(
+        InterfaceMapError,
+        match=r"\[parameters\] mass: variable 'tau_u' \(causality 'input', variability 'continuous'\) cannot "
+        r"be set as a parameter; valid: a variable of causality 'parameter'",
+    ):
+        check_against_model(type(base)(**{**base.__dict__, "parameters": params}), md)
 
 
 def test_hierarchical_names_close_matches():

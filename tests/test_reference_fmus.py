@@ -159,9 +159,26 @@ def test_feedthrough_every_integer_width_is_exact(reference, tmp_path):
         ):
             assert first[at[f"{t}_output"]] == lo, (interface, t)  # the value at t0, set in initialisation
             assert last[at[f"{t}_output"]] == hi, (interface, t)
-        # 64-bit: the outputs are read as doubles; the inputs were set exactly (nearest double shown)
-        assert last[at["Int64_output"]] == float(2**63 - 1) and last[at["UInt64_output"]] == float(2**64 - 1)
-        assert first[at["Int64_output"]] == float(-(2**63))
+        # 64-bit: set and read back as exact ints (a double would round 2**63 - 1 to 2**63)
+        assert last[at["Int64_output"]] == 2**63 - 1 and type(last[at["Int64_output"]]) is int
+        assert last[at["UInt64_output"]] == 2**64 - 1 and first[at["Int64_output"]] == -(2**63)
+        assert (
+            type(last[at["Boolean_output"]]) is int and type(last[at["Float32_continuous_output"]]) is float
+        )
+
+
+def test_integer_outputs_keep_every_digit_in_the_csv(reference, tmp_path):
+    """`fmu simulate --output`: an Int64 / UInt64 output beyond 2**53 is written with every digit (as
+    FMPy's write_csv writes an integer column), a Boolean as 0/1, a Float64 as its repr."""
+    inp = tmp_path / "in.csv"
+    inp.write_text("time,Int64_input,UInt64_input,Boolean_input\n0,9007199254740993,18446744073709551615,1\n")
+    out = tmp_path / "out.csv"
+    args = ["fmu", "simulate", str(reference[("Feedthrough", 3)]), "--input", str(inp), "--stop", "1"]
+    assert main([*args, "--step", "0.5", "--output", str(out)]) == 0
+    header, *rows = [line.split(",") for line in out.read_text().splitlines()]
+    row = dict(zip(header, rows[-1], strict=True))
+    assert row["Int64_output"] == "9007199254740993" and row["UInt64_output"] == "18446744073709551615"
+    assert row["Boolean_output"] == "1" and row["time"] == "1.0" and row["Float64_continuous_output"] == "0.0"
 
 
 def test_feedthrough_discrete_input_is_held_and_an_event_in_me(reference, tmp_path):
@@ -371,3 +388,13 @@ def test_simulate_with_map_refuses_a_column_for_a_missing_disturbance(reference,
     bad.write_text("time,tau_u,tau_d2\n0,1,0.5\n")
     assert main(["fmu", "simulate", fmu, "--map", str(mp), "--input", str(bad)]) == 2
     assert "column 'tau_d2': the map" in capsys.readouterr().err
+
+
+def test_inspect_lists_a_string_input_as_settable_not_left_alone(reference, capsys):
+    """Feedthrough 3.0's String_input is set from an --input column (`fmu simulate`): `fmu inspect`
+    says so, and lists only the types nothing reads or sets as left alone."""
+    assert main(["fmu", "inspect", str(reference[("Feedthrough", 3)])]) == 0
+    out = capsys.readouterr().out
+    left_alone = next(line for line in out.splitlines() if line.startswith("left alone"))
+    assert "String_output (String)" in left_alone and "String_input" not in left_alone
+    assert "string inputs     String_input: set from an --input column, else their start values" in out

@@ -12,12 +12,14 @@ import argparse
 import csv
 import itertools
 import logging
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, Command
+from orchestrator.common import output_file, relative_tolerance
 from orchestrator.fmi.compile import CompilerNotFoundError, find_compiler
 from orchestrator.fmi.experiment import resolve_times
 from orchestrator.fmi.in_process import choose_interface
@@ -124,9 +126,17 @@ def _support_lines(info: FMUInfo) -> list[str]:
         )
         lines.append(f"arrays            {listed}: one value per element (x[1], ...)")
     unused = unused_variables(md)
-    if unused:
-        listed = ", ".join(f"{v.name} ({v.type})" for v in unused)
-        lines.append(f"left alone        {listed}: types auv-cosim does not read or set")
+    if unused:  # a String input is set when named (an --input column), so it is not among them
+        listed = ", ".join(
+            f"{v.name} ({v.type})" for v in unused if not (v.type == "String" and v.causality == "input")
+        )
+        strings = [v.name for v in unused if v.type == "String" and v.causality == "input"]
+        if listed:
+            lines.append(f"left alone        {listed}: types auv-cosim does not read or set")
+        if strings:
+            lines.append(
+                f"string inputs     {', '.join(strings)}: set from an --input column, else their start values"
+            )
     for v in found:
         interval = f", interval {v.intervalDecimal:g} s" if v.intervalDecimal is not None else ""
         lines.append(f"clock             {v.name} ({v.causality}, {v.intervalVariability or '?'}{interval})")
@@ -244,12 +254,14 @@ def add_arguments_simulate(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--output",
-        type=Path,
+        type=output_file,
         default=None,
         metavar="CSV",
         help="write the outputs here (time + every output / canonical measurement)",
     )
-    parser.add_argument("--plot", type=Path, default=None, metavar="PNG", help="write a plot of the outputs")
+    parser.add_argument(
+        "--plot", type=output_file, default=None, metavar="PNG", help="write a plot of the outputs"
+    )
     parser.add_argument(
         "--solver",
         choices=("cvode", "rk4", "euler"),
@@ -258,9 +270,10 @@ def add_arguments_simulate(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rtol",
-        type=float,
+        type=relative_tolerance,
         default=None,
-        help="CVode relative tolerance (default: the FMU's DefaultExperiment tolerance, else 1e-8)",
+        help="Model Exchange: CVode's relative tolerance, between 0 and 1 (default: the FMU's "
+        "DefaultExperiment tolerance, else 1e-8)",
     )
     parser.add_argument(
         "--input-interpolation",
@@ -351,15 +364,21 @@ def simulate(
     else:
         info = inspect_fmu(fmu)
         t0, t1, h = _experiment(info, start, stop, step)
+    cs = info is not None and choose_interface(info, interface) == "cs"
+    unused = [f"--rtol {rtol:g}"] if cs and rtol is not None else []
+    unused += [f"--solver {solver}"] if cs and solver != "cvode" else []
+    if unused and notes is not None:
+        notes.append(
+            f"{' and '.join(unused)}: for Model Exchange; this run is Co-Simulation (the FMU's own solver)"
+        )
     if rtol is None:
-        de = info.model_description.defaultExperiment if info is not None else None
-        rtol = float(de.tolerance) if de is not None and de.tolerance else 1e-8
+        rtol = _default_tolerance(info)
     if input_interpolation not in INTERPOLATIONS:
         raise ValueError(f"input_interpolation {input_interpolation!r}; valid: {list(INTERPOLATIONS)}")
     table = InputTable(input_csv) if input_csv else None
     if table is not None and info is None:
         table.check_numbers()  # a system's inputs: numbers
-    n_steps = _step_count(t0, t1, h)
+    n_steps, last = _step_count(t0, t1, h, variable=_splits(info, interface) if info is not None else False)
     common = dict(
         step=h,
         interface=interface,
@@ -378,10 +397,13 @@ def simulate(
         plant, drive = _open_raw(fmu, info, table, input_csv, h, common)
     names = ["time", *plant.output_names]
     rows = [(plant.time, *plant.measure())]
-    try:
+    try:  # the rows at t0 + k h (as FMPy labels them), and at t1 after a shortened last step
         for k in range(n_steps):
-            drive(t0 + k * h)
-            rows.append((plant.time, *plant.measure()))
+            drive(t0 + k * h, h)
+            rows.append((t0 + (k + 1) * h, *plant.measure()))
+        if last:
+            drive(t0 + n_steps * h, last)
+            rows.append((t1, *plant.measure()))
     except PlantTerminated as e:
         if plant.time > rows[-1][0]:
             rows.append((plant.time, *plant.measure()))
@@ -390,6 +412,18 @@ def simulate(
     finally:
         plant.close()
     return names, rows
+
+
+def _default_tolerance(info: FMUInfo | None) -> float:
+    """The FMU's DefaultExperiment tolerance (checked: a number between 0 and 1), else 1e-8."""
+    de = info.model_description.defaultExperiment if info is not None else None
+    text = de.tolerance if de is not None else None
+    if text is None or text == "":
+        return 1e-8
+    try:
+        return relative_tolerance(str(text))
+    except argparse.ArgumentTypeError as exc:
+        raise ValueError(f"{info.path.name}: DefaultExperiment tolerance {exc}; or give --rtol") from None
 
 
 def _experiment(
@@ -401,20 +435,31 @@ def _experiment(
     return resolve_times(start, stop, step, declared, str(info.path))
 
 
-def _step_count(t0: float, t1: float, h: float) -> int:
-    """The number of steps h from t0 to t1 (a warning when t1 - t0 is not a multiple of h)."""
-    n_steps = max(1, round((t1 - t0) / h))
-    if abs(n_steps * h - (t1 - t0)) > 1e-9 * max(1.0, abs(t1)):
-        log.warning(
-            "stop - start = %g s is not a multiple of the step %g s: stopping at %g s",
-            t1 - t0,
-            h,
-            t0 + n_steps * h,
-        )
-    return n_steps
+def _step_count(t0: float, t1: float, h: float, variable: bool) -> tuple[int, float]:
+    """(whole steps h from t0 within t1, the length of a last, shorter step to t1 or 0), as FMPy
+    steps: where t1 - t0 is not a multiple of h, a plant that takes a variable step (``variable``)
+    ends with the shorter step, any other stops at the last multiple (a warning says where)."""
+    span = t1 - t0
+    n_steps = round(span / h)
+    if n_steps * h > span and not math.isclose(n_steps * h, span, rel_tol=1e-9, abs_tol=1e-12):
+        n_steps -= 1  # never past t1
+    rest = span - n_steps * h
+    if math.isclose(rest, 0.0, abs_tol=1e-9 * max(1.0, abs(t1))):
+        return n_steps, 0.0
+    if variable:
+        return n_steps, rest
+    log.warning(
+        "stop - start = %g s is not a multiple of the step %g s, and this plant takes a fixed step: "
+        "stopping at %g s%s",
+        span,
+        h,
+        t0 + n_steps * h,
+        " (the start: the step is longer than the run)" if n_steps == 0 else "",
+    )
+    return n_steps, 0.0
 
 
-Drive = Callable[[float], None]  # drive(t): one step of the plant from t to t + h
+Drive = Callable[[float, float], None]  # drive(t, dt): one step of the plant from t to t + dt
 
 
 def _segments(table: InputTable | None, t: float, h: float, split: bool) -> list[tuple[float, float]]:
@@ -483,14 +528,14 @@ def _open_mapped(
     # changes), so a row shows them, as FMPy's do; Co-Simulation sets them before the next doStep
     me = info is not None and choose_interface(info, common["interface"]) == "me"
 
-    def drive(t: float) -> None:
+    def drive(t: float, step: float) -> None:
         if table is None:
-            plant.step(t, h, Command(0.0, 0.0, 0.0), [0.0] * 5)
+            plant.step(t, step, Command(0.0, 0.0, 0.0), [0.0] * 5)
             return
-        for a, dt in _segments(table, t, h, split):
+        for a, dt in _segments(table, t, step, split):
             plant.advance(a, dt, raw_at(table.values(a)), raw_at(table.before(a + dt)))
         if me:
-            plant.advance(t + h, 0.0, raw_at(table.values(t + h)))  # the inputs at the output row
+            plant.advance(t + step, 0.0, raw_at(table.values(t + step)))  # the inputs at the output row
 
     return plant, drive
 
@@ -535,14 +580,14 @@ def _open_raw(
     # changes), so a row shows them, as FMPy's do; Co-Simulation sets them before the next doStep
     me = info is not None and choose_interface(info, common["interface"]) == "me"
 
-    def drive(t: float) -> None:
+    def drive(t: float, step: float) -> None:
         if table is None:
-            plant.advance(t, h, [])
+            plant.advance(t, step, [])
             return
-        for a, dt in _segments(table, t, h, split):
+        for a, dt in _segments(table, t, step, split):
             plant.advance(a, dt, table.values(a), table.before(a + dt))
         if me:
-            plant.advance(t + h, 0.0, table.values(t + h))  # the inputs at the output row
+            plant.advance(t + step, 0.0, table.values(t + step))  # the inputs at the output row
 
     return plant, drive
 
@@ -551,8 +596,8 @@ def write_csv(path: Path, names: Sequence[str], rows: Sequence[Sequence[float]])
     with Path(path).open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(names)
-        for r in rows:
-            w.writerow([repr(float(v)) for v in r])
+        for r in rows:  # an integer output (an exact int) keeps every digit, as FMPy's write_csv
+            w.writerow([str(int(v)) if isinstance(v, int) else repr(float(v)) for v in r])
 
 
 def plot_outputs(path: Path, names: Sequence[str], rows: Sequence[Sequence[float]], title: str = "") -> None:

@@ -23,7 +23,7 @@ from typing import Any
 
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES, Command
 from orchestrator.common import close_matches
-from orchestrator.fmi.compile import prepare_fmu
+from orchestrator.fmi.compile import prepare_fmu, release_unpacked
 from orchestrator.fmi.fmi12_log import forget_log_sink, instantiate_fmi12
 from orchestrator.fmi.inputs import INTERPOLATIONS, SETTABLE_TYPES, fmu_value, is_discrete
 from orchestrator.fmi.inspection import REAL_TYPES, FMUInfo
@@ -128,7 +128,18 @@ class FMUPlant(Plant):
         VR = ctypes.c_uint32
         outs = [(i, b, self._element(b.variable, "output")) for i, b in enumerate(self._out_bindings)]
         real = [(i, b, e) for i, b, e in outs if e.variable.type in FLOAT64_TYPES]
-        self._other_out = [(i, b, e) for i, b, e in outs if e.variable.type not in FLOAT64_TYPES]  # by type
+        # by type; a raw plant's integer, Boolean and enumeration outputs as exact ints (an Int64
+        # or UInt64 has more digits than a double), a mapped plant's as canonical floats
+        self._other_out = [
+            (
+                i,
+                b,
+                e,
+                self.imap is None and e.variable.type != "Float32" and b.scale == 1.0 and b.offset == 0.0,
+            )
+            for i, b, e in outs
+            if e.variable.type not in FLOAT64_TYPES
+        ]
         self._real_out_index = [i for i, _, _ in real]
         self._meas_names = [b.variable for b in self._out_bindings]
         # one value reference per variable read (an array is read whole), its values in the buffer
@@ -593,8 +604,9 @@ class FMUPlant(Plant):
             m = [0.0] * len(self._out_bindings)
             for i, v in zip(self._real_out_index, real, strict=True):
                 m[i] = v
-            for i, b, e in self._other_out:
-                m[i] = b.to_canonical(float(self._get_typed(e.variable)[e.index or 0]))
+            for i, b, e, exact in self._other_out:
+                v = self._get_typed(e.variable)[e.index or 0]
+                m[i] = int(v) if exact else b.to_canonical(float(v))
         total = sum(m)  # NaN or inf anywhere makes the sum non-finite (so does an overflow: checked below)
         if total - total == 0.0:
             self._measurement = tuple(m)
@@ -608,8 +620,9 @@ class FMUPlant(Plant):
                 )
         self._measurement = tuple(m)
 
-    def _get_typed(self, var: Any) -> list[float]:
-        """The values of a numeric variable that is not Float64 (every element of an array)."""
+    def _get_typed(self, var: Any) -> list:
+        """The values of a numeric variable that is not Float64 (every element of an array), as the
+        FMU gives them (floats, ints, bools)."""
         fmu = self._fmu
         vr = [var.valueReference]
         if self.version == "3":
@@ -621,7 +634,7 @@ class FMUPlant(Plant):
         if getter is None:
             raise PlantError(f"plant {self.name!r}: output {var.name!r} has type {var.type}; valid: numbers")
         values = getter(vr, nValues=size(var)) if self.version == "3" else getter(vr)
-        return [float(x) for x in values]
+        return list(values)
 
     def set_inputs(self, inputs: Sequence[float]) -> None:
         self._check_not_ended()
@@ -712,6 +725,7 @@ class FMUPlant(Plant):
         # the FMU may log until freeInstance returns: its key routes to this plant only until now
         forget_log_sink(getattr(self, "_log_key", None))
         shutil.rmtree(self._tmp, ignore_errors=True)
+        release_unpacked(self._tmp)
 
     def __del__(self) -> None:
         if not getattr(self, "_closed", True):

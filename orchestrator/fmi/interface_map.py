@@ -208,17 +208,20 @@ def _names(keys: list) -> str:
 
 
 def _check_inputs_unique(source: str, command: tuple[Binding, ...], disturbance: dict[str, Binding]) -> None:
-    """Each FMU input is bound by one canonical name only (a command or a disturbance)."""
-    bound: dict[str, str] = {}
+    """Each FMU input is bound by one canonical name only (a command or a disturbance): every input
+    bound more than once is named, with all its names."""
+    bound: dict[str, list[str]] = {}
     for sec, bindings in (("command", command), ("disturbance", tuple(disturbance.values()))):
         for b in bindings:
-            name = f"[{sec}] {b.canonical}"
-            if b.variable in bound:
-                raise InterfaceMapError(
-                    f"{source}: {bound[b.variable]} and {name} are both bound to the FMU input "
-                    f"{show_value(b.variable)}; valid: each input bound once (one value per step)"
-                )
-            bound[b.variable] = name
+            bound.setdefault(b.variable, []).append(f"[{sec}] {b.canonical}")
+    clashes = [(v, names) for v, names in bound.items() if len(names) > 1]
+    if clashes:
+        what = "; ".join(
+            f"{', '.join(names[:-1])} and {names[-1]} are {'both' if len(names) == 2 else 'all'} bound to "
+            f"the FMU input {show_value(v)}"
+            for v, names in clashes
+        )
+        raise InterfaceMapError(f"{source}: {what}; valid: each input bound once (one value per step)")
 
 
 def _check_initial_unique(source: str, initial: dict[str, Binding]) -> None:
@@ -383,9 +386,13 @@ def _check_initial(where: str, b: Binding, by_name: dict, md: Any) -> None:
 
 def _check_parameter(where: str, b: Binding, by_name: dict, md: Any) -> None:
     var = _variable_or_error(b.variable, by_name, where)
-    if var.causality not in ("parameter", "calculatedParameter") and not initial_settable(var):
+    # an input is set again by the plant's inputs (a --param on it would do nothing), and FMI lets no
+    # one set a calculatedParameter: a parameter must be one the importer may set before the run
+    if var.causality in ("input", "calculatedParameter") or not initial_settable(var):
         raise InterfaceMapError(
-            f"{where}: variable {b.variable!r} has causality {var.causality!r}; valid: 'parameter'"
+            f"{where}: variable {b.variable!r} (causality {var.causality!r}, variability "
+            f"{var.variability!r}) cannot be set as a parameter; valid: a variable of causality "
+            "'parameter' (fixed or tunable), or one with initial='exact' and a start value"
         )
 
 

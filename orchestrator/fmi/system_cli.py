@@ -20,7 +20,7 @@ from orchestrator.fmi.system_plant import MASTERS, feedthrough, step_order, syst
 
 log = logging.getLogger(__name__)
 
-Drive = Callable[[float], None]
+Drive = Callable[[float, float], None]  # drive(t, dt): one step from t to t + dt
 
 
 def system_model(path: Path) -> Any:
@@ -60,12 +60,12 @@ def open_system_raw(
             )
         cols = [names.index(n) for n in table.names]
 
-    def drive(t: float) -> None:
+    def drive(t: float, step: float) -> None:
         u = [0.0] * len(names)
         if table is not None:
             for j, v in zip(cols, table.values(t), strict=True):
                 u[j] = v
-        plant.advance(t, h, u)
+        plant.advance(t, step, u)
 
     return plant, drive
 

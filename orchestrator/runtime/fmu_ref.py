@@ -7,8 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from fmus.build import BUILTIN_PLANTS, ensure_built
-from orchestrator.common import SHOW_CHARS, did_you_mean, show_key
-from orchestrator.fmi.inspection import check_fmu_file
+from orchestrator.common import SHOW_CHARS, cut_message, did_you_mean, show_key
+from orchestrator.fmi.inspection import check_fmu_file, inspect_fmu
 from orchestrator.fmi.plant import PlantError
 from orchestrator.runtime.checker import Checker
 
@@ -63,6 +63,12 @@ def check_fmu_ref(
             check_fmu_file(path)  # a regular file, but too large
         except PlantError as exc:
             chk.error(dotted, value, show_key(str(exc).removeprefix(f"{path}: ")))
+            return False, path
+        try:
+            if path.suffix.lower() != ".ssp":  # an FMU's archive and modelDescription.xml, read now
+                inspect_fmu(path)  # (an .ssp's SystemStructure.ssd when the plant opens)
+        except PlantError as exc:
+            chk.error(dotted, value, cut_message(str(exc).replace(f"{path}: ", "")))
             return False, path
         return True, path
     builtins = tuple(BUILTIN_PLANTS)
