@@ -192,6 +192,12 @@ def test_leader_silence_longer_than_the_timeout_is_warned(tmp_path):
     doc["agent"]["leader"]["trigger"]["max_silence"] = 0.5
     assert not [x for x in scenario_warnings(load_scenario(_write(tmp_path, doc))) if "leader_timeout" in x]
     assert scenario_warnings(load_scenario(QUICK)) == []
+    # a static trigger on a straight line never fires again: the one fix is a max_silence, and no
+    # timeout "above inf s" is suggested
+    doc["agent"]["leader"]["trigger"] = {"type": "static", "chi": 0.5}
+    doc["agent"]["leader"]["trajectory"] = {"type": "line", "velocity": [1.0, 0.0, 0.0]}
+    (line,) = [x for x in scenario_warnings(load_scenario(_write(tmp_path, doc))) if "leader_timeout" in x]
+    assert line.endswith("set the leader's trigger.max_silence below 1 s") and "inf s" not in line, line
 
 
 def test_slots_under_the_safety_distance_are_warned(tmp_path):
@@ -320,3 +326,38 @@ def test_a_step_too_coarse_for_the_observer_stops_naming_it_with_either_kernel(t
         reasons.append(json.loads((out / "summary.json").read_text())["stopped_reason"])
     assert reasons[0] == reasons[1]
     assert "observer diverged" in reasons[0] and "the step h = 0.07 s may be too coarse" in reasons[0]
+
+
+def test_the_figures_mark_set_parameter_events_and_a_killed_vehicle_s_links():
+    """The event markers of the figures: a set_parameter event is a marker naming the change; a
+    kill_agent takes the killed vehicle's links down to the end (a later link_up of one of them
+    leaves it down, as the run does)."""
+    import numpy as np
+
+    from orchestrator.analysis.figures_events import event_note, run_events
+    from orchestrator.analysis.rundir import Run
+
+    scenario = {
+        "topology": {
+            "links": [{"between": ["L", "F1"]}, {"between": ["F1", "F2"]}, {"between": ["L", "F2"]}]
+        },
+        "events": [
+            {"time": 5.0, "kind": "link_down", "between": ["L", "F1"]},
+            {"time": 9.0, "kind": "link_up", "between": ["L", "F1"]},
+            {"time": 17.0, "kind": "kill_agent", "vehicle": "F2"},
+            {
+                "time": 21.0,
+                "kind": "set_parameter",
+                "vehicle": "F1",
+                "target": "plant",
+                "name": "M",
+                "value": 60.0,
+            },
+            {"time": 24.0, "kind": "link_up", "between": ["F1", "F2"]},
+        ],
+    }
+    run = Run(path=None, summary={}, scenario=scenario, columns={"time": np.arange(0.0, 30.0, 0.5)})
+    markers, intervals = run_events(run)
+    assert markers == [(17.0, "F2 killed"), (21.0, "F1 M = 60.0")]
+    assert intervals == [(5.0, 9.0, "L-F1"), (17.0, 29.5, "F1-F2"), (17.0, 29.5, "F2-L")]
+    assert "F1 M = 60.0 at 21 s" in event_note(run)

@@ -240,3 +240,23 @@ def test_slowest_text_ranks_and_breaks_ties_by_name():
     assert slowest_text({"F1+F2": 0.0021, "L": 0.0004}) == "slowest F1+F2 2.10 ms (others <= 0.40)"
     assert slowest_text({"B": 0.001, "A": 0.001}) == "slowest A 1.00 ms (others <= 1.00)"
     assert slowest_text({"L": 0.0005}) == "slowest L 0.50 ms"
+
+
+def test_a_stop_on_a_group_failure_records_every_agent_that_failed_at_that_step():
+    """Under the 'stop' policy the run ends at the first failure: the other agents of the same
+    failure (a process that hosted several) are in summary.json's failures too, with their reasons;
+    under 'continue' they are recorded as the master asks them again."""
+    from orchestrator.hosting.host import AgentFailure
+    from orchestrator.runtime.master import StopRun, _agent_failed
+
+    exc = AgentFailure("L", 300, "exited (hosting L, F1)", others={"F1": "exited (hosting L, F1)"})
+    state: dict = {"failures": []}
+    with pytest.raises(StopRun, match="agent L failed at t = 3 s"):
+        _agent_failed(exc, "stop", set(), state, 0.01)
+    assert [(f["vehicle"], f["step"], f["reason"]) for f in state["failures"]] == [
+        ("L", 300, "exited (hosting L, F1)"),
+        ("F1", 300, "exited (hosting L, F1)"),
+    ]
+    state, failed = {"failures": []}, set()
+    _agent_failed(exc, "continue", failed, state, 0.01)
+    assert failed == {"L"} and [f["vehicle"] for f in state["failures"]] == ["L"]

@@ -220,6 +220,14 @@ def test_structural_errors(tmp_path):
     assert any("no such FMU file" in p for p in found) and any(
         "vehicles[0] (L).map is missing" in p for p in found
     )
+    (tmp_path / "text.fmu").write_text("not an archive")  # read at load, named by its vehicle
+    found = problems(
+        tmp_path, BASE.replace('plant = "auv5dof-fmi2"\ninitial', 'plant = "text.fmu"\ninitial', 1)
+    )
+    assert any(
+        "vehicles[0] (L).plant = 'text.fmu': not a zip archive; an FMU is a zip file holding" in p
+        for p in found
+    ), found
     assert any(
         p.endswith("not valid TOML: Expected '=' after a key in a key/value pair (at line 1, column 5)")
         for p in problems(tmp_path, "bad toml")
@@ -267,10 +275,9 @@ def test_agent_config_errors_name_file_vehicle_and_key(tmp_path):
     f.write_text(text)
     with pytest.raises(ScenarioError) as info:
         load_scenario(f)
-    lines = info.value.problems
-    assert len(lines) == 3  # one per vehicle
-    assert lines[1].startswith(f"{f}: vehicles[1] (F1).agent: tracking: key 'method' = 'fosmo-fotsm'")
-    assert "valid: eso-fotsmc, fosmo-fotsmc" in lines[1]
+    (line,) = info.value.problems  # the shared table's value, said once for the three vehicles
+    assert line.startswith(f"{f}: 3 vehicles (L, F1, F2): agent: tracking: key 'method' = 'fosmo-fotsm'")
+    assert "valid: eso-fotsmc, fosmo-fotsmc" in line
     # orchestrator-owned keys may not be set by a scenario
     f.write_text(
         text.replace(
@@ -278,7 +285,7 @@ def test_agent_config_errors_name_file_vehicle_and_key(tmp_path):
         )
     )
     with pytest.raises(
-        ScenarioError, match=r"vehicles\[1\] \(F1\)\.agent\.leader_weight = 3\.0: is set by the"
+        ScenarioError, match=r"2 vehicles \(F1, F2\): agent\.leader_weight = 3\.0: is set by the"
     ):
         load_scenario(f)
     f.write_text(text.replace('method = "fosmo-fotsm"', 'method = "fosmo-fotsmc"'))
@@ -419,6 +426,13 @@ def test_set_parameter_events_checked_against_the_agent_config(tmp_path):
         ScenarioError, match=r"\.name = 'consensus\.k_ij2': F1's agent cannot change it; valid: consensus"
     ):
         load_scenario(f)
+    # the bound of the agent tables at load holds for a value set by an event too
+    f.write_text(
+        head
+        + BASE.replace("[failure]", event.format(time=0.3, name="consensus.k_i0", value=1e300) + "[failure]")
+    )
+    with pytest.raises(ScenarioError, match=r"\.value = 1e\+300: must be within \+-1e\+06"):
+        load_scenario(f)
 
 
 def test_a_link_set_twice_in_network_links_is_refused(tmp_path):
@@ -446,3 +460,47 @@ def test_a_link_set_twice_in_network_links_is_refused(tmp_path):
 def test_an_expression_with_a_complex_value_is_refused(tmp_path):
     text = BASE.replace('tau_d1 = "13*sin(0.3*t) + cos(0.5*t)"', 'tau_d1 = "(-8)**(1/3)*t"', 1)
     assert any("disturbances.all.tau_d1" in p and "complex number" in p for p in problems(tmp_path, text))
+
+
+def test_a_fleet_over_the_vehicle_limit_is_refused_before_anything_else(tmp_path):
+    """257 vehicles: one problem naming the count and the limit, and nothing else (the agents' checks,
+    which grow with the square of the fleet, are not reached); 256 load."""
+    from orchestrator.runtime.limits import MAX_VEHICLES
+
+    def fleet(n: int) -> str:
+        head = '[simulation]\nstop_time = 0.02\nstep = 0.01\n[[vehicles]]\nname = "L"\nrole = "leader"\n'
+        head += 'plant = "auv5dof-fmi2"\n'
+        body = "".join(
+            f'[[vehicles]]\nname = "F{i}"\nrole = "follower"\nplant = "auv5dof-fmi2"\n'
+            f"initial_state = {{ x = {-3.0 * i} }}\n"
+            for i in range(1, n)
+        )
+        offsets = ", ".join(f"F{i} = [{-3.0 * i}, 0.0, 0.0]" for i in range(1, n))
+        links = "".join(f'  {{ between = ["L", "F{i}"] }},\n' for i in range(1, n))
+        return head + body + f"[formation]\noffsets = {{ {offsets} }}\n[topology]\nlinks = [\n{links}]\n"
+
+    (line,) = problems(tmp_path, fleet(MAX_VEHICLES + 1))  # one line: nothing else was checked
+    assert line.endswith(
+        f"s.toml: vehicles = '<{MAX_VEHICLES + 1} vehicles>': at most {MAX_VEHICLES} vehicles"
+    )
+    assert len(load(tmp_path, fleet(MAX_VEHICLES)).vehicles) == MAX_VEHICLES
+
+
+def test_a_shared_agent_table_s_bad_value_is_one_line_naming_the_vehicles(tmp_path):
+    """chi_min > chi_max in [agent.follower.trigger]: every follower's validator refuses it, and the
+    problems say it once, naming the followers; a vehicle's own bad value stays its own line."""
+    quick = Path(__file__).resolve().parents[1] / "scenarios" / "examples" / "quick_formation.toml"
+
+    def agent_problems(text: str) -> list[str]:
+        (tmp_path / "a.toml").write_text(text)
+        with pytest.raises(ScenarioError) as info:
+            load_scenario(tmp_path / "a.toml")  # with the agents' validators
+        return info.value.problems
+
+    (line,) = agent_problems(quick.read_text().replace("chi_min = 0.2   # m", "chi_min = 0.9   # m", 1))
+    assert line.endswith(
+        "2 vehicles (F1, F2): agent: trigger: key 'chi_min' = 0.9 must be <= chi_max = 0.5 [m]"
+    )
+    own = 'name = "F2"\nagent = { trigger = { type = "dynamic", chi_min = 0.9, chi_max = 0.5 } }\n'
+    (line,) = agent_problems(quick.read_text().replace('name = "F2"\n', own, 1))
+    assert "vehicles[2] (F2).agent: trigger: key 'chi_min' = 0.9" in line, line

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -11,6 +12,38 @@ from typing import Any
 from orchestrator.common import did_you_mean, show_key, show_value
 
 INT64_MAX = 2**63 - 1
+
+
+_VEHICLE_AGENT = re.compile(
+    r"^(?P<head>.*?: )vehicles\[\d+\] \((?P<name>[^)]*)\)\.agent(?P<rest>[.:].*)$", re.S
+)
+MERGED_NAMES_SHOWN = 6
+
+
+def merge_vehicle_problems(problems: list[str]) -> list[str]:
+    """The problem lines with those that say the same of several vehicles' agents (a value of a
+    shared [agent] table, reported by each vehicle's validator) merged into one line naming the
+    vehicles, at the place of the first."""
+    groups: dict[tuple[str, str], list[str]] = {}
+    for line in problems:
+        m = _VEHICLE_AGENT.match(line)
+        if m:
+            groups.setdefault((m["head"], m["rest"]), []).append(m["name"])
+    out, done = [], set()
+    for line in problems:
+        m = _VEHICLE_AGENT.match(line)
+        if m is None or len(groups[(m["head"], m["rest"])]) == 1:
+            out.append(line)
+            continue
+        key = (m["head"], m["rest"])
+        if key not in done:
+            done.add(key)
+            names = groups[key]
+            shown = ", ".join(names[:MERGED_NAMES_SHOWN]) + (
+                ", ..." if len(names) > MERGED_NAMES_SHOWN else ""
+            )
+            out.append(f"{key[0]}{len(names)} vehicles ({shown}): agent{key[1]}")
+    return out
 
 
 def is_finite(value: int | float) -> bool:

@@ -93,16 +93,18 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     for timeout, names in short.items():
         gap = max(silence, delay)
         reason = why if silence >= delay else f"network.delay_steps = {scenario.delay_steps} ({delay:g} s)"
+        bound = f"{timeout:g} s"
+        if math.isinf(gap):  # a trigger that may never fire again: no timeout waits long enough
+            span, fix = "without end", f"set the leader's trigger.max_silence below {bound}"
+        else:
+            span = f"up to {gap:.3g} s"
+            fix = (
+                f"set the leader's trigger.max_silence below {bound}, or " if "trigger" in reason else ""
+            ) + (f"set consensus.leader_timeout above {gap:.3g} s")
         out.append(
-            f"{where}: consensus.leader_timeout = {timeout:g} s of {', '.join(names)} is shorter than the "
-            f"leader's silence (up to {gap:.3g} s: {reason}); between its messages they drop the leader "
-            "and follow their neighbours' relay only: "
-            + (
-                f"set the leader's trigger.max_silence below {timeout:g} s, or "
-                if "trigger" in reason
-                else ""
-            )
-            + f"set consensus.leader_timeout above {gap:.3g} s"
+            f"{where}: consensus.leader_timeout = {bound} of {', '.join(names)} is shorter than the "
+            f"leader's silence ({span}: {reason}); between its messages they drop the leader "
+            f"and follow their neighbours' relay only: {fix}"
         )
     holds = {agent["consensus"]["hold"] for _n, agent in followers}
     if len(holds) > 1:

@@ -16,6 +16,7 @@ from agents.agent import apply_set_parameter, settable_keys, validate_agent_conf
 from orchestrator.common import cut_message
 from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.fmu_ref import check_plant_parameter
+from orchestrator.runtime.limits import agent_number_problem
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,10 @@ def check_parameter_events(
         valid = settable_keys(resolved[name])
         if pname not in valid:
             chk.error(key + ".name", pname, f"{name}'s agent cannot change it; valid: {', '.join(valid)}")
+            continue
+        why = agent_number_problem(pname, value)  # the bound of the agent tables at load
+        if why:
+            chk.error(key + ".value", value, why)
             continue
         try:
             resolved[name] = apply_set_parameter(resolved[name], pname, value)

@@ -62,6 +62,13 @@ class Randomize:
     loss: tuple[float, float] | None = None
     vehicles: dict[str, VehicleRandomize] = field(default_factory=dict)
 
+    def varies(self) -> bool:
+        """Whether anything is drawn (a loss range, or a vehicle's state, parameter or disturbance)."""
+        return self.loss is not None or any(
+            v.initial_state or v.parameters or v.disturbance_scale or v.disturbance_phase
+            for v in self.vehicles.values()
+        )
+
     def to_dict(self) -> dict:
         """A JSON-able form (for experiment.json)."""
         return {

@@ -33,9 +33,10 @@ from fmus.build import builtin_map
 from orchestrator.common import InputFileError, cut_message, read_text_file
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.hosting.placement import check_groups
+from orchestrator.runtime import limits
 from orchestrator.runtime.acoustic_physics import SharedAcousticParams, check_shared_acoustic
 from orchestrator.runtime.agent_tables import check_agent_tables
-from orchestrator.runtime.checker import Checker
+from orchestrator.runtime.checker import Checker, merge_vehicle_problems
 from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
 from orchestrator.runtime.expressions import evaluate_disturbance, grid_chunks
 from orchestrator.runtime.fmu_ref import (
@@ -46,7 +47,6 @@ from orchestrator.runtime.fmu_ref import (
     resolve_file,
 )
 from orchestrator.runtime.guards import GUARD_DEFAULTS, GuardBounds, check_guard_keys
-from orchestrator.runtime.limits import INITIAL_STATE_BOUNDS, MAX_STEPS, POSITION_BOUND, check_run_cost
 from orchestrator.runtime.network import NETWORK_MODELS, AcousticParams, check_acoustic
 from orchestrator.runtime.parameter_events import EventTarget, check_parameter_events
 from orchestrator.runtime.randomize import check_randomize
@@ -96,9 +96,9 @@ class ScenarioError(ValueError):
     """A scenario that cannot run. ``problems`` lists every problem found, one line each."""
 
     def __init__(self, problems: list[str]):
-        self.problems = list(problems)
-        head = f"{len(problems)} problem(s) in the scenario:" if len(problems) > 1 else "bad scenario:"
-        super().__init__(head + "\n  " + "\n  ".join(problems))
+        self.problems = lines = merge_vehicle_problems(problems)  # a shared table's value: one line
+        head = f"{len(lines)} problem(s) in the scenario:" if len(lines) > 1 else "bad scenario:"
+        super().__init__(head + "\n  " + "\n  ".join(lines))
 
 
 # --------------------------------------------------------------------------------------------
@@ -389,12 +389,12 @@ def _check_simulation(chk: Checker, sim_t: Any) -> tuple[float | None, float | N
         seed = chk.number(sim_t, "seed", "simulation", default=0, lo=0, integer=True)
         if stop_time is not None and step is not None:
             ratio = stop_time / step
-            if not ratio <= MAX_STEPS + 0.5:
+            if not ratio <= limits.MAX_STEPS + 0.5:
                 chk.error(
                     "simulation.stop_time",
                     sim_t["stop_time"],
                     f"with simulation.step = {step:g} s the run would have {ratio:.3g} steps; at most "
-                    f"{MAX_STEPS:.0e} (stop_time / step): shorten the run or use a larger step",
+                    f"{limits.MAX_STEPS:.0e} (stop_time / step): shorten the run or use a larger step",
                 )
                 return None, None, seed
             n = round(ratio)
@@ -498,7 +498,7 @@ def _check_vehicle(
     if chk.keys(init_t, key + ".initial_state", MEASUREMENT_NAMES):
         for s in init_t:
             if s in MEASUREMENT_NAMES:
-                bound = INITIAL_STATE_BOUNDS[s]
+                bound = limits.INITIAL_STATE_BOUNDS[s]
                 val = chk.number(init_t, s, key + ".initial_state", lo=-bound, hi=bound)
                 if val is not None:
                     initial[s] = val
@@ -533,10 +533,11 @@ def _check_vehicles(chk: Checker, doc: Mapping, base: Path, agent_defaults: Mapp
         if "vehicles" in doc:
             chk.error("vehicles", raw_vehicles, "must be a non-empty array of tables [[vehicles]]")
         raw_vehicles = []
+    if not limits.vehicle_count_fits(chk, raw_vehicles):
+        raise ScenarioError(chk.problems)  # nothing else is checked over a fleet this large
     drafts: list[_VehicleDraft] = []
     for i, v in enumerate(raw_vehicles):
-        draft = _check_vehicle(chk, i, v, base, [d.name for d in drafts], agent_defaults)
-        if draft is not None:
+        if (draft := _check_vehicle(chk, i, v, base, [d.name for d in drafts], agent_defaults)) is not None:
             drafts.append(draft)
     leaders = [d.name for d in drafts if d.role == "leader"]
     if drafts and len(leaders) != 1:
@@ -558,7 +559,7 @@ def _check_formation(
         if chk.keys(off_t, "formation.offsets", followers):
             for n in followers:
                 if n in off_t:
-                    vec = chk.vector3(off_t[n], f"formation.offsets.{n}", POSITION_BOUND)
+                    vec = chk.vector3(off_t[n], f"formation.offsets.{n}", limits.POSITION_BOUND)
                     if vec is not None:
                         offsets[n] = vec
                 else:
@@ -708,7 +709,7 @@ def _check_event_data(
             data["offsets"] = {}
             for n, vec in offs.items():
                 if n in followers:
-                    val = chk.vector3(vec, f"{key}.offsets.{n}", POSITION_BOUND)
+                    val = chk.vector3(vec, f"{key}.offsets.{n}", limits.POSITION_BOUND)
                     if val is not None:
                         data["offsets"][n] = list(val)
     elif kind == "kill_agent":
@@ -840,8 +841,7 @@ def _complete_vehicles(
 def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     """Load and completely validate a scenario file; raises ScenarioError listing every problem.
 
-    check_agents=False skips ``validate_agent_config`` (for tools that only read a scenario).
-    """
+    check_agents=False skips ``validate_agent_config`` (for tools that only read a scenario)."""
     path = Path(path)
     chk = Checker(path)
     doc = _read(path)
@@ -853,7 +853,7 @@ def load_scenario(path: str | Path, *, check_agents: bool = True) -> Scenario:
     steps = round(stop_time / step) if stop_time and step else 0
     agent_defaults = _check_agent_defaults(chk, doc.get("agent", {}))
     drafts = _check_vehicles(chk, doc, base, agent_defaults)
-    if steps and not check_run_cost(chk, stop_time, step, steps, len(drafts)):
+    if steps and not limits.check_run_cost(chk, stop_time, step, steps, len(drafts)):
         steps = 0  # too large to evaluate anything over its grid
     names = tuple(d.name for d in drafts)
     followers = tuple(d.name for d in drafts if d.role == "follower")
