@@ -589,3 +589,35 @@ def test_a_client_that_stops_reading_or_vanishes_changes_nothing(baseline, tmp_p
     assert re.search(r"live: steps \d+ published", text)
     # the SDK's server dropped the oldest messages of the client that never read: its notice, counted
     assert re.search(rf"dropped queued messages of \d client\(s\) that did not read \([^)]*{stalled}", text)
+
+
+def test_a_client_offering_only_the_old_subprotocol_name_is_told_why(caplog):
+    """The SDK's server speaks foxglove.sdk.v1 only: a client that offers only foxglove.websocket.v1
+    is refused at the handshake (HTTP 400), and the live view says once which clients connect; a
+    client offering foxglove.sdk.v1 connects."""
+    import websockets
+
+    live = LiveView(port=0)
+    url = f"ws://127.0.0.1:{live.port}"
+
+    async def attempt(protocols: list[str]) -> str:
+        try:
+            async with websockets.connect(url, subprotocols=protocols, proxy=None) as ws:
+                return ws.subprotocol
+        except websockets.exceptions.InvalidStatus as exc:
+            return f"refused {exc.response.status_code}"
+
+    try:
+        with caplog.at_level("WARNING", logger="orchestrator"):
+            assert asyncio.run(attempt(["foxglove.websocket.v1"])) == "refused 400"
+            assert asyncio.run(attempt(["foxglove.websocket.v1"])) == "refused 400"
+            assert asyncio.run(attempt(["foxglove.sdk.v1"])) == "foxglove.sdk.v1"
+            deadline = time.monotonic() + 10  # the SDK logs from its own thread
+            while live.hint.said is False and time.monotonic() < deadline:
+                time.sleep(0.01)
+    finally:
+        live.close()
+    hints = [
+        r for r in caplog.records if "This server speaks the subprotocol foxglove.sdk.v1" in r.getMessage()
+    ]
+    assert len(hints) == 1, [r.getMessage() for r in caplog.records]

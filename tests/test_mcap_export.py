@@ -202,6 +202,17 @@ def test_plots_slots_and_broadcast_events(quick):
     assert len(path) == 2000 and (path[-1].x, path[-1].y) == (cols["L.ref_x"][-1], cols["L.ref_y"][-1])
 
 
+def run_and_record(tmp_path: Path, text: str):
+    """The scenario ``text`` run in process into tmp_path/run and recorded: (the run directory,
+    its summary, the recording read back)."""
+    path = tmp_path / "kill.toml"
+    path.write_text(text)
+    out = tmp_path / "run"
+    run_scenario(load_scenario(path), agents="inprocess", out_dir=out)
+    summary = json.loads((out / "summary.json").read_text())
+    return out, summary, read_recording(write_mcap(out, tmp_path / "x.mcap"))
+
+
 def test_a_run_with_a_failed_agent(tmp_path):
     """kill_agent under the 'continue' policy: the failure is logged, the vehicle's links go down
     at the step of the failure (the copies sent to it then are dropped) and the scenario's later
@@ -211,13 +222,8 @@ def test_a_run_with_a_failed_agent(tmp_path):
     assert 'policy = "stop"' in text
     text = text.replace('policy = "stop"', 'policy = "continue"')
     text += '\n[[events]]\ntime = 3.0\nkind = "kill_agent"\nvehicle = "F2"\n'
-    path = tmp_path / "kill.toml"
-    path.write_text(text)
-    out = tmp_path / "run"
-    run_scenario(load_scenario(path), agents="inprocess", out_dir=out)
-    summary = json.loads((out / "summary.json").read_text())
+    out, summary, rec = run_and_record(tmp_path, text)
     (fail,) = summary["failures"]
-    rec = read_recording(write_mcap(out, tmp_path / "x.mcap"))
     texts = [m.message for _, m in rec.messages["/events"]]
     assert texts[0].startswith("kill_agent") and texts[1].startswith(
         f"agent F2 failed at step {fail['step']}"
@@ -234,6 +240,21 @@ def test_a_run_with_a_failed_agent(tmp_path):
     timeseries, messages = run_files(rec)
     assert timeseries.encode() == (out / "timeseries.csv").read_bytes()
     assert messages.encode() == (out / "messages.csv").read_bytes()
+
+
+def test_a_run_stopped_by_an_agent_failure_keeps_the_events_of_the_step_it_stopped_in(tmp_path):
+    """kill_agent under the 'stop' policy: the run stops in the step of the kill, which has no row;
+    the recording still logs the kill, the failure and the run's end, each at that step's time."""
+    text = QUICK.read_text().replace("stop_time = 20.0", "stop_time = 5.0").split("[[events]]")[0]
+    text += '\n[[events]]\ntime = 3.0\nkind = "kill_agent"\nvehicle = "F2"\n\n[failure]\npolicy = "stop"\n'
+    _, summary, rec = run_and_record(tmp_path, text)
+    assert not summary["completed"] and summary["failures"][0]["step"] == 300 == summary["step"]
+    assert [(t, m.message.split(" ")[0]) for t, m in rec.messages["/events"]] == [
+        (3_000_000_000, "kill_agent"),
+        (3_000_000_000, "agent"),
+        (3_000_000_000, "stopped:"),
+    ]
+    assert rec.count("/tf") == 300  # the rows of steps 0 .. 299
 
 
 def test_a_run_cut_short_keeps_its_whole_rows(quick, tmp_path):

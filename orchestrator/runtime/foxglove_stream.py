@@ -259,6 +259,7 @@ class FoxgloveStream:
             self.pairs[(a, b)] = self.pairs[(b, a)] = frozenset((a, b))
         self.failed: set[str] = set()
         self.failures_seen = 0
+        self.last_log_ns = 0  # the time of the latest /events entry
         self.outcomes: Counter[str] = Counter({"sent": 0, "delivered": 0})
         self.window = max(1, round(1.0 / layout.step))
         self.recent = {n: deque() for n in layout.vehicles}  # broadcast steps in the last window
@@ -382,6 +383,7 @@ class FoxgloveStream:
         ns = nanoseconds(t)
         if self.last is not None and k % self.layout.path_every() != 0:
             self._log_path(t, ns)
+        ns = max(ns, self.last_log_ns)  # after the events of a step the run stopped in (no row)
         if summary is not None:
             completed = bool(summary.get("completed"))
             text = "completed" if completed else f"stopped: {summary.get('stopped_reason')}"
@@ -413,12 +415,15 @@ class FoxgloveStream:
         for ev in events:
             kind = ev["kind"]
             data = {key: v for key, v in ev.items() if key not in ("kind", "time", "step")}
+            text = event_text(kind, data)
             if kind in ("link_down", "link_up"):
                 a, b = data["between"]
                 if kind == "link_down" or not ({a, b} & self.failed):
                     self.up[frozenset((a, b))] = kind == "link_up"
+                else:  # a failed agent's links stay down
+                    text += f" (it stays down: {', '.join(sorted({a, b} & self.failed))} failed)"
             level = self.m.LogLevel.Warning if kind in ("link_down", "kill_agent") else self.m.LogLevel.Info
-            self._log(ns, level, "scenario", event_text(kind, data))  # events are never skipped
+            self._log(ns, level, "scenario", text)  # events are never skipped
 
     def _records(self, k: int, records: Sequence[MessageRecord], ns: int, publish: bool) -> dict:
         """Count the records; log each (unless skipped); the broadcasts of step k by source."""
@@ -479,6 +484,7 @@ class FoxgloveStream:
     # ------------------------------------------------------------------------------ messages
 
     def _log(self, ns: int, level, name: str, text: str) -> None:
+        self.last_log_ns = max(self.last_log_ns, ns)
         ts = self._timestamp(ns)
         self.log_channel.log(self.m.Log(timestamp=ts, level=level, message=text, name=name), log_time=ns)
 

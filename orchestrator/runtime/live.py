@@ -81,6 +81,29 @@ DEFAULT_BACKLOG = 1024
 # the Foxglove SDK's notice (INFO, at most once per 30 s in a process) that it dropped the oldest
 # queued messages of a client that does not read; how many it dropped it does not tell
 SDK_OUTBOX_LOGGER = "foxglove.websocket.connected_client.send_lossy"
+SDK_SERVER_LOGGER = "foxglove.websocket.server"  # logs "... handshake failed" for a refused client
+SUBPROTOCOL_HINT = (
+    "live view: a client's WebSocket handshake was refused. This server speaks the subprotocol "
+    "foxglove.sdk.v1 (the Foxglove SDK's server, as foxglove_bridge 3.x): the Foxglove app, and "
+    "Lichtblick from its releases that accept foxglove.sdk.v1 (after 1.21), connect; a client that "
+    "offers only the older name foxglove.websocket.v1 (the same messages) is refused with HTTP 400"
+)
+
+
+class _HandshakeHint(logging.Handler):
+    """Says once, on the first client the SDK's server refuses at the handshake, which subprotocol
+    it speaks and which clients connect (the SDK's own line names neither)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.said = False
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if not self.said and "handshake failed" in record.getMessage():
+            self.said = True
+            log.warning(SUBPROTOCOL_HINT)
+
+
 SDK_OUTBOX_FULL = re.compile(r"outbox for client (\S+) full")
 
 
@@ -173,6 +196,8 @@ class LiveView:
         self.stream: FoxgloveStream | None = None
         sdk_log = logging.getLogger(SDK_OUTBOX_LOGGER)
         sdk_log.addHandler(self.outbox)
+        self.hint = _HandshakeHint()
+        logging.getLogger(SDK_SERVER_LOGGER).addHandler(self.hint)
         if not sdk_log.isEnabledFor(logging.INFO):  # the SDK asks before it logs
             sdk_log.setLevel(logging.INFO)
         try:
@@ -187,6 +212,7 @@ class LiveView:
             )
         except Exception as exc:  # the SDK raises its own error for a taken or bad address
             sdk_log.removeHandler(self.outbox)
+            logging.getLogger(SDK_SERVER_LOGGER).removeHandler(self.hint)
             raise LiveError(f"--live {port} (host {host}): the Foxglove server did not start: {exc}") from exc
         self.host = host
         self.port = int(self.server.port)
@@ -305,6 +331,7 @@ class LiveView:
         except Exception:
             log.warning("live view: error while stopping the server", exc_info=True)
         logging.getLogger(SDK_OUTBOX_LOGGER).removeHandler(self.outbox)
+        logging.getLogger(SDK_SERVER_LOGGER).removeHandler(self.hint)
 
     def stats(self) -> dict[str, Any]:
         """Steps sent, idle (no client: not sent), skipped (behind) and dropped (queue full); the

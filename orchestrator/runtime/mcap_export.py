@@ -144,6 +144,11 @@ def _feed(stream: FoxgloveStream, layout: StreamLayout, values, records, summary
         i = j
     if i < len(records):  # logged after the last row (a run that stopped inside a step)
         stream.records(records[i:])
+    for k in sorted(events):  # applied at a step the run stopped in (not recorded): at its time
+        stream.note(k, events.pop(k), failures)
+    steps = [f["step"] for f in failures if f["step"] >= 0]
+    if steps:  # a failure at the step the run stopped in
+        stream.note(max(steps), (), failures)
 
 
 def _extras(writer, run_dir: Path, columns: list[str], scenario, summary: dict) -> None:

@@ -463,3 +463,15 @@ def check_acoustic(chk: Checker, ac_t: Mapping) -> AcousticParams:
         ac_t, "busy_policy", "network.acoustic", BUSY_POLICIES, default=d0.busy_policy
     )
     return AcousticParams(**kw)
+
+
+def outcome_text(totals: dict, sent: bool = True) -> str:
+    """A network's totals in words: sent (``sent``), delivered, dropped (link down), dropped (modem
+    busy) where the acoustic model counts it, lost (summary.json ``network``; the closing lines and
+    the report)."""
+    busy = f", {totals['dropped_busy']} dropped (modem busy)" if "dropped_busy" in totals else ""
+    return (
+        (f"{totals.get('sent')} sent, " if sent else "")
+        + f"{totals.get('delivered')} delivered, "
+        + f"{totals.get('dropped_link_down')} dropped (link down){busy}, {totals.get('lost')} lost"
+    )
