@@ -192,6 +192,12 @@ def ensure(spec: AotModule, rebuild: bool = False) -> Built:
     return Built(name, "built", path, seconds=time.monotonic() - start)
 
 
+def known(spec: AotModule) -> bool:
+    """Whether the module of ``spec`` is on disk, or its build failed and was recorded (either way
+    a process need not build it)."""
+    return _lookup(cache_dirs(spec), f"{spec.prefix}_{digest(spec)}") != (None, None)
+
+
 def _lookup(dirs: list[Path], name: str) -> tuple[Path | None, Path | None]:
     """(the module's file, None) or (None, its failure record) in the first of ``dirs`` that holds
     either; (None, None) where none does."""

@@ -49,7 +49,7 @@ VERBS: dict[tuple[str, ...], tuple[str, str]] = {
     ("report",): ("orchestrator.analysis.report", "write figures and an HTML page from run directories"),
     ("export",): (
         "orchestrator.runtime.export",
-        "write a run's time series as a Modelica/Dymola .mat result (or a CSV copy)",
+        "write a run for other tools: a Modelica/Dymola .mat result, an MCAP recording, a CSV copy",
     ),
     ("reproduce",): ("orchestrator.analysis.reproduce", "run the paper's scenarios and write the report"),
     ("experiment", "mismatch"): (

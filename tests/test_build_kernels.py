@@ -158,3 +158,29 @@ def test_an_empty_cache_builds_then_reports_present_and_rebuild_replaces_a_failu
     )
     assert run.returncode == 0, run.stderr
     assert "building" not in run.stderr, run.stderr
+
+
+def test_a_run_builds_the_missing_modules_first_and_says_so(tmp_path, monkeypatch):
+    """A first run on a machine (an empty cache): `run` builds the modules before it starts the
+    agents, saying so, instead of each agent process waiting in silence; the next run says
+    nothing, nor does one that does not use the ahead-of-time kernels. (The build itself is the
+    slow path of the tests above; here it writes a stand-in file.)"""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv(aot.COMPILED_ENV, raising=False)
+    monkeypatch.delenv("AUV_COSIM_AGENT_KERNEL", raising=False)
+    built = []
+    monkeypatch.setattr(
+        aot, "build", lambda spec, name, path: (built.append(name), Path(path).write_bytes(b""))
+    )
+    said: list[str] = []
+    build_kernels.prepare(said.append)
+    assert len(built) == len(build_kernels.MODULES) == len(said) // 2
+    assert said[0].startswith("building the agent kernels ahead of time (once per machine and version")
+    assert said[1].startswith("agent kernels: built in ")
+    said.clear()
+    build_kernels.prepare(said.append)
+    assert said == []  # on disk now
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "other"))
+    monkeypatch.setenv("AUV_COSIM_AGENT_KERNEL", "reference")
+    build_kernels.prepare(said.append)
+    assert said == [] and len(built) == len(build_kernels.MODULES)

@@ -65,3 +65,23 @@ def describe(built: aot.Built) -> str:
         return f"built in {built.seconds:.1f} s: {built.path}"
     record = f" (recorded in {built.record})" if built.record is not None else ""
     return f"failed: {built.reason}{record}"
+
+
+def prepare(say) -> None:
+    """Before a run: build the ahead-of-time modules that are not on disk yet (the first run on a
+    machine, or after an upgrade of the project or numba), saying so through ``say`` (a run's
+    agent processes would otherwise each wait for the build in silence). Nothing where they are
+    there, where the compiled kernels are not asked for ($AUV_COSIM_COMPILED, $AUV_COSIM_AGENT_KERNEL),
+    or where the source of a module does not check (the run reports that as it always does)."""
+    try:
+        wanted = aot.source() == "aot" and agent_kernels.resolve_kernel(None, "run") == "compiled"
+    except ValueError:
+        return
+    for label, spec in MODULES if wanted else ():
+        if aot.known(spec):
+            continue
+        say(
+            f"building the {label} ahead of time (once per machine and version, about 15-60 s; "
+            "`auv-cosim build-kernels` does it beforehand)"
+        )
+        say(f"{label}: {describe(aot.ensure(spec))}")

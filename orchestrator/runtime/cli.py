@@ -17,7 +17,9 @@ from orchestrator.common import SCENARIOS_DIR, format_number, output_dir, read_t
 from orchestrator.hosting.busywait import parse_budget
 from orchestrator.hosting.credentials import choose_auth
 from orchestrator.hosting.pipe_link import AGENT_LINKS
+from orchestrator.hosting.session import endpoint_problem
 from orchestrator.hosting.wire import check_key_prefix
+from orchestrator.runtime.build_kernels import prepare as prepare_kernels
 from orchestrator.runtime.export import write_mat
 from orchestrator.runtime.live import (
     DEFAULT_BACKLOG,
@@ -30,6 +32,7 @@ from orchestrator.runtime.live import (
 from orchestrator.runtime.load_warnings import load_and_warn
 from orchestrator.runtime.master import run_scenario
 from orchestrator.runtime.mcap_export import RECORDING, write_mcap
+from orchestrator.runtime.network import outcome_text
 from orchestrator.runtime.pacing import check_factor
 from orchestrator.runtime.scenario import ScenarioError
 from orchestrator.runtime.shared_acoustic import DROP_REASONS
@@ -239,7 +242,9 @@ def format_summary(summary: dict) -> str:
     rt = summary.get("realtime_factor")
     lines.append(
         f"{state}  t = {summary['stop_time']:.6g} s, {summary['step']}/{summary['steps']} steps, "
-        f"wall {summary['wall_time_s']:.2f} s" + (f" ({rt:.0f}x real time)" if rt else "")
+        f"wall {summary['wall_time_s']:.2f} s"
+        + (f" ({rt:.0f}x real time)" if rt and rt >= 10 else "")
+        + (f" ({rt:.2g}x real time)" if rt and rt < 10 else "")  # paced below 1x: 0.49x, not 0x
     )
     head = (
         f"{'vehicle':<10}{'role':<10}{'RMSE m':>9}{'MAE m':>9}{'form RMSE':>10}{'form end':>10}"
@@ -258,14 +263,12 @@ def format_summary(summary: dict) -> str:
     if integrity is not None:
         lines.append(integrity_text(integrity))
     n = summary["network"]
-    lines.append(
-        f"network: {n['sent']} sent, {n['delivered']} delivered, {n['dropped_link_down']} dropped "
-        f"(link down), {n['lost']} lost, {n['bytes']} bytes"
-    )
+    lines.append(f"network: {outcome_text(n)}, {n['bytes']} bytes")
     if all(r in n for r in DROP_REASONS):  # the shared acoustic channel: why copies were lost
         reasons = ", ".join(f"{n[r]} {r}" for r in DROP_REASONS)
         lines.append(f"shared channel: {n['packets']} packets on the air; {reasons}")
     lines += separation_warnings(summary)
+    lines += [f"warning: {w}" for w in summary.get("warnings", ())]
     return "\n".join(lines)
 
 
@@ -278,8 +281,10 @@ def separation_warnings(summary: dict) -> list[str]:
         if safety is None or d is None or d >= safety or frozenset((name, other)) in seen:
             continue
         seen.add(frozenset((name, other)))
+        # as many digits as show it under the limit: never "within 1 m" of a 1 m limit
+        shown = next((f"{d:.{n}g}" for n in (3, 6, 9, 12) if float(f"{d:.{n}g}") < safety), repr(d))
         lines.append(
-            f"warning: {name} and {other} came within {d:.3g} m of each other at t = "
+            f"warning: {name} and {other} came within {shown} m of each other at t = "
             f"{v['min_separation_time_s']:.6g} s (simulation.safety_distance_m = {safety:g} m)"
         )
     return lines
@@ -295,6 +300,11 @@ def integrity_text(integrity: dict) -> str:
         f"integrity: {auth}, {steps}; {integrity['foreign_frames_dropped']} foreign and "
         f"{integrity['malformed_frames_dropped']} malformed frames dropped, "
         f"{integrity['conflicting_replies']} conflicting replies"
+        + (
+            f", {integrity['stale_replies_dropped']} stale replies dropped"
+            if integrity.get("stale_replies_dropped")
+            else ""
+        )
     )
 
 
@@ -333,6 +343,9 @@ def _host_options(args: argparse.Namespace) -> dict:
         options["key_prefix"] = check_key_prefix(args.key_prefix)
     if args.agents == "external":
         endpoint = args.endpoint or ("tls/127.0.0.1:7447" if args.credentials else "tcp/127.0.0.1:7447")
+        why = endpoint_problem(endpoint)
+        if why:
+            raise ValueError(f"--endpoint: {why}")
         choose_auth("orchestrator", endpoint, args.credentials, args.zenoh_config, args.insecure, log)
         _check_port_free(endpoint)
         options.update(credentials=args.credentials, zenoh_config=args.zenoh_config, insecure=args.insecure)
@@ -425,6 +438,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, scenario, out: Path, live: LiveView | None, host_options: dict) -> int:
+    prepare_kernels(lambda text: print(text, file=sys.stderr, flush=True))  # a first run: said, not silent
     bar = None
     if not args.no_progress and not sys.stderr.isatty():  # a log, not a terminal: a plain line
         progress = plain_progress(scenario.path.stem, scenario.simulation.stop_time)
