@@ -25,7 +25,7 @@ SCENARIOS = [
     *sorted((ROOT / "scenarios/examples").glob("quick_formation*.toml")),
     ROOT / "scenarios/scale/fleet32.toml",
 ]
-VOLATILE = ("wall_time_s", "realtime_factor")  # the only summary keys that depend on the machine
+VOLATILE = ("wall_time_s", "setup_time_s", "realtime_factor")  # the summary keys that depend on the machine
 
 
 def run_all(executable: str, out: Path) -> None:

@@ -88,6 +88,7 @@ def test_the_ideal_network_has_no_busy_count_and_slow_pacing_is_not_zero():
     }
     assert "(0.49x real time)" in format_summary(summary)
     assert "(85x real time)" in format_summary({**summary, "realtime_factor": 84.9})
+    assert "wall 6.10 s, of it 1.25 s start-up (0.49x" in format_summary({**summary, "setup_time_s": 1.25})
 
 
 def test_a_separation_just_under_the_safety_distance_is_not_shown_as_equal_to_it():

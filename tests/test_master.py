@@ -48,6 +48,9 @@ def test_quick_scenario_completes_and_is_bit_identical(tmp_path):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
     s = summary(tmp_path / "a")
     assert s["completed"] is True and s["stopped_reason"] == "completed" and s["steps"] == 2000
+    # the speed is the steps' (and the files'): start-up (agents waited for) is apart
+    assert 0 < s["setup_time_s"] < s["wall_time_s"]
+    assert s["realtime_factor"] == pytest.approx(20.0 / (s["wall_time_s"] - s["setup_time_s"]))
     f1 = s["vehicles"]["F1"]
     assert f1["periodic_baseline"] == 2000
     assert 0 < f1["broadcasts"] < 2000 and f1["reduction_ratio"] == pytest.approx(1 - f1["broadcasts"] / 2000)

@@ -177,7 +177,7 @@ def test_montecarlo_writes_rerunnable_runs_percentiles_and_the_share_within_boun
     kept = sorted(p.name for p in (out / "runs" / "run-0001").iterdir())
     assert kept == ["scenario.toml", "study_rows.json", "summary.json"]
     run_scenario(load_scenario(out / "runs" / "run-0001.toml"), out_dir=tmp_path / "alone")
-    timed = {"wall_time_s": 0, "realtime_factor": 0}
+    timed = {"wall_time_s": 0, "setup_time_s": 0, "realtime_factor": 0}
     alone, study = (
         json.loads((d / "summary.json").read_text()) for d in (tmp_path / "alone", out / "runs" / "run-0001")
     )

@@ -17,7 +17,7 @@ from orchestrator.analysis.study import ROWS_JSON, read_rows
 from tests.test_montecarlo import short_quick
 
 ROOT = Path(__file__).resolve().parent.parent
-TIMING_KEYS = ("wall_time_s", "realtime_factor")  # the only numbers of summary.json that are timed
+TIMING_KEYS = ("wall_time_s", "setup_time_s", "realtime_factor")  # summary.json's timed numbers
 
 
 def untimed(run_dir: Path) -> dict:

@@ -243,6 +243,7 @@ def format_summary(summary: dict) -> str:
     lines.append(
         f"{state}  t = {summary['stop_time']:.6g} s, {summary['step']}/{summary['steps']} steps, "
         f"wall {summary['wall_time_s']:.2f} s"
+        + (f", of it {setup:.2f} s start-up" if (setup := summary.get("setup_time_s")) else "")
         + (f" ({rt:.0f}x real time)" if rt and rt >= 10 else "")
         + (f" ({rt:.2g}x real time)" if rt and rt < 10 else "")  # paced below 1x: 0.49x, not 0x
     )

@@ -240,6 +240,7 @@ def run_scenario(
                     network=network,
                     recorder=res.recorder,
                 )
+            state["setup_s"] = _time.perf_counter() - wall0  # plants open, agents up (or waited for)
             _loop(
                 plan,
                 res.plants,
@@ -774,6 +775,8 @@ def build_summary(
     )
     net = network.totals()
     net["links"] = {f"{a}->{b}": c.as_dict() for (a, b), c in network.per_channel.items()}
+    setup = state.get("setup_s")  # None: stopped before the first step
+    stepping = wall_time_s - (setup or 0.0)  # the steps and the files: not a wait for external agents
     return {
         "scenario": str(plan.path),
         "completed": bool(state["completed"]),
@@ -787,7 +790,8 @@ def build_summary(
         "steady_windows_s": [list(w) for w in windows],
         "safety_distance_m": plan.guards.safety_distance_m,
         "wall_time_s": wall_time_s,
-        "realtime_factor": (total_time / wall_time_s) if wall_time_s > 0 else None,
+        "setup_time_s": setup,
+        "realtime_factor": (total_time / stepping) if stepping > 0 else None,
         **({"realtime": state["realtime"]} if "realtime" in state else {}),
         **({"integrity": state["integrity"]} if "integrity" in state else {}),
         "vehicles": vehicles,
