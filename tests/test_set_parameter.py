@@ -13,7 +13,7 @@ from orchestrator.analysis.rundir import load_run
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError
 from orchestrator.runtime.master import run_scenario
-from orchestrator.runtime.scenario import load_scenario
+from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 CASE1 = REPO / "scenarios" / "paper" / "case1_fosmo-fotsmc.toml"
@@ -107,11 +107,26 @@ def test_scheduled_mass_step_in_a_run(tmp_path):
 def test_a_fixed_parameter_event_is_refused_before_the_first_step(tmp_path):
     src = tmp_path / "fixed.toml"
     src.write_text(case1_text(1.0, MASS_STEP.replace("5.0", "0.5") + 'name = "x0"\nvalue = 1.0\n'))
-    result = run_scenario(load_scenario(src), out_dir=tmp_path / "out")
-    assert not result.completed and result.step == 0
-    reason = result.stopped_reason
-    assert "events[0] set_parameter on the plant of auv" in reason
-    assert "'x0'" in reason and "'fixed'" in reason
+    with pytest.raises(ScenarioError) as refused:  # refused input (exit 2), before the first step
+        run_scenario(load_scenario(src), out_dir=tmp_path / "out")
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert not summary["completed"] and summary["step"] == 0
+    for reason in (str(refused.value), summary["stopped_reason"]):  # said, and kept in the run directory
+        assert "events[0] set_parameter on the plant of auv" in reason
+        assert "'x0'" in reason and "'fixed'" in reason
+
+
+def test_a_plant_parameter_the_fmu_does_not_have_is_refused_input_before_the_first_step(tmp_path):
+    src = tmp_path / "typo.toml"
+    text = case1_text(1.0, "")
+    assert 'plant = "auv5dof-fmi2"\n' in text
+    src.write_text(
+        text.replace('plant = "auv5dof-fmi2"\n', 'plant = "auv5dof-fmi2"\nparameters = { masss = 20.0 }\n', 1)
+    )
+    with pytest.raises(ScenarioError, match=r"vehicle auv: .*'masss'.*close matches: \['mass'"):
+        run_scenario(load_scenario(src), out_dir=tmp_path / "out")
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["step"] == 0 and "'masss'" in summary["stopped_reason"]
 
 
 @pytest.mark.multiprocess

@@ -4,6 +4,7 @@ agent processes (byte-identical), scenarios/swap/case2_ssp.toml."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import pytest
@@ -70,8 +71,10 @@ def test_a_parameter_set_and_jacobi_change_the_plant(tmp_path):
 
 def test_unknown_parameter_set_member_is_refused_on_opening(tmp_path):
     sc = _cut(load_scenario(_write(tmp_path, 'parameter_set = "resources/nosuch.ssv"')), 0.1)
-    res = run_scenario(sc, agents="inprocess", out_dir=tmp_path / "run")
-    assert not res.completed and "nosuch.ssv" in res.stopped_reason
+    with pytest.raises(ScenarioError, match=r"vehicle F1: .*nosuch\.ssv"):  # refused input: exit 2
+        run_scenario(sc, agents="inprocess", out_dir=tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert not summary["completed"] and "nosuch.ssv" in summary["stopped_reason"]
 
 
 @pytest.mark.multiprocess

@@ -121,9 +121,13 @@ def _open_plants(plan: RunPlan) -> dict[str, Any]:
                 strict_fmi=plan.strict_fmi,
                 **v.system,
             )
-    except BaseException:
+    except BaseException as exc:
         for p in plants.values():
             p.close()
+        if isinstance(exc, PlantError) and not isinstance(exc, PlantTerminated):
+            # before step 0: the plant (or its parameters, initial state, map) cannot take what the
+            # scenario names; refused input, as a disturbance FMU's variables are
+            raise ScenarioError([f"{plan.path}: vehicle {v.name}: {exc}"]) from exc
         raise
     return plants
 
@@ -372,10 +376,12 @@ def _check_plant_events(plan: RunPlan, plants: dict[str, Any]) -> None:
             vehicle = ev.data["vehicle"]
             try:
                 plants[vehicle].check_parameter(ev.data["name"], ev.data["value"])
-            except PlantError as exc:
-                raise StopRun(
-                    f"{plan.path}: events[{ev.index}] set_parameter on the plant of {vehicle} "
-                    f"(t = {ev.time:g} s): {exc}"
+            except PlantError as exc:  # refused input, before any step
+                raise ScenarioError(
+                    [
+                        f"{plan.path}: events[{ev.index}] set_parameter on the plant of {vehicle} "
+                        f"(t = {ev.time:g} s): {exc}"
+                    ]
                 ) from exc
 
 
