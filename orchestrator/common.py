@@ -160,9 +160,15 @@ def output_dir_problem(path: Path) -> str | None:
 def _shared_dir_problem(path: Path) -> str | None:
     """An existing output directory that other users may write in without the sticky bit (mode
     0777 say, or a group-writable one of another owner): they could put links in it, named as the
-    run's files, to files outside it, which the run would then overwrite."""
+    run's files, to files outside it, which the run would then overwrite. The same for a directory
+    another user (not root) owns, whatever its mode: its owner may write in it."""
     st = path.stat()
     uid = os.getuid() if hasattr(os, "getuid") else st.st_uid  # no uids (Windows): the mode alone
+    if st.st_uid not in (uid, 0):
+        return (
+            f"is a directory another user owns (uid {st.st_uid}; this user is uid {uid}): they could put "
+            "links in it to files outside it, which the run would overwrite"
+        )
     others = st.st_mode & stat.S_IWOTH or (st.st_mode & stat.S_IWGRP and st.st_uid != uid)
     if others and not st.st_mode & stat.S_ISVTX:
         return (

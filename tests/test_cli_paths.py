@@ -4,6 +4,7 @@ a scenario file with a byte-order mark reads as without one."""
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -153,3 +154,25 @@ def test_an_output_directory_others_may_write_in_is_refused_unless_sticky(tmp_pa
     own = tmp_path / "own"
     own.mkdir(mode=0o755)
     assert output_dir(str(own)) == own and output_dir(str(own / "new")) == own / "new"
+
+
+@pytest.mark.skipif(getattr(os, "getuid", lambda: 1)() != 0, reason="chown to another user needs root")
+def test_a_run_directory_another_user_owns_is_refused_even_by_default(tmp_path, capsys, monkeypatch):
+    """Its owner may write in it whatever its mode (0755 here): a link they planted, named as a
+    run file, would make the run overwrite one of this user's files. Refused as --out, as the
+    default runs/<stem>, and by run_scenario itself; nothing is written through the link."""
+    from orchestrator.runtime.master import run_scenario
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("mine")
+    monkeypatch.chdir(tmp_path)
+    theirs = tmp_path / "runs" / QUICK.stem
+    theirs.mkdir(parents=True, mode=0o755)
+    (theirs / "scenario.toml").symlink_to(victim)
+    os.chown(theirs, 12345, 12345)
+    for argv in (["run", str(QUICK), "--out", str(theirs)], ["run", str(QUICK)]):
+        code, err = _exit(argv, capsys)
+        assert code == 2 and "is a directory another user owns (uid 12345" in err, err
+    with pytest.raises(ValueError, match="another user owns"):
+        run_scenario(load_scenario(QUICK), out_dir=theirs)
+    assert victim.read_text() == "mine"

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import struct
 
@@ -83,6 +84,7 @@ def test_the_config_answer_is_data_checked_key_by_key():
     cases = {
         b"not json": "is not JSON",
         b"[1, 2]": "not a JSON object",
+        b"[" * 100_000: "is not JSON",
         _answer(vehicle="F1"): "key 'vehicle' = 'F1', expected 'L'",
         _answer(config="touch /tmp/x"): "key 'config' must be an object",
         _answer(factory=["os", "system"]): "key 'factory'",
@@ -154,6 +156,7 @@ def test_valid_frames_round_trip_bit_for_bit():
         (bytes([GROUP_REPLY, 99]) + bytes(10), "wire version 99"),
         (bytes([READY]) + b"not json", "not JSON"),
         (bytes([READY]) + b"[]", "not an object"),
+        (bytes([READY]) + b"[" * 100_000, "not JSON"),  # nested past the parser's stack: no RecursionError
         (bytes([0x7F]), "unknown control frame kind 0x7f"),
         (bytes([GROUP_REPLY, 2]) + b"\xff" * (17 << 20), "group frame of"),
     ],
@@ -351,6 +354,37 @@ def test_credentials_others_could_swap_or_read_are_refused_naming_the_fix(tmp_pa
     shutil.copytree(good, sticky)
     os.chmod(sticky, 0o1777)  # like /tmp: others cannot replace what is in it
     assert tls_auth(sticky, "orchestrator").kind == "mtls"
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "geteuid") or os.geteuid() != 0, reason="chown to another user needs root"
+)
+def test_credentials_another_user_owns_are_refused_and_never_made_in_their_directory(tmp_path, capsys):
+    """The owner of a directory may write in it whatever its mode: a credentials directory, or a
+    file in it, that another user owns is refused (they could add their CA), and `credentials new`
+    does not fill a directory someone else made (or a symbolic link) with the run's keys."""
+    import shutil
+
+    from orchestrator.cli import main
+    from orchestrator.hosting.credentials import tls_auth
+
+    good = tmp_path / "creds"
+    assert main(["credentials", "new", str(good)]) == 0
+    for name in ("", "ca.pem", "orchestrator.pem", "orchestrator-key.pem"):
+        bad = tmp_path / f"owned-{name or 'dir'}"
+        shutil.copytree(good, bad)
+        os.chown(bad / name if name else bad, 12345, 12345)
+        with pytest.raises(ValueError, match=r"uid 12345, not to this user.*of your own"):
+            tls_auth(bad, "orchestrator")
+    theirs = tmp_path / "theirs"
+    theirs.mkdir(mode=0o700)
+    os.chown(theirs, 12345, 12345)
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "elsewhere", target_is_directory=True)
+    for d, why in ((theirs, "belongs to uid 12345"), (link, "is a symbolic link")):
+        assert main(["credentials", "new", str(d)]) == 2
+        assert why in capsys.readouterr().err
+        assert not (d / "ca.pem").exists()
 
 
 def test_dropped_frames_are_all_counted_but_warned_about_a_bounded_number_of_times():

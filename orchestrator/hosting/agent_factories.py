@@ -93,7 +93,7 @@ def parse_config_answer(payload: bytes, vehicle: str) -> dict:
         raise ValueError(f"{where} is {len(payload)} bytes (at most {MAX_CONFIG_BYTES})")
     try:
         body = json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # deep nesting: RecursionError
         raise ValueError(f"{where} is not JSON: {exc}") from None
     if not isinstance(body, dict):
         raise ValueError(f"{where} is not a JSON object: {type(body).__name__}")

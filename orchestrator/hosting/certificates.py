@@ -27,7 +27,14 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from orchestrator.hosting.credentials import AGENT, FILES, ORCHESTRATOR, ZENOH_CONFIGS, tls_auth
+from orchestrator.hosting.credentials import (
+    AGENT,
+    FILES,
+    ORCHESTRATOR,
+    ZENOH_CONFIGS,
+    owned_by_this_user,
+    tls_auth,
+)
 
 VALID_DAYS = 365
 
@@ -58,6 +65,13 @@ def make_credentials(
     if existing:
         raise ValueError(
             f"{directory} already holds credentials ({', '.join(existing)}); choose a new directory"
+        )
+    if d.is_symlink() or (d.exists() and not owned_by_this_user(d.stat())):
+        why = (
+            "is a symbolic link" if d.is_symlink() else f"belongs to uid {d.stat().st_uid}, not to this user"
+        )
+        raise ValueError(
+            f"{directory} {why}: its owner could replace the credentials; choose a new directory"
         )
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, stat.S_IRWXU)

@@ -143,11 +143,24 @@ def tls_auth(directory: str | Path, role: str) -> Auth:
     return Auth(tuple(items), "mtls")
 
 
+def owned_by_this_user(st: os.stat_result) -> bool:
+    """Whether a file (its ``stat``) belongs to this process's user or to root (who can change
+    anything anyway): a file another user owns, they may change whatever its mode says."""
+    return st.st_uid in (os.geteuid(), 0)
+
+
 def _permission_problem(d: Path, names: tuple[str, ...], key: str) -> str | None:
-    """Why the credentials in ``d`` cannot be trusted, or None: another user may write in the
-    directory (so swap the CA or a certificate; unless it is sticky) or in one of ``names``, or may
-    read the private key ``key`` (as ssh refuses an unprotected private key file)."""
+    """Why the credentials in ``d`` cannot be trusted, or None: another user owns the directory or
+    one of ``names``, may write in the directory (so swap the CA or a certificate; unless it is
+    sticky) or in one of ``names``, or may read the private key ``key`` (as ssh refuses an
+    unprotected private key file)."""
     st = d.stat()
+    for path, stt in ((d, st), *((d / n, (d / n).stat()) for n in names)):
+        if not owned_by_this_user(stt):
+            return (
+                f"{path} belongs to uid {stt.st_uid}, not to this user (uid {os.geteuid()}) or root: its "
+                "owner could replace the CA or a certificate; make new credentials in a directory of your own"
+            )
     if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
         return (
             f"the directory is writable by other users (mode {stat.S_IMODE(st.st_mode):04o}): they could "

@@ -218,8 +218,9 @@ def decode_step_request(
         raise _request_error(exc) from None
 
 
-_DECODE_ERRORS = (struct.error, IndexError, ValueError, TypeError, KeyError, AttributeError)
-"""What a sub-frame's decoder may raise on bad bytes (turned into a FrameError naming it)."""
+_DECODE_ERRORS = (struct.error, IndexError, ValueError, TypeError, KeyError, AttributeError, RecursionError)
+"""What a sub-frame's decoder may raise on bad bytes (turned into a FrameError naming it; RecursionError:
+JSON nested deeper than the parser's stack)."""
 
 
 def _request_error(exc: Exception) -> FrameError:
@@ -524,7 +525,7 @@ def decode_control(data: bytes, start: int = 0, end: int | None = None) -> tuple
             )
         try:
             payload = json.loads(body)
-        except (ValueError, UnicodeDecodeError) as exc:
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # deep nesting: RecursionError
             raise FrameError(f"frame kind {kind:#x}: the body is not JSON ({exc})") from None
         if not isinstance(payload, dict):
             raise FrameError(

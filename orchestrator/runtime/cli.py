@@ -13,7 +13,14 @@ import time
 import tomllib
 from pathlib import Path
 
-from orchestrator.common import SCENARIOS_DIR, format_number, output_dir, read_text_file, seed_value
+from orchestrator.common import (
+    SCENARIOS_DIR,
+    format_number,
+    output_dir,
+    output_dir_problem,
+    read_text_file,
+    seed_value,
+)
 from orchestrator.hosting.busywait import parse_budget
 from orchestrator.hosting.credentials import choose_auth
 from orchestrator.hosting.pipe_link import AGENT_LINKS
@@ -385,6 +392,12 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     out = args.out if args.out is not None else Path("runs") / args.scenario.stem
+    why = output_dir_problem(out) if args.out is None else None  # --out itself: checked by argparse
+    if why:
+        print(
+            f"{out} (the default run directory): {why}; give --out a directory of your own", file=sys.stderr
+        )
+        return 2
     if args.endpoint is not None and args.agents != "external":
         print("--endpoint is only for --agents external", file=sys.stderr)
         return 2

@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measurement, StepReply, StepRequest
-from orchestrator.common import collector_paused
+from orchestrator.common import collector_paused, output_dir_problem
 from orchestrator.fmi.batch import PlantBatch, loads_without_numba
 from orchestrator.fmi.loader import open_plant
 from orchestrator.fmi.plant import PlantError, PlantTerminated
@@ -217,6 +217,9 @@ def run_scenario(
         scenario = scenario.with_seed(seed)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    why = output_dir_problem(out_dir)  # another user's directory: links planted to files we would overwrite
+    if why:
+        raise ValueError(f"run directory {out_dir}: {why}")
     wall0 = _time.perf_counter()
     plan = make_plan(scenario)  # everything the run reads of the scenario, resolved once
     network = plan.make_network()
