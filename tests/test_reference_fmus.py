@@ -398,3 +398,34 @@ def test_inspect_lists_a_string_input_as_settable_not_left_alone(reference, caps
     left_alone = next(line for line in out.splitlines() if line.startswith("left alone"))
     assert "String_output (String)" in left_alone and "String_input" not in left_alone
     assert "string inputs     String_input: set from an --input column, else their start values" in out
+
+
+def test_a_parameter_or_start_value_is_checked_against_its_type_like_an_input(reference, tmp_path, capsys):
+    """`fmu simulate --param`: a value the variable's type cannot hold is refused naming it and what
+    is valid (never wrapped, truncated or rounded: 300 into an Int8 was 44), a whole number stays
+    exact to the last digit, true/false are Booleans and an enumeration item may be named."""
+    fmu = reference[("Feedthrough", 3)]
+    base = ["fmu", "simulate", str(fmu), "--stop", "0.1", "--step", "0.1"]
+    refused = {
+        "Int8_input=300": "a whole number in [-128, 127] (Int8)",
+        "Int16_input=2.5": "a whole number in [-32768, 32767] (Int16)",
+        "UInt8_input=-1": "a whole number in [0, 255] (UInt8)",
+        "UInt64_input=18446744073709551616": "a whole number in [0, 18446744073709551615] (UInt64)",
+        "Boolean_input=2": "a Boolean: true / false / 1 / 0",
+        "Float64_tunable_parameter=nan": "a finite number",
+        "Enumeration_input=7": "an item of Option",
+        "Int8_input=x": "'x' for 'Int8_input'; valid: a whole number in [-128, 127]",
+    }
+    for item, valid in refused.items():
+        assert main([*base, "--param", item, "--output", str(tmp_path / "no.csv")]) == 2, item
+        err = capsys.readouterr().err
+        assert valid in err and item.split("=")[0] in err, (item, err)
+        assert not (tmp_path / "no.csv").exists()
+    out = tmp_path / "out.csv"
+    taken = ["Int64_input=9007199254740993", "UInt64_input=18446744073709551615", "Boolean_input=true"]
+    args = [*base, *(a for t in taken for a in ("--param", t)), "--param", "Enumeration_input=Option 2"]
+    assert main([*args, "--output", str(out)]) == 0, capsys.readouterr().err
+    header, *rows = [line.split(",") for line in out.read_text().splitlines()]
+    row = dict(zip(header, rows[-1], strict=True))
+    assert row["Int64_output"] == "9007199254740993" and row["UInt64_output"] == "18446744073709551615"
+    assert row["Boolean_output"] == "1" and row["Enumeration_output"] == "2"

@@ -144,3 +144,15 @@ def test_isolated_plant_forwards_set_parameter(auv_fmu2):
         assert isolated.measure() == local.measure()
         with pytest.raises(PlantError, match=r"'x0'.*'fixed'"):
             isolated.check_parameter("x0", 1.0)
+
+
+def test_a_parameter_and_an_initial_state_that_set_one_variable_are_refused(tmp_path):
+    """initial_state x and parameters x0 both set the FMU's x0 (the map's [initial]): one would win
+    silently, so the run is refused naming both, before the first step."""
+    src = tmp_path / "both.toml"
+    text = case1_text(1.0, "")
+    src.write_text(
+        text.replace('plant = "auv5dof-fmi2"\n', 'plant = "auv5dof-fmi2"\nparameters = { x0 = 50.0 }\n', 1)
+    )
+    with pytest.raises(ScenarioError, match=r"initial_state 'x' sets 'x0', which the parameters set too"):
+        run_scenario(load_scenario(src), out_dir=tmp_path / "out")

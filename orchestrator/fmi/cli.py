@@ -23,7 +23,7 @@ from orchestrator.common import output_file, relative_tolerance
 from orchestrator.fmi.compile import CompilerNotFoundError, find_compiler
 from orchestrator.fmi.experiment import resolve_times
 from orchestrator.fmi.in_process import choose_interface
-from orchestrator.fmi.inputs import INTERPOLATIONS, InputTable, is_discrete
+from orchestrator.fmi.inputs import INTERPOLATIONS, InputTable, is_discrete, parse_number
 from orchestrator.fmi.inspection import INTERFACE_NAMES, FMUInfo, host_platform, inspect_fmu
 from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.fmi.loader import is_system, open_fmu, open_plant
@@ -322,17 +322,24 @@ def add_strict_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _parse_params(items: Sequence[str]) -> dict[str, float]:
-    out: dict[str, float] = {}
+def _parse_params(items: Sequence[str]) -> dict[str, float | int | bool | str]:
+    """--param NAME=VALUE items: a whole number stays an exact int (Int64 / UInt64 need every digit),
+    true / false a Boolean, other text stays text (an enumeration item's name); the plant checks
+    each against its variable's type when it opens."""
+    out: dict[str, float | int | bool | str] = {}
     for item in items:
         name, sep, value = item.partition("=")
-        if not sep:
+        if not sep or not name.strip():
             raise ValueError(f"--param {item!r}: expected NAME=VALUE")
         try:
-            out[name.strip()] = float(value)
-        except ValueError as e:
-            raise ValueError(f"--param {item!r}: value {value!r} is not a number") from e
+            out[name.strip()] = parse_number(value, _TextValueError)
+        except _TextValueError:
+            out[name.strip()] = value.strip()
     return out
+
+
+class _TextValueError(Exception):
+    """A --param value that is text, not a number."""
 
 
 def simulate(

@@ -277,7 +277,10 @@ class FMUPlant(Plant):
                     f"{var.causality}, variability {var.variability}, initial {var.initial}) "
                     f"cannot be set; valid: a fixed or tunable parameter, or a start value"
                 )
-            values[variable] = b.to_fmu(float(value)) if b else float(value)
+            if variable in values:  # two aliases (or an alias and the name) of one variable
+                raise PlantError(f"{where}: parameter {key!r} sets {variable!r}, as another parameter does")
+            raw = b.to_fmu(float(value)) if b else value  # an int stays exact (Int64, UInt64)
+            values[variable] = self._checked_value(var, raw, f"{where}: parameter {key!r}")
         for key, value in initial_state.items():
             if self.imap is None:
                 raise PlantError(f"{where}: initial_state needs an interface map (canonical names)")
@@ -298,8 +301,23 @@ class FMUPlant(Plant):
                         f'[initial] {key} = {{ variable = "..." }} to the map'
                     )
                 b = mb
-            values[b.variable] = b.to_fmu(float(value))
+            if b.variable in values:
+                raise PlantError(
+                    f"{where}: initial_state {key!r} sets {b.variable!r}, which the parameters set too; "
+                    "valid: one of the two"
+                )
+            values[b.variable] = self._checked_value(
+                self._by_name[b.variable], b.to_fmu(float(value)), f"{where}: initial_state {key!r}"
+            )
         return values
+
+    def _checked_value(self, var: Any, value: Any, where: str) -> Any:
+        """``value`` as the variable takes it (a whole number in its type's range, 0/1 for a
+        Boolean, an enumeration item, within min/max, finite), else PlantError naming ``where``."""
+        try:
+            return fmu_value(var, value, where, self.version)
+        except ValueError as exc:
+            raise PlantError(str(exc)) from None
 
     # ---- parameters changed during the run (FMI: only variability "tunable")
 
@@ -325,7 +343,8 @@ class FMUPlant(Plant):
             raise PlantError(
                 f"{where}: set_parameter {key!r}: variable {variable!r} has type {var.type}; valid: a number"
             )
-        return variable, (b.to_fmu(float(value)) if b else float(value))
+        raw = b.to_fmu(float(value)) if b else value
+        return variable, self._checked_value(var, raw, f"{where}: set_parameter {key!r}")
 
     def check_parameter(self, name: str, value: float) -> None:
         self._tunable(name, value)

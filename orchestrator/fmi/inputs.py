@@ -55,6 +55,15 @@ def _enumeration_values(var: Any) -> list[int]:
     return [int(item.value) for item in getattr(declared, "items", None) or []]
 
 
+def _enumeration_item(var: Any, name: str) -> int | None:
+    """The value of the enumeration item called ``name`` (None when no item is)."""
+    declared = getattr(var, "declaredType", None)
+    for item in getattr(declared, "items", None) or []:
+        if item.name == name.strip():
+            return int(item.value)
+    return None
+
+
 def _limit(var: Any, attr: str) -> float | None:
     v = getattr(var, attr, None)
     if v is None and getattr(var, "declaredType", None) is not None:
@@ -98,6 +107,9 @@ def fmu_value(var: Any, value: Value, where: str, fmi_version: str = "3") -> Val
     if t == "String":
         return str(value)
     if isinstance(value, str):
+        named = _enumeration_item(var, value) if t == "Enumeration" else None
+        if named is not None:  # an item by its name (as an SSP parameter value gives it)
+            return named
         value = parse_number(value, bad)
     if t == "Boolean":
         if isinstance(value, bool):

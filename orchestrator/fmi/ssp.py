@@ -615,6 +615,8 @@ def _parameter_value(path: Path, label: str, p: Any) -> Any:
                 value = UnitValue(value)
                 value.unit, value.where = p.unit, where
             return value
+        if p.type == "Enumeration" and not p.value.strip().lstrip("+-").isdigit():
+            return p.value.strip()  # SSV: the item's name; the component's FMU gives its value
         if p.type in ("Integer", "Enumeration"):
             return int(p.value)
         if p.type == "Boolean":
