@@ -49,8 +49,17 @@ def test_an_offset_that_stays_is_not_held_and_one_that_recovers_is_not_warned():
     assert _warn(recovering) == []
 
 
-def test_too_few_late_steady_samples_judge_nothing():
-    assert _warn(2.0 * T, windows=((0.0, 40.0),)) == []
+def test_a_run_with_no_steady_sample_is_judged_at_its_end_and_says_so():
+    """A run that ends inside its transient windows (short, or events late in it) is not let off:
+    its last tenth of samples is judged, and the text says why; a run that converges by its end,
+    or one of fewer than MIN_SAMPLES samples, gets nothing."""
+    (w,) = _warn(2.0 * T, windows=((0.0, 40.0),))
+    assert f"over the run's last {len(T) // health.END_SHARE} samples" in w
+    assert "(judged at the run's end: it has no steady sample" in w and "80 m at the end" in w
+    converging = 20.0 * np.exp(-T)  # far off early, on its slot at the end
+    assert _warn(converging, windows=((0.0, 40.0),)) == []
+    few = np.zeros(len(T), dtype=bool)
+    assert health.vehicle_warnings("F1", "e", "c", 2.0 * T[:9], {}, LIMITS, few[:9], 3.0) == []
 
 
 def test_length_scale_is_the_smallest_slot_distance():

@@ -17,7 +17,9 @@ settled:
   commands sit at a limit while it holds its slot gets no warning: a bang-bang command can do that.)
 
 These are warnings, not faults: the run's results are written as they are, and ``completed`` keeps
-its meaning (every step was taken). Fewer than ``MIN_SAMPLES`` late steady samples: nothing judged.
+its meaning (every step was taken). A run with fewer than ``MIN_SAMPLES`` late steady samples (short,
+or ending inside the transient windows of its events) is judged the same way over its last tenth of
+samples instead, and the text says so; one of fewer than ``MIN_SAMPLES`` samples is not judged.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ SATURATED_SHARE = 0.5
 GROWTH = 1.1
 MIN_SCALE_M = 1.0
 MIN_SAMPLES = 10
+END_SHARE = 10  # a run with no steady sample: judged over its last tenth (MIN_SAMPLES at least)
 
 
 def length_scale(offsets: Mapping[str, Sequence[float]]) -> float:
@@ -97,18 +100,29 @@ def vehicle_warnings(
     """The warnings of one vehicle (module docstring); ``what``: the error's name in the text,
     ``consequence``: what it means, ``commands``: command name -> its column, ``limits``: command
     name -> its limit."""
-    if int(late.sum()) < MIN_SAMPLES:
-        return []
-    late_errors = np.asarray(errors, dtype=float)[late]
+    errors = np.asarray(errors, dtype=float)
+    steady = int(late.sum()) >= MIN_SAMPLES
+    if not steady:  # the run ends inside its transient windows: judged over its last samples
+        if len(errors) < MIN_SAMPLES:
+            return []
+        late = np.zeros(len(errors), dtype=bool)
+        late[-max(MIN_SAMPLES, len(errors) // END_SHARE) :] = True
+    late_errors = errors[late]
     first, last = np.array_split(late_errors, 2)
     early_mean, late_mean, final = float(np.mean(first)), float(np.mean(last)), float(late_errors[-1])
     if not (math.isfinite(late_mean) and late_mean > scale and final > scale):
         return []
     trend = f"up from {early_mean:.3g} m" if late_mean > GROWTH * early_mean else f"{early_mean:.3g} m"
+    over = "the run's last steady samples" if steady else f"the run's last {len(late_errors)} samples"
     text = (
-        f"{name}: {what} {late_mean:.3g} m on average over the run's last steady samples ({trend} before "
+        f"{name}: {what} {late_mean:.3g} m on average over {over} ({trend} before "
         f"them; slots {scale:.3g} m apart), {final:.3g} m at the end: {consequence}"
     )
+    if not steady:
+        text += (
+            " (judged at the run's end: it has no steady sample, it ends inside the transient windows "
+            "after its start and its events)"
+        )
     at_limit = {c: np.abs(col[late]) >= limits[c] for c, col in commands.items() if c in limits}
     share = float(np.mean(np.any(np.column_stack(list(at_limit.values())), axis=1))) if at_limit else 0.0
     if share > SATURATED_SHARE:
