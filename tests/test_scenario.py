@@ -504,3 +504,22 @@ def test_a_shared_agent_table_s_bad_value_is_one_line_naming_the_vehicles(tmp_pa
     own = 'name = "F2"\nagent = { trigger = { type = "dynamic", chi_min = 0.9, chi_max = 0.5 } }\n'
     (line,) = agent_problems(quick.read_text().replace('name = "F2"\n', own, 1))
     assert "vehicles[2] (F2).agent: trigger: key 'chi_min' = 0.9" in line, line
+
+
+def test_a_vehicle_may_have_a_trigger_of_another_type_than_the_shared_one(tmp_path):
+    """[agent.follower.trigger] is dynamic (chi_min, chi_max); F1's own periodic or static trigger
+    replaces it instead of inheriting thresholds its type does not have; the same type merges."""
+    quick = REPO / "scenarios" / "examples" / "quick_formation.toml"
+    for own, want in (
+        ('{ type = "periodic" }', {"type": "periodic"}),
+        ('{ type = "static", chi = 0.3 }', {"type": "static", "chi": 0.3}),
+        ("{ chi_min = 0.1 }", {"type": "dynamic", "chi_min": 0.1, "chi_max": 0.5}),
+    ):
+        text = quick.read_text().replace('name = "F1"\n', f'name = "F1"\nagent = {{ trigger = {own} }}\n', 1)
+        (tmp_path / "own.toml").write_text(text)
+        sc = load_scenario(tmp_path / "own.toml")
+        trigger = sc.agent_configs()["F1"]["trigger"]
+        assert {k: trigger[k] for k in want} == want, trigger
+        if want["type"] != "dynamic":
+            assert "chi_min" not in trigger and "chi_max" not in trigger, trigger
+        assert sc.agent_configs()["F2"]["trigger"]["type"] == "dynamic"

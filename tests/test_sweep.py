@@ -265,3 +265,28 @@ def test_a_setting_that_does_not_load_names_the_variant_and_leaves_no_file(tmp_p
         "variant 'chi_mn=0.1' (" in err and "sweep: agent.follower.trigger.chi_mn = 0.1; not kept)" in err
     ), err
     assert not list(out.rglob("*.toml"))
+
+
+def test_setting_a_trigger_type_starts_that_table_afresh_and_types_go_first(tmp_path):
+    """--set agent.follower.trigger.type=static,dynamic: the dynamic trigger's chi_min / chi_max are
+    not carried into a static one (which refused them); a key of the new type set beside it stays,
+    whatever the order of the --set options."""
+    for i, settings in enumerate(
+        (
+            [("agent.follower.trigger.type", "static")],
+            [("agent.follower.trigger.chi", 0.4), ("agent.follower.trigger.type", "static")],
+            [("agent.follower.trigger.type", "dynamic")],
+        )
+    ):
+        doc = load_scenario(QUICK).to_dict()
+        sweep.apply_settings(doc, settings)
+        sc = study.write_variant(tmp_path / f"v{i}.toml", doc, "")
+        trigger = sc.agent_configs()["F1"]["trigger"]
+        assert (
+            trigger
+            == [
+                {"type": "static"},
+                {"type": "static", "chi": 0.4},
+                {"type": "dynamic", "chi_min": 0.2, "chi_max": 0.5},  # the same type: its keys kept
+            ][i]
+        )

@@ -132,6 +132,8 @@ def _put(table: dict, path: Sequence[str], value: Any, where: str) -> None:
         if not isinstance(nxt, dict):
             raise ValueError(f"--set {where}: '{part}' holds {nxt!r}, not a table")
         table = nxt
+    if path[-1] == "type" and table.get("type", value) != value:  # another kind: its own keys, afresh
+        table.clear()
     table[path[-1]] = value
 
 
@@ -152,6 +154,13 @@ def apply_setting(doc: dict, key: str, value: Any) -> None:
         _put(doc["vehicles"][names.index(path[1])], path[2:], value, key)
     else:
         _put(doc, path, value, key)
+
+
+def apply_settings(doc: dict, settings: Sequence[tuple[str, Any]]) -> None:
+    """:func:`apply_setting` for each of ``settings``, a table's ``type`` first (setting another type
+    starts its table afresh, so a key of the new type set beside it is kept whatever the order)."""
+    for key, value in sorted(settings, key=lambda kv: not kv[0].endswith(".type")):
+        apply_setting(doc, key, value)
 
 
 MAX_VARIANT_NAME = 120
@@ -273,8 +282,7 @@ def write_variants(scenarios: Sequence[Path], axes: Sequence[Axis], out: Path) -
         base = load_scenario(path)
         for name, settings in named.items():
             doc = base.to_dict()
-            for key, value in settings:
-                apply_setting(doc, key, value)
+            apply_settings(doc, settings)
             source = out / "runs" / path.stem / f"{name}.toml"
             header = "".join(f"# sweep: {k} = {json.dumps(v)}\n" for k, v in settings)
             loaded = write_variant(

@@ -9,7 +9,9 @@ per-vehicle repeats of the same key. It also bounds every number of an agent tab
 
 from __future__ import annotations
 
+import copy
 import re
+from collections.abc import Mapping
 
 from agents.agent import CONSENSUS_DEFAULTS
 from agents.tracking import TRACKING_KEYS
@@ -74,3 +76,26 @@ def _repeat(problem: str, reported: set[str]) -> bool:
         return False
     keys = {k.split(".", 1)[-1] for k in re.findall(r"'([^']*)'", m.group(1))}
     return bool(keys) and keys <= reported
+
+
+def merge_agent_tables(base: Mapping, over: Mapping) -> dict:
+    """``over`` merged into ``base`` key by key, tables recursively; a table whose ``type`` is not
+    the one of the table it is merged into replaces it (a vehicle's periodic trigger does not
+    inherit the thresholds of the shared dynamic trigger; both name their types)."""
+    out = copy.deepcopy(dict(base))
+    for k, v in over.items():
+        below = out.get(k)
+        if (
+            isinstance(v, Mapping)
+            and isinstance(below, Mapping)
+            and v.get("type", below.get("type")) == below.get("type")
+        ):
+            out[k] = merge_agent_tables(below, v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _retyped(below: Mapping, over: Mapping) -> bool:
+    """Whether ``over`` names a ``type`` other than the one ``below`` names."""
+    return "type" in below and "type" in over and over["type"] != below["type"]

@@ -35,7 +35,7 @@ from orchestrator.fmi.interface_map import InterfaceMapError, load_interface_map
 from orchestrator.hosting.placement import check_groups
 from orchestrator.runtime import limits
 from orchestrator.runtime.acoustic_physics import SharedAcousticParams, check_shared_acoustic
-from orchestrator.runtime.agent_tables import check_agent_tables
+from orchestrator.runtime.agent_tables import check_agent_tables, merge_agent_tables
 from orchestrator.runtime.checker import Checker, merge_vehicle_problems
 from orchestrator.runtime.disturbances import ALL_VEHICLES, DisturbanceFMU, check_disturbances
 from orchestrator.runtime.expressions import evaluate_disturbance, grid_chunks
@@ -355,16 +355,6 @@ class _VehicleDraft:
     system: dict = field(default_factory=dict)  # an SSP plant's keys (system_keys.py)
 
 
-def _deep_merge(base: Mapping, over: Mapping) -> dict:
-    out = copy.deepcopy(dict(base))
-    for k, v in over.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
 def _read(path: Path) -> dict:
     """The TOML document of the scenario file (a regular UTF-8 file of at most 16 MiB)."""
     try:
@@ -513,7 +503,7 @@ def _check_vehicle(
         chk.error(key + ".agent", user_agent, "must be a table (this vehicle's agent config)")
         user_agent = {}
     shared = {k: val for k, val in agent_defaults.items() if k not in ROLES}
-    merged = _deep_merge(_deep_merge(shared, agent_defaults.get(role, {})), user_agent)
+    merged = merge_agent_tables(merge_agent_tables(shared, agent_defaults.get(role, {})), user_agent)
     for k in ORCHESTRATOR_AGENT_KEYS:
         if k in merged:
             chk.error(
