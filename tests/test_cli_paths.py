@@ -176,3 +176,10 @@ def test_a_run_directory_another_user_owns_is_refused_even_by_default(tmp_path, 
     with pytest.raises(ValueError, match="another user owns"):
         run_scenario(load_scenario(QUICK), out_dir=theirs)
     assert victim.read_text() == "mine"
+
+
+def test_a_run_directory_the_system_refuses_to_make_is_refused_input(capsys):
+    """/proc takes no new directory (whatever the user, root too): exit 2 naming the path and why,
+    not exit 1 with a bare errno."""
+    code, err = _exit(["run", str(QUICK), "--out", "/proc/auv-cosim-run", "--no-progress"], capsys)
+    assert code == 2 and "/proc/auv-cosim-run" in err and "valid:" in err, err

@@ -133,7 +133,8 @@ def test_partial_run_is_reported_as_partial(run_dirs, tmp_path):
     partial = tmp_path / "partial"
     shutil.copytree(run_dirs["case2_event"], partial)
     summary = json.loads((partial / "summary.json").read_text())
-    summary.update(completed=False, stopped_reason="agent F2 killed at t = 0.50 s", step=50)
+    reason = "agent F2 killed at t = 0.50 s; policy 'stop' <x>"
+    summary.update(completed=False, stopped_reason=reason, step=50)
     (partial / "summary.json").write_text(json.dumps(summary))
     lines = (partial / "timeseries.csv").read_text().splitlines()
     # a crash can leave a last line cut in the middle: it is dropped, the rows before it are kept
@@ -150,6 +151,7 @@ def test_partial_run_is_reported_as_partial(run_dirs, tmp_path):
     index = report.write_report([partial, empty], tmp_path / "out")
     page = index.read_text()
     assert "PARTIAL" in page and "agent F2 killed at t = 0.50 s" in page
+    assert "policy &#x27;stop&#x27; &lt;x&gt;" in page and "&amp;" not in page  # escaped once, not twice
     assert (tmp_path / "out" / "partial_track_xy.png").is_file()
 
 
@@ -174,6 +176,29 @@ def test_not_a_run_dir_names_the_missing_file(tmp_path, run_dirs, capsys):
     assert "missing scenario.toml" in capsys.readouterr().err
     with pytest.raises(rundir.RunDirError, match="not a directory"):
         rundir.load_run(tmp_path / "nowhere")
+
+
+def test_a_summary_that_is_not_a_run_s_is_named_not_a_traceback(tmp_path, run_dirs, capsys):
+    """summary.json valid JSON but not an object, or without the keys every run writes, or with one
+    of the wrong type: RunDirError naming the file and what is wrong, and `report` exits 2."""
+    good = json.loads((run_dirs["case1_smo-smc"] / "summary.json").read_text())
+    cases = {
+        "[1, 2]": "is a JSON list, not an object",
+        "{}": "lacks completed, step, steps, vehicles",
+        json.dumps({**good, "steps": "many"}): "steps = 'many' is not a JSON int",
+        json.dumps({**good, "completed": 1}): "completed = 1 is not a JSON bool",
+        json.dumps({**good, "vehicles": {"L": 3}}): "vehicles.L is not an object",
+    }
+    for i, (text, why) in enumerate(cases.items()):
+        bad = tmp_path / f"bad{i}"
+        shutil.copytree(run_dirs["case1_smo-smc"], bad)
+        (bad / "summary.json").write_text(text)
+        with pytest.raises(rundir.RunDirError, match=re.escape(f"{bad / 'summary.json'}: {why}")):
+            rundir.load_run(bad)
+    parser = argparse.ArgumentParser()
+    report.add_arguments(parser)
+    assert report.main(parser.parse_args([str(bad), "--out", str(tmp_path / "out")])) == 2
+    assert "vehicles.L is not an object" in capsys.readouterr().err
 
 
 def test_steady_mask_excludes_the_transient_windows():

@@ -62,6 +62,7 @@ def _pct(x) -> str | None:
 
 
 def _run_status(run: Run) -> str:
+    """The run's status as plain text (HTML-escaped where it is put on the page)."""
     s = run.summary
     failed = sorted({str(f.get("vehicle")) for f in s.get("failures") or () if isinstance(f, dict)})
     notes = (f", agents failed: {', '.join(failed)}" if failed else "") + (
@@ -71,7 +72,8 @@ def _run_status(run: Run) -> str:
         return "completed" + notes
     return (
         f"PARTIAL: stopped at t = {_fmt(s.get('stop_time'))} s (step {_fmt(s.get('step'))} of "
-        f"{_fmt(s.get('steps'))}): {_fmt(s.get('stopped_reason'))}" + notes.replace(", ", "; ", 1)
+        f"{_fmt(s.get('steps'))}): {s.get('stopped_reason')}"
+        + notes.replace(", ", "; ", 1)  # escaped once, where shown
     )
 
 

@@ -197,17 +197,38 @@ def load_run(path: str | Path) -> Run:
         )
     try:
         summary = json.loads((path / SUMMARY).read_text())
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise RunDirError(f"{path / SUMMARY}: not valid JSON: {exc}") from exc
+    why = _summary_problem(summary)
+    if why:
+        raise RunDirError(f"{path / SUMMARY}: {why} (a run's summary.json, as `auv-cosim run` writes it)")
     try:
         scenario = tomllib.loads((path / SCENARIO).read_text())
     except tomllib.TOMLDecodeError as exc:
         raise RunDirError(f"{path / SCENARIO}: not valid TOML: {exc}") from exc
     columns = _read_timeseries(path / TIMESERIES)
-    why = rows_problem(path / TIMESERIES, len(columns["time"]), summary if isinstance(summary, dict) else {})
+    why = rows_problem(path / TIMESERIES, len(columns["time"]), summary)
     if why:
         raise RunDirError(why)
     return Run(path=path, summary=summary, scenario=scenario, columns=columns, label=path.name)
+
+
+SUMMARY_KEYS = {"completed": bool, "step": int, "steps": int, "vehicles": dict}
+"""What every summary.json holds, and of which type (the rest is read where it is used)."""
+
+
+def _summary_problem(summary: object) -> str | None:
+    """Why ``summary`` (parsed JSON) is not a run's summary, or None."""
+    if not isinstance(summary, dict):
+        return f"is a JSON {type(summary).__name__}, not an object"
+    missing = [k for k in SUMMARY_KEYS if k not in summary]
+    if missing:
+        return f"lacks {', '.join(missing)}"
+    for key, kind in SUMMARY_KEYS.items():
+        if not isinstance(summary[key], kind) or (kind is int and isinstance(summary[key], bool)):
+            return f"{key} = {summary[key]!r} is not a JSON {'object' if kind is dict else kind.__name__}"
+    bad = [n for n, v in summary["vehicles"].items() if not isinstance(v, dict)]
+    return f"vehicles.{bad[0]} is not an object" if bad else None
 
 
 def _read_timeseries(path: Path) -> dict[str, np.ndarray]:

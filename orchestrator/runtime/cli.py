@@ -445,6 +445,15 @@ def main(args: argparse.Namespace) -> int:
             return 2
         print(f"live: Foxglove WebSocket server at {live.url}", file=sys.stderr, flush=True)
     try:
+        try:  # refused input, before anything runs (a path the system refuses: /proc, /sys, ...)
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(
+                f"--out {out}: cannot make the run directory: {exc.strerror or exc}; valid: a "
+                "directory of yours to write in, or a new one inside a writable directory",
+                file=sys.stderr,
+            )
+            return 2
         return _run(args, scenario, out, live, host_options)
     finally:
         if live is not None:
