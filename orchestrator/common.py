@@ -223,6 +223,9 @@ def relative_tolerance(text: str) -> float:
     return value
 
 
+AGENT_LOGS = "agents"
+"""The agent processes' logs in a run directory: agents/agent-*.log."""
+
 SEED_MAX = 2**63 - 1
 """The largest seed (a scenario's simulation.seed is an integer of at most 64 bits, >= 0)."""
 

@@ -4,6 +4,7 @@ a scenario file with a byte-order mark reads as without one."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 from pathlib import Path
@@ -183,3 +184,25 @@ def test_a_run_directory_the_system_refuses_to_make_is_refused_input(capsys):
     not exit 1 with a bare errno."""
     code, err = _exit(["run", str(QUICK), "--out", "/proc/auv-cosim-run", "--no-progress"], capsys)
     assert code == 2 and "/proc/auv-cosim-run" in err and "valid:" in err, err
+
+
+def test_a_reused_run_directory_keeps_nothing_of_the_previous_run(tmp_path):
+    """A previous run's .mat, recording and agent logs are removed when a run starts in its
+    directory (a csv-only, in-process run writes none of them, and would leave them for its own);
+    a file that is not the run's stays, and a link is removed, not what it points to."""
+    from orchestrator.runtime.master import run_scenario
+
+    out = tmp_path / "run"
+    (out / "agents").mkdir(parents=True)
+    for name in ("timeseries.mat", "run.mcap", "agents/agent-L.log", "agents/agent-F1.log", "notes.txt"):
+        (out / name).write_text("old")
+    kept = tmp_path / "kept.txt"
+    kept.write_text("mine")
+    (out / "agents" / "agent-F2.log").symlink_to(kept)
+    sc = load_scenario(QUICK)
+    run_scenario(
+        dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, stop_time=0.1)), out_dir=out
+    )
+    left = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+    assert left == ["agents", "messages.csv", "notes.txt", "scenario.toml", "summary.json", "timeseries.csv"]
+    assert kept.read_text() == "mine"

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from orchestrator.common import AGENT_LOGS
 from orchestrator.hosting.host import InProcessHost
 from orchestrator.hosting.pipe_host import PipeProcessHost
 from orchestrator.hosting.pipe_link import check_agent_link
@@ -30,7 +31,7 @@ def make_host(agents: str, *, endpoint: str | None = None, out_dir: Path | None 
         return InProcessHost()
     if agents == "processes":
         if out_dir is not None:
-            options.setdefault("log_dir", out_dir / "agents")
+            options.setdefault("log_dir", out_dir / AGENT_LOGS)
         return (PipeProcessHost if link == "pipe" else ProcessHost)(**options)
     if agents == "external":
         if options.get("groups") is not None:

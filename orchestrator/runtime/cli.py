@@ -38,9 +38,10 @@ from orchestrator.runtime.live import (
 )
 from orchestrator.runtime.load_warnings import load_and_warn
 from orchestrator.runtime.master import run_scenario
-from orchestrator.runtime.mcap_export import RECORDING, write_mcap
+from orchestrator.runtime.mcap_export import write_mcap
 from orchestrator.runtime.network import outcome_text
 from orchestrator.runtime.pacing import check_factor
+from orchestrator.runtime.recorder import MAT, RECORDING
 from orchestrator.runtime.scenario import ScenarioError
 from orchestrator.runtime.shared_acoustic import DROP_REASONS
 from orchestrator.runtime.signals import SignalStop
@@ -531,7 +532,7 @@ def _run(args: argparse.Namespace, scenario, out: Path, live: LiveView | None, h
     if live is not None:
         _quietly(lambda: print(live.report(), file=sys.stderr))
     if args.results == "mat":  # on every exit path that wrote the run directory, like the CSV
-        _quietly(lambda: print(f"results: {write_mat(result.out_dir, result.out_dir / 'timeseries.mat')}"))
+        _quietly(lambda: print(f"results: {write_mat(result.out_dir, result.out_dir / MAT)}"))
     elif args.results == "mcap":
         _quietly(lambda: print(f"results: {write_mcap(result.out_dir, result.out_dir / RECORDING)}"))
     if result.completed:

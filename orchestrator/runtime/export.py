@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
-from orchestrator.runtime.mcap_export import RECORDING, write_mcap
-from orchestrator.runtime.recorder import TIMESERIES
+from orchestrator.runtime.mcap_export import write_mcap
+from orchestrator.runtime.recorder import MAT, RECORDING, TIMESERIES
 from orchestrator.runtime.runfiles import ExportError, read_timeseries
 
 __all__ = ["ExportError", "read_timeseries", "write_csv", "write_mat", "write_mcap"]
@@ -167,7 +167,7 @@ def main(args: argparse.Namespace) -> int:
         if not run_dir.is_dir():
             raise ExportError(f"{run_dir}: not a directory; valid: a run directory (auv-cosim run --out DIR)")
         if args.format == "mat":
-            out = write_mat(run_dir, args.out or run_dir / "timeseries.mat")
+            out = write_mat(run_dir, args.out or run_dir / MAT)
         elif args.format == "mcap":
             out = write_mcap(run_dir, args.out or run_dir / RECORDING)
         else:

@@ -63,7 +63,7 @@ from orchestrator.runtime.guards import DivergenceGuard, min_separation
 from orchestrator.runtime.network import Network
 from orchestrator.runtime.pacing import Pacer
 from orchestrator.runtime.plan import RunPlan, make_plan
-from orchestrator.runtime.recorder import SCENARIO, Recorder
+from orchestrator.runtime.recorder import SCENARIO, Recorder, remove_stale_outputs
 from orchestrator.runtime.scenario import Scenario, ScenarioError
 from orchestrator.runtime.signals import SignalStop, StopSignals, signal_name
 from orchestrator.runtime.vehicle_io import ActuatorLag, SensorNoise
@@ -220,6 +220,8 @@ def run_scenario(
     why = output_dir_problem(out_dir)  # another user's directory: links planted to files we would overwrite
     if why:
         raise ValueError(f"run directory {out_dir}: {why}")
+    if removed := remove_stale_outputs(out_dir):  # a previous run's: never taken for this one's
+        log.info("run directory %s: removed the previous run's %s", out_dir, ", ".join(removed))
     wall0 = _time.perf_counter()
     plan = make_plan(scenario)  # everything the run reads of the scenario, resolved once
     network = plan.make_network()

@@ -39,7 +39,6 @@ from orchestrator.runtime.runfiles import ExportError, read_messages, read_times
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 METADATA = "auv_cosim"
-RECORDING = "run.mcap"  # the recording's default name in a run directory
 PROFILE = ""  # no ROS profile: Foxglove's own schemas
 
 

@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
-from orchestrator.common import wait_exit
+from orchestrator.common import AGENT_LOGS, wait_exit
 from orchestrator.runtime.netlog import MessageRecord
 
 log = logging.getLogger(__name__)
@@ -69,6 +69,22 @@ TIMESERIES = "timeseries.csv"
 MESSAGES = "messages.csv"
 SCENARIO = "scenario.toml"
 SUMMARY = "summary.json"
+MAT = "timeseries.mat"  # `run --results mat`
+RECORDING = "run.mcap"  # `run --results mcap`: the recording's default name in a run directory
+
+
+def remove_stale_outputs(out_dir: Path) -> list[str]:
+    """Remove from the run directory ``out_dir`` the files a previous run wrote and this one may not
+    (its .mat, its recording, its agents' logs), so none is taken for this run's; the names removed."""
+    stale = [out_dir / MAT, out_dir / RECORDING, *sorted((out_dir / AGENT_LOGS).glob("agent-*.log"))]
+    removed = []
+    for path in stale:
+        if path.is_file() or path.is_symlink():  # a link itself, never what it points to
+            path.unlink()
+            removed.append(str(path.relative_to(out_dir)))
+    return removed
+
+
 MESSAGE_COLUMNS = ("step", "time", "source", "destination", "bytes", "outcome", "send_step")
 
 _BINARY = getattr(os, "O_BINARY", 0)  # no newline translation where the OS has text-mode files
