@@ -113,6 +113,10 @@ def test_kill_agent_with_continue_policy_zero_thrust_links_down(tmp_path):
     res = run_scenario(sc, out_dir=tmp_path / "run")
     assert res.completed and res.step == 100
     assert res.summary["vehicles"]["F1"]["failed"]["step"] == 50
+    f1, f2 = res.summary["vehicles"]["F1"], res.summary["vehicles"]["F2"]
+    # F1's baseline is its 50 steps alive, not the run's 100: its reduction is against those
+    assert f1["periodic_baseline"] == 50 and f2["periodic_baseline"] == 100
+    assert f1["reduction_ratio"] == pytest.approx(1 - f1["broadcasts"] / 50)
     with open(tmp_path / "run" / "timeseries.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert all(float(r["F1.tau_u"]) == 0.0 and float(r["F1.tau_r"]) == 0.0 for r in rows[50:])

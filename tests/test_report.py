@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import re
 import shutil
 from pathlib import Path
@@ -316,3 +317,39 @@ def test_a_timeseries_cut_short_of_its_summary_is_refused(run_dirs, tmp_path):
         rundir.RunDirError, match=r"holds 29 whole rows, but summary\.json says the run recorded"
     ):
         rundir.load_run(cut)
+
+
+def test_a_periodic_run_that_stopped_early_is_no_baseline_for_table_1(run_dirs, tmp_path):
+    """A periodic run cut short counts fewer broadcasts than the case's baseline: it is not paired
+    (the event run is compared with its own T / h), nor is a partial event run."""
+    cut = tmp_path / "periodic_cut"
+    shutil.copytree(run_dirs["case2_periodic"], cut)
+    summary = json.loads((cut / "summary.json").read_text())
+    summary.update(completed=False, stopped_reason="agent L failed", step=summary["step"])
+    (cut / "summary.json").write_text(json.dumps(summary))
+    event = rundir.load_run(run_dirs["case2_event"])
+    whole = rundir.load_run(run_dirs["case2_periodic"])
+    ((match, ev),) = measures.formation_pairs([rundir.load_run(cut), event])
+    assert match is None and ev is event
+    ((match, _),) = measures.formation_pairs([whole, event])
+    assert match is whole
+    partial_event = dataclasses.replace(event, summary={**event.summary, "completed": False})
+    ((match, _),) = measures.formation_pairs([whole, partial_event])
+    assert match is None
+
+
+def test_the_trigger_bound_counts_the_heartbeats_of_max_silence(run_dirs, tmp_path):
+    """L_i / chi_min + 1, plus floor(T / max_silence) when the trigger has heartbeats."""
+    run = rundir.load_run(run_dirs["case2_event"])
+    follower = run.followers[0]
+    plain = measures.trigger_bound(run, follower)
+    beating = tmp_path / "beats"
+    shutil.copytree(run_dirs["case2_event"], beating)
+    text = (beating / "scenario.toml").read_text()
+    assert text.count('type = "dynamic"') == 3
+    (beating / "scenario.toml").write_text(
+        text.replace('type = "dynamic"', 'type = "dynamic"\nmax_silence = 0.5')
+    )
+    beat = rundir.load_run(beating)
+    span = float(beat.time[-1] - beat.time[0])
+    assert measures.trigger_bound(beat, follower) == pytest.approx(plain + math.floor(span / 0.5))

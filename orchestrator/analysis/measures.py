@@ -173,13 +173,15 @@ def case1_table(runs: Sequence[Run]) -> list[dict]:
 
 
 def formation_pairs(runs: Sequence[Run]) -> list[tuple[Run | None, Run]]:
-    """(periodic run or None, event run) pairs of the same case: same vehicles and stop time."""
+    """(periodic run or None, event run) pairs of the same case: same vehicles and stop time, both
+    completed (a periodic run that stopped early counts fewer broadcasts than the case's baseline)."""
     formation = [r for r in runs if r.kind == "formation"]
-    periodic = [r for r in formation if r.communication == "periodic"]
+    periodic = [r for r in formation if r.communication == "periodic" and r.completed]  # a whole baseline
     pairs = []
     for event in (r for r in formation if r.communication == "event"):
         key = (tuple(event.vehicles), event.scenario_stop_time)
         match = next((p for p in periodic if (tuple(p.vehicles), p.scenario_stop_time) == key), None)
+        match = match if event.completed else None  # a partial run: against its own baseline
         pairs.append((match, event))
     return pairs
 
@@ -193,18 +195,25 @@ def chi_min(run: Run, vehicle: str) -> float | None:
 
 
 def trigger_bound(run: Run, follower: str, chi_min_m: float | None = None) -> float | None:
-    """The most broadcasts a threshold of at least chi_min allows: L_i / chi_min + 1.
+    """The most broadcasts a threshold of at least chi_min allows: L_i / chi_min + 1, plus
+    floor(T / max_silence) heartbeats when the trigger has a ``max_silence``.
 
     A trigger fires when |eta_ri(t_k) - eta_ri(t)| >= chi_i(t) >= chi_min, so between two triggers
     the broadcast virtual reference eta_ri travels at least chi_min; L_i is the length [m] of its
-    recorded path (the follower's ref_x, ref_y, ref_z).
+    recorded path (the follower's ref_x, ref_y, ref_z). A heartbeat follows max_silence [s] without
+    a broadcast, so a run of T seconds has at most T / max_silence of them.
     """
     chi = chi_min_m if chi_min_m is not None else chi_min(run, follower)
     ref = run.reference(follower)
     if chi is None or chi <= 0 or ref is None or len(ref) < 2:
         return None
     steps = np.linalg.norm(np.diff(ref, axis=0), axis=1)
-    return float(np.sum(steps[np.isfinite(steps)]) / chi + 1.0)
+    where = f"{run.path / SCENARIO}: {follower}.agent.trigger"
+    silence = validate_trigger_config(run.trigger_config(follower), where=where).get("max_silence")
+    time = run.time
+    # a heartbeat (max_silence) fires after that long with no broadcast: at most T / max_silence of them
+    beats = math.floor((time[-1] - time[0]) / silence) if silence and len(time) > 1 else 0
+    return float(np.sum(steps[np.isfinite(steps)]) / chi + 1.0 + beats)
 
 
 def table1(periodic: Run | None, event: Run) -> list[dict]:

@@ -759,7 +759,9 @@ def build_summary(
                 formation_error_final_m=None,
             )
         sends = network.broadcasts[n]
-        baseline = metrics.periodic_baseline(total_time, h) if total_time > 0 else 0
+        fails = [f for f in state["failures"] if f["vehicle"] == n]
+        alive = min(total_time, max(fails[0]["step"], 0) * h) if fails else total_time  # up to its failure
+        baseline = metrics.periodic_baseline(alive, h) if alive > 0 else 0
         mn, mean = (x * h for x in metrics.inter_event_stats(sends))  # in steps, then [s]
         entry.update(
             broadcasts=len(sends),
@@ -775,7 +777,6 @@ def build_summary(
         entry["min_separation_m"] = near.get("min_separation_m")
         entry["min_separation_with"] = near.get("min_separation_with")
         entry["min_separation_time_s"] = near.get("min_separation_time_s")
-        fails = [f for f in state["failures"] if f["vehicle"] == n]
         if fails:
             entry["failed"] = fails[0]
         vehicles[n] = entry
