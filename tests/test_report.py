@@ -353,3 +353,22 @@ def test_the_trigger_bound_counts_the_heartbeats_of_max_silence(run_dirs, tmp_pa
     beat = rundir.load_run(beating)
     span = float(beat.time[-1] - beat.time[0])
     assert measures.trigger_bound(beat, follower) == pytest.approx(plain + math.floor(span / 0.5))
+
+
+def test_a_user_s_single_vehicle_runs_get_neither_the_paper_s_figure_numbers_nor_its_ranking(
+    run_dirs, tmp_path
+):
+    """The shortened case-1 runs are scenarios of their own (their stop time differs from the
+    paper's): 'Single vehicle' captions without '(paper Fig. N)', no 'The paper ranks'; a run whose
+    resolved scenario is the shipped one is the paper's."""
+    from orchestrator.runtime.scenario import load_scenario
+
+    runs = [run_dirs["case1_smo-smc"], run_dirs["case1_fosmo-fotsmc"]]
+    page = report.write_report(runs, tmp_path / "out").read_text()
+    assert "paper Fig" not in page and "The paper ranks" not in page
+    assert "Single vehicle: 3D track" in page and "single vehicle (smo-smc)" in page
+    assert not measures.is_paper_case1(rundir.load_run(runs[0]))
+    shipped = tmp_path / "shipped"
+    shutil.copytree(runs[0], shipped)
+    (shipped / "scenario.toml").write_text(load_scenario(PAPER / "case1_smo-smc.toml").resolved_toml())
+    assert measures.is_paper_case1(rundir.load_run(shipped))

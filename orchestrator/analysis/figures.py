@@ -33,6 +33,7 @@ from orchestrator.analysis.measures import (
     PAPER_CASE1_ORDER,
     case1_table,
     formation_error,
+    is_paper_case1,
     is_paper_case2,
     number_or_inf,
     position_error,
@@ -92,6 +93,12 @@ def _velocity_error(run: Run, vehicle: str, state: str, desired: str) -> np.ndar
 # ----------------------------------------------------------------------------------------------
 
 
+PAPER_FIGURE = r" \(paper Figs?\. [0-9/, ]+\)"
+"""A caption's paper figure number, left out for a run not of the paper's scenarios."""
+SINGLE = "Single vehicle: "
+"""How a figure of single-vehicle runs not all the paper's own (case 1) is captioned."""
+
+
 def _case1_label(run: Run) -> str:
     return run.method(run.vehicles[0])
 
@@ -133,6 +140,11 @@ def figures_case1(runs: Sequence[Run], out: Path) -> list[Figure]:
         figures,
     )
     _case1_disturbance(runs, names, out, figures)
+    if not all(is_paper_case1(r) for r in runs):  # a scenario of the user's: not the paper's figures
+        figures = [
+            Figure(f.file, re.sub(PAPER_FIGURE, "", f.caption.replace("Case 1: ", SINGLE, 1)))
+            for f in figures
+        ]
     return figures
 
 
@@ -304,7 +316,7 @@ class _Formation:
         """Write fig as <run label>_<suffix>.png with the caption prefixed by the run's tag (the
         paper's figure number only for a run of the paper's scenarios)."""
         if not self.paper:
-            caption = re.sub(r" \(paper Figs?\. [0-9/, ]+\)", "", caption)
+            caption = re.sub(PAPER_FIGURE, "", caption)
         _save(fig, self.out, f"{self.prefix}_{suffix}.png", f"{self.tag}: {caption}", self.figures)
 
     def snapshot_shape(self, i: int) -> tuple[list[str], bool]:

@@ -40,12 +40,26 @@ PAPER_CASE2_FILES: tuple[str, ...] = ("case2_event.toml", "case2_periodic.toml")
 numbers and figure numbers."""
 
 
+PAPER_CASE1_FILES: tuple[str, ...] = tuple(f"case1_{m}.toml" for m in PAPER_CASE1_ORDER)
+"""The paper's case-1 scenario files (scenarios/paper/): only their runs get the paper's figure
+numbers and its ranking beside them."""
+
+
 def is_paper_case2(run: Run) -> bool:
     """Whether the run is of one of the paper's case-2 scenarios: its scenario.toml is the shipped
     scenarios/paper/<case2 file> of the same name as resolved (the seed aside), so that the
     paper's numbers are set beside it. A copy edited in anything else is a scenario of its own."""
+    return _is_shipped(run, PAPER_CASE2_FILES)
+
+
+def is_paper_case1(run: Run) -> bool:
+    """As :func:`is_paper_case2`, for the paper's case-1 scenarios (one vehicle, one method each)."""
+    return _is_shipped(run, PAPER_CASE1_FILES)
+
+
+def _is_shipped(run: Run, files: tuple[str, ...]) -> bool:
     name = str(run.summary.get("scenario", "")).replace("\\", "/").rsplit("/", 1)[-1]
-    if name not in PAPER_CASE2_FILES:
+    if name not in files:
         return False
     return _without_seed(run.scenario) == _without_seed(_shipped_resolved(name))
 

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from orchestrator.analysis.executor import Executor, Task
-from orchestrator.analysis.figures import Figure, figures_case1, figures_formation
+from orchestrator.analysis.figures import SINGLE, Figure, figures_case1, figures_formation
 from orchestrator.analysis.measures import (
     CASE1_TRANSIENT_S,
     PAPER_CASE1_ORDER,
@@ -26,6 +26,7 @@ from orchestrator.analysis.measures import (
     TRANSIENT_WINDOW_S,
     case1_table,
     formation_pairs,
+    is_paper_case1,
     is_paper_case2,
     number_or_inf,
     run_windows,
@@ -91,7 +92,7 @@ def render_html(runs: Sequence[Run], figures: Sequence[Figure], sections: dict[s
     rows = []
     for run in runs:
         kind = (
-            "case 1 (" + run.method(run.vehicles[0]) + ")"
+            ("case 1 (" if is_paper_case1(run) else "single vehicle (") + run.method(run.vehicles[0]) + ")"
             if run.kind == "case1"
             else f"formation, {run.communication}"
         )
@@ -128,7 +129,9 @@ def render_html(runs: Sequence[Run], figures: Sequence[Figure], sections: dict[s
     return "\n".join(parts)
 
 
-def _case1_section(rows: list[dict]) -> str:
+def _case1_section(rows: list[dict], paper: bool) -> str:
+    """The single-vehicle table and its ranking; ``paper``: every run is of the paper's case 1, so
+    the paper's ranking is set beside it."""
     after = f"t >= {CASE1_TRANSIENT_S:g} s"
     table = _table(
         [
@@ -162,10 +165,10 @@ def _case1_section(rows: list[dict]) -> str:
     def order(rs: Sequence[dict]) -> str:
         return " &lt; ".join(html.escape(r["method"]) for r in rs)
 
-    return (
-        f"{table}<p>Ranking by position RMSE (best first): {order(rows)}. By MAE: {order(by_mae)}. "
-        f"The paper ranks {' &lt; '.join(PAPER_CASE1_ORDER)} (fosmo-fotsmc best, smo-smc worst).</p>"
-    )
+    ranks = f"Ranking by position RMSE (best first): {order(rows)}. By MAE: {order(by_mae)}."
+    if paper:
+        ranks += f" The paper ranks {' &lt; '.join(PAPER_CASE1_ORDER)} (fosmo-fotsmc best, smo-smc worst)."
+    return f"{table}<p>{ranks}</p>"
 
 
 def _table1_section(pairs: list[tuple[Run | None, Run]]) -> str:
@@ -334,7 +337,9 @@ def write_report_runs(
     for outcome in drawn:
         figures += outcome.value
     if case1:
-        sections["Case 1: methods (position RMSE and MAE)"] = _case1_section(case1_table(case1))
+        paper = all(is_paper_case1(r) for r in case1)
+        title = ("Case 1: " if paper else SINGLE) + "methods (position RMSE and MAE)"
+        sections[title] = _case1_section(case1_table(case1), paper)
     pairs = formation_pairs(formation)
     if pairs:
         sections["Table 1: event-triggered against periodic broadcasts"] = _table1_section(pairs)
