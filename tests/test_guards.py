@@ -3,6 +3,7 @@ leaves physics, load warnings name what cannot work, summary.json's steady error
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -361,3 +362,28 @@ def test_the_figures_mark_set_parameter_events_and_a_killed_vehicle_s_links():
     assert markers == [(17.0, "F2 killed"), (21.0, "F1 M = 60.0")]
     assert intervals == [(5.0, 9.0, "L-F1"), (17.0, 29.5, "F1-F2"), (17.0, 29.5, "F2-L")]
     assert "F1 M = 60.0 at 21 s" in event_note(run)
+
+
+def test_a_vehicle_whose_messages_never_fit_the_shared_channel_s_packet_is_warned(tmp_path):
+    """whoi_fsk80 holds one 32-byte frame per TDMA slot: F1's compact sample (30 bytes + its name)
+    fits, AUV1's does not, and every one of its messages would be dropped too_large. Said at load
+    naming the vehicle and its size; the shipped scenario gets no such warning."""
+    shipped = ROOT / "scenarios" / "beyond" / "case2_shared_acoustic_fsk80.toml"
+    assert not [x for x in scenario_warnings(load_scenario(shipped)) if "too_large" in x]
+    text = (
+        shipped.read_text()
+        .replace('"F1"', '"AUV1"')
+        .replace("F1 =", "AUV1 =")
+        .replace("[disturbances.F1]", "[disturbances.AUV1]")
+    )
+    (tmp_path / "long.toml").write_text(text)
+    sc = load_scenario(tmp_path / "long.toml")
+    (line,) = [x for x in scenario_warnings(sc) if "too_large" in x]
+    assert "every message of AUV1 (34 bytes" in line and "largest packet (1 frame(s) per TDMA slot)" in line
+    # the run agrees: each of AUV1's messages is dropped too_large, F2's are not
+    from orchestrator.runtime.master import run_scenario
+
+    short = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, stop_time=20.0), events=())
+    summary = run_scenario(short, out_dir=tmp_path / "run").summary
+    auv1 = summary["vehicles"]["AUV1"]["network"]
+    assert auv1["too_large"] == auv1["sent"] > 0 and summary["vehicles"]["F2"]["network"]["too_large"] == 0

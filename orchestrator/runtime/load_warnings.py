@@ -12,6 +12,7 @@ from itertools import combinations
 from pathlib import Path
 
 from agents.agent import validate_agent_config
+from agents.messages import compact_sample, reference_message
 from agents.trajectory import make_trajectory
 from orchestrator.runtime.scenario import Scenario, ScenarioError, follower_topology, load_scenario
 
@@ -119,6 +120,35 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
                 f"(it is {leader_kind!r}): its receivers predict it with constant velocity"
             )
     out += _slot_warnings(scenario, where)
+    out += _packet_warnings(scenario, where)
+    return out
+
+
+def _packet_warnings(scenario: Scenario, where: str) -> list[str]:
+    """Under the shared acoustic channel, vehicles whose messages do not fit the modem's largest
+    packet (its frames, under TDMA its slot): every one of them would be dropped (too_large). A
+    predictive or planned trigger sends the compact form, any other the full form (agents/messages.py);
+    a plan's size varies with its path, so the compact sample stands for it."""
+    p = scenario.shared_acoustic
+    if p is None:
+        return []
+    most = p.slot_frames if p.mac == "tdma" else p.max_frames
+    out = []
+    for v in scenario.vehicles:
+        kind = resolved_agent(scenario, v.name)["trigger"]["type"]
+        if kind in ("predictive", "planned"):
+            msg = compact_sample(v.name, 0, 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), role=v.role)
+        else:
+            msg = reference_message(v.name, 0, 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, v.role)
+        size = len(msg.to_wire())
+        if not p.fits(size):
+            out.append(
+                f"{where}: every message of {v.name} ({size} bytes, {p.header_bytes} of header: "
+                f"{p.frames(size)} frame(s) of {p.frame_bytes} bytes) is larger than the modem's largest "
+                f"packet ({most} frame(s){' per TDMA slot' if p.mac == 'tdma' else ''}): all of them "
+                "would be dropped (too_large); give it a shorter name, a predictive trigger (the compact "
+                "form), or more or larger frames"
+            )
     return out
 
 
