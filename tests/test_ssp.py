@@ -635,3 +635,40 @@ def test_a_parameter_set_missing_from_the_archive_is_named(parts, tmp_path, caps
     ssp = write_ssp(tmp_path / "m.ssp", TAUS, STATES, comps, conns, ssv={member: {"M": 60.0}}, skip=(member,))
     code, err = _run_cli("fmu", "simulate", str(ssp), "--stop", "0.1", capsys=capsys)
     assert code == 2 and "refers to 'resources/hull.ssv', which is not in the archive" in err, err
+
+
+def test_a_system_s_discrete_inputs_are_held_set_at_t0_and_set_in_event_mode_for_me(tmp_path, capsys):
+    """An integer system input feeding a component's Int32 input is held between the input file's
+    rows (never interpolated to -2 between 3 and -7), the file's values at the start time are set
+    before the first step (row 0 shows them, as for an FMU alone), and a Model Exchange component's
+    discrete input is set in Event Mode (the FMU refuses it in Continuous-Time Mode): both
+    interfaces run the default master."""
+    from tests.fixtures.reference_fmus.build import build_reference_fmu
+
+    ft = build_reference_fmu("Feedthrough", 2, tmp_path)
+    comp = Comp(
+        "a",
+        ft,
+        ["Int32_input", "Float64_continuous_input"],
+        ["Int32_output", "Float64_continuous_output"],
+        types={"Int32_input": "Integer", "Int32_output": "Integer"},
+    )
+    conns = [
+        (None, "i_in", "a", "Int32_input"),
+        (None, "r_in", "a", "Float64_continuous_input"),
+        ("a", "Int32_output", None, "i_out"),
+        ("a", "Float64_continuous_output", None, "r_out"),
+    ]
+    types = {"i_in": "Integer", "i_out": "Integer"}
+    ssp = write_ssp(tmp_path / "ft.ssp", ["i_in", "r_in"], ["i_out", "r_out"], [comp], conns, types=types)
+    inp = tmp_path / "in.csv"
+    inp.write_text("time,i_in,r_in\n0,3,0.5\n0.5,-7,1.5\n1,-7,1.5\n")
+    for interface in ("cs", "me"):
+        out = tmp_path / f"{interface}.csv"
+        args = ["fmu", "simulate", str(ssp), "--interface", interface, "--step", "0.25", "--stop", "1"]
+        code, err = _run_cli(*args, "--input", str(inp), "--output", str(out), capsys=capsys)
+        assert code == 0, err
+        rows = {float(r["time"]): r for r in csv.DictReader(out.open())}
+        assert float(rows[0.0]["i_out"]) == 3 and float(rows[0.0]["r_out"]) == 0.5, (interface, rows[0.0])
+        assert float(rows[0.25]["i_out"]) == 3, (interface, rows[0.25])  # held, not interpolated
+        assert float(rows[1.0]["i_out"]) == -7, (interface, rows[1.0])

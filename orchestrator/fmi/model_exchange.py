@@ -170,6 +170,19 @@ class ModelExchangePlant(FMUPlant):
         else:
             self._ramp = None
 
+    def set_inputs(self, inputs: Sequence[Any]) -> None:
+        """Inputs set between two steps (a system's master sets a component's inputs at t0): as at a
+        step's start, a discrete input that changes is an event, set in Event Mode (FMI refuses it in
+        Continuous-Time Mode), and the integrator restarts on a continuous one's jump."""
+        self._check_not_ended()
+        try:
+            self._input_step(self.time, 0.0, list(inputs), None)
+        except PlantError:
+            raise
+        except Exception as e:
+            raise self._error(f"setting the inputs at t={self.time:.6g} failed", e) from e
+        self._read_measurement()
+
     # ---- events
 
     def _event_iteration(self) -> bool:

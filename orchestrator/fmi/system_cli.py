@@ -59,13 +59,21 @@ def open_system_raw(
                 f"{input_csv}: column(s) {bad} are not inputs of the system {path.name}; valid: {names}"
             )
         cols = [names.index(n) for n in table.names]
+        discrete = plant.discrete_inputs()
+        table.discrete = [discrete[j] for j in cols]  # Integer, Boolean, Enumeration: held
 
-    def drive(t: float, step: float) -> None:
-        u = [0.0] * len(names)
+    def at(t: float) -> list[Any]:
+        u: list[Any] = [0.0] * len(names)
         if table is not None:
             for j, v in zip(cols, table.values(t), strict=True):
                 u[j] = v
-        plant.advance(t, step, u)
+        return u
+
+    if table is not None:  # the values at the start time, before the first step (as for an FMU)
+        plant.set_inputs(at(common.get("start_time", 0.0)))
+
+    def drive(t: float, step: float) -> None:
+        plant.advance(t, step, at(t))
 
     return plant, drive
 

@@ -32,6 +32,7 @@ from fmpy.model_description import ModelDescription, ModelVariable
 
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES, Command
 from orchestrator.common import close_matches
+from orchestrator.fmi.inputs import is_discrete
 from orchestrator.fmi.inspection import REAL_TYPES, inspect_fmu
 from orchestrator.fmi.interface_map import Binding, InterfaceMap, check_against_model
 from orchestrator.fmi.plant import Plant, PlantError, PlantNaNError
@@ -268,6 +269,7 @@ class SystemPlant(Plant):
             infos = [self._inspect(c) for c in system.components]
             mds = [i.model_description for i in infos]
             self.model_description = system_model_description(system, mds)
+            self._component_mds = mds
             starts = self._start_values(parameters or {}, initial_state or {})
             extra = self._extra_outputs(extra_outputs)
             direct = {c.name: feedthrough(c, md) for c, md in zip(system.components, mds, strict=True)}
@@ -435,6 +437,32 @@ class SystemPlant(Plant):
             if feeds:
                 self.components[i].set_inputs([f * vals[s] + o for s, f, o in feeds])
                 self._store(i, self.components[i].measure())
+
+    def set_inputs(self, inputs: Sequence[float]) -> None:
+        """The system inputs set between two steps (at the start time, before the first step).
+        Gauss-Seidel: propagated through the components in step order, so feed-through outputs show
+        them; Jacobi: as FMPy's master, the components see them from the first step on."""
+        if len(inputs) != len(self.input_names):
+            raise PlantError(f"{self._where()}: {len(inputs)} input values; valid: {len(self.input_names)}")
+        s0 = self._first_input_slot
+        self._values[s0 : s0 + len(inputs)] = inputs
+        if self.master == "gauss-seidel":
+            self._propagate()
+        self._read()
+
+    def discrete_inputs(self) -> list[bool]:
+        """Per system input (``input_names`` order): whether it is discrete, so held between two
+        rows of an input file and never interpolated: declared Integer, Boolean or Enumeration, or
+        connected to a discrete input of a component."""
+        index = {c.name: i for i, c in enumerate(self.system.components)}
+        variables = [{v.name: v for v in md.modelVariables} for md in self._component_mds]
+        out = []
+        for k in self.system.inputs:
+            ends = [lk.end for lk in self.system.links if (lk.start.element, lk.start.name) == (None, k.name)]
+            driven = [variables[index[e.element]].get(e.name) for e in ends if e.element in index]
+            typed = bool(k.type and k.type != "Real")
+            out.append(typed or any(v is not None and is_discrete(v) for v in driven))
+        return out
 
     def _feed(self, link: Any) -> tuple[int, float, float]:
         return self._out_slot[(link.start.element, link.start.name)], link.factor, link.offset
