@@ -165,3 +165,26 @@ def test_run_results_mat_writes_the_trajectory_of_the_run(tmp_path, capsys):
     assert list(variables) == list(columns)
     for name, values in columns.items():
         assert np.array_equal(variables[name], values, equal_nan=True), name
+
+
+@pytest.mark.parametrize("fmt", ["mat", "mcap", "csv"])
+def test_an_output_that_cannot_be_written_is_named_with_why(tmp_path, capsys, fmt):
+    """/proc takes no new file (root neither), a file is no directory: exit 2 naming --out and why,
+    for every format (the .mat said 'Reader needs file name', the recording a bare os error)."""
+    from orchestrator.runtime.master import run_scenario
+    from orchestrator.runtime.scenario import load_scenario
+
+    sc = load_scenario(
+        Path(__file__).resolve().parents[1] / "scenarios" / "examples" / "quick_formation.toml"
+    )
+    short = dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, stop_time=0.5), events=())
+    run_dir = run_scenario(short, out_dir=tmp_path / "run").out_dir
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    for out, why in (
+        (f"/proc/auv-cosim.{fmt}", "cannot be written ("),
+        (afile / f"x.{fmt}", "is not a directory"),
+    ):
+        assert main(["export", str(run_dir), "--format", fmt, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"--out {out}: " in err and why in err and "valid:" in err, err

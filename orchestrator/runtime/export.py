@@ -34,7 +34,7 @@ import numpy as np
 from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
 from orchestrator.runtime.mcap_export import write_mcap
 from orchestrator.runtime.recorder import MAT, RECORDING, TIMESERIES
-from orchestrator.runtime.runfiles import ExportError, read_timeseries
+from orchestrator.runtime.runfiles import ExportError, check_output_file, read_timeseries
 
 __all__ = ["ExportError", "read_timeseries", "write_csv", "write_mat", "write_mcap"]
 
@@ -115,7 +115,7 @@ def write_mat(run_dir: Path | str, out_file: Path | str) -> Path:
     run_dir, out_file = Path(run_dir), Path(out_file)
     columns, values = read_timeseries(run_dir / TIMESERIES)
     matrices = trajectory(columns, values)
-    _check_out(out_file)
+    check_output_file(out_file)
     savemat(out_file, matrices, format="4", oned_as="column")
     return out_file
 
@@ -127,16 +127,9 @@ def write_csv(run_dir: Path | str, out_file: Path | str) -> Path:
     read_timeseries(source)
     if out_file.resolve() == source.resolve():
         raise ExportError(f"--out {out_file}: is the run's own {TIMESERIES}; valid: another file")
-    _check_out(out_file)
+    check_output_file(out_file)
     shutil.copyfile(source, out_file)
     return out_file
-
-
-def _check_out(out_file: Path) -> None:
-    if out_file.is_dir():
-        raise ExportError(f"--out {out_file}: is a directory; valid: a file name")
-    if not out_file.parent.is_dir():
-        raise ExportError(f"--out {out_file}: directory {out_file.parent} does not exist")
 
 
 # --------------------------------------------------------------------------------------------- CLI

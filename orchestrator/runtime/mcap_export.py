@@ -35,7 +35,7 @@ from orchestrator.runtime.foxglove_stream import (
     vehicle_topic,
 )
 from orchestrator.runtime.recorder import MESSAGE_COLUMNS, MESSAGES, SCENARIO, SUMMARY, TIMESERIES
-from orchestrator.runtime.runfiles import ExportError, read_messages, read_timeseries
+from orchestrator.runtime.runfiles import ExportError, check_output_file, read_messages, read_timeseries
 from orchestrator.runtime.scenario import ScenarioError, load_scenario
 
 METADATA = "auv_cosim"
@@ -91,19 +91,19 @@ def write_mcap(run_dir: Path | str, out_file: Path | str) -> Path:
     records = read_messages(run_dir / MESSAGES)
     layout, scenario = _layout(run_dir, columns)
     summary = _summary(run_dir)
-    if out_file.is_dir():
-        raise ExportError(f"--out {out_file}: is a directory; valid: a file name")
     for name in (TIMESERIES, MESSAGES, SCENARIO, SUMMARY):
         if out_file.resolve() == (run_dir / name).resolve():
             raise ExportError(f"--out {out_file}: is the run's own {name}; valid: another file")
-    if not out_file.parent.is_dir():
-        raise ExportError(f"--out {out_file}: directory {out_file.parent} does not exist")
+    check_output_file(out_file)
     tmp = out_file.with_name(f".{out_file.name}.tmp{os.getpid()}")
     tmp.unlink(missing_ok=True)
     ctx = foxglove.Context()
     options = MCAPWriteOptions(compression=MCAPCompression.Zstd, profile=PROFILE, compression_threads=0)
     try:
-        writer = foxglove.open_mcap(tmp, context=ctx, writer_options=options)
+        try:
+            writer = foxglove.open_mcap(tmp, context=ctx, writer_options=options)
+        except Exception as exc:  # the SDK's own error type: the file beside out_file cannot be made
+            raise ExportError(f"--out {out_file}: cannot write {tmp} ({exc})") from None
         try:
             stream = FoxgloveStream(ctx, layout)
             _feed(stream, layout, values, records, summary)

@@ -24,6 +24,25 @@ class ExportError(ValueError):
     """A run directory or output that cannot be exported; the message names the file and why."""
 
 
+def check_output_file(out_file: Path) -> None:
+    """ExportError naming ``out_file`` and why unless it can be written (tried: opened to append,
+    which neither truncates an existing file nor leaves one behind when it fails)."""
+    if out_file.is_dir():
+        raise ExportError(f"--out {out_file}: is a directory; valid: a file name")
+    parent = out_file.parent
+    if not parent.is_dir():
+        why = "is not a directory" if parent.exists() else "does not exist"
+        raise ExportError(f"--out {out_file}: {parent} {why}; valid: a file in an existing directory")
+    try:
+        with open(out_file, "ab"):
+            pass
+    except OSError as exc:
+        raise ExportError(
+            f"--out {out_file}: cannot be written ({exc.strerror or exc}); valid: a file in a directory "
+            "this user may write in"
+        ) from None
+
+
 def rows_problem(path: Path, rows: int, summary: Mapping[str, Any]) -> str | None:
     """Why the timeseries.csv ``path`` of ``rows`` whole rows is not the run's, or None: fewer rows
     than the steps its summary.json says the run recorded (a file cut short)."""
