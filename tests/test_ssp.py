@@ -672,3 +672,27 @@ def test_a_system_s_discrete_inputs_are_held_set_at_t0_and_set_in_event_mode_for
         assert float(rows[0.0]["i_out"]) == 3 and float(rows[0.0]["r_out"]) == 0.5, (interface, rows[0.0])
         assert float(rows[0.25]["i_out"]) == 3, (interface, rows[0.25])  # held, not interpolated
         assert float(rows[1.0]["i_out"]) == -7, (interface, rows[1.0])
+
+
+def test_an_ssv_enumeration_is_given_by_its_item_s_name(tmp_path, capsys):
+    """SSV 1.0: ssv:Enumeration's value is the item's name ("Option 2"), set as its value (2); a
+    name the type does not have is refused naming the items."""
+    from tests.fixtures.reference_fmus.build import build_reference_fmu
+
+    ft = build_reference_fmu("Feedthrough", 2, tmp_path)
+    member = "resources/ft.ssv"
+    ENUM = 'Enumeration name="Option"'  # the connectors' SSP type element
+    comp = Comp("a", ft, [], ["Enumeration_output"], binding=member, types={"Enumeration_output": ENUM})
+    conns = [("a", "Enumeration_output", None, "e_out")]
+    for name, code in (("Option 2", 0), ("Option 9", 2)):
+        ssv = {member: {"Enumeration_input": f'<ssv:Enumeration value="{name}"/>'}}
+        ssp = write_ssp(tmp_path / "e.ssp", [], ["e_out"], [comp], conns, ssv=ssv, types={"e_out": ENUM})
+        out = tmp_path / "e.csv"
+        got, err = _run_cli(
+            "fmu", "simulate", str(ssp), "--step", "0.5", "--stop", "1", "--output", str(out), capsys=capsys
+        )
+        assert got == code, err
+        if code:
+            assert "'Option 9'" in err and "1 (Option 1), 2 (Option 2)" in err, err
+        else:
+            assert {float(r["e_out"]) for r in csv.DictReader(out.open())} == {2.0}

@@ -209,7 +209,7 @@ def ssp_type(var: Any) -> str:
 _BOUND_FITS = {
     "Real": ("Real", "Integer"),
     "Integer": ("Integer",),
-    "Enumeration": ("Integer",),
+    "Enumeration": ("Integer", "Enumeration"),  # an item's value, or (SSV) its name
     "Boolean": ("Boolean",),
 }
 """The types of bound value each variable type takes (an Integer is exact for a Real)."""
@@ -220,7 +220,15 @@ def _checked_binding(spec: ComponentSpec, var: Any, name: str, value: Any, syste
     Integer are refused; an Integer for a Real is exact) and, for a Real given with a unit, in the
     variable's unit (values are not converted: a unit the variable does not declare is refused)."""
     vtype = ssp_type(var)
-    given = "Boolean" if isinstance(value, bool) else "Integer" if isinstance(value, int) else "Real"
+    given = (
+        "Boolean"
+        if isinstance(value, bool)
+        else "Integer"
+        if isinstance(value, int)
+        else "Enumeration"
+        if isinstance(value, str)
+        else "Real"
+    )
     where = getattr(value, "where", None) or f"{system}: component {spec.name!r}: parameter {name!r}"
     if given not in _BOUND_FITS.get(vtype, (given,)):
         raise SSPError(
