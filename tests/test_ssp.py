@@ -696,3 +696,26 @@ def test_an_ssv_enumeration_is_given_by_its_item_s_name(tmp_path, capsys):
             assert "'Option 9'" in err and "1 (Option 1), 2 (Option 2)" in err, err
         else:
             assert {float(r["e_out"]) for r in csv.DictReader(out.open())} == {2.0}
+
+
+def test_a_component_connector_in_another_unit_than_its_fmu_variable_is_refused(tmp_path, capsys):
+    """The thrusters' tau_u output declared in kN while the FMU's variable is in N: the connection
+    to the hull (N) would scale the thrust by 1000 without the FMU ever having it in kN. Refused
+    naming the connector and both units; the shipped system runs."""
+    shipped = ensure_built("auv-system")
+    bad = tmp_path / "kn.ssp"
+    with zipfile.ZipFile(shipped) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "SystemStructure.ssd":
+                text = data.decode()
+                old = '<ssd:Connector name="tau_u" kind="output"><ssc:Real unit="N"/></ssd:Connector>'
+                assert text.count(old) == 1
+                text = text.replace(old, old.replace('unit="N"', 'unit="kN"'))
+                kilo = '<ssc:Unit name="kN"><ssc:BaseUnit kg="1" m="1" s="-2" factor="1000"/></ssc:Unit>'
+                text = text.replace("</ssd:Units>", f"  {kilo}\n  </ssd:Units>")
+                data = text.encode()
+            zout.writestr(item, data)
+    code, err = _run_cli("fmu", "simulate", str(bad), "--stop", "0.1", capsys=capsys)
+    assert code == 2 and "connector 'tau_u' is declared in 'kN' but the FMU variable is in 'N'" in err, err
+    assert _run_cli("fmu", "simulate", str(shipped), "--stop", "0.1", capsys=capsys)[0] == 0

@@ -350,6 +350,13 @@ class SystemPlant(Plant):
                     f"{fmu}: connector {k.name!r} is declared {k.type} but the FMU variable is {var.type} "
                     f"(a type mismatch); valid: the variable's own type"
                 )
+            unit = var.unit or (var.declaredType.unit if var.declaredType is not None else None)
+            if k.unit and unit and k.unit != unit:  # the conversions would scale values the FMU never had
+                raise SSPError(
+                    f"{fmu}: connector {k.name!r} is declared in {k.unit!r} but the FMU variable is in "
+                    f"{unit!r}; valid: the variable's own unit (a connection converts between its ends' "
+                    "units, the connector's must be the FMU's)"
+                )
         inputs = [v.name for v in md.modelVariables if v.causality == "input"]
         for name in spec.unconnected:  # input connectors left at their start values: FMU inputs too
             var = by_name.get(name)
