@@ -12,6 +12,7 @@ from agents.messages import COMMAND_NAMES, DISTURBANCE_NAMES, MEASUREMENT_NAMES
 from orchestrator.common import close_matches
 from orchestrator.fmi.interface_map import (
     Binding,
+    InterfaceMap,
     InterfaceMapError,
     check_against_model,
     load_interface_map,
@@ -190,3 +191,25 @@ def test_mworks_map_validates(mworks_fmu):
     assert m.measurement_binding("u").variable == "auv.body.v[1]"
     assert check_against_model(m, inspect_fmu(fmu).model_description) == []
     assert DISTURBANCE_NAMES == tuple(m.disturbance)
+
+
+def test_an_initial_state_bound_to_a_string_or_integer_variable_is_refused():
+    """[initial] y -> a String (or Integer) input: settable before initialisation, but not a
+    vehicle's state; `fmu check --map` said PASS and the plant then failed to open."""
+    from fmpy import read_model_description
+
+    xml = Path(__file__).resolve().parent / "fixtures" / "reference_fmus" / "Feedthrough" / "FMI3.xml"
+    md = read_model_description(str(xml), validate=False)
+    for variable, kind in (("String_input", "String"), ("Int32_input", "Int32")):
+        imap = InterfaceMap(
+            source="ft.map.toml",
+            description="",
+            measurement=tuple(Binding(n, "Float64_continuous_output") for n in MEASUREMENT_NAMES),
+            command=tuple(Binding(n, "Float64_continuous_input") for n in COMMAND_NAMES),
+            disturbance={},
+            missing=tuple(DISTURBANCE_NAMES),
+            initial={"y": Binding("y", variable)},
+            parameters={},
+        )
+        with pytest.raises(InterfaceMapError, match=rf"\[initial\] y: variable '{variable}' has type {kind}"):
+            check_against_model(imap, md)

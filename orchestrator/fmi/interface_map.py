@@ -382,6 +382,11 @@ def _check_initial(where: str, b: Binding, by_name: dict, md: Any) -> None:
             f"{var.variability!r}, initial {var.initial!r}) cannot set an initial "
             f"state; valid: a scalar parameter, or a variable with initial='exact' and a start value"
         )
+    if not _is_real(var):  # a state of the vehicle is a real number, set through the binding's scale
+        raise InterfaceMapError(
+            f"{where}: variable {b.variable!r} has type {var.type}; valid: a floating-point variable "
+            "(Real, Float64 or Float32)"
+        )
 
 
 def _check_parameter(where: str, b: Binding, by_name: dict, md: Any) -> None:
