@@ -48,13 +48,19 @@ def test_an_output_directory_that_is_a_file_is_refused_before_anything_runs(tmp_
     assert blocker.read_text() == "x"
 
 
-def test_a_place_the_run_cannot_create_is_one_line_exit_1(tmp_path, capsys):
-    target = Path("/proc/auv-cosim-test/run")  # /proc takes no new directories, even from root
+def test_a_place_the_run_cannot_create_is_one_line_of_refused_input(tmp_path, capsys):
+    """/proc takes no new directory (whatever the user, root too): exit 2 before anything runs,
+    one line naming the path, why and what is valid (not exit 1 with a bare errno)."""
+    target = Path("/proc/auv-cosim-test/run")
     code, err = _exit(
         ["run", str(QUICK), "--agents", "inprocess", "--no-progress", "--out", str(target)], capsys
     )
-    assert code == 1, err
-    assert err.strip().splitlines()[-1].startswith("auv-cosim run: error: /proc/auv-cosim-test")
+    assert code == 2, err
+    (line,) = err.strip().splitlines()
+    assert (
+        line.startswith("--out /proc/auv-cosim-test/run: cannot make the run directory: ")
+        and "valid:" in line
+    )
 
 
 @pytest.mark.parametrize("seed", ["-1", str(SEED_MAX + 1), "1.5", "x"])
@@ -177,13 +183,6 @@ def test_a_run_directory_another_user_owns_is_refused_even_by_default(tmp_path, 
     with pytest.raises(ValueError, match="another user owns"):
         run_scenario(load_scenario(QUICK), out_dir=theirs)
     assert victim.read_text() == "mine"
-
-
-def test_a_run_directory_the_system_refuses_to_make_is_refused_input(capsys):
-    """/proc takes no new directory (whatever the user, root too): exit 2 naming the path and why,
-    not exit 1 with a bare errno."""
-    code, err = _exit(["run", str(QUICK), "--out", "/proc/auv-cosim-run", "--no-progress"], capsys)
-    assert code == 2 and "/proc/auv-cosim-run" in err and "valid:" in err, err
 
 
 def test_a_reused_run_directory_keeps_nothing_of_the_previous_run(tmp_path):
