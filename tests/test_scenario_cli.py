@@ -234,3 +234,19 @@ def test_a_typo_in_a_shared_table_is_reported_once_where_written(tmp_path):
         "that size is not a setting of a vehicle)"
     ]
     assert not [x for x in lines if "tau_u" in x]
+
+
+def test_check_refuses_a_randomized_parameter_the_plant_does_not_have(tmp_path, capsys):
+    """[randomize] parameters { Mss = 0.1 }: `experiment montecarlo` would refuse it after loading;
+    `scenario check` says so first, naming the file, the vehicle, the name and the valid ones; a
+    parameter the plant has (M) passes."""
+    from orchestrator.cli import main
+
+    quick = (ROOT / "scenarios" / "examples" / "quick_formation.toml").read_text()
+    for table, code in (("parameters = { Mss = 0.1 }", 2), ("parameters = { M = 0.1 }", 0)):
+        src = tmp_path / "rz.toml"
+        src.write_text(quick + f"\n[randomize]\n{table}\n")
+        assert main(["scenario", "check", str(src)]) == code
+        err = capsys.readouterr().err
+        if code:
+            assert f"{src}: randomize.parameters of vehicle F1 names ['Mss']" in err and "valid: " in err, err

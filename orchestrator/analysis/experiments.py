@@ -56,7 +56,6 @@ from orchestrator.analysis.study import (
     exit_code,
     failures_markdown,
     open_executor,
-    plant_nominal,
     print_failures,
     run_or_load,
     run_tasks,
@@ -65,6 +64,7 @@ from orchestrator.analysis.study import (
 )
 from orchestrator.common import SCENARIOS_DIR, format_number, output_dir
 from orchestrator.runtime import metrics
+from orchestrator.runtime.randomize import plant_nominal
 from orchestrator.runtime.scenario import Scenario, ScenarioError, load_scenario
 
 BASE_SCENARIO = SCENARIOS_DIR / "paper" / "case1_fosmo-fotsmc.toml"
@@ -145,7 +145,9 @@ def variant_document(base: Path, case: Case, stop_time: float | None, start: str
             entry["initial_state"] = on_path_state(vehicle.agent["trajectory"])
         fmu, _ = vehicle.plant_files()
         nominal = plant_nominal(
-            fmu, MASS_TERMS + DAMPING_TERMS, "the mismatch experiment (the reference AUV's coefficients)"
+            fmu,
+            MASS_TERMS + DAMPING_TERMS,
+            f"{vehicle.name}: the mismatch experiment (the reference AUV's coefficients)",
         )
         params = dict(entry.get("parameters", {}))
         for names, s in ((MASS_TERMS, case.mass_scale), (DAMPING_TERMS, case.damping_scale)):

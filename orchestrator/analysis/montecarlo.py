@@ -54,7 +54,6 @@ from orchestrator.analysis.study import (
     exit_code,
     failures_markdown,
     open_executor,
-    plant_nominal,
     prebuild,
     print_failures,
     resumable,
@@ -73,7 +72,7 @@ from orchestrator.analysis.sweep import (
 )
 from orchestrator.common import format_number, output_dir
 from orchestrator.runtime.checker import Checker
-from orchestrator.runtime.randomize import Randomize, RunDraws, apply, check_randomize, draw
+from orchestrator.runtime.randomize import Randomize, RunDraws, apply, check_randomize, draw, plant_nominal
 from orchestrator.runtime.scenario import Scenario, ScenarioError, load_scenario
 
 log = logging.getLogger(__name__)
@@ -126,7 +125,8 @@ def nominal_parameters(base: Scenario, doc: dict, spec: Randomize) -> dict[str, 
         names = [p for p in spec.vehicles[vehicle.name].parameters if p not in entry.get("parameters", {})]
         if names:
             fmu, _ = vehicle.plant_files()
-            out[vehicle.name] = plant_nominal(fmu, names, f"randomize.parameters of vehicle {vehicle.name}")
+            what = f"{base.path}: randomize.parameters of vehicle {vehicle.name}"
+            out[vehicle.name] = plant_nominal(fmu, names, what)
     return out
 
 

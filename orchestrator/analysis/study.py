@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import tomli_w
-from fmpy import read_model_description
 
 from orchestrator.analysis.executor import Executor, Outcome, Task
 from orchestrator.analysis.rundir import Run, load_run
@@ -151,23 +150,6 @@ def resumable(run_dir: str | Path, scenario: Scenario, key: dict, series: bool) 
 def read_summary(run_dir: str | Path) -> dict:
     """A run directory's summary.json (the numbers every study reads back, fresh run or resumed)."""
     return json.loads((Path(run_dir) / SUMMARY).read_text(encoding="utf-8"))
-
-
-def plant_nominal(fmu: Path, names: Sequence[str], what: str) -> dict[str, float]:
-    """Start values of the plant FMU's variables ``names`` (its own nominal coefficients);
-    ValueError naming ``what`` asked for them when the FMU lacks one."""
-    md = read_model_description(str(fmu))
-    by_name = {v.name: v for v in md.modelVariables}
-    missing = [n for n in names if n not in by_name or by_name[n].start is None]
-    if missing:
-        valid = sorted(
-            v.name for v in md.modelVariables if v.causality == "parameter" and v.start is not None
-        )
-        raise ValueError(
-            f"{fmu.name}: {what} names {missing}, which the FMU has no variable with a start value for; "
-            f"valid: {', '.join(valid)}"
-        )
-    return {n: float(by_name[n].start) for n in names}
 
 
 @dataclass

@@ -31,9 +31,11 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from fmpy import read_model_description
 
 from agents.messages import MEASUREMENT_NAMES
 from orchestrator.runtime.checker import Checker
@@ -262,3 +264,20 @@ def apply(doc: dict, draws: RunDraws, nominal: Mapping[str, Mapping[str, float]]
     ):
         _apply_disturbances(doc, draws)
     return doc
+
+
+def plant_nominal(fmu: Path, names: Sequence[str], what: str) -> dict[str, float]:
+    """Start values of the plant FMU's variables ``names`` (its own nominal coefficients);
+    ValueError naming ``what`` asked for them when the FMU lacks one."""
+    md = read_model_description(str(fmu))
+    by_name = {v.name: v for v in md.modelVariables}
+    missing = [n for n in names if n not in by_name or by_name[n].start is None]
+    if missing:
+        valid = sorted(
+            v.name for v in md.modelVariables if v.causality == "parameter" and v.start is not None
+        )
+        raise ValueError(
+            f"{what} names {missing}, which the plant FMU {fmu.name} has no variable with a start value "
+            f"for; valid: {', '.join(valid)}"
+        )
+    return {n: float(by_name[n].start) for n in names}

@@ -17,13 +17,18 @@ import argparse
 import copy
 import math
 import sys
+import tomllib
 from pathlib import Path
 
 import tomli_w
 
 from agents.agent import validate_agent_config
 from agents.trajectory import make_trajectory
+from orchestrator.common import read_text_file
+from orchestrator.runtime.checker import Checker
 from orchestrator.runtime.load_warnings import load_and_warn
+from orchestrator.runtime.randomize import check_randomize, plant_nominal
+from orchestrator.runtime.scenario import Scenario
 
 FORMATIONS: tuple[str, ...] = ("v", "wedge", "column", "line", "grid")
 LEADER_PATHS: dict[str, dict] = {
@@ -214,9 +219,36 @@ def main_check(args: argparse.Namespace) -> int:
     scenario = load_and_warn(args.file)
     if scenario is None:
         return 2
+    problems = randomized_parameter_problems(scenario)
+    if problems:  # what `experiment montecarlo` would refuse: said here, not after its first draw
+        print("\n".join(["bad scenario:", *(f"  {p}" for p in problems)]), file=sys.stderr)
+        return 2
     print(f"# {scenario.path}: valid; resolved with every default filled in")
     print(tomli_w.dumps(resolved_with_defaults(scenario)), end="")
     return 0
+
+
+def randomized_parameter_problems(scenario: Scenario) -> list[str]:
+    """The [randomize] parameters (for `experiment montecarlo`) that a vehicle's plant FMU has no
+    variable with a start value for, and that the scenario sets none of: one line each (the FMU of a
+    builtin plant is built when it is not yet)."""
+    table = tomllib.loads(read_text_file(scenario.path, "scenario file")).get("randomize")
+    if not table:
+        return []
+    spec = check_randomize(Checker(scenario.path), table, scenario.names)  # valid: the loader said so
+    problems = []
+    for vehicle in scenario.vehicles:
+        names = [p for p in spec.vehicles[vehicle.name].parameters if p not in vehicle.parameters]
+        if names:
+            try:
+                plant_nominal(
+                    vehicle.plant_files()[0],
+                    names,
+                    f"{scenario.path}: randomize.parameters of vehicle {vehicle.name}",
+                )
+            except ValueError as exc:
+                problems.append(str(exc))
+    return problems
 
 
 def main_new(args: argparse.Namespace) -> int:
