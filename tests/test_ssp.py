@@ -719,3 +719,34 @@ def test_a_component_connector_in_another_unit_than_its_fmu_variable_is_refused(
     code, err = _run_cli("fmu", "simulate", str(bad), "--stop", "0.1", capsys=capsys)
     assert code == 2 and "connector 'tau_u' is declared in 'kN' but the FMU variable is in 'N'" in err, err
     assert _run_cli("fmu", "simulate", str(shipped), "--stop", "0.1", capsys=capsys)[0] == 0
+
+
+def test_an_enumeration_connection_carries_a_valid_item_before_the_first_step(tmp_path, capsys):
+    """FMPy's master carries 0.0 on every connection before the first step; an enumeration without
+    an item 0 takes none, so it gets its start value instead (Jacobi, and Gauss-Seidel's unset
+    system input): a.Enumeration_output -> b.Enumeration_input, a's input left to the system."""
+    from tests.fixtures.reference_fmus.build import build_reference_fmu
+
+    ft = build_reference_fmu("Feedthrough", 2, tmp_path)
+    enum = 'Enumeration name="Option"'
+    a = Comp(
+        "a",
+        ft,
+        ["Enumeration_input"],
+        ["Enumeration_output"],
+        types=dict.fromkeys(("Enumeration_input", "Enumeration_output"), enum),
+    )
+    b = Comp("b", ft, ["Enumeration_input"], ["Enumeration_output"], types=a.types)
+    conns = [
+        (None, "e_in", "a", "Enumeration_input"),
+        ("a", "Enumeration_output", "b", "Enumeration_input"),
+        ("b", "Enumeration_output", None, "e_out"),
+    ]
+    types = {"e_in": enum, "e_out": enum}
+    ssp = write_ssp(tmp_path / "en.ssp", ["e_in"], ["e_out"], [a, b], conns, types=types)
+    for master in ("jacobi", "gauss-seidel"):
+        out = tmp_path / f"{master}.csv"
+        args = ["fmu", "simulate", str(ssp), "--master", master, "--step", "0.25", "--stop", "1"]
+        code, err = _run_cli(*args, "--output", str(out), capsys=capsys)
+        assert code == 0, (master, err)
+        assert {float(r["e_out"]) for r in csv.DictReader(out.open())} == {1.0}, master

@@ -47,7 +47,8 @@ def system_experiment(
 def open_system_raw(
     path: Path, table: Any, input_csv: Path | None, h: float, common: dict[str, Any], system: dict[str, Any]
 ) -> tuple[Plant, Drive]:
-    """The system without a map: input columns are system input connectors (the others are 0)."""
+    """The system without a map: input columns are system input connectors (the others are 0, or
+    the start value of what one drives when that takes no 0: an enumeration without an item 0)."""
     plant = open_fmu(path, name=path.stem, **common, **system)
     names = list(plant.input_names)
     cols: list[int] = []
@@ -63,7 +64,7 @@ def open_system_raw(
         table.discrete = [discrete[j] for j in cols]  # Integer, Boolean, Enumeration: held
 
     def at(t: float) -> list[Any]:
-        u: list[Any] = [0.0] * len(names)
+        u: list[Any] = list(plant.input_defaults)  # 0.0, or the start of an input that takes no 0.0
         if table is not None:
             for j, v in zip(cols, table.values(t), strict=True):
                 u[j] = v

@@ -32,7 +32,7 @@ from fmpy.model_description import ModelDescription, ModelVariable
 
 from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES, Command
 from orchestrator.common import close_matches
-from orchestrator.fmi.inputs import is_discrete
+from orchestrator.fmi.inputs import fmu_value, is_discrete
 from orchestrator.fmi.inspection import REAL_TYPES, inspect_fmu
 from orchestrator.fmi.interface_map import Binding, InterfaceMap, check_against_model
 from orchestrator.fmi.plant import Plant, PlantError, PlantNaNError
@@ -247,6 +247,23 @@ def _checked_binding(spec: ComponentSpec, var: Any, name: str, value: Any, syste
     return value
 
 
+def _carried_before(var: Any) -> Any:
+    """What a connection carries into the input ``var`` before the first step: 0.0 (as FMPy's
+    master), or the variable's start value when it takes no 0.0 (an enumeration without an item 0,
+    a minimum above 0)."""
+    if var is None:
+        return 0.0
+    try:
+        fmu_value(var, 0.0, var.name)
+        return 0.0
+    except ValueError:
+        pass
+    try:
+        return fmu_value(var, var.start, var.name) if var.start is not None else 0.0
+    except ValueError:
+        return 0.0
+
+
 class SystemPlant(Plant):
     """The components of an SSP system stepped by one master; raw (``imap`` None: ``measure()``
     gives ``output_names``, ``advance()`` takes ``input_names``) or through an interface map."""
@@ -432,8 +449,21 @@ class SystemPlant(Plant):
         ]
         self.output_names = tuple(k.name for k in self.system.outputs) + tuple(self.extra_names)
         self.input_names = tuple(k.name for k in self.system.inputs)
-        # jacobi: what the connections carry into each component (FMPy: 0.0 before the first step)
-        self._latched = [[0.0] * len(f) for f in self._feeds]
+        # jacobi: what the connections carry into each component (FMPy: 0.0 before the first step;
+        # an input that takes no 0.0, an enumeration without an item 0 say, its start value)
+        variables = [{v.name: v for v in md.modelVariables} for md in self._component_mds]
+        self._latched = [
+            [_carried_before(variables[i].get(k.name)) for k in spec.inputs] for i, spec in enumerate(comps)
+        ]
+        for k in self.system.inputs:  # a system input: what it drives takes before it is set
+            ends = [lk.end for lk in self.system.links if (lk.start.element, lk.start.name) == (None, k.name)]
+            index = {c.name: i for i, c in enumerate(comps)}
+            values = [
+                _carried_before(variables[index[e.element]].get(e.name)) for e in ends if e.element in index
+            ]
+            self._values[self._out_slot[(None, k.name)]] = next((v for v in values if v != 0.0), 0.0)
+        s0 = self._first_input_slot
+        self.input_defaults = tuple(self._values[s0 : s0 + len(self.system.inputs)])
         self._latched_out = [0.0] * len(self._sys_out)
         for i, plant in enumerate(self.components):
             self._store(i, plant.measure())
