@@ -137,11 +137,11 @@ def test_bad_live_options(argv, needle, tmp_path, capsys):
 # --------------------------------------------------------------------------- real clients
 
 
-def start_run(out: Path, *extra: str) -> tuple[subprocess.Popen, str, Path]:
+def start_run(out: Path, *extra: str, scenario: Path = QUICK) -> tuple[subprocess.Popen, str, Path]:
     """`auv-cosim run --live 0` in a process of its own; returns it, the server's URL (read from its
     stderr, which goes to a file) and that file."""
     err = out.parent / f"{out.name}.stderr"
-    cmd = [sys.executable, "-m", "orchestrator.cli", "run", str(QUICK), "--out", str(out), "--no-progress"]
+    cmd = [sys.executable, "-m", "orchestrator.cli", "run", str(scenario), "--out", str(out), "--no-progress"]
     cmd += ["--live", "0", "--live-wait", "60", *extra]
     with err.open("wb") as f:
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=f, cwd=ROOT)
@@ -621,3 +621,78 @@ def test_a_client_offering_only_the_old_subprotocol_name_is_told_why(caplog):
         r for r in caplog.records if "This server speaks the subprotocol foxglove.sdk.v1" in r.getMessage()
     ]
     assert len(hints) == 1, [r.getMessage() for r in caplog.records]
+
+
+def test_a_run_stopped_inside_a_step_shows_that_step_s_events_and_messages(tmp_path):
+    """kill_agent F1 at 5 s under the stop policy: the run ends inside step 500 (no row). A client
+    there from the start is shown what the recording holds: the kill, the failure and the end at
+    5 s, and every message record of messages.csv, the stop step's too."""
+    from orchestrator.runtime.runfiles import MESSAGES, read_messages
+
+    kill = '[[events]]\ntime = 5.0\nkind = "kill_agent"\nvehicle = "F1"\n\n[failure]'
+    text = QUICK.read_text()
+    assert text.count("[failure]") == 1 and 'policy = "stop"' in text
+    src = tmp_path / "stop.toml"
+    src.write_text(text.replace("[failure]", kill))
+    run = tmp_path / "run"
+    live = LiveView(port=0, backlog=100_000)
+    clients = Clients(live, ["/events", "/network/messages"], {1: "join"})
+    try:
+        result = run_scenario(load_scenario(src), agents="inprocess", out_dir=run, observers=[clients, live])
+    finally:
+        live.close()
+        for c in clients.clients:
+            c.thread.join(TIMEOUT_S)
+    assert not result.completed and result.step == 500
+    (client,) = clients.clients
+    log_class = protobuf_class(client.channels["/events"])
+    at_stop = [log_class.FromString(p) for t, p in client.got["/events"] if t == nanoseconds(5.0)]
+    assert [e.name for e in at_stop] == ["scenario", "failure", "run"], at_stop
+    # the stop step's messages are the recording's (a step the worker fell behind on is not sent:
+    # the others need not all be there)
+    from orchestrator.runtime.mcap_export import read_recording, write_mcap
+
+    recorded = read_recording(write_mcap(run, tmp_path / "run.mcap")).messages["/network/messages"]
+    stop = nanoseconds(5.0)
+    shown = [json.loads(p) for t, p in client.got["/network/messages"] if t == stop]
+    assert shown and len(shown) == len([m for t, m in recorded if t == stop])
+    assert len(shown) == len([r for r in read_messages(run / MESSAGES) if r.step == 500])
+
+
+FROZEN_CLIENT = """
+import asyncio, sys
+from tests.test_live import read_until_closed, subscribe
+async def main():
+    topics = ["/tf", "/scene", "/network/messages", "/events"]
+    ws, _ = await subscribe(sys.argv[1], topics)
+    print("SUBSCRIBED", flush=True)
+    await read_until_closed(ws, topics)
+asyncio.run(main())
+"""
+
+
+@pytest.mark.multiprocess
+@pytest.mark.timeout(300)
+def test_a_frozen_viewer_does_not_keep_the_run_from_exiting(tmp_path):
+    """A viewer that subscribes and then stops reading without closing (suspended: SIGSTOP) fills
+    its socket; the SDK's stop waits for it to drain. The run still ends on its own, with its files,
+    within the linger and the bounded wait for the server (it hung until the viewer was killed)."""
+    import os
+    import signal
+
+    out = tmp_path / "live"
+    fleet = ROOT / "scenarios" / "scale" / "fleet32.toml"  # 32 vehicles: more than the socket buffers hold
+    proc, url, err = start_run(out, "--agents", "inprocess", "--live-backlog", "100000", scenario=fleet)
+    viewer = subprocess.Popen(
+        [sys.executable, "-c", FROZEN_CLIENT, url], stdout=subprocess.PIPE, text=True, cwd=ROOT
+    )
+    try:
+        assert viewer.stdout.readline().strip() == "SUBSCRIBED"  # the barrier: its subscription sent
+        os.kill(viewer.pid, signal.SIGSTOP)
+        assert proc.wait(timeout=TIMEOUT_S * 2) == 0, err.read_text()
+        assert json.loads((out / "summary.json").read_text())["completed"]
+    finally:
+        for p in (proc, viewer):
+            if p.poll() is None:
+                p.kill()
+                p.wait()

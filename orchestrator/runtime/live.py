@@ -65,6 +65,7 @@ from orchestrator.runtime.foxglove_stream import (
     layout_of,
     nanoseconds,
 )
+from orchestrator.runtime.netlog import MessageRecord
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +75,7 @@ IDLE_WAIT_S = 0.02  # the worker's poll interval when a client subscribes and th
 # how long close keeps the server up while a client still subscribes: the SDK drops what it has not
 # yet sent a client when the server stops (it has no flush), so the run's end needs a moment
 LINGER_S = 1.0
+STOP_WAIT_S = 2.0  # the longest wait for the SDK server to stop once the linger is over [s]
 # the messages the SDK's server queues per client, on each of its two queues: the data queue drops
 # its oldest message when full; the control queue (the simulated time, one per published step) is
 # never dropped from, and the server disconnects a client whose control queue is full
@@ -235,6 +237,7 @@ class LiveView:
         self.recorder = None
         self.outcome_names: tuple[str, ...] = ()
         self.summary: Mapping[str, Any] | None = None
+        self.tail_records: list[MessageRecord] = []  # the messages of the step a stopped run ended in
         self.widths: dict[str, int] = {}
         self.nans: dict[str, tuple[float, ...]] = {}
         self.events_seen = 0
@@ -301,6 +304,10 @@ class LiveView:
             self.feeding = True
             self._notify()
 
+    def records_after_last_step(self, records: Sequence[MessageRecord]) -> None:
+        """The messages of the step a stopped run ended in (no row): sent with its events at the end."""
+        self.tail_records = list(records)
+
     def finish(self, summary: Mapping[str, Any] | None) -> None:
         """After the run: the state brought up to the run's last step from its memory, the worker
         lets it send what is queued and the run's end, then stops."""
@@ -326,12 +333,25 @@ class LiveView:
         self._notify()
         if self.want:
             self.wait_until(lambda: not self._ask(), self.linger_s)
+        # the SDK's stop waits for every client's socket to drain: a viewer that stopped reading
+        # (frozen, suspended) would hold the run's exit without end, so it is waited for a bounded time
+        stopper = threading.Thread(target=self._stop_server, name="live-stop", daemon=True)
+        stopper.start()
+        stopper.join(STOP_WAIT_S)
+        if stopper.is_alive():
+            log.warning(
+                "live view: the server did not stop within %g s (a client that stopped reading); "
+                "the run ends without waiting for it",
+                STOP_WAIT_S,
+            )
+        logging.getLogger(SDK_OUTBOX_LOGGER).removeHandler(self.outbox)
+        logging.getLogger(SDK_SERVER_LOGGER).removeHandler(self.hint)
+
+    def _stop_server(self) -> None:
         try:
             self.server.stop()
         except Exception:
             log.warning("live view: error while stopping the server", exc_info=True)
-        logging.getLogger(SDK_OUTBOX_LOGGER).removeHandler(self.outbox)
-        logging.getLogger(SDK_SERVER_LOGGER).removeHandler(self.hint)
 
     def stats(self) -> dict[str, Any]:
         """Steps sent, idle (no client: not sent), skipped (behind) and dropped (queue full); the
@@ -493,6 +513,9 @@ class LiveView:
                     self._process(queue.popleft())
                 if self.done.is_set() and not queue:
                     break
+            if self.summary is not None and not self.summary.get("completed"):  # stopped inside a step:
+                self._note_up_to(int(self.summary.get("step") or 0))  # its events, failures and messages
+                self.stream.records(self.tail_records)
             self.stream.finish(self.summary)
         except Exception as exc:  # the live view ends; the run goes on
             self._stop_on(exc)

@@ -281,7 +281,7 @@ def run_scenario(
             if integrity is not None:
                 state["integrity"] = integrity
             summary = _write_results(plan, res.recorder, out_dir, network, schedule, state, wall0)
-            _finish_observers(observers, summary)
+            _finish_observers(observers, summary, state.pop("last_records"))
     if not state["completed"]:
         log.warning("run stopped: %s", state["reason"])
     return RunResult(
@@ -298,9 +298,14 @@ def run_scenario(
     )
 
 
-def _finish_observers(observers: Sequence[StepObserver], summary: dict) -> None:
+def _finish_observers(observers: Sequence[StepObserver], summary: dict, last_records: list) -> None:
+    """Each observer's ``finish(summary)``; before it, for a run that stopped inside a step, its
+    ``records_after_last_step(records)`` (when it has one) with the messages of that step."""
     for o in observers:
         try:
+            after = getattr(o, "records_after_last_step", None)
+            if after is not None and not summary["completed"]:
+                after(last_records)
             o.finish(summary)
         except Exception:
             log.warning("an observer failed at the end of the run", exc_info=True)
@@ -365,7 +370,8 @@ def _write_results(
     summary.json written (its wall time counted from ``wall0``); returns the summary."""
     if recorder is None:  # stopped before the agents were up: still write the four files
         recorder = Recorder(out_dir, vehicles=plan.names, diagnostics={}, steps=0)
-    recorder.record_messages(network.take_log())
+    state["last_records"] = last = network.take_log()  # a run that stopped inside a step: its messages
+    recorder.record_messages(last)
     recorder.close()
     wall = _time.perf_counter() - wall0
     summary = build_summary(plan, recorder, network, schedule, state, wall)
