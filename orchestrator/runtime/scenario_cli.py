@@ -40,7 +40,7 @@ LEADER_PATHS: dict[str, dict] = {
 PATH_NOTES = {
     "helix": "x = 50 sin(0.02 t), y = 50 (1 - cos(0.02 t)), z = 0.05 t: a 50 m circle at 1 m/s, diving",
     "line": "a straight line at 1 m/s, diving 0.02 m/s",
-    "figure8": "x = 120 sin(0.01 t), y = 60 sin(0.02 t), z = 0.05 t: a figure-eight helix at 1.2-1.7 m/s",
+    "figure8": "x = 120 sin(0.01 t), y = 60 sin(0.02 t), z = 0.05 t: a figure-eight helix at 0.8-1.7 m/s",
 }
 INTERNAL_KEYS = ("name", "role", "step", "neighbours", "leader_weight", "offsets")
 """What the orchestrator fills into an agent config (not scenario keys)."""
