@@ -122,6 +122,11 @@ def test_a_taken_port_is_refused_before_the_run(tmp_path, capsys):
         (["--live-linger", "5"], "only for --live"),
         (["--live", "0", "--live-backlog", "0"], "--live-backlog 0: valid: an integer >= 1"),
         (["--live", "0", "--live-linger", "nan"], "--live-linger nan: valid"),
+        (
+            ["--live", "0", "--live-wait", "1e10"],
+            "--live-wait 10000000000.0: valid: a number of seconds in [0, 86400]",
+        ),
+        (["--live", "0", "--live-linger", "1e10"], "--live-linger 10000000000.0: valid"),
     ],
 )
 def test_bad_live_options(argv, needle, tmp_path, capsys):
@@ -696,3 +701,27 @@ def test_a_frozen_viewer_does_not_keep_the_run_from_exiting(tmp_path):
             if p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+def test_an_ipv6_live_host_gives_a_url_a_client_can_open():
+    """--live-host ::1: the URL brackets the address (ws://[::1]:PORT, RFC 3986); a client opens it."""
+    import socket
+
+    try:
+        socket.create_server(("::1", 0), family=socket.AF_INET6).close()
+    except OSError as exc:
+        pytest.skip(f"no IPv6 loopback here: {exc}")
+    live = LiveView(port=0, host="::1")
+    try:
+        assert live.url == f"ws://[::1]:{live.port}"
+        assert asyncio.run(asyncio.wait_for(_first_op(live.url), TIMEOUT_S)) == "serverInfo"
+    finally:
+        live.close()
+
+
+async def _first_op(url: str) -> str:
+    """The op of the first message the server sends a client that connects to ``url``."""
+    import websockets
+
+    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, proxy=None) as ws:
+        return json.loads(await ws.recv())["op"]

@@ -48,6 +48,8 @@ from orchestrator.runtime.signals import SignalStop
 
 log = logging.getLogger(__name__)
 
+MAX_LIVE_WAIT_S = 86400.0
+"""--live-wait and --live-linger: at most a day."""
 DEFAULT_SCENARIO = SCENARIOS_DIR / "paper" / "case2_event.toml"
 """The embedded default: the paper's case 2 with event-triggered communication."""
 
@@ -422,8 +424,8 @@ def main(args: argparse.Namespace) -> int:
         )
         return 2
     for flag, value in (("--live-wait", args.live_wait), ("--live-linger", args.live_linger)):
-        if not (math.isfinite(value) and value >= 0):
-            print(f"{flag} {value}: valid: a number of seconds >= 0", file=sys.stderr)
+        if not (math.isfinite(value) and 0 <= value <= MAX_LIVE_WAIT_S):  # beyond: past the clock's range
+            print(f"{flag} {value}: valid: a number of seconds in [0, {MAX_LIVE_WAIT_S:g}]", file=sys.stderr)
             return 2
     if args.live_backlog < 1:
         print(

@@ -246,7 +246,8 @@ class LiveView:
 
     @property
     def url(self) -> str:
-        return f"ws://{self.host}:{self.port}"
+        host = f"[{self.host}]" if ":" in self.host else self.host  # an IPv6 address, bracketed (RFC 3986)
+        return f"ws://{host}:{self.port}"
 
     # ------------------------------------------------------------------ the master's calls
 
