@@ -353,7 +353,8 @@ def check_loads(loads: list[tuple[int, bytes]], outcomes: dict, flight: dict, h:
         j = round(log_time * 1e-9 / h)
         msg = json.loads(payload)
         assert msg["in_flight"] == sum(flight[j].values()), j
-        assert {c: v for c, v in msg.items() if c not in ("t", "in_flight")} == outcomes[j], j
+        fields = {c: v for c, v in msg.items() if c not in ("t", "in_flight")}  # the model's, 0s too
+        assert {c: v for c, v in fields.items() if v or c in ("sent", "delivered")} == outcomes[j], j
 
 
 JOINS = [  # (id, script, marks): the quick suite keeps a mid-run join, a rejoin and the end

@@ -146,10 +146,14 @@ def test_network_messages_equal_messages_csv(quick):
     for m, r in zip(got, body, strict=True):
         assert [str(m[c]) if c != "time" else repr(m[c]) for c in header] == r
     assert {m["outcome"] for m in got} == {"sent", "delivered", "dropped_link_down"}
-    last = [m for _, m in rec.messages["/network/load"]][-1]
+    loads = [m for _, m in rec.messages["/network/load"]]
     summary = json.loads((run / "summary.json").read_text())
-    for key in ("sent", "delivered", "dropped_link_down"):
-        assert last[key] == summary["network"][key]
+    for key in ("sent", "delivered", "dropped_link_down", "lost"):
+        assert loads[-1][key] == summary["network"][key]
+    # every outcome of the ideal model is a field from the first step on, 0 until one happens (a
+    # plot of dropped_link_down starts at 0, not at the first cut)
+    assert {"sent", "delivered", "dropped_link_down", "lost"} <= set(loads[0])
+    assert loads[0]["dropped_link_down"] == loads[0]["lost"] == 0
 
 
 def link_states(rec, link: str) -> list[str]:

@@ -159,6 +159,7 @@ class StreamLayout:
     step: float
     steps: int
     limits: dict[str, dict[str, float]] = field(default_factory=dict)
+    outcomes: tuple[str, ...] = IDEAL_OUTCOMES  # the network model's: /network/load's fields from step 0
 
     @property
     def leader(self) -> str:
@@ -191,6 +192,13 @@ def layout_of(scenario, diagnostics: Mapping[str, Sequence[str]]) -> StreamLayou
         step=scenario.simulation.step,
         steps=scenario.simulation.steps,
         limits=limits,
+        outcomes=(
+            SHARED_OUTCOMES
+            if scenario.shared_acoustic is not None
+            else ACOUSTIC_OUTCOMES
+            if scenario.acoustic is not None
+            else IDEAL_OUTCOMES
+        ),
     )
 
 
@@ -260,7 +268,7 @@ class FoxgloveStream:
         self.failed: set[str] = set()
         self.failures_seen = 0
         self.last_log_ns = 0  # the time of the latest /events entry
-        self.outcomes: Counter[str] = Counter({"sent": 0, "delivered": 0})
+        self.outcomes: Counter[str] = Counter(dict.fromkeys(layout.outcomes, 0))  # every field, 0 or not
         self.window = max(1, round(1.0 / layout.step))
         self.recent = {n: deque() for n in layout.vehicles}  # broadcast steps in the last window
         self.path: list[tuple[float, float, float]] = []
@@ -353,7 +361,7 @@ class FoxgloveStream:
         step up to k (the live view's reading of the run's memory when a client joins): the copies
         by outcome so far, the copies in flight per link, each source's broadcast steps in the last
         second, the leader's path. The events and failures go through :meth:`note`."""
-        self.outcomes = Counter(outcomes)
+        self.outcomes = Counter({**dict.fromkeys(self.layout.outcomes, 0), **outcomes})
         for key in self.in_flight:
             self.in_flight[key] = in_flight.get(key, 0)
         for n, q in self.recent.items():
