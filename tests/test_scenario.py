@@ -214,6 +214,11 @@ def test_structural_errors(tmp_path):
     for reserved in ("all", "world", "ned"):  # [disturbances.all]; the recordings' fixed frames
         found = problems(tmp_path, BASE.replace('name = "F2"', f'name = "{reserved}"'))
         assert any(f"vehicles[2].name = '{reserved}'" in p and "is reserved" in p for p in found), found
+    for odd in ("Lé", "車両", "2F", "F-2"):  # not an ASCII identifier: no topic of the layout's grammar
+        found = problems(tmp_path, BASE.replace('name = "F2"', f'name = "{odd}"'))
+        assert any(
+            f"vehicles[2].name = '{odd}'" in p and "must be an ASCII identifier" in p for p in found
+        ), found
     found = problems(
         tmp_path, BASE.replace('plant = "auv5dof-fmi2"\ninitial', 'plant = "nothere.fmu"\ninitial')
     )
