@@ -188,3 +188,6 @@ def test_an_output_that_cannot_be_written_is_named_with_why(tmp_path, capsys, fm
         assert main(["export", str(run_dir), "--format", fmt, "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert f"--out {out}: " in err and why in err and "valid:" in err, err
+    ok = tmp_path / f"ok.{fmt}"  # the check leaves nothing behind but the file written
+    assert main(["export", str(run_dir), "--format", fmt, "--out", str(ok)]) == 0
+    assert ok.stat().st_size > 0 and not list(tmp_path.glob(".*probe"))

@@ -339,3 +339,16 @@ def test_a_scenario_without_randomize_is_warned_that_its_runs_differ_only_by_see
             short_quick(tmp_path, stop_time=1.0), 2, tmp_path / "mc2", seed=1, jobs=1, window_s=0.5
         )
     assert not any("has no [randomize] table" in r.getMessage() for r in caplog.records)
+
+
+def test_set_a_trigger_type_and_a_key_of_it_in_either_order(tmp_path):
+    """--set agent.follower.trigger.chi=0.3 --set agent.follower.trigger.type=static: the type goes
+    first (its table afresh), so chi is kept whatever the order, as in the sweep."""
+    from orchestrator.analysis.sweep import parse_set
+
+    path = short_quick(tmp_path)
+    for i, order in enumerate((["chi=0.3", "type=static"], ["type=static", "chi=0.3"])):
+        settings = [parse_set(f"agent.follower.trigger.{s}") for s in order]
+        written, _spec = montecarlo.write_runs(path, 1, 3, settings, tmp_path / f"mc{i}")
+        (_name, _file, scenario, _draws) = written[0]
+        assert scenario.agent_configs()["F1"]["trigger"] == {"type": "static", "chi": 0.3}, order

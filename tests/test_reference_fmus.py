@@ -413,6 +413,8 @@ def test_a_parameter_or_start_value_is_checked_against_its_type_like_an_input(re
         "UInt64_input=18446744073709551616": "a whole number in [0, 18446744073709551615] (UInt64)",
         "Boolean_input=2": "a Boolean: true / false / 1 / 0",
         "Float64_tunable_parameter=nan": "a finite number",
+        "Float64_tunable_parameter=true": "True for 'Float64_tunable_parameter'; valid: a finite number",
+        "Int32_input=false": "False for 'Int32_input'; valid: a whole number",
         "Enumeration_input=7": "an item of Option",
         "Int8_input=x": "'x' for 'Int8_input'; valid: a whole number in [-128, 127]",
     }

@@ -528,3 +528,14 @@ def test_a_vehicle_may_have_a_trigger_of_another_type_than_the_shared_one(tmp_pa
         if want["type"] != "dynamic":
             assert "chi_min" not in trigger and "chi_max" not in trigger, trigger
         assert sc.agent_configs()["F2"]["trigger"]["type"] == "dynamic"
+    # a shared trigger naming no type is periodic: a vehicle's explicit periodic one merges with it
+    text = quick.read_text().replace(
+        'type = "dynamic"\nchi_min = 0.2   # m\nchi_max = 0.5   # m', "every = 5"
+    )
+    assert "every = 5" in text
+    own = text.replace('name = "F1"\n', 'name = "F1"\nagent = { trigger = { type = "periodic" } }\n', 1)
+    (tmp_path / "every.toml").write_text(own)
+    configs = load_scenario(tmp_path / "every.toml").agent_configs()
+    assert configs["F1"]["trigger"] == {"type": "periodic", "every": 5} and configs["F2"]["trigger"] == {
+        "every": 5
+    }

@@ -250,3 +250,21 @@ def test_check_refuses_a_randomized_parameter_the_plant_does_not_have(tmp_path, 
         err = capsys.readouterr().err
         if code:
             assert f"{src}: randomize.parameters of vehicle F1 names ['Mss']" in err and "valid: " in err, err
+
+
+def test_check_says_how_to_randomize_a_parameter_of_an_ssp_plant(tmp_path, capsys):
+    """An SSP plant's component parameter (hull.M) has no start value looked up for [randomize]:
+    refused naming the way to do it (set it in the vehicle's parameters), not a traceback."""
+    from orchestrator.cli import main
+
+    src = tmp_path / "ssp.toml"
+    src.write_text(
+        (ROOT / "scenarios" / "swap" / "case2_ssp.toml").read_text()
+        + '\n[randomize]\nparameters = { "hull.M" = 0.1 }\n'
+    )
+    assert main(["scenario", "check", str(src)]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "whose start values in the SSP system auv-system.ssp are not looked up" in err
+        and "Traceback" not in err
+    )

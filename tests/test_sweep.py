@@ -290,3 +290,11 @@ def test_setting_a_trigger_type_starts_that_table_afresh_and_types_go_first(tmp_
                 {"type": "dynamic", "chi_min": 0.2, "chi_max": 0.5},  # the same type: its keys kept
             ][i]
         )
+    # a trigger naming no type is periodic: set to dynamic, its 'every' goes
+    doc = load_scenario(QUICK).to_dict()
+    for v in doc["vehicles"]:
+        if v["role"] == "follower":
+            v["agent"]["trigger"] = {"every": 5}
+    sweep.apply_settings(doc, [("agent.follower.trigger.type", "dynamic")])
+    sc = study.write_variant(tmp_path / "v_untyped.toml", doc, "")
+    assert sc.agent_configs()["F1"]["trigger"] == {"type": "dynamic"}

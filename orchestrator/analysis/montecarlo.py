@@ -65,7 +65,7 @@ from orchestrator.analysis.sweep import (
     BOUND_M,
     WINDOW_S,
     Axis,
-    apply_setting,
+    apply_settings,
     parse_set,
     rows_key,
     run_variant,
@@ -108,9 +108,7 @@ def randomize_spec(path: Path, settings: Sequence[Axis], names: Sequence[str]) -
     (ScenarioError listing every problem)."""
     with path.open("rb") as fh:
         doc = {"randomize": tomllib.load(fh).get("randomize", {})}
-    for axis in settings:
-        if axis.key.split(".")[0] == "randomize":
-            apply_setting(doc, axis.key, axis.values[0])
+    apply_settings(doc, [(a.key, a.values[0]) for a in settings if a.key.split(".")[0] == "randomize"])
     chk = Checker(path)
     spec = check_randomize(chk, doc["randomize"], names)
     if chk.problems:
@@ -164,9 +162,9 @@ def write_runs(
             runs,
         )
     doc = base.to_dict()
-    for axis in settings:
-        if axis.key.split(".")[0] != "randomize":
-            apply_setting(doc, axis.key, axis.values[0])
+    apply_settings(
+        doc, [(a.key, a.values[0]) for a in settings if a.key.split(".")[0] != "randomize"]
+    )  # types first
     nominal = nominal_parameters(base, doc, spec)
     width = max(4, len(str(runs - 1)))
     written = []

@@ -74,6 +74,7 @@ from orchestrator.analysis.study import (
 )
 from orchestrator.common import format_number, output_dir
 from orchestrator.runtime import metrics
+from orchestrator.runtime.agent_tables import table_type
 from orchestrator.runtime.scenario import ROLES, Scenario, ScenarioError, load_scenario
 
 WINDOW_S = 10.0  # [s] after t = 0 and every event that moves the formation
@@ -132,7 +133,8 @@ def _put(table: dict, path: Sequence[str], value: Any, where: str) -> None:
         if not isinstance(nxt, dict):
             raise ValueError(f"--set {where}: '{part}' holds {nxt!r}, not a table")
         table = nxt
-    if path[-1] == "type" and table.get("type", value) != value:  # another kind: its own keys, afresh
+    kind = table_type(path[-2], table) if len(path) > 1 else None
+    if path[-1] == "type" and kind is not None and kind != value:  # another kind: its own keys, afresh
         table.clear()
     table[path[-1]] = value
 

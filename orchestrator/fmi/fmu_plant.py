@@ -25,7 +25,7 @@ from agents.messages import DISTURBANCE_NAMES, MEASUREMENT_NAMES, Command
 from orchestrator.common import close_matches
 from orchestrator.fmi.compile import prepare_fmu, release_unpacked
 from orchestrator.fmi.fmi12_log import forget_log_sink, instantiate_fmi12
-from orchestrator.fmi.inputs import INTERPOLATIONS, SETTABLE_TYPES, fmu_value, is_discrete
+from orchestrator.fmi.inputs import INTERPOLATIONS, SETTABLE_TYPES, fmu_value, is_discrete, valid_values
 from orchestrator.fmi.inspection import REAL_TYPES, FMUInfo
 from orchestrator.fmi.interface_map import Binding, InterfaceMap, initial_settable
 from orchestrator.fmi.plant import FMUStepError, Plant, PlantError, PlantNaNError, PlantTerminated
@@ -279,6 +279,10 @@ class FMUPlant(Plant):
                 )
             if variable in values:  # two aliases (or an alias and the name) of one variable
                 raise PlantError(f"{where}: parameter {key!r} sets {variable!r}, as another parameter does")
+            if b is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+                raise PlantError(
+                    f"{where}: parameter {key!r} = {value!r}; valid: a number (the map alias scales it)"
+                )
             raw = b.to_fmu(float(value)) if b else value  # an int stays exact (Int64, UInt64)
             values[variable] = self._checked_value(var, raw, f"{where}: parameter {key!r}")
         for key, value in initial_state.items():
@@ -314,6 +318,8 @@ class FMUPlant(Plant):
     def _checked_value(self, var: Any, value: Any, where: str) -> Any:
         """``value`` as the variable takes it (a whole number in its type's range, 0/1 for a
         Boolean, an enumeration item, within min/max, finite), else PlantError naming ``where``."""
+        if isinstance(value, bool) and var.type != "Boolean":  # true for a mass: a typo, not 1
+            raise PlantError(f"{where}: {value!r} for {var.name!r}; valid: {valid_values(var, self.version)}")
         try:
             return fmu_value(var, value, where, self.version)
         except ValueError as exc:

@@ -597,7 +597,7 @@ class SystemPlant(Plant):
                     f"{self.time:g} s, but the map {self.imap.source} does not map it; valid: 0"
                 )
         canonical = [command.tau_u, command.tau_q, command.tau_r, *[disturbance[i] for i in self._dist_index]]
-        inputs = [0.0] * len(self.input_names)
+        inputs = list(self.input_defaults)  # an unmapped system input: 0.0, or what it drives takes
         for b, j, v in zip(self._in_bindings, self._in_index, canonical, strict=True):
             inputs[j] = b.to_fmu(v)
         self.advance(t, h, inputs)

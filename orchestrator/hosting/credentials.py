@@ -146,7 +146,9 @@ def tls_auth(directory: str | Path, role: str) -> Auth:
 def owned_by_this_user(st: os.stat_result) -> bool:
     """Whether a file (its ``stat``) belongs to this process's user or to root (who can change
     anything anyway): a file another user owns, they may change whatever its mode says."""
-    return st.st_uid in (os.geteuid(), 0)
+    if not hasattr(os, "getuid"):  # no uids (Windows): the mode alone says
+        return True
+    return st.st_uid in (os.getuid(), 0)
 
 
 def _permission_problem(d: Path, names: tuple[str, ...], key: str) -> str | None:
@@ -158,7 +160,7 @@ def _permission_problem(d: Path, names: tuple[str, ...], key: str) -> str | None
     for path, stt in ((d, st), *((d / n, (d / n).stat()) for n in names)):
         if not owned_by_this_user(stt):
             return (
-                f"{path} belongs to uid {stt.st_uid}, not to this user (uid {os.geteuid()}) or root: its "
+                f"{path} belongs to uid {stt.st_uid}, not to this user (uid {os.getuid()}) or root: its "
                 "owner could replace the CA or a certificate; make new credentials in a directory of your own"
             )
     if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:

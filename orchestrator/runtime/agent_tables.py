@@ -78,24 +78,29 @@ def _repeat(problem: str, reported: set[str]) -> bool:
     return bool(keys) and keys <= reported
 
 
+DEFAULT_TYPES = {"trigger": "periodic"}
+"""The ``type`` an agent table has when it names none (agents/triggers.py); a trajectory names its own."""
+
+
+def table_type(name: str, table: Mapping) -> object:
+    """The type of the agent table ``name`` (``type`` as written, else its default; None if none)."""
+    return table.get("type", DEFAULT_TYPES.get(name))
+
+
 def merge_agent_tables(base: Mapping, over: Mapping) -> dict:
-    """``over`` merged into ``base`` key by key, tables recursively; a table whose ``type`` is not
-    the one of the table it is merged into replaces it (a vehicle's periodic trigger does not
-    inherit the thresholds of the shared dynamic trigger; both name their types)."""
+    """``over`` merged into ``base`` key by key, tables recursively; a table whose type (as
+    written, else its default) is not the one of the table it is merged into replaces it: a
+    vehicle's periodic trigger does not inherit the thresholds of the shared dynamic trigger, one
+    that names the default type explicitly still merges with a shared table that names none, and
+    one that names no type takes the shared table's."""
     out = copy.deepcopy(dict(base))
     for k, v in over.items():
         below = out.get(k)
-        if (
-            isinstance(v, Mapping)
-            and isinstance(below, Mapping)
-            and v.get("type", below.get("type")) == below.get("type")
-        ):
+        kind = (
+            table_type(k, below) if isinstance(below, Mapping) else None
+        )  # a table naming no type: its default
+        if isinstance(v, Mapping) and isinstance(below, Mapping) and v.get("type", kind) == kind:
             out[k] = merge_agent_tables(below, v)
         else:
             out[k] = copy.deepcopy(v)
     return out
-
-
-def _retyped(below: Mapping, over: Mapping) -> bool:
-    """Whether ``over`` names a ``type`` other than the one ``below`` names."""
-    return "type" in below and "type" in over and over["type"] != below["type"]

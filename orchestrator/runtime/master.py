@@ -52,7 +52,7 @@ from agents.messages import MEASUREMENT_NAMES, ZERO_COMMAND, AgentEvent, Measure
 from orchestrator.common import collector_paused, output_dir_problem
 from orchestrator.fmi.batch import PlantBatch, loads_without_numba
 from orchestrator.fmi.loader import open_plant
-from orchestrator.fmi.plant import PlantError, PlantTerminated
+from orchestrator.fmi.plant import FMUStepError, PlantError, PlantNaNError, PlantTerminated
 from orchestrator.hosting.factory import AGENT_MODES, make_host
 from orchestrator.hosting.host import AgentFailure
 from orchestrator.hosting.placement import pack_groups
@@ -124,7 +124,9 @@ def _open_plants(plan: RunPlan) -> dict[str, Any]:
     except BaseException as exc:
         for p in plants.values():
             p.close()
-        if isinstance(exc, PlantError) and not isinstance(exc, PlantTerminated):
+        if isinstance(exc, PlantError) and not isinstance(
+            exc, PlantTerminated | FMUStepError | PlantNaNError
+        ):
             # before step 0: the plant (or its parameters, initial state, map) cannot take what the
             # scenario names; refused input, as a disturbance FMU's variables are
             raise ScenarioError([f"{plan.path}: vehicle {v.name}: {exc}"]) from exc
@@ -193,7 +195,8 @@ def run_scenario(
 ) -> RunResult:
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
     fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP). Input that is
-    refused only when an FMU opens (a disturbance FMU's unknown variable or parameter) raises
+    refused only when an FMU opens (a plant's or a disturbance FMU's unknown variable or parameter, a
+    value its type cannot take, a map that does not fit it) raises
     ScenarioError after the run directory is written with that reason.
 
     agents: where the agents run ("inprocess" | "processes" | "external"); host: an AgentHost to use

@@ -268,7 +268,13 @@ def apply(doc: dict, draws: RunDraws, nominal: Mapping[str, Mapping[str, float]]
 
 def plant_nominal(fmu: Path, names: Sequence[str], what: str) -> dict[str, float]:
     """Start values of the plant FMU's variables ``names`` (its own nominal coefficients);
-    ValueError naming ``what`` asked for them when the FMU lacks one."""
+    ValueError naming ``what`` asked for them when the FMU lacks one (or is an SSP system, whose
+    components' start values are not looked up here)."""
+    if Path(fmu).suffix.lower() == ".ssp":
+        raise ValueError(
+            f"{what} names {list(names)}, whose start values in the SSP system {Path(fmu).name} are not "
+            "looked up; valid: set each in the vehicle's parameters (the drawn factor multiplies that value)"
+        )
     md = read_model_description(str(fmu))
     by_name = {v.name: v for v in md.modelVariables}
     missing = [n for n in names if n not in by_name or by_name[n].start is None]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -25,8 +26,8 @@ class ExportError(ValueError):
 
 
 def check_output_file(out_file: Path) -> None:
-    """ExportError naming ``out_file`` and why unless it can be written (tried: opened to append,
-    which neither truncates an existing file nor leaves one behind when it fails)."""
+    """ExportError naming ``out_file`` and why unless it can be written (tried, without truncating an
+    existing file or leaving a new one behind)."""
     if out_file.is_dir():
         raise ExportError(f"--out {out_file}: is a directory; valid: a file name")
     parent = out_file.parent
@@ -34,8 +35,12 @@ def check_output_file(out_file: Path) -> None:
         why = "is not a directory" if parent.exists() else "does not exist"
         raise ExportError(f"--out {out_file}: {parent} {why}; valid: a file in an existing directory")
     try:
-        with open(out_file, "ab"):
-            pass
+        if out_file.exists():
+            with open(out_file, "ab"):  # neither truncated nor moved
+                pass
+        else:  # a probe beside it, removed: out_file itself appears only once it is whole
+            with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{out_file.name}.", suffix=".probe"):
+                pass
     except OSError as exc:
         raise ExportError(
             f"--out {out_file}: cannot be written ({exc.strerror or exc}); valid: a file in a directory "
