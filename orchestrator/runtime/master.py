@@ -196,8 +196,7 @@ def run_scenario(
     """Run a loaded scenario and write its run directory; returns what happened (never raises for a
     fault the run can record: agent failure, NaN, FMU error, Ctrl-C, SIGTERM, SIGHUP). Input that is
     refused only when an FMU opens (a plant's or a disturbance FMU's unknown variable or parameter, a
-    value its type cannot take, a map that does not fit it) raises
-    ScenarioError after the run directory is written with that reason.
+    value its type cannot take, a map that does not fit it) raises ScenarioError, its reason written.
 
     agents: where the agents run ("inprocess" | "processes" | "external"); host: an AgentHost to use
     instead (tests). seed: overrides the scenario's seed (the one used goes to scenario.toml).
