@@ -655,14 +655,19 @@ def test_agent_log_names_stay_within_what_a_file_system_takes(tmp_path):
 @pytest.mark.timeout(120)
 def test_agents_stopped_before_any_step_say_goodbye_and_exit_0(tmp_path, caplog):
     """A run that ends before its first step (the agents are up, nothing is stepped): each agent
-    process still sends its BYE after its exit code is set, so the orchestrator does not wait for
-    its token to go, and each exits 0, logging that it served no step."""
+    process still sends its BYE after its exit code is set, and the orchestrator's wait for it ends
+    on that BYE or on its token's going (which may overtake it), never on the timeout; each exits 0,
+    logging that it served no step."""
     with caplog.at_level("DEBUG", logger="orchestrator"):
         with ProcessHost(factory=PROBE, log_dir=tmp_path / "agents") as host:
             host.start(probe_configs(2))
             procs = list(host.procs.values())
     assert [p.returncode for p in procs] == [0, 0]
-    byes = {r.getMessage() for r in caplog.records if r.getMessage().startswith("goodbye from")}
-    assert byes == {"goodbye from the agent process of L", "goodbye from the agent process of F1"}, byes
+    said = [r.getMessage() for r in caplog.records]
+    byes = {m for m in said if m.startswith("goodbye from")}
+    # each one's BYE ends the wait for it, or its token's going does when that overtakes the BYE
+    # (declarations travel at a higher priority): never the timeout
+    assert byes <= {"goodbye from the agent process of L", "goodbye from the agent process of F1"}, byes
+    assert not [m for m in said if m.startswith("no goodbye from")], said
     for log in (tmp_path / "agents").glob("*.log"):
         assert "stop received before any step; 0 steps served" in log.read_text(), log.read_text()[-2000:]
