@@ -7,6 +7,7 @@ Every multi-process test here checks that no agent process outlives it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import select
 import signal
@@ -320,6 +321,15 @@ def test_external_host_learns_the_groups_started_by_hand():
         reap(procs)
 
 
+@contextlib.contextmanager
+def starting_by_hand(endpoint: str, configs, caplog):
+    """An insecure ExternalHost of the probe agents on ``endpoint`` and its start in the background,
+    the orchestrator's warnings captured: the barrier of the tests of agents started by hand."""
+    with caplog.at_level("WARNING", logger="orchestrator"):
+        with ExternalHost(endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=120.0) as host:
+            yield host, StartInBackground(host, configs)
+
+
 class StartInBackground:
     """``host.start(configs)`` in a thread, so that a test can act between the READYs; ``until``
     waits for a condition of the host's own state (the barrier), failing on a start-up error."""
@@ -356,20 +366,14 @@ def test_external_host_refuses_the_second_claim_of_a_vehicle_and_goes_on(caplog)
     procs = [start_group(["L", "F1"], endpoint)]
 
     try:
-        with caplog.at_level("WARNING", logger="orchestrator"):
-            with ExternalHost(
-                endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=120.0
-            ) as host:
-                starting = StartInBackground(host, configs)
-                starting.until(lambda: "F1" in host._gid_of, "L+F1 registered")
-                procs.append(start_group(["F1", "F2"], endpoint))
-                starting.until(
-                    lambda: any("claimed by two" in r.getMessage() for r in caplog.records), "refused"
-                )
-                procs.append(start_group(["F2"], endpoint))
-                starting.join()
-                assert sorted(g.vehicles for g in host.placement()) == [("F2",), ("L", "F1")]
-                assert list(host.exchange(probe_requests(list(configs), 0, {}))) == ["L", "F1", "F2"]
+        with starting_by_hand(endpoint, configs, caplog) as (host, starting):
+            starting.until(lambda: "F1" in host._gid_of, "L+F1 registered")
+            procs.append(start_group(["F1", "F2"], endpoint))
+            starting.until(lambda: any("claimed by two" in r.getMessage() for r in caplog.records), "refused")
+            procs.append(start_group(["F2"], endpoint))
+            starting.join()
+            assert sorted(g.vehicles for g in host.placement()) == [("F2",), ("L", "F1")]
+            assert list(host.exchange(probe_requests(list(configs), 0, {}))) == ["L", "F1", "F2"]
         (said,) = [
             r.getMessage() for r in caplog.records if "claimed by two agent processes" in r.getMessage()
         ]
@@ -389,19 +393,15 @@ def test_external_host_waits_again_for_an_agent_that_left_before_the_run(caplog)
     procs = [start_group(["L"], endpoint)]
 
     try:
-        with caplog.at_level("WARNING", logger="orchestrator"):
-            with ExternalHost(
-                endpoint=endpoint, insecure=True, factory=PROBE, startup_timeout_s=120.0
-            ) as host:
-                starting = StartInBackground(host, configs)
-                starting.until(lambda: "L" in host._gid_of, "L registered")
-                procs[0].send_signal(signal.SIGTERM)
-                procs[0].wait(30)
-                starting.until(lambda: "L" not in host._gid_of, "L forgotten")
-                procs += [start_group([n], endpoint) for n in ("L", "F1", "F2")]
-                starting.join()
-                assert {g.pid for g in host.placement()} == {p.pid for p in procs[1:]}
-                assert list(host.exchange(probe_requests(list(configs), 0, {}))) == ["L", "F1", "F2"]
+        with starting_by_hand(endpoint, configs, caplog) as (host, starting):
+            starting.until(lambda: "L" in host._gid_of, "L registered")
+            procs[0].send_signal(signal.SIGTERM)
+            procs[0].wait(30)
+            starting.until(lambda: "L" not in host._gid_of, "L forgotten")
+            procs += [start_group([n], endpoint) for n in ("L", "F1", "F2")]
+            starting.join()
+            assert {g.pid for g in host.placement()} == {p.pid for p in procs[1:]}
+            assert list(host.exchange(probe_requests(list(configs), 0, {}))) == ["L", "F1", "F2"]
         assert any("before the run started; waiting for it again" in r.getMessage() for r in caplog.records)
     finally:
         reap(procs)

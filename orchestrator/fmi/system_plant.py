@@ -455,12 +455,18 @@ class SystemPlant(Plant):
         self._latched = [
             [_carried_before(variables[i].get(k.name)) for k in spec.inputs] for i, spec in enumerate(comps)
         ]
-        for k in self.system.inputs:  # a system input: what it drives takes before it is set
-            ends = [lk.end for lk in self.system.links if (lk.start.element, lk.start.name) == (None, k.name)]
-            index = {c.name: i for i, c in enumerate(comps)}
-            values = [
-                _carried_before(variables[index[e.element]].get(e.name)) for e in ends if e.element in index
+        index = {c.name: i for i, c in enumerate(comps)}
+        # per system input, the component input variables it drives (None: a connector the FMU lacks)
+        self._driven = [
+            [
+                variables[index[lk.end.element]].get(lk.end.name)
+                for lk in self.system.links
+                if (lk.start.element, lk.start.name) == (None, k.name) and lk.end.element in index
             ]
+            for k in self.system.inputs
+        ]
+        for k, driven in zip(self.system.inputs, self._driven, strict=True):  # what it drives takes first
+            values = [_carried_before(v) for v in driven]
             self._values[self._out_slot[(None, k.name)]] = next((v for v in values if v != 0.0), 0.0)
         s0 = self._first_input_slot
         self.input_defaults = tuple(self._values[s0 : s0 + len(self.system.inputs)])
@@ -499,15 +505,10 @@ class SystemPlant(Plant):
         """Per system input (``input_names`` order): whether it is discrete, so held between two
         rows of an input file and never interpolated: declared Integer, Boolean or Enumeration, or
         connected to a discrete input of a component."""
-        index = {c.name: i for i, c in enumerate(self.system.components)}
-        variables = [{v.name: v for v in md.modelVariables} for md in self._component_mds]
-        out = []
-        for k in self.system.inputs:
-            ends = [lk.end for lk in self.system.links if (lk.start.element, lk.start.name) == (None, k.name)]
-            driven = [variables[index[e.element]].get(e.name) for e in ends if e.element in index]
-            typed = bool(k.type and k.type != "Real")
-            out.append(typed or any(v is not None and is_discrete(v) for v in driven))
-        return out
+        return [
+            bool(k.type and k.type != "Real") or any(v is not None and is_discrete(v) for v in driven)
+            for k, driven in zip(self.system.inputs, self._driven, strict=True)
+        ]
 
     def _feed(self, link: Any) -> tuple[int, float, float]:
         return self._out_slot[(link.start.element, link.start.name)], link.factor, link.offset

@@ -58,9 +58,6 @@ from itertools import chain
 from typing import Any
 
 from orchestrator.runtime.foxglove_stream import (
-    ACOUSTIC_OUTCOMES,
-    IDEAL_OUTCOMES,
-    SHARED_OUTCOMES,
     FoxgloveStream,
     layout_of,
     nanoseconds,
@@ -142,21 +139,10 @@ class _Listener:
         self.view._notify()
 
 
-def outcomes_of(network) -> tuple[str, ...]:
-    """The outcomes the network's model writes to messages.csv, each also a field of its per-channel
-    counts: the ideal model's, the acoustic model's (its busy modem's drops too) or the shared
-    medium's (each reason of a loss, not ``lost``, their sum)."""
-    if getattr(network, "channel", None) is not None:
-        return SHARED_OUTCOMES
-    if getattr(network, "acoustic", None) is not None:
-        return ACOUSTIC_OUTCOMES
-    return IDEAL_OUTCOMES
-
-
 @dataclass(slots=True)
 class _Resume:
     """The state after step k read from the run's memory: per channel (source, destination) its
-    counts of each outcome (``outcomes_of`` order), per source with a channel its distinct
+    counts of each outcome (``StreamLayout.outcomes`` order), per source with a channel its distinct
     broadcast steps of the last second."""
 
     k: int
@@ -273,7 +259,7 @@ class LiveView:
             self.failures = failures
             self.network = network
             self.recorder = recorder
-            self.outcome_names = outcomes_of(network)
+            self.outcome_names = layout.outcomes  # the network model's, as its per-channel counts have them
             self.stream = FoxgloveStream(self.context, layout)
             self.leader = self.stream.leader
             if self.wait_s > 0:
